@@ -100,15 +100,21 @@ def main() -> None:
         model = SMCModel(8, 5, HISTORIES, belief=None)
         steps = fill(model, target, rng)
         counts = sum(model.n_smcs(h) for h in HISTORIES)
-        memory[str(target)] = {
-            "smc_counts": counts,
-            "steps_folded": steps,
-            "bytes": model.nbytes(),
-            "bytes_per_count": model.nbytes() / counts,
-            "bytes_per_count_with_episode": (model.nbytes() + 14 * steps) / counts,
-        }
+        folded = model.nbytes()
         latency[str(target)] = step_latency(model, rng, 5_000 if args.quick else 50_000)
         latency[str(target)]["smc_counts"] = counts
+        # after stepping, as a live agent holds it: the SMC arrays and the per-context rows
+        counts = sum(model.n_smcs(h) for h in HISTORIES)
+        held = model.nbytes()
+        memory[str(target)] = {
+            "smc_counts": counts,
+            "contexts": sum(model.n_contexts(h) for h in HISTORIES),
+            "steps_folded": steps,
+            "bytes": held,
+            "bytes_per_count": held / counts,
+            "bytes_per_count_folded_only": folded / counts,
+            "bytes_per_count_with_episode": (held + 14 * steps) / counts,
+        }
         del model
     result = {
         "benchmark": "model",

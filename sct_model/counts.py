@@ -14,6 +14,8 @@ not matter: the incremental step and the batch fold give identical arrays.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import numpy.typing as npt
 
@@ -60,14 +62,13 @@ def _lookup(keys: IntArray, vals: IntArray, query: IntArray, out: IntArray) -> N
 class SparseCounts:
     """Counts (n, reward, penalty) per int64 key: sorted arrays plus a dict of increments."""
 
-    __slots__ = ("_delta", "_limit", "_rk", "_rows", "_rv", "keys", "vals")
+    __slots__ = ("_delta", "_limit", "_rk", "_rv", "keys", "vals")
 
     def __init__(self) -> None:
         self.keys, self.vals = _empty()
         self._rk, self._rv = _empty()
         self._delta: dict[int, list[int]] = {}
         self._limit = MIN_DELTA
-        self._rows: dict[int, tuple[list[int], list[int], list[int]]] = {}
 
     # -- incremental path -------------------------------------------------------------
     def add(self, key: int, n: int, r: int, p: int) -> None:
@@ -111,57 +112,6 @@ class SparseCounts:
                     out[i] += d
         return out
 
-    def rows(
-        self, bases: list[int], width: int
-    ) -> tuple[list[list[int]], list[list[int]], list[list[int]]]:
-        """n, reward and penalty of keys ``base .. base + width - 1``, a row per base.
-
-        The hot path of action selection.  What the sorted arrays hold for a base is cached
-        until the arrays next change (a merge); the delta is added on top each time.
-        """
-        ns: list[list[int]] = []
-        rs: list[list[int]] = []
-        ps: list[list[int]] = []
-        cache = self._rows
-        get = self._delta.get
-        missing = [base for base in bases if base not in cache]
-        if missing:
-            self._fill_rows(missing, width)
-        for base in bases:
-            cached = cache[base]
-            n, r, p = list(cached[0]), list(cached[1]), list(cached[2])
-            for k in range(width):
-                d = get(base + k)
-                if d is not None:
-                    n[k] += d[0]
-                    r[k] += d[1]
-                    p[k] += d[2]
-            ns.append(n)
-            rs.append(r)
-            ps.append(p)
-        return ns, rs, ps
-
-    def _fill_rows(self, bases: list[int], width: int) -> None:
-        """Cache what the sorted arrays hold for each base: one searchsorted per level."""
-        rows = {base: ([0] * width, [0] * width, [0] * width) for base in bases}
-        edges = [edge for base in bases for edge in (base, base + width)]
-        for keys, vals in ((self.keys, self.vals), (self._rk, self._rv)):
-            if not len(keys):
-                continue
-            bounds = keys.searchsorted(edges).tolist()
-            for j, base in enumerate(bases):
-                lo, hi = bounds[2 * j], bounds[2 * j + 1]
-                if hi > lo:
-                    n, r, p = rows[base]
-                    for key, (vn, vr, vp) in zip(
-                        keys[lo:hi].tolist(), vals[lo:hi].tolist(), strict=True
-                    ):
-                        k = key - base
-                        n[k] += vn
-                        r[k] += vr
-                        p[k] += vp
-        self._rows.update(rows)
-
     # -- batch path -------------------------------------------------------------------
     def flush(self) -> None:
         """Merge the delta into the sorted arrays."""
@@ -177,7 +127,6 @@ class SparseCounts:
         """Add counts for sorted, unique ``keys`` (``vals`` of shape (len(keys), 3))."""
         if len(keys) == 0:
             return
-        self._rows = {}
         if len(self.keys) == 0:
             self.keys, self.vals = keys.copy(), vals.copy()
         elif len(self._rk) + len(keys) <= max(MIN_DELTA, len(self.keys) // 8):
@@ -194,7 +143,6 @@ class SparseCounts:
         if len(self._rk):
             self.keys, self.vals = _merged(self.keys, self.vals, self._rk, self._rv)
             self._rk, self._rv = _empty()
-            self._rows = {}
             self._limit = max(MIN_DELTA, len(self.keys) // 8)
 
     # -- whole-table views --------------------------------------------------------------
@@ -285,36 +233,200 @@ def pair_histogram(
 
 
 class SMCCounts:
-    """The histograms of one SMC set: per SMC key and per (context, action) pair key.
+    """The histograms of one SMC set: N, N_reward, N_penalty per SMC key, and per context the
+    pair counts N(a, c), summed over s(t+1), as one row of every action.
 
-    ``N(a, c)`` is kept beside ``N(s, a, c)`` (rather than summed on demand) because action
-    selection asks for it for every action at every step.
+    The rows are the hot path of action selection, which asks for N(a, c^h(t)) of every
+    action and every h at each step: a dict from a context's base pair key (the pair key of
+    action 0) to a list of counts answers that without searching the sorted arrays, however
+    many counts there are.  The rows of reward and penalty counts are kept apart and only for
+    contexts that have any (most have none).  The rows are derived from the SMC counts: built
+    when first needed (a replay that only folds never pays for them), kept up to date by
+    :meth:`observe` and :meth:`merge_sequence` from then on.
     """
 
-    __slots__ = ("n_sensors", "pair", "smc")
+    __slots__ = ("_feedback", "_pairs", "_rows", "_zeros", "n_actions", "n_sensors", "smc")
 
-    def __init__(self, n_sensors: int) -> None:
+    def __init__(self, n_actions: int, n_sensors: int) -> None:
+        self.n_actions = n_actions
         self.n_sensors = n_sensors
         self.smc = SparseCounts()
-        self.pair = SparseCounts()
+        self._rows: dict[int, list[int]] | None = None
+        """Base pair key -> N(a, c) for a = 0..A-1; None until needed (or to be rebuilt)."""
+        self._feedback: dict[int, list[int]] = {}
+        """Base pair key -> rewards of a = 0..A-1, then penalties; only where any."""
+        self._zeros = (0,) * n_actions
+        self._pairs: tuple[IntArray, IntArray] | None = None
+        """The pair arrays while no count changed since they were made."""
 
-    def add(self, smc_key: int, n: int, r: int, p: int) -> None:
-        for table, key in ((self.smc, smc_key), (self.pair, smc_key // self.n_sensors)):
-            d = table._delta.get(key)
+    # -- the incremental path -----------------------------------------------------------
+    def observe(self, bases: list[int], a: int, s_next: int, r: int, p: int) -> None:
+        """One step: action ``a`` in the contexts of base pair keys ``bases`` (one per history
+        length) gave ``s_next``, with a reward (``r`` = 1), a penalty (``p`` = 1) or neither."""
+        rows = self._rows
+        if rows is None:  # before the delta changes: the rows are built from the counts
+            rows = self._build_rows()
+        self._pairs = None
+        delta = self.smc._delta
+        S = self.n_sensors
+        for base in bases:
+            key = (base + a) * S + s_next
+            d = delta.get(key)
             if d is None:
-                table._delta[key] = [n, r, p]
-                if len(table._delta) > table._limit:
-                    table.flush()
+                delta[key] = [1, r, p]
             else:
-                d[0] += n
-                d[1] += r
-                d[2] += p
+                d[0] += 1
+                if r:
+                    d[1] += 1
+                if p:
+                    d[2] += 1
+            row = rows.get(base)
+            if row is None:
+                rows[base] = row = [0] * self.n_actions
+            row[a] += 1
+            if r or p:
+                self._feedback_row(base)[a if r else self.n_actions + a] += 1
+        if len(delta) > self.smc._limit:
+            self.smc.flush()
 
+    def add_feedback(self, key: int, base: int, a: int, r: int, p: int) -> None:
+        """A reward or penalty that arrives after its step was observed (no observation)."""
+        if self._rows is None:
+            self._build_rows()
+        self._pairs = None
+        self.smc.add(key, 0, r, p)
+        fb = self._feedback_row(base)
+        fb[a] += r
+        fb[self.n_actions + a] += p
+
+    def _feedback_row(self, base: int) -> list[int]:
+        fb = self._feedback.get(base)
+        if fb is None:
+            self._feedback[base] = fb = [0] * (2 * self.n_actions)
+        return fb
+
+    def rows(self) -> tuple[dict[int, list[int]], dict[int, list[int]], tuple[int, ...]]:
+        """The pair-count rows, the feedback rows (rewards of every action, then penalties) and
+        a row of zeros for a context without feedback."""
+        rows = self._rows
+        if rows is None:
+            rows = self._build_rows()
+        return rows, self._feedback, self._zeros
+
+    def pair(self, key: int) -> tuple[int, int, int]:
+        """(N, rewards, penalties) of one pair key (context, action)."""
+        rows, feedback, _ = self.rows()
+        a = key % self.n_actions
+        base = key - a
+        row = rows.get(base)
+        if row is None:
+            return 0, 0, 0
+        fb = feedback.get(base)
+        if fb is None:
+            return row[a], 0, 0
+        return row[a], fb[a], fb[self.n_actions + a]
+
+    # -- the batch path -------------------------------------------------------------------
     def merge_sequence(
         self, keys: IntArray, rewards: IntArray | None = None, penalties: IntArray | None = None
     ) -> None:
         """Add one observation per key of ``keys`` (with per-step reward/penalty counts)."""
         uk, vals = fold_keys(keys, rewards, penalties)
         self.smc.merge(uk, vals)
+        self._pairs = None
+        rows = self._rows
+        if rows is None or not len(uk):
+            return
+        if len(uk) > len(rows) // 2:  # (len(uk) bounds the contexts): rebuild when needed
+            self._rows = None
+            self._feedback = {}
+            return
         pk, pv = pair_histogram(uk, vals, self.n_sensors)
-        self.pair.merge(pk, pv)
+        bases, n_rows, fb_bases, fb_rows = self._grouped(pk, pv)
+        _add_rows(rows, bases, n_rows)
+        _add_rows(self._feedback, fb_bases, fb_rows)
+
+    def _grouped(self, pk: IntArray, pv: IntArray) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+        """Sorted pair keys and their counts as rows per base: n rows, then feedback rows."""
+        A = self.n_actions
+        acts = pk % A
+        bases = pk - acts
+        ub, inv = _groups(bases)
+        n_rows = np.zeros((len(ub), A), dtype=np.int64)
+        n_rows[inv, acts] = pv[:, 0]
+        has = (pv[:, 1] > 0) | (pv[:, 2] > 0)
+        fb_bases, fb_inv = _groups(bases[has])
+        fb_rows = np.zeros((len(fb_bases), 2 * A), dtype=np.int64)
+        fb_rows[fb_inv, acts[has]] = pv[has, 1]
+        fb_rows[fb_inv, A + acts[has]] = pv[has, 2]
+        return ub, n_rows, fb_bases, fb_rows
+
+    def _build_rows(self) -> dict[int, list[int]]:
+        keys, vals = self.smc.arrays()
+        pk, pv = pair_histogram(keys, vals, self.n_sensors)
+        bases, n_rows, fb_bases, fb_rows = self._grouped(pk, pv)
+        rows = dict(zip(bases.tolist(), n_rows.tolist(), strict=True))
+        self._feedback = dict(zip(fb_bases.tolist(), fb_rows.tolist(), strict=True))
+        self._rows = rows
+        return rows
+
+    # -- whole-table views ----------------------------------------------------------------
+    def pair_arrays(self) -> tuple[IntArray, IntArray]:
+        """All pair keys met (sorted) and their (N, rewards, penalties)."""
+        if self._pairs is None:
+            keys, vals = self.smc.arrays()
+            self._pairs = pair_histogram(keys, vals, self.n_sensors)
+        return self._pairs
+
+    def pair_n_many(self, pairs: IntArray) -> IntArray:
+        """N(a, c) of many pair keys."""
+        pk, pv = self.pair_arrays()
+        out = np.zeros(len(pairs), dtype=np.int64)
+        if len(pk):
+            idx = pk.searchsorted(pairs)
+            idx[idx == len(pk)] = 0
+            hit = pk[idx] == pairs
+            out[hit] = pv[idx[hit], 0]
+        return out
+
+    def n_contexts(self, lo: int, hi: int) -> int:
+        """Number of contexts with a base pair key in [lo, hi) that have a count."""
+        if self._rows is None:  # not worth building the rows for
+            S, A = self.n_sensors, self.n_actions
+            return len(np.unique(self.smc.keys_in(lo * S, hi * S) // (S * A)))
+        return sum(1 for base in self._rows if lo <= base < hi)
+
+    def nbytes(self) -> int:
+        """Bytes held: the SMC arrays, and the rows where they are built."""
+        total = self.smc.nbytes()
+        for table in (self._rows, self._feedback):
+            if table:
+                total += sys.getsizeof(table) + sum(map(sys.getsizeof, table.values()))
+                total += sum(map(sys.getsizeof, table))
+        return total
+
+    @classmethod
+    def from_state(
+        cls, n_actions: int, n_sensors: int, keys: IntArray, vals: IntArray
+    ) -> SMCCounts:
+        """SMC counts from a snapshot's arrays (the rows are rebuilt when first needed)."""
+        out = cls(n_actions, n_sensors)
+        out.smc = SparseCounts.from_state(keys, vals)
+        return out
+
+
+def _groups(sorted_keys: IntArray) -> tuple[IntArray, IntArray]:
+    """Distinct values of a sorted array and, per element, the index of its value."""
+    if not len(sorted_keys):
+        return sorted_keys.copy(), np.empty(0, dtype=np.int64)
+    new = np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1]))
+    return sorted_keys[new], np.cumsum(new) - 1
+
+
+def _add_rows(table: dict[int, list[int]], bases: IntArray, rows: IntArray) -> None:
+    for base, add in zip(bases.tolist(), rows.tolist(), strict=True):
+        row = table.get(base)
+        if row is None:
+            table[base] = add
+        else:
+            table[base] = [x + y for x, y in zip(row, add, strict=True)]

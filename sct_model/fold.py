@@ -514,7 +514,7 @@ class Fold:
             names = []
             for j, (label, entry) in enumerate(tables.items()):
                 names.append(label)
-                for level in ("smc", "pair"):
+                for level in ("smc",):
                     keys, vals = entry[level]
                     arrays[f"a{k}_t{j}_{level}_keys"] = keys
                     arrays[f"a{k}_t{j}_{level}_vals"] = vals
@@ -580,7 +580,7 @@ class Fold:
             state["tables"] = {
                 label: {
                     level: (data[f"a{k}_t{j}_{level}_keys"], data[f"a{k}_t{j}_{level}_vals"])
-                    for level in ("smc", "pair")
+                    for level in ("smc",)
                 }
                 for j, label in enumerate(a["tables"])
             }

@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from sct_model.belief import Belief, BeliefConfig
 from sct_model.context import KeySpace
-from sct_model.counts import SMCCounts, SparseCounts
+from sct_model.counts import SMCCounts
 from sct_model.selection import ContextStats, Decision, DecisionSchema, Strategy
 
 IntArray = npt.NDArray[np.int64]
@@ -93,7 +93,7 @@ class SMCModel:
         self.keys = KeySpace.create(self.n_actions, self.n_sensors, self.histories)
         self.strategy: Strategy = strategy if strategy is not None else DecisionSchema()
         self.belief_config = belief
-        self.counts = SMCCounts(self.n_sensors)
+        self.counts = SMCCounts(self.n_actions, self.n_sensors)
         self.object_counts: dict[str, SMCCounts] = {}
         self._object_ids: dict[str, int] = {}
         self.belief = Belief(belief, len(self.histories)) if belief is not None else None
@@ -109,10 +109,14 @@ class SMCModel:
         self._penalized = array("b")
         self._step_object = array("i")  # index into object_labels, -1 for none
         self._ctx: list[int | None] = [None] * len(self.histories)
-        # per history length: h, S**h, A**(h-1), S**(h+1), for rolling the context codes
+        # the history lengths whose context exists now, and the base pair key of each
+        self._present: tuple[int, ...] = ()
+        self._bases: list[int] = []
+        # per history length: S**h, A**(h-1), S**(h+1) and its first pair key, for rolling
+        # the context codes
         self._radix = [
-            (h, self.n_sensors**h, self.n_actions ** (h - 1), self.n_sensors ** (h + 1))
-            for h in self.histories
+            (self.n_sensors**h, self.n_actions ** (h - 1), self.n_sensors ** (h + 1), offset)
+            for h, offset in zip(self.histories, self.keys.offsets, strict=True)
         ]
         self._stats: ContextStats | None = None
         self._all_allowed = [True] * self.n_actions
@@ -136,6 +140,8 @@ class SMCModel:
         self._penalized = array("b")
         self._step_object = array("i")
         self._ctx = [None] * len(self.histories)
+        self._present = ()
+        self._bases = []
         self._stats = None
         self.episodes += 1
         self._pending_belief = None  # the belief starts afresh
@@ -149,7 +155,7 @@ class SMCModel:
     def _object_table(self, label: str) -> SMCCounts:
         table = self.object_counts.get(label)
         if table is None:
-            table = self.object_counts[label] = SMCCounts(self.n_sensors)
+            table = self.object_counts[label] = SMCCounts(self.n_actions, self.n_sensors)
             self._object_ids[label] = len(self._object_ids)
             if self.belief is not None:
                 self.belief.add_object(label)
@@ -165,6 +171,9 @@ class SMCModel:
             ks.context(h, self._sensors, self._actions, t) if t >= h else None
             for h in self.histories
         ]
+        present = [i for i, c in enumerate(self._ctx) if c is not None]
+        self._present = tuple(self.histories[i] for i in present)
+        self._bases = [ks.pair_base(i, self._ctx[i]) for i in present]  # type: ignore[arg-type]
         self._stats = None
 
     # -- learning -------------------------------------------------------------------------
@@ -173,61 +182,74 @@ class SMCModel:
 
         Counts N(s(t+1), a(t), c^h(t)) and N(a(t), c^h(t)), the reward or penalty, and, with
         an object label, the object's own SMC set p_o^h, for every h whose context exists.
+        The hot path of the live agent: the usual arguments (ints in range) skip the general
+        checks, and each context code rolls on to c^h(t+1) in the same pass.
         """
-        self._require_episode()
-        a = _check_int("action", a, 0, self.n_actions - 1)
-        s_next = _check_int("sensor value", s_next, 0, self.n_sensors - 1)
-        if self._pending_belief is not None:
-            self._settle_belief()
-        if isinstance(reward, bool) or reward not in (-1, 0, 1):
+        if not self._sensors:
+            self._require_episode()
+        A, S = self.n_actions, self.n_sensors
+        if type(a) is not int or not 0 <= a < A:
+            a = _check_int("action", a, 0, A - 1)
+        if type(s_next) is not int or not 0 <= s_next < S:
+            s_next = _check_int("sensor value", s_next, 0, S - 1)
+        if type(reward) is int and reward == 0:
+            r = p = 0
+        elif isinstance(reward, bool) or reward not in (-1, 0, 1):
             raise ValueError(f"reward {reward!r}; allowed: -1 (penalty), 0 (none), +1 (reward)")
-        obj = _check_label(obj)
-        r = 1 if reward == 1 else 0
-        p = 1 if reward == -1 else 0
-        table = self._object_table(obj) if obj is not None else None
-        S = self.n_sensors
-        belief = self.belief
-        tables = list(self.object_counts.values()) if belief is not None else []
-        counts = self.counts
-        offsets = self.keys.offsets
-        A = self.n_actions
-        for i, ctx in enumerate(self._ctx):
-            if ctx is None:
-                continue
-            pair = offsets[i] + ctx * A + a
-            key = pair * S + s_next
-            if belief is not None and tables:
-                lik = []
-                for tab in tables:
-                    n_pair = tab.pair.get(pair)[0]
-                    lik.append(tab.smc.get(key)[0] / n_pair if n_pair else 0.0)
-                belief.observe(i, lik)
-            counts.add(key, 1, r, p)
-            if table is not None:
-                table.add(key, 1, r, p)
+        else:
+            r = 1 if reward == 1 else 0
+            p = 1 if reward == -1 else 0
+        table = None
+        if obj is not None or self.object_counts or self._pending_belief is not None:
+            table = self._before_labelled_step(a, s_next, obj)
+        bases = self._bases
+        self.counts.observe(bases, a, s_next, r, p)
+        if table is not None:
+            table.observe(bases, a, s_next, r, p)
         self._sensors.append(s_next)
         self._actions.append(a)
         self._rewarded.append(r)
         self._penalized.append(p)
         self._step_object.append(-1 if obj is None else self._object_index(obj))
         self.total_steps += 1
-        self._roll_contexts(a, s_next)
-
-    def _roll_contexts(self, a: int, s_next: int) -> None:
-        """c^h(t+1) from c^h(t), a(t) and s(t+1): shift each mixed-radix code by one step."""
-        S, A = self.n_sensors, self.n_actions
-        t = len(self._actions)  # the new time t+1 = number of actions so far
-        ctx = self._ctx
-        for i, (h, s_mod, a_mod, s_high) in enumerate(self._radix):
-            old = ctx[i]
-            if old is None:
-                if t >= h:
-                    ctx[i] = self.keys.context(h, self._sensors, self._actions, t)
-                continue
-            s_code = old % s_high
-            a_code = old // s_high
-            ctx[i] = s_next + S * (s_code % s_mod) + s_high * (a + A * (a_code % a_mod))
         self._stats = None
+        ctx = self._ctx
+        if len(bases) < len(ctx):  # early in the episode: contexts begin to exist
+            self._update_contexts()
+            return
+        for i, (s_mod, a_mod, s_high, offset) in enumerate(self._radix):
+            c: int = ctx[i]  # type: ignore[assignment]
+            # c^h(t+1) from c^h(t): shift s(t+1) into the sensors, a(t) into the actions
+            c = s_next + S * (c % s_high % s_mod) + s_high * (a + A * (c // s_high % a_mod))
+            ctx[i] = c
+            bases[i] = offset + A * c
+
+    def _before_labelled_step(self, a: int, s_next: int, obj: str | None) -> SMCCounts | None:
+        """What a step does first where objects are known: check the label, integrate the
+        belief; the object's SMC set, to count the step in."""
+        if obj is not None:
+            obj = _check_label(obj)
+        if self._pending_belief is not None:
+            self._settle_belief()
+        table = self._object_table(obj) if obj is not None else None
+        if self.belief is not None and self.object_counts:
+            self._observe_belief(a, s_next)
+        return table
+
+    def _observe_belief(self, a: int, s_next: int) -> None:
+        """Feed the belief p_o^h(s(t+1) | a(t), c^h(t)) of every object, before counting."""
+        assert self.belief is not None
+        tables = list(self.object_counts.values())
+        A, S = self.n_actions, self.n_sensors
+        for i, c in enumerate(self._ctx):
+            if c is None:
+                continue
+            pair = self.keys.offsets[i] + c * A + a
+            lik = []
+            for tab in tables:
+                n_pair = tab.pair(pair)[0]
+                lik.append(tab.smc.get(pair * S + s_next)[0] / n_pair if n_pair else 0.0)
+            self.belief.observe(i, lik)
 
     def feedback(self, t: int, value: int) -> None:
         """A reward (+1) or penalty (-1) that arrives late, for step t of this episode.
@@ -256,10 +278,11 @@ class SMCModel:
             if t < h:
                 continue
             ctx = self.keys.context(h, self._sensors, self._actions, t)
-            key = (self.keys.offsets[i] + ctx * self.n_actions + a) * self.n_sensors + s_next
-            self.counts.add(key, 0, r, p)
+            base = self.keys.pair_base(i, ctx)
+            key = (base + a) * self.n_sensors + s_next
+            self.counts.add_feedback(key, base, a, r, p)
             if table is not None:
-                table.add(key, 0, r, p)
+                table.add_feedback(key, base, a, r, p)
         self._stats = None
 
     def extend(
@@ -477,7 +500,7 @@ class SMCModel:
             tab = self.object_counts[label]
             is_o = (codes == o).astype(np.int64)
             n_key = tab.smc.get_many(keys)[:, 0] - _from_here(keys, is_o, order_k)
-            n_pair = tab.pair.get_many(pairs)[:, 0] - _from_here(pairs, is_o, order_p)
+            n_pair = tab.pair_n_many(pairs) - _from_here(pairs, is_o, order_p)
             lik = np.zeros(len(keys), dtype=np.float64)
             np.divide(n_key, n_pair, out=lik, where=n_pair > 0)
             start = max(0, first_seen[label] - first) if label in first_seen else 0
@@ -544,7 +567,7 @@ class SMCModel:
         if ctx is None or table is None:
             return 0.0
         pair = self.keys.pair_base(i, ctx) + a
-        n_pair = table.pair.get(pair)[0]
+        n_pair = table.pair(pair)[0]
         if n_pair == 0:
             return 0.0
         return table.smc.get(pair * self.n_sensors + s_next)[0] / n_pair
@@ -556,7 +579,7 @@ class SMCModel:
         table = self._table(obj)
         if ctx is None or table is None:
             return 0.0
-        n, r, p = table.pair.get(self.keys.pair_base(i, ctx) + a)
+        n, r, p = table.pair(self.keys.pair_base(i, ctx) + a)
         if n == 0:
             return 0.0
         return (r if column == 1 else p) / n
@@ -581,7 +604,7 @@ class SMCModel:
             return 0
         pair = self.keys.pair_base(i, ctx) + a
         if s_next is None:
-            return table.pair.get(pair)[0]
+            return table.pair(pair)[0]
         return table.smc.get(pair * self.n_sensors + s_next)[0]
 
     def stats(self, allowed: Sequence[bool] | None = None) -> ContextStats:
@@ -600,11 +623,27 @@ class SMCModel:
         return self._stats
 
     def _context_stats(self, allowed: list[bool]) -> ContextStats:
+        rows, feedback, zeros = self.counts.rows()
+        bases = self._bases
+        # copies of the rows (later steps change them); a tuple of zeros where none
+        n: list[Sequence[int]] = [rows.get(base, zeros)[:] for base in bases]
+        if not feedback:
+            none = [zeros] * len(bases)
+            return ContextStats(self._present, n, none, none, allowed, False)
         A = self.n_actions
-        present = [i for i, c in enumerate(self._ctx) if c is not None]
-        bases = [self.keys.offsets[i] + A * c for i, c in enumerate(self._ctx) if c is not None]
-        n, r, p = self.counts.pair.rows(bases, A)
-        return ContextStats(tuple(self.histories[i] for i in present), n, r, p, allowed)
+        r: list[Sequence[int]] = []
+        p: list[Sequence[int]] = []
+        some = False
+        for base in bases:
+            fb = feedback.get(base)
+            if fb is None:
+                r.append(zeros)
+                p.append(zeros)
+            else:
+                r.append(fb[:A])
+                p.append(fb[A:])
+                some = True
+        return ContextStats(self._present, n, r, p, allowed, some)
 
     def untried(self) -> set[int]:
         """Actions a with N(a, c^h(t)) = 0 for some h whose context exists."""
@@ -638,8 +677,7 @@ class SMCModel:
         if table is None:
             return 0
         lo = self.keys.offsets[i]
-        keys = table.pair.keys_in(lo, lo + self.keys.n_contexts[i] * self.n_actions)
-        return len(np.unique(keys // self.n_actions))
+        return table.n_contexts(lo, lo + self.keys.n_contexts[i] * self.n_actions)
 
     def possible_smcs(self, h: int) -> int:
         """Number of possible (c^h, a, s_next): S**(h+2) * A**(h+1)."""
@@ -695,7 +733,7 @@ class SMCModel:
     def nbytes(self) -> int:
         """Bytes held by all count arrays (union and per object)."""
         tables = [self.counts, *self.object_counts.values()]
-        return sum(t.smc.nbytes() + t.pair.nbytes() for t in tables)
+        return sum(t.nbytes() for t in tables)
 
     def episode(self) -> dict[str, list[Any]]:
         """The current episode so far: sensors s(0..t), actions, feedback and object per step."""
@@ -714,7 +752,7 @@ class SMCModel:
         self._settle_belief()
         tables: dict[str, Any] = {}
         for name, tab in (("", self.counts), *self.object_counts.items()):
-            tables[name] = {"smc": tab.smc.state(), "pair": tab.pair.state()}
+            tables[name] = {"smc": tab.smc.state()}
         return {
             "n_actions": self.n_actions,
             "n_sensors": self.n_sensors,
@@ -748,10 +786,7 @@ class SMCModel:
         tables = state["tables"]
 
         def load(entry: dict[str, Any]) -> SMCCounts:
-            tab = SMCCounts(model.n_sensors)
-            tab.smc = SparseCounts.from_state(*entry["smc"])
-            tab.pair = SparseCounts.from_state(*entry["pair"])
-            return tab
+            return SMCCounts.from_state(model.n_actions, model.n_sensors, *entry["smc"])
 
         model.counts = load(tables[""])
         model.object_counts = {label: load(tables[label]) for label in state["objects"]}

@@ -13,26 +13,25 @@ on plain Python lists: at this size that is several times faster than numpy.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Protocol
+from functools import lru_cache
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 
-@dataclass(frozen=True, slots=True)
-class Decision:
+class Decision(NamedTuple):
     """The chosen action a(t) and how it was chosen."""
 
     action: int
     mode: str
 
 
-@dataclass(frozen=True, slots=True)
-class ContextStats:
+class ContextStats(NamedTuple):
     """Counts of the current context c^h(t), one row per history length that has a context.
 
     ``n[i][a]`` is N(a, c^h(t)), ``reward[i][a]`` and ``penalty[i][a]`` the reward and penalty
-    counts summed over s(t+1), for ``h = histories[i]``.
+    counts summed over s(t+1), for ``h = histories[i]``.  (A named tuple: one is made for
+    every decision, and that is several times cheaper than a frozen dataclass.)
     """
 
     histories: tuple[int, ...]
@@ -41,6 +40,8 @@ class ContextStats:
     penalty: Sequence[Sequence[int]]
     allowed: Sequence[bool]
     """Actions that are possible now (all True unless the world masks some)."""
+    feedback: bool = True
+    """False where no row has a reward or penalty count: the strategies may skip them."""
 
     @property
     def n_actions(self) -> int:
@@ -77,19 +78,19 @@ class Strategy(Protocol):
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision: ...
 
 
-def _uniform(candidates: list[int], rng: np.random.Generator) -> int:
+def _uniform(candidates: Sequence[int], rng: np.random.Generator) -> int:
     if len(candidates) == 1:
         return candidates[0]
     # one uniform double per choice (cheaper than rng.integers; bias below 2**-50)
     return candidates[int(rng.random() * len(candidates))]
 
 
-def _best(values: list[float], candidates: list[int], rng: np.random.Generator) -> int:
+def _best(values: list[float], candidates: Sequence[int], rng: np.random.Generator) -> int:
     top = max(values[a] for a in candidates)
     return _uniform([a for a in candidates if values[a] == top], rng)
 
 
-def _sample(weights: list[float], candidates: list[int], rng: np.random.Generator) -> int:
+def _sample(weights: list[float], candidates: Sequence[int], rng: np.random.Generator) -> int:
     """Sample a candidate in proportion to its (positive) weight."""
     positive = [a for a in candidates if weights[a] > 0]
     x = float(rng.random()) * sum(weights[a] for a in positive)
@@ -100,8 +101,33 @@ def _sample(weights: list[float], candidates: list[int], rng: np.random.Generato
     return positive[-1]  # rounding at the top end
 
 
-def _allowed(stats: ContextStats) -> list[int]:
-    return [a for a, ok in enumerate(stats.allowed) if ok]
+def _allowed(stats: ContextStats) -> tuple[int, ...]:
+    """The allowed actions, in order."""
+    return _candidates(tuple(stats.allowed))
+
+
+@lru_cache(maxsize=256)
+def _candidates(allowed: tuple[bool, ...]) -> tuple[int, ...]:
+    # masks repeat (the same few for a whole run): each is worked out once
+    return tuple(a for a, ok in enumerate(allowed) if ok)
+
+
+def _untried(n: Sequence[Sequence[int]], allowed: Sequence[int]) -> list[int]:
+    """Allowed actions with N(a, c^h) = 0 for some h."""
+    gaps = [row for row in n if 0 in row]  # usually none, or the longest history's alone
+    if not gaps:
+        return []
+    for row in gaps:
+        if not any(row):  # a context never met: every action is untried
+            return list(allowed)
+    if len(gaps) == 1:
+        row = gaps[0]
+        return [a for a in allowed if not row[a]]
+    if len(gaps) == 2:
+        one, two = gaps
+        return [a for a in allowed if not (one[a] and two[a])]
+    zeros = {a for row in gaps for a, count in enumerate(row) if not count}
+    return [a for a in allowed if a in zeros]
 
 
 class DecisionSchema:
@@ -123,13 +149,18 @@ class DecisionSchema:
         allowed = _allowed(stats)
         if not stats.histories:
             return Decision(_uniform(allowed, rng), "explore")
-        missing = stats.untried()
-        untried = [a for a in allowed if missing[a]]
+        untried = _untried(stats.n, allowed)
         if untried:
             return Decision(_uniform(untried, rng), "explore")
-        reward = [max(col) for col in zip(*stats.p_reward(), strict=True)]
-        if max(reward[a] for a in allowed) > 0:
-            return Decision(_best(reward, allowed, rng), "reward")
+        if not stats.feedback:  # r(a) = 0 and w(a) = 1 - 0 for every a
+            return Decision(_uniform(allowed, rng), "penalty")
+        if any(map(any, stats.reward)):  # else r(a) = 0 for every a
+            reward = [max(col) for col in zip(*stats.p_reward(), strict=True)]
+            if max(reward[a] for a in allowed) > 0:
+                return Decision(_best(reward, allowed, rng), "reward")
+        if not any(map(any, stats.penalty)):
+            # every weight 1 - 0: sampling by weight is the uniform choice, draw for draw
+            return Decision(_uniform(allowed, rng), "penalty")
         weights = [1.0 - min(col) for col in zip(*stats.p_penalty(), strict=True)]
         if max(weights[a] for a in allowed) <= 0:
             return Decision(_uniform(allowed, rng), "penalty")
@@ -150,12 +181,13 @@ class HierarchicalReward:
 
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
         allowed = _allowed(stats)
-        p_reward = stats.p_reward()
-        order = sorted(range(len(stats.histories)), key=lambda i: -stats.histories[i])
-        for i in order:
-            row = p_reward[i]
-            if any(row[a] > 0 for a in allowed):
-                return Decision(_best(row, allowed, rng), "reward")
+        if stats.feedback:
+            p_reward = stats.p_reward()
+            order = sorted(range(len(stats.histories)), key=lambda i: -stats.histories[i])
+            for i in order:
+                row = p_reward[i]
+                if any(row[a] > 0 for a in allowed):
+                    return Decision(_best(row, allowed, rng), "reward")
         return Decision(_uniform(allowed, rng), "explore")
 
 

@@ -207,5 +207,10 @@ def test_memory_per_count_stays_small() -> None:
     m.reset(0)
     m.extend(rng.integers(8, size=200_000), rng.integers(5, size=200_000))
     counts = sum(m.n_smcs(h) for h in (1, 2, 3))
+    contexts = sum(m.n_contexts(h) for h in (1, 2, 3))
     assert counts > 100_000
-    assert m.nbytes() / counts < 100
+    folded = m.nbytes()
+    assert folded / counts < 40  # a key and three counts of 8 bytes each
+    m.select(rng)  # builds the per-context rows of action selection
+    assert m.nbytes() > folded
+    assert (m.nbytes() - folded) / contexts < 250  # a dict entry and a list of 8 counts

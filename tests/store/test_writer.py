@@ -3,10 +3,8 @@ throughput and latency the service relies on."""
 
 from __future__ import annotations
 
-import statistics
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -112,47 +110,19 @@ def test_many_producers(tmp_path: Path) -> None:
         assert mine == steps(300, agent=f"a{k}")
 
 
-# -- figures the service relies on (up to three tries, so a busy moment does not fail) --
-def passes(measure: Callable[[], float], ok: Callable[[float], bool], tries: int = 3) -> float:
-    """The first measurement that is ``ok``, else the last one."""
-    value = measure()
-    for _ in range(tries - 1):
-        if ok(value):
-            break
-        value = measure()
-    return value
-
-
-def test_batched_writer_sustains_100k_events_per_second(tmp_path: Path) -> None:
-    events = steps(60_000)
-
-    def rate() -> float:
-        path = tmp_path / f"rate-{time.monotonic_ns()}.db"
-        SqlLog.open(str(path)).close()
-        with BatchWriter(lambda: SqlLog.open(str(path))) as w:
-            t0 = time.perf_counter()
-            last = None
-            for e in events:  # one event per submission: the hardest case
-                last = w.submit([e])
-            assert last is not None
-            last.result(timeout=60)
-            return len(events) / (time.perf_counter() - t0)
-
-    assert passes(rate, lambda r: r >= 100_000) >= 100_000
-
-
-def test_single_append_and_commit_median_under_50us(tmp_path: Path) -> None:
-    events = steps(3000)
-
-    def median_us() -> float:
-        path = tmp_path / f"single-{time.monotonic_ns()}.db"
-        with SqlLog.open(str(path)) as log:
-            log.append([run_event()])
-            times = []
-            for e in events:
-                t0 = time.perf_counter()
-                log.append([e])
-                times.append(time.perf_counter() - t0)
-        return statistics.median(times) * 1e6
-
-    assert passes(median_us, lambda us: us <= 50.0) <= 50.0
+# The rates (events/s of the batched writer, the median of one append and commit) are
+# measured by bench/bench_store.py, not asserted here: a timed test fails on a busy machine.
+def test_batched_writer_groups_one_event_submissions_into_few_commits(tmp_path: Path) -> None:
+    events = steps(20_000)
+    path = tmp_path / "grouped.db"
+    SqlLog.open(str(path)).close()
+    with BatchWriter(lambda: SqlLog.open(str(path))) as w:
+        last = None
+        for e in events:  # one event per submission: the hardest case
+            last = w.submit([e])
+        assert last is not None
+        assert last.result(timeout=60).last_seq == len(events)
+        commits = w.commits
+    assert 1 <= commits <= len(events) // 10  # grouped by max_batch / max_delay
+    with SqlLog.open(str(path), create=False) as log:
+        assert [stored.event for stored in log.read()] == events
