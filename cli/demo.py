@@ -99,8 +99,10 @@ def main(
         resumed = replay(log, progress=False).fold
         with (
             open_session(BusSettings()) as session,
-            SMCService(session, log, resumed, service_id="demo") as service,
-            AgentLink(session, "pusher") as link,
+            # one session, one process: hand messages over without polling (polling pays
+            # across processes, docs/performance.md; here it would contend for the GIL)
+            SMCService(session, log, resumed, service_id="demo", spin_s=0) as service,
+            AgentLink(session, "pusher", spin_s=0) as link,
         ):
             world = PusherWorld()
             if console.is_terminal:

@@ -42,11 +42,21 @@ def _check_int(kind: str, name: str, value: object, minimum: int = 0) -> None:
         raise _fail(kind, name, value, f"an integer >= {minimum}")
 
 
+_NOT_IN_ID = frozenset("/*?#$ \t\n")
+_GOOD_IDS: set[str] = set()
+"""Ids already checked: every event of a run repeats its run and agent ids."""
+
+
 def _check_id(kind: str, name: str, value: object) -> None:
+    if type(value) is str and value in _GOOD_IDS:
+        return
     if not isinstance(value, str) or not value:
         raise _fail(kind, name, value, "a non-empty string")
-    if len(value) > 200 or any(c in value for c in "/*?#$ \t\n"):
+    if len(value) > 200 or not _NOT_IN_ID.isdisjoint(value):
         raise _fail(kind, name, value, "at most 200 characters, none of '/*?#$' or whitespace")
+    if len(_GOOD_IDS) >= 4096:
+        _GOOD_IDS.clear()
+    _GOOD_IDS.add(value)
 
 
 def _check_label(kind: str, name: str, value: object, optional: bool = True) -> None:
@@ -241,8 +251,10 @@ def upcast(
     current: int = SCHEMA_VERSION,
 ) -> dict[str, Any]:
     """Bring an event dict of an older schema version up to ``current`` (this code's)."""
-    chain = UPCASTERS if upcasters is None else upcasters
     v = data.get("v", current)
+    if v == current and type(v) is int:  # the usual case: nothing to do
+        return data
+    chain = UPCASTERS if upcasters is None else upcasters
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise EventError(f"event field 'v' is {v!r}; allowed: a schema version >= 1")
     if v > current:

@@ -11,6 +11,7 @@ paused (a ``pause`` control message on the bus), the link waits without retrying
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -47,6 +48,7 @@ class AgentLink:
         timeout: float = 2.0,
         retries: int = 5,
         role: str = "adapter",
+        spin_s: float = 0.002,
     ) -> None:
         self.session = session
         self.agent = agent
@@ -54,8 +56,14 @@ class AgentLink:
         self.retries = retries
         self.role = role
         self.run: str | None = None
+        self.spin_s = spin_s
+        """How long :meth:`observe` polls for the action, giving up the CPU between polls,
+        before it sleeps between polls: across processes on these VMs a thread that sleeps
+        runs its next step much slower (docs/performance.md).  0: no polling, a callback
+        hands each action over (the better choice where the service shares the session)."""
         self.paused = threading.Event()
-        self._actions: queue.SimpleQueue[ActionEvent] = queue.SimpleQueue()
+        self._actions: Any = None  # the channel, where polling
+        self._queue: queue.SimpleQueue[ActionEvent] | None = None  # else the callback's queue
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self.sent = 0
@@ -69,12 +77,15 @@ class AgentLink:
                 protocol.key(self.agent, topic),
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
-        self._declared.append(
-            s.declare_subscriber(
-                protocol.key(self.agent, "action"),
-                zenoh.handlers.Callback(self._on_action, indirect=False),
+        key = protocol.key(self.agent, "action")
+        if self.spin_s > 0:
+            self._actions = s.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
+            self._declared.append(self._actions)
+        else:
+            self._queue = queue.SimpleQueue()
+            self._declared.append(
+                s.declare_subscriber(key, zenoh.handlers.Callback(self._on_action, indirect=False))
             )
-        )
         self._declared.append(
             s.declare_subscriber(protocol.key(self.agent, "control"), self._on_control)
         )
@@ -99,12 +110,42 @@ class AgentLink:
 
     # -- receiving ------------------------------------------------------------------------
     def _on_action(self, sample: zenoh.Sample) -> None:
+        event = self._decode_action(sample)
+        if event is not None and self._queue is not None:
+            self._queue.put(event)
+
+    def _decode_action(self, sample: zenoh.Sample) -> ActionEvent | None:
         try:
             event = protocol.decode_event(sample.payload.to_bytes(), self.agent, "action")
         except protocol.ProtocolError:
-            return
-        if isinstance(event, ActionEvent):
-            self._actions.put(event)
+            return None
+        return event if isinstance(event, ActionEvent) else None
+
+    def _next_action(self, timeout: float) -> ActionEvent | None:
+        """The next action that arrives within ``timeout`` s: from the callback's queue, or
+        polled, yielding the CPU between polls for ``spin_s``, then sleeping between polls."""
+        if self._queue is not None:
+            try:
+                return self._queue.get(timeout=timeout)
+            except queue.Empty:
+                return None
+        now = time.perf_counter()
+        spin_until = now + self.spin_s
+        deadline = now + timeout
+        while True:
+            sample = self._actions.try_recv()
+            if sample is not None:
+                event = self._decode_action(sample)
+                if event is not None:
+                    return event
+                continue
+            now = time.perf_counter()
+            if now >= deadline:
+                return None
+            if now < spin_until:
+                os.sched_yield()
+            else:  # a tenth of the time waited so far, 0.2 to 5 ms: little CPU, little delay
+                time.sleep(min(0.005, max(0.0002, (now - spin_until) / 10)))
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         try:
@@ -150,9 +191,8 @@ class AgentLink:
         self.publish(obs)
         tries = 0
         while True:
-            try:
-                action = self._actions.get(timeout=self.timeout)
-            except queue.Empty:
+            action = self._next_action(self.timeout)
+            if action is None:
                 if self.paused.is_set():
                     continue
                 tries += 1

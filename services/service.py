@@ -5,15 +5,21 @@ strategy (each decision with its own generator from the run's seed, so a replay 
 it), appends the observation and the action to the log in one transaction, and only then
 publishes the action.  Rewards, objects and phase changes are appended and then folded.
 
-Messages arrive on zenoh's callback threads and are queued; one worker thread handles them in
-arrival order, so an agent's events are folded in the order they are logged.  A malformed or
-unknown message is counted, logged once per key, and dropped: it never reaches the log.
+Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
+them in arrival order, so an agent's events are folded in the order they are logged.  A
+malformed or unknown message is counted, logged once per key, and dropped: it never reaches
+the log.
+
+After each message the worker polls the channel for ``spin_s`` (2 ms by default, yielding the
+CPU between polls) before it blocks: in a closed loop the next observation comes well within
+that, and a thread that went to sleep in between runs its next step about 2.5 times slower
+(measured on these 2-core VMs; docs/performance.md).  An idle service does not spin.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
+import os
 import threading
 import time
 import uuid
@@ -46,6 +52,10 @@ log = logging.getLogger("sct.service")
 _INBOUND = frozenset(protocol.INBOUND)
 RECENT_ACTIONS = 64
 """Actions remembered per agent, to answer a retried observation with the same action."""
+SPIN_S = 0.002
+"""How long the worker polls for the next message before it blocks (see the docstring)."""
+CHANNEL_CAPACITY = 1 << 16
+"""Messages the inbound channel holds; a full channel holds up the session's receiving."""
 
 
 @dataclass
@@ -97,6 +107,7 @@ class SMCService:
         service_id: str | None = None,
         snapshot_every: int = 0,
         snapshot: Any = None,
+        spin_s: float = SPIN_S,
     ) -> None:
         self.session = session
         self.recorder = recorder
@@ -106,15 +117,21 @@ class SMCService:
         self.snapshot_every = snapshot_every
         self._snapshot = snapshot  # callable(fold, seq) or None
         self._since_snapshot = 0
-        self._queue: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+        self.spin_s = spin_s
+        # the worker's own messages (stop, and marks for wait_idle) come through the same
+        # channel, after what arrived before them, on a key that only this subscriber sees
+        # (one chunk deeper than sct/<agent>/<topic>, and never leaving this session)
+        self._own_key = f"{protocol.key('_service', uuid.uuid4().hex)}/worker"
+        self._inbound: Any = None
+        self._marks = threading.Condition()
+        self._marks_sent = 0
+        self._marks_seen = 0
         self._lock = threading.Lock()
         self._slots: dict[str, AgentSlot] = {}
         self._warned: set[str] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
-        self._idle = threading.Event()
-        self._idle.set()
         self.failed: BaseException | None = None
         """Set when the worker stopped on an error of the log or the bus (a restart resumes
         from the log)."""
@@ -126,14 +143,12 @@ class SMCService:
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> SMCService:
         s = self.session
-        # one subscriber for every inbound topic: one callback thread, so messages keep the
-        # order they were sent in (a run announcement before its first observation)
-        self._declared.append(
-            s.declare_subscriber(
-                protocol.key("*", "*"),
-                zenoh.handlers.Callback(self._enqueue_sample, indirect=False),
-            )
+        # one subscriber for every inbound topic, so messages keep the order they were sent in
+        # (a run announcement before its first observation); sct/** for the worker's own key
+        self._inbound = s.declare_subscriber(
+            f"{protocol.ROOT}/**", zenoh.handlers.FifoChannel(CHANNEL_CAPACITY)
         )
+        self._declared.append(self._inbound)
         self._declared.append(s.declare_queryable(protocol.key("*", "state"), self._answer))
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
         self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
@@ -144,7 +159,7 @@ class SMCService:
     def stop(self) -> None:
         """Finish what is queued, snapshot, undeclare everything; safe to call twice."""
         if self._worker is not None:
-            self._queue.put(None)
+            self._tell_worker(b"stop")
             self._worker.join()
             self._worker = None
             if self.failed is None:  # after a failure the fold may be ahead of the log
@@ -160,13 +175,21 @@ class SMCService:
         self.stop()
 
     def wait_idle(self, timeout: float = 5.0) -> bool:
-        """Block until the queue is empty and the worker is idle (for tests and demos)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self._queue.empty() and self._idle.is_set():
-                return True
-            time.sleep(0.001)
-        return False
+        """Block until the worker has handled every message that arrived before this call
+        (for tests and demos); True at once where the worker is not running or has failed."""
+        if self._worker is None or not self._worker.is_alive():
+            return True
+        with self._marks:
+            self._marks_sent += 1
+            mark = self._marks_sent
+        self._tell_worker(b"mark %d" % mark)
+        with self._marks:
+            return self._marks.wait_for(
+                lambda: self._marks_seen >= mark or self.failed is not None, timeout
+            )
+
+    def _tell_worker(self, message: bytes) -> None:
+        self.session.put(self._own_key, message, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def take_snapshot(self) -> None:
         if self._snapshot is None or self.failed is not None:
@@ -205,29 +228,52 @@ class SMCService:
                 )
 
     # -- receiving ------------------------------------------------------------------------
-    def _enqueue_sample(self, sample: zenoh.Sample) -> None:
-        key_expr = str(sample.key_expr)
-        if key_expr.rpartition("/")[2] not in _INBOUND:
-            return  # actions (ours), monitor traffic
-        self._idle.clear()
-        self._queue.put((key_expr, sample.payload.to_bytes()))
-
     def _work(self) -> None:
+        inbound = self._inbound
         while True:
-            item = self._queue.get()
-            if item is None:
-                self._idle.set()
-                return
-            self._idle.clear()
+            sample = inbound.try_recv()
+            if sample is None and self.spin_s > 0:
+                sample = self._spin(inbound)
+            if sample is None:
+                try:
+                    sample = inbound.recv()
+                except zenoh.ZError:  # undeclared under us: nothing more will come
+                    return
+            key_expr = str(sample.key_expr)
+            if key_expr == self._own_key:
+                if self._own_message(sample.payload.to_bytes()):
+                    return
+                continue
+            if self.failed is not None or key_expr.count("/") != 2:
+                continue  # not sct/<agent>/<topic>; anything after a failure
+            if key_expr.rpartition("/")[2] not in _INBOUND:
+                continue  # actions (ours), monitor traffic
             try:
-                self.handle(*item)
+                self.handle(key_expr, sample.payload.to_bytes())
             except Exception as exc:  # the log or the bus failed: the fold may be ahead of it
-                log.exception("stopping: could not handle a message on %s", item[0])
-                self.failed = exc
-                self._idle.set()
-                return
-            if self._queue.empty():
-                self._idle.set()
+                log.exception("stopping: could not handle a message on %s", key_expr)
+                with self._marks:
+                    self.failed = exc
+                    self._marks.notify_all()
+
+    def _spin(self, inbound: Any) -> Any:
+        """Poll for the next message for ``spin_s``, giving up the CPU between polls."""
+        deadline = time.perf_counter() + self.spin_s
+        while time.perf_counter() < deadline:
+            os.sched_yield()
+            sample = inbound.try_recv()
+            if sample is not None:
+                return sample
+        return None
+
+    def _own_message(self, message: bytes) -> bool:
+        """A mark of :meth:`wait_idle` (False) or the stop of :meth:`stop` (True)."""
+        if message == b"stop":
+            return True
+        with self._marks:
+            self._marks_seen = max(self._marks_seen, int(message.split()[1]))
+            self._marks.notify_all()
+        return False
 
     def handle(self, key_expr: str, payload: bytes) -> None:
         """Handle one message (the worker calls this; tests may call it directly)."""

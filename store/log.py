@@ -178,13 +178,19 @@ class SqlLog:
                         parts.payload,
                     )
                 )
-            if len(rows) == 1:
-                cur.execute(sql.insert_event, rows[0])
+            last = None
+            if self.dialect == "sqlite" and len(rows) <= 8:
+                # a few rows (an observation and its action): one execute each, and the seq
+                # of the last one stored is its rowid, with no query for max(seq)
+                stored = 0
+                for row in rows:
+                    cur.execute(sql.insert_event, row)
+                    if cur.rowcount > 0:
+                        stored += 1
+                        last = cur.lastrowid
             else:
                 cur.executemany(sql.insert_event, rows)
-            stored = max(int(cur.rowcount), 0)
-            single = stored and len(rows) == 1 and self.dialect == "sqlite"
-            last = cur.lastrowid if single else None
+                stored = max(int(cur.rowcount), 0)
             if not last:
                 cur.execute(sql.max_seq)
                 last = cur.fetchone()[0]
