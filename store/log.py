@@ -13,6 +13,7 @@ writer per stream (run, agent): the episode count is cached per stream.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -38,6 +39,15 @@ from store.recorder import Receipt, StoredEvent, now_ms, stored_from_row
 from store.sqltext import STATEMENTS
 
 READ_PAGE = 20_000
+_ONE_STATEMENT = 8
+"""Appends of up to this many events on SQLite may go as one multi-row INSERT."""
+
+
+@functools.lru_cache(maxsize=_ONE_STATEMENT)
+def _insert_rows(insert_one: str, n: int) -> str:
+    """The single-row INSERT ... VALUES (?, ...) extended to ``n`` rows."""
+    head, values = insert_one.rsplit(" VALUES ", 1)
+    return f"{head} VALUES {', '.join([values] * n)}"
 
 
 class SqlLog:
@@ -131,6 +141,10 @@ class SqlLog:
         idempotency key, see docs/store.md) are skipped.  All or nothing."""
         if not events:
             return Receipt(0, 0, self.last_seq())
+        if self.dialect == "sqlite" and len(events) <= _ONE_STATEMENT:
+            receipt = self._append_known(events)
+            if receipt is not None:
+                return receipt
         sql = self._sql
         dbapi = self._dbapi()
         cur = dbapi.cursor()
@@ -218,6 +232,53 @@ class SqlLog:
                 self._episodes.pop(sid, None)
             else:
                 self._episodes[sid] = counter
+        return Receipt(stored, len(events) - stored, int(last or 0))
+
+    def _append_known(self, events: Sequence[Event]) -> Receipt | None:
+        """The hot path (an observation and its action): where every stream, label and
+        episode count is known, one multi-row INSERT in autocommit mode, which SQLite applies
+        all or nothing like a transaction, with no BEGIN, COMMIT or max(seq) round trips.
+        None where something is not known yet (the general path then does the work)."""
+        episodes: dict[int, EpisodeCounter] = {}
+        at = now_ms()
+        values: list[Any] = []
+        for event in events:
+            sid = self._streams.get((event.run, event.agent))
+            if sid is None:
+                return None
+            parts = encode(event)
+            if parts.kind == RUN:
+                return None
+            lid = 0
+            if parts.label is not None:
+                lid = self._labels.get(parts.label, 0)
+                if not lid:
+                    return None
+            counter = episodes.get(sid)
+            if counter is None:
+                cached = self._episodes.get(sid)
+                if cached is None:
+                    return None
+                counter = episodes[sid] = cached.copy()
+            ep = counter.place(parts.kind, parts.t)
+            values += (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
+            values.append(parts.payload)
+        cur = self._dbapi().cursor()
+        try:
+            cur.execute(_insert_rows(self._sql.insert_event, len(events)), values)
+            stored = max(int(cur.rowcount), 0)
+            last = cur.lastrowid if stored else None
+            if not last:
+                cur.execute(self._sql.max_seq)
+                last = cur.fetchone()[0]
+        except self._db_error as exc:
+            error = _as_log_error(self.where, exc)
+            if error is not exc:
+                raise error from None
+            raise
+        finally:
+            cur.close()
+        self._episodes.update(episodes)
         return Receipt(stored, len(events) - stored, int(last or 0))
 
     def _dbapi(self) -> Any:

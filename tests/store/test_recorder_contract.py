@@ -122,6 +122,34 @@ class TestRecorderContract:
         assert (again.stored, again.duplicates) == (0, len(events))
         assert events_of(rec) == events
 
+    def test_step_by_step_appends_with_retries(self, backend: Backend) -> None:
+        # the service's hot path: an observation and its action per append (on SQLite one
+        # multi-row INSERT once the stream is known), some observations retried
+        rec = backend.recorder()
+        first = [run_event(), ObsEvent(run="r1", agent="a1", t=0, s=1)]
+        rec.append(first)
+        stored = list(first)
+
+        def newest() -> int:  # seq of the newest stored event (PostgreSQL's seqs have gaps)
+            return [s.seq for s in rec.read()][-1]
+
+        for t in range(6):
+            obs = ObsEvent(run="r1", agent="a1", t=t, s=(t + 1) % 4)
+            act = ActionEvent(run="r1", agent="a1", t=t, a=t % 3, mode="explore")
+            batch = [act] if t == 0 else [obs, act]
+            receipt = rec.append(batch)
+            assert (receipt.stored, receipt.duplicates) == (len(batch), 0)
+            stored += batch
+            assert receipt.last_seq == rec.last_seq() == newest()
+            again = rec.append(batch[-1:] if t % 2 else batch)  # a retry: nothing new
+            assert again.stored == 0 and again.last_seq == receipt.last_seq
+            reward = RewardEvent(run="r1", agent="a1", t=t, value=1)
+            mixed = rec.append([batch[-1], reward])
+            assert (mixed.stored, mixed.duplicates) == (1, 1)
+            stored.append(reward)
+            assert mixed.last_seq == rec.last_seq() == newest() > receipt.last_seq
+        assert events_of(rec) == stored
+
     def test_duplicates_inside_one_batch(self, backend: Backend) -> None:
         rec = backend.recorder()
         obs = ObsEvent(run="r1", agent="a1", t=0, s=1)
