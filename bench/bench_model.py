@@ -99,7 +99,7 @@ def main() -> None:
     for target in sizes:
         model = SMCModel(8, 5, HISTORIES, belief=None)
         steps = fill(model, target, rng)
-        counts = sum(model.n_smcs(h) for h in HISTORIES)
+        counts = folded_counts = sum(model.n_smcs(h) for h in HISTORIES)
         folded = model.nbytes()
         latency[str(target)] = step_latency(model, rng, 5_000 if args.quick else 50_000)
         latency[str(target)]["smc_counts"] = counts
@@ -112,7 +112,8 @@ def main() -> None:
             "steps_folded": steps,
             "bytes": held,
             "bytes_per_count": held / counts,
-            "bytes_per_count_folded_only": folded / counts,
+            "smc_counts_folded": folded_counts,
+            "bytes_per_count_folded_only": folded / folded_counts,
             "bytes_per_count_with_episode": (held + 14 * steps) / counts,
         }
         del model

@@ -6,7 +6,9 @@ The service (``sct serve`` code, SQLite log in a temporary folder, synchronous=N
 adapter run as two processes (spawn) over TCP loopback.  The adapter times each step from
 publishing s(t) to receiving a(t).  As a baseline in the same run, the same adapter talks to
 an echo process that answers each observation with an action at once (no model, no log): the
-ratio says what the service adds to the bare zenoh round trip.
+ratio says what the service adds to the bare zenoh round trip.  A third run has the service
+and the adapter block on each message instead of polling for it (``spin_s`` = 0 on both sides),
+which shows what polling buys on this machine.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import signal
 import socket
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +31,10 @@ import zenoh
 
 from sct_model.events import ActionEvent, ObsEvent, RunEvent
 from services import protocol
-from services.bus import BusSettings, open_session
+from services.bus import BusSettings, open_session, undeclare_all
 from services.daemon import ServeSettings
 from services.daemon import main as serve
+from services.link import SPIN_S as LINK_SPIN_S
 from services.link import AgentLink
 
 
@@ -40,8 +44,11 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def run_service(db: str, endpoint: str) -> None:
-    serve(ServeSettings(db=db, bus=BusSettings(listen=(endpoint,)), snapshot_every=0))
+def run_service(db: str, endpoint: str, spin_s: float | None = None) -> None:
+    settings = ServeSettings(db=db, bus=BusSettings(listen=(endpoint,)), snapshot_every=0)
+    if spin_s is not None:
+        settings = replace(settings, spin_s=spin_s)
+    serve(settings)
 
 
 def run_echo(endpoint: str) -> None:
@@ -68,15 +75,16 @@ def run_echo(endpoint: str) -> None:
         sub = session.declare_subscriber(protocol.key("bench", "obs"), answer)
         while not stop:
             time.sleep(0.05)
-        sub.undeclare()
-        pub.undeclare()
+        undeclare_all([sub, pub])
 
 
-def drive(endpoint: str, steps: int, out: Any) -> None:
+def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> None:
     """The adapter: a trivial world (s(t+1) = (s(t) + a(t)) mod 5), timed per step."""
     with (
         open_session(BusSettings(connect=(endpoint,))) as session,
-        AgentLink(session, "bench", timeout=5.0) as link,
+        AgentLink(
+            session, "bench", timeout=5.0, spin_s=LINK_SPIN_S if spin_s is None else spin_s
+        ) as link,
     ):
         link.wait_for_service(20)
         run = f"bench-{os.getpid()}"
@@ -114,12 +122,14 @@ def drive(endpoint: str, steps: int, out: Any) -> None:
     )
 
 
-def measure(target: Any, args: tuple[Any, ...], endpoint: str, steps: int) -> dict[str, Any]:
+def measure(
+    target: Any, args: tuple[Any, ...], endpoint: str, steps: int, spin_s: float | None = None
+) -> dict[str, Any]:
     ctx = mp.get_context("spawn")  # a forked child that opens a zenoh session hangs
     server = ctx.Process(target=target, args=args)
     server.start()
     queue = ctx.Queue()
-    client = ctx.Process(target=drive, args=(endpoint, steps, queue))
+    client = ctx.Process(target=drive, args=(endpoint, steps, queue, spin_s))
     try:
         client.start()
         result: dict[str, Any] = queue.get(timeout=600)
@@ -143,6 +153,10 @@ def main() -> None:
         echo = measure(run_echo, (echo_ep,), echo_ep, args.steps)
         svc_ep = free_endpoint()
         service = measure(run_service, (str(Path(folder) / "log.db"), svc_ep), svc_ep, args.steps)
+        block_ep = free_endpoint()
+        blocking = measure(
+            run_service, (str(Path(folder) / "log2.db"), block_ep, 0.0), block_ep, args.steps, 0.0
+        )
     result = {
         "benchmark": "service closed loop, two processes, TCP loopback",
         "python": platform.python_version(),
@@ -150,6 +164,8 @@ def main() -> None:
         "echo_baseline": echo,
         "service": service,
         "service_over_echo_latency": service["median_us"] / echo["median_us"],
+        "service_without_polling": blocking,
+        "polling_speedup": service["steps_per_s"] / blocking["steps_per_s"],
     }
     text = json.dumps(result, indent=2)
     print(text)

@@ -8,8 +8,20 @@ import sys
 
 from services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from services.daemon import ServeSettings, main
+from services.service import SPIN_S
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def milliseconds(text: str) -> float:
+    """An argparse type: a number of milliseconds from 0 to 1000."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of milliseconds") from None
+    if not 0.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"{text} ms is out of range; allowed: 0 to 1000")
+    return value
 
 
 def setup_logging(level: str) -> None:
@@ -29,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         snapshot_every=args.snapshot_every,
         synchronous=args.synchronous,
         service_id=args.id,
+        spin_s=args.spin_ms / 1000.0,
     )
     return main(settings)
 
@@ -64,6 +77,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         choices=("NORMAL", "FULL"),
         default="NORMAL",
         help="SQLite durability: NORMAL survives a process crash, FULL also power loss",
+    )
+    p.add_argument(
+        "--spin-ms",
+        type=milliseconds,
+        default=SPIN_S * 1000.0,
+        metavar="MS",
+        help=(
+            "after each message, poll for the next one this long before blocking: a closed "
+            "loop runs about twice as fast (docs/performance.md); 0 blocks at once "
+            f"(default {SPIN_S * 1000.0:g})"
+        ),
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="default: info")

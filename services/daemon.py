@@ -17,7 +17,7 @@ from types import FrameType
 
 from sct_model.fold import Fold
 from services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
-from services.service import SMCService
+from services.service import SPIN_S, SMCService
 from store.log import SqlLog
 from store.replay import replay
 from store.snapshots import prune_snapshots, save_snapshot
@@ -34,6 +34,8 @@ class ServeSettings:
     """Events between snapshots (0: only at shutdown)."""
     synchronous: str = "NORMAL"
     service_id: str | None = None
+    spin_s: float = SPIN_S
+    """How long the worker polls for the next message before it blocks (0: never polls)."""
 
 
 def main(
@@ -67,6 +69,7 @@ def main(
                     service_id=settings.service_id,
                     snapshot_every=settings.snapshot_every,
                     snapshot=snapshot,
+                    spin_s=settings.spin_s,
                 )
                 with service:
                     if ready is not None:

@@ -32,6 +32,9 @@ from sct_model.events import (
 from services import protocol
 from services.bus import undeclare_all
 
+SPIN_S = 0.002
+"""How long :meth:`AgentLink.observe` polls for the action before it sleeps between polls."""
+
 
 class LinkError(RuntimeError):
     """No service answered (in time), or the link was closed."""
@@ -48,7 +51,7 @@ class AgentLink:
         timeout: float = 2.0,
         retries: int = 5,
         role: str = "adapter",
-        spin_s: float = 0.002,
+        spin_s: float = SPIN_S,
     ) -> None:
         self.session = session
         self.agent = agent

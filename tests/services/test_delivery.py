@@ -7,6 +7,7 @@ import pytest
 import zenoh
 
 from adapters.bridge import run_world
+from cli.main import main as sct
 from sct_model.events import Event, ObsEvent, RunEvent
 from services import protocol
 from services.link import AgentLink
@@ -52,3 +53,12 @@ def test_stop_handles_every_message_that_arrived_before_it(
     assert service.stats.actions == 200
     assert len(list(recorder.read())) == 401  # the run, each observation and its action
     assert service.wait_idle()  # stopped: nothing to wait for
+
+
+@pytest.mark.parametrize("value", ["-1", "1e6", "soon"])
+def test_serve_refuses_a_bad_spin_time(value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        sct(["serve", "--spin-ms", value])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "--spin-ms" in err and ("allowed: 0 to 1000" in err or "not a number" in err)

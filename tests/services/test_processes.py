@@ -82,6 +82,8 @@ def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint
         endpoint,
         "--snapshot-every",
         "150",
+        "--spin-ms",
+        "0.5",
         "--log-level",
         "warning",
     ]
