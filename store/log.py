@@ -16,7 +16,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, NoReturn
 
 from sqlalchemy import Connection, Engine, bindparam, select, text
 from sqlalchemy.engine import URL
@@ -215,9 +215,7 @@ class SqlLog:
         except BaseException as exc:
             self._rollback(dbapi, cur)
             if isinstance(exc, self._db_error):
-                error = _as_log_error(self.where, exc)
-                if error is not exc:
-                    raise error from None
+                self._raise_as_log_error(exc)
             raise
         finally:
             cur.close()
@@ -272,14 +270,18 @@ class SqlLog:
                 cur.execute(self._sql.max_seq)
                 last = cur.fetchone()[0]
         except self._db_error as exc:
-            error = _as_log_error(self.where, exc)
-            if error is not exc:
-                raise error from None
-            raise
+            self._raise_as_log_error(exc)
         finally:
             cur.close()
         self._episodes.update(episodes)
         return Receipt(stored, len(events) - stored, int(last or 0))
+
+    def _raise_as_log_error(self, exc: BaseException) -> NoReturn:
+        """Raise a database error as the :class:`LogError` that says what it means."""
+        error = _as_log_error(self.where, exc)
+        if error is not exc:
+            raise error from None
+        raise exc
 
     def _dbapi(self) -> Any:
         """The driver's own connection under our SQLAlchemy connection."""
