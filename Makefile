@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+SOURCES := sensorimotor/__init__.py sensorimotor/__main__.py sct_model store services adapters cli experiments tests bench docs
 
-.PHONY: demo test lint typecheck unit bench clean
+.PHONY: demo test lint typecheck unit bench clean wheel-check
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,8 +17,8 @@ demo: $(STAMP)
 	$(VENV)/bin/sct demo
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check sct_model store services adapters cli tests bench
-	$(VENV)/bin/ruff format --check sct_model store services adapters cli tests bench
+	$(VENV)/bin/ruff check $(SOURCES)
+	$(VENV)/bin/ruff format --check $(SOURCES)
 
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
@@ -26,6 +27,9 @@ unit: $(STAMP)
 	$(PY) -m pytest -q
 
 test: lint typecheck unit
+
+wheel-check: $(STAMP)
+	bash .ci/wheel-check
 
 bench: $(STAMP)
 	$(PY) bench/bench_model.py

@@ -14,9 +14,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from adapters.world import World
 from sct_model.events import ObsEvent, RunEvent
-from services.link import AgentLink
+from sensorimotor.adapters.world import World
+from sensorimotor.services.link import AgentLink
 
 
 @dataclass

@@ -30,12 +30,12 @@ import numpy as np
 import zenoh
 
 from sct_model.events import ActionEvent, ObsEvent, RunEvent
-from services import protocol
-from services.bus import BusSettings, open_session, undeclare_all
-from services.daemon import ServeSettings
-from services.daemon import main as serve
-from services.link import SPIN_S as LINK_SPIN_S
-from services.link import AgentLink
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import BusSettings, open_session, undeclare_all
+from sensorimotor.services.daemon import ServeSettings
+from sensorimotor.services.daemon import main as serve
+from sensorimotor.services.link import SPIN_S as LINK_SPIN_S
+from sensorimotor.services.link import AgentLink
 
 
 def free_endpoint() -> str:

@@ -25,12 +25,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sct_model.events import Event, ObsEvent  # noqa: E402
-from store.log import SqlLog  # noqa: E402
-from store.replay import replay  # noqa: E402
-from store.scan import scan_log  # noqa: E402
-from store.snapshots import save_snapshot  # noqa: E402
-from store.synthetic import walk_events  # noqa: E402
-from store.writer import BatchWriter  # noqa: E402
+from sensorimotor.store.log import SqlLog  # noqa: E402
+from sensorimotor.store.replay import replay  # noqa: E402
+from sensorimotor.store.scan import scan_log  # noqa: E402
+from sensorimotor.store.snapshots import save_snapshot  # noqa: E402
+from sensorimotor.store.synthetic import walk_events  # noqa: E402
+from sensorimotor.store.writer import BatchWriter  # noqa: E402
 
 
 def fresh(folder: Path, name: str) -> Path:
@@ -122,7 +122,9 @@ def main() -> int:
     parser.add_argument("--episode", type=int, default=1000, help="steps per episode")
     parser.add_argument("--append-events", type=int, default=300_000)
     parser.add_argument("--keep", type=Path, default=None, help="reuse/keep the replay log here")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "store.json")
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "bench" / "results" / "sensorimotor.store.json"
+    )
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="sct-bench-") as tmp:

@@ -25,10 +25,10 @@ from pathlib import Path
 from typing import Any
 
 from sct_model.events import ActionEvent, ObsEvent, RunEvent
-from services import protocol
-from services.bus import BusSettings, open_session
-from services.service import SMCService
-from store.log import SqlLog
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.log import SqlLog
 
 PAUSE_S = 0.0005
 

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from adapters.sim.arena import ArenaWorld
-from adapters.sim.pusher import PusherWorld
-from adapters.world import World
+from sensorimotor.adapters.sim.arena import ArenaWorld
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.adapters.world import World
 
 FLOORS: dict[str, float] = {"arena": 5_000.0, "pusher": 1_000.0}
 WORLDS: dict[str, Callable[[], World]] = {

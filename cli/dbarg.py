@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from store.engine import DEFAULT_DB, ENV_DB
+from sensorimotor.store.engine import DEFAULT_DB, ENV_DB
 
 
 def add_db_argument(parser: argparse.ArgumentParser) -> None:

@@ -25,18 +25,18 @@ from rich.live import Live
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from adapters.bridge import BridgeReport, run_world
-from adapters.sim.pusher import PusherWorld
-from cli.monitor.live import LiveFeed
-from cli.monitor.render import dashboard
-from cli.monitor.state import MonitorState
 from sct_model.model import SMCModel
-from services.bus import BusSettings, open_session
-from services.link import AgentLink
-from services.service import SMCService
-from store.log import SqlLog
-from store.replay import replay
-from store.snapshots import save_snapshot
+from sensorimotor.adapters.bridge import BridgeReport, run_world
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.cli.monitor.live import LiveFeed
+from sensorimotor.cli.monitor.render import dashboard
+from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from sensorimotor.store.snapshots import save_snapshot
 
 CORRECT_SIDE = {"can": "right", "box": "left"}
 """The paper's conditioning (III-B-3): cans to the right, boxes to the left."""

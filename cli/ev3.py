@@ -19,16 +19,16 @@ from types import FrameType
 
 from rich.console import Console
 
-from adapters.bridge import run_world
-from adapters.ev3.check import check_robot
-from adapters.ev3.config import RobotConfig, load_robot
-from adapters.ev3.fake import FakeBrick
-from adapters.ev3.robot import EV3PusherWorld
-from adapters.ev3.transport import BrickError, MissingExtraError
-from cli.errors import UsageError
-from cli.runargs import add_run_arguments, run_options
-from services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
-from services.link import AgentLink, LinkError
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.ev3.check import check_robot
+from sensorimotor.adapters.ev3.config import RobotConfig, load_robot
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.runargs import add_run_arguments, run_options
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+from sensorimotor.services.link import AgentLink, LinkError
 
 __all__ = ["check", "register", "run"]
 

@@ -1,6 +1,6 @@
 """``sct experiment NAME --out DIR``: reproduce a figure of the paper, or go past it.
 
-Each experiment (:mod:`adapters.sim.experiments`) runs its worlds and models in process and
+Each experiment (:mod:`experiments`) runs its worlds and models in process and
 writes, into ``DIR``:
 
 * ``NAME.db``: its event log (replaced if there is one), which ``sct replay --db DIR/NAME.db``
@@ -27,7 +27,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from cli.errors import UsageError
+from sensorimotor.cli.errors import UsageError
 
 __all__ = ["main", "parse_values", "register"]
 
@@ -165,9 +165,9 @@ def main(
     Returns the results (the JSON written) with ``log``, ``json``, ``figures``, ``seconds``.
     ``progress``: a rich progress bar (None: when stderr is a terminal).
     """
-    from adapters.sim.experiments import experiment
-    from adapters.sim.experiments.common import EventLog
-    from store.log import SqlLog
+    from sensorimotor.experiments import experiment
+    from sensorimotor.experiments.common import EventLog
+    from sensorimotor.store.log import SqlLog
 
     exp = experiment(name)
     out.mkdir(parents=True, exist_ok=True)
@@ -194,7 +194,7 @@ def main(
 
 
 def _draw(results: dict[str, Any], out: Path) -> list[str]:
-    from adapters.sim.experiments.plots import FiguresUnavailable, draw
+    from sensorimotor.experiments.plots import FiguresUnavailable, draw
 
     try:
         return [str(p) for p in draw(results, out)]
@@ -248,7 +248,7 @@ def print_headline(name: str, results: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from adapters.sim.experiments import experiment
+    from sensorimotor.experiments import experiment
 
     exp = experiment(name)
     table = Table(
@@ -267,7 +267,7 @@ def print_headline(name: str, results: dict[str, Any]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from adapters.sim.experiments import experiment
+    from sensorimotor.experiments import experiment
 
     name = args.experiment_name
     out = Path(args.out)
@@ -287,7 +287,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from adapters.sim.experiments import NAMES, experiment
+    from sensorimotor.experiments import NAMES, experiment
 
     p = sub.add_parser(
         "experiment",

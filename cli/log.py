@@ -11,16 +11,16 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from cli.dbarg import add_db_argument, db_value
-from cli.errors import UsageError
+from sensorimotor.cli.dbarg import add_db_argument, db_value
+from sensorimotor.cli.errors import UsageError
 
 
 def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, Any]:
     """Import a JSON Lines file into the log at ``db`` (created if absent).  Every line is
     checked before the log is opened: a bad file creates or changes nothing."""
-    from store.engine import Synchronous
-    from store.jsonl import read_jsonl
-    from store.log import SqlLog
+    from sensorimotor.store.engine import Synchronous
+    from sensorimotor.store.jsonl import read_jsonl
+    from sensorimotor.store.log import SqlLog
 
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such file")
@@ -48,8 +48,8 @@ def export_main(
 ) -> int:
     """Export the log at ``db`` as JSON Lines to ``out`` (None: stdout); events written.
     A file is written under a temporary name and renamed when complete."""
-    from store.jsonl import export_jsonl
-    from store.log import SqlLog
+    from sensorimotor.store.jsonl import export_jsonl
+    from sensorimotor.store.log import SqlLog
 
     with SqlLog.open(db, create=False) as log:
         if out is None or out == "-":
@@ -71,8 +71,8 @@ def export_main(
 
 def info_main(db: str, check: bool = False) -> dict[str, Any]:
     """The description of the log at ``db`` (with ``check``: SQLite's integrity check)."""
-    from store.info import integrity_check, log_info
-    from store.log import SqlLog
+    from sensorimotor.store.info import integrity_check, log_info
+    from sensorimotor.store.log import SqlLog
 
     with SqlLog.open(db, create=False) as log:
         info = log_info(log)

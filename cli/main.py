@@ -14,18 +14,18 @@ import os
 import sys
 from collections.abc import Sequence
 
-from cli.errors import UsageError
+from sensorimotor.cli.errors import UsageError
 
 SUBCOMMANDS: tuple[str, ...] = (
-    "cli.demo",
-    "cli.serve",
-    "cli.sim",
-    "cli.ev3",
-    "cli.monitor",
-    "cli.observe",
-    "cli.experiment",
-    "cli.replay",
-    "cli.log",
+    "sensorimotor.cli.demo",
+    "sensorimotor.cli.serve",
+    "sensorimotor.cli.sim",
+    "sensorimotor.cli.ev3",
+    "sensorimotor.cli.monitor",
+    "sensorimotor.cli.observe",
+    "sensorimotor.cli.experiment",
+    "sensorimotor.cli.replay",
+    "sensorimotor.cli.log",
 )
 """Modules that register a subcommand, in the order ``sct --help`` lists them."""
 
@@ -35,7 +35,7 @@ def version() -> str:
     from importlib.metadata import version as dist_version
 
     try:
-        return dist_version("sct")
+        return dist_version("sensorimotor")
     except PackageNotFoundError:  # pragma: no cover - running from a source tree
         return "0+unknown"
 

@@ -27,11 +27,11 @@ from typing import IO, Any
 import zenoh
 from rich.console import Console
 
-from cli.monitor.keys import KeyReader
-from cli.monitor.labels import NUMBERS, Labels, labels_for
 from sct_model.events import ActionEvent, RewardEvent, RunEvent
-from services import protocol
-from services.bus import (
+from sensorimotor.cli.monitor.keys import KeyReader
+from sensorimotor.cli.monitor.labels import NUMBERS, Labels, labels_for
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
     BusSettings,
     add_bus_arguments,

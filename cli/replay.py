@@ -7,9 +7,9 @@ import json
 from collections.abc import Sequence
 from typing import Any
 
-from cli.dbarg import add_db_argument, db_value
-from cli.errors import UsageError
-from cli.runargs import parse_histories
+from sensorimotor.cli.dbarg import add_db_argument, db_value
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.runargs import parse_histories
 
 
 def replay_histories(text: str | None) -> tuple[int, ...] | None:
@@ -37,8 +37,8 @@ def main(
 ) -> dict[str, Any]:
     """Replay the log at ``db``; the JSON-ready report (see ``ReplayResult.report``)."""
     from sct_model.belief import BeliefConfig
-    from store.log import SqlLog
-    from store.replay import replay
+    from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.replay import replay
 
     config = None if belief == "none" else BeliefConfig(belief, window=window, decay=decay)
     if upto is not None and upto < 0:

@@ -6,9 +6,9 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 
-from cli.errors import UsageError
 from sct_model.selection import STRATEGIES
-from services.bus import DEFAULT_ENDPOINT, add_bus_arguments
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
 
 
 def parse_histories(text: str) -> tuple[int, ...]:

@@ -6,9 +6,9 @@ import argparse
 import logging
 import sys
 
-from services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
-from services.daemon import ServeSettings, main
-from services.service import SPIN_S
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
+from sensorimotor.services.daemon import ServeSettings, main
+from sensorimotor.services.service import SPIN_S
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 

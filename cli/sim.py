@@ -9,12 +9,12 @@ from types import FrameType
 
 from rich.console import Console
 
-from adapters.bridge import run_world
-from adapters.sim import SIM_WORLDS, make_sim_world
-from cli.errors import UsageError
-from cli.runargs import add_run_arguments, run_options
-from services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
-from services.link import AgentLink, LinkError
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.runargs import add_run_arguments, run_options
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+from sensorimotor.services.link import AgentLink, LinkError
 
 
 def run(args: argparse.Namespace) -> int:

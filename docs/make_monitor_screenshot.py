@@ -25,15 +25,15 @@ from rich.console import Console
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from adapters.bridge import run_world  # noqa: E402
-from adapters.sim.pusher import PusherWorld  # noqa: E402
-from cli.monitor.live import LiveFeed  # noqa: E402
-from cli.monitor.render import dashboard  # noqa: E402
-from cli.monitor.state import MonitorState  # noqa: E402
-from services.bus import DEFAULT_ENDPOINT, BusSettings, open_session  # noqa: E402
-from services.link import AgentLink  # noqa: E402
-from services.service import SMCService  # noqa: E402
-from store.log import SqlLog  # noqa: E402
+from sensorimotor.adapters.bridge import run_world  # noqa: E402
+from sensorimotor.adapters.sim.pusher import PusherWorld  # noqa: E402
+from sensorimotor.cli.monitor.live import LiveFeed  # noqa: E402
+from sensorimotor.cli.monitor.render import dashboard  # noqa: E402
+from sensorimotor.cli.monitor.state import MonitorState  # noqa: E402
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session  # noqa: E402
+from sensorimotor.services.link import AgentLink  # noqa: E402
+from sensorimotor.services.service import SMCService  # noqa: E402
+from sensorimotor.store.log import SqlLog  # noqa: E402
 
 WIDTH = 120
 

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 from types import FrameType
 
 from sct_model.fold import Fold
-from services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
-from services.service import SPIN_S, SMCService
-from store.log import SqlLog
-from store.replay import replay
-from store.snapshots import prune_snapshots, save_snapshot
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
+from sensorimotor.services.service import SPIN_S, SMCService
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
 
 log = logging.getLogger("sct.service")
 

@@ -29,8 +29,8 @@ from sct_model.events import (
     RewardEvent,
     RunEvent,
 )
-from services import protocol
-from services.bus import undeclare_all
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import undeclare_all
 
 SPIN_S = 0.002
 """How long :meth:`AgentLink.observe` polls for the action before it sleeps between polls."""

@@ -43,9 +43,9 @@ from sct_model.events import (
 from sct_model.fold import Fold, FoldError
 from sct_model.model import SMCModel
 from sct_model.selection import STRATEGIES
-from services import protocol
-from services.bus import undeclare_all
-from store.recorder import Recorder
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import undeclare_all
+from sensorimotor.store.recorder import Recorder
 
 log = logging.getLogger("sct.service")
 

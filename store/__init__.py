@@ -8,16 +8,16 @@ recorder interface and the in-memory recorder), :mod:`store.log` (the SQLAlchemy
 :mod:`store.info`.
 """
 
-from store.engine import DEFAULT_DB, ENV_DB, resolve_url
-from store.errors import LogError
-from store.info import log_info
-from store.jsonl import export_jsonl, import_jsonl, read_jsonl
-from store.log import SqlLog, open_log
-from store.recorder import InMemoryRecorder, Receipt, Recorder, StoredEvent
-from store.replay import ReplayResult, replay
-from store.schema import LAYOUT_VERSION
-from store.snapshots import load_snapshot, prune_snapshots, save_snapshot
-from store.writer import BatchWriter, Ticket, WriterClosed
+from sensorimotor.store.engine import DEFAULT_DB, ENV_DB, resolve_url
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.info import log_info
+from sensorimotor.store.jsonl import export_jsonl, import_jsonl, read_jsonl
+from sensorimotor.store.log import SqlLog, open_log
+from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Recorder, StoredEvent
+from sensorimotor.store.replay import ReplayResult, replay
+from sensorimotor.store.schema import LAYOUT_VERSION
+from sensorimotor.store.snapshots import load_snapshot, prune_snapshots, save_snapshot
+from sensorimotor.store.writer import BatchWriter, Ticket, WriterClosed
 
 __all__ = [
     "DEFAULT_DB",

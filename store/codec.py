@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from sct_model import events as ev
-from store.errors import LogError
-from store.schema import KIND_CODES, KIND_NAMES
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.schema import KIND_CODES, KIND_NAMES
 
 FIELDS: dict[int, dict[str, tuple[str | None, str | None, str | None]]] = {
     1: {

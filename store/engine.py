@@ -25,7 +25,7 @@ from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.pool import StaticPool
 
-from store.errors import LogError
+from sensorimotor.store.errors import LogError
 
 DEFAULT_DB = "sct.db"
 ENV_DB = "SCT_DB"

@@ -6,9 +6,9 @@ from typing import Any
 
 from sqlalchemy import text
 
-from store.log import SqlLog
-from store.schema import KIND_NAMES, LAYOUT_VERSION, check_layout
-from store.snapshots import list_snapshots
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.schema import KIND_NAMES, LAYOUT_VERSION, check_layout
+from sensorimotor.store.snapshots import list_snapshots
 
 _PER_KIND = text(
     "SELECT stream, kind, count(*), min(seq), max(seq), max(ep), min(t), max(t), min(at), "

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import TextIO
 
 from sct_model.events import Event, EventError, event_from_dict, event_to_dict
-from store.errors import LogError
-from store.recorder import Recorder, StoredEvent
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.recorder import Recorder, StoredEvent
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,9 +23,9 @@ from sqlalchemy.engine import URL
 from sqlalchemy.exc import DatabaseError, IntegrityError
 
 from sct_model.events import Event
-from store import schema
-from store.codec import OBS, RUN, EpisodeCounter, encode
-from store.engine import (
+from sensorimotor.store import schema
+from sensorimotor.store.codec import OBS, RUN, EpisodeCounter, encode
+from sensorimotor.store.engine import (
     WRITE_FLAG,
     Synchronous,
     display_url,
@@ -34,9 +34,9 @@ from store.engine import (
     resolve_url,
     sqlite_path,
 )
-from store.errors import LogError
-from store.recorder import Receipt, StoredEvent, now_ms, stored_from_row
-from store.sqltext import STATEMENTS
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.recorder import Receipt, StoredEvent, now_ms, stored_from_row
+from sensorimotor.store.sqltext import STATEMENTS
 
 READ_PAGE = 20_000
 _ONE_STATEMENT = 8

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 from sct_model.events import Event
-from store.codec import EpisodeCounter, RowParts, decode, encode
+from sensorimotor.store.codec import EpisodeCounter, RowParts, decode, encode
 
 
 @dataclass(frozen=True, slots=True)

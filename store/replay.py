@@ -25,12 +25,12 @@ import numpy.typing as npt
 from sct_model.belief import BeliefConfig
 from sct_model.events import SCHEMA_VERSION, ObjectEvent
 from sct_model.fold import KIND_OBJECT, Fold, FoldError, StepColumns
-from store.errors import LogError
-from store.log import SqlLog
-from store.recorder import Recorder
-from store.scan import Scan, scan_log
-from store.schema import KIND_CODES
-from store.snapshots import load_snapshot, save_snapshot, scope_of
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import Recorder
+from sensorimotor.store.scan import Scan, scan_log
+from sensorimotor.store.schema import KIND_CODES
+from sensorimotor.store.snapshots import load_snapshot, save_snapshot, scope_of
 
 DEFAULT_BELIEF = BeliefConfig()
 TIMELINE_POINTS = 40

@@ -24,10 +24,10 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model import events as ev
-from store.errors import LogError
-from store.log import SqlLog
-from store.recorder import StoredEvent, stored_from_row
-from store.schema import STEP_KINDS_MAX
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import StoredEvent, stored_from_row
+from sensorimotor.store.schema import STEP_KINDS_MAX
 
 CHUNK = 1 << 18
 """Seq positions read per query (and per progress update)."""

@@ -40,7 +40,7 @@ from sqlalchemy import (
     text,
 )
 
-from store.errors import LogError
+from sensorimotor.store.errors import LogError
 
 LAYOUT_VERSION = 1
 """Version of the table layout this code writes; a log with a newer one is refused."""

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from sqlalchemy import delete, func, insert, select
 
 from sct_model.fold import Fold
-from store import schema
-from store.log import SqlLog
+from sensorimotor.store import schema
+from sensorimotor.store.log import SqlLog
 
 
 def scope_of(run: str | None = None, agent: str | None = None) -> str:

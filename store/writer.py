@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from types import TracebackType
 
 from sct_model.events import Event
-from store.recorder import Receipt, Recorder
+from sensorimotor.store.recorder import Receipt, Recorder
 
 
 class WriterClosed(RuntimeError):

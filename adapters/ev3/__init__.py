@@ -1,7 +1,7 @@
 """The pusher of Maye & Engel (ICRA 2011, III-B) on a LEGO Mindstorms EV3 brick.
 
 The brick runs LEGO's stock firmware; the adapter runs on the PC and drives it with direct
-commands (``ev3-dc``, the optional extra ``sct[ev3]``):
+commands (``ev3-dc``, the optional extra ``sensorimotor[ev3]``):
 
 * :mod:`adapters.ev3.config`: the robot file (ports, geometry, speeds, thresholds);
 * :mod:`adapters.ev3.transport`: the frames, over USB, Bluetooth, WiFi or TCP (the only module

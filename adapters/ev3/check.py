@@ -13,8 +13,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig
-from adapters.ev3.transport import BrickError, BrickTransport, WiringError
+from sensorimotor.adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig
+from sensorimotor.adapters.ev3.transport import BrickError, BrickTransport, WiringError
 
 __all__ = ["CheckReport", "check_robot"]
 

@@ -30,10 +30,10 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
 
-from adapters.ev3 import bytecodes as bc
-from adapters.ev3.config import RobotConfig
-from adapters.ev3.physics import FakePusherBrick
-from adapters.ev3.vm import BrickInfo, VMError, execute
+from sensorimotor.adapters.ev3 import bytecodes as bc
+from sensorimotor.adapters.ev3.config import RobotConfig
+from sensorimotor.adapters.ev3.physics import FakePusherBrick
+from sensorimotor.adapters.ev3.vm import BrickInfo, VMError, execute
 
 __all__ = ["BEACON_PORT", "FakeBrick"]
 

@@ -28,18 +28,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import pymunk
 
-from adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig
-from adapters.sim.layout import PusherGeometry
-from adapters.sim.objects import (
+from sensorimotor.adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig
+from sensorimotor.adapters.sim.layout import PusherGeometry
+from sensorimotor.adapters.sim.objects import (
     OBJECT_CATALOGUE,
     OBJECT_CATEGORY,
     TableObject,
     make_object,
     random_pose,
 )
-from adapters.sim.pusher import ARM_CATEGORY
-from adapters.sim.slip import SlipConfig, slipped_distance
-from adapters.sim.sonar import Sonar, SonarConfig
+from sensorimotor.adapters.sim.pusher import ARM_CATEGORY
+from sensorimotor.adapters.sim.slip import SlipConfig, slipped_distance
+from sensorimotor.adapters.sim.sonar import Sonar, SonarConfig
 
 __all__ = ["MAX_DEG_S", "FakeMotor", "FakePusherBrick"]
 

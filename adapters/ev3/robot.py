@@ -45,17 +45,17 @@ from typing import Any
 
 import numpy as np
 
-from adapters.ev3.config import RobotConfig
-from adapters.ev3.transport import (
+from sensorimotor.adapters.ev3.config import RobotConfig
+from sensorimotor.adapters.ev3.transport import (
     BrickConnectionError,
     BrickError,
     BrickTransport,
     Sample,
 )
-from adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
-from adapters.sim.observer import PusherObserver
-from adapters.sim.pusher import ARM_STATES, PUSHER_ACTIONS
-from adapters.world import Info, check_action
+from sensorimotor.adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
+from sensorimotor.adapters.sim.observer import PusherObserver
+from sensorimotor.adapters.sim.pusher import ARM_STATES, PUSHER_ACTIONS
+from sensorimotor.adapters.world import Info, check_action
 
 __all__ = ["EV3PusherWorld", "Motion"]
 

@@ -1,6 +1,7 @@
 """The link to the brick: a small set of direct-command frames over USB, Bluetooth, WiFi or TCP.
 
-The only module of the project that imports ``ev3_dc`` (GPL; the optional extra ``sct[ev3]``).
+The only module of the project that imports ``ev3_dc`` (GPL; the optional extra
+``sensorimotor[ev3]``).
 Every operation the EV3 adapter needs is one direct command built here from ``ev3_dc``'s
 ``LCX``/``GVX`` parameter encoders, so the protocol surface the adapter depends on is explicit:
 
@@ -36,7 +37,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
-from adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig, split_address
+from sensorimotor.adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig, split_address
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -67,7 +68,7 @@ EV3_ULTRASONIC = 30
 NO_DEVICE = 126
 """GET_TYPEMODE's type for an empty port (the firmware uses 125..127 for none/error)."""
 MOTOR_TYPES = (EV3_LARGE_MOTOR, EV3_MEDIUM_MOTOR)
-INSTALL_HINT = "install the ev3 extra: pip install 'sct[ev3]'"
+INSTALL_HINT = "install the ev3 extra: pip install 'sensorimotor[ev3]'"
 
 
 class BrickError(RuntimeError):

@@ -16,9 +16,9 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from adapters.ev3 import bytecodes as bc
-from adapters.ev3.bytecodes import Param, ParamError, read_param
-from adapters.ev3.physics import LARGE, MEDIUM, ULTRASONIC, FakePusherBrick
+from sensorimotor.adapters.ev3 import bytecodes as bc
+from sensorimotor.adapters.ev3.bytecodes import Param, ParamError, read_param
+from sensorimotor.adapters.ev3.physics import LARGE, MEDIUM, ULTRASONIC, FakePusherBrick
 
 __all__ = ["BrickInfo", "VMError", "execute"]
 

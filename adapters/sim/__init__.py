@@ -9,9 +9,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from adapters.sim.arena import ArenaWorld
-from adapters.sim.pusher import PusherWorld
-from adapters.world import World
+from sensorimotor.adapters.sim.arena import ArenaWorld
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.adapters.world import World
 
 __all__ = ["SIM_WORLDS", "ArenaWorld", "PusherWorld", "make_sim_world"]
 

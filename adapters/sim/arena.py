@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from adapters.world import Info, check_action
+from sensorimotor.adapters.world import Info, check_action
 
 __all__ = ["ARENA_ACTIONS", "ARENA_SENSORS", "ArenaGeometry", "ArenaWorld"]
 

@@ -27,7 +27,7 @@ object, and an ultrasound sensor on its axis looking ahead (:mod:`adapters.sim.s
 * Experimenter option ``raise_arms``: with it, both arms are lifted whenever a new object is
   put down, so every object starts in the same arm state; without it (the default) the arms
   stay as they were and the new object is put down between or beside them. Both sort well with
-  the observer's default rule (:mod:`adapters.sim.training`); the default keeps the paper's
+  the observer's default rule (:mod:`experiments.training`); the default keeps the paper's
   silence on what the experimenter did with the arms.
 
 The physics time step is fixed (``PusherGeometry.dt_s``); a move of nominal length d runs for
@@ -42,9 +42,9 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
-from adapters.sim.layout import PusherGeometry
-from adapters.sim.objects import (
+from sensorimotor.adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
+from sensorimotor.adapters.sim.layout import PusherGeometry
+from sensorimotor.adapters.sim.objects import (
     OBJECT_CATALOGUE,
     OBJECT_CATEGORY,
     ObjectSpec,
@@ -52,10 +52,10 @@ from adapters.sim.objects import (
     make_object,
     random_pose,
 )
-from adapters.sim.observer import PusherObserver
-from adapters.sim.slip import SlipConfig, slipped_distance
-from adapters.sim.sonar import Sonar, SonarConfig
-from adapters.world import Info, check_action
+from sensorimotor.adapters.sim.observer import PusherObserver
+from sensorimotor.adapters.sim.slip import SlipConfig, slipped_distance
+from sensorimotor.adapters.sim.sonar import Sonar, SonarConfig
+from sensorimotor.adapters.world import Info, check_action
 
 __all__ = ["ARM_STATES", "PUSHER_ACTIONS", "PusherGeometry", "PusherWorld"]
 

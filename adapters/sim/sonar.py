@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
-from adapters.sim.objects import OBJECT_CATEGORY
+from sensorimotor.adapters.sim.objects import OBJECT_CATEGORY
 
 __all__ = ["Sonar", "SonarConfig"]
 

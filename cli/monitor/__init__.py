@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from cli.errors import UsageError
-from services.bus import (
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
     BusSettings,
     add_bus_arguments,
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
                 raise UsageError(f"{flag} plays a recorded log: give it with --log DB")
         if args.duration is not None and args.duration <= 0:
             raise UsageError(f"--duration {args.duration}; allowed: seconds > 0")
-        from cli.monitor import live
+        from sensorimotor.cli.monitor import live
 
         return live.main(
             monitor_settings(args),
@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
             duration=args.duration,
             screen=False if args.inline else None,
         )
-    from cli.monitor import replay
+    from sensorimotor.cli.monitor import replay
 
     return replay.main(
         args.log,

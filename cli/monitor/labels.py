@@ -38,7 +38,7 @@ NUMBERS = Labels()
 
 
 def _world_labels(world: str) -> tuple[Sequence[str], Sequence[str]] | None:
-    from adapters.sim import SIM_WORLDS
+    from sensorimotor.adapters.sim import SIM_WORLDS
 
     factory = SIM_WORLDS.get(world)
     if factory is None:

@@ -39,11 +39,11 @@ import zenoh
 from rich.console import Console
 from rich.live import Live
 
-from cli.monitor.keys import KeyReader
-from cli.monitor.render import dashboard
-from cli.monitor.state import MonitorState
-from services import protocol
-from services.bus import BusError, BusSettings, open_session, undeclare_all
+from sensorimotor.cli.monitor.keys import KeyReader
+from sensorimotor.cli.monitor.render import dashboard
+from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import BusError, BusSettings, open_session, undeclare_all
 
 BUFFER = 200_000
 """Samples held between two frames at most; older ones are dropped (and counted)."""

@@ -15,7 +15,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from cli.monitor.state import ROWS, AgentView, MonitorState, Peer
+from sensorimotor.cli.monitor.state import ROWS, AgentView, MonitorState, Peer
 
 SPARK = " ▁▂▃▄▅▆▇█"
 EIGHTHS = " ▏▎▍▌▋▊▉█"

@@ -22,14 +22,14 @@ from typing import Any
 from rich.console import Console
 from rich.live import Live
 
-from cli.monitor.keys import KeyReader
-from cli.monitor.render import dashboard
-from cli.monitor.state import MonitorState, ReplayInfo
 from sct_model.events import ObsEvent
 from sct_model.fold import Fold, FoldError
-from store.log import SqlLog
-from store.recorder import StoredEvent
-from store.replay import replay
+from sensorimotor.cli.monitor.keys import KeyReader
+from sensorimotor.cli.monitor.render import dashboard
+from sensorimotor.cli.monitor.state import MonitorState, ReplayInfo
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import StoredEvent
+from sensorimotor.store.replay import replay
 
 KEYS = "space pause · n event · s step · +/- rate · q quits"
 SUMMARY_EVERY_S = 1.0

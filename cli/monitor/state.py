@@ -27,7 +27,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from cli.monitor.labels import NUMBERS, Labels, labels_for
 from sct_model.events import (
     ActionEvent,
     EndEvent,
@@ -38,7 +37,8 @@ from sct_model.events import (
     RewardEvent,
     RunEvent,
 )
-from services import protocol
+from sensorimotor.cli.monitor.labels import NUMBERS, Labels, labels_for
+from sensorimotor.services import protocol
 
 ROWS = 300
 """Steps remembered per agent: the window of the sparklines and of the recent reward rate."""

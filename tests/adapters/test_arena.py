@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from adapters.sim.arena import ArenaGeometry, ArenaWorld
+from sensorimotor.adapters.sim.arena import ArenaGeometry, ArenaWorld
 
 POLE_READING = 4
 

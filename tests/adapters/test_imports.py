@@ -10,12 +10,20 @@ ADAPTERS = Path(__file__).resolve().parents[2] / "adapters"
 
 
 def top_level_imports(path: Path) -> set[str]:
+    """The packages a file imports, by their repository folder: ``sensorimotor.store.log`` is
+    ``store`` (installed, the folders live under the ``sensorimotor`` namespace)."""
     names: set[str] = set()
+
+    def add(module: str) -> None:
+        parts = module.split(".")
+        names.add(parts[1] if parts[0] == "sensorimotor" and len(parts) > 1 else parts[0])
+
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
-            names.update(alias.name.split(".")[0] for alias in node.names)
+            for alias in node.names:
+                add(alias.name)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split(".")[0])
+            add(node.module)
     return names
 
 
@@ -25,15 +33,14 @@ def test_profile_classifier_uses_only_stdlib_and_numpy() -> None:
     assert {m for m in imported if m not in sys.stdlib_module_names} == {"numpy"}
 
 
+EXPERIMENTS = ADAPTERS.parent / "experiments"
+
 HARNESSES = {
-    ADAPTERS / "sim" / "training.py",
+    EXPERIMENTS / "training.py",
     # the experiments (sct experiment) are harnesses too: a world and the model in one loop;
     # they hand their events to a sink the caller gives, so they never import the store.
     # These are the ones that import sct_model; the others reach it only through them.
-    *(
-        ADAPTERS / "sim" / "experiments" / name
-        for name in ("common.py", "pusher.py", "fig3.py", "beyond.py")
-    ),
+    *(EXPERIMENTS / name for name in ("common.py", "pusher.py", "fig3.py", "beyond.py")),
 }
 """Experiment harnesses: where a world meets the model, in process (never the bus)."""
 

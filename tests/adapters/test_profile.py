@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from adapters.profile import (
+from sensorimotor.adapters.profile import (
     PROFILE_LABELS,
     ProfileClass,
     classify_profile,

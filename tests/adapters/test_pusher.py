@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from adapters.profile import ProfileClass
-from adapters.sim.objects import OBJECT_CATALOGUE
-from adapters.sim.observer import PusherObserver, PushRule
-from adapters.sim.pusher import ARM_STATES, PusherGeometry, PusherWorld
-from adapters.sim.slip import SlipConfig, slipped_distance
+from sensorimotor.adapters.profile import ProfileClass
+from sensorimotor.adapters.sim.objects import OBJECT_CATALOGUE
+from sensorimotor.adapters.sim.observer import PusherObserver, PushRule
+from sensorimotor.adapters.sim.pusher import ARM_STATES, PusherGeometry, PusherWorld
+from sensorimotor.adapters.sim.slip import SlipConfig, slipped_distance
 
 LITTLE_LEFT, HARD_LEFT, LITTLE_RIGHT, HARD_RIGHT = 0, 1, 2, 3
 LEFT_UP, LEFT_DOWN, RIGHT_UP, RIGHT_DOWN = 4, 5, 6, 7

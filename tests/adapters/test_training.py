@@ -1,4 +1,4 @@
-"""The in-process training harness of the pusher (adapters.sim.training)."""
+"""The in-process training harness of the pusher (experiments.training)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,14 @@ import functools
 
 import pytest
 
-from adapters.sim.observer import PusherObserver
-from adapters.sim.pusher import PusherWorld
-from adapters.sim.training import _Exploitation, summarize, train_pusher, train_pusher_seeds
+from sensorimotor.adapters.sim.observer import PusherObserver
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.experiments.training import (
+    _Exploitation,
+    summarize,
+    train_pusher,
+    train_pusher_seeds,
+)
 
 
 def test_same_seed_same_figures_and_the_figures_add_up() -> None:

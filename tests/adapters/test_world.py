@@ -8,10 +8,10 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from adapters.sim import make_sim_world
-from adapters.sim.arena import ArenaWorld
-from adapters.sim.pusher import PusherWorld
-from adapters.world import World, WorldCheckError, check_action, check_world
+from sensorimotor.adapters.sim import make_sim_world
+from sensorimotor.adapters.sim.arena import ArenaWorld
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.adapters.world import World, WorldCheckError, check_action, check_world
 
 WORLDS: dict[str, Callable[[], World]] = {
     "arena": lambda: ArenaWorld(pole_speed_deg=1.0),

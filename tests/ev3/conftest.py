@@ -8,10 +8,10 @@ from typing import Any
 import pytest
 import zenoh
 
-from adapters.ev3.config import RobotConfig, robot_from_dict
-from adapters.ev3.fake import FakeBrick
-from adapters.ev3.robot import EV3PusherWorld
-from services.bus import BusSettings, open_session
+from sensorimotor.adapters.ev3.config import RobotConfig, robot_from_dict
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+from sensorimotor.services.bus import BusSettings, open_session
 
 TIME_SCALE = 40.0
 """The fake brick runs 40 times faster than a robot: 25 samples per brick second = 1000/s."""

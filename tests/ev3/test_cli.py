@@ -10,14 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from adapters.ev3.check import check_robot
-from adapters.ev3.config import RobotConfigError
-from adapters.ev3.fake import FakeBrick
-from cli import ev3
-from cli.errors import UsageError
-from services.bus import BusSettings, open_session
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+from sensorimotor.adapters.ev3.check import check_robot
+from sensorimotor.adapters.ev3.config import RobotConfigError
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.cli import ev3
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import TIME_SCALE, fast_robot
 
 FAST_ROBOT = f"""

@@ -7,7 +7,12 @@ from typing import Any
 
 import pytest
 
-from adapters.ev3.config import RobotConfig, RobotConfigError, load_robot, robot_from_dict
+from sensorimotor.adapters.ev3.config import (
+    RobotConfig,
+    RobotConfigError,
+    load_robot,
+    robot_from_dict,
+)
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "adapters" / "ev3" / "robot.example.toml"
 

@@ -8,10 +8,10 @@ from dataclasses import replace
 
 import pytest
 
-from adapters.ev3.config import RobotConfig
-from adapters.ev3.fake import FakeBrick
-from adapters.ev3.robot import EV3PusherWorld
-from adapters.ev3.transport import BrickConnectionError
+from sensorimotor.adapters.ev3.config import RobotConfig
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+from sensorimotor.adapters.ev3.transport import BrickConnectionError
 
 
 def slow_drive(config: RobotConfig, **brick: object) -> RobotConfig:

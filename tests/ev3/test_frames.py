@@ -9,16 +9,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from adapters.ev3.bytecodes import Param, read_param
-from adapters.ev3.fake import FakeBrick
-from adapters.ev3.physics import FakePusherBrick
-from adapters.ev3.transport import (
+from sensorimotor.adapters.ev3.bytecodes import Param, read_param
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.physics import FakePusherBrick
+from sensorimotor.adapters.ev3.transport import (
     BrickConnectionError,
     BrickTransport,
     TcpChannel,
     WiringError,
 )
-from adapters.ev3.vm import BrickInfo, VMError, execute
+from sensorimotor.adapters.ev3.vm import BrickInfo, VMError, execute
 from tests.ev3.conftest import fast_robot
 
 

@@ -25,13 +25,13 @@ def test_only_the_transport_imports_ev3_dc() -> None:
 def test_without_ev3_dc_the_transport_says_how_to_install_it() -> None:
     script = (
         "import sys; sys.modules['ev3_dc'] = None\n"
-        "import adapters.ev3.robot, adapters.ev3.fake\n"
-        "from adapters.ev3.config import RobotConfig\n"
-        "from adapters.ev3.transport import BrickTransport, MissingExtraError\n"
+        "import sensorimotor.adapters.ev3.robot, sensorimotor.adapters.ev3.fake\n"
+        "from sensorimotor.adapters.ev3.config import RobotConfig\n"
+        "from sensorimotor.adapters.ev3.transport import BrickTransport, MissingExtraError\n"
         "try:\n    BrickTransport(RobotConfig())\n"
         "except MissingExtraError as exc:\n    print(exc)\n"
     )
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=60
     )
-    assert "install the ev3 extra: pip install 'sct[ev3]'" in done.stdout
+    assert "install the ev3 extra: pip install 'sensorimotor[ev3]'" in done.stdout

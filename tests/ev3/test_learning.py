@@ -8,14 +8,14 @@ from typing import Any
 
 import zenoh
 
-from adapters.bridge import run_world
-from adapters.ev3.fake import FakeBrick
-from adapters.sim.pusher import PusherWorld
 from sct_model import Fold
 from sct_model.events import ObjectEvent, ObsEvent, RewardEvent
-from services.link import AgentLink
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import connect_world
 
 

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from adapters.ev3.physics import FakePusherBrick
-from adapters.sim.slip import SlipConfig
+from sensorimotor.adapters.ev3.physics import FakePusherBrick
+from sensorimotor.adapters.sim.slip import SlipConfig
 from tests.ev3.conftest import fast_robot
 
 

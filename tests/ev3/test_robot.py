@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from adapters.ev3.fake import FakeBrick
-from adapters.ev3.robot import EV3PusherWorld
-from adapters.world import REQUIRED_INFO_KEYS
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+from sensorimotor.adapters.world import REQUIRED_INFO_KEYS
 
 ARM_OFFSET_CM = 6.5
 """Where the sim's geometry puts each arm, right and left of the sensor axis."""

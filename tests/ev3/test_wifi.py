@@ -18,12 +18,12 @@ import ev3_dc
 import pytest
 import zenoh
 
-from adapters.bridge import run_world
-from adapters.ev3.fake import BEACON_PORT, FakeBrick
 from sct_model.events import ObsEvent
-from services.link import AgentLink
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.ev3.fake import BEACON_PORT, FakeBrick
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import connect_world, fast_robot
 
 LOCK = Path(tempfile.gettempdir()) / "sct-ev3-wifi-3015.lock"

@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from adapters.sim.experiments import experiment
-from cli.experiment import main
+from sensorimotor.cli.experiment import main
+from sensorimotor.experiments import experiment
 
 Run = Callable[..., dict[str, Any]]
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from adapters.sim.experiments.beyond import BeyondSettings
-from adapters.sim.experiments.common import spread, wilson
-from adapters.sim.experiments.pusher import mastery_step, side_rules
 from sct_model import ContextStats
 from sct_model.events import RunEvent
 from sct_model.exploration import CountBasedExploration
-from store.log import SqlLog
+from sensorimotor.experiments.beyond import BeyondSettings
+from sensorimotor.experiments.common import spread, wilson
+from sensorimotor.experiments.pusher import mastery_step, side_rules
+from sensorimotor.store.log import SqlLog
 from tests.experiments.conftest import Run
 
 

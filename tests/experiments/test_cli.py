@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from cli import experiment as cli_experiment
-from cli.experiment import parse_values
+from sensorimotor.cli import experiment as cli_experiment
+from sensorimotor.cli.experiment import parse_values
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -42,7 +42,7 @@ def test_every_setting_is_an_option_and_quick_is_overridden(tmp_path: Path) -> N
 
 
 def test_a_missing_result_cannot_be_replotted(tmp_path: Path) -> None:
-    from cli.errors import UsageError
+    from sensorimotor.cli.errors import UsageError
 
     args = _parser().parse_args(["experiment", "fig5", "--out", str(tmp_path), "--replot"])
     with pytest.raises(UsageError):

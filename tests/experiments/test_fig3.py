@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 
-from store.replay import replay
+from sensorimotor.store.replay import replay
 from tests.experiments.conftest import Run
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from store.replay import replay
+from sensorimotor.store.replay import replay
 from tests.experiments.conftest import Run
 
 
@@ -47,7 +47,7 @@ def test_fig6_runs_of_rewards_and_the_smc_share(quick: Run) -> None:
 
 
 def test_reward_runs_per_class_break_on_a_change_of_class() -> None:
-    from adapters.sim.training import _Window
+    from sensorimotor.experiments.training import _Window
 
     window = _Window()
     for label, feedback in [("can", 1), ("can", 1), ("box", 1), ("box", 1), ("box", 1)]:

@@ -11,19 +11,19 @@ from collections.abc import Callable
 import zenoh
 from rich.console import Console
 
-import cli.monitor
-from adapters.bridge import run_world
-from adapters.sim.pusher import PUSHER_ACTIONS, PusherWorld
-from cli.monitor import monitor_settings
-from cli.monitor.keys import KeyReader
-from cli.monitor.live import LiveFeed, run
-from cli.monitor.live import main as live_main
-from cli.monitor.state import MonitorState
-from services import protocol
-from services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
-from services.link import AgentLink
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+import sensorimotor.cli.monitor as monitor_cli
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.sim.pusher import PUSHER_ACTIONS, PusherWorld
+from sensorimotor.cli.monitor import monitor_settings
+from sensorimotor.cli.monitor.keys import KeyReader
+from sensorimotor.cli.monitor.live import LiveFeed, run
+from sensorimotor.cli.monitor.live import main as live_main
+from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 
 
 def pump_until(
@@ -113,7 +113,7 @@ def free_endpoint() -> str:
 
 def test_sct_monitor_is_a_client_of_the_service_by_default() -> None:
     p = argparse.ArgumentParser(prog="sct")
-    cli.monitor.register(p.add_subparsers(dest="command"))
+    monitor_cli.register(p.add_subparsers(dest="command"))
     bus = monitor_settings(p.parse_args(["monitor"]))
     assert bus.mode == "client" and bus.connect == (DEFAULT_ENDPOINT,)
     bus = monitor_settings(p.parse_args(["monitor", "--mode", "peer", "--connect", "tcp/h:1"]))

@@ -12,13 +12,13 @@ import pytest
 import zenoh
 from rich.console import Console
 
-import cli.observe
-from cli.observe import Observer, main, parse_line, run_lines
+import sensorimotor.cli.observe as observe_cli
 from sct_model.events import ObsEvent, RewardEvent, RunEvent
-from services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
-from services.link import AgentLink
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+from sensorimotor.cli.observe import Observer, main, parse_line, run_lines
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 
 RUN = RunEvent(
     run="r-obs", agent="pet", world="pusher", n_actions=8, n_sensors=5, histories=(1, 2), seed=1
@@ -117,10 +117,10 @@ def test_observe_main_over_tcp(session: zenoh.Session) -> None:
 
 def test_register_connects_to_the_default_endpoint() -> None:
     p = argparse.ArgumentParser(prog="sct")
-    cli.observe.register(p.add_subparsers(dest="command"))
+    observe_cli.register(p.add_subparsers(dest="command"))
     args = p.parse_args(["observe", "--agent", "pet"])
-    assert args.agent == "pet" and args.func is cli.observe.run
-    from services.bus import settings_from_args
+    assert args.agent == "pet" and args.func is observe_cli.run
+    from sensorimotor.services.bus import settings_from_args
 
     assert settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,)).connect == (
         DEFAULT_ENDPOINT,

@@ -6,8 +6,8 @@ import io
 
 from rich.console import Console
 
-from cli.monitor.render import bar, binned, dashboard, most_believed, sparkline
-from cli.monitor.state import MonitorState
+from sensorimotor.cli.monitor.render import bar, binned, dashboard, most_believed, sparkline
+from sensorimotor.cli.monitor.state import MonitorState
 from tests.monitor.scripted import pusher_run, state_reply
 
 

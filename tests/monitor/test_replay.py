@@ -9,24 +9,24 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-import cli.monitor
-from adapters.bridge import run_world
-from adapters.sim.pusher import PUSHER_ACTIONS, PusherWorld
-from cli.errors import UsageError
-from cli.monitor.render import dashboard
-from cli.monitor.replay import Player, final_state
-from cli.monitor.state import MonitorState
+import sensorimotor.cli.monitor as monitor_cli
 from sct_model.events import ActionEvent, ObsEvent
-from services.bus import BusSettings, open_session
-from services.link import AgentLink
-from services.service import SMCService
-from store.log import SqlLog
-from store.synthetic import walk_events
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.sim.pusher import PUSHER_ACTIONS, PusherWorld
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.monitor.render import dashboard
+from sensorimotor.cli.monitor.replay import Player, final_state
+from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.synthetic import walk_events
 
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sct")
-    cli.monitor.register(p.add_subparsers(dest="command"))
+    monitor_cli.register(p.add_subparsers(dest="command"))
     return p
 
 

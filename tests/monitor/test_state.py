@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from cli.monitor.labels import labels_for
-from cli.monitor.state import AgentView, MonitorState, Rate, Streaks
 from sct_model.events import ActionEvent, EndEvent, ObjectEvent, ObsEvent, RewardEvent
-from services import protocol
+from sensorimotor.cli.monitor.labels import labels_for
+from sensorimotor.cli.monitor.state import AgentView, MonitorState, Rate, Streaks
+from sensorimotor.services import protocol
 from tests.monitor.scripted import pusher_run, state_reply
 
 

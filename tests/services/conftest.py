@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from services.bus import BusSettings, open_session
+from sensorimotor.services.bus import BusSettings, open_session
 
 
 @pytest.fixture

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from adapters.bridge import run_world
-from services.bus import BusSettings, open_session
-from services.daemon import ServeSettings, main
-from services.link import AgentLink
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.daemon import ServeSettings, main
+from sensorimotor.services.link import AgentLink
 from tests.services.toy import ToyWorld
 
 

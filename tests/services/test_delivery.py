@@ -6,13 +6,13 @@ from __future__ import annotations
 import pytest
 import zenoh
 
-from adapters.bridge import run_world
-from cli.main import main as sct
 from sct_model.events import Event, ObsEvent, RunEvent
-from services import protocol
-from services.link import AgentLink
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.cli.main import main as sct
+from sensorimotor.services import protocol
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 from tests.services.toy import ToyWorld
 
 

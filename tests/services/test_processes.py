@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from adapters.bridge import run_world
 from sct_model import Fold
-from services.bus import BusSettings, open_session
-from services.link import AgentLink
-from services.service import SMCService
-from store.log import SqlLog
-from store.recorder import InMemoryRecorder
-from store.replay import replay
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import InMemoryRecorder
+from sensorimotor.store.replay import replay
 from tests.services import procs
 from tests.services.toy import ToyWorld
 
@@ -53,7 +53,7 @@ def test_service_and_adapter_in_two_processes(tmp_path: Path, endpoint: str) -> 
     st = result.fold.state("two-procs", "spawned")
     assert st.rewards == rewards and st.model.total_steps == 300 and st.ended
     with SqlLog.open(db, create=False) as log:
-        from store.snapshots import list_snapshots
+        from sensorimotor.store.snapshots import list_snapshots
 
         assert list_snapshots(log), "the graceful stop wrote a snapshot"
 
@@ -74,7 +74,7 @@ def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint
     cmd = [
         sys.executable,
         "-m",
-        "cli.main",
+        "sensorimotor.cli.main",
         "serve",
         "--db",
         db,

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from sct_model.events import ObsEvent, RewardEvent
-from services import protocol
-from services.bus import BusError, BusSettings, add_bus_arguments, settings_from_args
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import BusError, BusSettings, add_bus_arguments, settings_from_args
 
 
 def test_events_round_trip_through_the_codec() -> None:

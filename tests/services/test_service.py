@@ -8,13 +8,13 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from adapters.bridge import run_world
 from sct_model import Fold
 from sct_model.events import ObsEvent, RewardEvent, RunEvent
-from services import protocol
-from services.link import AgentLink, LinkError
-from services.service import SMCService
-from store.recorder import InMemoryRecorder
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services import protocol
+from sensorimotor.services.link import AgentLink, LinkError
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder
 from tests.services.toy import ToyWorld
 
 
@@ -198,7 +198,7 @@ def test_pause_and_resume(session: zenoh.Session, service: SMCService) -> None:
 def test_the_simulated_worlds_run_against_the_service(
     session: zenoh.Session, service: SMCService, name: str
 ) -> None:
-    from adapters.sim import make_sim_world
+    from sensorimotor.adapters.sim import make_sim_world
 
     world = make_sim_world(name)
     with AgentLink(session, name) as link:

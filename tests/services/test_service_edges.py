@@ -10,10 +10,10 @@ import pytest
 
 from sct_model import Fold
 from sct_model.events import Event, ObsEvent, RewardEvent, RunEvent
-from services import protocol
-from services.service import SMCService
-from store.recorder import InMemoryRecorder, Receipt
-from store.replay import replay
+from sensorimotor.services import protocol
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.recorder import InMemoryRecorder, Receipt
+from sensorimotor.store.replay import replay
 
 R = {"run": "r", "agent": "ag"}
 

@@ -16,8 +16,8 @@ from urllib.parse import quote
 
 import pytest
 
-from store.log import SqlLog
-from store.recorder import InMemoryRecorder, Recorder
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import InMemoryRecorder, Recorder
 
 PG_URL = os.environ.get("SCT_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 _pg_state: dict[str, str | None] = {}

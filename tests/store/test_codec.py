@@ -19,12 +19,12 @@ from sct_model.events import (
     RewardEvent,
     RunEvent,
 )
-from store.codec import OBS, RUN, EpisodeCounter, decode, encode
-from store.log import SqlLog
-from store.recorder import InMemoryRecorder
-from store.scan import scan_log
-from store.schema import KIND_CODES
-from store.synthetic import walk_events
+from sensorimotor.store.codec import OBS, RUN, EpisodeCounter, decode, encode
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import InMemoryRecorder
+from sensorimotor.store.scan import scan_log
+from sensorimotor.store.schema import KIND_CODES
+from sensorimotor.store.synthetic import walk_events
 
 ids = st.sampled_from(["r1", "r2", "run-x"])
 agents = st.sampled_from(["a1", "bot_2"])

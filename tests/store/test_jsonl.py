@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from sct_model.events import EVENT_TYPES
-from store.errors import LogError
-from store.jsonl import export_jsonl, import_jsonl
-from store.log import SqlLog
-from store.synthetic import walk_events
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.jsonl import export_jsonl, import_jsonl
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.synthetic import walk_events
 from tests.store.test_recorder_contract import every_kind
 
 COMMON = {"kind", "run", "agent", "v"}

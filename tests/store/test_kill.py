@@ -13,15 +13,15 @@ import time
 from pathlib import Path
 
 from sct_model.events import ObsEvent
-from store.log import SqlLog
+from sensorimotor.store.log import SqlLog
 
 ROOT = Path(__file__).resolve().parents[2]
 BATCH = 250
 CHILD = r"""
 import os, sys
 from sct_model.events import ObsEvent, RunEvent
-from store.log import SqlLog
-from store.writer import BatchWriter
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.writer import BatchWriter
 
 db, acks, run = sys.argv[1], sys.argv[2], sys.argv[3]
 BATCH = int(sys.argv[4])

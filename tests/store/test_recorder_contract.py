@@ -16,9 +16,9 @@ from sct_model.events import (
     RewardEvent,
     RunEvent,
 )
-from store.errors import LogError
-from store.log import SqlLog
-from store.recorder import Recorder
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import Recorder
 from tests.store.conftest import Backend
 
 

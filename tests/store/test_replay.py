@@ -12,12 +12,12 @@ import pytest
 from sct_model.belief import BeliefConfig
 from sct_model.events import ActionEvent, Event, ObsEvent
 from sct_model.fold import Fold
-from store.errors import LogError
-from store.log import SqlLog
-from store.recorder import InMemoryRecorder
-from store.replay import replay
-from store.snapshots import list_snapshots, load_snapshot, save_snapshot, scope_of
-from store.synthetic import decided_events, walk_events
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import InMemoryRecorder
+from sensorimotor.store.replay import replay
+from sensorimotor.store.snapshots import list_snapshots, load_snapshot, save_snapshot, scope_of
+from sensorimotor.store.synthetic import decided_events, walk_events
 
 
 def two_agents() -> list[Event]:

@@ -12,11 +12,11 @@ import pytest
 
 from sct_model import events as ev
 from sct_model.events import ObsEvent, RewardEvent
-from store.errors import LogError
-from store.info import log_info
-from store.log import SqlLog
-from store.replay import replay
-from store.synthetic import walk_events
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.info import log_info
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from sensorimotor.store.synthetic import walk_events
 from tests.store.conftest import _plain
 from tests.store.test_recorder_contract import episode, run_event
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from sct_model.events import Event, ObsEvent
-from store.errors import LogError
-from store.log import SqlLog
-from store.writer import BatchWriter, WriterClosed
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.writer import BatchWriter, WriterClosed
 from tests.store.test_recorder_contract import episode, run_event
 
 

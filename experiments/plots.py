@@ -1,7 +1,7 @@
 """The experiments' figures as PNG files, drawn from their JSON results alone.
 
 The only module of the project that imports matplotlib (the optional extra ``figures``:
-``pip install 'sct[figures]'``); without it :func:`draw` raises :class:`FiguresUnavailable`
+``pip install 'sensorimotor[figures]'``); without it :func:`draw` raises :class:`FiguresUnavailable`
 with that advice, and the experiments still write their numbers and logs. Every function takes
 the results dict an experiment returned (or read back from its JSON file), so figures can be
 redrawn without running anything (``sct experiment NAME --replot``).
@@ -51,7 +51,7 @@ def _pyplot() -> Any:
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise FiguresUnavailable(
             "figures need matplotlib, the optional extra 'figures': "
-            "pip install 'sct[figures]' (the numbers and the log were written anyway)"
+            "pip install 'sensorimotor[figures]' (the numbers and the log were written anyway)"
         ) from exc
     return plt
 

@@ -31,13 +31,13 @@ Seeding: the world is reset with ``seed``; the agent draws from its own generato
 ``[seed, 1]``. The same seed gives the same figures.
 
 The agent is pluggable (:class:`Agent`): by default :class:`ModelAgent`, the model choosing
-with its own generator; the experiments of :mod:`adapters.sim.experiments` pass one that
+with its own generator; the experiments of :mod:`experiments` pass one that
 folds every step through the event log's fold and records the events. ``on_step`` sees every
 step (:class:`StepRecord`) for figures of one's own.
 
 Measured (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds)::
 
-    from adapters.sim.training import train_pusher_seeds
+    from sensorimotor.experiments.training import train_pusher_seeds
     train_pusher_seeds(60_000, range(10), workers=2)["summary"]
 
 * Default world, seeds 0-9: 98.5 ± 0.3 % of the pushes in the exploitation phase to the
@@ -65,9 +65,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from adapters.sim.pusher import PusherWorld
-from adapters.world import Info
 from sct_model import Decision, SMCModel, Strategy
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.adapters.world import Info
 
 __all__ = [
     "AGENT_STREAM",

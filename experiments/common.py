@@ -28,7 +28,6 @@ from typing import Any, cast
 
 import numpy as np
 
-from adapters.world import Info
 from sct_model import STRATEGIES, BeliefConfig, Decision, Fold, SMCModel, Strategy
 from sct_model.events import (
     ActionEvent,
@@ -41,6 +40,7 @@ from sct_model.events import (
     RunEvent,
 )
 from sct_model.fold import AgentState
+from sensorimotor.adapters.world import Info
 
 __all__ = [
     "EventLog",

@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from adapters.profile import ProfileClass
-from adapters.sim.experiments.common import (
+from sensorimotor.adapters.profile import ProfileClass
+from sensorimotor.adapters.sim.pusher import ARM_STATES, PUSHER_ACTIONS
+from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
@@ -42,9 +43,8 @@ from adapters.sim.experiments.common import (
     settings_dict,
     spread,
 )
-from adapters.sim.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
-from adapters.sim.pusher import ARM_STATES, PUSHER_ACTIONS
-from adapters.sim.training import StepRecord, train_pusher
+from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
+from sensorimotor.experiments.training import StepRecord, train_pusher
 
 __all__ = ["Fig4Settings", "run_fig4"]
 

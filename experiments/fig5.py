@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from adapters.sim.experiments.common import (
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
@@ -50,9 +51,8 @@ from adapters.sim.experiments.common import (
     stream_rng,
     sub_seed,
 )
-from adapters.sim.experiments.pusher import PusherSetup, logged_pusher, make_world
-from adapters.sim.pusher import PusherWorld
-from adapters.sim.training import StepRecord, train_pusher
+from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
+from sensorimotor.experiments.training import StepRecord, train_pusher
 
 __all__ = ["Fig5Settings", "recognition_test", "run_fig5", "score_presentations"]
 

@@ -45,8 +45,10 @@ from typing import Any
 
 import numpy as np
 
-from adapters.sim.arena import ArenaGeometry, ArenaWorld
-from adapters.sim.experiments.common import (
+from sct_model import Fold, HierarchicalReward, RandomExploration, SMCModel
+from sensorimotor.adapters.sim.arena import ArenaGeometry, ArenaWorld
+from sensorimotor.adapters.world import Info
+from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
@@ -59,8 +61,6 @@ from adapters.sim.experiments.common import (
     stream_rng,
     sub_seed,
 )
-from adapters.world import Info
-from sct_model import Fold, HierarchicalReward, RandomExploration, SMCModel
 
 __all__ = ["Fig3Settings", "run_fig3"]
 

@@ -2,11 +2,11 @@
 and an exploration strategy that need not try everything first.
 
 Every condition is ``len(seeds)`` runs of the pusher for ``steps`` steps, each followed by the
-recognition test of :mod:`adapters.sim.experiments.fig5` (``presentations`` presentations of
+recognition test of :mod:`experiments.fig5` (``presentations`` presentations of
 10 steps, every class of the run). A condition is a strategy (``schema``: the decision schema
 of Fig. 2; ``count``: :class:`sct_model.exploration.CountBasedExploration`), a number of object
-classes (the first k of :data:`~adapters.sim.experiments.pusher.CLASS_ORDER`, sides alternating,
-see :mod:`adapters.sim.experiments.pusher`), history lengths, placement jitter and slip scale.
+classes (the first k of :data:`~experiments.pusher.CLASS_ORDER`, sides alternating,
+see :mod:`experiments.pusher`), history lengths, placement jitter and slip scale.
 The studies:
 
 * ``sorting``: every strategy x ``classes`` (2..5), histories 1-3, the default world.
@@ -28,7 +28,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from adapters.sim.experiments.common import (
+from sct_model import Strategy
+from sct_model.exploration import CountBasedExploration
+from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
@@ -39,8 +41,8 @@ from adapters.sim.experiments.common import (
     spread,
     wilson,
 )
-from adapters.sim.experiments.fig5 import recognition_test, score_presentations
-from adapters.sim.experiments.pusher import (
+from sensorimotor.experiments.fig5 import recognition_test, score_presentations
+from sensorimotor.experiments.pusher import (
     CLASS_ORDER,
     PusherSetup,
     PushTally,
@@ -50,9 +52,7 @@ from adapters.sim.experiments.pusher import (
     make_world,
     mastery_step,
 )
-from adapters.sim.training import correct_sides, train_pusher
-from sct_model import Strategy
-from sct_model.exploration import CountBasedExploration
+from sensorimotor.experiments.training import correct_sides, train_pusher
 
 __all__ = ["BeyondSettings", "Condition", "run_beyond"]
 

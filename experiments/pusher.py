@@ -11,7 +11,7 @@ loss after a change of direction (``reversal_loss_cm``); the mean loss stays at 
 drive without slip, 1 the default world.
 
 **Pushes and mastery.** :class:`PushTally` (an ``on_step`` of
-:func:`~adapters.sim.training.train_pusher`) lists every push of a class with a rule as
+:func:`~experiments.training.train_pusher`) lists every push of a class with a rule as
 (step, label, side, correct). :func:`mastery_step` is the first step at which ``share`` of the
 last ``window`` pushes went to the correct side: the steps-to-mastery of the sorting task,
 measured on what the robot did, whatever its strategy calls its decisions.
@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from adapters.sim.experiments.common import EventLog, LoggedAgent, Progress
-from adapters.sim.layout import PusherGeometry
-from adapters.sim.observer import PusherObserver, PushRule, Side
-from adapters.sim.pusher import PusherWorld
-from adapters.sim.slip import SlipConfig
-from adapters.sim.training import StepRecord
 from sct_model import Strategy
+from sensorimotor.adapters.sim.layout import PusherGeometry
+from sensorimotor.adapters.sim.observer import PusherObserver, PushRule, Side
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.adapters.sim.slip import SlipConfig
+from sensorimotor.experiments.common import EventLog, LoggedAgent, Progress
+from sensorimotor.experiments.training import StepRecord
 
 __all__ = [
     "CLASS_ORDER",

@@ -21,7 +21,7 @@ NAMES: tuple[str, ...] = ("fig3", "fig4", "fig5", "fig6", "beyond")
 
 
 def experiment(name: str) -> Any:
-    """The :class:`~adapters.sim.experiments.common.Experiment` called ``name``."""
+    """The :class:`~experiments.common.Experiment` called ``name``."""
     if name not in NAMES:
         raise ValueError(f"unknown experiment {name!r}; allowed: {', '.join(NAMES)}")
     return importlib.import_module(f"{__name__}.{name}").EXPERIMENT

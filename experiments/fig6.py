@@ -1,7 +1,7 @@
 """Fig. 6: operant conditioning of the pusher (Maye & Engel, ICRA 2011, section III-B-3).
 
 One run per seed (the paper's can and box, the decision schema of Fig. 2, histories 1-3,
-``steps`` steps) through :func:`~adapters.sim.training.train_pusher`, every step logged.
+``steps`` steps) through :func:`~experiments.training.train_pusher`, every step logged.
 
 * **Fig. 6** (``figure.runs``): per class and window of ``window`` steps, the most rewards in
   a row with that class in front ("maximum number of consecutive episodes of pushing the
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from adapters.sim.experiments.common import (
+from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
@@ -39,7 +39,7 @@ from adapters.sim.experiments.common import (
     settings_dict,
     spread,
 )
-from adapters.sim.experiments.pusher import (
+from sensorimotor.experiments.pusher import (
     PusherSetup,
     PushTally,
     accuracy,
@@ -48,7 +48,7 @@ from adapters.sim.experiments.pusher import (
     make_world,
     mastery_step,
 )
-from adapters.sim.training import correct_sides, train_pusher
+from sensorimotor.experiments.training import correct_sides, train_pusher
 
 __all__ = ["Fig6Settings", "run_fig6"]
 
