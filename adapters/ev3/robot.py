@@ -18,7 +18,7 @@ blocked: its motor is stopped, it is driven back up, the step's feedback is the 
 and the arm counts as up. Arm angles are measured from where they were at ``reset`` (up).
 
 Feedback: with ``[observer] rewards = "rules"`` the III-B-3 rules of
-:class:`adapters.sim.observer.PusherObserver` are applied on the PC from the arm state, the
+:class:`adapters.pusher_task.PusherObserver` are applied on the PC from the arm state, the
 action and the object the experimenter said is in front (``reset(options={"object": ...})``
 or :meth:`EV3PusherWorld.place`); with ``"person"`` only the penalty comes from the world and a
 person's rewards come over the bus.
@@ -53,14 +53,18 @@ from sensorimotor.adapters.ev3.transport import (
     Sample,
 )
 from sensorimotor.adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
-from sensorimotor.adapters.sim.observer import PusherObserver
-from sensorimotor.adapters.sim.pusher import ARM_STATES, PUSHER_ACTIONS
+from sensorimotor.adapters.pusher_task import (
+    ARM_STATES,
+    PUSHER_ACTIONS,
+    PusherObserver,
+    action_mask,
+    arm_action,
+    arm_state,
+    locomotion,
+)
 from sensorimotor.adapters.world import Info, check_action
 
 __all__ = ["EV3PusherWorld", "Motion"]
-
-_LOWER = {5: "left", 7: "right"}
-_RAISE = {4: "left", 6: "right"}
 
 
 @dataclass
@@ -215,14 +219,17 @@ class EV3PusherWorld:
         blocked = False
         reconnected = 0
         try:
+            move, arm = locomotion(action), arm_action(action)
             if not executed:
                 motion = self._still(self.config.sensor.still_samples)
-            elif action < 4:
-                motion = self._locomotion(action)
-            elif action in _LOWER:
-                motion, blocked = self._lower(_LOWER[action])
-            else:
-                motion = self._raise(_RAISE[action])
+            elif move is not None:
+                motion = self._locomotion(*move)
+            elif arm is not None and arm[1]:
+                motion, blocked = self._lower(arm[0])
+            elif arm is not None:
+                motion = self._raise(arm[0])
+            else:  # check_action let through an action the task does not know
+                raise AssertionError(f"action {action} is neither a move nor an arm action")
         except BrickConnectionError as exc:
             motion = self._recover(action, exc)
             reconnected = 1
@@ -244,13 +251,12 @@ class EV3PusherWorld:
 
     # -- state --------------------------------------------------------------------------
     def action_mask(self) -> tuple[bool, ...]:
-        left, right = self._down["left"], self._down["right"]
-        return (True, True, True, True, left, not left, right, not right)
+        return action_mask(self._down["left"], self._down["right"])
 
     @property
     def arm_state(self) -> int:
         """0 both up, 1 left down, 2 right down, 3 both down."""
-        return int(self._down["left"]) + 2 * int(self._down["right"])
+        return arm_state(self._down["left"], self._down["right"])
 
     def _require_open(self) -> None:
         if not self._open:
@@ -298,10 +304,9 @@ class EV3PusherWorld:
         }
 
     # -- movements ----------------------------------------------------------------------
-    def _locomotion(self, action: int) -> Motion:
+    def _locomotion(self, sign: int, hard: bool) -> Motion:
         drive = self.config.drive
-        cm = drive.little_cm if action in (0, 2) else drive.hard_cm
-        sign = -1 if action in (0, 1) else 1
+        cm = drive.hard_cm if hard else drive.little_cm
         degrees = drive.degrees(cm)
         moves = {
             port: sign * pol * degrees

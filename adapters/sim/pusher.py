@@ -7,7 +7,8 @@ object, and an ultrasound sensor on its axis looking ahead (:mod:`adapters.sim.s
 * 8 actions, in the paper's order: little/hard left, little/hard right (locomotion), left arm
   up/down, right arm up/down. 4 arm states: both up, left down, right down, both down. Raising
   an arm that is up or lowering one that is down is impossible: ``info["action_mask"]`` marks
-  it, and ``step`` treats it as a no-op (the robot stands still, no feedback).
+  it, and ``step`` treats it as a no-op (the robot stands still, no feedback). The task
+  (actions, arm states, mask, the observer's rules) is :mod:`adapters.pusher_task`.
 * During every action the sensor samples a distance profile (``SonarConfig.n_samples`` ray casts
   against the object's real outline, spread over the action's physics steps; the robot stands
   still during arm actions), classified by :func:`adapters.profile.classify_profile` into the
@@ -19,7 +20,7 @@ object, and an ultrasound sensor on its axis looking ahead (:mod:`adapters.sim.s
   arm onto the object is blocked (the arm stays up) and penalized. An object pushed
   ``push_distance_cm`` away from where it was put down is taken away and the simulated
   experimenter puts a new one, of a random class, in front of the robot.
-* The simulated observer (:mod:`adapters.sim.observer`) gives the feedback (III-B-3): it
+* The simulated observer (:mod:`adapters.pusher_task`) gives the feedback (III-B-3): it
   rewards lowering the correct arm and moving the correct way with it lowered while the object
   is in sight (the robot is "exploring" it), from the robot's state and action alone, as the
   paper's control program did. The observer's module docstring says why a reward for measured
@@ -43,6 +44,13 @@ import numpy as np
 import pymunk
 
 from sensorimotor.adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
+from sensorimotor.adapters.pusher_task import (
+    ARM_STATES,
+    PUSHER_ACTIONS,
+    PusherObserver,
+    action_mask,
+    arm_state,
+)
 from sensorimotor.adapters.sim.layout import PusherGeometry
 from sensorimotor.adapters.sim.objects import (
     OBJECT_CATALOGUE,
@@ -52,24 +60,12 @@ from sensorimotor.adapters.sim.objects import (
     make_object,
     random_pose,
 )
-from sensorimotor.adapters.sim.observer import PusherObserver
 from sensorimotor.adapters.sim.slip import SlipConfig, slipped_distance
 from sensorimotor.adapters.sim.sonar import Sonar, SonarConfig
 from sensorimotor.adapters.world import Info, check_action
 
 __all__ = ["ARM_STATES", "PUSHER_ACTIONS", "PusherGeometry", "PusherWorld"]
 
-PUSHER_ACTIONS: tuple[str, ...] = (
-    "little left",
-    "hard left",
-    "little right",
-    "hard right",
-    "left arm up",
-    "left arm down",
-    "right arm up",
-    "right arm down",
-)
-ARM_STATES: tuple[str, ...] = ("both up", "left down", "right down", "both down")
 ARM_CATEGORY = 0b10
 _RAISED = pymunk.ShapeFilter(categories=ARM_CATEGORY, mask=0)
 _LOWERED = pymunk.ShapeFilter(categories=ARM_CATEGORY, mask=OBJECT_CATEGORY)
@@ -305,13 +301,12 @@ class PusherWorld:
     # -- state ----------------------------------------------------------------------------
     def action_mask(self) -> tuple[bool, ...]:
         """Which actions are possible now (arm actions depend on the arm state)."""
-        left, right = self._down["left"], self._down["right"]
-        return (True, True, True, True, left, not left, right, not right)
+        return action_mask(self._down["left"], self._down["right"])
 
     @property
     def arm_state(self) -> int:
         """0 both up, 1 left down, 2 right down, 3 both down."""
-        return int(self._down["left"]) + 2 * int(self._down["right"])
+        return arm_state(self._down["left"], self._down["right"])
 
     def _require_open(self) -> np.random.Generator:
         if not self._open or self._rng is None:

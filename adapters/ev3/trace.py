@@ -1,0 +1,1 @@
+"""Brick traces: every frame sent to the brick and every reply, as JSON lines (to come)."""
