@@ -116,8 +116,8 @@ def _wiggle(
     forward = moved[0] - before
     ok = abs(forward - degrees) <= config.arms.tolerance_deg
     text = (
-        f"motor {port} ({role}): turned {forward:+.0f} of +{degrees} degrees and back to "
-        f"{moved[1] - before:+.0f}"
+        f"motor {port} ({role}): turned {round(forward):+d} of +{degrees} degrees and back to "
+        f"{round(moved[1] - before):+d}"
     )
     if not ok:
         text += " - not as commanded: check the cable, and that nothing holds the motor"

@@ -331,16 +331,34 @@ class FakeBrick:
             if kind == bc.DIRECT_COMMAND_REPLY:
                 conn.sendall(struct.pack("<H", len(reply) + 2) + counter + reply)
 
+    def _wait(self, done: Callable[[], bool], limit_s: float) -> None:
+        """opOutput_Ready: hold the reply (the lock is let go meanwhile) until ``done()``."""
+        until = self.body.time + limit_s
+        while not done() and self.body.time < until and not self._stop.is_set():
+            self._lock.release()
+            try:
+                time.sleep(0.002)
+            finally:
+                self._lock.acquire()
+            self._sync()
+
     def _execute(self, body: bytes) -> bytes:
         """Run one direct command; return the reply after the counter (type + memory)."""
         if len(body) < 5:
             return bytes((bc.DIRECT_REPLY_ERROR,))
         (header,) = struct.unpack("<H", body[3:5])
-        global_mem = header & 0x3FF
+        global_mem, local_mem = header & 0x3FF, header >> 10
         with self._lock:
             self._sync()
             try:
-                memory = execute(body[5:], global_mem, self.body, self.info)
+                memory = execute(
+                    body[5:],
+                    global_mem,
+                    self.body,
+                    self.info,
+                    local_mem=local_mem,
+                    wait=self._wait,
+                )
                 status = bc.DIRECT_REPLY
             except VMError as exc:
                 self.info.errors.append(str(exc))

@@ -14,9 +14,12 @@
 Time is the brick's: ``advance(seconds)`` runs the motors and the space in fixed steps. The
 simulated experimenter puts an object in front of the robot at the start, and a new one when an
 object was pushed ``push_distance_cm`` sideways or the robot left it ``lost_cm`` behind.
-Motor semantics follow the firmware's step moves: a step move runs ``|steps|`` degrees at the
-given speed (percent of the motor's top speed; no ramps) in the direction of the speed's sign,
-then brakes and is no longer busy.
+Motor semantics follow the firmware's output opcodes (:class:`Program`): a step move runs its
+three phases (ramp up, hold, ramp down) over degrees, a time move over milliseconds, at a
+percent of the motor's top speed in the direction of the speed's sign, then stops and is no
+longer busy; opOutput_Speed/_Power and Start run without limit until opOutput_Stop. Speed
+(regulated) and power (unregulated) moves turn alike without load; braking and coasting both
+stop dead.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from sensorimotor.adapters.sim.pusher import ARM_CATEGORY
 from sensorimotor.adapters.sim.slip import SlipConfig, slipped_distance
 from sensorimotor.adapters.sim.sonar import Sonar, SonarConfig
 
-__all__ = ["MAX_DEG_S", "FakeMotor", "FakePusherBrick"]
+__all__ = ["MAX_DEG_S", "RAMP_FLOOR", "FakeMotor", "FakePusherBrick", "Program"]
 
 LARGE, MEDIUM, ULTRASONIC, NONE = 7, 8, 30, 126
 MAX_DEG_S: dict[int, float] = {LARGE: 1050.0, MEDIUM: 1560.0}
@@ -52,23 +55,98 @@ _LOWERED = pymunk.ShapeFilter(categories=ARM_CATEGORY, mask=OBJECT_CATEGORY)
 _PLACEMENT_TRIES = 20
 
 
+RAMP_FLOOR = 0.1
+"""The slowest a ramp runs, as a fraction of the move's speed (a ramp from standstill that
+started at 0 would never start)."""
+
+
+@dataclass
+class Program:
+    """The move an output runs: a profiled step or time move, or one without limit.
+
+    ``kind``: "deg" (opOutput_Step_*: ``steps`` in degrees), "ms" (opOutput_Time_*: in
+    milliseconds) or "run" (opOutput_Speed/_Power and Start, or three zero steps). ``target``:
+    percent of the motor's top speed, signed (the direction); ``done``: degrees turned or ms
+    run so far. The speed rises linearly over ``steps[0]``, holds over ``steps[1]`` and falls
+    over ``steps[2]``, never below :data:`RAMP_FLOOR` of ``target``.
+    """
+
+    kind: str
+    target: float
+    steps: tuple[float, ...]
+    regulated: bool
+    brake: bool
+    done: float = 0.0
+
+    @property
+    def total(self) -> float:
+        return float(sum(self.steps))
+
+    @property
+    def left(self) -> float:
+        return self.total - self.done if self.kind != "run" else math.inf
+
+    def fraction(self) -> float:
+        if self.kind == "run":
+            return 1.0
+        up, hold, down = self.steps
+        if up > 0 and self.done < up:
+            return max(self.done / up, RAMP_FLOOR)
+        if down > 0 and self.done > up + hold:
+            return max((self.total - self.done) / down, RAMP_FLOOR)
+        return 1.0
+
+    def velocity(self, top_deg_s: float) -> float:
+        """Degrees per brick second now (signed)."""
+        return top_deg_s * max(-100.0, min(100.0, self.target)) / 100.0 * self.fraction()
+
+    def nominal_degrees(self, kind: int) -> float:
+        """How far the move turns the motor without load (for the drive's gear slip)."""
+        if self.kind == "deg":
+            return self.total
+        top = MAX_DEG_S[kind] * abs(self.target) / 100.0
+        if self.kind == "ms":
+            up, hold, down = self.steps
+            return top * (hold + (up + down) / 2.0) / 1000.0
+        return top  # no limit: slip as for a second's run
+
+
 @dataclass
 class FakeMotor:
-    """One motor's state: tacho (degrees), the step move under way, counters for tests."""
+    """One motor: its angle, the move under way, and counters for tests.
+
+    ``angle`` is how far the shaft has turned since the brick started; the tacho read as a
+    sensor (``tacho``) counts from the last opOutput_Clr_Count, the output's own count
+    (opOutput_Read) from the last opOutput_Reset.
+    """
 
     port: str
     kind: int
-    tacho: float = 0.0
+    angle: float = 0.0
+    sensor_zero: float = 0.0
+    count_zero: float = 0.0
     velocity: float = 0.0
-    """Degrees per brick second of the move under way (signed)."""
-    remaining: float = 0.0
-    busy: bool = False
+    """Degrees per brick second in the last physics step (signed)."""
+    program: Program | None = None
+    target: int = 0
+    """Percent of the last opOutput_Speed/_Power (for the next opOutput_Start)."""
+    regulated: bool = True
+    polarity: int = 1
     stalled: bool = False
     """True while the motor pushes against something and does not turn."""
     moves: int = 0
     stops: int = 0
     history: list[tuple[float, str, float]] = field(default_factory=list)
     """(brick time, "move" | "stop" | "done", value) for tests."""
+
+    @property
+    def tacho(self) -> float:
+        """Degrees, as read by opInput_Device on input 16..19 (READY_SI mode 0)."""
+        return self.angle - self.sensor_zero
+
+    @property
+    def busy(self) -> bool:
+        return self.program is not None
 
 
 class FakePusherBrick:
@@ -229,6 +307,11 @@ class FakePusherBrick:
         kind = self.types.get(name) if name is not None else None
         return NONE if kind is None else kind
 
+    def device_mode(self, no: int) -> int:
+        """GET_TYPEMODE's mode: every device is in its mode 0 (cm, degrees) until read in
+        another one; the fake does not keep a mode per port."""
+        return 0
+
     @staticmethod
     def _port_name(no: int) -> str | None:
         if 0 <= no < 4:
@@ -237,16 +320,46 @@ class FakePusherBrick:
             return MOTOR_PORTS[no - 16]
         return None
 
+    def _distance_cm(self) -> float:
+        d = self._sonar.read(self._space, (self.robot_x, 0.0), self.rng)
+        return NO_ECHO_CM if not math.isfinite(d) else min(round(d, 1), NO_ECHO_CM)
+
     def read(self, no: int) -> float:
         """The SI value of input ``no`` in mode 0: cm for the ultrasonic, degrees for a motor."""
+        return self.sense(no, 0, "si")
+
+    def sense(self, no: int, mode: int, form: str) -> float:
+        """Input ``no`` in ``mode`` as ``form`` "si", "raw" or "pct"; KeyError if impossible.
+
+        Ultrasonic: mode 0 cm (SI in 0.1 cm, 255 = no echo; raw: whole cm, which is what
+        ``ev3-dc``'s ``Ultrasonic.distance`` reads), mode 1 inches (0.1 in, 100 = no echo).
+        Motors: mode 0 degrees, 1 rotations, 2 speed (percent).
+        """
         kind = self.device_type(no)
-        if kind == ULTRASONIC:
-            d = self._sonar.read(self._space, (self.robot_x, 0.0), self.rng)
-            return NO_ECHO_CM if not math.isfinite(d) else min(round(d, 1), NO_ECHO_CM)
         name = self._port_name(no)
-        if kind in (LARGE, MEDIUM) and name is not None:
-            return self.motors[name].tacho
-        raise KeyError(f"nothing to read on input {no}")
+        if kind == ULTRASONIC:
+            if mode not in (0, 1):
+                raise KeyError(f"input {no}: the ultrasonic is read in mode 0 (cm) or 1 (inch)")
+            cm = self._distance_cm()
+            value = cm if mode == 0 else (100.0 if cm >= NO_ECHO_CM else round(cm / 2.54, 1))
+            full = NO_ECHO_CM if mode == 0 else 100.0
+        elif kind in (LARGE, MEDIUM) and name is not None:
+            motor = self.motors[name]
+            if mode == 0:
+                value, full = motor.tacho, 360.0
+            elif mode == 1:
+                value, full = motor.tacho / 360.0, 1.0
+            elif mode == 2:
+                value, full = round(100.0 * motor.velocity / MAX_DEG_S[motor.kind]), 100.0
+            else:
+                raise KeyError(f"input {no}: a motor is read in mode 0, 1 or 2, not {mode}")
+        else:
+            raise KeyError(f"nothing to read on input {no}")
+        if form == "raw":
+            return float(round(value))
+        if form == "pct":
+            return float(max(0, min(100, round(100.0 * value / full))))
+        return value
 
     # -- motor commands ---------------------------------------------------------------
     def _ports(self, mask: int) -> list[FakeMotor]:
@@ -254,44 +367,112 @@ class FakePusherBrick:
             m for i, p in enumerate(MOTOR_PORTS) if mask & (1 << i) and (m := self.motors.get(p))
         ]
 
-    def step_move(self, mask: int, speed: int, steps: int) -> None:
-        """opOutput_Step_Speed/_Step_Power: run ``steps`` degrees at ``speed`` percent."""
+    def motor(self, no: int) -> FakeMotor | None:
+        """The motor on output ``no`` (0..3 = A..D), or None."""
+        return self.motors.get(MOTOR_PORTS[no]) if 0 <= no < 4 else None
+
+    def profiled_move(
+        self,
+        mask: int,
+        target: int,
+        steps: tuple[int, int, int],
+        *,
+        unit: str,
+        regulated: bool,
+        brake: bool,
+    ) -> None:
+        """opOutput_Step_/Time_ Speed/Power: ramp up over ``steps[0]``, hold over
+        ``steps[1]``, ramp down over ``steps[2]`` (degrees for ``unit="deg"``, ms for
+        ``"ms"``) at ``target`` percent; three zeros run without limit."""
         for motor in self._ports(mask):
             motor.moves += 1
-            motor.history.append((self.time, "move", math.copysign(steps, speed)))
-            if speed == 0:
+            total = float(sum(steps))
+            motor.history.append((self.time, "move", math.copysign(total, target)))
+            if target == 0:
+                motor.program = None
                 continue
-            if steps <= 0:  # the firmware's "no limit": the adapter must never send it
-                motor.remaining = math.inf
-            else:
-                motor.remaining = float(steps)
-            motor.velocity = MAX_DEG_S[motor.kind] * max(-100, min(100, speed)) / 100.0
-            motor.busy = True
+            kind = unit if total > 0 else "run"
+            motor.program = Program(
+                kind, motor.polarity * target, tuple(map(float, steps)), regulated, brake
+            )
             motor.stalled = False
             if motor.port in self._drive_polarity:
-                self._new_drive_move(motor, steps)
+                self._new_drive_move(motor, motor.program.nominal_degrees(motor.kind))
 
-    def _new_drive_move(self, motor: FakeMotor, steps: int) -> None:
-        direction = 1 if motor.velocity * self._drive_polarity[motor.port] > 0 else -1
-        nominal = steps * self.config.drive.cm_per_degree
+    def step_move(self, mask: int, speed: int, steps: int) -> None:
+        """A step move without ramps: ``steps`` degrees at ``speed`` percent (0 = no limit)."""
+        self.profiled_move(mask, speed, (0, steps, 0), unit="deg", regulated=True, brake=True)
+
+    def set_target(self, mask: int, percent: int, *, regulated: bool) -> None:
+        """opOutput_Speed/_Power: the speed or power of the next opOutput_Start; a motor
+        running without limit changes at once."""
+        for motor in self._ports(mask):
+            motor.target, motor.regulated = percent, regulated
+            program = motor.program
+            if program is not None and program.kind == "run":
+                program.target, program.regulated = motor.polarity * percent, regulated
+                if percent == 0:
+                    motor.program = None
+
+    def start(self, mask: int) -> None:
+        """opOutput_Start: a motor with a profiled move runs it already; one without runs
+        without limit at the last opOutput_Speed/_Power."""
+        for motor in self._ports(mask):
+            if motor.program is not None or motor.target == 0:
+                continue
+            motor.moves += 1
+            motor.history.append((self.time, "move", math.inf))
+            motor.program = Program(
+                "run", motor.polarity * motor.target, (0.0, 0.0, 0.0), motor.regulated, True
+            )
+            if motor.port in self._drive_polarity:
+                self._new_drive_move(motor, motor.program.nominal_degrees(motor.kind))
+
+    def set_polarity(self, mask: int, polarity: int) -> None:
+        """opOutput_Polarity: 1 forward, -1 backward, 0 toggle (for the next moves)."""
+        for motor in self._ports(mask):
+            motor.polarity = -motor.polarity if polarity == 0 else polarity
+
+    def _new_drive_move(self, motor: FakeMotor, nominal_degrees: float) -> None:
+        program = motor.program
+        assert program is not None
+        direction = 1 if program.target * self._drive_polarity[motor.port] > 0 else -1
+        nominal = nominal_degrees * self.config.drive.cm_per_degree
         reversed_ = self._direction not in (0, direction)
         self._direction = direction
         if nominal > 0 and math.isfinite(nominal):
             self._slip_ratio = slipped_distance(nominal, reversed_, self.slip, self.rng) / nominal
 
-    def stop(self, mask: int) -> None:
+    def stop(self, mask: int, *, brake: bool = True) -> None:
+        """opOutput_Stop (braking or coasting: the fake stops dead either way)."""
         for motor in self._ports(mask):
             motor.stops += 1
             motor.history.append((self.time, "stop", motor.tacho))
-            motor.busy = motor.stalled = False
-            motor.velocity = motor.remaining = 0.0
+            motor.program = None
+            motor.stalled = False
+            motor.velocity = 0.0
 
     def busy(self, mask: int) -> bool:
+        """opOutput_Test: a motor of ``mask`` runs (a profiled move, or without limit)."""
         return any(m.busy for m in self._ports(mask))
 
     def clear_count(self, mask: int) -> None:
+        """opOutput_Clr_Count: the tacho read as a sensor (input 16..19) starts at 0."""
         for motor in self._ports(mask):
-            motor.tacho = 0.0
+            motor.sensor_zero = motor.angle
+
+    def reset_count(self, mask: int) -> None:
+        """opOutput_Reset: the output's own tacho count (opOutput_Read) starts at 0."""
+        for motor in self._ports(mask):
+            motor.count_zero = motor.angle
+
+    def output_read(self, no: int) -> tuple[int, int]:
+        """opOutput_Read: (speed in percent, the output's tacho count)."""
+        motor = self.motor(no)
+        if motor is None:
+            return 0, 0
+        speed = round(100.0 * motor.velocity / MAX_DEG_S[motor.kind])
+        return max(-100, min(100, speed)), round(motor.angle - motor.count_zero)
 
     # -- time -------------------------------------------------------------------------
     def _moving(self) -> bool:
@@ -316,20 +497,22 @@ class FakePusherBrick:
     def _tick(self, dt: float) -> None:
         drive_sum = 0.0
         for motor in self.motors.values():
-            if not motor.busy:
+            program = motor.program
+            if program is None:
+                motor.velocity = 0.0
                 continue
-            delta = motor.velocity * dt
-            if abs(delta) >= motor.remaining:
-                delta = math.copysign(motor.remaining, delta)
+            delta = program.velocity(MAX_DEG_S[motor.kind]) * dt
+            if program.kind == "deg":
+                delta = math.copysign(min(abs(delta), program.left), delta)
             if motor.port in self._arm_side:
                 delta = self._arm_motion(motor, delta)
-            motor.tacho += delta
-            if math.isfinite(motor.remaining):
-                motor.remaining -= abs(delta) if not motor.stalled else 0.0
-                if motor.remaining <= 1e-9 and not motor.stalled:
-                    motor.busy = False
-                    motor.velocity = motor.remaining = 0.0
-                    motor.history.append((self.time, "done", motor.tacho))
+            motor.angle += delta
+            motor.velocity = delta / dt
+            program.done += abs(delta) if program.kind == "deg" else 1000.0 * dt
+            if program.kind != "run" and program.left <= 1e-9:
+                motor.program = None
+                motor.velocity = 0.0
+                motor.history.append((self.time, "done", motor.tacho))
             if motor.port in self._drive_polarity:
                 drive_sum += self._drive_polarity[motor.port] * delta
         dx = drive_sum / len(self._drive_polarity) * self.config.drive.cm_per_degree
@@ -348,7 +531,7 @@ class FakePusherBrick:
         side = self._arm_side[motor.port]
         arm = self._arms[side]
         pol = self._arm_polarity[motor.port]
-        before = pol * motor.tacho
+        before = pol * motor.angle
         after = before + pol * delta
         if after < self.contact_deg:
             arm.filter = _RAISED

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import fcntl
+import socket
+import tempfile
+import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
 
 from sensorimotor.adapters.ev3.config import RobotConfig, robot_from_dict
-from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.fake import BEACON_PORT, FakeBrick
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.services.bus import BusSettings, open_session
 
@@ -60,3 +65,29 @@ def session() -> Iterator[zenoh.Session]:
     """One peer session with no endpoints: it reaches its own subscribers only."""
     with open_session(BusSettings()) as s:
         yield s
+
+
+LOCK = Path(tempfile.gettempdir()) / "sct-ev3-wifi-3015.lock"
+
+
+@pytest.fixture(scope="module")
+def wifi_brick() -> Iterator[FakeBrick]:
+    """A fake brick that sends the UDP beacon, for ev3-dc's own WiFi connect (one module at a
+    time per machine: the client binds UDP 3015)."""
+    with LOCK.open("w") as lock:
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    pytest.skip(f"another WiFi handshake test holds {LOCK} for over 30 s")
+                time.sleep(0.1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("", BEACON_PORT))
+            except OSError as exc:
+                pytest.skip(f"UDP port {BEACON_PORT} is taken ({exc}): ev3-dc cannot bind it")
+        with FakeBrick(fast_robot()) as brick:
+            yield brick

@@ -98,7 +98,7 @@ def test_unknown_opcodes_and_bad_frames_are_errors() -> None:
     body = FakePusherBrick(fast_robot(), seed=0)
     with pytest.raises(VMError, match="opcode 0x02 is not supported"):
         execute(b"\x02", 0, body, BrickInfo())
-    with pytest.raises(VMError, match="global memory has 2"):
+    with pytest.raises(VMError, match="outside the frame's global memory of 2 bytes"):
         execute(ev3_dc.opUI_Read + ev3_dc.GET_VBATT + ev3_dc.GVX(0), 2, body, BrickInfo())
     with pytest.raises(VMError, match="malformed frame"):
         execute(ev3_dc.opOutput_Stop + ev3_dc.LCX(0), 0, body, BrickInfo())

@@ -1,18 +1,13 @@
 """The real ev3-dc client over the WiFi handshake (UDP beacon on 3015, unlock, frames).
 
 The client binds UDP port 3015 without SO_REUSEADDR, so one such test at a time per machine:
-every test here shares one module fixture that holds a file lock and skips, with the reason,
-when the port is taken by something else.
+the tests share the module fixture ``wifi_brick`` of conftest.py, which holds a file lock and
+skips, with the reason, when the port is taken by something else.
 """
 
 from __future__ import annotations
 
-import fcntl
-import socket
-import tempfile
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import ev3_dc
 import pytest
@@ -20,34 +15,11 @@ import zenoh
 
 from sct_model.events import ObsEvent
 from sensorimotor.adapters.bridge import run_world
-from sensorimotor.adapters.ev3.fake import BEACON_PORT, FakeBrick
+from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
-from tests.ev3.conftest import connect_world, fast_robot
-
-LOCK = Path(tempfile.gettempdir()) / "sct-ev3-wifi-3015.lock"
-
-
-@pytest.fixture(scope="module")
-def wifi_brick() -> Iterator[FakeBrick]:
-    with LOCK.open("w") as lock:
-        deadline = time.monotonic() + 30.0
-        while True:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    pytest.skip(f"another WiFi handshake test holds {LOCK} for over 30 s")
-                time.sleep(0.1)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("", BEACON_PORT))
-            except OSError as exc:
-                pytest.skip(f"UDP port {BEACON_PORT} is taken ({exc}): ev3-dc cannot bind it")
-        with FakeBrick(fast_robot()) as brick:
-            yield brick
+from tests.ev3.conftest import connect_world
 
 
 def test_ev3_dc_connects_through_the_beacon_and_reads_the_fake(wifi_brick: FakeBrick) -> None:
