@@ -20,16 +20,21 @@ Replies put 32-bit values first and bytes last in the global memory, as the firm
 A step move of 0 degrees is never sent (the firmware may read zero steps as "no limit"), so
 every move the adapter starts ends by itself, braked, even if the PC goes away.
 
-Channels: ``usb``, ``bluetooth`` and ``wifi`` go through ``ev3_dc.EV3`` (its WiFi connect
-waits for the brick's UDP beacon on port 3015); ``tcp`` opens the TCP connection itself to a
-known ``HOST:PORT`` (the same unlock message and frames as WiFi, without the beacon: for a
-brick whose address is known, and for the fake brick in tests).
+Channels: ``usb``, ``bluetooth`` and ``wifi`` go through ``ev3_dc.EV3``'s public API only
+(its constructor, ``send_direct_cmd``, ``host`` and the context exit; its WiFi connect waits
+for the brick's UDP beacon on port 3015). Replies are waited for at most ``[brick]
+timeout_s``: over WiFi and Bluetooth through the socket's own timeout
+(:func:`socket_timeout`), over USB from a worker thread (ev3-dc reads USB without a
+timeout). ``tcp`` opens the TCP connection itself to a known ``HOST:PORT`` (the same unlock
+message and frames as WiFi, without the beacon: for a brick whose address is known, and for
+the fake brick in tests).
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import queue
 import socket
 import struct
 import threading
@@ -40,7 +45,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from sensorimotor.adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig, split_address
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
+    from collections.abc import Callable, Iterator
 
 __all__ = [
     "EV3_LARGE_MOTOR",
@@ -60,6 +65,7 @@ __all__ = [
     "motor_no",
     "open_channel",
     "sensor_no",
+    "socket_timeout",
 ]
 
 EV3_LARGE_MOTOR = 7
@@ -139,8 +145,72 @@ class Channel(Protocol):
 
 
 # -- channels -----------------------------------------------------------------------------
+LIBUSB_HINT = (
+    "USB needs the libusb library, and pyusb found none ('No backend available'): install it "
+    "(Debian/Ubuntu: sudo apt-get install libusb-1.0-0; Fedora: sudo dnf install libusbx; "
+    "macOS: brew install libusb), then add the udev rule of docs/ev3.md"
+)
+
+
+@contextlib.contextmanager
+def socket_timeout(seconds: float) -> Iterator[None]:
+    """Sockets made inside the block time out after ``seconds`` (Python's documented
+    :func:`socket.setdefaulttimeout`, put back afterwards).
+
+    ``ev3-dc`` makes its WiFi and Bluetooth socket inside ``EV3(...)`` and waits for replies
+    on it without a timeout, and it exposes no socket or timeout setting; making the ``EV3``
+    inside this block gives that socket one, so a silent brick raises ``TimeoutError`` (an
+    ``OSError``) instead of hanging. ev3-dc's UDP beacon socket sets its own 10 s timeout.
+    """
+    before = socket.getdefaulttimeout()
+    socket.setdefaulttimeout(seconds)
+    try:
+        yield
+    finally:
+        socket.setdefaulttimeout(before)
+
+
+class _Deadline:
+    """Runs calls on one daemon thread and waits at most ``timeout_s`` for each.
+
+    For USB, where ev3-dc reads replies with pyusb's "no timeout": a call that does not return
+    in time raises ``TimeoutError``; the thread stays blocked in the read, the connection is
+    closed and never used again (a reconnect makes a new one).
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self._jobs: queue.SimpleQueue[tuple[Callable[[], Any], queue.SimpleQueue[Any]] | None]
+        self._jobs = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, name="ev3-usb", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            call, answer = job
+            try:
+                answer.put((True, call()))
+            except BaseException as exc:  # handed to the caller
+                answer.put((False, exc))
+
+    def call(self, fn: Callable[[], Any]) -> Any:
+        answer: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._jobs.put((fn, answer))
+        try:
+            ok, value = answer.get(timeout=self.timeout_s)
+        except queue.Empty:
+            raise TimeoutError(f"no reply within {self.timeout_s} s") from None
+        if not ok:
+            raise value
+        return value
+
+    def close(self) -> None:
+        self._jobs.put(None)
+
+
 class _Ev3dcChannel:
-    """USB, Bluetooth or WiFi through ``ev3_dc.EV3``; every frame asks for a reply."""
+    """USB, Bluetooth or WiFi through ``ev3_dc.EV3``'s public API; every frame asks for a
+    reply (``sync_mode=SYNC``) within ``timeout_s`` (see :func:`socket_timeout`)."""
 
     def __init__(self, protocol: str, host: str | None, timeout_s: float) -> None:
         ev3_dc = load_ev3dc()
@@ -148,26 +218,37 @@ class _Ev3dcChannel:
 
         self._dir_error = DirCmdError
         self._sync = ev3_dc.SYNC
+        self._deadline = _Deadline(timeout_s) if protocol == ev3_dc.USB else None
         self.description = f"{protocol} brick {host or '(first found)'}"
         try:
-            self._ev3 = ev3_dc.EV3(protocol=protocol, host=host)
+            with socket_timeout(timeout_s):
+                self._ev3 = ev3_dc.EV3(protocol=protocol, host=host)
         except NoEV3 as exc:
+            self._stop_deadline()
             raise BrickConnectionError(f"no EV3 brick found over {protocol}: {exc}") from None
         except (OSError, AssertionError, RuntimeError, ValueError, AttributeError) as exc:
+            self._stop_deadline()
+            if type(exc).__name__ == "NoBackendError" or "No backend available" in str(exc):
+                raise BrickConnectionError(LIBUSB_HINT) from None
             message = f"could not connect to the {self.description}: {exc}"
             raise BrickConnectionError(message) from None
         self.description = f"{protocol} brick {self._ev3.host}"
-        # ev3-dc waits for replies without a timeout; a silent brick would hang the adapter
-        sock = getattr(getattr(self._ev3, "_physical_ev3", None), "_socket", None)
-        if isinstance(sock, socket.socket):
-            sock.settimeout(timeout_s)
         self._closed = False
+
+    def _stop_deadline(self) -> None:
+        if self._deadline is not None:
+            self._deadline.close()
 
     def send(self, ops: bytes, global_mem: int = 0) -> bytes:
         if self._closed:
             raise BrickConnectionError(f"the connection to the {self.description} is closed")
-        try:
+
+        def exchange() -> bytes:
             reply = self._ev3.send_direct_cmd(ops, global_mem=global_mem, sync_mode=self._sync)
+            return bytes(reply)
+
+        try:
+            return exchange() if self._deadline is None else self._deadline.call(exchange)
         except self._dir_error as exc:
             raise BrickCommandError(f"the {self.description} refused a command: {exc}") from None
         except (OSError, struct.error, ValueError, IndexError) as exc:
@@ -176,12 +257,12 @@ class _Ev3dcChannel:
             raise BrickConnectionError(
                 f"lost the connection to the {self.description}: {exc or type(exc).__name__}"
             ) from None
-        return bytes(reply)
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
+        self._stop_deadline()
         with contextlib.suppress(Exception):
             self._ev3.__exit__(None, None, None)
 

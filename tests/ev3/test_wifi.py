@@ -7,6 +7,8 @@ skips, with the reason, when the port is taken by something else.
 
 from __future__ import annotations
 
+import ctypes.util
+import socket
 import time
 
 import ev3_dc
@@ -16,6 +18,8 @@ import zenoh
 from sct_model.events import ObsEvent
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.config import RobotConfig
+from sensorimotor.adapters.ev3.transport import BrickConnectionError, open_channel
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
@@ -67,3 +71,40 @@ def test_the_whole_path_over_wifi_to_the_service(
     obs = [s.event for s in recorder.read() if isinstance(s.event, ObsEvent)]
     assert len(obs) == 41 and all(e.raw and len(e.raw) >= 5 for e in obs)
     assert not wifi_brick.info.errors
+
+
+def test_a_silent_brick_times_out_through_ev3_dc_s_own_socket(wifi_brick: FakeBrick) -> None:
+    """The WiFi channel uses ev3-dc's public API only; its socket gets the timeout at birth."""
+    config = RobotConfig().with_brick(transport="wifi", host=wifi_brick.host, timeout_s=0.3)
+    channel = open_channel(config)
+    try:
+        reply = channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
+        assert reply == bytes((wifi_brick.info.battery_percent,))
+        wifi_brick.latency_s = 1.0
+        started = time.monotonic()
+        with pytest.raises(BrickConnectionError, match="lost the connection to the WiFi brick"):
+            channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
+        assert time.monotonic() - started < 0.9
+        with pytest.raises(BrickConnectionError, match="is closed"):
+            channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
+    finally:
+        wifi_brick.latency_s = 0.0
+        channel.close()
+    assert socket.getdefaulttimeout() is None  # put back after the connect
+    deadline = time.monotonic() + 5.0
+    while wifi_brick.connected:  # the fake notices the client went away
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def test_usb_without_libusb_says_so() -> None:
+    """pyusb's "No backend available" becomes a hint to install libusb; with libusb (and no
+    brick plugged in) ev3-dc finds no brick."""
+    with pytest.raises(BrickConnectionError) as caught:
+        open_channel(RobotConfig().with_brick(transport="usb", timeout_s=1.0)).close()
+    message = str(caught.value)
+    if ctypes.util.find_library("usb-1.0") is None:
+        assert message.startswith("USB needs the libusb library") and "libusb-1.0-0" in message
+        assert message.count("No backend available") == 1
+    else:
+        assert "no EV3 brick found over USB" in message
