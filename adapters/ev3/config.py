@@ -36,6 +36,7 @@ __all__ = [
     "SensorConfig",
     "load_robot",
     "robot_from_dict",
+    "robot_to_dict",
     "split_address",
 ]
 
@@ -466,6 +467,20 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot file") -> RobotCo
         fake=_fake(reader("fake")),
         source=source,
     )
+
+
+def robot_to_dict(config: RobotConfig) -> dict[str, dict[str, Any]]:
+    """The tables of a robot file for ``config`` (what :func:`robot_from_dict` reads back);
+    keys whose value is None are left out, as TOML has no null."""
+    tables: dict[str, dict[str, Any]] = {}
+    for name in _TABLES:
+        table = getattr(config, name)
+        tables[name] = {
+            f.name: list(value) if isinstance(value, tuple) else value
+            for f in fields(table)
+            if (value := getattr(table, f.name)) is not None
+        }
+    return tables
 
 
 def load_robot(path: str | Path) -> RobotConfig:

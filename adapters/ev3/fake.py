@@ -29,13 +29,16 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
+from typing import Any
 
 from sensorimotor.adapters.ev3 import bytecodes as bc
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.physics import FakePusherBrick
+from sensorimotor.adapters.ev3.trace import ReplayChannel, Trace, TraceMismatch
+from sensorimotor.adapters.ev3.transport import BrickCommandError, BrickConnectionError
 from sensorimotor.adapters.ev3.vm import BrickInfo, VMError, execute
 
-__all__ = ["BEACON_PORT", "FakeBrick"]
+__all__ = ["BEACON_PORT", "FakeBrick", "ReplayBrick"]
 
 BEACON_PORT = 3015
 """Where ``ev3-dc`` listens for the brick's UDP beacon."""
@@ -365,3 +368,34 @@ class FakeBrick:
                 memory = bytes(global_mem)
                 status = bc.DIRECT_REPLY_ERROR
         return bytes((status,)) + memory
+
+
+class ReplayBrick(FakeBrick):
+    """A fake brick that answers from a trace (:mod:`adapters.ev3.trace`), not its physics.
+
+    It speaks the same WiFi handshake and TCP as :class:`FakeBrick`, so ``ev3-dc``'s own client
+    or the adapter can talk to it; each frame must be the next recorded one (else the brick's
+    error reply, and :attr:`BrickInfo.errors` says how it differs); a recorded error is
+    answered as an error, a recorded loss of the connection by cutting the client off.
+    """
+
+    def __init__(self, trace: Trace, **kwargs: Any) -> None:
+        super().__init__(trace.robot, place=False, **kwargs)
+        self.replay = ReplayChannel(trace)
+
+    def _execute(self, body: bytes) -> bytes:
+        (header,) = struct.unpack("<H", body[3:5])
+        global_mem = header & 0x3FF
+        with self._lock:
+            try:
+                memory = self.replay.send(body[5:], global_mem)
+            except TraceMismatch as exc:
+                self.info.errors.append(str(exc))
+                return bytes((bc.DIRECT_REPLY_ERROR,)) + bytes(global_mem)
+            except BrickCommandError:
+                return bytes((bc.DIRECT_REPLY_ERROR,)) + bytes(global_mem)
+            except BrickConnectionError:
+                self.replay.reopen()
+                self._cut_client()
+                return bytes((bc.DIRECT_REPLY_ERROR,)) + bytes(global_mem)
+        return bytes((bc.DIRECT_REPLY,)) + memory

@@ -41,9 +41,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sensorimotor.adapters.ev3.trace import TraceRecorder
 
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.transport import (
@@ -51,6 +54,7 @@ from sensorimotor.adapters.ev3.transport import (
     BrickError,
     BrickTransport,
     Sample,
+    open_channel,
 )
 from sensorimotor.adapters.profile import PROFILE_LABELS, ProfileClass, classify_profile
 from sensorimotor.adapters.pusher_task import (
@@ -87,6 +91,8 @@ class EV3PusherWorld:
     ``transport``: a :class:`BrickTransport` (default: one for ``config``, connected at the
     first ``reset``). ``observer``: the III-B-3 rules (default :class:`PusherObserver`).
     ``clock``/``sleep``: for pacing the samples (``time.monotonic``/``time.sleep``).
+    ``trace``: a :class:`~adapters.ev3.trace.TraceRecorder` that records every frame and
+    reply (on the default transport) and marks each reset and step.
     """
 
     name = "ev3-pusher"
@@ -103,8 +109,16 @@ class EV3PusherWorld:
         observer: PusherObserver | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        trace: TraceRecorder | None = None,
     ) -> None:
         self.config = config
+        self.trace = trace
+        if trace is not None:
+            if transport is not None:
+                raise ValueError("give a trace or a transport, not both (the trace records it)")
+            transport = BrickTransport(
+                config, channel_factory=lambda c: trace.wrap(open_channel(c))
+            )
         self.transport = transport if transport is not None else BrickTransport(config)
         self.observer = observer if observer is not None else PusherObserver()
         self._clock = clock
@@ -181,6 +195,8 @@ class EV3PusherWorld:
         motion = self._still(self.config.sensor.still_samples)
         obs = self._classify(motion.profile)
         info = self._info(self._label, motion, placed=placed)
+        if self.trace is not None:
+            self.trace.mark("reset", seed=seed, obs=obs, object=self._label)
         return obs, info
 
     def step(self, action: int) -> tuple[int, int, Info]:
@@ -212,6 +228,10 @@ class EV3PusherWorld:
             reconnected=reconnected,
             duration_s=self._clock() - t0,
         )
+        if self.trace is not None:
+            self.trace.mark(
+                "step", action=action, obs=obs, feedback=feedback, blocked=blocked, object=label
+            )
         return obs, feedback, info
 
     def _act(self, action: int, executed: bool) -> tuple[Motion, bool, int]:

@@ -17,8 +17,8 @@ import zenoh
 
 from sct_model.events import ObsEvent
 from sensorimotor.adapters.bridge import run_world
-from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.adapters.ev3.config import RobotConfig
+from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.adapters.ev3.transport import BrickConnectionError, open_channel
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
