@@ -1,10 +1,13 @@
-"""``sct ev3 run|check``: the pusher on a LEGO Mindstorms EV3 robot, as an adapter on the bus.
+"""``sct ev3 init|check|run|replay``: the pusher on a LEGO Mindstorms EV3 robot.
 
-``sct ev3 run --robot robot.toml`` speaks the same wire protocol as ``sct sim`` (the bridge of
-:mod:`adapters.bridge` over an :class:`~services.link.AgentLink`); ``sct ev3 check`` moves each
-motor a little and prints the sensor, to verify the wiring. ``--fake`` starts a fake brick in
-this process (the simulated pusher's physics behind the real protocol): a demo without a robot.
-Ctrl-C stops the motors at the next sample, ends the step and the run, and closes the brick.
+``sct ev3 init`` writes a commented robot file for a transport; ``sct ev3 check`` walks through
+a first contact (ports, battery, sonar, each motor, each arm's blocked stop) and says what to
+fix; ``sct ev3 run --robot robot.toml`` speaks the same wire protocol as ``sct sim`` (the
+bridge of :mod:`adapters.bridge` over an :class:`~services.link.AgentLink`), and ``--trace
+FILE`` records every frame and reply; ``sct ev3 replay FILE`` replays such a trace without a
+brick. ``--fake`` starts a fake brick in this process (the simulated pusher's physics behind
+the real protocol): a demo without a robot. Ctrl-C stops the motors at the next sample, ends
+the step and the run, and closes the brick.
 """
 
 from __future__ import annotations
@@ -16,21 +19,34 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from rich.console import Console
+from rich.markup import escape
 
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.ev3.check import check_robot
-from sensorimotor.adapters.ev3.config import RobotConfig, load_robot
-from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.config import (
+    TRANSPORTS,
+    RobotConfig,
+    RobotConfigError,
+    load_robot,
+    robot_file_text,
+)
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+from sensorimotor.adapters.ev3.trace import Trace, TraceError, TraceRecorder, replay
 from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import add_run_arguments, run_options
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
 from sensorimotor.services.link import AgentLink, LinkError
 
-__all__ = ["check", "register", "run"]
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from sensorimotor.adapters.ev3.fake import FakeBrick
+
+__all__ = ["check", "init", "register", "replay_trace", "run"]
 
 
 def _robot(args: argparse.Namespace) -> RobotConfig:
@@ -41,8 +57,13 @@ def _robot(args: argparse.Namespace) -> RobotConfig:
     raise UsageError("--robot FILE is required (or --fake, for a demo without a robot)")
 
 
-def _fake(stack: contextlib.ExitStack, config: RobotConfig, args: argparse.Namespace) -> FakeBrick:
-    brick = FakeBrick(config, time_scale=args.fake_time_scale)
+def _fake(
+    stack: contextlib.ExitStack, config: RobotConfig, args: argparse.Namespace, place: bool = True
+) -> FakeBrick:
+    # the fake brick is the simulator's physics: imported only when asked for
+    from sensorimotor.adapters.ev3.fake import FakeBrick
+
+    brick = FakeBrick(config, time_scale=args.fake_time_scale, place=place)
     return stack.enter_context(brick)
 
 
@@ -50,13 +71,21 @@ def run(args: argparse.Namespace) -> int:
     histories = run_options(args).histories
     config = _robot(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     stop = threading.Event()
     with contextlib.ExitStack() as stack:
         brick = _fake(stack, config, args) if args.fake else None
         if brick is not None:
             config = brick.robot_config("tcp")
-        world = EV3PusherWorld(config)
+        recorder = None
+        if args.trace is not None:
+            try:
+                recorder = stack.enter_context(
+                    TraceRecorder(args.trace, config, note=f"sct ev3 run, {config.source}")
+                )
+            except TraceError as exc:
+                raise UsageError(str(exc)) from None
+        world = EV3PusherWorld(config, trace=recorder)
         stack.callback(world.close)  # stops the motors, whatever happens below
         if brick is not None:
             with brick.state() as body:
@@ -96,24 +125,81 @@ def run(args: argparse.Namespace) -> int:
         f"ev3 run {report.run}: {report.steps} steps ({rate:.1f}/s), {report.rewards} rewards, "
         f"{report.penalties} penalties, modes {report.modes}, reconnects {world.reconnects}"
         + (", stopped by Ctrl-C" if stop.is_set() else "")
+        + (f", trace {args.trace} ({recorder.frames} frames)" if recorder is not None else ""),
+        markup=False,
     )
     return 0
 
 
 def check(args: argparse.Namespace) -> int:
     config = _robot(args)
-    console = Console()
+    console = Console(highlight=False, soft_wrap=True)
+    put_under: Callable[[str], None] | None = None
     with contextlib.ExitStack() as stack:
         if args.fake:
-            config = _fake(stack, config, args).robot_config("tcp")
+            brick = _fake(stack, config, args, place=False)
+            with brick.state() as body:  # a can straight ahead, clear of both arms
+                body.place_object("can", dx=0.0)
+            offset = body.geometry.arm_offset_cm
+
+            def box_under(side: str) -> None:
+                with brick.state() as body:
+                    body.place_object("box", dx=-offset if side == "left" else offset)
+
+            put_under = box_under
+            config = brick.robot_config("tcp")
         try:
-            report = check_robot(config, say=console.print)
+            report = check_robot(
+                config,
+                blocked=args.blocked,
+                put_under=put_under,
+                say=lambda line: console.print(escape(line)),
+            )
         except MissingExtraError as exc:
             raise UsageError(str(exc)) from None
     if report.ok:
         console.print("all as the robot file says")
         return 0
-    console.print(f"{len(report.problems)} problem(s): {'; '.join(report.problems)}")
+    n = len(report.problems)
+    console.print(f"{n} problem{'s' if n > 1 else ''}: see the lines marked ✗ above")
+    return 1
+
+
+def init(args: argparse.Namespace) -> int:
+    path: Path = args.out
+    if path.exists() and not args.force:
+        raise UsageError(f"{path} exists; give another --out FILE, or --force to overwrite it")
+    text = robot_file_text(args.transport, host=args.host, address=args.address)
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"cannot write {path}: {exc}") from None
+    console = Console(highlight=False, soft_wrap=True)
+    console.print(f"wrote {path} (transport {args.transport})", markup=False)
+    try:
+        load_robot(path)
+    except RobotConfigError as exc:
+        console.print(f"edit it before use: {exc}", markup=False)
+    console.print(f"next: sct ev3 check --robot {path}", markup=False)
+    return 0
+
+
+def replay_trace(args: argparse.Namespace) -> int:
+    try:
+        trace = Trace.load(args.trace)
+        report = replay(trace)
+    except (TraceError, RobotConfigError) as exc:
+        raise UsageError(str(exc)) from None
+    console = Console(highlight=False, soft_wrap=True)
+    console.print(
+        f"{trace.source}: {report.steps} steps, {report.frames} of {report.total_frames} "
+        "frames replayed",
+        markup=False,
+    )
+    if report.ok:
+        console.print("the adapter sends the same frames and sees the same as recorded")
+        return 0
+    console.print(f"differs: {report.difference}", markup=False)
     return 1
 
 
@@ -134,17 +220,70 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("ev3", help="the pusher on a LEGO Mindstorms EV3 robot (run, check)")
+    p = sub.add_parser(
+        "ev3",
+        help="the pusher on a LEGO Mindstorms EV3 robot (init, check, run, replay)",
+        description="The pusher on a LEGO Mindstorms EV3 robot: write a robot file, check "
+        "the robot, run it as an adapter on the bus, replay a recorded brick trace.",
+    )
     ev3 = p.add_subparsers(dest="ev3_command", metavar="COMMAND", required=True)
 
-    r = ev3.add_parser("run", help="run the robot as an adapter on the bus")
+    i = ev3.add_parser(
+        "init",
+        help="write a commented robot file for a transport",
+        description="Write a commented robot file (every key, with its default) for the "
+        "chosen transport; then check it with `sct ev3 check --robot FILE`.",
+    )
+    i.add_argument("--transport", choices=TRANSPORTS, default="usb", help="(default: usb)")
+    i.add_argument("--host", default=None, help="the brick's serial number (its Bluetooth MAC)")
+    i.add_argument("--address", default=None, help="tcp only: HOST:PORT of the brick")
+    i.add_argument(
+        "--out", type=Path, default=Path("robot.toml"), help="where (default: robot.toml)"
+    )
+    i.add_argument("--force", action="store_true", help="overwrite an existing file")
+    i.set_defaults(func=init)
+
+    c = ev3.add_parser(
+        "check",
+        help="a first contact: ports, battery, sonar, motors, arms; says what to fix",
+        description="Walk through a first contact with the robot: the ports found, the "
+        "battery, the sonar, each motor turned a little and read back, each arm lowered and "
+        "raised (its blocked stop); every problem comes with what to fix.",
+    )
+    _common(c)
+    c.add_argument(
+        "--blocked",
+        choices=("left", "right"),
+        default=None,
+        help="the arm with something under it: expect its blocked stop (with --fake, the "
+        "fake puts a box there)",
+    )
+    c.set_defaults(func=check)
+
+    r = ev3.add_parser(
+        "run",
+        help="run the robot as an adapter on the bus",
+        description="Run the robot as an adapter on the bus, like `sct sim`.",
+    )
     _common(r)
     add_run_arguments(r, agent="ev3", seed_help="decision seed")
     r.add_argument(
         "--object", default=None, help="the object in front of the robot (for the reward rules)"
     )
+    r.add_argument(
+        "--trace",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="record every frame sent to the brick and every reply (JSON lines)",
+    )
     r.set_defaults(func=run)
 
-    c = ev3.add_parser("check", help="move each motor a little and read the sensor")
-    _common(c)
-    c.set_defaults(func=check)
+    t = ev3.add_parser(
+        "replay",
+        help="replay a brick trace (from `run --trace`) without a brick",
+        description="Replay a brick trace without a brick: the adapter must send the same "
+        "frames and make the same observations, feedback and blocked stops as recorded.",
+    )
+    t.add_argument("trace", type=Path, metavar="FILE", help="the trace (JSON lines)")
+    t.set_defaults(func=replay_trace)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ __all__ = [
     "RobotConfigError",
     "SensorConfig",
     "load_robot",
+    "robot_file_text",
     "robot_from_dict",
     "robot_to_dict",
     "split_address",
@@ -499,3 +501,66 @@ def load_robot(path: str | Path) -> RobotConfig:
 def split_address(address: str) -> tuple[str, int]:
     """``HOST:PORT`` as (host, port)."""
     return _split_address(address)
+
+
+EXAMPLE = "robot.example.toml"
+"""The commented robot file shipped with the package (every key, with its default)."""
+
+_BRICK_TABLES: dict[str, str] = {
+    "usb": """[brick]
+# How the PC reaches the brick: "usb" here; "bluetooth", "wifi" or "tcp" are the others.
+# USB needs the libusb library (Debian/Ubuntu: sudo apt-get install libusb-1.0-0) and, on
+# Linux, the udev rule of docs/ev3.md that lets you open the brick (vendor 0694, product 0005).
+transport = "usb"
+# The brick's serial number = its Bluetooth MAC, as on the brick's "Brick Info" screen; with
+# usb it only picks one brick when several are plugged in.
+{host}
+""",
+    "bluetooth": """[brick]
+# How the PC reaches the brick: "bluetooth" here; "usb", "wifi" or "tcp" are the others.
+# Switch Bluetooth on on the brick, make it visible, and pair it from the PC first
+# (bluetoothctl: scan on, pair MAC; confirm the passkey on the brick). Python needs
+# socket.AF_BLUETOOTH (Debian's and Ubuntu's python3 have it).
+transport = "bluetooth"
+# Required: the brick's MAC, as on the brick's "Brick Info" screen.
+{host}
+""",
+    "wifi": """[brick]
+# How the PC reaches the brick: "wifi" here; "usb", "bluetooth" or "tcp" are the others.
+# The brick needs a WiFi dongle on the PC's network (brick menu: WiFi); it announces itself
+# with a UDP beacon on port 3015, which a firewall must let in.
+transport = "wifi"
+# The brick's serial number = its Bluetooth MAC; picks one brick when several answer.
+{host}
+""",
+    "tcp": """[brick]
+# How the PC reaches the brick: "tcp" here (the WiFi protocol to a known address, without
+# the UDP beacon); "usb", "bluetooth" or "wifi" are the others.
+transport = "tcp"
+# Required: the brick's serial number = its Bluetooth MAC, as on its "Brick Info" screen.
+{host}
+# Required: HOST:PORT of the brick (its UDP beacon names the port, usually 5555).
+{address}
+""",
+}
+
+
+def robot_file_text(transport: str, *, host: str | None = None, address: str | None = None) -> str:
+    """A commented robot file for ``transport`` (the shipped example with its ``[brick]``
+    table written for that transport); ``host``/``address`` fill in those keys, else they
+    stay commented out (a required one then names itself when the file is loaded)."""
+    if transport not in _BRICK_TABLES:
+        raise RobotConfigError(f"transport {transport!r} is not one of {', '.join(TRANSPORTS)}")
+    resource = resources.files("sensorimotor.adapters.ev3").joinpath(EXAMPLE)
+    example = resource.read_text(encoding="utf-8")
+    start = example.index("[brick]\n")
+    end = example.index("timeout_s", start)
+    table = _BRICK_TABLES[transport].format(
+        host=f'host = "{host}"' if host else '# host = "00:16:53:42:2B:99"',
+        address=f'address = "{address}"' if address else '# address = "192.168.1.7:5555"',
+    )
+    head = (
+        f"# Written by `sct ev3 init --transport {transport}`; check it with\n"
+        "# `sct ev3 check --robot THIS_FILE` (docs/ev3.md: the hardware checklist).\n"
+    )
+    return head + example[:start] + table + example[end:]

@@ -273,6 +273,11 @@ class EV3PusherWorld:
     def action_mask(self) -> tuple[bool, ...]:
         return action_mask(self._down["left"], self._down["right"])
 
+    def arm_up_tacho(self, side: str) -> float:
+        """The tacho of the ``left`` or ``right`` arm's motor that counts as up (its angle at
+        ``reset``)."""
+        return self._up[side]
+
     @property
     def arm_state(self) -> int:
         """0 both up, 1 left down, 2 right down, 3 both down."""
