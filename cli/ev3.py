@@ -34,7 +34,13 @@ from sensorimotor.adapters.ev3.config import (
     robot_file_text,
 )
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
-from sensorimotor.adapters.ev3.trace import Trace, TraceError, TraceRecorder, replay
+from sensorimotor.adapters.ev3.trace import (
+    Trace,
+    TraceError,
+    TraceRecorder,
+    replay,
+    shipped_trace,
+)
 from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import add_run_arguments, run_options
@@ -186,7 +192,7 @@ def init(args: argparse.Namespace) -> int:
 
 def replay_trace(args: argparse.Namespace) -> int:
     try:
-        trace = Trace.load(args.trace)
+        trace = Trace.load(args.trace) if args.trace is not None else shipped_trace()
         report = replay(trace)
     except (TraceError, RobotConfigError) as exc:
         raise UsageError(str(exc)) from None
@@ -285,5 +291,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description="Replay a brick trace without a brick: the adapter must send the same "
         "frames and make the same observations, feedback and blocked stops as recorded.",
     )
-    t.add_argument("trace", type=Path, metavar="FILE", help="the trace (JSON lines)")
+    t.add_argument(
+        "trace",
+        type=Path,
+        nargs="?",
+        default=None,
+        metavar="FILE",
+        help="the trace (JSON lines; default: the synthetic trace shipped with sct)",
+    )
     t.set_defaults(func=replay_trace)
