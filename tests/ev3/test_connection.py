@@ -11,7 +11,7 @@ import pytest
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
-from sensorimotor.adapters.ev3.transport import BrickConnectionError
+from sensorimotor.adapters.ev3.transport import BrickConnectionError, _Deadline
 
 
 def slow_drive(config: RobotConfig, **brick: object) -> RobotConfig:
@@ -82,3 +82,21 @@ def test_a_brick_that_stops_answering_counts_as_lost(fake: FakeBrick) -> None:
         with pytest.raises(BrickConnectionError, match="timed out"):
             world.step(0)
         fake.latency_s = 0.0
+
+
+def test_the_usb_deadline_gives_up_on_a_call_that_hangs() -> None:
+    """USB replies are read by ev3-dc without a timeout: each frame goes through a worker
+    thread that the caller waits for at most timeout_s."""
+    release = threading.Event()
+    deadline = _Deadline(0.2)
+    try:
+        assert deadline.call(lambda: 42) == 42
+        with pytest.raises(ZeroDivisionError):
+            deadline.call(lambda: 1 // 0)
+        started = time.monotonic()
+        with pytest.raises(TimeoutError, match=r"no reply within 0\.2 s"):
+            deadline.call(release.wait)
+        assert time.monotonic() - started < 1.0
+    finally:
+        release.set()
+        deadline.close()

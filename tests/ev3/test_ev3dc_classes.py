@@ -46,8 +46,8 @@ def test_a_step_move_with_ramps_turns_the_motor_and_moves_the_robot(
         assert motor.position == 0  # the constructor cleared the tacho count
         # after construction ev3-dc moves to a target position: opMove32_F, opSubF, opMath ABS,
         # opDivF, opMulF, opMoveF_8, opMoveF_32, opAdd32, opSub32, opJr_Gteq32 on locals
-        motor.start_move_by(180, speed=5, ramp_up=30, ramp_down=30, brake=True)
-        assert motor.busy  # about 4 brick seconds: 0.1 s here
+        motor.start_move_by(180, speed=2, ramp_up=30, ramp_down=30, brake=True)
+        assert motor.busy  # about 9 brick seconds: 0.2 s here
         until(lambda: not motor.busy)
         assert motor.position == pytest.approx(180, abs=1)
         with wifi_brick.state() as body:
@@ -84,15 +84,15 @@ def test_move_to_and_move_by_as_tasks(wifi_brick: FakeBrick, ev3: ev3_dc.EV3) ->
 
 def test_a_time_move_and_an_unlimited_run(wifi_brick: FakeBrick, ev3: ev3_dc.EV3) -> None:
     with ev3_dc.Motor(ev3_dc.PORT_A, ev3_obj=ev3) as motor:  # the medium motor of the left arm
-        motor.start_move_for(2.0, speed=10, direction=-1)  # opOutput_Time_Speed, ms ramps
+        motor.start_move_for(8.0, speed=10, direction=-1)  # opOutput_Time_Speed, ms ramps
         assert motor.busy
         until(lambda: not motor.busy)
         with wifi_brick.state() as body:
             (started, _, _), (ended, done, _) = body.motors["A"].history[-2:]
             turned = body.motors["A"].tacho
-        assert done == "done" and ended - started == pytest.approx(2.0, abs=0.02)
-        # 10 % of 1560 deg/s for 1.7 s, and on average a bit more than half of it in the ramps
-        assert -330 < turned < -270 and motor.position == round(turned)
+        assert done == "done" and ended - started == pytest.approx(8.0, abs=0.02)
+        # 10 % of 1560 deg/s for 7.7 s, and on average a bit more than half of it in the ramps
+        assert -1260 < turned < -1190 and motor.position == round(turned)
         motor.position = 0  # opOutput_Clr_Count: the sensor's count, not the shaft
         assert motor.position == 0
         motor.start_move(speed=5)  # a time move of 596 hours
