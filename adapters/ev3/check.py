@@ -28,6 +28,9 @@ from dataclasses import dataclass, field
 from sensorimotor.adapters.ev3.config import MOTOR_PORTS, SENSOR_PORTS, RobotConfig
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.adapters.ev3.transport import (
+    LIBUSB_HINT,
+    LIBUSB_INSTALL,
+    LIBUSB_MISSING,
     BrickConnectionError,
     BrickError,
     BrickTransport,
@@ -125,7 +128,10 @@ def check_robot(
             )
             return report
         except BrickConnectionError as exc:
-            out.problem(f"connect: {exc}", _CONNECT_FIX[config.brick.transport])
+            if str(exc) == LIBUSB_HINT:
+                out.problem(f"connect: {LIBUSB_MISSING}", LIBUSB_INSTALL)
+            else:
+                out.problem(f"connect: {exc}", _CONNECT_FIX[config.brick.transport])
             return report
         out.line(f"connected: {link.description}")
         _ports(out, link.types, roles)

@@ -145,11 +145,12 @@ class Channel(Protocol):
 
 
 # -- channels -----------------------------------------------------------------------------
-LIBUSB_HINT = (
-    "USB needs the libusb library, and pyusb found none ('No backend available'): install it "
-    "(Debian/Ubuntu: sudo apt-get install libusb-1.0-0; Fedora: sudo dnf install libusbx; "
-    "macOS: brew install libusb), then add the udev rule of docs/ev3.md"
+LIBUSB_MISSING = "USB needs the libusb library, and pyusb found none ('No backend available')"
+LIBUSB_INSTALL = (
+    "install libusb (Debian/Ubuntu: sudo apt-get install libusb-1.0-0; Fedora: sudo dnf "
+    "install libusbx; macOS: brew install libusb), then add the udev rule of docs/ev3.md"
 )
+LIBUSB_HINT = f"{LIBUSB_MISSING}: {LIBUSB_INSTALL}"
 
 
 @contextlib.contextmanager

@@ -17,9 +17,15 @@ import zenoh
 
 from sct_model.events import ObsEvent
 from sensorimotor.adapters.bridge import run_world
+from sensorimotor.adapters.ev3.check import check_robot
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.fake import FakeBrick
-from sensorimotor.adapters.ev3.transport import BrickConnectionError, open_channel
+from sensorimotor.adapters.ev3.transport import (
+    LIBUSB_INSTALL,
+    LIBUSB_MISSING,
+    BrickConnectionError,
+    open_channel,
+)
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
@@ -103,8 +109,16 @@ def test_usb_without_libusb_says_so() -> None:
     with pytest.raises(BrickConnectionError) as caught:
         open_channel(RobotConfig().with_brick(transport="usb", timeout_s=1.0)).close()
     message = str(caught.value)
+    lines: list[str] = []
+    report = check_robot(RobotConfig().with_brick(timeout_s=1.0), say=lines.append)
+    assert len(report.problems) == 1 and len(lines) == 2  # the problem and its fix, once
     if ctypes.util.find_library("usb-1.0") is None:
         assert message.startswith("USB needs the libusb library") and "libusb-1.0-0" in message
         assert message.count("No backend available") == 1
+        assert lines == [
+            f"✗ connect: {LIBUSB_MISSING}",
+            f"  fix: {LIBUSB_INSTALL}",
+        ]
     else:
         assert "no EV3 brick found over USB" in message
+        assert lines[1].startswith("  fix: plug the brick in")
