@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 from pathlib import Path
 
 import ev3_dc
 import pytest
 
 from sensorimotor.adapters.ev3.fake import FakeBrick, ReplayBrick
+from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.adapters.ev3.synthetic import record_synthetic
 from sensorimotor.adapters.ev3.trace import (
     Trace,
@@ -111,3 +113,29 @@ def test_a_broken_trace_file_is_a_one_line_error(tmp_path: Path, text: str, mess
     path.write_text(text)
     with pytest.raises(TraceError, match=message):
         Trace.load(path)
+
+
+def test_a_trace_with_a_lost_connection_replays_the_reconnect(
+    fake: FakeBrick, tmp_path: Path
+) -> None:
+    """Recorded on the fake, dropped in the middle of a slow move: the replay goes through
+    the same loss, reconnect, stop and re-read of the arms, on the recorded clock."""
+    path = tmp_path / "lost.jsonl"
+    config = fake.robot_config()
+    config = dataclasses.replace(config, drive=dataclasses.replace(config.drive, speed=2))
+    with TraceRecorder(path, config) as recorder:
+        world = EV3PusherWorld(config, trace=recorder)
+        with world:
+            world.reset(seed=0, options={"object": "can"})
+            timer = threading.Timer(0.015, fake.drop)
+            timer.start()
+            try:
+                _, _, info = world.step(3)
+            finally:
+                timer.cancel()
+            assert info["reconnected"] == 1
+            world.step(0)
+    trace = Trace.load(path)
+    assert [e.status for e in trace.exchanges].count("lost") == 1
+    report = replay(trace)
+    assert report.ok, report.difference
