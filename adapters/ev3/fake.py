@@ -29,13 +29,16 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
+from typing import Any
 
 from sensorimotor.adapters.ev3 import bytecodes as bc
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.physics import FakePusherBrick
+from sensorimotor.adapters.ev3.trace import ReplayChannel, Trace, TraceMismatch
+from sensorimotor.adapters.ev3.transport import BrickCommandError, BrickConnectionError
 from sensorimotor.adapters.ev3.vm import BrickInfo, VMError, execute
 
-__all__ = ["BEACON_PORT", "FakeBrick"]
+__all__ = ["BEACON_PORT", "FakeBrick", "ReplayBrick"]
 
 BEACON_PORT = 3015
 """Where ``ev3-dc`` listens for the brick's UDP beacon."""
@@ -331,19 +334,68 @@ class FakeBrick:
             if kind == bc.DIRECT_COMMAND_REPLY:
                 conn.sendall(struct.pack("<H", len(reply) + 2) + counter + reply)
 
+    def _wait(self, done: Callable[[], bool], limit_s: float) -> None:
+        """opOutput_Ready: hold the reply (the lock is let go meanwhile) until ``done()``."""
+        until = self.body.time + limit_s
+        while not done() and self.body.time < until and not self._stop.is_set():
+            self._lock.release()
+            try:
+                time.sleep(0.002)
+            finally:
+                self._lock.acquire()
+            self._sync()
+
     def _execute(self, body: bytes) -> bytes:
         """Run one direct command; return the reply after the counter (type + memory)."""
         if len(body) < 5:
             return bytes((bc.DIRECT_REPLY_ERROR,))
         (header,) = struct.unpack("<H", body[3:5])
-        global_mem = header & 0x3FF
+        global_mem, local_mem = header & 0x3FF, header >> 10
         with self._lock:
             self._sync()
             try:
-                memory = execute(body[5:], global_mem, self.body, self.info)
+                memory = execute(
+                    body[5:],
+                    global_mem,
+                    self.body,
+                    self.info,
+                    local_mem=local_mem,
+                    wait=self._wait,
+                )
                 status = bc.DIRECT_REPLY
             except VMError as exc:
                 self.info.errors.append(str(exc))
                 memory = bytes(global_mem)
                 status = bc.DIRECT_REPLY_ERROR
         return bytes((status,)) + memory
+
+
+class ReplayBrick(FakeBrick):
+    """A fake brick that answers from a trace (:mod:`adapters.ev3.trace`), not its physics.
+
+    It speaks the same WiFi handshake and TCP as :class:`FakeBrick`, so ``ev3-dc``'s own client
+    or the adapter can talk to it; each frame must be the next recorded one (else the brick's
+    error reply, and :attr:`BrickInfo.errors` says how it differs); a recorded error is
+    answered as an error, a recorded loss of the connection by cutting the client off.
+    """
+
+    def __init__(self, trace: Trace, **kwargs: Any) -> None:
+        super().__init__(trace.robot, place=False, **kwargs)
+        self.replay = ReplayChannel(trace)
+
+    def _execute(self, body: bytes) -> bytes:
+        (header,) = struct.unpack("<H", body[3:5])
+        global_mem = header & 0x3FF
+        with self._lock:
+            try:
+                memory = self.replay.send(body[5:], global_mem)
+            except TraceMismatch as exc:
+                self.info.errors.append(str(exc))
+                return bytes((bc.DIRECT_REPLY_ERROR,)) + bytes(global_mem)
+            except BrickCommandError:
+                return bytes((bc.DIRECT_REPLY_ERROR,)) + bytes(global_mem)
+            except BrickConnectionError:
+                self.replay.reopen()
+                self._cut_client()
+                return bytes((bc.DIRECT_REPLY_ERROR,)) + bytes(global_mem)
+        return bytes((bc.DIRECT_REPLY,)) + memory

@@ -1,18 +1,15 @@
 """The real ev3-dc client over the WiFi handshake (UDP beacon on 3015, unlock, frames).
 
 The client binds UDP port 3015 without SO_REUSEADDR, so one such test at a time per machine:
-every test here shares one module fixture that holds a file lock and skips, with the reason,
-when the port is taken by something else.
+the tests share the module fixture ``wifi_brick`` of conftest.py, which holds a file lock and
+skips, with the reason, when the port is taken by something else.
 """
 
 from __future__ import annotations
 
-import fcntl
+import ctypes.util
 import socket
-import tempfile
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import ev3_dc
 import pytest
@@ -20,34 +17,19 @@ import zenoh
 
 from sct_model.events import ObsEvent
 from sensorimotor.adapters.bridge import run_world
-from sensorimotor.adapters.ev3.fake import BEACON_PORT, FakeBrick
+from sensorimotor.adapters.ev3.check import check_robot
+from sensorimotor.adapters.ev3.config import RobotConfig
+from sensorimotor.adapters.ev3.fake import FakeBrick
+from sensorimotor.adapters.ev3.transport import (
+    LIBUSB_INSTALL,
+    LIBUSB_MISSING,
+    BrickConnectionError,
+    open_channel,
+)
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
-from tests.ev3.conftest import connect_world, fast_robot
-
-LOCK = Path(tempfile.gettempdir()) / "sct-ev3-wifi-3015.lock"
-
-
-@pytest.fixture(scope="module")
-def wifi_brick() -> Iterator[FakeBrick]:
-    with LOCK.open("w") as lock:
-        deadline = time.monotonic() + 30.0
-        while True:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    pytest.skip(f"another WiFi handshake test holds {LOCK} for over 30 s")
-                time.sleep(0.1)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("", BEACON_PORT))
-            except OSError as exc:
-                pytest.skip(f"UDP port {BEACON_PORT} is taken ({exc}): ev3-dc cannot bind it")
-        with FakeBrick(fast_robot()) as brick:
-            yield brick
+from tests.ev3.conftest import connect_world
 
 
 def test_ev3_dc_connects_through_the_beacon_and_reads_the_fake(wifi_brick: FakeBrick) -> None:
@@ -95,3 +77,48 @@ def test_the_whole_path_over_wifi_to_the_service(
     obs = [s.event for s in recorder.read() if isinstance(s.event, ObsEvent)]
     assert len(obs) == 41 and all(e.raw and len(e.raw) >= 5 for e in obs)
     assert not wifi_brick.info.errors
+
+
+def test_a_silent_brick_times_out_through_ev3_dc_s_own_socket(wifi_brick: FakeBrick) -> None:
+    """The WiFi channel uses ev3-dc's public API only; its socket gets the timeout at birth."""
+    config = RobotConfig().with_brick(transport="wifi", host=wifi_brick.host, timeout_s=0.3)
+    channel = open_channel(config)
+    try:
+        reply = channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
+        assert reply == bytes((wifi_brick.info.battery_percent,))
+        wifi_brick.latency_s = 1.0
+        started = time.monotonic()
+        with pytest.raises(BrickConnectionError, match="lost the connection to the WiFi brick"):
+            channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
+        assert time.monotonic() - started < 0.9
+        with pytest.raises(BrickConnectionError, match="is closed"):
+            channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
+    finally:
+        wifi_brick.latency_s = 0.0
+        channel.close()
+    assert socket.getdefaulttimeout() is None  # put back after the connect
+    deadline = time.monotonic() + 5.0
+    while wifi_brick.connected:  # the fake notices the client went away
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def test_usb_without_libusb_says_so() -> None:
+    """pyusb's "No backend available" becomes a hint to install libusb; with libusb (and no
+    brick plugged in) ev3-dc finds no brick."""
+    with pytest.raises(BrickConnectionError) as caught:
+        open_channel(RobotConfig().with_brick(transport="usb", timeout_s=1.0)).close()
+    message = str(caught.value)
+    lines: list[str] = []
+    report = check_robot(RobotConfig().with_brick(timeout_s=1.0), say=lines.append)
+    assert len(report.problems) == 1 and len(lines) == 2  # the problem and its fix, once
+    if ctypes.util.find_library("usb-1.0") is None:
+        assert message.startswith("USB needs the libusb library") and "libusb-1.0-0" in message
+        assert message.count("No backend available") == 1
+        assert lines == [
+            f"✗ connect: {LIBUSB_MISSING}",
+            f"  fix: {LIBUSB_INSTALL}",
+        ]
+    else:
+        assert "no EV3 brick found over USB" in message
+        assert lines[1].startswith("  fix: plug the brick in")
