@@ -9,10 +9,16 @@ import sys
 import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
+
+if TYPE_CHECKING:
+    from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.logslice import LogSlice
+
+EXPORT_FORMATS = ("jsonl", "mcap")
 
 
 def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, Any]:
@@ -45,28 +51,108 @@ def export_main(
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
+    part: LogSlice | None = None,
+    fmt: str = "jsonl",
+    derived: bool = True,
+    derive_every: int = 1,
 ) -> int:
-    """Export the log at ``db`` as JSON Lines to ``out`` (None: stdout); events written.
-    A file is written under a temporary name and renamed when complete."""
+    """Export the log at ``db`` as JSON Lines or MCAP to ``out`` (None: stdout, JSON Lines
+    only); the number of events written.  ``part`` (or ``upto``/``run``/``agent``) says which
+    events.  A file is written under a temporary name and renamed when complete."""
     from sensorimotor.store.jsonl import export_jsonl
     from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.logslice import LogSlice
 
+    if fmt not in EXPORT_FORMATS:
+        raise UsageError(f"--format {fmt!r}; allowed: {', '.join(EXPORT_FORMATS)}")
+    if part is None:
+        part = LogSlice(run=run, agent=agent, last_seq=upto)
+    to_stdout = out is None or out == "-"
+    if fmt == "mcap" and to_stdout:
+        raise UsageError("--format mcap writes a binary file; give it with --out FILE.mcap")
     with SqlLog.open(db, create=False) as log:
-        if out is None or out == "-":
-            return export_jsonl(log, sys.stdout, upto=upto, run=run, agent=agent)
+        if to_stdout:
+            return export_jsonl(log, sys.stdout, part=part)
+        assert out is not None
         target = Path(out)
         folder = target.parent if str(target.parent) else Path(".")
         if not folder.is_dir():
             raise UsageError(f"--out {out}: folder {folder} does not exist")
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=folder)
         try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                n = export_jsonl(log, fh, upto=upto, run=run, agent=agent)
+            if fmt == "mcap":
+                with os.fdopen(fd, "wb") as bfh:
+                    n = _export_mcap(log, bfh, part, derived, derive_every)
+            else:
+                with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                    n = export_jsonl(log, fh, part=part)
             os.replace(tmp, target)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
         return n
+
+
+def _export_mcap(
+    log: SqlLog, out: BinaryIO, part: LogSlice, derived: bool, derive_every: int
+) -> int:
+    from sensorimotor.cli.main import version
+    from sensorimotor.store.logslice import read_slice
+    from sensorimotor.store.mcap import write_mcap
+
+    source = read_slice(log, part.streams_only() if derived else part)
+    report = write_mcap(
+        source,
+        out,
+        part=part,
+        derived=derived,
+        derive_every=derive_every,
+        metadata={"log": log.where, "sct": version()},
+    )
+    return report.events
+
+
+def parse_time(value: str, flag: str) -> int:
+    """A time for ``--since``/``--until``: ISO 8601 (UTC unless it says otherwise) or unix
+    seconds; unix milliseconds."""
+    try:
+        return round(float(value) * 1000)
+    except ValueError:
+        pass
+    try:
+        when = datetime.fromisoformat(value)
+    except ValueError:
+        raise UsageError(
+            f"{flag} {value!r}; allowed: an ISO 8601 time (2026-12-15T04:30:00, UTC unless it "
+            "has an offset) or unix seconds"
+        ) from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)
+    return round(when.timestamp() * 1000)
+
+
+def slice_from_args(args: argparse.Namespace) -> LogSlice:
+    """The :class:`~store.logslice.LogSlice` the export flags describe."""
+    from sensorimotor.store.errors import LogError
+    from sensorimotor.store.logslice import LogSlice, parse_kinds
+
+    last = args.last_seq
+    if args.upto is not None:
+        if last is not None and last != args.upto:
+            raise UsageError("--upto is --last-seq; give one of them")
+        last = args.upto
+    try:
+        return LogSlice(
+            run=args.run,
+            agent=args.agent,
+            kinds=parse_kinds(args.kind) if args.kind is not None else None,
+            first_seq=args.first_seq,
+            last_seq=last,
+            since_ms=parse_time(args.since, "--since") if args.since is not None else None,
+            until_ms=parse_time(args.until, "--until") if args.until is not None else None,
+        )
+    except LogError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def info_main(db: str, check: bool = False) -> dict[str, Any]:
@@ -87,6 +173,18 @@ def _when(ms: int | None) -> str:
     return datetime.fromtimestamp(ms / 1000, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
+def _duration(seconds: float) -> str:
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes, secs = divmod(round(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
+
+
+def _rate(value: float | None) -> str:
+    return "-" if value is None else f"{value:,.0f}"
+
+
 def print_info(info: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -100,7 +198,7 @@ def print_info(info: dict[str, Any]) -> None:
     )
     kinds = ("run", "obs", "action", "reward", "object", "phase", "end")
     table = Table()
-    for name in ("run", "agent", "seq", "episodes", "max t", "events per kind"):
+    for name in ("run", "agent", "seq", "episodes", "max t", "duration", "steps/s", "kinds"):
         table.add_column(name, overflow="fold")
     for a in info["agents"]:
         counts = ", ".join(f"{k} {a['kinds'][k]}" for k in kinds if a["kinds"].get(k))
@@ -110,9 +208,18 @@ def print_info(info: dict[str, Any]) -> None:
             f"{a['first_seq']}..{a['last_seq']}",
             str(a["episodes"]),
             str(a["max_t"]),
+            _duration(a["duration_s"]),
+            _rate(a["steps_per_s"]),
             counts,
         )
     console.print(table)
+    if len(info["agents"]) > 1:
+        for r in info["run_rates"]:
+            console.print(
+                f"run {r['run']}: {r['agents']} agent(s), {r['events']:,} events and "
+                f"{r['steps']:,} steps in {_duration(r['duration_s'])}, "
+                f"{_rate(r['events_per_s'])} events/s, {_rate(r['steps_per_s'])} steps/s"
+            )
     if info["snapshots"]:
         latest = max(info["snapshots"], key=lambda s: s["seq"])
         console.print(
@@ -136,7 +243,19 @@ def _run_import(args: argparse.Namespace) -> int:
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    n = export_main(db_value(args), args.out, upto=args.upto, run=args.run, agent=args.agent)
+    fmt = args.format
+    if fmt is None:
+        fmt = "mcap" if str(args.out or "").endswith(".mcap") else "jsonl"
+    if args.derive_every < 1:
+        raise UsageError(f"--derive-every {args.derive_every}; allowed: an integer >= 1")
+    n = export_main(
+        db_value(args),
+        args.out,
+        part=slice_from_args(args),
+        fmt=fmt,
+        derived=not args.no_derived,
+        derive_every=args.derive_every,
+    )
     if args.out not in (None, "-"):
         print(f"exported {n} events to {args.out}", file=sys.stderr)
     return 0
@@ -174,12 +293,46 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     imp.add_argument("--json", action="store_true", help="print the result as JSON")
     imp.set_defaults(func=_run_import)
 
-    exp = commands.add_parser("export", help="write the log as JSON Lines, one event per line")
+    exp = commands.add_parser(
+        "export",
+        help="write the log as JSON Lines or MCAP (Foxglove), with filters",
+        description=(
+            "Write the log's events in seq order: JSON Lines (one event per line, led by its "
+            "seq and at_ms, the wall-clock commit time) or MCAP (a channel per event kind, "
+            "plus belief per object and history length and SMC counts, for Foxglove). "
+            "Filters combine; times are ISO 8601 (UTC unless given) or unix seconds."
+        ),
+    )
     add_db_argument(exp)
     exp.add_argument("--out", metavar="FILE", default=None, help="file to write (default: stdout)")
-    exp.add_argument("--upto", type=int, metavar="SEQ", default=None, help="only seq <= SEQ")
+    exp.add_argument(
+        "--format",
+        choices=EXPORT_FORMATS,
+        default=None,
+        help="jsonl or mcap (default: mcap for an --out ending in .mcap, else jsonl)",
+    )
     exp.add_argument("--run", default=None, help="only this run")
     exp.add_argument("--agent", default=None, help="only this agent")
+    exp.add_argument("--kind", metavar="KINDS", default=None, help="only these kinds: obs,action")
+    exp.add_argument("--first-seq", type=int, metavar="SEQ", default=None, help="only seq >= SEQ")
+    exp.add_argument("--last-seq", type=int, metavar="SEQ", default=None, help="only seq <= SEQ")
+    exp.add_argument("--upto", type=int, metavar="SEQ", default=None, help="the same as --last-seq")
+    exp.add_argument(
+        "--since", metavar="TIME", default=None, help="only events committed at or after TIME"
+    )
+    exp.add_argument(
+        "--until", metavar="TIME", default=None, help="only events committed at or before TIME"
+    )
+    exp.add_argument(
+        "--no-derived", action="store_true", help="mcap: no belief and SMC count channels"
+    )
+    exp.add_argument(
+        "--derive-every",
+        type=int,
+        metavar="N",
+        default=1,
+        help="mcap: belief after every N-th observation (1)",
+    )
     exp.set_defaults(func=_run_export)
 
     inf = commands.add_parser(

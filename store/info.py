@@ -50,10 +50,32 @@ def log_info(log: SqlLog) -> dict[str, Any]:
         entry["first_at_ms"] = min(entry["first_at_ms"], int(at_lo))
         entry["last_at_ms"] = max(entry["last_at_ms"], int(at_hi))
     agents = sorted(streams.values(), key=lambda e: e["first_seq"])
+    for entry in agents:
+        entry.update(_rates(entry["events"], entry["kinds"].get("obs", 0), entry))
     kinds: dict[str, int] = {}
     for entry in agents:
         for kind, n in entry["kinds"].items():
             kinds[kind] = kinds.get(kind, 0) + n
+    per_run: dict[str, dict[str, Any]] = {}
+    for entry in agents:
+        totals = per_run.setdefault(
+            entry["run"],
+            {
+                "run": entry["run"],
+                "agents": 0,
+                "events": 0,
+                "steps": 0,
+                "first_at_ms": entry["first_at_ms"],
+                "last_at_ms": entry["last_at_ms"],
+            },
+        )
+        totals["agents"] += 1
+        totals["events"] += entry["events"]
+        totals["steps"] += entry["kinds"].get("obs", 0)
+        totals["first_at_ms"] = min(totals["first_at_ms"], entry["first_at_ms"])
+        totals["last_at_ms"] = max(totals["last_at_ms"], entry["last_at_ms"])
+    for totals in per_run.values():
+        totals.update(_rates(totals["events"], totals["steps"], totals))
     snaps = list_snapshots(log)
     return {
         "log": log.where,
@@ -62,6 +84,7 @@ def log_info(log: SqlLog) -> dict[str, Any]:
         "layout_version_supported": LAYOUT_VERSION,
         "events": sum(e["events"] for e in agents),
         "runs": sorted({e["run"] for e in agents}),
+        "run_rates": [per_run[r] for r in sorted(per_run)],
         "agents": agents,
         "kinds": kinds,
         "first_seq": min((e["first_seq"] for e in agents), default=0),
@@ -73,6 +96,17 @@ def log_info(log: SqlLog) -> dict[str, Any]:
             {"id": s.id, "seq": s.seq, "tag": s.tag, "scope": s.scope, "bytes": s.size}
             for s in snaps
         ],
+    }
+
+
+def _rates(events: int, steps: int, span: dict[str, Any]) -> dict[str, Any]:
+    """Duration (s, first to last commit) and events and steps (observations) per second;
+    rates are None where the span is under a millisecond."""
+    duration = (span["last_at_ms"] - span["first_at_ms"]) / 1000
+    return {
+        "duration_s": duration,
+        "events_per_s": events / duration if duration > 0 else None,
+        "steps_per_s": steps / duration if duration > 0 else None,
     }
 
 

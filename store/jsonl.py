@@ -1,6 +1,8 @@
 """JSON Lines import and export: one event per line, exactly the contract's field names.
 
-Export writes ``event_to_dict`` of every event in seq order (compact JSON).  Import reads and
+Export writes ``event_to_dict`` of every event in seq order (compact JSON), each line led by
+the event's place in the log: ``seq`` and ``at_ms`` (its wall-clock commit time, unix
+milliseconds; :data:`POSITION_FIELDS`), which import ignores.  Import reads and
 validates every line first (``event_from_dict``: ``v`` may be left out, older versions are
 upcast, newer ones refused), naming the line of the first bad one, and then appends all events
 in one transaction: a failed import applies nothing.  Events already in the log are skipped
@@ -14,11 +16,18 @@ import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from sct_model.events import Event, EventError, event_from_dict, event_to_dict
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.recorder import Recorder, StoredEvent
+
+if TYPE_CHECKING:
+    from sensorimotor.store.logslice import LogSlice, TimedEvent
+
+POSITION_FIELDS = ("seq", "at_ms")
+"""Fields an export puts before an event's own: where it is in the log and when it was
+committed (unix ms).  They are not part of the event; import skips them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,6 +50,9 @@ def parse_lines(lines: Iterable[str], source: str = "<input>") -> Iterator[Event
             data = json.loads(text)
         except ValueError as exc:
             raise LogError(f"{source}:{number}: not JSON ({exc})") from None
+        if isinstance(data, dict):  # an export's position fields are not the event's
+            for name in POSITION_FIELDS:
+                data.pop(name, None)
         try:
             yield event_from_dict(data)
         except EventError as exc:
@@ -69,17 +81,27 @@ def import_jsonl(recorder: Recorder, path: str | Path) -> ImportReport:
     return ImportReport(lines, len(events), receipt.stored, receipt.duplicates, receipt.last_seq)
 
 
-def dumps(event: Event) -> str:
-    """One JSON Lines line (without the newline) for ``event``."""
-    return json.dumps(event_to_dict(event), separators=(",", ":"), allow_nan=False)
+def dumps(event: Event, *, seq: int | None = None, at_ms: int | None = None) -> str:
+    """One JSON Lines line (without the newline) for ``event``, led by ``seq`` and ``at_ms``
+    where given."""
+    data = event_to_dict(event)
+    if seq is not None or at_ms is not None:
+        place = {"seq": seq} if seq is not None else {}
+        if at_ms is not None:
+            place["at_ms"] = at_ms
+        data = {**place, **data}
+    return json.dumps(data, separators=(",", ":"), allow_nan=False)
 
 
-def write_jsonl(events: Iterable[StoredEvent | Event], out: TextIO) -> int:
-    """Write events as JSON Lines; the number written."""
+def write_jsonl(events: Iterable[TimedEvent | StoredEvent | Event], out: TextIO) -> int:
+    """Write events as JSON Lines (with ``seq``, and ``at_ms``, where they have them); the
+    number written."""
     n = 0
     for item in events:
-        event = item.event if isinstance(item, StoredEvent) else item
-        out.write(dumps(event))
+        if isinstance(item, Event):
+            out.write(dumps(item))
+        else:
+            out.write(dumps(item.event, seq=item.seq, at_ms=getattr(item, "at_ms", None)))
         out.write("\n")
         n += 1
     return n
@@ -92,7 +114,21 @@ def export_jsonl(
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
+    part: LogSlice | None = None,
 ) -> int:
-    """Write the log's events (seq order; optionally a prefix, one run / agent) as JSON
-    Lines to ``out``; the number written."""
-    return write_jsonl(recorder.read(0, upto, run=run, agent=agent), out)
+    """Write the log's events (seq order; optionally a prefix, one run / agent, or any
+    :class:`~store.logslice.LogSlice`) as JSON Lines to ``out``; the number written.  From an
+    SQL log each line has ``seq`` and ``at_ms``; from another recorder ``seq`` only."""
+    from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.logslice import LogSlice, read_slice
+
+    if part is None:
+        part = LogSlice(run=run, agent=agent, last_seq=upto)
+    if isinstance(recorder, SqlLog):
+        return write_jsonl(read_slice(recorder, part), out)
+    if part.since_ms is not None or part.until_ms is not None:
+        raise LogError("time filters need an SQL log (this recorder keeps no commit times)")
+    since = max((part.first_seq or 1) - 1, 0)
+    stored = recorder.read(since, part.last_seq, run=part.run, agent=part.agent)
+    kinds = part.kinds
+    return write_jsonl((s for s in stored if kinds is None or s.event.kind in kinds), out)

@@ -49,7 +49,10 @@ def test_import_info_export_replay(
     out_file = tmp_path / "back.jsonl"
     code, _, err = sct(capsys, "log", "export", "--db", db, "--out", str(out_file))
     assert code == 0 and f"exported {n} events" in err
-    assert out_file.read_text() == jsonl.read_text()
+    exported = [json.loads(x) for x in out_file.read_text().splitlines()]
+    assert [d.pop("seq") for d in exported] == list(range(1, n + 1))
+    assert all(isinstance(d.pop("at_ms"), int) for d in exported)
+    assert exported == [json.loads(x) for x in jsonl.read_text().splitlines()]
     code, out, _ = sct(capsys, "log", "export", "--db", db, "--run", "decided", "--upto", "900")
     assert code == 0 and all(json.loads(x)["run"] == "decided" for x in out.splitlines())
 

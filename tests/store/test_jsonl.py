@@ -11,25 +11,35 @@ import pytest
 
 from sct_model.events import EVENT_TYPES
 from sensorimotor.store.errors import LogError
-from sensorimotor.store.jsonl import export_jsonl, import_jsonl
+from sensorimotor.store.jsonl import POSITION_FIELDS, export_jsonl, import_jsonl
 from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import now_ms
 from sensorimotor.store.synthetic import walk_events
 from tests.store.test_recorder_contract import every_kind
 
 COMMON = {"kind", "run", "agent", "v"}
 
 
+def untimed(text: str) -> list[dict[str, object]]:
+    """The lines of an export without their commit times."""
+    return [{k: v for k, v in json.loads(x).items() if k != "at_ms"} for x in text.splitlines()]
+
+
 def test_export_uses_exactly_the_contract_field_names(tmp_path: Path) -> None:
+    before = now_ms()
     with SqlLog.open(str(tmp_path / "log.db")) as log:
         log.append(every_kind())
         out = io.StringIO()
         assert export_jsonl(log, out) == len(every_kind())
-    for line in out.getvalue().splitlines():
+    for seq, line in enumerate(out.getvalue().splitlines(), start=1):
         data = json.loads(line)
+        assert list(data)[:2] == list(POSITION_FIELDS)  # where the event is, then the event
+        assert data.pop("seq") == seq and before <= data.pop("at_ms") <= now_ms()
         allowed = {f for f in EVENT_TYPES[data["kind"]].__dataclass_fields__} | COMMON
         assert set(data) <= allowed, data
         assert set(data) >= COMMON
     first = json.loads(out.getvalue().splitlines()[3])
+    del first["seq"], first["at_ms"]
     assert first == {
         "kind": "obs",
         "run": "r1",
@@ -57,7 +67,8 @@ def test_round_trip_through_a_file(sql_db: str, tmp_path: Path) -> None:
         assert (again.stored, again.duplicates) == (0, len(events))
         out = io.StringIO()
         export_jsonl(copy, out)
-    assert out.getvalue() == path.read_text()
+    # the same events in the same places; the commit times are the copy's own
+    assert untimed(out.getvalue()) == untimed(path.read_text())
 
 
 def test_version_may_be_left_out(tmp_path: Path) -> None:
