@@ -26,6 +26,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sensorimotor.cli.experiment",
     "sensorimotor.cli.replay",
     "sensorimotor.cli.log",
+    "sensorimotor.cli.render",
 )
 """Modules that register a subcommand, in the order ``sct --help`` lists them."""
 

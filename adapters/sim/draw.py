@@ -200,6 +200,14 @@ def draw_pusher(
             width=max(2, round(2 * geo.arm_radius_cm * scale)) if lowered else 2,
         )
 
+    pushed = info.get("pushed")
+    if pushed is not None:  # taken away this step; the object drawn is the next one
+        rule = getattr(world.observer, "rules", {}).get(pushed[0])
+        verdict = (
+            "" if rule is None else (" (correct)" if rule.direction == pushed[1] else " (wrong)")
+        )
+        draw.text((6, 6), f"{pushed[0]} pushed {pushed[1]}{verdict}", fill=_TEXT, font=_font())
+
     counts = info.get("push_counts") or {}
     rules = getattr(world.observer, "rules", {})
     parts = []

@@ -1,0 +1,266 @@
+"""``sct render pusher|arena``: film a simulated world as it runs, to an animated GIF.
+
+In process (the default) the SMC model learns in the world as in ``sct experiment`` and
+:func:`experiments.training.train_pusher` (the same seeding: the same seed gives the same run);
+with ``--live`` the world is an adapter on the bus, driven by the actions of a running
+``sct serve``, like ``sct sim``. Either way the steps in the ``--window`` ranges (every
+``--every``-th of them) are drawn (:mod:`adapters.sim.draw`) and written as one GIF.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
+from sensorimotor.adapters.sim.draw import Caption, draw_world
+from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
+from sensorimotor.adapters.world import Info, World
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.runargs import add_run_arguments, run_options
+
+__all__ = ["Filming", "main", "parse_window", "register"]
+
+
+def parse_window(text: str) -> tuple[int, int]:
+    """``"1-200"`` as (1, 200): the first and last step to film, inclusive."""
+    lo_text, sep, hi_text = text.partition("-")
+    try:
+        lo, hi = int(lo_text), int(hi_text)
+    except ValueError:
+        lo = hi = -1
+    if not sep or lo < 1 or hi < lo:
+        raise UsageError(f"--window {text!r}; allowed: FIRST-LAST steps, 1 <= FIRST <= LAST")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Filming:
+    """Which steps to draw: those in ``windows``, every ``every``-th from each start."""
+
+    windows: tuple[tuple[int, int], ...] = ((1, 200),)
+    every: int = 1
+
+    def wants(self, t: int) -> bool:
+        return any(lo <= t <= hi and (t - lo) % self.every == 0 for lo, hi in self.windows)
+
+    @property
+    def last(self) -> int:
+        return max(hi for _, hi in self.windows)
+
+
+class _FilmedWorld:
+    """A world that draws itself after the steps ``filming`` wants (for ``--live``)."""
+
+    def __init__(self, world: World, film: Film, filming: Filming) -> None:
+        self.world, self.film, self.filming = world, film, filming
+        self.name, self.n_actions, self.n_sensors = world.name, world.n_actions, world.n_sensors
+        self.action_labels, self.sensor_labels = world.action_labels, world.sensor_labels
+        self.t = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[int, Info]:
+        self.t = 0
+        return self.world.reset(seed=seed, options=options)
+
+    def step(self, action: int) -> tuple[int, int, Info]:
+        s, feedback, info = self.world.step(action)
+        self.t += 1
+        if self.filming.wants(self.t):
+            label = self.world.action_labels[action]
+            self.film.add(draw_world(self.world, info, Caption(self.t, label, None, feedback)))
+        return s, feedback, info
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def main(
+    world_name: str,
+    out: str | Path,
+    *,
+    steps: int,
+    seed: int = 0,
+    histories: Sequence[int] = (1, 2, 3),
+    strategy: str | None = None,
+    filming: Filming | None = None,
+    fps: float = 10.0,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """Run the model in ``world_name`` for ``steps`` steps from ``seed``, filming
+    ``filming``'s steps to the GIF ``out``; what was done."""
+    from sct_model import SMCModel
+    from sct_model.selection import strategy as make_strategy
+    from sensorimotor.experiments.training import AGENT_STREAM, ModelAgent
+
+    filming = filming or Filming()
+    film = Film(fps)
+    world = make_sim_world(world_name)
+    model = SMCModel(world.n_actions, world.n_sensors, tuple(histories))
+    chosen = make_strategy(strategy) if strategy is not None else None
+    agent = ModelAgent(model, np.random.default_rng([seed, AGENT_STREAM]), chosen)
+    rewards = penalties = done = 0
+    try:
+        s, info = world.reset(seed=seed)
+        agent.start(s, info)
+        for t in range(1, min(steps, filming.last) + 1):
+            if stop is not None and stop.is_set():
+                break
+            decision = agent.decide(info["action_mask"])
+            s, feedback, info = world.step(decision.action)
+            agent.observe(decision, s, feedback, info)
+            done = t
+            rewards += feedback == 1
+            penalties += feedback == -1
+            if filming.wants(t):
+                label = world.action_labels[decision.action]
+                film.add(draw_world(world, info, Caption(t, label, decision.mode, feedback)))
+    finally:
+        world.close()
+    path = film.save(out)
+    return {
+        "world": world_name,
+        "steps": done,
+        "frames": len(film),
+        "rewards": rewards,
+        "penalties": penalties,
+        "out": str(path),
+        "bytes": path.stat().st_size,
+    }
+
+
+def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
+    """Film the world as an adapter on the bus (``--live``)."""
+    from sensorimotor.adapters.bridge import run_world
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+    from sensorimotor.services.link import AgentLink, LinkError
+
+    options = run_options(args)
+    bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
+    film = Film(args.fps)
+    world = _FilmedWorld(make_sim_world(args.world), film, filming)
+    stop = _sigint_event()
+    try:
+        with open_session(bus) as session, AgentLink(session, args.agent) as link:
+            report = run_world(
+                world,
+                link,
+                steps=min(options.steps, filming.last),
+                seed=args.seed,
+                run=args.run,
+                histories=options.histories,
+                config={"strategy": args.strategy},
+                stop=stop,
+            )
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        world.close()
+    path = film.save(args.out)
+    return {
+        "world": args.world,
+        "steps": report.steps,
+        "frames": len(film),
+        "rewards": report.rewards,
+        "penalties": report.penalties,
+        "out": str(path),
+        "bytes": path.stat().st_size,
+    }
+
+
+def _sigint_event() -> threading.Event:
+    stop = threading.Event()
+
+    def handler(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, handler)
+    return stop
+
+
+def run(args: argparse.Namespace) -> int:
+    options = run_options(args)
+    if args.every < 1:
+        raise UsageError(f"--every {args.every}; allowed: an integer >= 1")
+    if not 0 < args.fps <= 50:
+        raise UsageError(f"--fps {args.fps}; allowed: a number in (0, 50]")
+    windows = tuple(parse_window(w) for w in (args.window or ["1-200"]))
+    filming = Filming(windows, args.every)
+    frames = sum(len(range(lo, hi + 1, args.every)) for lo, hi in windows)
+    if frames > MAX_FRAMES:
+        raise UsageError(
+            f"--window/--every film {frames} frames; allowed: at most {MAX_FRAMES} "
+            "(a larger --every or shorter windows)"
+        )
+    if args.steps < min(lo for lo, _ in windows):
+        raise UsageError(f"--steps {args.steps} ends before the first --window starts")
+    out = Path(args.out)
+    if out.suffix.lower() != ".gif":
+        raise UsageError(f"--out {args.out}; allowed: a file name ending in .gif")
+    if not (out.parent if str(out.parent) else Path(".")).is_dir():
+        raise UsageError(f"--out {args.out}: folder {out.parent} does not exist")
+    try:
+        if args.live:
+            result = live(args, filming)
+        else:
+            result = main(
+                args.world,
+                out,
+                steps=options.steps,
+                seed=args.seed,
+                histories=options.histories,
+                strategy=args.strategy,
+                filming=filming,
+                fps=args.fps,
+                stop=_sigint_event(),
+            )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(
+        f"{result['world']}: {result['steps']:,} steps, {result['rewards']:,} rewards, "
+        f"{result['penalties']:,} penalties; {result['frames']} frames in {result['out']} "
+        f"({result['bytes'] / 1024:,.0f} KiB)",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "render",
+        help="film a simulated world (pusher or arena) as it runs, to an animated GIF",
+        description=(
+            "Run a simulated world with the SMC model learning in it (or, with --live, as an "
+            "adapter driven by a running sct serve) and draw the steps of the --window ranges "
+            "into an animated GIF: the robot, its arms, the object, the sonar beam, rewards "
+            "(green) and penalties (red)."
+        ),
+    )
+    p.add_argument("world", choices=sorted(SIM_WORLDS), help="which world")
+    add_run_arguments(p, agent="render", seed_help="world and decision seed")
+    p.add_argument("--out", default="world.gif", help="the GIF to write (world.gif)")
+    p.add_argument(
+        "--window",
+        action="append",
+        metavar="FIRST-LAST",
+        help="steps to film, inclusive; repeat for several (default 1-200)",
+    )
+    p.add_argument("--every", type=int, default=1, help="film every N-th step of a window (1)")
+    p.add_argument("--fps", type=float, default=10.0, help="frames per second of the GIF (10)")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="be an adapter on the bus: a running sct serve decides (bus flags as sct sim)",
+    )
+    p.set_defaults(func=run)
