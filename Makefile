@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-SOURCES := sensorimotor/__init__.py sensorimotor/__main__.py sct_model store services adapters cli experiments tests bench docs
+SOURCES := sensorimotor/__init__.py sensorimotor/__main__.py sct_model store services adapters cli experiments tests bench docs examples
 
 .PHONY: demo test lint typecheck unit bench clean wheel-check
 
