@@ -49,8 +49,8 @@ def run(agent: str, steps: int, seed: int) -> dict[str, Any]:
     env = gymnasium.make("sensorimotor/Pusher-v0", max_episode_steps=steps)
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
-    q = QLearner(int(env.observation_space.n), int(env.action_space.n), rng)  # type: ignore[attr-defined]
-    smc = SMCModel(int(env.action_space.n), int(env.observation_space.n), (1, 2, 3))  # type: ignore[attr-defined]
+    q = QLearner(int(env.observation_space.n), int(env.action_space.n), rng)
+    smc = SMCModel(int(env.action_space.n), int(env.observation_space.n), (1, 2, 3))
     smc.reset(int(obs))
     total = 0.0
     correct = pushed = 0

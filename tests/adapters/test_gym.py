@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 
 import gymnasium
@@ -84,3 +86,16 @@ def test_bad_render_mode_and_step_before_reset() -> None:
     with pytest.raises(RuntimeError, match="before reset"):
         ArenaEnv().step(0)
     assert ArenaEnv().render() is None  # no render mode: nothing drawn
+
+
+def test_without_gymnasium_the_message_names_the_extra() -> None:
+    code = (
+        "import sys; sys.modules['gymnasium'] = None\n"  # as if it were not installed
+        "import sensorimotor.adapters.sim  # the worlds need no Gymnasium\n"
+        "try:\n"
+        "    import sensorimotor.adapters.sim.gym\n"
+        "except ImportError as exc:\n"
+        "    print(exc)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "need the 'gym' extra: pip install 'sensorimotor[gym]'" in done.stdout

@@ -184,3 +184,21 @@ def test_info_gives_durations_and_rates_per_run(
         assert run1["steps_per_s"] == pytest.approx(run1["steps"] / run1["duration_s"])
     assert main(["log", "info", "--db", db]) == 0
     assert "steps/s" in capsys.readouterr().out
+
+
+def test_in_memory_export_keeps_seq_and_filters_by_kind() -> None:
+    import io
+
+    from sensorimotor.store.errors import LogError
+    from sensorimotor.store.jsonl import export_jsonl
+    from sensorimotor.store.recorder import InMemoryRecorder
+
+    recorder = InMemoryRecorder()
+    recorder.append(list(walk_events(20, label_obs=True)))
+    out = io.StringIO()
+    n = export_jsonl(recorder, out, part=LogSlice(kinds=frozenset({"action"}), first_seq=10))
+    lines = [json.loads(x) for x in out.getvalue().splitlines()]
+    assert n == len(lines) > 0 and all(d["kind"] == "action" and d["seq"] >= 10 for d in lines)
+    assert all("at_ms" not in d for d in lines)  # this recorder keeps no commit times
+    with pytest.raises(LogError, match="time filters need an SQL log"):
+        export_jsonl(recorder, io.StringIO(), part=LogSlice(since_ms=0))
