@@ -191,6 +191,19 @@ def _sigint_event() -> threading.Event:
 
 def run(args: argparse.Namespace) -> int:
     options = run_options(args)
+    bus_flags = [
+        flag
+        for flag, value in (
+            ("--mode", args.mode),
+            ("--listen", args.listen),
+            ("--connect", args.connect),
+            ("--zenoh-config", args.zenoh_config),
+            ("--config", args.config),
+        )
+        if value
+    ]
+    if bus_flags and not args.live:
+        raise UsageError(f"{', '.join(bus_flags)}: bus flags need --live (in process, no bus)")
     if args.every < 1:
         raise UsageError(f"--every {args.every}; allowed: an integer >= 1")
     if not 0 < args.fps <= 50:

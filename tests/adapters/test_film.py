@@ -93,6 +93,7 @@ def test_render_live_follows_a_running_service(
         (["--window", "1-100000"], "film 100000 frames; allowed: at most 3000"),
         (["--steps", "10", "--window", "20-30"], "--steps 10 ends before the first --window"),
         (["--fps", "0"], "--fps 0.0; allowed: a number in (0, 50]"),
+        (["--connect", "tcp/127.0.0.1:7447"], "--connect: bus flags need --live"),
     ],
 )
 def test_bad_render_flags_say_what_is_allowed(
