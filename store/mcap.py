@@ -4,9 +4,10 @@ One channel per event kind, ``/sct/events/<kind>`` (JSON messages with a JSON sc
 event's contract fields, led by ``seq`` and ``at_ms``), and derived channels that the fold of
 the log computes, so that belief and learning can be plotted over time:
 
-* ``/sct/<agent>/belief/h<h>/<object>``: ``{"run", "t", "seq", "value"}``, the belief in
-  ``object`` at history length ``h`` after each observation (the fold's belief, normalised
-  across the objects the agent has met; nothing before it has met one);
+* ``/sct/<agent>/belief/h<h>/<object>``: ``{"run", "t", "seq", "object", "value"}``, the
+  belief in ``object`` at history length ``h`` after each observation (the fold's belief,
+  normalised across the objects the agent has met; nothing before it has met one). In a
+  topic, spaces and slashes of an agent or object name become ``_`` (``small_can``);
 * ``/sct/<agent>/smcs/h<h>``: ``{"run", "t", "seq", "value"}``, the number of distinct SMCs
   observed at history length ``h``, after every 100th observation (``smcs_every``: counting
   them walks the count tables, and they change slowly).
@@ -37,7 +38,14 @@ from sct_model.fold import Fold, FoldError
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.logslice import LogSlice, TimedEvent
 
-__all__ = ["DERIVED_SCHEMA", "McapReport", "event_schema", "event_topic", "write_mcap"]
+__all__ = [
+    "DERIVED_SCHEMA",
+    "McapReport",
+    "event_schema",
+    "event_topic",
+    "topic_part",
+    "write_mcap",
+]
 
 PROFILE = "sct"
 LIBRARY = "sensorimotor (sct) mcap export"
@@ -50,10 +58,17 @@ DERIVED_SCHEMA: dict[str, Any] = {
         "run": {"type": "string"},
         "t": {"type": "integer", "description": "t of the observation s(t)"},
         "seq": {"type": "integer", "description": "seq of the observation in the log"},
+        "object": {"type": "string", "description": "the object (belief channels only)"},
         "value": {"type": "number"},
     },
     "required": ["run", "t", "seq", "value"],
 }
+
+
+def topic_part(name: str) -> str:
+    """``name`` as one part of a topic: spaces and slashes become ``_`` ("small can" is
+    ``small_can``), so that Foxglove's message paths need no quoting."""
+    return "".join("_" if c.isspace() or c == "/" else c for c in name)
 
 
 def event_topic(kind: str) -> str:
@@ -206,14 +221,13 @@ def _derive(
     base = {"run": event.run, "t": t, "seq": item.seq}
     for h in model.histories:
         for label, value in (model.belief_values(h) if belief else {}).items():
-            topic = f"/sct/{event.agent}/belief/h{h}/{label}"
-            channels.write(
-                topic, "sct.derived", DERIVED_SCHEMA, {**base, "value": value}, item.at_ms, item.seq
-            )
+            topic = f"/sct/{topic_part(event.agent)}/belief/h{h}/{topic_part(label)}"
+            data = {**base, "object": label, "value": value}
+            channels.write(topic, "sct.derived", DERIVED_SCHEMA, data, item.at_ms, item.seq)
             n += 1
         if not smcs:
             continue
-        topic = f"/sct/{event.agent}/smcs/h{h}"
+        topic = f"/sct/{topic_part(event.agent)}/smcs/h{h}"
         value = model.n_smcs(h)
         channels.write(
             topic, "sct.derived", DERIVED_SCHEMA, {**base, "value": value}, item.at_ms, item.seq

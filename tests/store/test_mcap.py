@@ -202,3 +202,14 @@ def test_in_memory_export_keeps_seq_and_filters_by_kind() -> None:
     assert all("at_ms" not in d for d in lines)  # this recorder keeps no commit times
     with pytest.raises(LogError, match="time filters need an SQL log"):
         export_jsonl(recorder, io.StringIO(), part=LogSlice(since_ms=0))
+
+
+def test_object_names_with_spaces_make_plain_topics(tmp_path: Path) -> None:
+    db = str(tmp_path / "spaces.db")
+    with SqlLog.open(db) as log:
+        log.append(list(walk_events(120, episode=40, objects=("small can", "box"), label_obs=True)))
+    out = tmp_path / "spaces.mcap"
+    assert main(["log", "export", "--db", db, "--out", str(out)]) == 0
+    topics, _ = read_back(out)
+    messages = topics["/sct/agent1/belief/h2/small_can"]
+    assert messages and all(d["object"] == "small can" for *_, d in messages)

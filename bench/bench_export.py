@@ -1,0 +1,102 @@
+"""Benchmark of ``sct log export``: JSON Lines and MCAP (with and without the derived channels)
+of a log of the simulated pusher, and ``sct render``'s drawing.
+
+    .venv/bin/python bench/bench_export.py [--steps 20000]
+
+Records ``--steps`` steps of the pusher (the experiments' logged agent: every event appended
+to an SQLite log), then times each export of the whole log, once each. Writes JSON to stdout
+and to bench/results/export.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from sensorimotor.adapters.sim import PusherWorld  # noqa: E402
+from sensorimotor.adapters.sim.draw import Caption, draw_world  # noqa: E402
+from sensorimotor.experiments.common import EventLog  # noqa: E402
+from sensorimotor.experiments.pusher import logged_pusher  # noqa: E402
+from sensorimotor.experiments.training import train_pusher  # noqa: E402
+from sensorimotor.store.jsonl import export_jsonl  # noqa: E402
+from sensorimotor.store.log import SqlLog  # noqa: E402
+from sensorimotor.store.logslice import read_slice  # noqa: E402
+from sensorimotor.store.mcap import write_mcap  # noqa: E402
+
+
+def record(db: str, steps: int) -> int:
+    with SqlLog.open(db) as log:
+        events = EventLog(sink=log.append)
+        world = PusherWorld()
+        agent = logged_pusher(events, world, run="bench", seed=0, histories=(1, 2, 3))
+        train_pusher(steps, 0, world=world, agent=agent)
+        agent.end()
+        return log.last_seq()
+
+
+def timed_mcap(log: SqlLog, derived: bool) -> dict[str, Any]:
+    out = io.BytesIO()
+    t0 = time.perf_counter()
+    report = write_mcap(read_slice(log), out, derived=derived)
+    seconds = time.perf_counter() - t0
+    return {
+        "seconds": round(seconds, 3),
+        "events_per_s": round(report.events / seconds),
+        "derived_messages": report.derived,
+        "bytes": len(out.getvalue()),
+    }
+
+
+def main(steps: int) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        db = str(Path(tmp) / "bench.db")
+        events = record(db, steps)
+        with SqlLog.open(db, create=False) as log:
+            text = io.StringIO()
+            t0 = time.perf_counter()
+            export_jsonl(log, text)
+            jsonl_s = time.perf_counter() - t0
+            mcap = timed_mcap(log, derived=True)
+            plain = timed_mcap(log, derived=False)
+    world = PusherWorld()
+    _, info = world.reset(seed=0)
+    frames = 200
+    t0 = time.perf_counter()
+    for t in range(frames):
+        _, feedback, info = world.step(t % 4)
+        draw_world(world, info, Caption(t, "x", None, feedback))
+    draw_s = time.perf_counter() - t0
+    return {
+        "machine": {"python": platform.python_version(), "processor": platform.machine()},
+        "steps": steps,
+        "events": events,
+        "jsonl": {
+            "seconds": round(jsonl_s, 3),
+            "events_per_s": round(events / jsonl_s),
+            "bytes": len(text.getvalue().encode()),
+        },
+        "mcap": mcap,
+        "mcap_no_derived": plain,
+        "draw_pusher_frames_per_s": round(frames / draw_s),
+    }
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20_000)
+    args = parser.parse_args()
+    result = main(args.steps)
+    text = json.dumps(result, indent=2)
+    print(text)
+    out = ROOT / "bench" / "results" / "export.json"
+    out.write_text(text + "\n")
