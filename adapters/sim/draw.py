@@ -258,8 +258,10 @@ def draw_arena(
         geo.pole_distance * math.cos(pole_angle), geo.pole_distance * math.sin(pole_angle)
     )
     pr = max(2.0, geo.pole_radius * scale)
-    outline = _REWARD if rewarded == "pole" else _TEXT
-    draw.ellipse((px_ - pr, py_ - pr, px_ + pr, py_ + pr), fill=(60, 60, 60), outline=outline)
+    if rewarded == "pole":  # a green ring round the rewarded object
+        ring = pr + 3
+        draw.ellipse((px_ - ring, py_ - ring, px_ + ring, py_ + ring), outline=_REWARD, width=2)
+    draw.ellipse((px_ - pr, py_ - pr, px_ + pr, py_ + pr), fill=(60, 60, 60))
 
     heading = float(info.get("heading", 0.0))
     raw = [float(v) for v in info.get("raw") or []]
