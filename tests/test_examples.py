@@ -14,8 +14,12 @@ EXAMPLES = ROOT / "examples"
 
 
 def readme_blocks() -> list[str]:
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    return re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)
+    """The Python blocks of README.md and docs/interop.md."""
+    blocks = []
+    for doc in ("README.md", "docs/interop.md"):
+        text = (ROOT / doc).read_text(encoding="utf-8")
+        blocks += re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)
+    return blocks
 
 
 def run_script(tmp_path: Path, name: str, *args: str) -> str:
@@ -33,14 +37,14 @@ def run_script(tmp_path: Path, name: str, *args: str) -> str:
 
 def test_the_readme_has_its_python_examples() -> None:
     blocks = readme_blocks()
-    assert len(blocks) >= 2
+    assert len(blocks) >= 3
     assert any("SMCModel" in b for b in blocks) and any("gymnasium" in b for b in blocks)
 
 
 @pytest.mark.parametrize("index", range(len(readme_blocks())))
 def test_readme_python_block_runs(index: int, capsys: pytest.CaptureFixture[str]) -> None:
     code = readme_blocks()[index]
-    exec(compile(code, f"README.md python block {index + 1}", "exec"), {"__name__": "readme"})
+    exec(compile(code, f"python block {index + 1}", "exec"), {"__name__": "readme"})
     if "SMCModel" in code:
         out = capsys.readouterr().out.splitlines()
         assert 0.0 <= float(out[0]) <= 1.0  # a probability

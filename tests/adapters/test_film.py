@@ -103,3 +103,14 @@ def test_bad_render_flags_say_what_is_allowed(
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_render_films_the_run_train_pusher_makes(tmp_path: Path) -> None:
+    from sensorimotor.cli.render import Filming
+    from sensorimotor.cli.render import main as render
+    from sensorimotor.experiments.training import train_pusher
+
+    figures = train_pusher(800, 5)
+    filmed = render("pusher", tmp_path / "t.gif", steps=800, seed=5, filming=Filming(((791, 800),)))
+    assert (filmed["rewards"], filmed["penalties"]) == (figures["rewards"], figures["penalties"])
+    assert filmed["frames"] == 10 and filmed["steps"] == 800
