@@ -38,7 +38,7 @@ def parse_values(text: str, kind: type) -> tuple[Any, ...]:
     for part in text.split(","):
         part = part.strip()
         if not part:
-            continue
+            raise ValueError(f"{text!r} has an empty item; give values separated by commas")
         span = re.fullmatch(r"(\d+)-(\d+)", part) if kind is int else None
         if span:
             out.extend(range(int(span[1]), int(span[2]) + 1))

@@ -3,16 +3,24 @@
 Each subcommand lives in its own module of this package with a ``register(subparsers)``
 function that adds its parser and sets ``func`` (called with the parsed namespace, returning an
 exit code).  User mistakes raise :class:`cli.errors.UsageError` (or ``ValueError`` from the model
-and the store) and are printed as one line on stderr with a non-zero exit, never a traceback.
+and the store) and are printed as one line on stderr with exit status 2, never a traceback;
+so is every mistake argparse finds, and a bare ``sct`` (its help goes to stderr).  Options are
+never abbreviated (``--step`` is not ``--steps``), and Ctrl-C ends any command quietly with
+status 130.  With the ``completion`` extra installed (argcomplete), ``sct completion bash``
+prints a script that completes the commands and options in the shell.
 """
+
+# PYTHON_ARGCOMPLETE_OK
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import os
+import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 from sensorimotor.cli.errors import UsageError
 
@@ -26,8 +34,13 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sensorimotor.cli.experiment",
     "sensorimotor.cli.replay",
     "sensorimotor.cli.log",
+    "sensorimotor.cli.tail",
+    "sensorimotor.cli.completion",
 )
 """Modules that register a subcommand, in the order ``sct --help`` lists them."""
+
+INTERRUPTED = 130
+"""Exit status after Ctrl-C (128 + SIGINT), as shells report it."""
 
 
 def version() -> str:
@@ -40,35 +53,94 @@ def version() -> str:
         return "0+unknown"
 
 
+class SctParser(argparse.ArgumentParser):
+    """An argument parser that never takes an abbreviation for an option and prints its help
+    as plain text (the reST markup of the docstrings it shows taken out).  Subparsers made
+    from it are of this class too."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+
+    def format_help(self) -> str:
+        return plain(super().format_help())
+
+    def format_usage(self) -> str:
+        return plain(super().format_usage())
+
+
+def plain(text: str) -> str:
+    """Help text without reST markup: ``x`` and :role:`x` become x."""
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", text)
+    return text.replace("``", "")
+
+
+def subparsers(parser: argparse.ArgumentParser) -> Iterator[tuple[str, argparse.ArgumentParser]]:
+    """Every (name, parser) below ``parser``, depth first, with its full command name."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                yield f"{parser.prog} {name}", child
+                yield from subparsers(child)
+
+
+def _describe(parser: argparse.ArgumentParser) -> None:
+    """Give every subcommand whose module set none its one-line help as description."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for name, child in action.choices.items():
+                if not child.description and helps.get(name):
+                    text = str(helps[name])
+                    child.description = text[0].upper() + text[1:] + "."
+                _describe(child)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = SctParser(
         prog="sct",
         description=(
             "Sensorimotor-contingency agents (Maye & Engel, ICRA 2011): learn SMCs from "
             "actions, recognise objects by the SMCs they exercise, as an event-sourced service."
         ),
+        epilog="sct COMMAND --help describes a command. Exit status: 0 done, 1 failed, "
+        "2 usage error, 130 interrupted (Ctrl-C).",
     )
     parser.add_argument("--version", action="version", version=f"sct {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         importlib.import_module(name).register(sub)
+    _describe(parser)
     return parser
+
+
+def _complete(parser: argparse.ArgumentParser) -> None:
+    """Answer the shell's completion request, if this run is one (argcomplete sets
+    _ARGCOMPLETE); argcomplete is imported only then."""
+    if "_ARGCOMPLETE" not in os.environ:
+        return
+    try:
+        import argcomplete
+    except ImportError:  # pragma: no cover - the completion extra is not installed
+        return
+    argcomplete.autocomplete(parser)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    _complete(parser)
+    args = parser.parse_args(argv)  # a usage error exits 2 here
     if getattr(args, "func", None) is None:
-        parser.print_help()
-        return 0
+        parser.print_help(sys.stderr)
+        print("sct: error: give a COMMAND", file=sys.stderr)
+        return 2
     try:
         code = args.func(args)
     except (UsageError, ValueError) as exc:
         print(f"sct {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"sct {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:  # Ctrl-C: quiet, no traceback
+        return INTERRUPTED
     except BrokenPipeError:  # the reader went away (``sct replay --json | head``)
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -11,14 +11,21 @@ from sensorimotor.cli.errors import UsageError
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
 
 
+def parse_int_list(flag: str, text: str, example: str = "1,2,3") -> tuple[int, ...]:
+    """A comma-separated list of distinct integers >= 1: every item must be one (``1,,2``,
+    ``1,2,`` and ``1,x`` are refused), as given, in order."""
+    items = [item.strip() for item in text.split(",")]
+    allowed = f"allowed: distinct integers >= 1 separated by commas, e.g. {example}"
+    if any(not item.isdigit() for item in items):
+        raise UsageError(f"{flag} {text!r}; {allowed}")
+    values = tuple(int(item) for item in items)
+    if min(values) < 1 or len(set(values)) != len(values):
+        raise UsageError(f"{flag} {text!r}; {allowed}")
+    return values
+
+
 def parse_histories(text: str) -> tuple[int, ...]:
-    try:
-        hs = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise UsageError(f"--history {text!r}; allowed: comma-separated integers >= 1") from None
-    if not hs or min(hs) < 1 or len(set(hs)) != len(hs):
-        raise UsageError(f"--history {text!r}; allowed: distinct integers >= 1, e.g. 1,2,3")
-    return hs
+    return parse_int_list("--history", text)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) -> None:

@@ -8,7 +8,7 @@ import sys
 
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from sensorimotor.services.daemon import ServeSettings, main
-from sensorimotor.services.service import SPIN_S
+from sensorimotor.services.service import SPIN_S, SMCService
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
@@ -43,7 +43,25 @@ def run(args: argparse.Namespace) -> int:
         service_id=args.id,
         spin_s=args.spin_ms / 1000.0,
     )
-    return main(settings)
+    return main(settings, ready=lambda service: log_start(settings, service))
+
+
+def log_start(settings: ServeSettings, service: SMCService) -> None:
+    """Say where the service listens and which log it writes, once it is up."""
+    bus = settings.bus
+    if bus.zenoh_config is not None:
+        where = f"the endpoints of zenoh config {bus.zenoh_config}"
+    else:
+        where = ", ".join(bus.listen) or "no endpoint"
+        if bus.connect:
+            where += f"; connecting to {', '.join(bus.connect)}"
+    logging.getLogger("sct.service").info(
+        "service %s up: zenoh %s listening on %s; log %s",
+        service.id,
+        bus.mode or "peer",
+        where,
+        getattr(service.recorder, "where", settings.db),
+    )
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

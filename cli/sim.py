@@ -54,8 +54,33 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+WORLDS = {
+    "arena": (
+        "the arena of section III-A: a round robot with a sonar in a walled square, "
+        "rewarded for moving without touching a wall"
+    ),
+    "pusher": (
+        "the pusher of section III-B: a robot with two arms that learns to push cans to "
+        "the right and boxes to the left, rewarded by a simulated observer"
+    ),
+}
+"""Each simulated world's one-line description (``sct sim WORLD --help``)."""
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("sim", help="run a simulated world (arena or pusher) as an adapter")
-    p.add_argument("world", choices=sorted(SIM_WORLDS), help="which world")
-    add_run_arguments(p, agent="sim", seed_help="world and decision seed")
-    p.set_defaults(func=run)
+    p = sub.add_parser(
+        "sim",
+        help="run a simulated world (arena or pusher) as an adapter",
+        description=(
+            "Run a simulated world as an adapter on the bus: it sends observations to "
+            "`sct serve` and acts on the actions the service decides."
+        ),
+    )
+    worlds = p.add_subparsers(dest="world", metavar="WORLD", required=True)
+    for name in sorted(SIM_WORLDS):
+        text = WORLDS.get(name, f"the simulated world {name}")
+        w = worlds.add_parser(
+            name, help=text, description=f"Run {text}, as an adapter on the bus."
+        )
+        add_run_arguments(w, agent="sim", seed_help="world and decision seed")
+        w.set_defaults(func=run)

@@ -1,8 +1,9 @@
 """Zenoh sessions from settings: loopback only by default, routers and TLS by configuration.
 
-Settings are layered, lowest first: a full zenoh JSON5 config file (``--zenoh-config``, passed
-through unchanged: TLS, user/password authentication and access control work as zenoh
-documents them), the ``[bus]`` table of an sct TOML file (``--config``), then the flags
+Settings are layered, lowest first: a full zenoh JSON5 config file (``--config``, as zenoh's
+own tools name it, passed through unchanged: TLS, user/password authentication and access
+control work as zenoh documents them), the ``[bus]`` table of an sct TOML settings file
+(``--settings``; any other table or key is refused by name), then the flags
 ``--mode``, ``--listen ENDPOINT`` and ``--connect ENDPOINT`` (repeatable, as zenoh's own tools
 name them).  Without a zenoh config file the session is a peer with multicast and gossip
 scouting off and only the endpoints given: no socket is opened on any other address.
@@ -125,43 +126,101 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     group.add_argument(
+        "--config",
         "--zenoh-config",
+        dest="zenoh_config",
         type=Path,
         metavar="FILE",
-        help="a full zenoh JSON5 config file, passed through (TLS, auth, access control)",
+        help="a zenoh JSON5 config file, as zenoh's own tools take it (TLS, auth, routers)",
     )
     group.add_argument(
-        "--config", type=Path, metavar="FILE", help="an sct TOML settings file ([bus] table)"
+        "--settings",
+        type=Path,
+        metavar="FILE",
+        help="an sct TOML settings file (its [bus] table: mode, listen, connect, zenoh_config)",
     )
+
+
+TABLES = ("bus",)
+"""The tables an sct TOML settings file may hold."""
+BUS_KEYS = ("mode", "listen", "connect", "zenoh_config")
 
 
 def load_toml(path: Path | None) -> dict[str, Any]:
+    """The sct settings file at ``path`` ({} for None), every table in it known."""
     if path is None:
         return {}
     try:
         with path.open("rb") as f:
-            return tomllib.load(f)
+            data = tomllib.load(f)
     except FileNotFoundError:
         raise BusError(f"settings file {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise BusError(f"settings file {str(path)!r} is a folder") from None
     except tomllib.TOMLDecodeError as exc:
-        raise BusError(f"settings file {str(path)!r} is not valid TOML: {exc}") from None
+        hint = " (a zenoh JSON5 config goes with --config)" if _looks_json(path) else ""
+        raise BusError(f"settings file {str(path)!r} is not valid TOML{hint}: {exc}") from None
+    unknown = sorted(set(data) - set(TABLES))
+    if unknown:
+        raise BusError(
+            f"settings file {str(path)!r}: unknown table(s) or key(s) "
+            f"{', '.join(f'[{name}]' for name in unknown)}; allowed: "
+            + ", ".join(f"[{name}]" for name in TABLES)
+        )
+    return data
+
+
+def _looks_json(path: Path) -> bool:
+    try:
+        head = path.read_text(errors="replace").lstrip()
+    except OSError:
+        return False
+    return head.startswith(("{", "//", "/*"))
+
+
+def _looks_sct_toml(path: Path) -> bool:
+    """A file given as a zenoh config that is sct's TOML settings instead."""
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    return bool(set(data) & set(TABLES))
+
+
+def _strings(table: dict[str, Any], key: str) -> tuple[str, ...]:
+    value = table.get(key, [])
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise BusError(f"[bus] {key} = {value!r}; allowed: a list of endpoint strings")
+    return tuple(value)
 
 
 def settings_from_args(args: argparse.Namespace) -> BusSettings:
     """Bus settings from the TOML file's ``[bus]`` table overridden by the flags."""
-    table = load_toml(getattr(args, "config", None)).get("bus", {})
+    table = load_toml(getattr(args, "settings", None)).get("bus", {})
     if not isinstance(table, dict):
         raise BusError("the [bus] entry of the settings file must be a table")
-    unknown = set(table) - {"mode", "listen", "connect", "zenoh_config"}
+    unknown = set(table) - set(BUS_KEYS)
     if unknown:
         raise BusError(
-            f"unknown [bus] setting(s) {sorted(unknown)}; allowed: mode, listen, "
-            "connect, zenoh_config"
+            f"unknown [bus] setting(s) {', '.join(sorted(unknown))}; allowed: "
+            + ", ".join(BUS_KEYS)
         )
     mode = args.mode or table.get("mode")
-    listen = tuple(args.listen or table.get("listen", ()))
-    connect = tuple(args.connect or table.get("connect", ()))
+    if mode is not None and not isinstance(mode, str):
+        raise BusError(f"[bus] mode = {mode!r}; allowed: {', '.join(MODES)}")
+    listen = tuple(args.listen or _strings(table, "listen"))
+    connect = tuple(args.connect or _strings(table, "connect"))
     zconf = args.zenoh_config or table.get("zenoh_config")
+    if zconf is not None and not isinstance(zconf, str | Path):
+        raise BusError(f"[bus] zenoh_config = {zconf!r}; allowed: a file path")
+    if args.zenoh_config is not None and _looks_sct_toml(Path(args.zenoh_config)):
+        raise BusError(
+            f"--config {str(args.zenoh_config)!r} is an sct TOML settings file; --config takes "
+            "a zenoh JSON5 config, sct's settings go with --settings"
+        )
     return BusSettings(
         mode=None if mode is None else str(mode),
         listen=listen,

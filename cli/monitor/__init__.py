@@ -27,7 +27,7 @@ def monitor_settings(args: argparse.Namespace) -> BusSettings:
     ``sct serve`` (itself a peer) receives only what the service publishes, not what the
     adapters send it; a client gets everything routed to it by the peer it connects to."""
     bus = settings_from_args(args)
-    table = load_toml(args.config).get("bus", {})
+    table = load_toml(args.settings).get("bus", {})
     if args.mode is None and bus.zenoh_config is None and "mode" not in table:
         bus = replace(bus, mode="client")
     return bus.with_defaults(connect=(DEFAULT_ENDPOINT,))

@@ -71,11 +71,11 @@ def test_bus_settings_layering(tmp_path: Path) -> None:
     add_bus_arguments(parser)
     toml = tmp_path / "sct.toml"
     toml.write_text('[bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:7000"]\n')
-    s = settings_from_args(parser.parse_args(["--config", str(toml)]))
+    s = settings_from_args(parser.parse_args(["--settings", str(toml)]))
     assert (s.mode, s.connect) == ("client", ("tcp/127.0.0.1:7000",))
     s = settings_from_args(
         parser.parse_args(
-            ["--config", str(toml), "--connect", "tcp/127.0.0.1:7001", "--mode", "peer"]
+            ["--settings", str(toml), "--connect", "tcp/127.0.0.1:7001", "--mode", "peer"]
         )
     )
     assert (s.mode, s.connect) == ("peer", ("tcp/127.0.0.1:7001",))
@@ -87,10 +87,10 @@ def test_bus_settings_layering(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[bus\n")
     with pytest.raises(BusError, match="not valid TOML"):
-        settings_from_args(parser.parse_args(["--config", str(bad)]))
+        settings_from_args(parser.parse_args(["--settings", str(bad)]))
     toml.write_text("[bus]\nport = 1\n")
     with pytest.raises(BusError, match="unknown"):
-        settings_from_args(parser.parse_args(["--config", str(toml)]))
+        settings_from_args(parser.parse_args(["--settings", str(toml)]))
 
 
 def test_default_config_opens_no_multicast() -> None:

@@ -1,0 +1,180 @@
+"""``sct tail``: every event as it happens, one JSON line each (like zenoh's ``z_sub``).
+
+From the bus (the default) it subscribes to ``sct/*/event``, where the service republishes
+each event it logged, so what it prints is what the log holds, in the order the service logged
+it.  With ``--db`` it follows the log instead (as ``tail -f`` follows a file): from its end, or
+from ``--since SEQ`` (``--since 0``: from the start), polling for new events.  Each line is the
+event as ``sct log export`` writes it (the events contract's field names: ``sct log import``
+reads it back), filtered by ``--run``, ``--agent`` and ``--kind``; ``--count N`` stops after N
+lines.  Ctrl-C stops it (exit 130); a reader that goes away (``| head``) stops it quietly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import TextIO
+
+import zenoh
+
+from sct_model.events import Event, event_to_dict
+from sensorimotor.cli.dbarg import add_db_argument
+from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.eventfilter import EventFilter, add_filter_arguments, filter_from_args
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import (
+    DEFAULT_ENDPOINT,
+    BusSettings,
+    add_bus_arguments,
+    open_session,
+    settings_from_args,
+)
+
+POLL_S = 0.2
+"""How often a followed log is asked for new events."""
+
+
+def line(event: Event) -> str:
+    """One JSON line: the event as the log's export writes it."""
+    return json.dumps(event_to_dict(event), separators=(",", ":"))
+
+
+def bus_events(
+    session: zenoh.Session,
+    wanted: EventFilter,
+    *,
+    duration: float | None = None,
+    on_malformed: Callable[[str], None] | None = None,
+) -> Iterator[Event]:
+    """The events logged by any service, as they are published (for ``duration`` seconds)."""
+    inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    agent = wanted.agent or "*"
+    subscriber = session.declare_subscriber(
+        protocol.key(agent, "event"),
+        lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes())),
+    )
+    end = None if duration is None else time.monotonic() + duration
+    try:
+        while end is None or time.monotonic() < end:
+            wait = 0.25 if end is None else max(0.0, min(0.25, end - time.monotonic()))
+            try:
+                key_expr, payload = inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            try:
+                event = protocol.decode_event(payload, protocol.split_key(key_expr)[0])
+            except protocol.ProtocolError as exc:
+                if on_malformed is not None:
+                    on_malformed(f"{key_expr}: {exc}")
+                continue
+            if wanted(event):
+                yield event
+    finally:
+        subscriber.undeclare()
+
+
+def log_events(
+    db: str,
+    wanted: EventFilter,
+    *,
+    since: int | None = None,
+    follow: bool = True,
+    duration: float | None = None,
+) -> Iterator[Event]:
+    """The log's events after ``since`` (None: its end), then those appended while it is
+    followed (for ``duration`` seconds)."""
+    from sensorimotor.store.log import SqlLog
+
+    end = None if duration is None else time.monotonic() + duration
+    with SqlLog.open(db, create=False) as log:
+        position = log.last_seq() if since is None else since
+        while True:
+            for stored in log.read(since=position, run=wanted.run, agent=wanted.agent):
+                position = stored.seq
+                if wanted(stored.event):
+                    yield stored.event
+            position = max(position, log.last_seq()) if wanted.run or wanted.agent else position
+            if not follow or (end is not None and time.monotonic() >= end):
+                return
+            time.sleep(POLL_S)
+
+
+def main(
+    events: Iterator[Event],
+    out: TextIO | None = None,
+    count: int | None = None,
+) -> int:
+    """Write ``events`` as JSON lines to ``out`` (stdout), each flushed; lines written."""
+    out = out or sys.stdout
+    written = 0
+    for event in events:
+        if count is not None and written >= count:
+            break
+        out.write(line(event) + "\n")
+        out.flush()
+        written += 1
+    return written
+
+
+def run(args: argparse.Namespace) -> int:
+    wanted = filter_from_args(args)
+    if args.count is not None and args.count < 1:
+        raise UsageError(f"--count {args.count}; allowed: an integer >= 1")
+    if args.duration is not None and args.duration <= 0:
+        raise UsageError(f"--duration {args.duration}; allowed: seconds > 0")
+    if args.since is not None and args.since < 0:
+        raise UsageError(f"--since {args.since}; allowed: a seq >= 0")
+    if args.db is None:
+        if args.since is not None or args.no_follow:
+            raise UsageError("--since and --no-follow read a log: give it with --db")
+        bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
+        return _from_bus(bus, wanted, args.count, args.duration)
+    events = log_events(
+        args.db, wanted, since=args.since, follow=not args.no_follow, duration=args.duration
+    )
+    main(events, count=args.count)
+    return 0
+
+
+def _from_bus(
+    bus: BusSettings, wanted: EventFilter, count: int | None, duration: float | None
+) -> int:
+    def malformed(text: str) -> None:
+        print(f"sct tail: malformed message {text}", file=sys.stderr)
+
+    with open_session(bus) as session:
+        main(bus_events(session, wanted, duration=duration, on_malformed=malformed), count=count)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "tail",
+        help="print each event as it is logged, one JSON line (from the bus, or follow a log)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_filter_arguments(p)
+    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N events")
+    p.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="stop after S seconds"
+    )
+    log = p.add_argument_group("follow a log instead of the bus")
+    add_db_argument(log)  # type: ignore[arg-type]
+    log.add_argument(
+        "--since",
+        type=int,
+        default=None,
+        metavar="SEQ",
+        help="start after this seq (0: from the first event; default: the log's end)",
+    )
+    log.add_argument(
+        "--no-follow", action="store_true", help="stop at the log's end instead of waiting"
+    )
+    add_bus_arguments(p)
+    p.epilog = f"Without --db, endpoints or a zenoh config it connects to {DEFAULT_ENDPOINT}."
+    p.set_defaults(func=run)
