@@ -79,8 +79,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     worlds = p.add_subparsers(dest="world", metavar="WORLD", required=True)
     for name in sorted(SIM_WORLDS):
         text = WORLDS.get(name, f"the simulated world {name}")
-        w = worlds.add_parser(
-            name, help=text, description=f"Run {text}, as an adapter on the bus."
-        )
+        w = worlds.add_parser(name, help=text, description=f"Run {text}, as an adapter on the bus.")
         add_run_arguments(w, agent="sim", seed_help="world and decision seed")
         w.set_defaults(func=run)

@@ -160,9 +160,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     add_filter_arguments(p)
     p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N events")
-    p.add_argument(
-        "--duration", type=float, default=None, metavar="S", help="stop after S seconds"
-    )
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     log = p.add_argument_group("follow a log instead of the bus")
     add_db_argument(log)  # type: ignore[arg-type]
     log.add_argument(

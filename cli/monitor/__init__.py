@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
+from sct_model.events import KINDS
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.eventfilter import filter_from_args
 from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
     BusSettings,
@@ -37,7 +39,15 @@ def run(args: argparse.Namespace) -> int:
     if args.refresh <= 0 or args.refresh > 30:
         raise UsageError(f"--refresh {args.refresh}; allowed: 0 < Hz <= 30")
     if args.log is None:
-        for flag, value in (("--once", args.once), ("--svg", args.svg), ("--rate", args.rate)):
+        for flag, value in (
+            ("--once", args.once),
+            ("--svg", args.svg),
+            ("--rate", args.rate),
+            ("--start-offset", args.start_offset),
+            ("--loop", args.loop),
+            ("--run", args.run),
+            ("--kind", args.kind),
+        ):
             if value:
                 raise UsageError(f"{flag} plays a recorded log: give it with --log DB")
         if args.duration is not None and args.duration <= 0:
@@ -53,11 +63,17 @@ def run(args: argparse.Namespace) -> int:
         )
     from sensorimotor.cli.monitor import replay
 
+    if args.rate is not None and args.rate <= 0:
+        raise UsageError(f"--rate {args.rate}; allowed: a multiple of the recorded time > 0")
+    if args.start_offset is not None and args.start_offset < 0:
+        raise UsageError(f"--start-offset {args.start_offset}; allowed: seconds >= 0")
     return replay.main(
         args.log,
-        rate=500.0 if args.rate is None else args.rate,
+        rate=1.0 if args.rate is None else args.rate,
         once=args.once,
-        agent=args.agent,
+        wanted=filter_from_args(args),
+        start_offset=args.start_offset or 0.0,
+        loop=args.loop,
         svg=args.svg,
         refresh=args.refresh,
     )
@@ -73,7 +89,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "rewards and penalties, the longest streaks of consecutive rewarded steps, SMCs "
             "per history length and the belief per object (Fig. 5); the service's health "
             "(liveliness, log size, rejected messages) and the adapters'. With --log it plays "
-            "a recorded log into the same screen. Keys: q quits (on a terminal)."
+            "a recorded log into the same screen, like ros2 bag play: at a multiple of the "
+            "recorded pace, from an offset, seeking forward and back, looping, filtered by "
+            "run, agent and kind. The screen fits the terminal, from 80x24 up. Keys: q quits "
+            "(on a terminal); playing a log: space pause, arrows seek and change the rate, "
+            "n one event, s one step, l loop."
         ),
     )
     p.add_argument("--agent", default=None, help="show only this agent")
@@ -95,8 +115,23 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--rate",
         type=float,
         default=None,
-        metavar="N",
-        help="events per second (500); keys: space pause, n event, s step, +/- rate, q quit",
+        metavar="X",
+        help="play X times as fast as recorded (default 1; 0.5 half as fast)",
+    )
+    replay.add_argument(
+        "--start-offset",
+        type=float,
+        default=None,
+        metavar="S",
+        help="start S recorded seconds after the log's first event",
+    )
+    replay.add_argument("--loop", action="store_true", help="start again at the end of the log")
+    replay.add_argument("--run", default=None, help="play only this run")
+    replay.add_argument(
+        "--kind",
+        default=None,
+        metavar="KIND,...",
+        help=f"show only events of these kinds ({', '.join(KINDS)}); the model folds them all",
     )
     replay.add_argument(
         "--once", action="store_true", help="print the final screen of the log and exit"

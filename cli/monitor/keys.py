@@ -23,6 +23,23 @@ except ImportError:  # pragma: no cover - not on POSIX
     tty = None  # type: ignore[assignment]
 
 
+SEQUENCES = {
+    b"\x1b[A": "up",
+    b"\x1b[B": "down",
+    b"\x1b[C": "right",
+    b"\x1b[D": "left",
+    b"\x1b[H": "home",
+    b"\x1b[F": "end",
+    b"\x1bOA": "up",
+    b"\x1bOB": "down",
+    b"\x1bOC": "right",
+    b"\x1bOD": "left",
+    b"\x1b[1~": "home",
+    b"\x1b[4~": "end",
+}
+"""Escape sequences of the keys that have names: :meth:`KeyReader.read` returns the name."""
+
+
 class KeyReader:
     """Keys from ``stream`` (default stdin) in cbreak mode while in the ``with`` block."""
 
@@ -56,7 +73,8 @@ class KeyReader:
             self._saved = None
 
     def read(self, timeout: float) -> str | None:
-        """The next key pressed within ``timeout`` seconds, or None."""
+        """The next key pressed within ``timeout`` seconds, or None: a character, or the
+        name of an arrow key ("up", "down", "left", "right", "home", "end")."""
         if not self.tty or self.fd is None:
             time.sleep(max(0.0, timeout))
             return None
@@ -64,4 +82,10 @@ class KeyReader:
         if not ready:
             return None
         data = os.read(self.fd, 1)
+        if data == b"\x1b":  # an escape sequence (an arrow key) comes in one piece
+            while select.select([self.fd], [], [], 0.02)[0] and len(data) < 8:
+                data += os.read(self.fd, 1)
+                if len(data) >= 3 and (data[-1:].isalpha() or data[-1:] == b"~"):
+                    break
+            return SEQUENCES.get(data, "escape")
         return data.decode(errors="ignore") or None

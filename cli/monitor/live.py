@@ -47,6 +47,11 @@ from sensorimotor.services.bus import BusError, BusSettings, open_session, undec
 
 BUFFER = 200_000
 """Samples held between two frames at most; older ones are dropped (and counted)."""
+KEEP = 2_000
+"""When the samples left after a frame's budget are more than this, only the newest
+``KEEP`` are kept for the next frame: the screen shows the latest, never an old backlog
+(the totals come from the service's state replies)."""
+INTERRUPTED = 130
 
 
 class LiveFeed:
@@ -145,6 +150,11 @@ class LiveFeed:
             handled += 1
             if handled % 256 == 0 and time.monotonic() > deadline:
                 break
+        behind = len(samples) - KEEP
+        if behind > 0:  # more than the next frame can take: skip to the newest
+            for _ in range(behind):
+                samples.popleft()
+            state.skip(behind, now)
         while True:
             try:
                 what, key_expr, value = self._other.get_nowait()
@@ -179,6 +189,7 @@ def run(
     period = 1.0 / refresh
     started = time.monotonic()
     hint = "q quits" if keys.tty else "Ctrl-C quits"
+    state.period_s = period
     with (
         LiveFeed(session) as feed,
         Live(console=console, auto_refresh=False, screen=screen, transient=False) as live,
@@ -190,14 +201,17 @@ def run(
                 now = time.monotonic()
                 feed.pump(state, now, budget_s=period / 2)
                 live.update(dashboard(state, now, keys=hint), refresh=True)
+                state.frame_s = time.monotonic() - now
                 if duration is not None and now - started >= duration:
                     return 0
-                next_frame = max(next_frame + period, now + period / 4)
+                # a frame that took longer than its period drops the frames it overran:
+                # the next one starts a quarter period after this one, with the latest state
+                next_frame = max(next_frame + period, time.monotonic() + period / 4)
                 key = keys.read(max(0.0, next_frame - time.monotonic()))
                 if key is not None and key.lower() == "q":
                     return 0
         except KeyboardInterrupt:
-            return 0
+            return INTERRUPTED
 
 
 def open_bus(
@@ -254,4 +268,4 @@ def main(
             full = console.is_terminal if screen is None else screen
             return run(session, state, console, keys, refresh=refresh, duration=left, screen=full)
     except KeyboardInterrupt:
-        return 0
+        return INTERRUPTED

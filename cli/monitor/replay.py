@@ -1,29 +1,46 @@
 """``sct monitor --log DB``: play a recorded log into the same screen as the live monitor.
 
-The events are read in ``seq`` order and fed to a :class:`~cli.monitor.state.MonitorState` as
-if they came off the bus, and folded into a fresh :class:`~sct_model.fold.Fold` (the service's
-default settings) whose summaries stand in for the service's state replies, about once a
-second.  On a terminal the log plays at ``rate`` events per second with keys: space pauses and
-resumes, ``n`` plays one event, ``s`` one step (up to the next observation), ``+`` / ``-``
-double or halve the rate, ``q`` quits; at the end of the log the final screen stays until
-``q``.  With ``once`` (or when stdin or stdout is not a terminal) the whole log is read at
-once, folded with the fast replay of :mod:`store.replay`, and the final screen is printed;
-``svg`` also saves it as an SVG image (``Console.save_svg``, 120 columns).
+Like ``ros2 bag play``: the events are played in ``seq`` order at the pace they were recorded
+(each event carries the wall-clock time of its commit, the log's ``at`` column), ``rate``
+times as fast (``--rate 10``: ten times, ``0.5``: half), from ``start_offset`` recorded seconds
+after the first event, optionally in a ``loop``, and only the events of one run, agent or
+kinds (:class:`~cli.eventfilter.EventFilter`).  They are fed to a
+:class:`~cli.monitor.state.MonitorState` as if they came off the bus, and folded into a fresh
+:class:`~sct_model.fold.Fold` (the service's default settings) whose summaries stand in for
+the service's state replies, about once a second.  The kind filter chooses what the screen
+shows; the fold always takes every event of the runs played, so its figures are the log's.
+A log written at once (an import, an experiment) has no time between its events: it plays as
+if they were a millisecond apart.  A pause of more than :data:`GAP_S` recorded seconds (the
+log idle between two runs) is skipped over.
+
+Keys on a terminal: space pauses and resumes, ``→`` / ``←`` (or ``]`` / ``[``) seek 10 s
+forward and back, ``}`` / ``{`` 60 s, ``0`` to the start, ``e`` to the end; ``+`` / ``-``
+(or ``↑`` / ``↓``) double or halve the rate; ``n`` plays one event, ``s`` one step (up to the
+next observation); ``l`` turns looping on and off; ``q`` quits.  Going back folds the log again
+from its start up to there (quickly, without drawing).  At the end of the log the final screen
+stays until ``q`` (or, looping, it starts again).  With ``once`` (or when stdin or stdout is not
+a terminal) the whole log is read at once, folded with the fast replay of :mod:`store.replay`,
+and the final screen is printed; ``svg`` also saves it as an SVG image.
 """
 
 from __future__ import annotations
 
+import bisect
 import io
 import time
+from array import array
 from collections.abc import Iterator
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.live import Live
+from sqlalchemy import bindparam, text
 
 from sct_model.events import ObsEvent
 from sct_model.fold import Fold, FoldError
+from sensorimotor.cli.eventfilter import EventFilter
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState, ReplayInfo
@@ -31,9 +48,16 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import StoredEvent
 from sensorimotor.store.replay import replay
 
-KEYS = "space pause · n event · s step · +/- rate · q quits"
+KEYS = "space pause · ←/→ seek 10 s · +/- rate · n event · s step · l loop · q quits"
 SUMMARY_EVERY_S = 1.0
 SVG_WIDTH = 120
+SEEK_S = 10.0
+SEEK_LONG_S = 60.0
+GAP_S = 10.0
+"""A longer pause between two recorded events is skipped over in playback."""
+UNTIMED_S = 0.001
+"""The time between two events of a log written at once (no time span)."""
+INTERRUPTED = 130
 
 
 def fold_reply(fold: Fold, seq: int, where: str) -> dict[str, Any]:
@@ -50,135 +74,322 @@ def fold_reply(fold: Fold, seq: int, where: str) -> dict[str, Any]:
     }
 
 
-def final_state(log: SqlLog, agent: str | None = None) -> MonitorState:
-    """The state after the whole log (of one agent), read and folded at once."""
-    state = MonitorState(agent=agent, source=f"log {log.where}")
-    info = state.replay = ReplayInfo(where=log.where, last_seq=log.last_seq(), done=True)
-    for stored in log.read(agent=agent):
-        state.ingest_event(stored.event, 0.0)
+def describe(wanted: EventFilter) -> str:
+    """The filters in words: "run r1, agent a, kinds obs,reward" ("" for none)."""
+    parts = []
+    if wanted.run is not None:
+        parts.append(f"run {wanted.run}")
+    if wanted.agent is not None:
+        parts.append(f"agent {wanted.agent}")
+    if wanted.kinds is not None:
+        parts.append(f"kinds {','.join(sorted(wanted.kinds))}")
+    return ", ".join(parts)
+
+
+def final_state(
+    log: SqlLog, agent: str | None = None, wanted: EventFilter | None = None
+) -> MonitorState:
+    """The state after the whole log (of one run / agent / kinds), read and folded at once."""
+    wanted = wanted or EventFilter(agent=agent)
+    state = MonitorState(agent=wanted.agent, source=f"log {log.where}")
+    info = state.replay = ReplayInfo(
+        where=log.where, last_seq=log.last_seq(), done=True, filters=describe(wanted)
+    )
+    for stored in log.read(run=wanted.run, agent=wanted.agent):
+        if wanted(stored.event):
+            state.ingest_event(stored.event, 0.0)
         info.seq = stored.seq
-    result = replay(log, agent=agent, progress=False)
+    result = replay(log, run=wanted.run, agent=wanted.agent, progress=False)
     state.ingest_state(fold_reply(result.fold, result.last_seq, log.where), 0.0)
     return state
 
 
-def save_svg(state: MonitorState, path: str | Path, now: float = 0.0) -> None:
-    """Render ``state`` on a 120-column recording console and save it as SVG."""
-    console = Console(record=True, width=SVG_WIDTH, file=io.StringIO(), force_terminal=True)
-    console.print(dashboard(state, now, keys=""))
+def save_svg(
+    state: MonitorState,
+    path: str | Path,
+    now: float = 0.0,
+    width: int = SVG_WIDTH,
+    height: int | None = None,
+) -> None:
+    """Render ``state`` on a recording console ``width`` columns wide (and ``height`` rows:
+    the screen laid out for that terminal; None: as high as it needs) and save it as SVG."""
+    console = Console(
+        record=True, width=width, height=height or 25, file=io.StringIO(), force_terminal=True
+    )
+    console.print(dashboard(state, now, keys="", height=height))
     console.save_svg(str(path), title="sct monitor")
 
 
-class Player:
-    """Plays a log into a state at a rate, one frame at a time (see the module docstring)."""
+def load_times(log: SqlLog, run: str | None, agent: str | None) -> tuple[array[int], array[int]]:
+    """The seq and the commit time (unix ms) of every event of the chosen streams."""
+    seqs: array[int] = array("q")
+    ats: array[int] = array("q")
+    with log.read_tx() as conn:
+        streams = log.select_streams(conn, run, agent)
+        if streams == []:
+            return seqs, ats
+        sql = "SELECT seq, at FROM sct_events"
+        if streams is not None:
+            sql += " WHERE stream IN :streams"
+        stmt = text(sql + " ORDER BY seq")
+        params: dict[str, Any] = {}
+        if streams is not None:
+            stmt = stmt.bindparams(bindparam("streams", expanding=True))
+            params["streams"] = streams
+        for seq, at in conn.execute(stmt, params):
+            seqs.append(int(seq))
+            ats.append(int(at))
+    return seqs, ats
 
-    def __init__(self, log: SqlLog, state: MonitorState, rate: float, agent: str | None) -> None:
+
+def playback_times(ats: array[int]) -> list[float]:
+    """Seconds from the first event to each, as played: the recorded times, a log without a
+    time span spread a millisecond apart, pauses longer than GAP_S shortened to GAP_S."""
+    if not ats:
+        return []
+    if ats[-1] == ats[0]:
+        return [k * UNTIMED_S for k in range(len(ats))]
+    out = [0.0]
+    for prev, at in pairwise(ats):
+        out.append(out[-1] + min(GAP_S, max(0, at - prev) / 1000.0))
+    return out
+
+
+class Player:
+    """Plays a log into a state at a multiple of its recorded pace, one frame at a time
+    (see the module docstring); ``now`` is the playback clock, in recorded seconds."""
+
+    def __init__(
+        self,
+        log: SqlLog,
+        state: MonitorState,
+        rate: float = 1.0,
+        agent: str | None = None,
+        *,
+        wanted: EventFilter | None = None,
+        start_offset: float = 0.0,
+        loop: bool = False,
+    ) -> None:
         self.log = log
-        self.state = state
+        self.wanted = wanted or EventFilter(agent=agent)
         self.rate = rate
+        self.seqs, ats = load_times(log, self.wanted.run, self.wanted.agent)
+        self.times = playback_times(ats)
+        self.span = self.times[-1] if self.times else 0.0
+        self.loops = 0
+        self.behind = False
+        self.state = state
+        self.info = ReplayInfo(where=log.where)
+        self._fresh(state)
+        self.info.loop = loop
+        self.info.filters = describe(self.wanted)
+        if start_offset > 0:
+            self.seek(start_offset)
+
+    def _fresh(self, state: MonitorState | None = None) -> None:
+        """Start again from the first event: a new fold and a new screen state."""
+        if state is not None:
+            self.state = state
+        else:
+            self.state.reset()
+        info = self.info
+        self.state.replay = info
+        info.seq, info.done = 0, not self.seqs
+        info.last_seq = self.seqs[-1] if self.seqs else self.log.last_seq()
+        info.rate, info.timed, info.span_s = self.rate, True, self.span
+        info.elapsed_s = 0.0
         self.fold = Fold()
-        self.info = state.replay or ReplayInfo(where=log.where)
-        state.replay = self.info
-        self.info.last_seq = log.last_seq()
-        self.info.rate = rate
-        self._events: Iterator[StoredEvent] = iter(log.read(agent=agent))
-        self._carry = 0.0
+        self.index = 0
+        """How many of the events have been played."""
+        self.now = 0.0
+        self._events: Iterator[StoredEvent] | None = None
         self._summary_at: float | None = None
 
-    def _next(self, now: float) -> StoredEvent | None:
+    # -- playing ----------------------------------------------------------------------------
+    def _next(self) -> StoredEvent | None:
+        if self.index >= len(self.seqs):
+            self._at_end()
+            return None
+        if self._events is None:
+            since = self.seqs[self.index] - 1
+            self._events = iter(
+                self.log.read(since=since, run=self.wanted.run, agent=self.wanted.agent)
+            )
         stored = next(self._events, None)
-        if stored is None:
-            self.info.done = True
-            self.info.last_seq = max(self.info.last_seq, self.info.seq)
+        if stored is None:  # the log changed under us: what was indexed is all there is
+            self.index = len(self.seqs)
+            self._at_end()
             return None
         try:
             self.fold.apply(stored.event)
         except FoldError as exc:
             self.state.malformed += 1
             self.state.last_error = f"seq {stored.seq}: {exc}"
-        self.state.ingest_event(stored.event, now)
+        t = self.times[self.index]
+        if self.wanted(stored.event):
+            self.state.ingest_event(stored.event, t)
+        self.index += 1
         self.info.seq = stored.seq
+        self.info.elapsed_s = t
         return stored
 
-    def play(self, now: float, period: float) -> int:
-        """Play the events of one frame of ``period`` seconds (none while paused)."""
-        if self.info.paused or self.info.done:
+    def _at_end(self) -> None:
+        self.info.done = True
+        self.info.elapsed_s = self.span
+        self.summarize(force=True)
+
+    def advance(self, wall_s: float, budget_s: float | None = None) -> int:
+        """Move the playback clock on by ``wall_s`` wall-clock seconds (times the rate) and
+        play the events now due, for at most ``budget_s`` seconds: a fold that cannot keep up
+        plays slower (and says so) rather than piling up.  None while paused or at the end
+        (then, looping, it starts again)."""
+        info = self.info
+        if info.paused:
             return 0
-        budget = self.rate * period + self._carry
-        n = int(budget)
-        self._carry = budget - n
-        deadline = time.monotonic() + period
+        if info.done:
+            if not info.loop or not self.seqs:
+                return 0
+            self.loops += 1
+            self._fresh()
+        self.now = min(self.span, self.now + wall_s * self.rate)
+        deadline = None if budget_s is None else time.monotonic() + budget_s
         played = 0
-        while played < n and self._next(now) is not None:
+        self.behind = False
+        while self.index < len(self.seqs) and self.times[self.index] <= self.now:
+            self._next()
             played += 1
-            if played % 256 == 0 and time.monotonic() > deadline:
-                self._carry = 0.0  # falling behind: play what fits, do not pile up
+            if deadline is not None and played % 128 == 0 and time.monotonic() > deadline:
+                self.behind = True
+                self.now = self.times[self.index - 1]
                 break
-        self.summarize(now)
+        if self.index >= len(self.seqs) and not info.done:
+            self._at_end()
+        self.summarize()
         return played
 
-    def step(self, now: float, until_obs: bool) -> None:
+    def play(self, now: float, period: float) -> int:
+        """One frame of ``period`` wall-clock seconds (kept for callers of the old name)."""
+        return self.advance(period, budget_s=period)
+
+    def seek(self, seconds: float) -> None:
+        """Go to ``seconds`` of recorded time from the first event (clamped to the log);
+        going back folds again from the start."""
+        target = max(0.0, min(self.span, seconds))
+        if target < self.now or self.info.done:
+            paused, loop = self.info.paused, self.info.loop
+            self._fresh()
+            self.info.paused, self.info.loop = paused, loop
+        wanted = bisect.bisect_right(self.times, target)
+        while self.index < wanted and self._next() is not None:
+            pass
+        self.now = target
+        if self.index >= len(self.seqs):
+            self._at_end()
+        else:
+            self.info.elapsed_s = target
+        self.summarize(force=True)
+
+    def step(self, until_obs: bool) -> None:
         """Play one event, or up to and including the next observation."""
-        while (stored := self._next(now)) is not None:
+        while (stored := self._next()) is not None:
+            self.now = max(self.now, self.info.elapsed_s or 0.0)
             if not until_obs or isinstance(stored.event, ObsEvent):
                 break
-        self.summarize(now, force=True)
+        self.summarize(force=True)
 
-    def summarize(self, now: float, force: bool = False) -> None:
-        due = self._summary_at is None or now - self._summary_at >= SUMMARY_EVERY_S
-        if force or due or self.info.done:
-            self._summary_at = now
-            self.state.ingest_state(fold_reply(self.fold, self.info.seq, self.log.where), now)
+    def summarize(self, force: bool = False) -> None:
+        wall = time.monotonic()
+        due = self._summary_at is None or wall - self._summary_at >= SUMMARY_EVERY_S
+        if force or due:
+            self._summary_at = wall
+            reply = fold_reply(self.fold, self.info.seq, self.log.where)
+            self.state.ingest_state(reply, self.now)
 
     def key(self, key: str) -> bool:
         """Handle a key; False to quit."""
+        info = self.info
         if key in ("q", "Q"):
             return False
         if key in (" ", "p"):
-            self.info.paused = not self.info.paused
+            info.paused = not info.paused
         elif key in ("n", "s"):
-            self.info.paused = True
-            self.step(time.monotonic(), until_obs=key == "s")
-        elif key in ("+", "="):
-            self.rate *= 2
-        elif key == "-":
-            self.rate = max(1.0, self.rate / 2)
-        self.info.rate = self.rate
+            info.paused = True
+            self.step(until_obs=key == "s")
+        elif key in ("+", "=", "up"):
+            self.rate = min(1e6, self.rate * 2)
+        elif key in ("-", "down"):
+            self.rate = max(1 / 64, self.rate / 2)
+        elif key in ("right", "]"):
+            self.seek(self.now + SEEK_S)
+        elif key in ("left", "["):
+            self.seek(self.now - SEEK_S)
+        elif key == "}":
+            self.seek(self.now + SEEK_LONG_S)
+        elif key == "{":
+            self.seek(self.now - SEEK_LONG_S)
+        elif key in ("0", "home"):
+            self.seek(0.0)
+        elif key in ("e", "end"):
+            self.seek(self.span)
+        elif key == "l":
+            info.loop = not info.loop
+        info.rate = self.rate
         return True
 
 
 def main(
     db: str,
     *,
-    rate: float = 500.0,
+    rate: float = 1.0,
     once: bool = False,
     agent: str | None = None,
+    wanted: EventFilter | None = None,
+    start_offset: float = 0.0,
+    loop: bool = False,
     svg: str | Path | None = None,
     refresh: float = 4.0,
     console: Console | None = None,
 ) -> int:
     """``sct monitor --log DB`` (see the module docstring)."""
     if rate <= 0:
-        raise ValueError(f"--rate {rate}; allowed: events per second > 0")
+        raise ValueError(f"--rate {rate}; allowed: a multiple of the recorded time > 0")
+    if start_offset < 0:
+        raise ValueError(f"--start-offset {start_offset}; allowed: seconds >= 0")
+    wanted = wanted or EventFilter(agent=agent)
     console = console or Console()
-    with SqlLog.open(db, create=False) as log, KeyReader() as keys:
-        if once or svg is not None or not (keys.tty and console.is_terminal):
-            state = final_state(log, agent)
-            console.print(dashboard(state, 0.0, keys=""))
-            if svg is not None:
-                save_svg(state, svg)
-            return 0
-        state = MonitorState(agent=agent, source=f"log {log.where}")
-        player = Player(log, state, rate, agent)
-        period = 1.0 / refresh
-        try:
-            with Live(console=console, auto_refresh=False, screen=True) as live:
-                while True:
-                    now = time.monotonic()
-                    player.play(now, period)
-                    live.update(dashboard(state, now, keys=KEYS), refresh=True)
-                    key = keys.read(max(0.0, period - (time.monotonic() - now)))
-                    if key is not None and not player.key(key):
-                        return 0
-        except KeyboardInterrupt:
-            return 0
+    try:
+        with SqlLog.open(db, create=False) as log, KeyReader() as keys:
+            if once or svg is not None or not (keys.tty and console.is_terminal):
+                state = final_state(log, wanted=wanted)
+                console.print(dashboard(state, 0.0, keys="", height=None))
+                if svg is not None:
+                    save_svg(state, svg)
+                return 0
+            source = f"log {log.where}"
+            player = Player(
+                log,
+                MonitorState(agent=wanted.agent, source=source),
+                rate,
+                wanted=wanted,
+                start_offset=start_offset,
+                loop=loop,
+            )
+            return _play(player, console, keys, 1.0 / refresh)
+    except KeyboardInterrupt:
+        return INTERRUPTED
+
+
+def _play(player: Player, console: Console, keys: KeyReader, period: float) -> int:
+    with Live(console=console, auto_refresh=False, screen=True) as live:
+        last = time.monotonic()
+        while True:
+            now = time.monotonic()
+            player.advance(now - last, budget_s=period / 2)
+            last = now
+            player.state.period_s = period
+            player.info.keys = KEYS
+            live.update(dashboard(player.state, player.now, keys=""), refresh=True)
+            player.state.frame_s = time.monotonic() - now
+            key = keys.read(max(0.0, period - (time.monotonic() - now)))
+            if key is not None and not player.key(key):
+                return 0

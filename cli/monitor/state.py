@@ -46,6 +46,8 @@ STALE_S = 3.0
 """A service that has not answered a state query for this long is shown as not answering."""
 LOGGED_TOPIC = "event"
 """``sct/<agent>/event``: every logged event, where the service republishes them."""
+LAG_NOTE_S = 5.0
+"""For how long the header says the monitor skipped messages to keep up."""
 BELIEF_POINTS = 120
 """State replies remembered per agent for the belief sparkline."""
 
@@ -375,6 +377,9 @@ class ServiceView:
     logged_per_s: float | None = None
     agents: int = 0
 
+    rejected: int = 0
+    """Messages the service refused: the reply's ``rejected`` field, else its stats'."""
+
     def update(self, reply: Mapping[str, Any], now: float) -> None:
         stats = reply.get("stats")
         stats = dict(stats) if isinstance(stats, Mapping) else {}
@@ -383,6 +388,10 @@ class ServiceView:
         if isinstance(before, int) and isinstance(logged, int) and at is not None and now > at:
             self.logged_per_s = max(0.0, (logged - before) / (now - at))
         self.stats = stats
+        rejected = reply.get("rejected", stats.get("rejected", 0))
+        if isinstance(rejected, Mapping):  # a count per reason
+            rejected = sum(v for v in rejected.values() if isinstance(v, int))
+        self.rejected = int(rejected) if isinstance(rejected, int | float) else 0
         seq = reply.get("last_seq")
         self.last_seq = int(seq) if isinstance(seq, int) else self.last_seq
         agents = reply.get("agents")
@@ -398,8 +407,19 @@ class ReplayInfo:
     seq: int = 0
     last_seq: int = 0
     rate: float | None = None
+    """Events per second, or with ``timed`` a multiple of the recorded time."""
+    timed: bool = False
     paused: bool = False
     done: bool = False
+    loop: bool = False
+    elapsed_s: float | None = None
+    """Recorded seconds from the first event of the log to the one shown."""
+    span_s: float | None = None
+    """Recorded seconds from the first event to the last."""
+    filters: str = ""
+    """The filters of the playback, in words ("" for none)."""
+    keys: str = ""
+    """The keys of an interactive playback, pieces separated by " · " ("" for none)."""
 
 
 class MonitorState:
@@ -420,11 +440,22 @@ class MonitorState:
         self.last_error: str | None = None
         self.dropped_here = 0
         """Messages the monitor's own receive buffer had to drop (it fell behind)."""
+        self.skipped = 0
+        """Old messages passed over to show the latest (the monitor could not keep up)."""
+        self.skipped_at: float | None = None
+        self.frame_s: float | None = None
+        """How long the last frame took to draw."""
+        self.period_s: float | None = None
+        """The time a frame may take (1 / refresh)."""
         self.queries = 0
         self.last_query_at: float | None = None
         self.replay: ReplayInfo | None = None
         self.started: float | None = None
         self._logged: set[str] = set()
+
+    def reset(self) -> None:
+        """Forget everything seen (a playback that starts again); the settings stay."""
+        MonitorState.__init__(self, self.focus, self.source, self.own_id)
 
     # -- input ------------------------------------------------------------------------------
     def _touch(self, now: float) -> None:
@@ -539,7 +570,21 @@ class MonitorState:
             view = self.agents[agent] = AgentView(agent=agent)
         view.attach(chosen, now)
 
+    def skip(self, n: int, now: float) -> None:
+        """``n`` old messages were passed over to catch up with the latest."""
+        self.skipped += n
+        self.skipped_at = now
+
     # -- output helpers ---------------------------------------------------------------------
+    def lag_note(self, now: float) -> str:
+        """A few words when the monitor lags (skipped messages lately, or slow frames)."""
+        notes = []
+        if self.skipped_at is not None and now - self.skipped_at < LAG_NOTE_S:
+            notes.append(f"behind: skipped {self.skipped:,} old messages")
+        if self.frame_s is not None and self.period_s and self.frame_s > self.period_s:
+            notes.append(f"slow: a frame takes {self.frame_s * 1000:,.0f} ms")
+        return " · ".join(notes)
+
     def views(self) -> list[AgentView]:
         """The agents to show, running ones first, then by id."""
         return sorted(self.agents.values(), key=lambda v: (v.ended, v.agent))

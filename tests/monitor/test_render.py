@@ -13,7 +13,7 @@ from tests.monitor.scripted import pusher_run, state_reply
 
 def screen(state: MonitorState, now: float = 10.0) -> str:
     console = Console(record=True, width=120, file=io.StringIO())
-    console.print(dashboard(state, now))
+    console.print(dashboard(state, now, height=None))
     return console.export_text()
 
 

@@ -111,23 +111,24 @@ def test_a_synthetic_log_without_labels(synthetic_log: Path) -> None:
 def test_player_plays_at_its_rate_and_steps(synthetic_log: Path) -> None:
     with SqlLog.open(str(synthetic_log), create=False) as log:
         state = MonitorState()
-        player = Player(log, state, rate=100.0, agent=None)
-        assert player.play(0.0, 0.25) == 25  # 100 events/s for a quarter of a second
-        assert state.replay is not None and state.replay.seq == 25
+        player = Player(log, state, rate=1.0)
+        # written at once: the events play a millisecond apart, 250 in a quarter second
+        assert player.advance(0.25) == 251  # t = 0, 1 ms, ..., 250 ms
+        assert state.replay is not None and state.replay.seq == 251
         player.key(" ")  # pause
-        assert player.play(0.25, 0.25) == 0
+        assert player.advance(0.25) == 0
         player.key("s")  # one step: up to and including the next observation
-        obs = [s for s in log.read(since=25, upto=state.replay.seq)]
+        obs = [s for s in log.read(since=251, upto=state.replay.seq)]
         assert isinstance(obs[-1].event, ObsEvent)
         assert all(not isinstance(s.event, ObsEvent) for s in obs[:-1])
         seq = state.replay.seq
         player.key("n")
         assert state.replay.seq == seq + 1
         player.key("+")
-        assert player.rate == 200.0
+        assert player.rate == 2.0 and state.replay.rate == 2.0
         player.key(" ")
         while not state.replay.done:
-            player.play(1.0, 10.0)
+            player.advance(10.0)
         assert state.replay.seq == log.last_seq()
         assert state.agents["walker"].summary is not None  # folded as it went
         assert player.key("q") is False
