@@ -95,6 +95,22 @@ def main(
     run_id = f"demo-{uuid.uuid4().hex[:8]}"
     sorting = Sorting(window=max(1, steps // 3))
     started = time.perf_counter()
+    try:
+        return _main(steps, seed, db, console, run_id, sorting, started)
+    except KeyboardInterrupt:  # Ctrl-C: the log keeps what was logged; no summary
+        console.print(f"stopped by Ctrl-C; run {run_id} is in the log {db}", style="yellow")
+        raise
+
+
+def _main(
+    steps: int,
+    seed: int,
+    db: str,
+    console: Console,
+    run_id: str,
+    sorting: Sorting,
+    started: float,
+) -> dict[str, Any]:
     with SqlLog.open(db) as log:
         resumed = replay(log, progress=False).fold
         with (
@@ -193,7 +209,8 @@ def _with_monitor(
             outcome["error"] = exc
 
     state = MonitorState(source="sct demo: in-process zenoh")
-    worker = threading.Thread(target=work, name="sct-demo-world")
+    worker = threading.Thread(target=work, name="sct-demo-world", daemon=True)
+    interrupted = False
     with LiveFeed(session) as feed, Live(console=console, auto_refresh=False) as live:
         state.own_id = feed.id
         worker.start()
@@ -204,11 +221,16 @@ def _with_monitor(
                 live.update(dashboard(state, now, keys="Ctrl-C stops"), refresh=True)
                 worker.join(0.25)
         except KeyboardInterrupt:
-            stop.set()
-            worker.join()
-        now = time.monotonic()
-        feed.pump(state, now, budget_s=0.5)
-        live.update(dashboard(state, now, keys=""), refresh=True)
+            interrupted = True
+        finally:
+            stop.set()  # the world stops at its next step; a second Ctrl-C stops waiting
+            worker.join(10.0)
+        if not interrupted:
+            now = time.monotonic()
+            feed.pump(state, now, budget_s=0.5)
+            live.update(dashboard(state, now, keys=""), refresh=True)
+    if interrupted:
+        raise KeyboardInterrupt
     if "error" in outcome:
         raise outcome["error"]
     report: BridgeReport = outcome["report"]

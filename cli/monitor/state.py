@@ -336,7 +336,8 @@ class AgentView:
         self.ended = bool(summary.get("ended", self.ended))
         if self.object is not None:
             for h, values in self.belief().items():
-                if self.object in values:
+                uniform = len(values) > 1 and max(values.values()) == min(values.values())
+                if self.object in values and not uniform:  # a uniform belief is no evidence
                     trace = self.belief_trace.setdefault(h, deque(maxlen=BELIEF_POINTS))
                     trace.append(values[self.object])
 

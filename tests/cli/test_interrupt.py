@@ -1,0 +1,99 @@
+"""Ctrl-C ends a long-running command quietly with status 130, on a terminal and off it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.synthetic import walk_events
+from tests.cli.terminal import terminal
+
+CTRL_C = b"\x03"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_demo_on_a_terminal(tmp_path: Path) -> None:
+    with terminal(["demo", "--steps", "200000", "--db", "d.db"], str(tmp_path)) as term:
+        assert term.wait_for("agent pusher", 60), term.text[-2000:]
+        time.sleep(0.5)
+        term.press(CTRL_C)
+        code = term.finish(30)
+    assert code == 130, term.text[-2000:]
+    assert "Traceback" not in term.text and "KeyError" not in term.text
+    assert "stopped by Ctrl-C" in term.text
+    with SqlLog.open(str(tmp_path / "d.db"), create=False) as log:
+        assert log.last_seq() > 0  # what was logged stays
+
+
+def test_demo_off_a_terminal(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sensorimotor.cli.main", "demo", "--steps", "200000"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        assert "learning:" in proc.stderr.readline()  # the plain progress line
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+
+
+def test_live_monitor_waiting_on_a_terminal(tmp_path: Path) -> None:
+    port = free_port()
+    args = ["monitor", "--connect", f"tcp/127.0.0.1:{port}"]
+    with terminal(args, str(tmp_path)) as term:
+        assert term.wait_for("waiting for `sct serve`", 30), term.text
+        term.press(CTRL_C)
+        assert term.finish(20) == 130
+    assert "Traceback" not in term.text
+
+
+def test_playback_on_a_terminal(tmp_path: Path) -> None:
+    db = tmp_path / "walk.db"
+    with SqlLog.open(str(db)) as log:
+        log.append(list(walk_events(3000, run="w1", agent="walker", seed=2)))
+    with terminal(["monitor", "--log", str(db)], str(tmp_path), cols=80, rows=24) as term:
+        assert term.wait_for("agent walker", 30), term.text[-2000:]
+        term.press(b" ")
+        assert term.wait_for("paused", 10)
+        term.press(CTRL_C)
+        assert term.finish(20) == 130
+    assert "Traceback" not in term.text
+    with terminal(["monitor", "--log", str(db)], str(tmp_path)) as term:
+        assert term.wait_for("agent walker", 30)
+        term.press(b"q")
+        assert term.finish(20) == 0
+
+
+def test_tail_off_a_terminal(tmp_path: Path) -> None:
+    db = tmp_path / "walk.db"
+    with SqlLog.open(str(db)) as log:
+        log.append(list(walk_events(20, run="w1", agent="walker", seed=2)))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sensorimotor.cli.main", "tail", "--db", str(db)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ},
+    )
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 130 and "Traceback" not in err
