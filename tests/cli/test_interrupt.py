@@ -48,7 +48,7 @@ def test_demo_off_a_terminal(tmp_path: Path) -> None:
         assert proc.stderr is not None
         assert "learning:" in proc.stderr.readline()  # the plain progress line
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        _out, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
     assert proc.returncode == 130, err
