@@ -26,6 +26,8 @@ from typing import IO, Any
 
 import zenoh
 from rich.console import Console
+from rich.live import Live
+from rich.text import Text
 
 from sct_model.events import ActionEvent, RewardEvent, RunEvent
 from sensorimotor.cli.monitor.keys import KeyReader
@@ -63,6 +65,9 @@ class Observer:
         self.last: Step | None = None
         self.labels: Labels = NUMBERS
         self.sent: set[tuple[str, int, int]] = set()
+        self.actions: dict[tuple[str, int], int] = {}
+        """The action of each recent step (run, t) -> a, to name it in any feedback."""
+        self._labelled_run: str | None = None
         self._changed = threading.Condition()
         self._declared: list[Any] = []
         self._publisher: zenoh.Publisher | None = None
@@ -114,6 +119,9 @@ class Observer:
         if isinstance(event, ActionEvent):
             with self._changed:
                 self.last = Step(event.run, event.t, event.a, event.mode)
+                self.actions[(event.run, event.t)] = event.a
+                if len(self.actions) > 10_000:
+                    self.actions.pop(next(iter(self.actions)))
                 self._changed.notify_all()
 
     def _on_run(self, sample: zenoh.Sample) -> None:
@@ -123,6 +131,7 @@ class Observer:
             return
         if isinstance(event, RunEvent):
             self.labels = labels_for(event.world, event.n_actions, event.n_sensors, event.config)
+            self._labelled_run = event.run
 
     def learn_labels(self, timeout: float = 1.0) -> None:
         """Ask the service which world the agent's run is in, for the action's name (an
@@ -134,9 +143,22 @@ class Observer:
                 state = protocol.decode(reply.ok.payload.to_bytes())
             except protocol.ProtocolError:
                 continue
+            last = self.last
             for summary in state.get("agents", []):
-                if summary.get("running") and isinstance(summary.get("world"), str):
+                if not isinstance(summary, dict) or not isinstance(summary.get("world"), str):
+                    continue
+                mine = last is not None and summary.get("run") == last.run
+                if mine or (last is None and summary.get("running")):
                     self.labels = labels_for(summary["world"], None, None)
+                    self._labelled_run = str(summary.get("run"))
+
+    def relearn_labels(self) -> None:
+        """Ask for the labels again when a run began whose world is not known here yet
+        (called from the observer's loop, never from zenoh's callbacks)."""
+        last = self.last
+        if last is not None and last.run != self._labelled_run:
+            self._labelled_run = last.run  # asked once per run
+            self.learn_labels(timeout=0.5)
 
     def wait_for_step(self, timeout: float) -> Step | None:
         """The step in progress, waiting up to ``timeout`` s for the first action."""
@@ -165,7 +187,8 @@ class Observer:
         event = RewardEvent(run=last.run, agent=self.agent, t=step, value=value)
         self._publisher.put(protocol.encode_event(event))
         self.sent.add((last.run, step, value))
-        what = f" ({self.labels.action(last.a)})" if step == last.t else ""
+        a = last.a if step == last.t else self.actions.get((last.run, step))
+        what = "" if a is None else f" ({self.labels.action(a)})"
         line = f"{word} {value:+d} for step t={step}{what} of run {last.run}"
         if not _matching(self._publisher):
             line += f" (no service subscribes to {protocol.key(self.agent, 'reward')})"
@@ -192,9 +215,10 @@ def parse_line(line: str) -> tuple[int, int | None] | None:
     return KEYS[parts[0]], step
 
 
-def run_lines(observer: Observer, lines: Iterable[str], console: Console) -> int:
-    """Feedback from lines (stdin is not a terminal); stops at ``q`` or the end."""
-    sent = 0
+def run_lines(observer: Observer, lines: Iterable[str], console: Console) -> tuple[int, int]:
+    """Feedback from lines (stdin is not a terminal); stops at ``q`` or the end.  Returns
+    (feedback lines given, feedback sent)."""
+    sent = given = 0
     for raw in lines:
         line = raw.strip()
         if not line:
@@ -209,44 +233,73 @@ def run_lines(observer: Observer, lines: Iterable[str], console: Console) -> int
         if parsed is None:
             console.print(f"[yellow]{line!r}: give + or r (reward), - or p (penalty), q[/]")
             continue
+        given += 1
         event, message = observer.feedback(*parsed)
         sent += event is not None
         console.print(message, style=None if event is not None else "yellow")
-    return sent
+    return given, sent
 
 
-def run_keys(observer: Observer, keys: KeyReader, console: Console) -> int:
-    """Feedback from single keys on a terminal; stops at ``q`` or Ctrl-C."""
+def run_keys(
+    observer: Observer, keys: KeyReader, console: Console, wait: float = 5.0
+) -> tuple[int, int]:
+    """Feedback from single keys on a terminal; stops at ``q`` or Ctrl-C.  A status line at
+    the bottom shows the step in progress (redrawn in place by rich); each feedback sent is
+    printed above it.  Keys typed before the agent's first step is known wait for it (up to
+    ``wait`` s after they were typed).  Returns (feedback keys pressed, feedback sent)."""
     console.print(
         f"observing agent [bold]{observer.agent}[/]: [green]+[/]/r reward, "
         "[red]-[/]/p penalty the last step, q quits"
     )
-    sent = 0
-    shown: Step | None = None
-    try:
+    pressed = sent = 0
+    pending: list[tuple[int, float]] = []
+    with Live(_status(observer, 0, 0), console=console, auto_refresh=False, transient=True) as live:
         while True:
-            key = keys.read(0.25)
-            last = observer.last
-            if last != shown and last is not None and key is None:
-                shown = last
-                console.print(
-                    f"[dim]step t={last.t}: {observer.labels.action(last.a)} ({last.mode})[/]",
-                    end="\r",
-                )
-            if key is None:
-                continue
-            if key.lower() == "q":
+            key = keys.read(0.1)
+            observer.relearn_labels()
+            if key is not None and key.lower() == "q":
                 break
-            value = KEYS.get(key.lower())
-            if value is None:
-                continue
-            event, message = observer.feedback(value)
-            sent += event is not None
-            console.print(" " * 60, end="\r")
-            console.print(message, style=None if event is not None else "yellow")
-    except KeyboardInterrupt:
-        pass
-    return sent
+            value = KEYS.get(key.lower()) if key is not None else None
+            if value is not None:
+                pressed += 1
+                pending.append((value, time.monotonic()))
+            if observer.last is None:
+                stale = [p for p in pending if time.monotonic() - p[1] > wait]
+                for _ in stale:
+                    live.console.print(
+                        f"[yellow]no step of agent {observer.agent!r} seen in {wait:g} s: "
+                        "nothing to reward[/]"
+                    )
+                pending = [p for p in pending if p not in stale]
+            else:
+                for feedback, _typed in pending:
+                    event, message = observer.feedback(feedback)
+                    sent += event is not None
+                    live.console.print(message, style=None if event is not None else "yellow")
+                pending.clear()
+            live.update(_status(observer, sent, len(pending)), refresh=True)
+    return pressed, sent
+
+
+def _status(observer: Observer, sent: int, waiting: int) -> Text:
+    last = observer.last
+    if last is None:
+        line = Text(f"waiting for agent {observer.agent!r} to act…", "dim")
+    else:
+        line = Text.assemble(
+            ("step ", "dim"),
+            (f"t={last.t}", "bold"),
+            ("  action ", "dim"),
+            (observer.labels.action(last.a), "bold cyan"),
+            (f" ({last.mode})", "dim"),
+            ("  run ", "dim"),
+            last.run,
+        )
+    line.append(f"  · sent {sent}", "dim")
+    if waiting:
+        line.append(f" · {waiting} key(s) waiting for the first step", "yellow")
+    line.no_wrap, line.overflow = True, "ellipsis"
+    return line
 
 
 def main(
@@ -257,18 +310,34 @@ def main(
     stdin: IO[str] | None = None,
     console: Console | None = None,
 ) -> int:
-    """``sct observe`` (see the module docstring)."""
+    """``sct observe`` (see the module docstring); 1 when nothing could be rewarded (no step
+    of the agent seen, or every feedback refused)."""
     console = console or Console()
     stream = stdin if stdin is not None else sys.stdin
-    with open_session(settings) as session, Observer(session, agent) as observer:
+    # the terminal is put in single-key mode first, so that keys typed while the session
+    # opens are kept (typed earlier still, the terminal echoed them), then handled in order once a step is known
+    with (
+        KeyReader(stream) as keys,
+        open_session(settings) as session,
+        Observer(session, agent) as observer,
+    ):
         observer.learn_labels()
-        with KeyReader(stream) as keys:
-            if keys.tty:
-                run_keys(observer, keys, console)
-            else:
-                if observer.wait_for_step(wait) is None:
-                    console.print(f"[yellow]no action of agent {agent!r} in {wait:.0f} s[/]")
-                run_lines(observer, stream, console)
+        if keys.tty:
+            pressed, sent = run_keys(observer, keys, console, wait)
+        else:
+            if observer.wait_for_step(wait) is None:
+                console.print(f"[yellow]no action of agent {agent!r} in {wait:.0f} s[/]")
+            pressed, sent = run_lines(observer, stream, console)
+        seen = observer.last is not None
+    if not seen:
+        console.print(
+            f"[red]no step of agent {agent!r} was seen: nothing could be rewarded[/] (is it "
+            "running, and is --agent its id?)"
+        )
+        return 1
+    if pressed and not sent:
+        console.print("[red]no feedback could be sent[/]")
+        return 1
     return 0
 
 

@@ -55,7 +55,7 @@ class KeyReader:
     def __enter__(self) -> KeyReader:
         if self.tty and self.fd is not None:
             self._saved = termios.tcgetattr(self.fd)
-            tty.setcbreak(self.fd)
+            tty.setcbreak(self.fd, termios.TCSANOW)  # keys typed before now are kept
         return self
 
     def __exit__(

@@ -56,7 +56,7 @@ def test_lines_reward_the_last_step_and_the_service_folds_it(session: zenoh.Sess
         Observer(session, "pet", ident="person") as observer,
         AgentLink(session, "pet") as link,
     ):
-        assert run_lines(observer, ["+"], console) == 0  # nothing to reward yet
+        assert run_lines(observer, ["+"], console) == (1, 0)  # nothing to reward yet
         assert "no step of agent 'pet' seen yet" in out.getvalue()
         link.wait_for_service()
         link.start(RUN)
@@ -67,7 +67,7 @@ def test_lines_reward_the_last_step_and_the_service_folds_it(session: zenoh.Sess
         tokens = list(session.liveliness().get("sct/live/observer/**", timeout=1.0))
         assert [str(r.ok.key_expr) for r in tokens if r.ok] == ["sct/live/observer/person"]
         # a reward for step 0 while it is in progress, a second one refused, then a penalty
-        assert run_lines(observer, ["+", "r", "-", "q", "+"], console) == 2
+        assert run_lines(observer, ["+", "r", "-", "q", "+"], console) == (3, 2)
         link.observe(ObsEvent(run=RUN.run, agent="pet", t=1, s=2))  # completes step 0
         settle(service, rewards=1, penalties=1)
         logged = [s.event for s in service.recorder.read() if isinstance(s.event, RewardEvent)]
