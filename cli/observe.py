@@ -315,7 +315,8 @@ def main(
     console = console or Console()
     stream = stdin if stdin is not None else sys.stdin
     # the terminal is put in single-key mode first, so that keys typed while the session
-    # opens are kept (typed earlier still, the terminal echoed them), then handled in order once a step is known
+    # opens are kept (and those typed even earlier: the terminal echoed them), then handled
+    # in order once a step is known
     with (
         KeyReader(stream) as keys,
         open_session(settings) as session,
