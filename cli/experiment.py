@@ -3,7 +3,8 @@
 Each experiment (:mod:`experiments`) runs its worlds and models in process and
 writes, into ``DIR``:
 
-* ``NAME.db``: its event log (replaced if there is one), which ``sct replay --db DIR/NAME.db``
+* ``NAME.db``: its event log (an earlier run's is kept: the command refuses to run over it
+  unless given ``--overwrite``), which ``sct replay --db DIR/NAME.db``
   folds into the very models it measured;
 * ``NAME.json``: its settings, numbers (mean, sd, 95 % interval over seeds) and figure data;
 * ``NAME*.png``: its figures (with matplotlib, the optional extra ``figures``).
@@ -159,11 +160,13 @@ def main(
     figures: bool = True,
     progress: bool | None = None,
     command: str | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Run experiment ``name`` with ``settings``; write DIR/NAME.db, .json and PNGs there.
 
     Returns the results (the JSON written) with ``log``, ``json``, ``figures``, ``seconds``.
-    ``progress``: a rich progress bar (None: when stderr is a terminal).
+    ``progress``: a rich progress bar (None: when stderr is a terminal).  An earlier run's
+    log in ``out`` is refused (:class:`UsageError`) unless ``overwrite``.
     """
     from sensorimotor.experiments import experiment
     from sensorimotor.experiments.common import EventLog
@@ -172,6 +175,11 @@ def main(
     exp = experiment(name)
     out.mkdir(parents=True, exist_ok=True)
     db = out / f"{name}.db"
+    if db.exists() and not overwrite:
+        raise UsageError(
+            f"{db} exists (the log of an earlier run); give --overwrite to replace it, "
+            "or another --out"
+        )
     _remove_log(db)
     started = time.perf_counter()
     with SqlLog.open(str(db)) as log:
@@ -281,7 +289,14 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     settings = _settings(experiment(name), args)
     command = shlex.join(["sct", "experiment", name, *args.argv])
-    results = main(name, out, settings, figures=not args.no_figures, command=command)
+    results = main(
+        name,
+        out,
+        settings,
+        figures=not args.no_figures,
+        command=command,
+        overwrite=args.overwrite,
+    )
     print_headline(name, results)
     return 0
 
@@ -302,6 +317,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         q.add_argument("--quick", action="store_true", help="start from the small preset")
         q.add_argument("--replot", action="store_true", help="only redraw the figures of DIR")
         q.add_argument("--no-figures", action="store_true", help="write no PNG files")
+        q.add_argument(
+            "--overwrite",
+            action="store_true",
+            help="replace the log, JSON and figures of an earlier run in DIR",
+        )
         _add_settings(q, exp.settings)
         q.set_defaults(func=_run_with_argv(q))
 
@@ -325,7 +345,7 @@ def _run_with_argv(parser: argparse.ArgumentParser) -> Callable[[argparse.Namesp
 def _options_given(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[str]:
     out: list[str] = []
     for action in parser._actions:
-        if not action.option_strings or action.dest in ("help",):
+        if not action.option_strings or action.dest in ("help", "overwrite"):
             continue
         value = getattr(args, action.dest, None)
         if isinstance(action, argparse.BooleanOptionalAction) and value is not None:

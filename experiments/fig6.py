@@ -215,19 +215,37 @@ def run_fig6(settings: Fig6Settings, log: EventLog, progress: Progress = NO_PROG
 
 def headline(res: Results) -> list[tuple[str, str]]:
     s = res["summary"]
+    steps = int(res.get("settings", {}).get("steps", 0))
+
+    def phase(values: dict[str, Any] | None, digits: int = 1) -> str:
+        """A spread, or, where no run got there, what that means."""
+        if values and values.get("mean") is None and values.get("missing"):
+            runs = values["missing"]
+            return (
+                f"not reached: no exploiting in {runs} run{'s' if runs != 1 else ''} of "
+                f"{steps:,} steps (more --steps)"
+            )
+        return fmt(values, digits=digits)
+
     rows = [
-        (f"{label}: steps with it in front until exploiting", fmt(v, digits=0))
+        (f"{label}: steps with it in front until exploiting", phase(v, digits=0))
         for label, v in s["class_steps_to_exploitation"].items()
     ]
     rows += [
         (
             f"{label}: most rewards in a row, before / after",
-            f"{fmt(v['before'])} / {fmt(v['after'])}",
+            f"{fmt(v['before'])} / "
+            + ("no exploiting phase" if v["after"].get("mean") is None else fmt(v["after"])),
         )
         for label, v in s["reward_runs"].items()
     ]
     rows += [
-        ("correct side once exploiting", fmt(s["exploitation_share"], scale=100, unit=" %")),
+        (
+            "correct side once exploiting",
+            phase(s["exploitation_share"])
+            if s["exploitation_share"].get("mean") is None
+            else fmt(s["exploitation_share"], scale=100, unit=" %"),
+        ),
         (
             "h=3 SMCs of 5^4 x 8^3",
             fmt(s["smc_share"]["of_paper_count"], scale=100, unit=" %", digits=2),
@@ -236,7 +254,12 @@ def headline(res: Results) -> list[tuple[str, str]]:
             "h=3 SMCs of 5^5 x 8^4",
             fmt(s["smc_share"]["of_model_count"], scale=100, unit=" %", digits=3),
         ),
-        ("replay --verify share", fmt(s["verify_share"], scale=100, unit=" %")),
+        (
+            "replay --verify share",
+            "not checked (--no-verify)"
+            if s["verify_share"].get("mean") is None
+            else fmt(s["verify_share"], scale=100, unit=" %"),
+        ),
     ]
     return rows
 
