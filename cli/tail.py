@@ -97,7 +97,6 @@ def log_events(
                 position = stored.seq
                 if wanted(stored.event):
                     yield stored.event
-            position = max(position, log.last_seq()) if wanted.run or wanted.agent else position
             if not follow or (end is not None and time.monotonic() >= end):
                 return
             time.sleep(POLL_S)
