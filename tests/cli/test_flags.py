@@ -94,7 +94,7 @@ def test_config_is_a_zenoh_json5_file(tmp_path: Path) -> None:
 def test_sct_toml_goes_with_settings_and_is_told_apart(tmp_path: Path) -> None:
     toml = tmp_path / "sct.toml"
     toml.write_text('[bus]\nconnect = ["tcp/127.0.0.1:7000"]\n')
-    with pytest.raises(BusError, match="sct TOML settings file; .*--settings"):
+    with pytest.raises(BusError, match=r"sct TOML settings file; .*--settings"):
         settings_from_args(bus_parser().parse_args(["--config", str(toml)]))
     settings = settings_from_args(bus_parser().parse_args(["--settings", str(toml)]))
     assert settings.connect == ("tcp/127.0.0.1:7000",)

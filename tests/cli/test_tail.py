@@ -12,12 +12,11 @@ import pytest
 import zenoh
 
 from sct_model.events import ObsEvent, event_from_dict
-from sensorimotor.cli.eventfilter import EventFilter, parse_kinds
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.eventfilter import EventFilter, parse_kinds
 from sensorimotor.cli.main import main as sct
 from sensorimotor.cli.tail import bus_events, log_events, main
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.synthetic import walk_events
 
