@@ -4,9 +4,11 @@ Everything in one process, as ``sct demo`` does it: one in-process zenoh session
 service writing a SQLite log in a temporary folder, the simulated pusher robot of section III-B
 as the adapter, and the monitor's live feed (the same :class:`~cli.monitor.live.LiveFeed` and
 :class:`~cli.monitor.state.MonitorState` as ``sct monitor``).  After ``--steps`` steps, while
-the run goes on, the dashboard is rendered on a 120-column recording console and saved as SVG.
+the run goes on, the dashboard is laid out for each terminal size asked for (as ``sct monitor``
+lays it out in a terminal of that size) on a recording console and saved as SVG:
+``docs/monitor.svg`` at 160x50 and ``docs/monitor-80x24.svg`` at 80x24 by default.
 
-    .venv/bin/python docs/make_monitor_screenshot.py [--steps 20000] [--out docs/monitor.svg]
+    .venv/bin/python docs/make_monitor_screenshot.py [--steps 20000] [--sizes 160x50,80x24]
 """
 
 from __future__ import annotations
@@ -35,10 +37,21 @@ from sensorimotor.services.link import AgentLink  # noqa: E402
 from sensorimotor.services.service import SMCService  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
 
-WIDTH = 120
+SIZES = ((160, 50), (80, 24))
+"""The terminal sizes shot by default; the first is docs/monitor.svg."""
 
 
-def screenshot(steps: int, out: Path, seed: int = 0, refresh: float = 4.0) -> MonitorState:
+def svg_path(folder: Path, size: tuple[int, int], first: bool) -> Path:
+    return folder / ("monitor.svg" if first else f"monitor-{size[0]}x{size[1]}.svg")
+
+
+def screenshot(
+    steps: int,
+    folder: Path,
+    seed: int = 0,
+    refresh: float = 4.0,
+    sizes: tuple[tuple[int, int], ...] = SIZES,
+) -> MonitorState:
     """Run the pusher with the monitor watching; save its screen once ``steps`` are done.
 
     The monitor runs in its own thread at ``refresh`` frames a second, as ``sct monitor``
@@ -56,12 +69,13 @@ def screenshot(steps: int, out: Path, seed: int = 0, refresh: float = 4.0) -> Mo
             view = state.agents.get("pusher")
             fresh = view is not None and (view.summary_at or 0.0) > (at[0] if at else now)
             if reached.is_set() and fresh:
-                save(state, out)
+                for k, size in enumerate(sizes):
+                    save(state, svg_path(folder, size, k == 0), size)
                 shot.set()
             time.sleep(1.0 / refresh)
 
-    with tempfile.TemporaryDirectory() as folder:
-        log_path = str(Path(folder) / "sct.db")
+    with tempfile.TemporaryDirectory() as scratch:
+        log_path = str(Path(scratch) / "sct.db")
         with (
             SqlLog.open(log_path) as log,
             open_session(BusSettings()) as session,
@@ -99,9 +113,12 @@ def screenshot(steps: int, out: Path, seed: int = 0, refresh: float = 4.0) -> Mo
     return state
 
 
-def save(state: MonitorState, out: Path) -> None:
-    console = Console(record=True, width=WIDTH, file=io.StringIO(), force_terminal=True)
-    console.print(dashboard(state, time.monotonic()))
+def save(state: MonitorState, out: Path, size: tuple[int, int]) -> None:
+    width, height = size
+    console = Console(
+        record=True, width=width, height=height, file=io.StringIO(), force_terminal=True
+    )
+    console.print(dashboard(state, time.monotonic(), keys="q quits", height=height))
     print(console.export_text(clear=False))
     out.parent.mkdir(parents=True, exist_ok=True)
     console.save_svg(str(out), title="sct monitor")
@@ -111,11 +128,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="steps before the shot")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "monitor.svg")
+    parser.add_argument("--folder", type=Path, default=ROOT / "docs", help="where to write")
+    parser.add_argument(
+        "--sizes", default="160x50,80x24", help="terminal sizes COLSxROWS (the first: monitor.svg)"
+    )
     args = parser.parse_args()
+    try:
+        sizes = tuple(
+            (int(w), int(h)) for w, h in (item.split("x") for item in args.sizes.split(","))
+        )
+    except ValueError:
+        parser.error(f"--sizes {args.sizes!r}; allowed: COLSxROWS,... e.g. 160x50,80x24")
     started = time.perf_counter()
-    screenshot(args.steps, args.out, args.seed)
-    print(f"{args.out} written after {args.steps:,} steps in {time.perf_counter() - started:.0f} s")
+    screenshot(args.steps, args.folder, args.seed, sizes=sizes)
+    for k, size in enumerate(sizes):
+        print(f"{svg_path(args.folder, size, k == 0)} written")
+    print(f"after {args.steps:,} steps in {time.perf_counter() - started:.0f} s")
     return 0
 
 
