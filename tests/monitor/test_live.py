@@ -141,3 +141,36 @@ def test_monitor_main_waits_for_the_service_then_shows_it() -> None:
     assert code == 0
     (line,) = [line for line in out.getvalue().splitlines() if "far" in line]
     assert "● far" in line and "log 0 events" in line
+
+
+def test_a_backlog_is_skipped_to_show_the_latest(session: zenoh.Session) -> None:
+    """A monitor that cannot keep up passes over what is old, shows the newest step and says
+    it lags, rather than showing an ever older past."""
+    from sct_model.events import ActionEvent, ObsEvent, RunEvent
+    from sensorimotor.cli.monitor.live import KEEP
+
+    state = MonitorState()
+    run = RunEvent(
+        run="r", agent="fast", world="pusher", n_actions=8, n_sensors=5, histories=(1,), seed=0
+    )
+    steps = KEEP * 2
+    with LiveFeed(session, query_every=60.0) as feed:
+        session.put(protocol.key("fast", "run"), protocol.encode_event(run))
+        session.put(protocol.key("fast", "obs"), protocol.encode_event(
+            ObsEvent(run="r", agent="fast", t=0, s=0)))  # fmt: skip
+        for t in range(steps):
+            for event in (
+                ActionEvent(run="r", agent="fast", t=t, a=t % 8, mode="explore"),
+                ObsEvent(run="r", agent="fast", t=t + 1, s=t % 5),
+            ):
+                session.put(protocol.key("fast", event.kind), protocol.encode_event(event))
+        deadline = time.monotonic() + 5
+        while len(feed._samples) < 2 * steps + 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        feed.pump(state, 1.0, budget_s=0.0)  # a frame with no time to spare
+        assert state.skipped > 0 and "behind: skipped" in state.lag_note(1.0)
+        feed.pump(state, 1.1, budget_s=1.0)
+    view = state.agents["fast"]
+    assert view.t == steps  # the newest step, not one from the backlog
+    assert view.steps_seen < steps  # the old ones were passed over
+    assert state.lag_note(10.0) == ""  # and the note goes once it keeps up
