@@ -42,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
                     stop=stop,
                 )
             except LinkError as exc:
+                if stop.is_set():  # Ctrl-C while it waited for the service
+                    return 130
                 raise UsageError(str(exc)) from None
             finally:
                 world.close()
