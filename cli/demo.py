@@ -121,18 +121,25 @@ def _main(
             AgentLink(session, "pusher", spin_s=0) as link,
         ):
             world = PusherWorld()
-            if console.is_terminal:
-                report = _with_monitor(console, session, world, link, steps, seed, run_id, sorting)
-            else:
-                with _progress(console, steps) as advance:
-
-                    def on_step(t: int, info: dict[str, Any]) -> None:
-                        sorting.add(t, info)
-                        advance(t)
-
-                    report = run_world(
-                        world, link, steps=steps, seed=seed, run=run_id, on_step=on_step
+            try:
+                if console.is_terminal:
+                    report = _with_monitor(
+                        console, session, world, link, steps, seed, run_id, sorting
                     )
+                else:
+                    with _progress(console, steps) as advance:
+
+                        def on_step(t: int, info: dict[str, Any]) -> None:
+                            sorting.add(t, info)
+                            advance(t)
+
+                        report = run_world(
+                            world, link, steps=steps, seed=seed, run=run_id, on_step=on_step
+                        )
+            except KeyboardInterrupt:
+                world.close()
+                service.wait_idle(10)  # what was sent is logged (and answered) before it closes
+                raise
             world.close()
             service.wait_idle(30)
         st = service.fold.state(run_id, "pusher")
