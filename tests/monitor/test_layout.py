@@ -7,7 +7,8 @@ import io
 import pytest
 from rich.console import Console
 
-from sensorimotor.cli.monitor.render import NO_EVIDENCE, Part, dashboard, fit
+from sensorimotor.cli.monitor.lines import Part, fit
+from sensorimotor.cli.monitor.render import NO_EVIDENCE, dashboard
 from sensorimotor.cli.monitor.state import MonitorState
 from tests.monitor.scripted import pusher_run, state_reply
 
