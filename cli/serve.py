@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
+from types import FrameType
 
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from sensorimotor.services.daemon import ServeSettings, main
@@ -43,7 +46,23 @@ def run(args: argparse.Namespace) -> int:
         service_id=args.id,
         spin_s=args.spin_ms / 1000.0,
     )
-    return main(settings, ready=lambda service: log_start(settings, service))
+    interrupted = threading.Event()
+
+    def ready(service: SMCService) -> None:
+        log_start(settings, service)
+        # the daemon stops gracefully on SIGINT and SIGTERM; Ctrl-C (SIGINT) is also told
+        # apart so that the command exits 130 as after any Ctrl-C, SIGTERM with 0
+        stopping = signal.getsignal(signal.SIGINT)
+        if threading.current_thread() is threading.main_thread() and callable(stopping):
+
+            def on_interrupt(signum: int, frame: FrameType | None) -> None:
+                interrupted.set()
+                stopping(signum, frame)
+
+            signal.signal(signal.SIGINT, on_interrupt)
+
+    code = main(settings, ready=ready)
+    return 130 if code == 0 and interrupted.is_set() else code
 
 
 def log_start(settings: ServeSettings, service: SMCService) -> None:
@@ -74,8 +93,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "strategy, appends both to the log and publishes the action on "
             "sct/<agent>/action. Rewards (sct/<agent>/reward), objects and control messages "
             "are logged and folded too; sct/<agent>/state answers the model state. On start "
-            "it resumes every run from the latest snapshot and the log's tail. SIGINT and "
-            "SIGTERM stop it gracefully (exit 0)."
+            "it resumes every run from the latest snapshot and the log's tail, and logs where it "
+            "listens and which log it writes. SIGTERM stops it gracefully (exit 0), and so "
+            "does Ctrl-C (SIGINT; exit 130)."
         ),
     )
     p.add_argument(

@@ -154,6 +154,7 @@ def test_serve_says_where_it_listens_and_its_log(tmp_path: Path) -> None:
         proc.kill()
     (up,) = [line for line in lines if "listening on" in line]
     assert f"tcp/127.0.0.1:{port}" in up and "zenoh peer" in up and "s.db" in up
+    assert proc.returncode == 130  # Ctrl-C; SIGTERM stops it with 0 (test_processes)
 
 
 def test_shell_completion(tmp_path: Path) -> None:
