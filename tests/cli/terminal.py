@@ -13,7 +13,7 @@ import struct
 import sys
 import termios
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 ANSI = re.compile(r"\x1b(\[[0-9;?]*[ -/]*[@-~]|[()][0-9A-Za-z]|[=>78])")
@@ -77,7 +77,7 @@ class Terminal:
 @contextlib.contextmanager
 def terminal(
     args: Sequence[str], cwd: str, cols: int = 80, rows: int = 24, env: dict[str, str] | None = None
-):  # type: ignore[no-untyped-def]
+) -> Iterator[Terminal]:
     """``python -m sensorimotor.cli.main ARGS`` on a new pseudo-terminal (its controlling
     terminal: Ctrl-C there interrupts it as at a shell)."""
     argv = [sys.executable, "-m", "sensorimotor.cli.main", *args]
