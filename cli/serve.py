@@ -49,7 +49,6 @@ def run(args: argparse.Namespace) -> int:
     interrupted = threading.Event()
 
     def ready(service: SMCService) -> None:
-        log_start(settings, service)
         # the daemon stops gracefully on SIGINT and SIGTERM; Ctrl-C (SIGINT) is also told
         # apart so that the command exits 130 as after any Ctrl-C, SIGTERM with 0
         stopping = signal.getsignal(signal.SIGINT)
@@ -60,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
                 stopping(signum, frame)
 
             signal.signal(signal.SIGINT, on_interrupt)
+        log_start(settings, service)
 
     code = main(settings, ready=ready)
     return 130 if code == 0 and interrupted.is_set() else code

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.synthetic import walk_events
 from tests.cli.terminal import terminal
@@ -87,13 +88,14 @@ def test_tail_off_a_terminal(tmp_path: Path) -> None:
     with SqlLog.open(str(db)) as log:
         log.append(list(walk_events(20, run="w1", agent="walker", seed=2)))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sensorimotor.cli.main", "tail", "--db", str(db)],
+        [sys.executable, "-m", "sensorimotor.cli.main", "tail", "--db", str(db), "--since", "0"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ},
     )
-    time.sleep(2.0)
+    assert proc.stdout is not None
+    assert proc.stdout.readline().startswith("{")  # it is up and following the log
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 130 and "Traceback" not in err
@@ -101,12 +103,21 @@ def test_tail_off_a_terminal(tmp_path: Path) -> None:
 
 def test_sim_waiting_for_the_service(tmp_path: Path) -> None:
     port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sensorimotor.cli.main", "sim", "pusher",
-         "--connect", f"tcp/127.0.0.1:{port}"],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    time.sleep(2.5)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with open_session(BusSettings(listen=(endpoint,))) as session:  # a bus with no service
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sensorimotor.cli.main", "sim", "pusher",
+             "--connect", endpoint],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 30
+            up = False
+            while not up and time.monotonic() < deadline:  # its token: it waits for a service
+                up = any(r.ok for r in session.liveliness().get("sct/live/adapter/**", timeout=0.5))
+            assert up
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=30)
+        finally:
+            proc.kill()
     assert proc.returncode == 130 and "Traceback" not in err and "error" not in err

@@ -31,7 +31,9 @@ def test_keys_typed_before_it_is_ready_reward_the_first_step(tmp_path: Path) -> 
         open_session(BusSettings(listen=(endpoint,))) as server,
         SMCService(server, InMemoryRecorder(), service_id="svc") as service,
         AgentLink(server, "pet") as link,
-        terminal(["observe", "--agent", "pet", "--connect", endpoint], str(tmp_path)) as term,
+        terminal(
+            ["observe", "--agent", "pet", "--wait", "20", "--connect", endpoint], str(tmp_path)
+        ) as term,
     ):
         term.press(b"+")  # at once: the process has not even imported zenoh yet
         link.wait_for_service()
