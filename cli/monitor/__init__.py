@@ -65,6 +65,14 @@ def run(args: argparse.Namespace) -> int:
         )
     from sensorimotor.cli.monitor import replay
 
+    if args.once or args.svg:
+        for flag, value in (
+            ("--rate", args.rate),
+            ("--start-offset", args.start_offset),
+            ("--loop", args.loop),
+        ):
+            if value:
+                raise UsageError(f"{flag} paces a playback; --once and --svg show the final screen")
     if args.rate is not None and args.rate <= 0:
         raise UsageError(f"--rate {args.rate}; allowed: a multiple of the recorded time > 0")
     if args.start_offset is not None and args.start_offset < 0:

@@ -119,7 +119,7 @@ def _replay_pieces(state: MonitorState) -> list[Text | str]:
     if r.elapsed_s is not None and r.span_s is not None:
         pieces.append(f"at {clock(r.elapsed_s)} of {clock(r.span_s)}")
     if r.rate is not None and not r.done:
-        pieces.append(f"{r.rate:g}× recorded time" if r.timed else f"{r.rate:,.0f} events/s")
+        pieces.append(f"{r.rate:g}× recorded time")
     if r.loop:
         pieces.append("looping")
     if r.filters:
@@ -221,7 +221,7 @@ def _title(view: AgentView) -> Text:
     return Text.assemble(*parts)
 
 
-def progress_parts(view: AgentView, now: float, width: int, rows: int | None = None) -> list[Part]:
+def progress_parts(view: AgentView, now: float, width: int) -> list[Part]:
     """Step, rates, totals, streaks, the observation now and the sparklines."""
     where = f"t={view.t}" + (f" of episode {view.episode}" if view.episode else "")
     step: list[Text | str] = [

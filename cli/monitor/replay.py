@@ -196,7 +196,7 @@ class Player:
         self.state.replay = info
         info.seq, info.done = 0, not self.seqs
         info.last_seq = self.seqs[-1] if self.seqs else self.log.last_seq()
-        info.rate, info.timed, info.span_s = self.rate, True, self.span
+        info.rate, info.span_s = self.rate, self.span
         info.elapsed_s = 0.0
         self.fold = Fold()
         self.index = 0
@@ -266,10 +266,6 @@ class Player:
             self._at_end()
         self.summarize()
         return played
-
-    def play(self, now: float, period: float) -> int:
-        """One frame of ``period`` wall-clock seconds (kept for callers of the old name)."""
-        return self.advance(period, budget_s=period)
 
     def seek(self, seconds: float) -> None:
         """Go to ``seconds`` of recorded time from the first event (clamped to the log);

@@ -408,8 +408,7 @@ class ReplayInfo:
     seq: int = 0
     last_seq: int = 0
     rate: float | None = None
-    """Events per second, or with ``timed`` a multiple of the recorded time."""
-    timed: bool = False
+    """The playback rate: a multiple of the recorded time."""
     paused: bool = False
     done: bool = False
     loop: bool = False

@@ -139,6 +139,15 @@ def test_usage_errors(tmp_path: Path) -> None:
     args = p.parse_args(["monitor", "--once"])
     with pytest.raises(UsageError, match="--once plays a recorded log"):
         args.func(args)
+    args = p.parse_args(["monitor", "--loop"])
+    with pytest.raises(UsageError, match="--loop plays a recorded log"):
+        args.func(args)
+    args = p.parse_args(["monitor", "--log", "x.db", "--once", "--rate", "2"])
+    with pytest.raises(UsageError, match="--rate paces a playback"):
+        args.func(args)
+    args = p.parse_args(["monitor", "--log", "x.db", "--rate", "0"])
+    with pytest.raises(UsageError, match="--rate 0.0; allowed: a multiple"):
+        args.func(args)
     args = p.parse_args(["monitor", "--log", str(tmp_path / "none.db"), "--once"])
     with pytest.raises(ValueError, match=r"none\.db"):
         args.func(args)
