@@ -146,7 +146,7 @@ def test_usage_errors(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="--rate paces a playback"):
         args.func(args)
     args = p.parse_args(["monitor", "--log", "x.db", "--rate", "0"])
-    with pytest.raises(UsageError, match="--rate 0.0; allowed: a multiple"):
+    with pytest.raises(UsageError, match=r"--rate 0\.0; allowed: a multiple"):
         args.func(args)
     args = p.parse_args(["monitor", "--log", str(tmp_path / "none.db"), "--once"])
     with pytest.raises(ValueError, match=r"none\.db"):
