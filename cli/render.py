@@ -197,8 +197,8 @@ def run(args: argparse.Namespace) -> int:
             ("--mode", args.mode),
             ("--listen", args.listen),
             ("--connect", args.connect),
-            ("--zenoh-config", args.zenoh_config),
-            ("--config", args.config),
+            ("--config", args.zenoh_config),
+            ("--settings", args.settings),
         )
         if value
     ]
