@@ -18,8 +18,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
-SCHEMA_VERSION = 1
-"""The schema version this code writes and reads natively."""
+SCHEMA_VERSION = 2
+"""The schema version this code writes and reads natively.
+
+2: ``obs`` may carry ``mask`` (the actions the world allows now) and ``action`` carries
+``episode`` (the episode of the agent it answers); both optional, so a version-1 event is
+upcast by setting the version alone."""
 
 KINDS = ("run", "obs", "action", "reward", "object", "phase", "end")
 
@@ -134,11 +138,22 @@ class ObsEvent(Event):
     object: str | None = None
     raw: tuple[float | None, ...] | None = None
     """The raw measurement(s) behind ``s``; an element None means "no echo" (infinity)."""
+    mask: tuple[bool, ...] | None = None
+    """Which actions the world allows now (one boolean per action); None: all of them."""
 
     def _validate(self) -> None:
         _check_int(self.kind, "t", self.t)
         _check_int(self.kind, "s", self.s)
         _check_label(self.kind, "object", self.object)
+        if self.mask is not None:
+            allowed = "a list of booleans (one per action) with at least one true, or null"
+            m = self.mask
+            if not isinstance(m, tuple | list) or not any(m):
+                raise _fail(self.kind, "mask", m, allowed)
+            if not all(type(x) is bool for x in m):
+                raise _fail(self.kind, "mask", m, allowed)
+            if isinstance(m, list):
+                object.__setattr__(self, "mask", tuple(m))
         if self.raw is not None:
             allowed = "a list of finite numbers or nulls (null: nothing seen), or null"
             if not isinstance(self.raw, tuple | list):
@@ -162,11 +177,16 @@ class ActionEvent(Event):
     t: int
     a: int
     mode: str = "explore"
+    episode: int | None = None
+    """The agent's episode (1 for its first) whose obs(t) this action answers; None in
+    events of schema version 1, which did not say."""
 
     def _validate(self) -> None:
         _check_int(self.kind, "t", self.t)
         _check_int(self.kind, "a", self.a)
         _check_label(self.kind, "mode", self.mode, optional=False)
+        if self.episode is not None:
+            _check_int(self.kind, "episode", self.episode, 1)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -238,10 +258,15 @@ _FIELDS: dict[type[Event], tuple[frozenset[str], frozenset[str]]] = {
 _ORDER: dict[type[Event], tuple[str, ...]] = {
     cls: tuple(f.name for f in fields(cls)) for cls in EVENT_TYPES.values()
 }
-_OPTIONAL_NONE = frozenset({"object", "raw", "phase", "strategy"})
+_OPTIONAL_NONE = frozenset({"object", "raw", "phase", "strategy", "mask", "episode"})
 
 Upcaster = Callable[[dict[str, Any]], dict[str, Any]]
-UPCASTERS: dict[int, Upcaster] = {}
+def _added_optional_fields(data: dict[str, Any]) -> dict[str, Any]:
+    """Version 1 to 2: ``mask`` and ``episode`` were added as optional fields."""
+    return data
+
+
+UPCASTERS: dict[int, Upcaster] = {1: _added_optional_fields}
 """``UPCASTERS[n]`` turns an event dict of schema version n into one of version n + 1."""
 
 

@@ -113,33 +113,265 @@ class StepColumns:
         )
 
 
+def same_obs(a: ObsEvent | None, b: ObsEvent) -> bool:
+    """Whether two observations say the same (everything but the schema version)."""
+    return (
+        a is not None
+        and a.t == b.t
+        and a.s == b.s
+        and a.object == b.object
+        and a.raw == b.raw
+        and a.mask == b.mask
+    )
+
+
+def check_run(event: RunEvent) -> Strategy:
+    """The strategy of a run event whose model can be built; FoldError otherwise."""
+    name = event.config.get("strategy", "schema")
+    try:
+        chosen = strategy(str(name))
+        SMCModel(event.n_actions, event.n_sensors, event.histories, belief=None)
+    except ValueError as exc:
+        raise FoldError(f"run {event.run!r} of agent {event.agent!r}: {exc}") from None
+    return chosen
+
+
 @dataclass
-class AgentState:
-    """What the fold knows of one agent: its run, model and where its episode stands."""
+class Position:
+    """Where one agent's stream stands, as far as taking its next event goes.
+
+    :meth:`admit` is **the rule of the log**: an event is new (True, and the position moves
+    on), a duplicate of one already taken (False, nothing changes), or refused
+    (:class:`FoldError` naming why, nothing changes).  The fold applies an event only where
+    its position admits it as new; every writer stores an event only where the fold (or a
+    :class:`Gate` of positions alone) admits it after everything stored before it.
+
+    * ``obs`` t = 0 starts an episode, unless the episode is still at t = 0 and began with
+      this very observation (a retry: duplicate).  ``obs`` t > 0 needs the action of t-1
+      before it; the latest observation repeated is a duplicate.  ``s`` must be in range and
+      a ``mask`` must have one entry per action.
+    * ``action`` t needs obs(t) and no action for t yet (the same action again: duplicate);
+      ``a`` in range and allowed by the mask of obs(t); an ``episode`` it names must be the
+      current one (an earlier one: a late duplicate).
+    * ``reward``: the same value for the same step of this episode again is a duplicate.
+    * ``object`` and ``phase`` repeated at the same t in one episode are duplicates; a phase
+      must name a known strategy.
+    * nothing follows ``end`` but the same ``end`` (a duplicate); a ``run`` of a stream
+      that has one is a duplicate if it is the same, else refused.
+    """
 
     run: RunEvent
-    model: SMCModel
-    strategy: Strategy
-    phase: str | None = None
-    object: str | None = None
     t: int = -1
     """t of the latest observation of the current episode (-1 before the first)."""
     last_action: tuple[int, int] | None = None
     """(t, a) of the latest action of the current episode."""
+    ended: bool = False
+    episode: int = 0
+    """The current episode, counted from 1 (0 before the first observation)."""
+    mask: tuple[bool, ...] | None = None
+    """The actions the latest observation allows (None: all)."""
+    opening: ObsEvent | None = field(default=None, repr=False)
+    """The current episode's obs(0) while it is at t = 0 (None: not known or later)."""
+    last_obs: ObsEvent | None = field(default=None, repr=False)
+    """The latest observation (None: not known)."""
+    feedback: set[tuple[int, int]] = field(default_factory=set, repr=False)
+    """(t, value) of the rewards and penalties taken in this episode."""
+    marks: set[tuple[Any, ...]] = field(default_factory=set, repr=False)
+    """Object and phase events taken in this episode."""
+
+    def admit(self, event: Event) -> bool:
+        """True: ``event`` is new and taken; False: a duplicate; FoldError: refused."""
+        if self.ended:
+            if isinstance(event, EndEvent):
+                return False
+            raise FoldError(
+                f"{event.kind} event after the end of run {self.run.run!r} of agent "
+                f"{self.run.agent!r}"
+            )
+        if isinstance(event, ObsEvent):
+            return self._admit_obs(event)
+        if isinstance(event, ActionEvent):
+            return self._admit_action(event)
+        if isinstance(event, RewardEvent):
+            if (event.t, event.value) in self.feedback:
+                return False
+            self.feedback.add((event.t, event.value))
+            return True
+        if isinstance(event, ObjectEvent | PhaseEvent):
+            if isinstance(event, PhaseEvent) and event.strategy is not None:
+                try:
+                    strategy(event.strategy)
+                except ValueError as exc:
+                    raise FoldError(f"phase event: {exc}") from None
+            mark = (
+                (event.kind, event.t, event.label)
+                if isinstance(event, ObjectEvent)
+                else (event.kind, event.t, event.phase, event.strategy)
+            )
+            if mark in self.marks:
+                return False
+            self.marks.add(mark)
+            return True
+        if isinstance(event, EndEvent):
+            self.ended = True
+            return True
+        if isinstance(event, RunEvent):
+            if event == self.run or _same_run(event, self.run):
+                return False
+            raise FoldError(
+                f"run {event.run!r} of agent {event.agent!r} has already started "
+                "(with other settings)"
+            )
+        raise FoldError(f"unknown event kind {event.kind!r}")  # pragma: no cover
+
+    def _admit_obs(self, e: ObsEvent) -> bool:
+        n_sensors, n_actions = self.run.n_sensors, self.run.n_actions
+        if e.s >= n_sensors:
+            raise FoldError(f"obs s={e.s} out of range; allowed: 0..{n_sensors - 1}")
+        if e.mask is not None and len(e.mask) != n_actions:
+            raise FoldError(
+                f"obs mask has {len(e.mask)} entries; allowed: one per action ({n_actions})"
+            )
+        if e.t == 0:
+            if self.t == 0 and same_obs(self.opening, e):
+                return False  # a retried obs(0): the episode has not moved on
+            self.episode += 1
+            self.t = 0
+            self.last_action = None
+            self.opening = self.last_obs = e
+            self.mask = e.mask
+            self.feedback = set()
+            self.marks = set()
+            return True
+        if e.t == self.t and same_obs(self.last_obs, e):
+            return False
+        if self.t != e.t - 1 or self.last_action is None or self.last_action[0] != e.t - 1:
+            raise FoldError(
+                f"obs t={e.t} of agent {e.agent!r} does not follow: the episode is at "
+                f"t={self.t}" + ("" if self.last_action else " with no action yet")
+            )
+        self.t = e.t
+        self.opening = None
+        self.last_obs = e
+        self.mask = e.mask
+        return True
+
+    def _admit_action(self, e: ActionEvent) -> bool:
+        if e.episode is not None and e.episode != self.episode:
+            if 0 < e.episode < self.episode:
+                return False  # a late duplicate from an earlier episode
+            raise FoldError(
+                f"action t={e.t} of agent {e.agent!r} names episode {e.episode}; the agent "
+                f"is in episode {self.episode}"
+            )
+        if e.a >= self.run.n_actions:
+            raise FoldError(f"action a={e.a} out of range; allowed: 0..{self.run.n_actions - 1}")
+        if self.last_action == (e.t, e.a) and self.t == e.t:
+            return False  # the same action again
+        if self.t != e.t or (self.last_action is not None and self.last_action[0] == e.t):
+            raise FoldError(
+                f"action t={e.t} of agent {e.agent!r} does not follow: the episode is at "
+                f"t={self.t}" + (" and a(t) is already decided" if self.t == e.t else "")
+            )
+        if self.mask is not None and not self.mask[e.a]:
+            allowed = [a for a, ok in enumerate(self.mask) if ok]
+            raise FoldError(
+                f"action a={e.a} at t={e.t} of agent {e.agent!r} is not allowed by the mask "
+                f"of obs t={e.t}; allowed: {allowed}"
+            )
+        self.last_action = (e.t, e.a)
+        return True
+
+    def copy(self) -> Position:
+        return Position(
+            self.run,
+            self.t,
+            self.last_action,
+            self.ended,
+            self.episode,
+            self.mask,
+            self.opening,
+            self.last_obs,
+            set(self.feedback),
+            set(self.marks),
+        )
+
+
+def _same_run(a: RunEvent, b: RunEvent) -> bool:
+    return event_to_dict(a) == event_to_dict(b)
+
+
+class Gate:
+    """The positions of many streams: what the log would take next, without the models.
+
+    ``admit`` takes one event (True new, False duplicate, FoldError refused);
+    ``admit_batch`` takes a batch all or nothing (on a refusal no position has moved)."""
+
+    def __init__(self) -> None:
+        self.positions: dict[tuple[str, str], Position] = {}
+
+    def admit(self, event: Event) -> bool:
+        key = (event.run, event.agent)
+        pos = self.positions.get(key)
+        if pos is None:
+            if not isinstance(event, RunEvent):
+                raise FoldError(
+                    f"no run event for run {event.run!r}, agent {event.agent!r} before this"
+                )
+            check_run(event)
+            self.positions[key] = Position(event)
+            return True
+        return pos.admit(event)
+
+    def admit_batch(self, events: Sequence[Event]) -> list[bool]:
+        """Per event whether it is new; FoldError (with ``.index``) for the first refused."""
+        saved: dict[tuple[str, str], Position | None] = {}
+        verdicts: list[bool] = []
+        for index, event in enumerate(events):
+            key = (event.run, event.agent)
+            if key not in saved:
+                pos = self.positions.get(key)
+                saved[key] = None if pos is None else pos.copy()
+            try:
+                verdicts.append(self.admit(event))
+            except FoldError as exc:
+                for k, old in saved.items():
+                    if old is None:
+                        self.positions.pop(k, None)
+                    else:
+                        self.positions[k] = old
+                exc.index = index  # type: ignore[attr-defined]
+                raise
+        return verdicts
+
+
+@dataclass(kw_only=True)
+class AgentState(Position):
+    """What the fold knows of one agent: its position, run, model and rewards."""
+
+    model: SMCModel
+    strategy: Strategy
+    phase: str | None = None
+    object: str | None = None
     pending: dict[int, list[int]] = field(default_factory=dict)
     rewards: int = 0
     penalties: int = 0
     dropped: int = 0
-    ended: bool = False
     decisions: int = 0
     matches: int = 0
+    mismatch: dict[str, Any] | None = None
+    """The first recorded decision that a verifying fold computed differently."""
     rng: DecisionRNG | None = field(default=None, repr=False, compare=False)
 
-    def decide(self, allowed: Sequence[bool] | None = None) -> Decision:
-        """The decision for a(t) from the current state, with this step's own generator."""
+    def decide(self) -> Decision:
+        """The decision for a(t) from the current state, within the mask of obs(t), with this
+        step's own generator ``DecisionRNG(seed).at(episode, t)``: the one way every agent
+        decides."""
         if self.rng is None:
             self.rng = DecisionRNG(self.run.seed)
-        return self.model.select(self.rng.at(self.model.episodes, self.t), self.strategy, allowed)
+        mask = self.mask
+        allowed = None if mask is None or all(mask) else mask
+        return self.model.select(self.rng.at(self.episode, self.t), self.strategy, allowed)
 
     def summary(self) -> dict[str, Any]:
         m = self.model
@@ -201,41 +433,52 @@ class Fold:
             raise FoldError(f"no run event for run {run!r}, agent {agent!r} before this") from None
 
     # -- one event ------------------------------------------------------------------------
-    def apply(self, event: Event) -> None:
-        """Apply one event to the state of its agent."""
-        if isinstance(event, RunEvent):
+    def apply(self, event: Event) -> bool:
+        """Apply one event to the state of its agent: True if it was new, False if it was a
+        duplicate (nothing changes); :class:`FoldError` if the fold refuses it (nothing
+        changes either).  The rules are :meth:`Position.admit`'s."""
+        if isinstance(event, RunEvent) and (event.run, event.agent) not in self.agents:
             self._start(event)
+            self.events += 1
+            return True
+        st = self.state(event.run, event.agent)
+        if isinstance(event, ObsEvent):
+            new = self._obs(st, event)
+        elif isinstance(event, ActionEvent):
+            new = self._action(st, event)
+        elif isinstance(event, RewardEvent):
+            new = self._reward(st, event)
         else:
-            st = self.state(event.run, event.agent)
-            if isinstance(event, ObsEvent):
-                self._obs(st, event)
-            elif isinstance(event, ActionEvent):
-                self._action(st, event)
-            elif isinstance(event, RewardEvent):
-                self._reward(st, event.t, event.value)
-            elif isinstance(event, ObjectEvent):
+            new = st.admit(event)
+            if new and isinstance(event, ObjectEvent):
                 st.object = event.label
-            elif isinstance(event, PhaseEvent):
+            elif new and isinstance(event, PhaseEvent):
                 if event.strategy is not None:
                     st.strategy = strategy(event.strategy)
                 if event.phase is not None:
                     st.phase = event.phase
-            elif isinstance(event, EndEvent):
-                st.ended = True
-            else:  # pragma: no cover - every kind is handled above
-                raise FoldError(f"unknown event kind {event.kind!r}")
-        self.events += 1
+        self.events += 1  # every event taken, duplicates too (as ``apply_columns`` counts)
+        return new
+
+    def act(self, run: str, agent: str) -> ActionEvent:
+        """Decide a(t) for obs(t) of ``agent`` (:meth:`AgentState.decide`), build the action
+        event (with its episode) and apply it: how every learning agent acts."""
+        st = self.state(run, agent)
+        decision = st.decide()
+        action = ActionEvent(
+            run=run,
+            agent=agent,
+            t=st.t,
+            a=decision.action,
+            mode=decision.mode,
+            episode=st.episode,
+        )
+        self.apply(action)
+        return action
 
     def _start(self, event: RunEvent) -> None:
-        key = (event.run, event.agent)
-        if key in self.agents:
-            raise FoldError(f"run {event.run!r} of agent {event.agent!r} has already started")
         histories = self.histories if self.histories is not None else event.histories
-        name = event.config.get("strategy", "schema")
-        try:
-            chosen = strategy(str(name))
-        except ValueError as exc:
-            raise FoldError(f"run {event.run!r} of agent {event.agent!r}: {exc}") from None
+        chosen = check_run(event)
         try:
             model = SMCModel(
                 event.n_actions, event.n_sensors, histories, strategy=chosen, belief=self.belief
@@ -243,57 +486,62 @@ class Fold:
         except ValueError as exc:
             raise FoldError(f"run {event.run!r} of agent {event.agent!r}: {exc}") from None
         phase = event.config.get("phase")
-        self.agents[key] = AgentState(
-            event, model, chosen, phase=None if phase is None else str(phase)
+        self.agents[(event.run, event.agent)] = AgentState(
+            event, model=model, strategy=chosen, phase=None if phase is None else str(phase)
         )
 
-    def _obs(self, st: AgentState, e: ObsEvent) -> None:
-        if e.s >= st.model.n_sensors:
-            raise FoldError(f"obs s={e.s} out of range; allowed: 0..{st.model.n_sensors - 1}")
+    def _obs(self, st: AgentState, e: ObsEvent) -> bool:
+        before = st.last_action
+        if not st.admit(e):
+            return False
         if e.t == 0:
             st.dropped += sum(len(v) for v in st.pending.values())
             st.pending = {}
             st.model.reset(e.s)
-            st.t = 0
-            st.last_action = None
-            return
-        if st.t != e.t - 1 or st.last_action is None or st.last_action[0] != e.t - 1:
-            raise FoldError(
-                f"obs t={e.t} of agent {e.agent!r} does not follow: the episode is at t={st.t}"
-                + ("" if st.last_action else " with no action yet")
-            )
+            return True
+        assert before is not None  # admitted: a(t-1) came before
         values = st.pending.pop(e.t - 1, [])
         label = e.object if e.object is not None else st.object
         first = values[0] if values else 0
-        st.model.step(st.last_action[1], e.s, first, label)
+        st.model.step(before[1], e.s, first, label)
         self._count(st, first)
         for v in values[1:]:
             self._feedback(st, e.t - 1, v)
-        st.t = e.t
+        return True
 
-    def _action(self, st: AgentState, e: ActionEvent) -> None:
-        if e.a >= st.model.n_actions:
-            raise FoldError(f"action a={e.a} out of range; allowed: 0..{st.model.n_actions - 1}")
-        if st.t != e.t or (st.last_action is not None and st.last_action[0] == e.t):
-            raise FoldError(
-                f"action t={e.t} of agent {e.agent!r} does not follow: the episode is at "
-                f"t={st.t}" + (" and a(t) is already decided" if st.t == e.t else "")
-            )
-        if self.verify:
+    def _action(self, st: AgentState, e: ActionEvent) -> bool:
+        if self.verify and st.t == e.t and not _decided(st.last_action, e.t):
+            recomputed = st.decide()
+        else:
+            recomputed = None
+        if not st.admit(e):
+            return False
+        if recomputed is not None:
             st.decisions += 1
-            if st.decide().action == e.a:
+            if recomputed.action == e.a:
                 st.matches += 1
-        st.last_action = (e.t, e.a)
+            elif st.mismatch is None:
+                st.mismatch = {
+                    "run": e.run,
+                    "agent": e.agent,
+                    "episode": st.episode,
+                    "t": e.t,
+                    "recorded": {"a": e.a, "mode": e.mode},
+                    "recomputed": {"a": recomputed.action, "mode": recomputed.mode},
+                }
+        return True
 
-    def _reward(self, st: AgentState, t: int, value: int) -> None:
+    def _reward(self, st: AgentState, e: RewardEvent) -> bool:
+        if not st.admit(e):
+            return False
+        self._take_reward(st, e.t, e.value)
+        return True
+
+    def _take_reward(self, st: AgentState, t: int, value: int) -> None:
         if t < st.t:  # step t is folded: s(t+1) has been observed
             self._feedback(st, t, value)
-            return
-        waiting = st.pending.setdefault(t, [])
-        if value in waiting:
-            st.dropped += 1
         else:
-            waiting.append(value)
+            st.pending.setdefault(t, []).append(value)
 
     def _feedback(self, st: AgentState, t: int, value: int) -> None:
         try:
@@ -345,6 +593,8 @@ class Fold:
         kind, t, value = cols.kind, cols.t, cols.value
         if ((kind < KIND_OBS) | (kind > KIND_OBJECT)).any():
             raise FoldError("step columns hold a kind other than obs, action, reward, object")
+        if st.ended:
+            return False
         steps = (kind == KIND_OBS) | (kind == KIND_ACTION)
         sk, stt = kind[steps], t[steps]
         if len(sk) == 0:
@@ -407,6 +657,8 @@ class Fold:
             s0 = int(obs_s[0])
             st.t = 0
             st.last_action = None
+            st.episode += 1
+            st.feedback, st.marks = set(), set()
             obs_t, obs_s, obs_o = obs_t[1:], obs_s[1:], obs_o[1:]
             current = (current[0], current[1][1:])
         # steps completed here: t0 .. t0 + len(obs_t) - 1, with actions from before or here
@@ -421,6 +673,18 @@ class Fold:
         # dropped); those for steps before this stretch are late feedback, those for steps
         # beyond it wait
         rt, rv = t[is_rew], value[is_rew]
+        if len(rt):  # a reward repeated in its episode is a duplicate, as in ``apply``
+            fresh = []
+            for pair in zip(rt.tolist(), rv.tolist(), strict=True):
+                fresh.append(pair not in st.feedback)
+                st.feedback.add(pair)
+            if not all(fresh):
+                keep = np.array(fresh, dtype=bool)
+                rt, rv = rt[keep], rv[keep]
+        # the column path does not read payloads: the latest observation's raw values and
+        # mask are not known here (the service restores them from the log's tail)
+        st.opening = st.last_obs = None
+        st.mask = None
         early = [(k, v) for k, vals in st.pending.items() for v in vals]
         for k, _ in early:
             if t0 <= k < t0 + n_steps:
@@ -446,7 +710,7 @@ class Fold:
         for k, v in zip(
             rt[rt >= t0 + n_steps].tolist(), rv[rt >= t0 + n_steps].tolist(), strict=True
         ):
-            self._reward(st, k, v)  # its step is not completed here: it waits
+            self._take_reward(st, k, v)  # its step is not completed here: it waits
         if n_steps:
             st.rewards += int(flags[0].sum())
             st.penalties += int(flags[1].sum())
@@ -490,10 +754,12 @@ class Fold:
     def verify_stats(self) -> dict[str, Any]:
         decisions = sum(s.decisions for s in self.agents.values())
         matches = sum(s.matches for s in self.agents.values())
+        first = next((s.mismatch for s in self.agents.values() if s.mismatch), None)
         return {
             "decisions": decisions,
             "matches": matches,
             "share": (matches / decisions) if decisions else 1.0,
+            "first_mismatch": first,
         }
 
     def summary(self) -> dict[str, Any]:
@@ -536,6 +802,12 @@ class Fold:
                     "phase": st.phase,
                     "object": st.object,
                     "t": st.t,
+                    "episode": st.episode,
+                    "mask": None if st.mask is None else list(st.mask),
+                    "opening": None if st.opening is None else event_to_dict(st.opening),
+                    "last_obs": None if st.last_obs is None else event_to_dict(st.last_obs),
+                    "feedback": sorted(st.feedback),
+                    "marks": sorted((list(m) for m in st.marks), key=repr),
                     "last_action": st.last_action,
                     "pending": {str(k_): v for k_, v in st.pending.items()},
                     "rewards": st.rewards,
@@ -595,10 +867,17 @@ class Fold:
             chosen = strategy(a["strategy"])
             model = SMCModel.from_state_dict(state, chosen)
             last = a["last_action"]
+            opening, last_obs = a.get("opening"), a.get("last_obs")
             fold.agents[(run.run, run.agent)] = AgentState(
                 run,
-                model,
-                chosen,
+                model=model,
+                strategy=chosen,
+                episode=int(a.get("episode", model.episodes)),
+                mask=None if a.get("mask") is None else tuple(a["mask"]),
+                opening=None if opening is None else _obs_event(opening),
+                last_obs=None if last_obs is None else _obs_event(last_obs),
+                feedback={(int(x), int(y)) for x, y in a.get("feedback", [])},
+                marks={tuple(m) for m in a.get("marks", [])},
                 phase=a["phase"],
                 object=a["object"],
                 t=int(a["t"]),
@@ -610,3 +889,13 @@ class Fold:
                 ended=bool(a["ended"]),
             )
         return fold
+
+
+def _decided(last_action: tuple[int, int] | None, t: int) -> bool:
+    return last_action is not None and last_action[0] == t
+
+
+def _obs_event(data: dict[str, Any]) -> ObsEvent:
+    event = event_from_dict(data)
+    assert isinstance(event, ObsEvent)
+    return event

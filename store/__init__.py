@@ -12,7 +12,7 @@ from sensorimotor.store.engine import DEFAULT_DB, ENV_DB, resolve_url
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.info import log_info
 from sensorimotor.store.jsonl import export_jsonl, import_jsonl, read_jsonl
-from sensorimotor.store.log import SqlLog, open_log
+from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Recorder, StoredEvent
 from sensorimotor.store.replay import ReplayResult, replay
 from sensorimotor.store.schema import LAYOUT_VERSION
@@ -37,7 +37,6 @@ __all__ = [
     "import_jsonl",
     "load_snapshot",
     "log_info",
-    "open_log",
     "prune_snapshots",
     "read_jsonl",
     "replay",

@@ -31,6 +31,7 @@ FIELDS: dict[int, dict[str, tuple[str | None, str | None, str | None]]] = {
         "end": (None, None, None),
     }
 }
+FIELDS[2] = FIELDS[1]  # version 2 added obs ``mask`` (payload) and action ``episode`` (ep)
 """Per stored schema version and kind: the fields held in the t, x and label columns."""
 
 _COMMON = ("kind", "run", "agent", "v")
@@ -70,10 +71,20 @@ def digest(payload: str | None) -> int:
 def encode(event: ev.Event) -> RowParts:
     """The stored parts of ``event`` (fast paths for the three step kinds)."""
     if isinstance(event, ev.ObsEvent):
-        payload = None if event.raw is None else to_json({"raw": list(event.raw)})
+        payload = None
+        if event.raw is not None or event.mask is not None:
+            extra: dict[str, Any] = {}
+            if event.raw is not None:
+                extra["raw"] = list(event.raw)
+            if event.mask is not None:
+                extra["mask"] = list(event.mask)
+            payload = to_json(extra)
         return RowParts(OBS, event.v, event.t, event.s, event.object, payload, digest(payload))
     if isinstance(event, ev.ActionEvent):
-        return RowParts(ACTION, event.v, event.t, event.a, event.mode, None, 0)
+        # the episode is the row's ep column; an action that names none is stored as what
+        # it is, an action of schema version 1
+        v = 1 if event.episode is None else event.v
+        return RowParts(ACTION, v, event.t, event.a, event.mode, None, 0)
     if isinstance(event, ev.RewardEvent):
         return RowParts(REWARD, event.v, event.t, event.value, None, None, 0)
     data = ev.event_to_dict(event)
@@ -99,8 +110,10 @@ def decode(
     payload: str | None,
     run: str,
     agent: str,
+    ep: int | None = None,
 ) -> ev.Event:
-    """The event of a stored row, upcast to the current schema version.
+    """The event of a stored row, upcast to the current schema version.  ``ep`` (the row's
+    episode column) is the ``episode`` of an action of schema version 2 and later.
 
     Raises :class:`LogError` naming ``seq`` for a row of a newer schema version or one that
     does not make a valid event."""
@@ -127,49 +140,60 @@ def decode(
         data[x_field] = x
     if label_field and (label is not None or name == "object"):
         data[label_field] = label
+    if name == "action" and v >= 2 and ep:
+        data["episode"] = ep
     try:
         return ev.event_from_dict(data)
     except ev.EventError as exc:
         raise LogError(f"event seq {seq}: {exc}") from None
 
 
+Opening = tuple[Any, ...]
+"""What identifies an ``obs`` with ``t`` = 0 among others: its stored columns (x, label, dig)."""
+
+
 class EpisodeCounter:
-    """The episode number of each event of one stream (part of the idempotency key).
+    """The episode number of each event of one stream (part of the idempotency key), counted
+    as the fold counts them (:class:`sct_model.fold.Gate`).
 
-    An ``obs`` with ``t`` = 0 starts a new episode once the current one has an obs with
-    ``t`` >= 1; before that it is the same episode (so a retried ``obs t=0`` is a duplicate,
-    not a new episode).  A ``run`` event is episode 0 and starts the count afresh: the events
-    after it are numbered as from the stream's start, so a batch (an import) that holds a
-    stream from its run event onwards gets the same numbers as when it was first stored.
-    Events between a stream's run event and its first ``obs t=0`` are in episode 0."""
+    An ``obs`` with ``t`` = 0 starts a new episode, unless the current episode has no ``obs``
+    with ``t`` >= 1 yet and began with that very observation (same columns): then it is a
+    retry of it, in the same episode (a duplicate).  A ``run`` event is episode 0 and starts
+    the count afresh: the events after it are numbered as from the stream's start, so a batch
+    (an import) that holds a stream from its run event onwards gets the same numbers as when
+    it was first stored.  Events between a stream's run event and its first ``obs t=0`` are
+    in episode 0."""
 
-    __slots__ = ("ep", "progressed")
+    __slots__ = ("ep", "opening")
 
-    def __init__(self, ep: int = 0, progressed: bool = True) -> None:
+    def __init__(self, ep: int = 0, opening: Opening | None = None) -> None:
         self.ep = ep
-        self.progressed = progressed
+        self.opening = opening
+        """The columns of the current episode's obs(0) while it has no obs t >= 1, else None."""
 
     def copy(self) -> EpisodeCounter:
-        return EpisodeCounter(self.ep, self.progressed)
+        return EpisodeCounter(self.ep, self.opening)
 
-    def place(self, kind: int, t: int) -> int:
-        """The episode of the next event of the stream (kind code, t)."""
+    def place(self, kind: int, t: int, opening: Opening | None = None) -> int:
+        """The episode of the next event of the stream (kind code, t; for an obs its
+        columns ``opening``)."""
         if kind == OBS:
             if t == 0:
-                if self.progressed:
+                if self.opening is None or self.opening != opening:
                     self.ep += 1
-                    self.progressed = False
+                    self.opening = opening
             else:
-                self.progressed = True
+                self.opening = None
         elif kind == RUN:
             self.ep = 0
-            self.progressed = True
+            self.opening = None
         return self.ep
 
-    def note_stored(self, ep: int, kind: int, t: int) -> None:
-        """Track the stored state instead: (latest episode, whether it has an obs t >= 1)."""
+    def note_stored(self, ep: int, kind: int, t: int, opening: Opening | None = None) -> None:
+        """Track the stored state instead: (latest episode, its opening obs(0) if no obs
+        t >= 1 yet)."""
         if ep > self.ep:
             self.ep = ep
-            self.progressed = kind == OBS and t >= 1
+            self.opening = opening if kind == OBS and t == 0 else None
         elif ep == self.ep and kind == OBS and t >= 1:
-            self.progressed = True
+            self.opening = None

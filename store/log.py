@@ -35,7 +35,13 @@ from sensorimotor.store.engine import (
     sqlite_path,
 )
 from sensorimotor.store.errors import LogError
-from sensorimotor.store.recorder import Receipt, StoredEvent, now_ms, stored_from_row
+from sensorimotor.store.recorder import (
+    Receipt,
+    StoredEvent,
+    check_episode,
+    now_ms,
+    stored_from_row,
+)
 from sensorimotor.store.sqltext import STATEMENTS
 
 READ_PAGE = 20_000
@@ -175,7 +181,8 @@ class SqlLog:
                 counter = episodes.get(sid)
                 if counter is None:
                     counter = episodes[sid] = self._episode_counter(cur, sid).copy()
-                ep = counter.place(parts.kind, parts.t)
+                ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
+                check_episode(event, ep)
                 if parts.kind == RUN:
                     restarted.add(sid)
                 rows.append(
@@ -258,7 +265,8 @@ class SqlLog:
                 if cached is None:
                     return None
                 counter = episodes[sid] = cached.copy()
-            ep = counter.place(parts.kind, parts.t)
+            ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
+            check_episode(event, ep)
             values += (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
             values.append(parts.payload)
         cur = self._dbapi().cursor()
@@ -311,9 +319,14 @@ class SqlLog:
         cur.execute(self._sql.max_ep, (sid,))
         ep = cur.fetchone()[0]
         if ep is None or int(ep) == 0:
-            return EpisodeCounter(0, True)
+            return EpisodeCounter(0, None)
         cur.execute(self._sql.progressed, (sid, int(ep), OBS))
-        return EpisodeCounter(int(ep), cur.fetchone() is not None)
+        if cur.fetchone() is not None:
+            return EpisodeCounter(int(ep), None)
+        cur.execute(self._sql.opening, (sid, int(ep), OBS))
+        row = cur.fetchone()
+        opening = None if row is None else (int(row[0]), int(row[1]), int(row[2]))
+        return EpisodeCounter(int(ep), opening)
 
     @staticmethod
     def _max_seq(conn: Connection) -> int:
@@ -375,7 +388,7 @@ class SqlLog:
             return
         limit = last if upto is None else min(upto, last)
         sql = (
-            "SELECT seq, stream, kind, v, t, x, label, payload FROM sct_events "
+            "SELECT seq, stream, kind, v, t, x, label, payload, ep FROM sct_events "
             "WHERE seq > :lo AND seq <= :hi"
             + (" AND stream IN :streams" if wanted is not None else "")
             + " ORDER BY seq LIMIT :n"
@@ -438,12 +451,3 @@ def _as_log_error(where: str, exc: BaseException) -> BaseException:
         return LogError(f"{where}: the database is corrupt ({message})")
     return exc
 
-
-def open_log(
-    db: str | URL | None = None,
-    *,
-    create: bool = True,
-    synchronous: Synchronous = "NORMAL",
-) -> SqlLog:
-    """:meth:`SqlLog.open` as a function."""
-    return SqlLog.open(db, create=create, synchronous=synchronous)

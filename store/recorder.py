@@ -14,6 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from sct_model.events import Event
 from sensorimotor.store.codec import EpisodeCounter, RowParts, decode, encode
+from sensorimotor.store.errors import LogError
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,8 +37,9 @@ class Receipt:
 def stored_from_row(
     row: Sequence[Any], streams: Mapping[int, tuple[str, str]], labels: Mapping[int, str]
 ) -> StoredEvent:
-    """A row ``(seq, stream, kind, v, t, x, label, payload)`` of ``sct_events`` as an event."""
-    seq, sid, kind, v, t, x, lid, payload = row
+    """A row ``(seq, stream, kind, v, t, x, label, payload, ep)`` of ``sct_events`` as an
+    event."""
+    seq, sid, kind, v, t, x, lid, payload, ep = row
     run, agent = streams[int(sid)]
     return StoredEvent(
         int(seq),
@@ -51,6 +53,7 @@ def stored_from_row(
             payload=payload,
             run=run,
             agent=agent,
+            ep=int(ep),
         ),
     )
 
@@ -119,7 +122,10 @@ class InMemoryRecorder:
             if counter is None:
                 counter = self._stored_state.get(stream, EpisodeCounter()).copy()
                 counters[stream] = counter
-            key = event_key(event, parts, counter.place(parts.kind, parts.t))
+            ident = (parts.x, parts.label, parts.dig)
+            ep = counter.place(parts.kind, parts.t, ident)
+            check_episode(event, ep)
+            key = event_key(event, parts, ep)
             if key in self._keys or key in batch_keys:
                 continue
             batch_keys.add(key)
@@ -130,7 +136,7 @@ class InMemoryRecorder:
             self._events.append(StoredEvent(seq, event))
             self._keys.add(key)
             state = self._stored_state.setdefault((key[0], key[1]), EpisodeCounter())
-            state.note_stored(key[2], key[4], key[3])
+            state.note_stored(key[2], key[4], key[3], (key[5], key[6], key[7]))
         return Receipt(len(staged), len(events) - len(staged), seq)
 
     def read(
@@ -155,6 +161,17 @@ class InMemoryRecorder:
 
     def close(self) -> None:
         self.closed = True
+
+
+def check_episode(event: Event, ep: int) -> None:
+    """An action that names its episode must fall into that episode of its stream."""
+    episode = getattr(event, "episode", None)
+    if episode is not None and episode != ep:
+        raise LogError(
+            f"action t={getattr(event, 't', '?')} of agent {event.agent!r} names episode "
+            f"{episode}, but it follows episode {ep} of its stream"
+        )
+
 
 
 def now_ms() -> int:

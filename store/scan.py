@@ -242,7 +242,7 @@ def _read_decoded(
     cur: Any, where: str, streams: dict[int, tuple[str, str]], labels: dict[int, str]
 ) -> list[StoredEvent]:
     cur.execute(
-        f"SELECT seq, stream, kind, v, t, x, label, payload FROM sct_events WHERE {where} "
+        f"SELECT seq, stream, kind, v, t, x, label, payload, ep FROM sct_events WHERE {where} "
         "ORDER BY seq"
     )
     return [stored_from_row(row, streams, labels) for row in cur.fetchall()]

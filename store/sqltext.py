@@ -20,6 +20,7 @@ class Statements:
     select_label: str
     max_ep: str
     progressed: str
+    opening: str
     max_seq: str = "SELECT max(seq) FROM sct_events"
 
 
@@ -50,6 +51,10 @@ def _build(mark: str, begin: str, ignore_prefix: str, ignore_suffix: str) -> Sta
         progressed=(
             f"SELECT 1 FROM sct_events WHERE stream = {mark} AND ep = {mark} AND t >= 1 "
             f"AND kind = {mark} LIMIT 1"
+        ),
+        opening=(
+            f"SELECT x, label, dig FROM sct_events WHERE stream = {mark} AND ep = {mark} "
+            f"AND kind = {mark} AND t = 0 ORDER BY seq DESC LIMIT 1"
         ),
     )
 

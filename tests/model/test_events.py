@@ -94,12 +94,13 @@ def test_newer_schema_versions_are_refused_and_older_ones_upcast() -> None:
         upcast(dict(old), {}, current=2)
     with pytest.raises(EventError, match="schema version >= 1"):
         upcast({**old, "v": 0})
-    assert upcast(dict(old)) == old
+    assert upcast(dict(old)) == {**old, "v": SCHEMA_VERSION}  # 1 -> 2: optional fields added
+    assert event_from_dict(old) == ObsEvent(run="r", agent="a", t=2, s=4)
 
 
 def test_optional_fields_and_normalisation() -> None:
     e = ObsEvent(run="r", agent="a", t=1, s=0, raw=[1, float("inf")])  # type: ignore[arg-type]
     assert e.raw == (1.0, None)
-    assert event_from_dict({"kind": "obs", "run": "r", "agent": "a", "t": 0, "s": 1}).v == 1
+    assert event_from_dict({"kind": "obs", "run": "r", "agent": "a", "t": 0, "s": 1}).v == 2
     run = event_from_dict(RUN)
     assert isinstance(run, RunEvent) and run.histories == (1, 2, 3)

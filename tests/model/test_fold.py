@@ -90,17 +90,20 @@ def test_out_of_order_events_are_fold_errors() -> None:
     f = Fold()
     with pytest.raises(FoldError, match="no run event"):
         f.apply(ObsEvent(run="r", agent="a", t=0, s=0))
-    f.apply(run)
+    assert f.apply(run) is True
+    assert f.apply(run) is False  # the same run event again: a duplicate
     with pytest.raises(FoldError, match="already started"):
-        f.apply(run)
-    f.apply(ObsEvent(run="r", agent="a", t=0, s=0))
+        f.apply(RunEvent(run="r", agent="a", world="w", n_actions=3, n_sensors=2, histories=(1,), seed=0))
+    assert f.apply(ObsEvent(run="r", agent="a", t=0, s=0)) is True
+    assert f.apply(ObsEvent(run="r", agent="a", t=0, s=0)) is False  # a retried obs(0)
     with pytest.raises(FoldError, match="does not follow"):
         f.apply(ObsEvent(run="r", agent="a", t=1, s=0))
     with pytest.raises(FoldError, match="out of range"):
         f.apply(ActionEvent(run="r", agent="a", t=0, a=5))
     f.apply(ActionEvent(run="r", agent="a", t=0, a=1))
+    assert f.apply(ActionEvent(run="r", agent="a", t=0, a=1)) is False  # the same again
     with pytest.raises(FoldError, match="already decided"):
-        f.apply(ActionEvent(run="r", agent="a", t=0, a=1))
+        f.apply(ActionEvent(run="r", agent="a", t=0, a=0))
     cols = StepColumns.from_events([ObsEvent(run="r", agent="a", t=3, s=0)])
     with pytest.raises(FoldError, match="does not follow"):
         f.apply_columns("r", "a", cols)
@@ -133,7 +136,12 @@ def test_verify_recomputes_every_decision() -> None:
     log = agent_log(5, 800)
     f = Fold(verify=True)
     f.apply_all(log)
-    assert f.verify_stats() == {"decisions": 800, "matches": 800, "share": 1.0}
+    assert f.verify_stats() == {
+        "decisions": 800,
+        "matches": 800,
+        "share": 1.0,
+        "first_mismatch": None,
+    }
     tampered = [
         ActionEvent(run=e.run, agent=e.agent, t=e.t, a=(e.a + 1) % 4)
         if isinstance(e, ActionEvent) and e.t % 10 == 0
@@ -143,5 +151,6 @@ def test_verify_recomputes_every_decision() -> None:
     g = Fold(verify=True)
     g.apply_all(tampered)
     # every tampered action mismatches; the changed state makes some later ones differ too
-    share = g.verify_stats()["share"]
-    assert 0.5 < share <= 0.9
+    stats = g.verify_stats()
+    assert 0.5 < stats["share"] <= 0.9
+    assert stats["first_mismatch"]["t"] == 0 and stats["first_mismatch"]["episode"] == 1

@@ -21,7 +21,7 @@ from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 
 
 def parser() -> argparse.ArgumentParser:

@@ -10,7 +10,7 @@ import pytest
 from sensorimotor.cli.main import main
 from sensorimotor.store.jsonl import write_jsonl
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.synthetic import decided_events, walk_events
+from tests.synthetic import decided_events, walk_events
 
 
 def sct(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:

@@ -24,7 +24,7 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.scan import scan_log
 from sensorimotor.store.schema import KIND_CODES
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 
 ids = st.sampled_from(["r1", "r2", "run-x"])
 agents = st.sampled_from(["a1", "bot_2"])
@@ -98,14 +98,17 @@ def test_encode_decode_round_trip(event: Event) -> None:
 
 def test_episode_counter() -> None:
     c = EpisodeCounter()
+    first, other = (2, None, 0), (3, None, 0)  # the stored columns of two obs(0)
     assert c.place(RUN, 0) == 0
-    assert c.place(OBS, 0) == 1
-    assert c.place(OBS, 0) == 1  # a retry before the episode moved on
+    assert c.place(OBS, 0, first) == 1
+    assert c.place(OBS, 0, first) == 1  # a retry before the episode moved on
     assert c.place(KIND_CODES["action"], 0) == 1
-    assert c.place(OBS, 1) == 1
-    assert c.place(OBS, 0) == 2  # after obs t>=1: a new episode
+    assert c.place(OBS, 0, other) == 2  # another obs(0): a new episode, as the fold has it
+    assert c.place(OBS, 0, first) == 3  # and the first one again is one more
+    assert c.place(OBS, 1) == 3
+    assert c.place(OBS, 0, other) == 4  # after obs t>=1: a new episode
     assert c.place(RUN, 0) == 0  # a run event numbers afresh
-    assert c.place(OBS, 0) == 1
+    assert c.place(OBS, 0, first) == 1
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])

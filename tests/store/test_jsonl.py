@@ -13,7 +13,7 @@ from sct_model.events import EVENT_TYPES
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.jsonl import export_jsonl, import_jsonl
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 from tests.store.test_recorder_contract import every_kind
 
 COMMON = {"kind", "run", "agent", "v"}
@@ -34,7 +34,7 @@ def test_export_uses_exactly_the_contract_field_names(tmp_path: Path) -> None:
         "kind": "obs",
         "run": "r1",
         "agent": "a1",
-        "v": 1,
+        "v": 2,
         "t": 0,
         "s": 2,
         "object": "cup",
@@ -69,7 +69,7 @@ def test_version_may_be_left_out(tmp_path: Path) -> None:
     with SqlLog.open(str(tmp_path / "log.db")) as log:
         report = import_jsonl(log, path)
         assert report.stored == 2 and report.lines == 3
-        assert [s.event.v for s in log.read()] == [1, 1]
+        assert [s.event.v for s in log.read()] == [2, 2]
 
 
 @pytest.mark.parametrize(

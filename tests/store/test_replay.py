@@ -17,7 +17,7 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
 from sensorimotor.store.snapshots import list_snapshots, load_snapshot, save_snapshot, scope_of
-from sensorimotor.store.synthetic import decided_events, walk_events
+from tests.synthetic import decided_events, walk_events
 
 
 def two_agents() -> list[Event]:

@@ -16,7 +16,7 @@ from sensorimotor.store.errors import LogError
 from sensorimotor.store.info import log_info
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 from tests.store.conftest import _plain
 from tests.store.test_recorder_contract import episode, run_event
 
@@ -168,17 +168,19 @@ def test_older_event_versions_are_upcast_on_read(
     path = tmp_path / "log.db"
     steps = list(walk_events(200, episode=50, label_obs=True, objects=("cup", "ball")))
     with SqlLog.open(str(path)) as log:
-        log.append(steps)  # written as version 1
+        log.append(steps)  # written as this version
 
-    def v1_to_v2(data: dict[str, Any]) -> dict[str, Any]:
+    newer = ev.SCHEMA_VERSION + 1
+
+    def rename_cup(data: dict[str, Any]) -> dict[str, Any]:
         if data.get("object") == "cup":
-            data["object"] = "mug"  # version 2 renamed the cup
+            data["object"] = "mug"  # the next version renamed the cup
         return data
 
-    bump_schema_version(monkeypatch, 2, v1_to_v2)
+    bump_schema_version(monkeypatch, newer, rename_cup)
     with SqlLog.open(str(path), create=False) as log:
         read = [s.event for s in log.read()]
-        assert all(e.v == 2 for e in read)
+        assert all(e.v == newer for e in read)
         objects = {e.object for e in read if isinstance(e, ObsEvent)}
         assert objects == {"mug", "ball"}
         result = replay(log, use_snapshots=False)
@@ -192,12 +194,12 @@ def test_newer_event_version_is_refused_not_misread(sql_db: str) -> None:
         with log.write_tx() as conn:  # a row as a newer sct would write it
             conn.exec_driver_sql(
                 "INSERT INTO sct_events (stream, ep, kind, v, t, x, label, dig, at, payload) "
-                "SELECT stream, ep, kind, 2, t + 100, x, label, dig, at, payload "
+                "SELECT stream, ep, kind, 3, t + 100, x, label, dig, at, payload "
                 "FROM sct_events WHERE seq = 3"
             )
-        with pytest.raises(LogError, match="schema version 2, newer"):
+        with pytest.raises(LogError, match="schema version 3, newer"):
             list(log.read())
-        with pytest.raises(LogError, match="schema version 2, newer"):
+        with pytest.raises(LogError, match="schema version 3, newer"):
             replay(log, use_snapshots=False)
 
 

@@ -1,4 +1,4 @@
-"""Synthetic event streams for tests and benchmarks of the log (no world, no bus).
+"""Synthetic event streams for the tests and benchmarks of the log (no world, no bus).
 
 ``walk_events`` writes a plausible log fast: episodes of obs/action/reward steps whose sensor
 value follows the action and the object in front of the agent (with noise), random actions,
@@ -76,7 +76,8 @@ def walk_events(
             label = objects[obj] if label_obs and objects else None
             yield ObsEvent(run=run, agent=agent, t=0, s=s, object=label)
         a = acts[i]
-        yield ActionEvent(run=run, agent=agent, t=t, a=a, mode="explore")
+        ep = i // episode + 1
+        yield ActionEvent(run=run, agent=agent, t=t, a=a, mode="explore", episode=ep)
         if rewarded[i]:
             yield RewardEvent(run=run, agent=agent, t=t, value=values[i])
         s = _sense(s, a, obj, n_sensors, 0.1, uniform[i], noise_s[i])
@@ -119,7 +120,6 @@ def decided_events(
             seed=seed,
         )
     )
-    state = fold.agents[(run, agent)]
     t = 0
     s = 0
     for i in range(steps):
@@ -127,10 +127,10 @@ def decided_events(
             t = 0
             s = int(rng.integers(n_sensors))
             add(ObsEvent(run=run, agent=agent, t=0, s=s))
-        decision = state.decide()
-        add(ActionEvent(run=run, agent=agent, t=t, a=decision.action, mode=decision.mode))
+        action = fold.act(run, agent)
+        out.append(action)
         noisy = rng.random() < 0.2
-        s = int(rng.integers(n_sensors)) if noisy else (s + decision.action) % n_sensors
+        s = int(rng.integers(n_sensors)) if noisy else (s + action.a) % n_sensors
         t += 1
         add(ObsEvent(run=run, agent=agent, t=t, s=s))
         if s == 0:
