@@ -29,8 +29,8 @@ from sensorimotor.store.log import SqlLog  # noqa: E402
 from sensorimotor.store.replay import replay  # noqa: E402
 from sensorimotor.store.scan import scan_log  # noqa: E402
 from sensorimotor.store.snapshots import save_snapshot  # noqa: E402
-from tests.synthetic import walk_events  # noqa: E402
 from sensorimotor.store.writer import BatchWriter  # noqa: E402
+from tests.synthetic import walk_events  # noqa: E402
 
 
 def fresh(folder: Path, name: str) -> Path:

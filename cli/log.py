@@ -19,22 +19,25 @@ def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, An
     """Import a JSON Lines file into the log at ``db`` (created if absent).  Every line is
     checked before the log is opened: a bad file creates or changes nothing."""
     from sensorimotor.store.engine import Synchronous
-    from sensorimotor.store.jsonl import read_jsonl
+    from sensorimotor.store.jsonl import import_jsonl, read_jsonl
     from sensorimotor.store.log import SqlLog
 
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such file")
-    events = read_jsonl(path)
+    from sensorimotor.store.recorder import InMemoryRecorder
+
+    read_jsonl(path)  # every line valid, and
+    import_jsonl(InMemoryRecorder(), path)  # in an order the fold takes, before the log is opened
     sync: Synchronous = "FULL" if synchronous.upper() == "FULL" else "NORMAL"
     with SqlLog.open(db, create=True, synchronous=sync) as log:
-        receipt = log.append(events)  # one transaction
+        report = import_jsonl(log, path)  # checked by the fold, then one transaction
         return {
             "log": log.where,
             "file": path,
-            "events": len(events),
-            "stored": receipt.stored,
-            "duplicates": receipt.duplicates,
-            "last_seq": receipt.last_seq,
+            "events": report.events,
+            "stored": report.stored,
+            "duplicates": report.duplicates,
+            "last_seq": report.last_seq,
         }
 
 
@@ -70,14 +73,16 @@ def export_main(
 
 
 def info_main(db: str, check: bool = False) -> dict[str, Any]:
-    """The description of the log at ``db`` (with ``check``: SQLite's integrity check)."""
-    from sensorimotor.store.info import integrity_check, log_info
+    """The description of the log at ``db`` (with ``check``: SQLite's integrity check, and
+    every event the fold refuses)."""
+    from sensorimotor.store.info import fold_check, integrity_check, log_info
     from sensorimotor.store.log import SqlLog
 
     with SqlLog.open(db, create=False) as log:
         info = log_info(log)
         if check:
             info["integrity_check"] = integrity_check(log)
+            info["refused"] = fold_check(log)
         return info
 
 
@@ -120,6 +125,14 @@ def print_info(info: dict[str, Any]) -> None:
         )
     if "integrity_check" in info:
         console.print(f"integrity check: {info['integrity_check']}")
+    if "refused" in info:
+        refused = info["refused"]
+        console.print(
+            f"fold check: {len(refused)} event(s) the fold refuses"
+            + (" (a replay and the service skip them; --strict refuses the log)" if refused else "")
+        )
+        for r in refused:
+            console.print(f"  seq {r['seq']} ({r['kind']}, {r['run']}/{r['agent']}): {r['why']}")
 
 
 def _run_import(args: argparse.Namespace) -> int:
@@ -148,7 +161,8 @@ def _run_info(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
     else:
         print_info(info)
-    return 0 if info.get("integrity_check", "ok") in ("ok", "n/a") else 1
+    sound = info.get("integrity_check", "ok") in ("ok", "n/a")
+    return 0 if sound and not info.get("refused") else 1
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -188,6 +202,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_db_argument(inf)
     inf.add_argument("--json", action="store_true", help="print the description as JSON")
     inf.add_argument(
-        "--check", action="store_true", help="also run SQLite's integrity check (reads it all)"
+        "--check",
+        action="store_true",
+        help=(
+            "also run SQLite's integrity check and name every event the fold refuses "
+            "(reads it all; exit 1 if either finds something)"
+        ),
     )
     inf.set_defaults(func=_run_info)

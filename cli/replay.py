@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -34,8 +35,13 @@ def main(
     save_snapshot: bool = False,
     progress: bool | None = None,
     timeline_points: int = 40,
+    strict: bool = False,
 ) -> dict[str, Any]:
-    """Replay the log at ``db``; the JSON-ready report (see ``ReplayResult.report``)."""
+    """Replay the log at ``db``; the JSON-ready report (see ``ReplayResult.report``).
+
+    ``verify`` recomputes every recorded decision with what decided it: each run's own
+    history lengths, strategy and seed, whatever ``histories`` asks for the refold (a second
+    fold where ``histories`` is given; the report's ``determinism.histories`` says so)."""
     from sct_model.belief import BeliefConfig
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.replay import replay
@@ -51,11 +57,12 @@ def main(
             upto=upto,
             run=run,
             agent=agent,
-            verify=verify,
+            verify=verify and histories is None,
             use_snapshots=use_snapshots,
             save=save_snapshot,
             progress=progress,
             timeline_points=timeline_points,
+            strict=strict,
         )
         if not result.fold.agents and (run is not None or agent is not None):
             raise UsageError(
@@ -63,6 +70,13 @@ def main(
             )
         report = result.report()
         report["log"] = log.where
+        if verify:
+            if histories is not None:  # the decisions were made with the run's own
+                checked = replay(
+                    log, belief=None, upto=upto, run=run, agent=agent, verify=True, strict=strict
+                )
+                report["determinism"] = checked.fold.verify_stats()
+            report["determinism"]["histories"] = "each run's own"
         return report
 
 
@@ -102,8 +116,35 @@ def print_report(report: dict[str, Any]) -> None:
         d = report["determinism"]
         console.print(
             f"determinism: {d['matches']} of {d['decisions']} recorded actions recomputed "
-            f"the same ({100 * d['share']:.2f} %)"
+            f"the same ({100 * d['share']:.2f} %), with each run's own history lengths, "
+            "strategy and seed"
         )
+        if d.get("first_mismatch"):
+            console.print(f"[red]{mismatch_text(d['first_mismatch'])}[/]")
+
+
+def mismatch_text(m: dict[str, Any]) -> str:
+    """The first decision that differs, in words."""
+    rec, new = m["recorded"], m["recomputed"]
+    return (
+        f"first difference: run {m['run']!r} agent {m['agent']!r}, episode {m['episode']} "
+        f"t={m['t']}: the log has a={rec['a']} ({rec['mode']}), the fold decides "
+        f"a={new['a']} ({new['mode']}) from the state before it"
+    )
+
+
+def warn_skipped(report: dict[str, Any]) -> None:
+    """A warning on stderr for the events of the log that the fold refused."""
+    skipped = report.get("skipped")
+    if not skipped:
+        return
+    first = skipped["first"][0]
+    print(
+        f"warning: skipped {skipped['count']} event(s) the fold refuses (a log written before "
+        f"the write-time rule, or by hand); the first: seq {first['seq']}: {first['reason']}. "
+        "`sct log info --check` lists them; --strict refuses such a log",
+        file=sys.stderr,
+    )
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -121,11 +162,18 @@ def _run(args: argparse.Namespace) -> int:
         save_snapshot=args.snapshot,
         progress=False if args.json else None,
         timeline_points=args.timeline if args.json else 0,
+        strict=args.strict,
     )
+    warn_skipped(report)
     if args.json:
         print(json.dumps(report))
     else:
         print_report(report)
+    determinism = report.get("determinism")
+    if determinism is not None and determinism["matches"] < determinism["decisions"]:
+        if args.json:
+            print(mismatch_text(determinism["first_mismatch"]), file=sys.stderr)
+        return 1
     return 0
 
 
@@ -152,7 +200,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--verify",
         action="store_true",
-        help="recompute each recorded action and report the share that matches (slower)",
+        help=(
+            "recompute each recorded action with the run's own history lengths, strategy and "
+            "seed (whatever --history says) and report the share that matches; below 100 %% "
+            "exits 1 naming the first step that differs (slower)"
+        ),
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a log that holds an event the fold does not take (default: skip it, warn)",
     )
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
     p.add_argument(

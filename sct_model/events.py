@@ -261,6 +261,8 @@ _ORDER: dict[type[Event], tuple[str, ...]] = {
 _OPTIONAL_NONE = frozenset({"object", "raw", "phase", "strategy", "mask", "episode"})
 
 Upcaster = Callable[[dict[str, Any]], dict[str, Any]]
+
+
 def _added_optional_fields(data: dict[str, Any]) -> dict[str, Any]:
     """Version 1 to 2: ``mask`` and ``episode`` were added as optional fields."""
     return data

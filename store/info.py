@@ -6,6 +6,7 @@ from typing import Any
 
 from sqlalchemy import text
 
+from sct_model.fold import FoldError, Gate
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.schema import KIND_NAMES, LAYOUT_VERSION, check_layout
 from sensorimotor.store.snapshots import list_snapshots
@@ -83,3 +84,20 @@ def integrity_check(log: SqlLog) -> str:
     with log.read_tx() as conn:
         rows = conn.exec_driver_sql("PRAGMA integrity_check").all()
     return "; ".join(str(r[0]) for r in rows)
+
+
+def fold_check(log: SqlLog) -> list[dict[str, Any]]:
+    """Every event of the log that the fold refuses after the events before it in its
+    stream (the write-time rule, :meth:`sct_model.fold.Position.admit`), with its seq and why;
+    an empty list for a log that folds from the first event to the last."""
+    gate = Gate()
+    refused: list[dict[str, Any]] = []
+    for stored in log.read():
+        try:
+            gate.admit(stored.event)
+        except FoldError as exc:
+            e = stored.event
+            refused.append(
+                {"seq": stored.seq, "kind": e.kind, "run": e.run, "agent": e.agent, "why": str(exc)}
+            )
+    return refused

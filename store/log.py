@@ -450,4 +450,3 @@ def _as_log_error(where: str, exc: BaseException) -> BaseException:
     if "malformed" in lowered or "not a database" in lowered or "corrupt" in lowered:
         return LogError(f"{where}: the database is corrupt ({message})")
     return exc
-

@@ -173,7 +173,6 @@ def check_episode(event: Event, ep: int) -> None:
         )
 
 
-
 def now_ms() -> int:
     """Wall-clock time in unix milliseconds (the ``at`` column)."""
     return time.time_ns() // 1_000_000

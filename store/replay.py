@@ -8,6 +8,10 @@ folded in seq order, agent after agent (in the order of their first event).  Wit
 ``verify=True`` every event goes through ``Fold.apply``, which recomputes each recorded
 decision from the state before it (the determinism check).  A snapshot of the same fold
 version and scope, when there is one, replaces the prefix it covers.
+
+An event the fold refuses (in a log written before the write-time rule, or by raw SQL) is
+skipped and counted (``ReplayResult.skipped``), so that a log never keeps a replay or the
+service from starting; ``strict=True`` raises :class:`LogError` naming it instead.
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ class ReplayResult:
     vectorized: bool
     seconds: float
     timeline: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    skipped: list[tuple[int, str]] = field(default_factory=list)
+    """(seq, reason) of every event the fold refused and the replay skipped."""
     """Per agent ("run/agent"): coarse belief samples, each {events (folded so far by this
     replay), episode, t, object (the current object label), belief: {h: {label: p}}}."""
 
@@ -70,6 +76,11 @@ class ReplayResult:
         }
         if self.fold.verify:
             out["determinism"] = self.fold.verify_stats()
+        if self.skipped:
+            out["skipped"] = {
+                "count": len(self.skipped),
+                "first": [{"seq": seq, "reason": why} for seq, why in self.skipped[:10]],
+            }
         return out
 
 
@@ -87,6 +98,7 @@ def replay(
     vectorized: bool = True,
     progress: bool | None = None,
     timeline_points: int = 0,
+    strict: bool = False,
 ) -> ReplayResult:
     """Fold the events of ``source`` (a log, a recorder, or a ``--db`` value) with
     ``upto``/``run``/``agent`` as filters into ``Fold(histories, belief, verify)``.
@@ -95,7 +107,8 @@ def replay(
     must see every decision); ``save``: store a snapshot of the result.  ``progress``: a
     rich progress bar (None: only when stdout is a terminal).  ``timeline_points``: record
     about that many belief samples per agent (0: none; sampling cuts the vectorized fold
-    into more pieces, so it costs a little)."""
+    into more pieces, so it costs a little).  ``strict``: an event the fold refuses raises
+    :class:`LogError` (default: it is skipped and listed in ``ReplayResult.skipped``)."""
     if isinstance(source, str) or source is None:
         with SqlLog.open(source, create=False) as log:
             return replay(
@@ -111,6 +124,7 @@ def replay(
                 vectorized=vectorized,
                 progress=progress,
                 timeline_points=timeline_points,
+                strict=strict,
             )
     started = time.perf_counter()
     fresh = Fold(histories, belief, verify)
@@ -135,7 +149,7 @@ def replay(
                 save_snapshot(source, result.fold, result.last_seq, scope=scope)
             return result
     fold = Fold(histories, belief, verify)
-    result = _replay_events(source, fold, upto, run, agent, timeline_points)
+    result = _replay_events(source, fold, upto, run, agent, timeline_points, strict)
     result.seconds = time.perf_counter() - started
     if save and isinstance(source, SqlLog) and not verify and result.folded:
         save_snapshot(source, result.fold, result.last_seq, scope=scope_of(run, agent))
@@ -149,22 +163,28 @@ def _replay_events(
     run: str | None,
     agent: str | None,
     timeline_points: int,
+    strict: bool = False,
 ) -> ReplayResult:
-    """Every event through ``Fold.apply``; an error names the event's seq."""
+    """Every event through ``Fold.apply``; one the fold refuses is skipped (``strict``: an
+    error naming its seq)."""
     end = source.last_seq() if upto is None else min(upto, source.last_seq())
     timeline = _Timeline(fold, timeline_points, end)
     folded = 0
+    skipped: list[tuple[int, str]] = []
     for stored in source.read(0, upto, run=run, agent=agent):
         event = stored.event
         try:
             fold.apply(event)
         except FoldError as exc:
-            raise LogError(f"event seq {stored.seq}: {exc}") from None
+            if strict:
+                raise LogError(f"event seq {stored.seq}: {exc}") from None
+            skipped.append((stored.seq, str(exc)))
+            continue
         folded += 1
         if folded % timeline.every == 0:
             timeline.sample(event.run, event.agent, folded)
     points = timeline.finish(folded)
-    return ReplayResult(fold, max(end, 0), folded, None, False, 0.0, points)
+    return ReplayResult(fold, max(end, 0), folded, None, False, 0.0, points, skipped)
 
 
 def _replay_columns(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -93,7 +95,7 @@ def test_out_of_order_events_are_fold_errors() -> None:
     assert f.apply(run) is True
     assert f.apply(run) is False  # the same run event again: a duplicate
     with pytest.raises(FoldError, match="already started"):
-        f.apply(RunEvent(run="r", agent="a", world="w", n_actions=3, n_sensors=2, histories=(1,), seed=0))
+        f.apply(replace(run, n_actions=3))
     assert f.apply(ObsEvent(run="r", agent="a", t=0, s=0)) is True
     assert f.apply(ObsEvent(run="r", agent="a", t=0, s=0)) is False  # a retried obs(0)
     with pytest.raises(FoldError, match="does not follow"):

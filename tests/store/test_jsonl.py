@@ -13,8 +13,8 @@ from sct_model.events import EVENT_TYPES
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.jsonl import export_jsonl, import_jsonl
 from sensorimotor.store.log import SqlLog
-from tests.synthetic import walk_events
 from tests.store.test_recorder_contract import every_kind
+from tests.synthetic import walk_events
 
 COMMON = {"kind", "run", "agent", "v"}
 

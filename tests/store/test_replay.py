@@ -198,7 +198,14 @@ def test_fold_errors_name_the_event(tmp_path: Path) -> None:
     with SqlLog.open(str(path)) as log:
         log.append([*events, bad, ObsEvent(run="run1", agent="agent1", t=21, s=0)])
         with pytest.raises(LogError, match=rf"event seq {len(events) + 1}: action a=7"):
-            replay(log)
+            replay(log, strict=True)
+        # by default they are skipped and counted: the log still replays
+        result = replay(log)
+        assert [seq for seq, _why in result.skipped] == [len(events) + 1, len(events) + 2]
+        assert "out of range" in result.skipped[0][1]
+        assert "does not follow" in result.skipped[1][1]
+        assert result.report()["skipped"]["count"] == 2
+        assert result.fold.agents[("run1", "agent1")].t == 20
 
 
 def test_empty_log_and_progress(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -16,9 +16,9 @@ from sensorimotor.store.errors import LogError
 from sensorimotor.store.info import log_info
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
-from tests.synthetic import walk_events
 from tests.store.conftest import _plain
 from tests.store.test_recorder_contract import episode, run_event
+from tests.synthetic import walk_events
 
 
 def digest(path: Path) -> str:
