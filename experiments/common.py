@@ -4,11 +4,13 @@
 events: every observation, action, reward, object and phase is built as an event of the
 events contract, applied to a :class:`~sct_model.Fold` and handed to the experiment's
 :class:`EventLog`, which passes them in batches to a sink (``sct experiment`` gives
-:meth:`store.log.SqlLog.append`; this package never imports the store). Decisions come from
-:meth:`~sct_model.AgentState.decide`, one generator per (run seed, episode, t), so ``sct replay
---verify`` recomputes them from the log, and ``sct replay`` folds the log into the very model
-the experiment measured. Events go in the order the service writes them: obs(t), action(t),
-reward(t), obs(t+1), ...
+:meth:`store.log.SqlLog.append`, tests and the training harness keep them in memory; this
+package never imports the store). Decisions come from :meth:`~sct_model.Fold.act`, the one
+function every learning agent decides through (the service too): the agent's strategy within
+the action mask of the observation (which the world gives and the obs event carries), with one
+generator per (run seed, episode, t), so ``sct replay --verify`` recomputes them from the log,
+and ``sct replay`` folds the log into the very model the experiment measured. Events go in the
+order the service writes them: obs(t), action(t), reward(t), obs(t+1), ...
 
 **Seeds.** A run of seed ``seed`` resets its world with ``seed`` and decides with
 ``DecisionRNG(seed)``; anything else an experiment draws (a heading, the order of
@@ -30,7 +32,6 @@ import numpy as np
 
 from sct_model import STRATEGIES, BeliefConfig, Decision, Fold, SMCModel, Strategy
 from sct_model.events import (
-    ActionEvent,
     EndEvent,
     Event,
     ObjectEvent,
@@ -38,6 +39,7 @@ from sct_model.events import (
     PhaseEvent,
     RewardEvent,
     RunEvent,
+    compact_mask,
 )
 from sct_model.fold import AgentState
 from sensorimotor.adapters.world import Info
@@ -180,8 +182,8 @@ class LoggedAgent:
         return self.state.model
 
     def _emit(self, event: Event) -> None:
-        self.fold.apply(event)
-        self.log.add(event)
+        if self.fold.apply(event):  # what the fold takes, and only that, is logged
+            self.log.add(event)
 
     def _label(self, info: Info, label: str | bool | None) -> str | None:
         if not self.labelled:
@@ -192,27 +194,26 @@ class LoggedAgent:
         return None if obj is None else str(obj)
 
     def start(self, s: int, info: Info, *, label: str | bool | None = False) -> None:
-        """A new episode: obs(0). ``label`` (if not False) replaces ``info["object"]``."""
+        """A new episode: obs(0) (with the world's ``info["action_mask"]``). ``label`` (if
+        not False) replaces ``info["object"]``."""
         self.t = 0
         self._emit(
             ObsEvent(
-                run=self.run_id, agent=self.agent_id, t=0, s=s, object=self._label(info, label)
+                run=self.run_id,
+                agent=self.agent_id,
+                t=0,
+                s=s,
+                object=self._label(info, label),
+                mask=_mask(info),
             )
         )
 
-    def decide(self, allowed: Sequence[bool] | None = None) -> Decision:
-        """a(t) from the fold's state (the generator of (seed, episode, t)), logged."""
-        decision = self.state.decide(None if allowed is None or all(allowed) else allowed)
-        self._emit(
-            ActionEvent(
-                run=self.run_id,
-                agent=self.agent_id,
-                t=self.t,
-                a=decision.action,
-                mode=decision.mode,
-            )
-        )
-        return decision
+    def decide(self) -> Decision:
+        """a(t) as the fold decides it (:meth:`~sct_model.Fold.act`: within the mask of
+        obs(t), the generator of (seed, episode, t)), logged."""
+        action = self.fold.act(self.run_id, self.agent_id)
+        self.log.add(action)
+        return Decision(action.a, action.mode)
 
     def observe(
         self,
@@ -234,6 +235,7 @@ class LoggedAgent:
                 t=self.t,
                 s=s,
                 object=self._label(info, label),
+                mask=_mask(info),
             )
         )
         placed = info.get("placed")
@@ -273,6 +275,11 @@ class LoggedAgent:
             else:
                 fold.apply(event)
         return float(fold.verify_stats()["share"])
+
+
+def _mask(info: Info) -> tuple[bool, ...] | None:
+    """The world's action mask as the obs event carries it (None where it allows all)."""
+    return compact_mask(info.get("action_mask"))
 
 
 def sub_seed(seed: int, stream: int) -> int:

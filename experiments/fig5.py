@@ -110,7 +110,7 @@ def recognition_test(
         agent.phase(f"present:{label}")
         beliefs: dict[str, list[dict[str, float]]] = {str(h): [] for h in model.histories}
         for _ in range(presentation_steps):
-            decision = agent.decide(world.action_mask())
+            decision = agent.decide()
             s, feedback, info = world.step(decision.action)
             agent.observe(decision, s, feedback, info)
             if info["placed"] is not None and info["placed"] != label:

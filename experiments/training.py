@@ -1,10 +1,11 @@
 """Operant conditioning of the simulated pusher, in process (Maye & Engel, ICRA 2011, III-B-3).
 
-:func:`train_pusher` runs :class:`~adapters.sim.pusher.PusherWorld` with an
-:class:`~sct_model.SMCModel` choosing by the decision schema of Fig. 2 (or another strategy)
-and returns the figures of the experiment: objects pushed per class and side, the share pushed
-to the correct side over time windows, when the exploitation phase starts for each class, and
-the SMC counts. :func:`train_pusher_seeds` repeats it over seeds and summarises.
+:func:`train_pusher` runs :class:`~adapters.sim.pusher.PusherWorld` with a
+:class:`~experiments.common.LoggedAgent` (the fold of its own events, deciding by the decision
+schema of Fig. 2 or another strategy, as the service does) and returns the figures of the
+experiment: objects pushed per class and side, the share pushed to the correct side over time
+windows, when the exploitation phase starts for each class, and the SMC counts.
+:func:`train_pusher_seeds` repeats it over seeds and summarises.
 
 Figures, all plain values (JSON-friendly but for the int keys of ``smcs``):
 
@@ -27,15 +28,18 @@ Figures, all plain values (JSON-friendly but for the int keys of ``smcs``):
 * ``rewards``, ``penalties``: totals; ``smcs``: ``{h: number of distinct SMCs}``;
   ``smcs_per_object``: ``{label: {h: n}}``.
 
-Seeding: the world is reset with ``seed``; the agent draws from its own generator, made from
-``[seed, 1]``. The same seed gives the same figures.
+Seeding: the world is reset with ``seed``; decisions come from ``Fold.act`` with
+``DecisionRNG(seed).at(episode, t)``, the service's scheme, so the same seed gives the same
+decisions here, in ``sct experiment`` and under ``sct sim pusher``. The same seed gives the
+same figures.
 
-The agent is pluggable (:class:`Agent`): by default :class:`ModelAgent`, the model choosing
-with its own generator; the experiments of :mod:`experiments` pass one that
-folds every step through the event log's fold and records the events. ``on_step`` sees every
-step (:class:`StepRecord`) for figures of one's own.
+The agent is a :class:`~experiments.common.LoggedAgent`: by default one whose events stay in
+memory (nothing kept); the experiments of :mod:`experiments` pass one that writes its events
+to their log. ``on_step`` sees every step (:class:`StepRecord`) for figures of one's own.
 
-Measured (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds)::
+Measured before decisions moved to the service's seeding (an own generator of ``[seed, 1]``;
+the figures below are from that harness and are stale for the exact values, see
+docs/results.md) (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds)::
 
     from sensorimotor.experiments.training import train_pusher_seeds
     train_pusher_seeds(60_000, range(10), workers=2)["summary"]
@@ -61,18 +65,16 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from sct_model import Decision, SMCModel, Strategy
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.adapters.world import Info
+from sensorimotor.experiments.common import EventLog, LoggedAgent
 
 __all__ = [
-    "AGENT_STREAM",
-    "Agent",
-    "ModelAgent",
     "StepRecord",
     "correct_sides",
     "summarize",
@@ -80,48 +82,7 @@ __all__ = [
     "train_pusher_seeds",
 ]
 
-AGENT_STREAM = 1
-"""The agent's generator is ``default_rng([seed, AGENT_STREAM])``, apart from the world's."""
-
 Figures = dict[str, Any]
-
-
-class Agent(Protocol):
-    """What the training loop needs of an agent: start, decide, observe; and its model."""
-
-    @property
-    def model(self) -> SMCModel: ...
-
-    def start(self, s: int, info: Info) -> None:
-        """A new episode starts with observation ``s`` (and the world's ``info``)."""
-
-    def decide(self, allowed: Sequence[bool]) -> Decision:
-        """Choose a(t) among the ``allowed`` actions."""
-
-    def observe(self, decision: Decision, s: int, feedback: int, info: Info) -> None:
-        """The chosen action gave ``s`` = s(t+1) and ``feedback`` (+1, -1, 0)."""
-
-
-class ModelAgent:
-    """The model choosing with ``strategy`` (default: its own) and generator ``rng``."""
-
-    def __init__(
-        self, model: SMCModel, rng: np.random.Generator, strategy: Strategy | None = None
-    ) -> None:
-        self._model, self.rng, self.strategy = model, rng, strategy
-
-    @property
-    def model(self) -> SMCModel:
-        return self._model
-
-    def start(self, s: int, info: Info) -> None:
-        self._model.reset(s)
-
-    def decide(self, allowed: Sequence[bool]) -> Decision:
-        return self._model.select(self.rng, self.strategy, allowed=allowed)
-
-    def observe(self, decision: Decision, s: int, feedback: int, info: Info) -> None:
-        self._model.step(decision.action, s, reward=feedback, obj=info["object"])
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,27 +170,25 @@ def train_pusher(
     seed: int = 0,
     *,
     world: PusherWorld | None = None,
-    model: SMCModel | None = None,
     histories: Sequence[int] = (1, 2, 3),
     strategy: Strategy | None = None,
     window: int = 1000,
     exploit_window: int = 1000,
     exploit_share: float = 0.5,
     progress: Callable[[Figures], None] | None = None,
-    agent: Agent | None = None,
+    agent: LoggedAgent | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
 ) -> Figures:
     """Train the pusher for ``steps`` steps from ``seed``; return the figures (module docstring).
 
     ``world``: the pusher to train in (default: ``PusherWorld()``, the paper's can and box);
-    it is reset with ``seed``. ``model``: an SMC model to train (default: a new one with
-    ``histories``); its counts carry over, so a model can be trained on. ``strategy``: the
-    action selection (default: the model's, the decision schema of Fig. 2). ``window``: steps
+    it is reset with ``seed``. ``histories`` and ``strategy`` (default: the decision schema
+    of Fig. 2) make the default agent. ``window``: steps
     per entry of ``windows``; ``progress`` is called with each entry as it is completed.
     ``exploit_window`` and ``exploit_share`` define the start of exploitation.
-    ``agent``: who decides and learns (default: :class:`ModelAgent` of ``model`` and
-    ``strategy`` with the generator of ``[seed, 1]``; when given, ``model``, ``histories`` and
-    ``strategy`` are unused). ``on_step`` is called with every step.
+    ``agent``: who decides and learns (default: a :class:`LoggedAgent` of run
+    ``train-s<seed>`` whose events stay in memory; when given, ``histories`` and ``strategy``
+    are unused). ``on_step`` is called with every step.
     """
     if steps < 0 or window < 1 or exploit_window < 1:
         raise ValueError("steps must be >= 0, window and exploit_window >= 1")
@@ -237,29 +196,36 @@ def train_pusher(
         raise ValueError(f"exploit_share must be in (0, 1], got {exploit_share}")
     world = world if world is not None else PusherWorld()
     if agent is None:
-        if model is None:
-            model = SMCModel(world.n_actions, world.n_sensors, histories)
-        agent = ModelAgent(model, np.random.default_rng([seed, AGENT_STREAM]), strategy)
+        cfg = {"strategy": "schema" if strategy is None else strategy.name, "phase": "learn"}
+        agent = LoggedAgent(
+            EventLog(),
+            run=f"train-s{seed}",
+            world=world.name,
+            n_actions=world.n_actions,
+            n_sensors=world.n_sensors,
+            histories=histories,
+            seed=seed,
+            config=cfg,
+            strategy=strategy,
+        )
     model = agent.model
     if (model.n_actions, model.n_sensors) != (world.n_actions, world.n_sensors):
         raise ValueError("the model's actions and sensor values do not match the world's")
     sides = correct_sides(world)
     s, info = world.reset(seed=seed)
     agent.start(s, info)
-    mask = info["action_mask"]
     windows: list[Figures] = []
     tally = _Window()
     exploit = _Exploitation(exploit_window, exploit_share)
     pushes: list[tuple[int, bool]] = []  # (step, correct side)
     rewards = penalties = 0
     for t in range(1, steps + 1):
-        decision = agent.decide(mask)
+        decision = agent.decide()  # within the mask of the observation, as the service does
         s_before, info_before = s, info
         s, feedback, info = world.step(decision.action)
         agent.observe(decision, s, feedback, info)
         if on_step is not None:
             on_step(StepRecord(t, s_before, info_before, decision, s, feedback, info))
-        mask = info["action_mask"]
         label = info["object"]
         if label is not None:
             exploit.observe(label, decision.mode == "reward", t)

@@ -14,7 +14,7 @@ written by an older schema version and refuses events from a newer one.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
@@ -238,6 +238,13 @@ class EndEvent(Event):
     """The run ends."""
 
     kind: ClassVar[str] = "end"
+
+
+def compact_mask(mask: Sequence[bool] | None) -> tuple[bool, ...] | None:
+    """A world's action mask as an obs event carries it: None where it allows every action."""
+    if mask is None or all(mask):
+        return None
+    return tuple(bool(x) for x in mask)
 
 
 EVENT_TYPES: dict[str, type[Event]] = {

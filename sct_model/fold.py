@@ -181,6 +181,13 @@ class Position:
 
     def admit(self, event: Event) -> bool:
         """True: ``event`` is new and taken; False: a duplicate; FoldError: refused."""
+        if isinstance(event, RunEvent):
+            if event == self.run or _same_run(event, self.run):
+                return False
+            raise FoldError(
+                f"run {event.run!r} of agent {event.agent!r} has already started "
+                "(with other settings)"
+            )
         if self.ended:
             if isinstance(event, EndEvent):
                 return False
@@ -215,13 +222,6 @@ class Position:
         if isinstance(event, EndEvent):
             self.ended = True
             return True
-        if isinstance(event, RunEvent):
-            if event == self.run or _same_run(event, self.run):
-                return False
-            raise FoldError(
-                f"run {event.run!r} of agent {event.agent!r} has already started "
-                "(with other settings)"
-            )
         raise FoldError(f"unknown event kind {event.kind!r}")  # pragma: no cover
 
     def _admit_obs(self, e: ObsEvent) -> bool:
@@ -419,6 +419,8 @@ class Fold:
         self.verify = verify
         self.agents: dict[tuple[str, str], AgentState] = {}
         self.events = 0
+        """Events taken as new (duplicates are not counted)."""
+        self._duplicates = 0
 
     @property
     def version_tag(self) -> str:
@@ -457,7 +459,8 @@ class Fold:
                     st.strategy = strategy(event.strategy)
                 if event.phase is not None:
                     st.phase = event.phase
-        self.events += 1  # every event taken, duplicates too (as ``apply_columns`` counts)
+        if new:
+            self.events += 1
         return new
 
     def act(self, run: str, agent: str) -> ActionEvent:
@@ -586,7 +589,8 @@ class Fold:
             self._segment(st, cols, lo, hi) for lo, hi in itertools.pairwise(bounds) if hi > lo
         ]
         st.model.fold_episodes([s for s in stretches if s is not None])
-        self.events += n
+        self.events += n - self._duplicates
+        self._duplicates = 0
 
     def _columns_regular(self, st: AgentState, cols: StepColumns) -> bool:
         """True if obs and actions alternate as a well-formed log has them."""
@@ -679,6 +683,7 @@ class Fold:
                 fresh.append(pair not in st.feedback)
                 st.feedback.add(pair)
             if not all(fresh):
+                self._duplicates += len(fresh) - sum(fresh)
                 keep = np.array(fresh, dtype=bool)
                 rt, rv = rt[keep], rv[keep]
         # the column path does not read payloads: the latest observation's raw values and

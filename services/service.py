@@ -1,9 +1,13 @@
 """The SMC service: the only writer of the log, and the agents' model is a fold of it.
 
-For each observation the service folds it, selects the next action with the agent's current
-strategy (each decision with its own generator from the run's seed, so a replay can recompute
-it), appends the observation and the action to the log in one transaction, and only then
-publishes the action.  Rewards, objects and phase changes are appended and then folded.
+**The log only holds what the fold takes.**  Every event goes through the fold first
+(``Fold.apply``: new, a duplicate, or refused with a reason); only a new one is appended, so
+the log folds from its first event to its last and a replay gives the live model.  For each
+observation the service folds it, lets the fold act (``Fold.act``: the decision of the agent's
+strategy within the observation's action mask, with the generator of (seed, episode, t), so a
+replay recomputes it; the action names its episode), appends the observation and the action in
+one transaction, and only then publishes the action.  A refused event is counted and logged
+once per reason and key, and never stored.
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
 them in arrival order, so an agent's events are folded in the order they are logged.  A
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import threading
 import time
 import uuid
@@ -41,7 +46,6 @@ from sct_model.events import (
     RunEvent,
 )
 from sct_model.fold import Fold, FoldError
-from sct_model.model import SMCModel
 from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
@@ -128,7 +132,7 @@ class SMCService:
         self._marks_seen = 0
         self._lock = threading.Lock()
         self._slots: dict[str, AgentSlot] = {}
-        self._warned: set[str] = set()
+        self._warned: set[tuple[str, str]] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
@@ -217,6 +221,9 @@ class SMCService:
             st = self.fold.agents[(e.run, e.agent)]
             if isinstance(e, ObsEvent) and e.t == st.t:
                 slot.last_obs = e
+                # what a replay from columns does not read: the latest observation in full
+                st.last_obs, st.mask = e, e.mask
+                st.opening = e if e.t == 0 else None
             elif isinstance(e, ActionEvent) and st.last_action == (e.t, e.a):
                 slot.recent[(st.model.episodes, e.t)] = e
         for slot in self._slots.values():  # older than the tail: the fold still knows a(t)
@@ -293,10 +300,13 @@ class SMCService:
     def _reject(self, key_expr: str, why: str) -> None:
         self.stats.rejected += 1
         self.stats.by_key[key_expr] += 1
-        if key_expr not in self._warned:
-            self._warned.add(key_expr)
+        reason = re.sub(r"\d+", "N", why)  # one warning per kind of reason, whatever t or s
+        if (key_expr, reason) not in self._warned and len(self._warned) < 4096:
+            self._warned.add((key_expr, reason))
             log.warning(
-                "dropped a message on %s: %s (further ones on this key are counted)", key_expr, why
+                "refused a message on %s: %s (further ones like it on this key are counted)",
+                key_expr,
+                why,
             )
 
     # -- events ---------------------------------------------------------------------------
@@ -322,36 +332,30 @@ class SMCService:
             # from an episode that has ended
             raise FoldError(f"reward for step {event.t}, which has no action yet")
         elif isinstance(event, RewardEvent | ObjectEvent | EndEvent | PhaseEvent):
-            if isinstance(event, PhaseEvent) and event.strategy not in (None, *STRATEGIES):
-                raise FoldError(f"unknown strategy {event.strategy!r}")
-            if self._append([event]).stored:
-                self.fold.apply(event)
+            if self.fold.apply(event):  # the fold takes it (or refuses it): then the log
+                self._append([event])
+            else:
+                self.stats.duplicates += 1
             if isinstance(event, EndEvent):
                 del self._slots[event.agent]
         else:
             raise FoldError(f"{event.kind} events are the service's own; not accepted")
 
     def _run(self, event: RunEvent) -> None:
-        if (event.run, event.agent) in self.fold.agents:
-            self.stats.duplicates += 1  # a retried run announcement
+        # the fold refuses a run whose strategy or model cannot be, or another run event for
+        # a stream that has one; the same one again is a retried announcement
+        if not self.fold.apply(event):
+            self.stats.duplicates += 1
             return
-        name = event.config.get("strategy", "schema")
-        if name not in STRATEGIES:
-            raise FoldError(f"run config strategy {name!r}; allowed: {', '.join(STRATEGIES)}")
-        try:  # a model that cannot be built must not reach the log
-            SMCModel(event.n_actions, event.n_sensors, event.histories, belief=None)
-        except ValueError as exc:
-            raise FoldError(f"run event: {exc}") from None
-        if self._append([event]).stored:
-            self.fold.apply(event)
-            self._slots[event.agent] = AgentSlot(event.run, event.agent)
-            log.info(
-                "run %s of agent %s starts (%s, h=%s)",
-                event.run,
-                event.agent,
-                event.world,
-                list(event.histories),
-            )
+        self._append([event])
+        self._slots[event.agent] = AgentSlot(event.run, event.agent)
+        log.info(
+            "run %s of agent %s starts (%s, h=%s)",
+            event.run,
+            event.agent,
+            event.world,
+            list(event.histories),
+        )
 
     def _obs(self, slot: AgentSlot, event: ObsEvent) -> None:
         st = self.fold.state(event.run, event.agent)
@@ -364,7 +368,12 @@ class SMCService:
             elif event.t == st.t and not slot.paused and not _decided(st.last_action, st.t):
                 self._decide(slot, [])  # it waited (for a pause a restart forgot): decide now
             return
-        self.fold.apply(event)
+        if not self.fold.apply(event):  # the fold knows it already: a retry after a restart
+            self.stats.retries += 1
+            recent = slot.recent.get((st.model.episodes, event.t))
+            if recent is not None:
+                self._publish(recent)
+            return
         slot.last_obs = event
         if slot.paused:
             self._append([event])
@@ -372,12 +381,8 @@ class SMCService:
         self._decide(slot, [event])
 
     def _decide(self, slot: AgentSlot, pending: list[Event]) -> None:
+        action = self.fold.act(slot.run, slot.agent)
         st = self.fold.state(slot.run, slot.agent)
-        decision = st.decide()
-        action = ActionEvent(
-            run=st.run.run, agent=st.run.agent, t=st.t, a=decision.action, mode=decision.mode
-        )
-        self.fold.apply(action)
         self._append([*pending, action])
         slot.recent[(st.model.episodes, st.t)] = action
         while len(slot.recent) > RECENT_ACTIONS:
@@ -436,9 +441,9 @@ class SMCService:
                     phase=control.value if control.command == "phase" else None,
                     strategy=control.value if control.command == "strategy" else None,
                 )
-                self._append([phase])
-                self.fold.apply(phase)
-                self._maybe_snapshot()
+                if self.fold.apply(phase):
+                    self._append([phase])
+                    self._maybe_snapshot()
             log.info("agent %s: %s %s", control.agent, control.command, control.value or "")
 
     def state(self, agent: str | None = None) -> dict[str, Any]:

@@ -68,7 +68,7 @@ def test_learn_then_exploit_over_the_bus(session: zenoh.Session, service: SMCSer
     assert report.steps == 600 and report.rewards > 0
     assert service.stats.actions == 601  # one per observation, the last one included
     fold = replayed(service.recorder)  # type: ignore[arg-type]
-    assert fold.verify_stats() == {"decisions": 601, "matches": 601, "share": 1.0}
+    assert fold.verify_stats()["share"] == 1.0 and fold.verify_stats()["decisions"] == 601
     st = fold.state("r-learn", "toy1")
     assert st.strategy.name == "hierarchical" and st.ended
     assert st.rewards == report.rewards
