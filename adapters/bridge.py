@@ -1,7 +1,8 @@
 """The thin bridge from a ``reset/step`` world to the bus: the world never knows about zenoh.
 
-``run_world`` publishes the run, then each observation with its object label, executes the
-action the service sends, and publishes the feedback of that step as a reward event naming it.
+``run_world`` publishes the run, then each observation with its object label and the world's
+action mask (so the service decides among the possible actions only), executes the action the
+service sends, and publishes the feedback of that step as a reward event naming it.
 An object the experimenter newly places is announced as an ``object`` event.  It stops after
 ``steps`` steps, or when ``stop`` is set (SIGINT), and ends the run.
 """
@@ -14,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from sct_model.events import ObsEvent, RunEvent
+from sct_model.events import ObsEvent, RunEvent, compact_mask
 from sensorimotor.adapters.world import World
 from sensorimotor.services.link import AgentLink
 
@@ -67,11 +68,7 @@ def run_world(
     t = 0
     try:
         while t < steps and not (stop is not None and stop.is_set()):
-            action = link.observe(
-                ObsEvent(
-                    run=run_id, agent=agent, t=t, s=s, object=info.get("object"), raw=_raw(info)
-                )
-            )
+            action = link.observe(_obs(run_id, agent, t, s, info))
             report.modes[action.mode] = report.modes.get(action.mode, 0) + 1
             s, feedback, info = world.step(action.a)
             if feedback:
@@ -90,13 +87,24 @@ def run_world(
             if on_step is not None:
                 on_step(t, info)
         # the last observation completes the last step (its action is never executed)
-        link.observe(
-            ObsEvent(run=run_id, agent=agent, t=t, s=s, object=info.get("object"), raw=_raw(info))
-        )
+        link.observe(_obs(run_id, agent, t, s, info))
     finally:
         report.ended = link.end()
         report.retries = link.resent
     return report
+
+
+def _obs(run: str, agent: str, t: int, s: int, info: dict[str, Any]) -> ObsEvent:
+    """Observation s(t) with the world's object label, raw values and action mask."""
+    return ObsEvent(
+        run=run,
+        agent=agent,
+        t=t,
+        s=s,
+        object=info.get("object"),
+        raw=_raw(info),
+        mask=compact_mask(info.get("action_mask")),
+    )
 
 
 def _raw(info: dict[str, Any]) -> tuple[float | None, ...] | None:

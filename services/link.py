@@ -59,6 +59,8 @@ class AgentLink:
         self.retries = retries
         self.role = role
         self.run: str | None = None
+        self.episode = 0
+        """Episodes begun on this link (an obs t=0 begins one), as the fold counts them."""
         self.spin_s = spin_s
         """How long :meth:`observe` polls for the action, giving up the CPU between polls,
         before it sleeps between polls: across processes on these VMs a thread that sleeps
@@ -187,10 +189,14 @@ class AgentLink:
         if run.agent != self.agent:
             raise ValueError(f"run event of agent {run.agent!r} on the link of {self.agent!r}")
         self.run = run.run
+        self.episode = 0
         self.publish(run)
 
     def observe(self, obs: ObsEvent) -> ActionEvent:
-        """Publish s(t) and return the action a(t) the service decided for it."""
+        """Publish s(t) and return the action a(t) the service decided for it (of this
+        episode: a late answer from another one, as in one-step episodes, is skipped)."""
+        if obs.t == 0:
+            self.episode += 1
         self.publish(obs)
         tries = 0
         while True:
@@ -211,7 +217,8 @@ class AgentLink:
                 self.publish(obs)
                 self.resent += 1
                 continue
-            if action.run == obs.run and action.t == obs.t:
+            same_episode = action.episode is None or action.episode == self.episode
+            if action.run == obs.run and action.t == obs.t and same_episode:
                 self._unacked.clear()
                 return action
             # a late answer to an earlier retry: skip it
