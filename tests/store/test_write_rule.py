@@ -100,7 +100,7 @@ def test_a_shuffled_export_into_a_healthy_log_changes_nothing(tmp_path: Path) ->
 
 
 def test_an_export_imported_twice_or_longer_adds_only_what_is_new(tmp_path: Path) -> None:
-    db, lines = exported(tmp_path)
+    _db, lines = exported(tmp_path)
     path = tmp_path / "all.jsonl"
     path.write_text("".join(lines))
     first = import_main(str(tmp_path / "copy.db"), str(path))
