@@ -18,19 +18,20 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import zenoh
 from rich.console import Console
 from rich.live import Live
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from sct_model.model import SMCModel
+from sct_model.fold import Fold
 from sensorimotor.adapters.bridge import BridgeReport, run_world
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.cli.monitor.live import LiveFeed
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.experiments.common import EventLog, LoggedAgent
+from sensorimotor.experiments.fig5 import recognition_test, score_presentations
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
@@ -62,27 +63,28 @@ class Sorting:
         return good / len(chosen), len(chosen)
 
 
-def recognition(model: SMCModel, seed: int, presentations: int = 20, steps: int = 10) -> float:
-    """Fig. 5's test on a copy of the learned model: present a random object for ``steps``
-    random actions, unlabelled, and check the belief at the longest history length."""
-    copy = SMCModel.from_state_dict(model.state_dict())
+def recognition(fold: Fold, run: str, agent: str, seed: int) -> float:
+    """Fig. 5's recognition test (:func:`~experiments.fig5.recognition_test`, the one the
+    experiments run), on a copy of the learned agent: 20 presentations of a random object,
+    10 steps each, unlabelled, the agent deciding as it learned to (``Fold.act``); the share
+    in which the belief at the longest history length names the presented object at the end.
+    Its events stay in memory: the demo's log holds the run only."""
+    copy = LoggedAgent.resume(EventLog(), Fold.restore(fold.snapshot()), run, agent)
     world = PusherWorld()
-    rng = np.random.default_rng(seed)
-    h = copy.histories[-1]
-    correct = 0
-    for k in range(presentations):
-        label = ("can", "box")[int(rng.integers(2))]
-        s, _ = world.reset(seed=seed * 1000 + k, options={"object": label})
-        copy.reset(s)
-        for _ in range(steps):
-            a = int(rng.integers(4))  # moving only: the arms stay up
-            s, _, _ = world.step(a)
-            copy.step(a, s)
-        belief = copy.belief_values(h)
-        if belief and max(belief, key=belief.__getitem__) == label:
-            correct += 1
-    world.close()
-    return correct / presentations
+    try:
+        test = recognition_test(
+            copy,
+            world,
+            seed=seed,
+            presentations=20,
+            presentation_steps=10,
+            classes=("can", "box"),
+        )
+    finally:
+        world.close()
+    h = copy.model.histories[-1]
+    score = score_presentations(test, (h,), skip_first=False)[str(h)]
+    return float(score["accuracy"] or 0.0)
 
 
 def main(
@@ -119,14 +121,15 @@ def main(
                     )
             world.close()
             service.wait_idle(30)
-        st = service.fold.state(run_id, "pusher")
-        save_snapshot(log, service.fold, log.last_seq())
+        fold = service.fold
+        st = fold.state(run_id, "pusher")
+        save_snapshot(log, fold, log.last_seq())
         where = log.where
     seconds = time.perf_counter() - started
     model = st.model
     late_share, late_pushes = sorting.share(since=steps - sorting.window)
     all_share, all_pushes = sorting.share()
-    recognised = recognition(model, seed)
+    recognised = recognition(fold, run_id, "pusher", seed)
     table = Table(title=f"sct demo: the pusher robot (III-B), run {run_id}")
     table.add_column("history length h", justify="right")
     table.add_column("SMCs observed", justify="right")
@@ -148,7 +151,7 @@ def main(
     )
     console.print(
         f"recognition: belief at h={model.histories[-1]} names the presented object after 10 "
-        f"steps in {recognised:.0%} of 20 presentations"
+        f"steps in {recognised:.0%} of 20 presentations (Fig. 5's test, on a copy of the agent)"
     )
     console.print(f"log: {where}   replay it: sct replay --db {db} --verify")
     return {

@@ -165,6 +165,22 @@ class LoggedAgent:
         self.t = -1
         self.labelled = True
 
+    @classmethod
+    def resume(cls, log: EventLog, fold: Fold, run: str, agent: str = AGENT) -> LoggedAgent:
+        """An agent that goes on with run ``run`` of ``agent`` in ``fold`` (which it takes
+        over: give it a copy, ``Fold.restore(other.snapshot())``), writing its further events
+        to ``log``; a run that has ended is reopened in that fold, so a test after a run (the
+        demo's recognition test) decides and learns as the run's agent would."""
+        self = cls.__new__(cls)
+        self.log, self.fold = log, fold
+        self.run_id, self.agent_id = run, agent
+        self._strategy = None
+        self.state = fold.state(run, agent)
+        self.state.ended = False
+        self.t = max(self.state.t, 0)
+        self.labelled = True
+        return self
+
     def _start_fold(self, fold: Fold, event: RunEvent) -> None:
         """Apply the run event to ``fold``, with this agent's strategy object."""
         strategy = self._strategy
