@@ -31,6 +31,11 @@ from tests.services.test_service_edges import Session
 
 N_ACTIONS, N_SENSORS = 3, 3
 AGENTS = ("a", "b")
+KINDS = (
+    *("next", "next", "next", "obs0", "obs", "action", "reward", "object", "phase"),
+    *("run", "other run", "end", "repeat"),
+)
+"""What to draw next: mostly the next observation, often something out of place."""
 
 
 def run_event(agent: str, n_actions: int = N_ACTIONS) -> RunEvent:
@@ -53,12 +58,7 @@ def events(draw: st.DrawFn) -> list[Event]:
     for _ in range(draw(st.integers(5, 60))):
         agent = draw(st.sampled_from(AGENTS))
         ids = {"run": f"r-{agent}", "agent": agent}
-        kind = draw(
-            st.sampled_from(
-                ("next", "next", "next", "obs0", "obs", "action", "reward", "object", "phase")
-                + ("run", "other run", "end", "repeat")
-            )
-        )
+        kind = draw(st.sampled_from(KINDS))
         tt = draw(st.integers(0, 5))
         if kind == "next":  # the next observation (or the run first)
             if t[agent] < 0 and draw(st.booleans()):
