@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
         synchronous=args.synchronous,
         service_id=args.id,
         spin_s=args.spin_ms / 1000.0,
+        strict=args.strict,
     )
     return main(settings)
 
@@ -87,6 +88,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "after each message, poll for the next one this long before blocking: a closed "
             "loop runs about twice as fast (docs/performance.md); 0 blocks at once "
             f"(default {SPIN_S * 1000.0:g})"
+        ),
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help=(
+            "refuse to start on a log that holds an event the fold does not take (default: "
+            "skip such events with a warning; `sct log info --check` lists them)"
         ),
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")

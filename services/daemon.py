@@ -36,6 +36,8 @@ class ServeSettings:
     service_id: str | None = None
     spin_s: float = SPIN_S
     """How long the worker polls for the next message before it blocks (0: never polls)."""
+    strict: bool = False
+    """Refuse a log that holds an event the fold does not take (default: skip it, warn)."""
 
 
 def main(
@@ -48,7 +50,17 @@ def main(
     restore = _install_signals(stop)
     try:
         with SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log:  # type: ignore[arg-type]
-            result = replay(sql_log, progress=False)
+            result = replay(sql_log, progress=False, strict=settings.strict)
+            if result.skipped:  # a log written before the write-time rule, or by hand
+                seq, why = result.skipped[0]
+                log.warning(
+                    "log %s: skipped %d event(s) the fold refuses, the first at seq %d: %s "
+                    "(`sct log info --check` lists them; `sct serve --strict` refuses the log)",
+                    sql_log.where,
+                    len(result.skipped),
+                    seq,
+                    why,
+                )
             log.info(
                 "log %s: %d events, resumed from %s in %.2f s",
                 sql_log.where,

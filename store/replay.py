@@ -108,7 +108,8 @@ def replay(
     rich progress bar (None: only when stdout is a terminal).  ``timeline_points``: record
     about that many belief samples per agent (0: none; sampling cuts the vectorized fold
     into more pieces, so it costs a little).  ``strict``: an event the fold refuses raises
-    :class:`LogError` (default: it is skipped and listed in ``ReplayResult.skipped``)."""
+    :class:`LogError` (default: it is skipped and listed in ``ReplayResult.skipped``); a
+    strict replay ignores snapshots, which may cover skipped events."""
     if isinstance(source, str) or source is None:
         with SqlLog.open(source, create=False) as log:
             return replay(
@@ -127,6 +128,8 @@ def replay(
                 strict=strict,
             )
     started = time.perf_counter()
+    if strict:  # a snapshot may cover events a replay skipped: look at every event
+        use_snapshots = False
     fresh = Fold(histories, belief, verify)
     if isinstance(source, SqlLog) and vectorized and not verify:
         scope = scope_of(run, agent)

@@ -193,3 +193,35 @@ def test_verify_exits_non_zero_naming_the_first_differing_step(
         out = " ".join(capsys.readouterr().out.split())  # rich wraps lines
         assert "first difference: run 'run1' agent 'agent1', episode 1 t=5" in out
         assert "each run's own history lengths" in out
+
+
+def test_sct_serve_starts_on_a_broken_log_and_strict_refuses(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import threading
+
+    from sensorimotor.services.bus import BusSettings
+    from sensorimotor.services.daemon import ServeSettings
+    from sensorimotor.services.daemon import main as serve
+    from tests.services.test_verify_logs import free_endpoint
+
+    db, bad = broken_log(tmp_path)
+    bus = BusSettings(listen=(free_endpoint(),))
+    stop = threading.Event()
+    started: list[SMCService] = []
+
+    def ready(service: SMCService) -> None:
+        started.append(service)
+        stop.set()
+
+    with caplog.at_level("WARNING", logger="sct.service"):
+        assert serve(ServeSettings(db=db, bus=bus), stop, ready) == 0
+    assert started and f"skipped 1 event(s) the fold refuses, the first at seq {bad}" in caplog.text
+    never = threading.Event()
+    timer = threading.Timer(20.0, never.set)  # should it start after all, it stops
+    timer.start()
+    try:
+        with pytest.raises(LogError, match=f"event seq {bad}"):
+            serve(ServeSettings(db=db, bus=bus, strict=True), never)
+    finally:
+        timer.cancel()
