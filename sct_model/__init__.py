@@ -9,7 +9,6 @@ from sct_model.events import SCHEMA_VERSION, Event, EventError, event_from_dict,
 from sct_model.exploration import CountBasedExploration
 from sct_model.fold import AgentState, Fold, FoldError, StepColumns
 from sct_model.model import SMCModel
-from sct_model.rng import decision_rng
 from sct_model.selection import (
     STRATEGIES,
     ContextStats,
@@ -40,7 +39,6 @@ __all__ = [
     "SMCModel",
     "StepColumns",
     "Strategy",
-    "decision_rng",
     "event_from_dict",
     "event_to_dict",
     "strategy",

@@ -24,7 +24,7 @@ from __future__ import annotations
 import io
 import itertools
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -282,6 +282,11 @@ class Position:
         self.last_action = (e.t, e.a)
         return True
 
+    @property
+    def decided(self) -> bool:
+        """Whether a(t) of the latest observation is decided."""
+        return self.last_action is not None and self.last_action[0] == self.t
+
     def copy(self) -> Position:
         return Position(
             self.run,
@@ -433,6 +438,32 @@ class Fold:
             return self.agents[(run, agent)]
         except KeyError:
             raise FoldError(f"no run event for run {run!r}, agent {agent!r} before this") from None
+
+    # -- the narrow view of an agent (what the service reads) ------------------------------
+    def position(self, run: str, agent: str) -> Position:
+        """Where the agent's stream stands: t, its action, episode, mask, ended."""
+        return self.state(run, agent)
+
+    def knows(self, run: str, agent: str) -> bool:
+        """Whether the run of ``agent`` has started."""
+        return (run, agent) in self.agents
+
+    def positions(self) -> Iterator[tuple[tuple[str, str], Position]]:
+        """(run, agent) and position of every agent, in the order they started."""
+        yield from self.agents.items()
+
+    def summary_of(self, run: str, agent: str) -> dict[str, Any]:
+        """The JSON-ready state of one agent (the state query's answer)."""
+        return self.state(run, agent).summary()
+
+    def recall(self, obs: ObsEvent) -> None:
+        """Take the agent's latest observation in full (its raw values and mask), which a
+        replay by columns does not read; ``obs`` must be the one at the agent's t."""
+        st = self.state(obs.run, obs.agent)
+        if obs.t != st.t:
+            raise FoldError(f"obs t={obs.t} is not the latest of agent {obs.agent!r} (t={st.t})")
+        st.last_obs, st.mask = obs, obs.mask
+        st.opening = obs if obs.t == 0 else None
 
     # -- one event ------------------------------------------------------------------------
     def apply(self, event: Event) -> bool:

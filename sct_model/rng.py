@@ -42,8 +42,3 @@ class DecisionRNG:
         }
         return self._generator
 
-
-def decision_rng(seed: int, episode: int, t: int) -> np.random.Generator:
-    """A fresh generator for decision a(t) of ``episode``: the same draws as
-    ``DecisionRNG(seed).at(episode, t)``."""
-    return DecisionRNG(seed).at(episode, t)

@@ -139,8 +139,8 @@ class SMCService:
         self.failed: BaseException | None = None
         """Set when the worker stopped on an error of the log or the bus (a restart resumes
         from the log)."""
-        for (run, agent), st in self.fold.agents.items():  # a restart continues every run
-            if not st.ended:
+        for (run, agent), pos in self.fold.positions():  # a restart continues every run
+            if not pos.ended:
                 self._slots[agent] = AgentSlot(run, agent)
         self._recall_last_actions()
 
@@ -218,19 +218,17 @@ class SMCService:
             slot = self._slots.get(e.agent)
             if slot is None or slot.run != e.run:
                 continue
-            st = self.fold.agents[(e.run, e.agent)]
+            st = self.fold.position(e.run, e.agent)
             if isinstance(e, ObsEvent) and e.t == st.t:
                 slot.last_obs = e
-                # what a replay from columns does not read: the latest observation in full
-                st.last_obs, st.mask = e, e.mask
-                st.opening = e if e.t == 0 else None
+                self.fold.recall(e)  # what a replay by columns does not read: mask, raw
             elif isinstance(e, ActionEvent) and st.last_action == (e.t, e.a):
-                slot.recent[(st.model.episodes, e.t)] = e
+                slot.recent[(st.episode, e.t)] = e
         for slot in self._slots.values():  # older than the tail: the fold still knows a(t)
-            st = self.fold.agents[(slot.run, slot.agent)]
+            st = self.fold.position(slot.run, slot.agent)
             last = st.last_action
-            if last is not None and (st.model.episodes, last[0]) not in slot.recent:
-                slot.recent[(st.model.episodes, last[0])] = ActionEvent(
+            if last is not None and (st.episode, last[0]) not in slot.recent:
+                slot.recent[(st.episode, last[0])] = ActionEvent(
                     run=slot.run, agent=slot.agent, t=last[0], a=last[1], mode="recalled"
                 )
 
@@ -315,11 +313,10 @@ class SMCService:
             self._run(event)
             return
         slot = self._slots.get(event.agent)
-        if isinstance(event, EndEvent) and (slot is None or slot.run != event.run):
-            st = self.fold.agents.get((event.run, event.agent))
-            if st is not None and st.ended:
-                self.stats.duplicates += 1  # a repeated end of a run that has ended
-                return
+        ended = self.fold.knows(event.run, event.agent) and self._ended(event)
+        if isinstance(event, EndEvent) and (slot is None or slot.run != event.run) and ended:
+            self.stats.duplicates += 1  # a repeated end of a run that has ended
+            return
         if slot is None or slot.run != event.run:
             raise FoldError(
                 f"{event.kind} event for run {event.run!r} of agent "
@@ -327,7 +324,10 @@ class SMCService:
             )
         if isinstance(event, ObsEvent):
             self._obs(slot, event)
-        elif isinstance(event, RewardEvent) and event.t > self.fold.state(event.run, event.agent).t:
+        elif (
+            isinstance(event, RewardEvent)
+            and event.t > self.fold.position(event.run, event.agent).t
+        ):
             # a reward names a step whose action is decided; a later one is a stray retry
             # from an episode that has ended
             raise FoldError(f"reward for step {event.t}, which has no action yet")
@@ -340,6 +340,9 @@ class SMCService:
                 del self._slots[event.agent]
         else:
             raise FoldError(f"{event.kind} events are the service's own; not accepted")
+
+    def _ended(self, event: Event) -> bool:
+        return self.fold.position(event.run, event.agent).ended
 
     def _run(self, event: RunEvent) -> None:
         # the fold refuses a run whose strategy or model cannot be, or another run event for
@@ -358,19 +361,19 @@ class SMCService:
         )
 
     def _obs(self, slot: AgentSlot, event: ObsEvent) -> None:
-        st = self.fold.state(event.run, event.agent)
+        st = self.fold.position(event.run, event.agent)
         retry = event == slot.last_obs or (event.t != 0 and event.t <= st.t)
         if retry:  # a repeated publish: answer with the action already decided, count nothing
             self.stats.retries += 1
-            recent = slot.recent.get((st.model.episodes, event.t))
+            recent = slot.recent.get((st.episode, event.t))
             if recent is not None:
                 self._publish(recent)
-            elif event.t == st.t and not slot.paused and not _decided(st.last_action, st.t):
+            elif event.t == st.t and not slot.paused and not st.decided:
                 self._decide(slot, [])  # it waited (for a pause a restart forgot): decide now
             return
         if not self.fold.apply(event):  # the fold knows it already: a retry after a restart
             self.stats.retries += 1
-            recent = slot.recent.get((st.model.episodes, event.t))
+            recent = slot.recent.get((st.episode, event.t))
             if recent is not None:
                 self._publish(recent)
             return
@@ -382,9 +385,9 @@ class SMCService:
 
     def _decide(self, slot: AgentSlot, pending: list[Event]) -> None:
         action = self.fold.act(slot.run, slot.agent)
-        st = self.fold.state(slot.run, slot.agent)
+        st = self.fold.position(slot.run, slot.agent)
         self._append([*pending, action])
-        slot.recent[(st.model.episodes, st.t)] = action
+        slot.recent[(st.episode, st.t)] = action
         while len(slot.recent) > RECENT_ACTIONS:
             slot.recent.popitem(last=False)
         self.stats.actions += 1
@@ -422,12 +425,12 @@ class SMCService:
             slot = self._slots.get(control.agent)
             if slot is None:
                 raise FoldError(f"control for agent {control.agent!r}, which has no run here")
-            st = self.fold.state(slot.run, control.agent)
+            st = self.fold.position(slot.run, control.agent)
             if control.command == "pause":
                 slot.paused = True
             elif control.command == "resume":
                 slot.paused = False
-                if st.t >= 0 and (st.last_action is None or st.last_action[0] != st.t):
+                if st.t >= 0 and not st.decided:
                     self._decide(slot, [])  # the observation that waited gets its action
             else:
                 if control.command == "strategy" and control.value not in STRATEGIES:
@@ -451,11 +454,11 @@ class SMCService:
         with self._lock:
             agents = [
                 {
-                    **st.summary(),
+                    **self.fold.summary_of(r, a),
                     "paused": self._slots.get(a, AgentSlot(r, a)).paused,
                     "running": a in self._slots and self._slots[a].run == r,
                 }
-                for (r, a), st in self.fold.agents.items()
+                for (r, a), _pos in self.fold.positions()
                 if agent is None or a == agent
             ]
             return {
@@ -474,5 +477,6 @@ class SMCService:
             log.warning("state query %s failed: %s", query.key_expr, exc)
 
 
-def _decided(last_action: tuple[int, int] | None, t: int) -> bool:
-    return last_action is not None and last_action[0] == t
+def slot_t(fold: Fold, event: Event) -> int:
+    """The t of the latest observation of the event's agent."""
+    return fold.position(event.run, event.agent).t
