@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -32,35 +31,14 @@ from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.experiments.common import EventLog, LoggedAgent
 from sensorimotor.experiments.fig5 import recognition_test, score_presentations
+from sensorimotor.experiments.pusher import PushTally, accuracy
+from sensorimotor.experiments.training import correct_sides
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from sensorimotor.store.snapshots import save_snapshot
-
-CORRECT_SIDE = {"can": "right", "box": "left"}
-"""The paper's conditioning (III-B-3): cans to the right, boxes to the left."""
-
-
-@dataclass
-class Sorting:
-    """Pushes per object and side, and the share to the correct side per window of steps."""
-
-    window: int
-    pushes: list[tuple[int, str, str]] = field(default_factory=list)
-
-    def add(self, t: int, info: dict[str, Any]) -> None:
-        pushed = info.get("pushed")
-        if pushed is not None:
-            self.pushes.append((t, str(pushed[0]), str(pushed[1])))
-
-    def share(self, since: int = 0) -> tuple[float, int]:
-        chosen = [(label, side) for t, label, side in self.pushes if t >= since]
-        if not chosen:
-            return 0.0, 0
-        good = sum(CORRECT_SIDE.get(label) == side for label, side in chosen)
-        return good / len(chosen), len(chosen)
 
 
 def recognition(fold: Fold, run: str, agent: str, seed: int) -> float:
@@ -95,7 +73,7 @@ def main(
 ) -> dict[str, Any]:
     console = console or Console()
     run_id = f"demo-{uuid.uuid4().hex[:8]}"
-    sorting = Sorting(window=max(1, steps // 3))
+    window = max(1, steps // 3)
     started = time.perf_counter()
     with SqlLog.open(db) as log:
         resumed = replay(log, progress=False).fold
@@ -107,6 +85,9 @@ def main(
             AgentLink(session, "pusher", spin_s=0) as link,
         ):
             world = PusherWorld()
+            # the sorting tally of the experiments, with the world's rules (III-B-3: cans to
+            # the right, boxes to the left)
+            sorting = PushTally(correct_sides(world))
             if console.is_terminal:
                 report = _with_monitor(console, session, world, link, steps, seed, run_id, sorting)
             else:
@@ -127,8 +108,9 @@ def main(
         where = log.where
     seconds = time.perf_counter() - started
     model = st.model
-    late_share, late_pushes = sorting.share(since=steps - sorting.window)
-    all_share, all_pushes = sorting.share()
+    late, overall = accuracy(sorting.pushes, since=steps - window), accuracy(sorting.pushes)
+    late_share, late_pushes = late["share"] or 0.0, late["pushes"]
+    all_share, all_pushes = overall["share"] or 0.0, overall["pushes"]
     recognised = recognition(fold, run_id, "pusher", seed)
     table = Table(title=f"sct demo: the pusher robot (III-B), run {run_id}")
     table.add_column("history length h", justify="right")
@@ -147,7 +129,7 @@ def main(
     )
     console.print(
         f"sorting: {late_share:.0%} of {late_pushes} pushes to the correct side in the last "
-        f"{sorting.window:,} steps ({all_share:.0%} of {all_pushes} overall; chance is 50%)"
+        f"{window:,} steps ({all_share:.0%} of {all_pushes} overall; chance is 50%)"
     )
     console.print(
         f"recognition: belief at h={model.histories[-1]} names the presented object after 10 "
@@ -175,7 +157,7 @@ def _with_monitor(
     steps: int,
     seed: int,
     run_id: str,
-    sorting: Sorting,
+    sorting: PushTally,
 ) -> BridgeReport:
     """Run the world in a thread while the monitor's dashboard redraws in this one."""
     stop = threading.Event()

@@ -30,6 +30,7 @@ from sensorimotor.adapters.sim.layout import PusherGeometry
 from sensorimotor.adapters.sim.observer import PusherObserver, PushRule, Side
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.adapters.sim.slip import SlipConfig
+from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import EventLog, LoggedAgent, Progress
 from sensorimotor.experiments.training import StepRecord
 
@@ -128,10 +129,15 @@ class PushTally:
     pushes: list[tuple[int, str, str, bool]] = field(default_factory=list)
 
     def __call__(self, step: StepRecord) -> None:
-        pushed = step.info.get("pushed")
+        self.add(step.t, step.info)
+
+    def add(self, t: int, info: Info) -> None:
+        """Step ``t`` ended with ``info``: a push of a class with a rule is counted (the
+        demo, which sees steps through the bridge's ``on_step``, calls this)."""
+        pushed = info.get("pushed")
         if pushed is not None and pushed[0] in self.sides:
             label, side = str(pushed[0]), str(pushed[1])
-            self.pushes.append((step.t, label, side, self.sides[label] == side))
+            self.pushes.append((t, label, side, self.sides[label] == side))
 
 
 def accuracy(pushes: Sequence[tuple[int, str, str, bool]], since: int = 0) -> dict[str, Any]:
