@@ -41,4 +41,3 @@ class DecisionRNG:
             "uinteger": 0,
         }
         return self._generator
-
