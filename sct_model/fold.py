@@ -696,6 +696,10 @@ class Fold:
             st.feedback, st.marks = set(), set()
             obs_t, obs_s, obs_o = obs_t[1:], obs_s[1:], obs_o[1:]
             current = (current[0], current[1][1:])
+        is_object = kind == KIND_OBJECT
+        if is_object.any():  # as ``apply`` marks them, for the duplicates of this episode
+            for tt, code in zip(t[is_object].tolist(), obj[is_object].tolist(), strict=True):
+                st.marks.add(("object", tt, None if code < 0 else cols.labels[code]))
         # steps completed here: t0 .. t0 + len(obs_t) - 1, with actions from before or here
         t0 = st.t
         n_steps = len(obs_t)

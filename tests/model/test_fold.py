@@ -156,3 +156,17 @@ def test_verify_recomputes_every_decision() -> None:
     stats = g.verify_stats()
     assert 0.5 < stats["share"] <= 0.9
     assert stats["first_mismatch"]["t"] == 0 and stats["first_mismatch"]["episode"] == 1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_columns_leave_the_position_apply_leaves(seed: int) -> None:
+    """What decides a duplicate next (episode, rewards and objects taken) is the same either
+    way, so a service resumed from a columns replay takes the same events as one that was not."""
+    log = random_log(seed, steps=60, episodes=3)[:-1]  # no end
+    a = Fold()
+    a.apply_all(log)
+    b = fold_columns(log, Fold(), 25, STEP_KINDS)
+    for key, st in a.agents.items():
+        other = b.agents[key]
+        assert (st.episode, st.t, st.last_action) == (other.episode, other.t, other.last_action)
+        assert st.feedback == other.feedback and st.marks == other.marks
