@@ -37,19 +37,23 @@ The agent is a :class:`~experiments.common.LoggedAgent`: by default one whose ev
 memory (nothing kept); the experiments of :mod:`experiments` pass one that writes its events
 to their log. ``on_step`` sees every step (:class:`StepRecord`) for figures of one's own.
 
-Measured before decisions moved to the service's seeding (an own generator of ``[seed, 1]``;
-the figures below are from that harness and are stale for the exact values, see
-docs/results.md) (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds)::
+Measured (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds, population sd;
+164 s on this 2-core machine)::
 
     from sensorimotor.experiments.training import train_pusher_seeds
     train_pusher_seeds(60_000, range(10), workers=2)["summary"]
 
-* Default world, seeds 0-9: 98.5 ± 0.3 % of the pushes in the exploitation phase to the
-  correct side (98.1-98.9 %), 108 ± 15 pushes per 1000 steps; exploitation starts at step
-  23,600 ± 1,200 for the box and 26,100 ± 1,400 for the can, after 10,700 ± 500 steps with a
-  box and 14,200 ± 700 with a can in front (the paper: about 3,000 and 11,000; the can later
+* Default world, seeds 0-9: 98.5 ± 0.2 % of the pushes in the exploitation phase to the
+  correct side (98.2-99.0 %), 117 ± 11 pushes per 1000 steps; exploitation starts at step
+  22,800 ± 1,800 for the box and 26,100 ± 1,100 for the can, after 10,700 ± 600 steps with a
+  box and 13,900 ± 900 with a can in front (the paper: about 3,000 and 11,000; the can later
   than the box there too).
-  Stable: seeds 10-13 run to 150,000 steps sort 99.2 ± 0.1 % in their last 10,000 steps.
+
+The figures below were measured with the harness's earlier seeding (an own generator of
+``[seed, 1]`` instead of the service's ``DecisionRNG(seed).at(episode, t)``) and were not rerun
+since: the same settings give other draws now, so take them as what they were, not as exact.
+
+* Stable: seeds 10-13 run to 150,000 steps sort 99.2 ± 0.1 % in their last 10,000 steps.
 * The earlier push-only reward (``PusherObserver(moving_needs_push=True, needs_sight=False)``),
   seeds 0-4: 72 ± 13 % in the exploitation phase, 68 ± 12 % in steps 50,000-60,000; seeds 0
   and 1 run on sort 48 % and 61 % in steps 110,000-120,000, pushing nearly everything left
