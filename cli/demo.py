@@ -15,22 +15,24 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import zenoh
 from rich.console import Console
 from rich.live import Live
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from sct_model.model import SMCModel
+from sct_model.fold import Fold
 from sensorimotor.adapters.bridge import BridgeReport, run_world
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.cli.monitor.live import LiveFeed
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.experiments.common import EventLog, LoggedAgent
+from sensorimotor.experiments.fig5 import recognition_test, score_presentations
+from sensorimotor.experiments.pusher import PushTally, accuracy
+from sensorimotor.experiments.training import correct_sides
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
@@ -38,51 +40,29 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from sensorimotor.store.snapshots import save_snapshot
 
-CORRECT_SIDE = {"can": "right", "box": "left"}
-"""The paper's conditioning (III-B-3): cans to the right, boxes to the left."""
 
-
-@dataclass
-class Sorting:
-    """Pushes per object and side, and the share to the correct side per window of steps."""
-
-    window: int
-    pushes: list[tuple[int, str, str]] = field(default_factory=list)
-
-    def add(self, t: int, info: dict[str, Any]) -> None:
-        pushed = info.get("pushed")
-        if pushed is not None:
-            self.pushes.append((t, str(pushed[0]), str(pushed[1])))
-
-    def share(self, since: int = 0) -> tuple[float, int]:
-        chosen = [(label, side) for t, label, side in self.pushes if t >= since]
-        if not chosen:
-            return 0.0, 0
-        good = sum(CORRECT_SIDE.get(label) == side for label, side in chosen)
-        return good / len(chosen), len(chosen)
-
-
-def recognition(model: SMCModel, seed: int, presentations: int = 20, steps: int = 10) -> float:
-    """Fig. 5's test on a copy of the learned model: present a random object for ``steps``
-    random actions, unlabelled, and check the belief at the longest history length."""
-    copy = SMCModel.from_state_dict(model.state_dict())
+def recognition(fold: Fold, run: str, agent: str, seed: int) -> float:
+    """Fig. 5's recognition test (:func:`~experiments.fig5.recognition_test`, the one the
+    experiments run), on a copy of the learned agent: 20 presentations of a random object,
+    10 steps each, unlabelled, the agent deciding as it learned to (``Fold.act``); the share
+    in which the belief at the longest history length names the presented object at the end.
+    Its events stay in memory: the demo's log holds the run only."""
+    copy = LoggedAgent.resume(EventLog(), Fold.restore(fold.snapshot()), run, agent)
     world = PusherWorld()
-    rng = np.random.default_rng(seed)
-    h = copy.histories[-1]
-    correct = 0
-    for k in range(presentations):
-        label = ("can", "box")[int(rng.integers(2))]
-        s, _ = world.reset(seed=seed * 1000 + k, options={"object": label})
-        copy.reset(s)
-        for _ in range(steps):
-            a = int(rng.integers(4))  # moving only: the arms stay up
-            s, _, _ = world.step(a)
-            copy.step(a, s)
-        belief = copy.belief_values(h)
-        if belief and max(belief, key=belief.__getitem__) == label:
-            correct += 1
-    world.close()
-    return correct / presentations
+    try:
+        test = recognition_test(
+            copy,
+            world,
+            seed=seed,
+            presentations=20,
+            presentation_steps=10,
+            classes=("can", "box"),
+        )
+    finally:
+        world.close()
+    h = copy.model.histories[-1]
+    score = score_presentations(test, (h,), skip_first=False)[str(h)]
+    return float(score["accuracy"] or 0.0)
 
 
 def main(
@@ -93,10 +73,10 @@ def main(
 ) -> dict[str, Any]:
     console = console or Console()
     run_id = f"demo-{uuid.uuid4().hex[:8]}"
-    sorting = Sorting(window=max(1, steps // 3))
+    window = max(1, steps // 3)
     started = time.perf_counter()
     try:
-        return _main(steps, seed, db, console, run_id, sorting, started)
+        return _main(steps, seed, db, console, run_id, window, started)
     except KeyboardInterrupt:  # Ctrl-C: the log keeps what was logged; no summary
         console.print(f"stopped by Ctrl-C; run {run_id} is in the log {db}", style="yellow")
         raise
@@ -108,7 +88,7 @@ def _main(
     db: str,
     console: Console,
     run_id: str,
-    sorting: Sorting,
+    window: int,
     started: float,
 ) -> dict[str, Any]:
     with SqlLog.open(db) as log:
@@ -121,6 +101,9 @@ def _main(
             AgentLink(session, "pusher", spin_s=0) as link,
         ):
             world = PusherWorld()
+            # the sorting tally of the experiments, with the world's rules (III-B-3: cans to
+            # the right, boxes to the left)
+            sorting = PushTally(correct_sides(world))
             try:
                 if console.is_terminal:
                     report = _with_monitor(
@@ -142,14 +125,16 @@ def _main(
                 raise
             world.close()
             service.wait_idle(30)
-        st = service.fold.state(run_id, "pusher")
-        save_snapshot(log, service.fold, log.last_seq())
+        fold = service.fold
+        st = fold.state(run_id, "pusher")
+        save_snapshot(log, fold, log.last_seq())
         where = log.where
     seconds = time.perf_counter() - started
     model = st.model
-    late_share, late_pushes = sorting.share(since=steps - sorting.window)
-    all_share, all_pushes = sorting.share()
-    recognised = recognition(model, seed)
+    late, overall = accuracy(sorting.pushes, since=steps - window), accuracy(sorting.pushes)
+    late_share, late_pushes = late["share"] or 0.0, late["pushes"]
+    all_share, all_pushes = overall["share"] or 0.0, overall["pushes"]
+    recognised = recognition(fold, run_id, "pusher", seed)
     table = Table(title=f"sct demo: the pusher robot (III-B), run {run_id}")
     table.add_column("history length h", justify="right")
     table.add_column("SMCs observed", justify="right")
@@ -167,11 +152,11 @@ def _main(
     )
     console.print(
         f"sorting: {late_share:.0%} of {late_pushes} pushes to the correct side in the last "
-        f"{sorting.window:,} steps ({all_share:.0%} of {all_pushes} overall; chance is 50%)"
+        f"{window:,} steps ({all_share:.0%} of {all_pushes} overall; chance is 50%)"
     )
     console.print(
         f"recognition: belief at h={model.histories[-1]} names the presented object after 10 "
-        f"steps in {recognised:.0%} of 20 presentations"
+        f"steps in {recognised:.0%} of 20 presentations (Fig. 5's test, on a copy of the agent)"
     )
     console.print(f"log: {where}   replay it: sct replay --db {db} --verify")
     return {
@@ -195,7 +180,7 @@ def _with_monitor(
     steps: int,
     seed: int,
     run_id: str,
-    sorting: Sorting,
+    sorting: PushTally,
 ) -> BridgeReport:
     """Run the world in a thread while the monitor's dashboard redraws in this one."""
     stop = threading.Event()

@@ -19,8 +19,6 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
-
 from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
 from sensorimotor.adapters.sim.draw import Caption, draw_world
 from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
@@ -99,16 +97,26 @@ def main(
 ) -> dict[str, Any]:
     """Run the model in ``world_name`` for ``steps`` steps from ``seed``, filming
     ``filming``'s steps to the GIF ``out``; what was done."""
-    from sct_model import SMCModel
     from sct_model.selection import strategy as make_strategy
-    from sensorimotor.experiments.training import AGENT_STREAM, ModelAgent
+    from sensorimotor.experiments.common import EventLog, LoggedAgent
 
     filming = filming or Filming()
     film = Film(fps)
     world = make_sim_world(world_name)
-    model = SMCModel(world.n_actions, world.n_sensors, tuple(histories))
     chosen = make_strategy(strategy) if strategy is not None else None
-    agent = ModelAgent(model, np.random.default_rng([seed, AGENT_STREAM]), chosen)
+    # the one agent loop of the experiments: decisions from the fold, seeded as the service
+    # seeds them; the events stay in memory
+    agent = LoggedAgent(
+        EventLog(),
+        run=f"render-s{seed}",
+        world=world.name,
+        n_actions=world.n_actions,
+        n_sensors=world.n_sensors,
+        histories=tuple(histories),
+        seed=seed,
+        config={"strategy": "schema" if chosen is None else chosen.name, "phase": "learn"},
+        strategy=chosen,
+    )
     rewards = penalties = done = 0
     try:
         s, info = world.reset(seed=seed)
@@ -116,7 +124,7 @@ def main(
         for t in range(1, min(steps, filming.last) + 1):
             if stop is not None and stop.is_set():
                 break
-            decision = agent.decide(info["action_mask"])
+            decision = agent.decide()
             s, feedback, info = world.step(decision.action)
             agent.observe(decision, s, feedback, info)
             done = t

@@ -1,9 +1,13 @@
 """The SMC service: the only writer of the log, and the agents' model is a fold of it.
 
-For each observation the service folds it, selects the next action with the agent's current
-strategy (each decision with its own generator from the run's seed, so a replay can recompute
-it), appends the observation and the action to the log in one transaction, and only then
-publishes the action.  Rewards, objects and phase changes are appended and then folded.
+**The log only holds what the fold takes.**  Every event goes through the fold first
+(``Fold.apply``: new, a duplicate, or refused with a reason); only a new one is appended, so
+the log folds from its first event to its last and a replay gives the live model.  For each
+observation the service folds it, lets the fold act (``Fold.act``: the decision of the agent's
+strategy within the observation's action mask, with the generator of (seed, episode, t), so a
+replay recomputes it; the action names its episode), appends the observation and the action in
+one transaction, and only then publishes the action.  A refused event is counted and logged
+once per reason and key, and never stored.
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
 them in arrival order, so an agent's events are folded in the order they are logged.  A
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import threading
 import time
 import uuid
@@ -41,7 +46,6 @@ from sct_model.events import (
     RunEvent,
 )
 from sct_model.fold import Fold, FoldError
-from sct_model.model import SMCModel
 from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
@@ -128,15 +132,15 @@ class SMCService:
         self._marks_seen = 0
         self._lock = threading.Lock()
         self._slots: dict[str, AgentSlot] = {}
-        self._warned: set[str] = set()
+        self._warned: set[tuple[str, str]] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
         self.failed: BaseException | None = None
         """Set when the worker stopped on an error of the log or the bus (a restart resumes
         from the log)."""
-        for (run, agent), st in self.fold.agents.items():  # a restart continues every run
-            if not st.ended:
+        for (run, agent), pos in self.fold.positions():  # a restart continues every run
+            if not pos.ended:
                 self._slots[agent] = AgentSlot(run, agent)
         self._recall_last_actions()
 
@@ -214,16 +218,17 @@ class SMCService:
             slot = self._slots.get(e.agent)
             if slot is None or slot.run != e.run:
                 continue
-            st = self.fold.agents[(e.run, e.agent)]
+            st = self.fold.position(e.run, e.agent)
             if isinstance(e, ObsEvent) and e.t == st.t:
                 slot.last_obs = e
+                self.fold.recall(e)  # what a replay by columns does not read: mask, raw
             elif isinstance(e, ActionEvent) and st.last_action == (e.t, e.a):
-                slot.recent[(st.model.episodes, e.t)] = e
+                slot.recent[(st.episode, e.t)] = e
         for slot in self._slots.values():  # older than the tail: the fold still knows a(t)
-            st = self.fold.agents[(slot.run, slot.agent)]
+            st = self.fold.position(slot.run, slot.agent)
             last = st.last_action
-            if last is not None and (st.model.episodes, last[0]) not in slot.recent:
-                slot.recent[(st.model.episodes, last[0])] = ActionEvent(
+            if last is not None and (st.episode, last[0]) not in slot.recent:
+                slot.recent[(st.episode, last[0])] = ActionEvent(
                     run=slot.run, agent=slot.agent, t=last[0], a=last[1], mode="recalled"
                 )
 
@@ -293,10 +298,13 @@ class SMCService:
     def _reject(self, key_expr: str, why: str) -> None:
         self.stats.rejected += 1
         self.stats.by_key[key_expr] += 1
-        if key_expr not in self._warned:
-            self._warned.add(key_expr)
+        reason = re.sub(r"\d+", "N", why)  # one warning per kind of reason, whatever t or s
+        if (key_expr, reason) not in self._warned and len(self._warned) < 4096:
+            self._warned.add((key_expr, reason))
             log.warning(
-                "dropped a message on %s: %s (further ones on this key are counted)", key_expr, why
+                "refused a message on %s: %s (further ones like it on this key are counted)",
+                key_expr,
+                why,
             )
 
     # -- events ---------------------------------------------------------------------------
@@ -305,11 +313,10 @@ class SMCService:
             self._run(event)
             return
         slot = self._slots.get(event.agent)
-        if isinstance(event, EndEvent) and (slot is None or slot.run != event.run):
-            st = self.fold.agents.get((event.run, event.agent))
-            if st is not None and st.ended:
-                self.stats.duplicates += 1  # a repeated end of a run that has ended
-                return
+        ended = self.fold.knows(event.run, event.agent) and self._ended(event)
+        if isinstance(event, EndEvent) and (slot is None or slot.run != event.run) and ended:
+            self.stats.duplicates += 1  # a repeated end of a run that has ended
+            return
         if slot is None or slot.run != event.run:
             raise FoldError(
                 f"{event.kind} event for run {event.run!r} of agent "
@@ -317,54 +324,59 @@ class SMCService:
             )
         if isinstance(event, ObsEvent):
             self._obs(slot, event)
-        elif isinstance(event, RewardEvent) and event.t > self.fold.state(event.run, event.agent).t:
+        elif (
+            isinstance(event, RewardEvent)
+            and event.t > self.fold.position(event.run, event.agent).t
+        ):
             # a reward names a step whose action is decided; a later one is a stray retry
             # from an episode that has ended
             raise FoldError(f"reward for step {event.t}, which has no action yet")
         elif isinstance(event, RewardEvent | ObjectEvent | EndEvent | PhaseEvent):
-            if isinstance(event, PhaseEvent) and event.strategy not in (None, *STRATEGIES):
-                raise FoldError(f"unknown strategy {event.strategy!r}")
-            if self._append([event]).stored:
-                self.fold.apply(event)
+            if self.fold.apply(event):  # the fold takes it (or refuses it): then the log
+                self._append([event])
+            else:
+                self.stats.duplicates += 1
             if isinstance(event, EndEvent):
                 del self._slots[event.agent]
         else:
             raise FoldError(f"{event.kind} events are the service's own; not accepted")
 
+    def _ended(self, event: Event) -> bool:
+        return self.fold.position(event.run, event.agent).ended
+
     def _run(self, event: RunEvent) -> None:
-        if (event.run, event.agent) in self.fold.agents:
-            self.stats.duplicates += 1  # a retried run announcement
+        # the fold refuses a run whose strategy or model cannot be, or another run event for
+        # a stream that has one; the same one again is a retried announcement
+        if not self.fold.apply(event):
+            self.stats.duplicates += 1
             return
-        name = event.config.get("strategy", "schema")
-        if name not in STRATEGIES:
-            raise FoldError(f"run config strategy {name!r}; allowed: {', '.join(STRATEGIES)}")
-        try:  # a model that cannot be built must not reach the log
-            SMCModel(event.n_actions, event.n_sensors, event.histories, belief=None)
-        except ValueError as exc:
-            raise FoldError(f"run event: {exc}") from None
-        if self._append([event]).stored:
-            self.fold.apply(event)
-            self._slots[event.agent] = AgentSlot(event.run, event.agent)
-            log.info(
-                "run %s of agent %s starts (%s, h=%s)",
-                event.run,
-                event.agent,
-                event.world,
-                list(event.histories),
-            )
+        self._append([event])
+        self._slots[event.agent] = AgentSlot(event.run, event.agent)
+        log.info(
+            "run %s of agent %s starts (%s, h=%s)",
+            event.run,
+            event.agent,
+            event.world,
+            list(event.histories),
+        )
 
     def _obs(self, slot: AgentSlot, event: ObsEvent) -> None:
-        st = self.fold.state(event.run, event.agent)
+        st = self.fold.position(event.run, event.agent)
         retry = event == slot.last_obs or (event.t != 0 and event.t <= st.t)
         if retry:  # a repeated publish: answer with the action already decided, count nothing
             self.stats.retries += 1
-            recent = slot.recent.get((st.model.episodes, event.t))
+            recent = slot.recent.get((st.episode, event.t))
             if recent is not None:
                 self._publish(recent)
-            elif event.t == st.t and not slot.paused and not _decided(st.last_action, st.t):
+            elif event.t == st.t and not slot.paused and not st.decided:
                 self._decide(slot, [])  # it waited (for a pause a restart forgot): decide now
             return
-        self.fold.apply(event)
+        if not self.fold.apply(event):  # the fold knows it already: a retry after a restart
+            self.stats.retries += 1
+            recent = slot.recent.get((st.episode, event.t))
+            if recent is not None:
+                self._publish(recent)
+            return
         slot.last_obs = event
         if slot.paused:
             self._append([event])
@@ -372,14 +384,10 @@ class SMCService:
         self._decide(slot, [event])
 
     def _decide(self, slot: AgentSlot, pending: list[Event]) -> None:
-        st = self.fold.state(slot.run, slot.agent)
-        decision = st.decide()
-        action = ActionEvent(
-            run=st.run.run, agent=st.run.agent, t=st.t, a=decision.action, mode=decision.mode
-        )
-        self.fold.apply(action)
+        action = self.fold.act(slot.run, slot.agent)
+        st = self.fold.position(slot.run, slot.agent)
         self._append([*pending, action])
-        slot.recent[(st.model.episodes, st.t)] = action
+        slot.recent[(st.episode, st.t)] = action
         while len(slot.recent) > RECENT_ACTIONS:
             slot.recent.popitem(last=False)
         self.stats.actions += 1
@@ -417,12 +425,12 @@ class SMCService:
             slot = self._slots.get(control.agent)
             if slot is None:
                 raise FoldError(f"control for agent {control.agent!r}, which has no run here")
-            st = self.fold.state(slot.run, control.agent)
+            st = self.fold.position(slot.run, control.agent)
             if control.command == "pause":
                 slot.paused = True
             elif control.command == "resume":
                 slot.paused = False
-                if st.t >= 0 and (st.last_action is None or st.last_action[0] != st.t):
+                if st.t >= 0 and not st.decided:
                     self._decide(slot, [])  # the observation that waited gets its action
             else:
                 if control.command == "strategy" and control.value not in STRATEGIES:
@@ -436,9 +444,9 @@ class SMCService:
                     phase=control.value if control.command == "phase" else None,
                     strategy=control.value if control.command == "strategy" else None,
                 )
-                self._append([phase])
-                self.fold.apply(phase)
-                self._maybe_snapshot()
+                if self.fold.apply(phase):
+                    self._append([phase])
+                    self._maybe_snapshot()
             log.info("agent %s: %s %s", control.agent, control.command, control.value or "")
 
     def state(self, agent: str | None = None) -> dict[str, Any]:
@@ -446,11 +454,11 @@ class SMCService:
         with self._lock:
             agents = [
                 {
-                    **st.summary(),
+                    **self.fold.summary_of(r, a),
                     "paused": self._slots.get(a, AgentSlot(r, a)).paused,
                     "running": a in self._slots and self._slots[a].run == r,
                 }
-                for (r, a), st in self.fold.agents.items()
+                for (r, a), _pos in self.fold.positions()
                 if agent is None or a == agent
             ]
             return {
@@ -469,5 +477,6 @@ class SMCService:
             log.warning("state query %s failed: %s", query.key_expr, exc)
 
 
-def _decided(last_action: tuple[int, int] | None, t: int) -> bool:
-    return last_action is not None and last_action[0] == t
+def slot_t(fold: Fold, event: Event) -> int:
+    """The t of the latest observation of the event's agent."""
+    return fold.position(event.run, event.agent).t

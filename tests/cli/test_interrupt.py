@@ -12,7 +12,7 @@ from pathlib import Path
 
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 from tests.cli.terminal import terminal
 
 CTRL_C = b"\x03"

@@ -18,7 +18,7 @@ from sensorimotor.cli.main import main as sct
 from sensorimotor.cli.tail import bus_events, log_events, main
 from sensorimotor.services import protocol
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 
 
 @pytest.fixture

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -90,17 +92,20 @@ def test_out_of_order_events_are_fold_errors() -> None:
     f = Fold()
     with pytest.raises(FoldError, match="no run event"):
         f.apply(ObsEvent(run="r", agent="a", t=0, s=0))
-    f.apply(run)
+    assert f.apply(run) is True
+    assert f.apply(run) is False  # the same run event again: a duplicate
     with pytest.raises(FoldError, match="already started"):
-        f.apply(run)
-    f.apply(ObsEvent(run="r", agent="a", t=0, s=0))
+        f.apply(replace(run, n_actions=3))
+    assert f.apply(ObsEvent(run="r", agent="a", t=0, s=0)) is True
+    assert f.apply(ObsEvent(run="r", agent="a", t=0, s=0)) is False  # a retried obs(0)
     with pytest.raises(FoldError, match="does not follow"):
         f.apply(ObsEvent(run="r", agent="a", t=1, s=0))
     with pytest.raises(FoldError, match="out of range"):
         f.apply(ActionEvent(run="r", agent="a", t=0, a=5))
     f.apply(ActionEvent(run="r", agent="a", t=0, a=1))
+    assert f.apply(ActionEvent(run="r", agent="a", t=0, a=1)) is False  # the same again
     with pytest.raises(FoldError, match="already decided"):
-        f.apply(ActionEvent(run="r", agent="a", t=0, a=1))
+        f.apply(ActionEvent(run="r", agent="a", t=0, a=0))
     cols = StepColumns.from_events([ObsEvent(run="r", agent="a", t=3, s=0)])
     with pytest.raises(FoldError, match="does not follow"):
         f.apply_columns("r", "a", cols)
@@ -133,7 +138,12 @@ def test_verify_recomputes_every_decision() -> None:
     log = agent_log(5, 800)
     f = Fold(verify=True)
     f.apply_all(log)
-    assert f.verify_stats() == {"decisions": 800, "matches": 800, "share": 1.0}
+    assert f.verify_stats() == {
+        "decisions": 800,
+        "matches": 800,
+        "share": 1.0,
+        "first_mismatch": None,
+    }
     tampered = [
         ActionEvent(run=e.run, agent=e.agent, t=e.t, a=(e.a + 1) % 4)
         if isinstance(e, ActionEvent) and e.t % 10 == 0
@@ -143,5 +153,20 @@ def test_verify_recomputes_every_decision() -> None:
     g = Fold(verify=True)
     g.apply_all(tampered)
     # every tampered action mismatches; the changed state makes some later ones differ too
-    share = g.verify_stats()["share"]
-    assert 0.5 < share <= 0.9
+    stats = g.verify_stats()
+    assert 0.5 < stats["share"] <= 0.9
+    assert stats["first_mismatch"]["t"] == 0 and stats["first_mismatch"]["episode"] == 1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_columns_leave_the_position_apply_leaves(seed: int) -> None:
+    """What decides a duplicate next (episode, rewards and objects taken) is the same either
+    way, so a service resumed from a columns replay takes the same events as one that was not."""
+    log = random_log(seed, steps=60, episodes=3)[:-1]  # no end
+    a = Fold()
+    a.apply_all(log)
+    b = fold_columns(log, Fold(), 25, STEP_KINDS)
+    for key, st in a.agents.items():
+        other = b.agents[key]
+        assert (st.episode, st.t, st.last_action) == (other.episode, other.t, other.last_action)
+        assert st.feedback == other.feedback and st.marks == other.marks

@@ -15,7 +15,7 @@ from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.replay import GAP_S, Player
 from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.synthetic import walk_events
+from tests.synthetic import walk_events
 
 T0 = 1_700_000_000_000
 

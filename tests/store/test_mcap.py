@@ -15,7 +15,7 @@ from sct_model.events import event_from_dict, event_to_dict
 from sensorimotor.cli.main import main
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.logslice import LogSlice, read_slice
-from sensorimotor.store.synthetic import decided_events, walk_events
+from tests.synthetic import decided_events, walk_events
 
 STEPS = 300
 
