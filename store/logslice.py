@@ -134,7 +134,7 @@ def read_slice(log: SqlLog, part: LogSlice | None = None) -> Iterator[TimedEvent
         where.append("at <= :until")
         params["until"] = part.until_ms
     stmt = text(
-        "SELECT seq, stream, kind, v, t, x, label, payload, at FROM sct_events WHERE "
+        "SELECT seq, stream, kind, v, t, x, label, payload, ep, at FROM sct_events WHERE "
         + " AND ".join(where)
         + " ORDER BY seq LIMIT :n"
     )
@@ -149,6 +149,6 @@ def read_slice(log: SqlLog, part: LogSlice | None = None) -> Iterator[TimedEvent
             names = log.stream_names(conn)
             labels = log.label_names(conn)
         for row in page:
-            stored = stored_from_row(row[:8], names, labels)
-            yield TimedEvent(stored.seq, int(row[8]), stored.event)
+            stored = stored_from_row(row[:9], names, labels)
+            yield TimedEvent(stored.seq, int(row[9]), stored.event)
         position = int(page[-1][0])

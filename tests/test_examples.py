@@ -78,7 +78,10 @@ def test_refold_an_existing_log(tmp_path: Path) -> None:
 def test_custom_adapter_drives_the_service_over_zenoh(tmp_path: Path) -> None:
     out = run_script(tmp_path, "custom_adapter.py", "--steps", "300")
     assert "steps: 300" in out
-    assert "determinism: {'decisions': 301, 'matches': 301, 'share': 1.0}" in out
+    assert (
+        "determinism: {'decisions': 301, 'matches': 301, 'share': 1.0, 'first_mismatch': None}"
+        in out
+    )
     share = float(re.search(r"rewarded share: ([0-9.]+)", out).group(1))  # type: ignore[union-attr]
     assert share > 0.2  # it learns to stay under the lamp (a random walk: about 0.1)
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.store.log import SqlLog
-from tests.synthetic import walk_events
 from tests.cli.terminal import terminal
+from tests.synthetic import walk_events
 
 CTRL_C = b"\x03"
 
