@@ -19,16 +19,27 @@ Every payload is MessagePack (msgspec): an event is the dict of the events contr
 (``event_to_dict``), a control message ``{"kind": "control", "agent", "command", ...}``, a state
 reply the plain dict of ``AgentState.summary``.  ``decode_event`` raises
 :class:`ProtocolError` (a ``ValueError``) for anything malformed, naming what was wrong.
+
+Inbound messages are untrusted: ``decode_event`` and ``decode_control`` check them against
+:class:`~sensorimotor.services.limits.Limits` while decoding, before anything is built from
+them.  The payload's size is checked first; msgspec then decodes it into a declared shape (a
+map of scalars, lists of scalars and maps of those, every integer a signed 64-bit one), so a
+message nested deeper or holding a larger integer is refused at the first byte that does not
+fit, with no recursion and nothing allocated for the rest.  Each :class:`ProtocolError` carries
+a short ``reason`` (``too-large``, ``too-deep``, ``bad-shape``, ``limit``, ``bad-event``,
+``wrong-key``) under which the service counts it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
 
 from sct_model.events import Event, EventError, event_from_dict, event_to_dict
+from sensorimotor.services.limits import DEFAULT_LIMITS, INT64_MAX, INT64_MIN, Limits, key_space
 
 ROOT = "sct"
 INBOUND = ("run", "obs", "reward", "object", "control")
@@ -44,12 +55,27 @@ KIND_TOPIC = {
 }
 COMMANDS = ("phase", "strategy", "pause", "resume")
 
+_Int64 = Annotated[int, msgspec.Meta(ge=INT64_MIN, le=INT64_MAX)]
+_Scalar = str | _Int64 | float | bool | None
+_Leaf = _Scalar | list[_Scalar]
+_Value = _Leaf | dict[str, _Leaf]
+_Message = dict[str, _Value]
+"""The shape of every inbound message: what msgspec checks while it decodes."""
+
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder()
+_inbound_decoder = msgspec.msgpack.Decoder(_Message)
+MAX_REPLY = 64 * 1024 * 1024
+"""Bytes of a message decoded without a declared shape (a state reply)."""
 
 
 class ProtocolError(ValueError):
-    """A message that cannot be decoded or does not belong on its key."""
+    """A message that cannot be decoded or does not belong on its key; ``reason`` is a short
+    name of what was wrong, for counting."""
+
+    def __init__(self, message: str, reason: str = "bad-event") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def key(agent: str, topic: str) -> str:
@@ -78,28 +104,142 @@ def encode_event(event: Event) -> bytes:
     return _encoder.encode(event_to_dict(event))
 
 
-def decode(payload: bytes) -> dict[str, Any]:
+def decode(payload: bytes, max_size: int = MAX_REPLY) -> dict[str, Any]:
+    """Any MessagePack map (a state reply); nesting deeper than the interpreter's recursion
+    limit is refused rather than raised as a RecursionError."""
+    _check_size(payload, max_size)
     try:
         message = _decoder.decode(payload)
     except msgspec.DecodeError as exc:
-        raise ProtocolError(f"not a MessagePack message: {exc}") from None
+        raise ProtocolError(f"not a MessagePack message: {exc}", "bad-shape") from None
+    except RecursionError:
+        raise ProtocolError("a message nested too deep to decode", "too-deep") from None
     if not isinstance(message, dict):
-        raise ProtocolError(f"a message must be a map, not {type(message).__name__}")
+        raise ProtocolError(f"a message must be a map, not {type(message).__name__}", "bad-shape")
     return message
 
 
-def decode_event(payload: bytes, agent: str | None = None, topic: str | None = None) -> Event:
-    """The event in ``payload``; checks it belongs to ``agent`` and ``topic`` when given."""
-    message = decode(payload)
+def decode_message(payload: bytes, limits: Limits = DEFAULT_LIMITS) -> dict[str, Any]:
+    """An inbound message as a map, checked for size and shape while it is decoded."""
+    _check_size(payload, limits.max_payload)
+    try:
+        return _inbound_decoder.decode(payload)
+    except msgspec.ValidationError as exc:
+        what = str(exc)
+        if " - at `$" not in what:  # the message itself is not a map
+            raise ProtocolError(f"a message must be a map ({what})", "bad-shape") from None
+        reason = "too-deep" if "got `array`" in what or "got `object`" in what else "bad-shape"
+        if "<=" in what or ">=" in what:
+            reason = "limit"
+        raise ProtocolError(
+            f"message does not fit the protocol ({what}); allowed: a map of numbers, strings, "
+            "booleans, nulls and lists or maps of those, integers within 64 bits",
+            reason,
+        ) from None
+    except msgspec.DecodeError as exc:
+        raise ProtocolError(f"not a MessagePack message: {exc}", "bad-shape") from None
+
+
+def decode_event(
+    payload: bytes,
+    agent: str | None = None,
+    topic: str | None = None,
+    limits: Limits = DEFAULT_LIMITS,
+) -> Event:
+    """The event in ``payload``; checks it belongs to ``agent`` and ``topic`` when given, and
+    that it is within ``limits``."""
+    message = decode_message(payload, limits)
+    check_limits(message, limits)
     try:
         event = event_from_dict(message)
     except EventError as exc:
         raise ProtocolError(str(exc)) from None
+    except (TypeError, ValueError) as exc:  # a field of a type the event checks do not expect
+        raise ProtocolError(f"{message.get('kind')} event: {exc}") from None
     if agent is not None and event.agent != agent:
-        raise ProtocolError(f"{event.kind} event of agent {event.agent!r} on the key of {agent!r}")
+        raise ProtocolError(
+            f"{event.kind} event of agent {event.agent!r} on the key of {agent!r}", "wrong-key"
+        )
     if topic is not None and KIND_TOPIC.get(event.kind) != topic:
-        raise ProtocolError(f"{event.kind} event on topic {topic!r}")
+        raise ProtocolError(f"{event.kind} event on topic {topic!r}", "wrong-key")
     return event
+
+
+def _check_size(payload: bytes, limit: int) -> None:
+    if len(payload) > limit:
+        raise ProtocolError(
+            f"message of {len(payload)} bytes; allowed: at most {limit}", "too-large"
+        )
+
+
+def _limit(what: str) -> ProtocolError:
+    return ProtocolError(what, "limit")
+
+
+def check_limits(message: dict[str, Any], limits: Limits = DEFAULT_LIMITS) -> None:
+    """Refuse a decoded inbound message whose sizes exceed ``limits`` (run sizes, key space,
+    config, raw), before any event or model is built from it."""
+    kind = message.get("kind")
+    if kind == "obs":
+        raw = message.get("raw")
+        if isinstance(raw, list) and len(raw) > limits.max_raw:
+            raise _limit(f"obs event: raw has {len(raw)} values; allowed: at most {limits.max_raw}")
+    elif kind == "run":
+        _check_run(message, limits)
+
+
+def _check_run(message: dict[str, Any], limits: Limits) -> None:
+    n_actions, n_sensors, hs = (message.get(k) for k in ("n_actions", "n_sensors", "histories"))
+    for name, value, most in (
+        ("n_actions", n_actions, limits.max_actions),
+        ("n_sensors", n_sensors, limits.max_sensors),
+    ):
+        if isinstance(value, int) and not isinstance(value, bool) and value > most:
+            raise _limit(f"run event: {name} is {value}; allowed: at most {most}")
+    if isinstance(hs, list):
+        if len(hs) > limits.max_histories:
+            raise _limit(
+                f"run event: {len(hs)} history lengths; allowed: at most {limits.max_histories}"
+            )
+        if any(isinstance(h, int) and h > limits.max_history for h in hs):
+            raise _limit(
+                f"run event: histories {hs}; allowed: lengths of at most {limits.max_history}"
+            )
+        ok = all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hs)
+        if ok and isinstance(n_actions, int) and isinstance(n_sensors, int):
+            keys = key_space(max(n_actions, 1), max(n_sensors, 1), tuple(hs))
+            if keys >= 2**limits.max_key_bits:
+                raise _limit(
+                    f"run event: histories {hs} with {n_actions} actions and {n_sensors} "
+                    f"sensor values span {keys:.3g} SMC keys; allowed: fewer than "
+                    f"2**{limits.max_key_bits} (use shorter histories or fewer values)"
+                )
+    config = message.get("config", {})
+    if not isinstance(config, dict):
+        raise ProtocolError(f"run event: config is {config!r}; allowed: an object (map)")
+    if len(config) > limits.max_config_keys:
+        raise _limit(
+            f"run event: config has {len(config)} keys; allowed: at most {limits.max_config_keys}"
+        )
+    size = len(_encoder.encode(config))
+    if size > limits.max_config:
+        raise _limit(f"run event: config of {size} bytes; allowed: at most {limits.max_config}")
+    for name in ("strategy", "phase"):
+        value = config.get(name)
+        if value is not None and not isinstance(value, str):
+            raise ProtocolError(f"run event: config {name!r} is {value!r}; allowed: a string")
+    if not _finite(config):
+        raise ProtocolError("run event: config holds NaN or infinity; allowed: finite numbers")
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    return True
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,8 +257,10 @@ class Control:
         return out
 
 
-def decode_control(payload: bytes, agent: str | None = None) -> Control:
-    message = decode(payload)
+def decode_control(
+    payload: bytes, agent: str | None = None, limits: Limits = DEFAULT_LIMITS
+) -> Control:
+    message = decode_message(payload, limits)
     if message.get("kind") != "control":
         raise ProtocolError(f"control message with kind {message.get('kind')!r}")
     command = message.get("command")
@@ -129,7 +271,9 @@ def decode_control(payload: bytes, agent: str | None = None) -> Control:
         raise ProtocolError(f"control {command!r} needs a non-empty string 'value'")
     who = message.get("agent")
     if not isinstance(who, str) or not who or (agent is not None and who != agent):
-        raise ProtocolError(f"control message for agent {who!r} on the key of {agent!r}")
+        raise ProtocolError(
+            f"control message for agent {who!r} on the key of {agent!r}", "wrong-key"
+        )
     unknown = set(message) - {"kind", "agent", "command", "value"}
     if unknown:
         raise ProtocolError(f"control message has unknown field(s) {sorted(unknown)}")

@@ -6,9 +6,13 @@ it), appends the observation and the action to the log in one transaction, and o
 publishes the action.  Rewards, objects and phase changes are appended and then folded.
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
-them in arrival order, so an agent's events are folded in the order they are logged.  A
-malformed or unknown message is counted, logged once per key, and dropped: it never reaches
-the log.
+them in arrival order, so an agent's events are folded in the order they are logged.
+Whatever goes wrong while handling one message (malformed, over a limit of
+:class:`~sensorimotor.services.limits.Limits`, out of order, or a failure of the service's own
+code) drops that message: it is counted by reason, logged once per reason, shown in the state
+reply, and never reaches the log.  Only a failure of the log itself (a full disk, a lost
+database) stops the service, since what it acknowledges must be stored; a restart resumes
+from the log.
 
 After each message the worker polls the channel for ``spin_s`` (2 ms by default, yielding the
 CPU between polls) before it blocks: in a closed loop the next observation comes well within
@@ -23,7 +27,7 @@ import os
 import threading
 import time
 import uuid
-from collections import Counter, OrderedDict
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,6 +49,8 @@ from sct_model.model import SMCModel
 from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
+from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.rejections import Rejections
 from sensorimotor.store.recorder import Recorder
 
 log = logging.getLogger("sct.service")
@@ -67,7 +73,7 @@ class ServiceStats:
     rejected: int = 0
     retries: int = 0
     snapshots: int = 0
-    by_key: Counter[str] = field(default_factory=Counter)
+    abandoned: int = 0
     started: float = field(default_factory=time.time)
 
     def as_dict(self) -> dict[str, Any]:
@@ -79,6 +85,7 @@ class ServiceStats:
             "rejected": self.rejected,
             "retries": self.retries,
             "snapshots": self.snapshots,
+            "abandoned": self.abandoned,
             "uptime_s": time.time() - self.started,
         }
 
@@ -95,6 +102,10 @@ class AgentSlot:
     """(episode, t) -> the action published for it."""
 
 
+class StorageFailure(RuntimeError):
+    """The log could not store what the service must acknowledge: the service stops."""
+
+
 class SMCService:
     """Folds, decides, logs and publishes for any number of agents on one zenoh session."""
 
@@ -108,8 +119,11 @@ class SMCService:
         snapshot_every: int = 0,
         snapshot: Any = None,
         spin_s: float = SPIN_S,
+        limits: Limits = DEFAULT_LIMITS,
     ) -> None:
         self.session = session
+        self.limits = limits
+        self.rejections = Rejections(log)
         self.recorder = recorder
         self.fold = fold if fold is not None else Fold()
         self.id = service_id or uuid.uuid4().hex[:8]
@@ -128,7 +142,6 @@ class SMCService:
         self._marks_seen = 0
         self._lock = threading.Lock()
         self._slots: dict[str, AgentSlot] = {}
-        self._warned: set[str] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
@@ -251,7 +264,7 @@ class SMCService:
             try:
                 self.handle(key_expr, sample.payload.to_bytes())
             except Exception as exc:  # the log or the bus failed: the fold may be ahead of it
-                log.exception("stopping: could not handle a message on %s", key_expr)
+                log.error("stopping: could not handle a message on %s: %s", key_expr, exc)
                 with self._marks:
                     self.failed = exc
                     self._marks.notify_all()
@@ -281,23 +294,26 @@ class SMCService:
         try:
             agent, topic = protocol.split_key(key_expr)
             if topic == "control":
-                self._control(protocol.decode_control(payload, agent))
+                self._control(protocol.decode_control(payload, agent, self.limits))
                 return
-            event = protocol.decode_event(payload, agent, topic)
+            event = protocol.decode_event(payload, agent, topic, self.limits)
             with self._lock:
                 self._event(event)
                 self._maybe_snapshot()
-        except (protocol.ProtocolError, FoldError, EventError) as exc:
-            self._reject(key_expr, str(exc))
+        except StorageFailure:
+            raise
+        except protocol.ProtocolError as exc:
+            self._reject(key_expr, exc.reason, str(exc))
+        except _Refused as exc:
+            self._reject(key_expr, exc.reason, str(exc))
+        except (FoldError, EventError) as exc:
+            self._reject(key_expr, "bad-event", str(exc))
+        except Exception as exc:  # the service's own code failed on this message: drop it
+            self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
 
-    def _reject(self, key_expr: str, why: str) -> None:
+    def _reject(self, key_expr: str, reason: str, why: str, *, traceback: bool = False) -> None:
         self.stats.rejected += 1
-        self.stats.by_key[key_expr] += 1
-        if key_expr not in self._warned:
-            self._warned.add(key_expr)
-            log.warning(
-                "dropped a message on %s: %s (further ones on this key are counted)", key_expr, why
-            )
+        self.rejections.add(reason, key_expr, why, traceback=traceback)
 
     # -- events ---------------------------------------------------------------------------
     def _event(self, event: Event) -> None:
@@ -311,9 +327,10 @@ class SMCService:
                 self.stats.duplicates += 1  # a repeated end of a run that has ended
                 return
         if slot is None or slot.run != event.run:
-            raise FoldError(
+            raise _Refused(
+                "no-run",
                 f"{event.kind} event for run {event.run!r} of agent "
-                f"{event.agent!r}, which has no running run here"
+                f"{event.agent!r}, which has no running run here",
             )
         if isinstance(event, ObsEvent):
             self._obs(slot, event)
@@ -338,6 +355,14 @@ class SMCService:
         name = event.config.get("strategy", "schema")
         if name not in STRATEGIES:
             raise FoldError(f"run config strategy {name!r}; allowed: {', '.join(STRATEGIES)}")
+        running = self._slots.get(event.agent)
+        if running is None and len(self._slots) >= self.limits.max_live_agents:
+            raise _Refused(
+                "too-many-agents",
+                f"run {event.run!r} of agent {event.agent!r}: this service already runs "
+                f"{len(self._slots)} agents; allowed: at most {self.limits.max_live_agents} "
+                "(end a run, or start another service)",
+            )
         try:  # a model that cannot be built must not reach the log
             SMCModel(event.n_actions, event.n_sensors, event.histories, belief=None)
         except ValueError as exc:
@@ -386,7 +411,12 @@ class SMCService:
         self._publish(action)
 
     def _append(self, events: list[Event]) -> Any:
-        receipt = self.recorder.append(events)
+        try:
+            receipt = self.recorder.append(events)
+        except Exception as exc:  # nothing of it is stored: stop before acknowledging it
+            raise StorageFailure(
+                f"the log could not store {events[0].kind} event(s): {exc}"
+            ) from exc
         self.stats.logged += receipt.stored
         self.stats.duplicates += receipt.duplicates
         self._since_snapshot += receipt.stored
@@ -416,7 +446,9 @@ class SMCService:
         with self._lock:
             slot = self._slots.get(control.agent)
             if slot is None:
-                raise FoldError(f"control for agent {control.agent!r}, which has no run here")
+                raise _Refused(
+                    "no-run", f"control for agent {control.agent!r}, which has no run here"
+                )
             st = self.fold.state(slot.run, control.agent)
             if control.command == "pause":
                 slot.paused = True
@@ -456,6 +488,7 @@ class SMCService:
             return {
                 "service": self.id,
                 "stats": self.stats.as_dict(),
+                "rejected": self.rejections.as_dict(),
                 "last_seq": self.recorder.last_seq(),
                 "agents": agents,
             }
@@ -467,6 +500,14 @@ class SMCService:
             query.reply(query.key_expr, protocol.encode(reply))
         except Exception as exc:  # a bad query must not take the service down
             log.warning("state query %s failed: %s", query.key_expr, exc)
+
+
+class _Refused(ValueError):
+    """A message that is well-formed but not accepted now, with the reason it is counted by."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def _decided(last_action: tuple[int, int] | None, t: int) -> bool:

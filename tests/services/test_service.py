@@ -161,7 +161,9 @@ def test_malformed_and_unknown_messages_are_dropped(
         session.put(key, payload)
     settle(service, 5)
     assert service.stats.rejected == 5
-    assert service.stats.by_key["sct/x/obs"] == 2
+    reasons = service.state()["rejected"]
+    assert reasons["no-run"]["count"] == 2 and reasons["bad-shape"]["count"] == 1
+    assert sum(r["count"] for r in reasons.values()) == 5
     assert list(service.recorder.read()) == []
     # the service still works
     with AgentLink(session, "ok") as link:

@@ -11,7 +11,7 @@ import pytest
 from sct_model import Fold
 from sct_model.events import Event, ObsEvent, RewardEvent, RunEvent
 from sensorimotor.services import protocol
-from sensorimotor.services.service import SMCService
+from sensorimotor.services.service import SMCService, StorageFailure
 from sensorimotor.store.recorder import InMemoryRecorder, Receipt
 from sensorimotor.store.replay import replay
 
@@ -117,7 +117,7 @@ def test_no_snapshot_after_the_log_failed() -> None:
     start(svc, n_actions=2)
     send(svc, "obs", ObsEvent(**R, t=0, s=0))
     rec.fail = True
-    with pytest.raises(OSError):
+    with pytest.raises(StorageFailure, match="database is locked"):
         send(svc, "obs", ObsEvent(**R, t=1, s=1))
     svc.failed = OSError("database is locked")  # what the worker records before it stops
     svc.take_snapshot()
