@@ -127,7 +127,10 @@ def decode_message(payload: bytes, limits: Limits = DEFAULT_LIMITS) -> dict[str,
     except msgspec.ValidationError as exc:
         what = str(exc)
         if " - at `$" not in what:  # the message itself is not a map
-            raise ProtocolError(f"a message must be a map ({what})", "bad-shape") from None
+            raise ProtocolError(
+                f"not a MessagePack message of this protocol: a message must be a map ({what})",
+                "bad-shape",
+            ) from None
         reason = "too-deep" if "got `array`" in what or "got `object`" in what else "bad-shape"
         if "<=" in what or ">=" in what:
             reason = "limit"
