@@ -14,7 +14,8 @@ import os
 import sys
 from collections.abc import Sequence
 
-from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.dbarg import db_value
+from sensorimotor.cli.errors import describe_failure
 
 SUBCOMMANDS: tuple[str, ...] = (
     "sensorimotor.cli.demo",
@@ -63,9 +64,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         code = args.func(args)
-    except (UsageError, ValueError) as exc:
-        print(f"sct {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"sct {args.command}: interrupted", file=sys.stderr)
         return 130
@@ -73,6 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 141
+    except Exception as exc:  # never a traceback: one line saying what went wrong
+        message, code = describe_failure(exc, db_value(args) if hasattr(args, "db") else None)
+        print(f"sct {args.command}: error: {message}", file=sys.stderr)
+        return code
     return int(code or 0)
 
 

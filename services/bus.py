@@ -61,7 +61,7 @@ class BusSettings:
             try:
                 conf = zenoh.Config.from_file(str(path))
             except Exception as exc:  # zenoh raises its own error type for a bad file
-                raise BusError(f"zenoh config file {str(path)!r}: {exc}") from None
+                raise BusError(f"zenoh config file {str(path)!r}: {one_line(exc)}") from None
         else:
             conf = zenoh.Config()
             conf.insert_json5("scouting/multicast/enabled", "false")
@@ -94,11 +94,17 @@ def open_session(settings: BusSettings) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except Exception as exc:
-        raise BusError(f"could not open a zenoh session: {exc}") from None
+        raise BusError(f"could not open a zenoh session: {one_line(exc)}") from None
     try:
         yield session
     finally:
         session.close()
+
+
+def one_line(exc: BaseException) -> str:
+    """A zenoh error as one line, without the Rust source location it ends with."""
+    text = " ".join(str(exc).split())
+    return re.sub(r" at /\S+\.rs:\d+\.?$", "", text)
 
 
 def undeclare_all(entities: Iterable[Any]) -> None:

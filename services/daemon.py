@@ -45,9 +45,11 @@ def main(
 ) -> int:
     """Run the service until ``stop`` is set (or SIGINT/SIGTERM); the exit code."""
     stop = stop or threading.Event()
+    settings.bus.config()  # a bad bus setting is refused before the log is touched
     restore = _install_signals(stop)
     try:
         with SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log:  # type: ignore[arg-type]
+            sql_log.check_writable()  # refused now, not on the first message
             result = replay(sql_log, progress=False)
             log.info(
                 "log %s: %d events, resumed from %s in %.2f s",

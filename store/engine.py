@@ -73,14 +73,24 @@ def sqlite_path(url: URL) -> Path | None:
 def probe_sqlite_file(path: Path, create: bool) -> Literal["new", "log"]:
     """Look at a SQLite file without changing it: "new" (absent or empty: a log may be made
     there), "log" (an sct log).  Raises :class:`LogError` for anything else."""
-    if not path.exists() or (path.is_file() and path.stat().st_size == 0):
+    if not path.exists():
         if not create:
             raise LogError(f"no event log at {path} (the file does not exist)")
+        folder = path.parent
+        if not folder.is_dir():
+            raise LogError(f"cannot make a log at {path}: the folder {folder} does not exist")
         return "new"
     if not path.is_file():
         raise LogError(f"{path} is not a file, so not an event log")
-    with path.open("rb") as fh:
-        header = fh.read(len(SQLITE_HEADER))
+    if path.stat().st_size == 0:
+        if not create:
+            raise LogError(f"{path} is an empty file, not an event log")
+        return "new"
+    try:
+        with path.open("rb") as fh:
+            header = fh.read(len(SQLITE_HEADER))
+    except OSError as exc:
+        raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
     if header != SQLITE_HEADER:
         raise LogError(f"{path} is not an SQLite database (so not an sct event log); not touched")
     sidecars = [Path(f"{path}-wal"), Path(f"{path}-shm")]
@@ -96,6 +106,8 @@ def probe_sqlite_file(path: Path, create: bool) -> Literal["new", "log"]:
         finally:
             con.close()
     except sqlite3.DatabaseError as exc:
+        if "unable to open" in str(exc):
+            raise LogError(cannot_open(path, str(exc))) from None
         raise LogError(
             f"{path} is a corrupt or unreadable SQLite file ({exc}); not touched"
         ) from None
@@ -113,6 +125,46 @@ def probe_sqlite_file(path: Path, create: bool) -> Literal["new", "log"]:
         f"{path} is an SQLite database of something else (tables: {shown}), not an sct "
         "event log; refusing to touch it"
     )
+
+
+def cannot_open(path: Path, why: str) -> str:
+    """The message for a SQLite file that cannot be opened: what SQLite needs."""
+    return (
+        f"cannot open the log {path} ({why}): the file must be readable and its folder "
+        f"{path.parent} writable (SQLite keeps {path.name}-wal and {path.name}-shm beside it)"
+    )
+
+
+def explain_open_error(url: URL, exc: BaseException) -> LogError:
+    """A :class:`LogError` for a database that could not be reached or opened: the driver's
+    own words (first line) and, where they are clear, what to check."""
+    cause = getattr(exc, "orig", None) or exc
+    message = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
+    where = display_url(url)
+    path = sqlite_path(url)
+    if path is not None:
+        if "readonly" in message or "read-only" in message:
+            return LogError(
+                f"the log {path} is read-only ({message}); the service needs to write it"
+            )
+        if "unable to open" in message:
+            return LogError(cannot_open(path, message))
+        if "disk is full" in message or "disk I/O" in message:
+            return LogError(f"the log {path}: {message} (is the disk full?)")
+        return LogError(f"the log {path}: {message}")
+    hint = ""
+    lowered = message.lower()
+    if "password authentication failed" in lowered or "no password supplied" in lowered:
+        hint = "; check the user name and password in the URL"
+    elif "role" in lowered and "does not exist" in lowered:
+        hint = "; the user named in the URL is not a user of that server"
+    elif "database" in lowered and "does not exist" in lowered:
+        hint = "; create it first (createdb NAME) or name an existing database in the URL"
+    elif "connection refused" in lowered or "resolve host" in lowered or "timeout" in lowered:
+        hint = "; check the host and port in the URL and that the server is running"
+    elif "permission denied" in lowered:
+        hint = "; the user needs rights to create and write the sct_* tables"
+    return LogError(f"cannot use the log {where}: {message}{hint}")
 
 
 def make_engine(url: URL, synchronous: Synchronous = "NORMAL") -> Engine:

@@ -41,10 +41,31 @@ def parse_lines(lines: Iterable[str], source: str = "<input>") -> Iterator[Event
             data = json.loads(text)
         except ValueError as exc:
             raise LogError(f"{source}:{number}: not JSON ({exc})") from None
+        big = _out_of_range(data)
+        if big is not None:
+            raise LogError(
+                f"{source}:{number}: the integer {big} is out of range; allowed: "
+                f"{INT64_MIN}..{INT64_MAX} (the log stores 64-bit integers)"
+            )
         try:
             yield event_from_dict(data)
         except EventError as exc:
             raise LogError(f"{source}:{number}: {exc}") from None
+
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def _out_of_range(value: object) -> int | None:
+    """The first integer in ``value`` (a JSON value) that does not fit 64 bits, else None."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value if not INT64_MIN <= value <= INT64_MAX else None
+    items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
+    for item in items:
+        found = _out_of_range(item)
+        if found is not None:
+            return found
+    return None
 
 
 def read_jsonl(path: str | Path) -> list[Event]:

@@ -29,6 +29,7 @@ from sensorimotor.store.engine import (
     WRITE_FLAG,
     Synchronous,
     display_url,
+    explain_open_error,
     make_engine,
     probe_sqlite_file,
     resolve_url,
@@ -87,10 +88,30 @@ class SqlLog:
         try:
             log = cls(engine, where)
             log._prepare(create)
+        except DatabaseError as exc:  # not reachable, not allowed, or not openable
+            engine.dispose()
+            raise explain_open_error(url, exc) from None
         except BaseException:
             engine.dispose()
             raise
         return log
+
+    def check_writable(self) -> None:
+        """Raise :class:`LogError` unless this log can be written (a read-only file, folder
+        or database user is refused here, before a service reports that it is up)."""
+
+        class _Probe(Exception):
+            pass
+
+        try:
+            with self.write_tx(lock_events=False) as conn:
+                conn.exec_driver_sql("UPDATE sct_meta SET value = value")
+                raise _Probe
+        except _Probe:
+            return
+        except DatabaseError as exc:
+            url = self.engine.url
+            raise explain_open_error(url, exc) from None
 
     # -- transactions -------------------------------------------------------------------
     @property
