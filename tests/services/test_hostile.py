@@ -17,7 +17,15 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sct_model.events import EndEvent, ObjectEvent, ObsEvent, RewardEvent, RunEvent, event_to_dict
+from sct_model.events import (
+    ActionEvent,
+    EndEvent,
+    ObjectEvent,
+    ObsEvent,
+    RewardEvent,
+    RunEvent,
+    event_to_dict,
+)
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services import protocol
 from sensorimotor.services.limits import Limits
@@ -260,3 +268,37 @@ def test_fuzz_thousands_of_messages_leave_a_working_service(
     reasons = live.state()["rejected"]
     assert reasons and "internal" not in reasons, reasons  # each failure has its reason
     serves_and_folds(session, live, sql_log)
+
+
+def test_a_full_disk_stops_the_service_with_nothing_acknowledged_lost(
+    session: zenoh.Session, tmp_path: Path
+) -> None:
+    """SQLite's max_page_count makes the log's file full, as a full disk would (SQLITE_FULL):
+    the worker stops with a clear message, and every action it published is in the log."""
+    db = tmp_path / "full.db"
+    published: list[int] = []
+    with SqlLog.open(str(db)) as sql_log:
+        with sql_log.read_tx() as conn:
+            pages = conn.exec_driver_sql("PRAGMA page_count").scalar()
+            conn.exec_driver_sql(f"PRAGMA max_page_count = {int(pages or 0) + 6}")
+        sub = session.declare_subscriber(
+            "sct/full/action",
+            lambda s: published.append(protocol.decode_event(s.payload.to_bytes()).t),  # type: ignore[attr-defined]
+        )
+        try:
+            with SMCService(session, sql_log, service_id="full") as svc:
+                run = {**event_to_dict(RUN), "agent": "full", "run": "fr"}
+                session.put("sct/full/run", protocol.encode(run))
+                for t in range(3000):
+                    obs = ObsEvent(run="fr", agent="full", t=t, s=t % 4, raw=(float(t),) * 200)
+                    session.put("sct/full/obs", protocol.encode_event(obs))
+                    if svc.failed is not None:
+                        break
+                svc.wait_idle(20)
+                failed = svc.failed
+        finally:
+            sub.undeclare()
+    assert failed is not None and "full" in str(failed), failed
+    with SqlLog.open(str(db), create=False) as reopened:
+        stored = {e.event.t for e in reopened.read() if isinstance(e.event, ActionEvent)}
+    assert published and set(published) <= stored
