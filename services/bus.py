@@ -1,11 +1,14 @@
 """Zenoh sessions from settings: loopback only by default, routers and TLS by configuration.
 
-Settings are layered, lowest first: a full zenoh JSON5 config file (``--zenoh-config``, passed
-through unchanged: TLS, user/password authentication and access control work as zenoh
+Settings are layered, lowest first: sct's safe defaults, a full zenoh JSON5 config file
+(``--zenoh-config``: TLS, user/password authentication and access control work as zenoh
 documents them), the ``[bus]`` table of an sct TOML file (``--config``), then the flags
 ``--mode``, ``--listen ENDPOINT`` and ``--connect ENDPOINT`` (repeatable, as zenoh's own tools
-name them).  Without a zenoh config file the session is a peer with multicast and gossip
-scouting off and only the endpoints given: no socket is opened on any other address.
+name them).  The safe defaults hold for every key the file leaves out: a peer with multicast
+and gossip scouting off, listening and connecting only on the endpoints given (the program's
+loopback default where none are): no socket is opened on any other address.  zenoh's own
+defaults (multicast scouting on 224.0.0.224, listening on every interface) apply only where
+the file sets them explicitly.
 """
 
 from __future__ import annotations
@@ -27,6 +30,13 @@ MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where ``sct serve`` listens and the other programs connect, unless told otherwise."""
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
+SAFE_DEFAULTS: dict[str, Any] = {
+    "mode": "peer",
+    "scouting/multicast/enabled": False,
+    "scouting/gossip/enabled": False,
+    "scouting/delay": 50,
+}
+"""sct's settings for keys a zenoh config file leaves out (zenoh reports those as null)."""
 
 
 class BusError(ValueError):
@@ -42,6 +52,9 @@ class BusSettings:
     zenoh_config: Path | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     """Extra zenoh config keys (path -> JSON value), applied last (tests use this)."""
+    default_listen: tuple[str, ...] = ()
+    default_connect: tuple[str, ...] = ()
+    """The program's endpoints where neither flags nor the zenoh config file name any."""
 
     def __post_init__(self) -> None:
         if self.mode is not None and self.mode not in MODES:
@@ -72,19 +85,43 @@ class BusSettings:
         if self.mode is not None or self.zenoh_config is None:
             conf.insert_json5("mode", json.dumps(self.mode or "peer"))
         if self.zenoh_config is not None:
-            if self.listen:
-                conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-            if self.connect:
-                conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+            _keep_safe_defaults(conf)
+            listen, connect = self.listen, self.connect
+            if not listen and _json(conf, "listen/endpoints") == _ZENOH_DEFAULT_LISTEN:
+                listen = self.default_listen
+                conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+            if not connect and not _json(conf, "connect/endpoints"):
+                connect = self.default_connect
+            if listen:
+                conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+            if connect:
+                conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         for path_, value in self.overrides.items():
             conf.insert_json5(path_, json.dumps(value))
         return conf
 
     def with_defaults(self, listen: Sequence[str] = (), connect: Sequence[str] = ()) -> BusSettings:
-        """These settings, with default endpoints where none were given (and no file)."""
-        if self.zenoh_config is not None or self.listen or self.connect:
+        """These settings, with default endpoints where none were given (with a zenoh config
+        file: where the file names none either)."""
+        if self.zenoh_config is not None:
+            return replace(self, default_listen=tuple(listen), default_connect=tuple(connect))
+        if self.listen or self.connect:
             return self
         return replace(self, listen=tuple(listen), connect=tuple(connect))
+
+
+_ZENOH_DEFAULT_LISTEN = json.loads(zenoh.Config().get_json("listen/endpoints"))
+
+
+def _json(conf: zenoh.Config, key: str) -> Any:
+    return json.loads(conf.get_json(key))
+
+
+def _keep_safe_defaults(conf: zenoh.Config) -> None:
+    """sct's safe value for each key of :data:`SAFE_DEFAULTS` the file left out."""
+    for key, value in SAFE_DEFAULTS.items():
+        if _json(conf, key) is None:
+            conf.insert_json5(key, json.dumps(value))
 
 
 @contextmanager
