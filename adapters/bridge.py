@@ -3,7 +3,16 @@
 ``run_world`` publishes the run, then each observation with its object label, executes the
 action the service sends, and publishes the feedback of that step as a reward event naming it.
 An object the experimenter newly places is announced as an ``object`` event.  It stops after
-``steps`` steps, or when ``stop`` is set (SIGINT), and ends the run.
+``steps`` steps, or when ``stop`` is set (SIGINT), and ends the run; it ends it too when it
+gives up waiting for the service (``LinkError``) or fails otherwise.
+
+Restarting with the same ``run`` id continues that run.  The rule: the bridge asks the
+service where the run stands; a run the service does not know starts; a run it knows with the
+same world, sizes and history lengths continues, and since the world was reset its first
+observation (t = 0) starts the next episode of the same run (the context of the interrupted
+episode is gone with the old process); the counts, rewards and belief of the run carry on.
+A run that has ended, or one with other sizes, is refused with a :class:`RunRefused` that says
+so, and nothing is published.
 """
 
 from __future__ import annotations
@@ -16,7 +25,11 @@ from typing import Any
 
 from sct_model.events import ObsEvent, RunEvent
 from sensorimotor.adapters.world import World
-from sensorimotor.services.link import AgentLink
+from sensorimotor.services.link import AgentLink, LinkError
+
+
+class RunRefused(LinkError):
+    """A ``run`` id that cannot be continued: it has ended, or it has other sizes."""
 
 
 @dataclass
@@ -32,6 +45,8 @@ class BridgeReport:
     retries: int = 0
     ended: bool = False
     """Whether the service confirmed the end of the run."""
+    continued_from: int | None = None
+    """Where a restart continued an existing run: the episodes it had."""
 
 
 def run_world(
@@ -51,18 +66,19 @@ def run_world(
     report = BridgeReport(run_id)
     agent = link.agent
     link.wait_for_service()
-    link.start(
-        RunEvent(
-            run=run_id,
-            agent=agent,
-            world=world.name,
-            n_actions=world.n_actions,
-            n_sensors=world.n_sensors,
-            histories=histories,
-            seed=seed,
-            config=dict(config or {}),
-        )
+    event = RunEvent(
+        run=run_id,
+        agent=agent,
+        world=world.name,
+        n_actions=world.n_actions,
+        n_sensors=world.n_sensors,
+        histories=histories,
+        seed=seed,
+        config=dict(config or {}),
     )
+    if run is not None:
+        report.continued_from = _continues(link, event)
+    link.start(event)
     s, info = world.reset(seed=seed)
     t = 0
     try:
@@ -97,6 +113,28 @@ def run_world(
         report.ended = link.end()
         report.retries = link.resent
     return report
+
+
+def _continues(link: AgentLink, event: RunEvent) -> int | None:
+    """The episodes of the run ``event`` names, where the service has it and it may go on;
+    None for a new run.  :class:`RunRefused` for an ended run or other sizes."""
+    state = link.run_state(event.run)
+    if state is None:
+        return None
+    if state.get("ended"):
+        raise RunRefused(
+            f"run {event.run!r} of agent {event.agent!r} has ended; leave out --run to "
+            "start a new one"
+        )
+    ours = sorted(str(h) for h in event.histories)
+    theirs = sorted(state.get("histories", {}))
+    if state.get("world") != event.world or ours != theirs:
+        raise RunRefused(
+            f"run {event.run!r} of agent {event.agent!r} exists with world "
+            f"{state.get('world')!r} and history lengths {theirs}; this one is "
+            f"{event.world!r} with {ours}: use the same settings or a new --run"
+        )
+    return int(state.get("episodes", 0))
 
 
 def _raw(info: dict[str, Any]) -> tuple[float | None, ...] | None:

@@ -75,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
         started = time.monotonic()
         try:
             session = stack.enter_context(open_session(bus))
-            link = stack.enter_context(AgentLink(session, args.agent))
+            link = stack.enter_context(
+                AgentLink(session, args.agent, give_up_after=args.give_up_after * 60)
+            )
             report = run_world(
                 world,
                 link,

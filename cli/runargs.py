@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from sct_model.selection import STRATEGIES
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
+from sensorimotor.services.link import GIVE_UP_AFTER_S
 
 
 def parse_histories(text: str) -> tuple[int, ...]:
@@ -19,6 +20,17 @@ def parse_histories(text: str) -> tuple[int, ...]:
     if not hs or min(hs) < 1 or len(set(hs)) != len(hs):
         raise UsageError(f"--history {text!r}; allowed: distinct integers >= 1, e.g. 1,2,3")
     return hs
+
+
+def minutes(text: str) -> float:
+    """An argparse type: a positive number of minutes."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of minutes") from None
+    if not 0 < value <= 7 * 24 * 60:
+        raise argparse.ArgumentTypeError(f"{text} minutes; allowed: more than 0, up to a week")
+    return value
 
 
 def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) -> None:
@@ -32,6 +44,16 @@ def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) ->
         choices=sorted(STRATEGIES),
         default="schema",
         help="action selection (default: schema, Fig. 2)",
+    )
+    p.add_argument(
+        "--give-up-after",
+        type=minutes,
+        default=GIVE_UP_AFTER_S / 60,
+        metavar="MIN",
+        help=(
+            "when the service does not answer, keep retrying (with backoff) this many minutes "
+            f"before ending the run (default {GIVE_UP_AFTER_S / 60:g})"
+        ),
     )
     add_bus_arguments(p)
     p.epilog = f"Without endpoints or a zenoh config it connects to {DEFAULT_ENDPOINT}."

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from dataclasses import replace
 
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from sensorimotor.services.daemon import ServeSettings, main
+from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.service import SPIN_S
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -42,6 +44,11 @@ def run(args: argparse.Namespace) -> int:
         synchronous=args.synchronous,
         service_id=args.id,
         spin_s=args.spin_ms / 1000.0,
+        limits=replace(
+            DEFAULT_LIMITS,
+            max_live_agents=args.max_agents,
+            abandon_after_s=args.abandon_after * 60.0,
+        ),
     )
     return main(settings)
 
@@ -87,6 +94,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "after each message, poll for the next one this long before blocking: a closed "
             "loop runs about twice as fast (docs/performance.md); 0 blocks at once "
             f"(default {SPIN_S * 1000.0:g})"
+        ),
+    )
+    p.add_argument(
+        "--max-agents",
+        type=int,
+        default=DEFAULT_LIMITS.max_live_agents,
+        metavar="N",
+        help=(
+            "running agents at most; more runs are refused "
+            f"(default {DEFAULT_LIMITS.max_live_agents})"
+        ),
+    )
+    p.add_argument(
+        "--abandon-after",
+        type=float,
+        default=DEFAULT_LIMITS.abandon_after_s / 60.0,
+        metavar="MIN",
+        help=(
+            "end a run that sent nothing for MIN minutes (0: never; default "
+            f"{DEFAULT_LIMITS.abandon_after_s / 60.0:g})"
         ),
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")

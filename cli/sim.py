@@ -29,7 +29,10 @@ def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     try:
         world = make_sim_world(args.world)
-        with open_session(bus) as session, AgentLink(session, args.agent) as link:
+        with (
+            open_session(bus) as session,
+            AgentLink(session, args.agent, give_up_after=args.give_up_after * 60) as link,
+        ):
             try:
                 report = run_world(
                     world,

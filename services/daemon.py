@@ -17,6 +17,7 @@ from types import FrameType
 
 from sct_model.fold import Fold
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
+from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
 from sensorimotor.services.service import SPIN_S, SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
@@ -36,6 +37,8 @@ class ServeSettings:
     service_id: str | None = None
     spin_s: float = SPIN_S
     """How long the worker polls for the next message before it blocks (0: never polls)."""
+    limits: Limits = DEFAULT_LIMITS
+    """What the service accepts and holds (services/limits.py)."""
 
 
 def main(
@@ -72,6 +75,7 @@ def main(
                     snapshot_every=settings.snapshot_every,
                     snapshot=snapshot,
                     spin_s=settings.spin_s,
+                    limits=settings.limits,
                 )
                 with service:
                     if ready is not None:
@@ -81,7 +85,11 @@ def main(
                             break
                 failed = service.failed
         if failed is not None:
-            log.error("the service stopped on an error: %s", failed)
+            log.error(
+                "the service stopped: %s. Nothing it acknowledged is lost; fix the log "
+                "(free disk space, restore the database) and start it again to resume",
+                failed,
+            )
             return 1
         log.info("service stopped")
         return 0

@@ -7,10 +7,17 @@ answers a retry with the same action and counts it once).  A retry first sends a
 run, reward and object event published since the last action arrived, so a service killed
 and restarted in between loses nothing (the log stores each event once).  While the agent is
 paused (a ``pause`` control message on the bus), the link waits without retrying.
+
+Outages: the link retries with backoff (the wait between tries doubles from ``timeout`` up to
+:data:`MAX_BACKOFF_S`) until ``give_up_after`` seconds have passed without an action (default
+:data:`GIVE_UP_AFTER_S`, five minutes), saying on the ``sct.link`` logger what it waits for;
+only then does it raise :class:`LinkError`.  A service that is restarted within that time
+answers the retried observation, and the run goes on as if nothing happened.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import threading
@@ -34,6 +41,12 @@ from sensorimotor.services.bus import undeclare_all
 
 SPIN_S = 0.002
 """How long :meth:`AgentLink.observe` polls for the action before it sleeps between polls."""
+GIVE_UP_AFTER_S = 300.0
+"""How long a link waits for an action through an outage before it gives up (5 minutes)."""
+MAX_BACKOFF_S = 15.0
+"""The longest wait between two tries."""
+
+log = logging.getLogger("sct.link")
 
 
 class LinkError(RuntimeError):
@@ -49,14 +62,18 @@ class AgentLink:
         agent: str,
         *,
         timeout: float = 2.0,
-        retries: int = 5,
+        retries: int | None = None,
         role: str = "adapter",
         spin_s: float = SPIN_S,
+        give_up_after: float = GIVE_UP_AFTER_S,
     ) -> None:
         self.session = session
         self.agent = agent
         self.timeout = timeout
         self.retries = retries
+        """A fixed number of tries of ``timeout`` each (no backoff), where given; else the
+        link retries with backoff for ``give_up_after`` seconds."""
+        self.give_up_after = give_up_after
         self.role = role
         self.run: str | None = None
         self.spin_s = spin_s
@@ -193,17 +210,35 @@ class AgentLink:
         """Publish s(t) and return the action a(t) the service decided for it."""
         self.publish(obs)
         tries = 0
+        wait = self.timeout
+        started = time.monotonic()
         while True:
-            action = self._next_action(self.timeout)
+            action = self._next_action(wait)
             if action is None:
                 if self.paused.is_set():
+                    started = time.monotonic()  # a pause is no outage
                     continue
                 tries += 1
-                if tries > self.retries:
+                waited = time.monotonic() - started
+                if self._give_up(tries, waited):
                     raise LinkError(
-                        f"no action for {self.agent} t={obs.t} after {tries} tries of "
-                        f"{self.timeout:.1f} s"
+                        f"no action for {self.agent} t={obs.t} after {tries} tries in "
+                        f"{waited:.0f} s: is `sct serve` running, and can this program reach "
+                        "it (endpoints, user and password)?"
                     ) from None
+                if self.retries is None:
+                    wait = min(wait * 2, MAX_BACKOFF_S)
+                    if tries == 1 or tries % 5 == 0:
+                        log.warning(
+                            "no action from the service for %s t=%d for %.0f s; waiting for it "
+                            "on %s (trying again in %.0f s, giving up after %.0f s)",
+                            self.agent,
+                            obs.t,
+                            waited,
+                            protocol.key(self.agent, "action"),
+                            wait,
+                            self.give_up_after,
+                        )
                 # a retry: what the service may have lost, then the observation again; it
                 # stores duplicates once and answers with the action already decided
                 for event in list(self._unacked):
@@ -215,6 +250,20 @@ class AgentLink:
                 self._unacked.clear()
                 return action
             # a late answer to an earlier retry: skip it
+
+    def _give_up(self, tries: int, waited: float) -> bool:
+        if self.retries is not None:
+            return tries > self.retries
+        return waited >= self.give_up_after
+
+    def run_state(self, run: str) -> dict[str, Any] | None:
+        """The service's summary of ``run`` of this agent, None where it has none (or no
+        service answers within half a second)."""
+        for state in self._states():
+            for agent in state.get("agents", []):
+                if isinstance(agent, dict) and agent.get("run") == run:
+                    return agent
+        return None
 
     def reward(self, t: int, value: int) -> None:
         assert self.run is not None, "start() the run first"
@@ -241,21 +290,25 @@ class AgentLink:
         return wait <= 0
 
     def _ended_at_service(self) -> bool:
+        if self.run is None:
+            return False
+        state = self.run_state(self.run)
+        return bool(state is not None and state.get("ended"))
+
+    def _states(self) -> list[dict[str, Any]]:
         try:
             replies = list(self.session.get(protocol.key(self.agent, "state"), timeout=0.5))
         except Exception:
-            return False
+            return []
+        states = []
         for reply in replies:
             if reply.ok is None:
                 continue
             try:
-                state = protocol.decode(reply.ok.payload.to_bytes())
+                states.append(protocol.decode(reply.ok.payload.to_bytes()))
             except protocol.ProtocolError:
                 continue
-            for agent in state.get("agents", []):
-                if agent.get("run") == self.run and agent.get("ended"):
-                    return True
-        return False
+        return states
 
 
 def _matching(publisher: zenoh.Publisher) -> bool:

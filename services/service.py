@@ -100,6 +100,8 @@ class AgentSlot:
     last_obs: ObsEvent | None = None
     recent: OrderedDict[tuple[int, int], ActionEvent] = field(default_factory=OrderedDict)
     """(episode, t) -> the action published for it."""
+    seen: float = field(default_factory=time.monotonic)
+    """When the agent last sent something (or the service started)."""
 
 
 class StorageFailure(RuntimeError):
@@ -145,6 +147,8 @@ class SMCService:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
+        self._sweeper: threading.Thread | None = None
+        self._sweeping = threading.Event()
         self.failed: BaseException | None = None
         """Set when the worker stopped on an error of the log or the bus (a restart resumes
         from the log)."""
@@ -166,11 +170,19 @@ class SMCService:
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
         self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
         self._worker.start()
+        if self.limits.abandon_after_s > 0:
+            self._sweeping.clear()
+            self._sweeper = threading.Thread(target=self._sweep_now_and_then, daemon=True)
+            self._sweeper.start()
         log.info("service %s up: %d agent(s) continue", self.id, len(self._slots))
         return self
 
     def stop(self) -> None:
         """Finish what is queued, snapshot, undeclare everything; safe to call twice."""
+        if self._sweeper is not None:
+            self._sweeping.set()
+            self._sweeper.join()
+            self._sweeper = None
         if self._worker is not None:
             self._tell_worker(b"stop")
             self._worker.join()
@@ -254,8 +266,14 @@ class SMCService:
                     return
             key_expr = str(sample.key_expr)
             if key_expr == self._own_key:
-                if self._own_message(sample.payload.to_bytes()):
-                    return
+                try:
+                    if self._own_message(sample.payload.to_bytes()):
+                        return
+                except StorageFailure as exc:
+                    log.error("stopping: %s", exc)
+                    with self._marks:
+                        self.failed = exc
+                        self._marks.notify_all()
                 continue
             if self.failed is not None or key_expr.count("/") != 2:
                 continue  # not sct/<agent>/<topic>; anything after a failure
@@ -283,6 +301,11 @@ class SMCService:
         """A mark of :meth:`wait_idle` (False) or the stop of :meth:`stop` (True)."""
         if message == b"stop":
             return True
+        if message == b"sweep":
+            if self.failed is None:
+                with self._lock:
+                    self._abandon_silent_runs()
+            return False
         with self._marks:
             self._marks_seen = max(self._marks_seen, int(message.split()[1]))
             self._marks.notify_all()
@@ -311,6 +334,33 @@ class SMCService:
         except Exception as exc:  # the service's own code failed on this message: drop it
             self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
 
+    def _sweep_now_and_then(self) -> None:
+        """Ask the worker to look for silent runs, a tenth of the abandon time apart."""
+        period = min(60.0, max(0.05, self.limits.abandon_after_s / 10))
+        while not self._sweeping.wait(period):
+            self._tell_worker(b"sweep")
+
+    def _abandon_silent_runs(self) -> None:
+        """End every run silent for ``limits.abandon_after_s``: an ``end`` event in the log,
+        so that no run stays open forever (an adapter that comes back gets its run refused
+        as ended, and starts a new one)."""
+        now = time.monotonic()
+        for slot in list(self._slots.values()):
+            silent = now - slot.seen
+            if silent < self.limits.abandon_after_s:
+                continue
+            end = EndEvent(run=slot.run, agent=slot.agent)
+            if self._append([end]).stored:
+                self.fold.apply(end)
+            del self._slots[slot.agent]
+            self.stats.abandoned += 1
+            log.warning(
+                "run %s of agent %s abandoned: nothing from it for %.0f s; its run is ended",
+                slot.run,
+                slot.agent,
+                silent,
+            )
+
     def _reject(self, key_expr: str, reason: str, why: str, *, traceback: bool = False) -> None:
         self.stats.rejected += 1
         self.rejections.add(reason, key_expr, why, traceback=traceback)
@@ -326,6 +376,8 @@ class SMCService:
             if st is not None and st.ended:
                 self.stats.duplicates += 1  # a repeated end of a run that has ended
                 return
+        if slot is not None and slot.run == event.run:
+            slot.seen = time.monotonic()
         if slot is None or slot.run != event.run:
             raise _Refused(
                 "no-run",
@@ -450,6 +502,7 @@ class SMCService:
                     "no-run", f"control for agent {control.agent!r}, which has no run here"
                 )
             st = self.fold.state(slot.run, control.agent)
+            slot.seen = time.monotonic()
             if control.command == "pause":
                 slot.paused = True
             elif control.command == "resume":

@@ -1,0 +1,105 @@
+"""Adapters ride out outages, a restarted adapter continues its run, and silent runs end."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from sct_model.events import ObsEvent, RunEvent
+from sensorimotor.adapters.bridge import BridgeReport, RunRefused, run_world
+from sensorimotor.services.limits import Limits
+from sensorimotor.services.link import AgentLink, LinkError
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from tests.services.toy import ToyWorld
+
+
+def test_a_run_rides_out_a_service_outage(session: zenoh.Session, tmp_path: Path) -> None:
+    """The service is stopped for 3 s (15 times the link's first timeout, more than the old
+    fixed 6 tries gave) and restarted from its log: the run goes on to its end."""
+    with SqlLog.open(str(tmp_path / "o.db")) as log:
+        service = SMCService(session, log, service_id="first").start()
+        reports: list[BridgeReport] = []
+        with AgentLink(session, "o", timeout=0.2, give_up_after=30, spin_s=0) as link:
+            worker = threading.Thread(
+                target=lambda: reports.append(run_world(ToyWorld(), link, steps=400, seed=3))
+            )
+            worker.start()
+            deadline = time.monotonic() + 20
+            while service.stats.actions < 50 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            service.stop()
+            time.sleep(3.0)
+            restarted = SMCService(session, log, replay(log).fold, service_id="second").start()
+            worker.join(60)
+            restarted.stop()
+        assert reports and reports[0].steps == 400 and reports[0].ended
+        assert reports[0].retries >= 3
+        assert replay(log, verify=True, use_snapshots=False).fold.verify_stats()["share"] == 1.0
+
+
+def test_giving_up_says_what_it_waited_for(session: zenoh.Session) -> None:
+    with AgentLink(session, "alone", timeout=0.05, give_up_after=0.3) as link:
+        link.run = "r"
+        with pytest.raises(LinkError, match=r"no action for alone t=0 after \d+ tries in 0 s"):
+            link.observe(ObsEvent(run="r", agent="alone", t=0, s=0))
+
+
+def test_a_restarted_adapter_continues_its_run_and_an_ended_one_is_refused(
+    session: zenoh.Session, tmp_path: Path
+) -> None:
+    with SqlLog.open(str(tmp_path / "c.db")) as log, SMCService(session, log) as service:
+        world = ToyWorld()
+        with AgentLink(session, "c", spin_s=0) as crashed:  # a process killed mid-run
+            crashed.wait_for_service()
+            crashed.start(
+                RunEvent(
+                    run="same",
+                    agent="c",
+                    world=world.name,
+                    n_actions=world.n_actions,
+                    n_sensors=world.n_sensors,
+                    histories=(1, 2, 3),
+                    seed=0,
+                )
+            )
+            for t in range(3):
+                crashed.observe(ObsEvent(run="same", agent="c", t=t, s=0))
+        with AgentLink(session, "c", spin_s=0) as again:
+            report = run_world(ToyWorld(), again, steps=20, run="same")
+        assert report.continued_from == 1 and report.ended
+        assert service.fold.agents[("same", "c")].model.episodes == 2
+        with AgentLink(session, "c", spin_s=0) as late, pytest.raises(RunRefused, match="ended"):
+            run_world(ToyWorld(), late, steps=5, run="same")
+        with AgentLink(session, "c", spin_s=0) as other, pytest.raises(RunRefused, match="new"):
+            run_world(ToyWorld(), other, steps=5, run="same", histories=(1,))
+
+
+def test_a_silent_run_is_abandoned(session: zenoh.Session, tmp_path: Path) -> None:
+    limits = Limits(abandon_after_s=0.3)
+    with SqlLog.open(str(tmp_path / "a.db")) as log, SMCService(session, log, limits=limits) as svc:
+        with AgentLink(session, "quiet", spin_s=0) as link:
+            link.wait_for_service()
+            link.start(
+                RunEvent(
+                    run="q",
+                    agent="quiet",
+                    world="toy",
+                    n_actions=2,
+                    n_sensors=2,
+                    histories=(1,),
+                    seed=0,
+                )
+            )
+            link.observe(ObsEvent(run="q", agent="quiet", t=0, s=0))
+            deadline = time.monotonic() + 5
+            while svc.stats.abandoned == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        assert svc.stats.abandoned == 1
+        assert svc.fold.agents[("q", "quiet")].ended
+        assert [s.event.kind for s in log.read()][-1] == "end"
