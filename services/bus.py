@@ -131,7 +131,14 @@ def open_session(settings: BusSettings) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except Exception as exc:
-        raise BusError(f"could not open a zenoh session: {one_line(exc)}") from None
+        why = one_line(exc)
+        user = _json(conf, "transport/auth/usrpwd/user")
+        if user is not None and "Unable to connect" in why:
+            why += (
+                f": the service refused user {user!r} and its password (zenoh's log says "
+                "so), or nothing listens there"
+            )
+        raise BusError(f"could not open a zenoh session: {why}") from None
     try:
         yield session
     finally:

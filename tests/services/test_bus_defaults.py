@@ -30,7 +30,8 @@ def test_what_the_file_sets_is_kept_and_flags_win(tmp_path: Path) -> None:
     f = tmp_path / "z.json5"
     f.write_text(
         '{ mode: "client", scouting: { multicast: { enabled: true } },'
-        ' listen: { endpoints: ["tcp/127.0.0.1:7001"] }, connect: { endpoints: ["tcp/127.0.0.1:7002"] } }'
+        ' listen: { endpoints: ["tcp/127.0.0.1:7001"] },'
+        ' connect: { endpoints: ["tcp/127.0.0.1:7002"] } }'
     )
     conf = BusSettings(zenoh_config=f).with_defaults(listen=("tcp/127.0.0.1:7447",)).config()
     assert get(conf, "scouting/multicast/enabled") is True
