@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
             DEFAULT_LIMITS,
             max_live_agents=args.max_agents,
             abandon_after_s=args.abandon_after * 60.0,
+            idle_after_s=args.park_after * 60.0,
         ),
     )
     return main(settings)
@@ -114,6 +115,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help=(
             "end a run that sent nothing for MIN minutes (0: never; default "
             f"{DEFAULT_LIMITS.abandon_after_s / 60.0:g})"
+        ),
+    )
+    p.add_argument(
+        "--park-after",
+        type=float,
+        default=DEFAULT_LIMITS.idle_after_s / 60.0,
+        metavar="MIN",
+        help=(
+            "an agent idle for MIN minutes leaves memory (a snapshot of it is kept) and comes "
+            f"back on its next message (0: never; default {DEFAULT_LIMITS.idle_after_s / 60.0:g})"
         ),
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")

@@ -18,6 +18,7 @@ from types import FrameType
 from sct_model.fold import Fold
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.parking import LogParking
 from sensorimotor.services.service import SPIN_S, SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
@@ -76,6 +77,7 @@ def main(
                     snapshot=snapshot,
                     spin_s=settings.spin_s,
                     limits=settings.limits,
+                    parking=LogParking(sql_log),
                 )
                 with service:
                     if ready is not None:

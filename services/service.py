@@ -50,6 +50,7 @@ from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.parking import Parking
 from sensorimotor.services.rejections import Rejections
 from sensorimotor.store.recorder import Recorder
 
@@ -74,6 +75,8 @@ class ServiceStats:
     retries: int = 0
     snapshots: int = 0
     abandoned: int = 0
+    parked: int = 0
+    returned: int = 0
     started: float = field(default_factory=time.time)
 
     def as_dict(self) -> dict[str, Any]:
@@ -86,6 +89,8 @@ class ServiceStats:
             "retries": self.retries,
             "snapshots": self.snapshots,
             "abandoned": self.abandoned,
+            "parked": self.parked,
+            "returned": self.returned,
             "uptime_s": time.time() - self.started,
         }
 
@@ -122,10 +127,14 @@ class SMCService:
         snapshot: Any = None,
         spin_s: float = SPIN_S,
         limits: Limits = DEFAULT_LIMITS,
+        parking: Parking | None = None,
     ) -> None:
         self.session = session
         self.limits = limits
         self.rejections = Rejections(log)
+        self._parking = parking
+        self._away: dict[str, tuple[str, float]] = {}
+        """Agents parked out of memory (services/parking.py): agent -> (run, last seen)."""
         self.recorder = recorder
         self.fold = fold if fold is not None else Fold()
         self.id = service_id or uuid.uuid4().hex[:8]
@@ -170,7 +179,7 @@ class SMCService:
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
         self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
         self._worker.start()
-        if self.limits.abandon_after_s > 0:
+        if self.limits.abandon_after_s > 0 or self._parks():
             self._sweeping.clear()
             self._sweeper = threading.Thread(target=self._sweep_now_and_then, daemon=True)
             self._sweeper.start()
@@ -217,8 +226,8 @@ class SMCService:
         self.session.put(self._own_key, message, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def take_snapshot(self) -> None:
-        if self._snapshot is None or self.failed is not None:
-            return
+        if self._snapshot is None or self.failed is not None or self._away:
+            return  # with agents parked the fold is not all of the log: the next one will be
         with self._lock:
             seq = self.recorder.last_seq()
             if seq == 0:
@@ -245,12 +254,15 @@ class SMCService:
             elif isinstance(e, ActionEvent) and st.last_action == (e.t, e.a):
                 slot.recent[(st.model.episodes, e.t)] = e
         for slot in self._slots.values():  # older than the tail: the fold still knows a(t)
-            st = self.fold.agents[(slot.run, slot.agent)]
-            last = st.last_action
-            if last is not None and (st.model.episodes, last[0]) not in slot.recent:
-                slot.recent[(st.model.episodes, last[0])] = ActionEvent(
-                    run=slot.run, agent=slot.agent, t=last[0], a=last[1], mode="recalled"
-                )
+            self._recall_from_fold(slot)
+
+    def _recall_from_fold(self, slot: AgentSlot) -> None:
+        st = self.fold.agents[(slot.run, slot.agent)]
+        last = st.last_action
+        if last is not None and (st.model.episodes, last[0]) not in slot.recent:
+            slot.recent[(st.model.episodes, last[0])] = ActionEvent(
+                run=slot.run, agent=slot.agent, t=last[0], a=last[1], mode="recalled"
+            )
 
     # -- receiving ------------------------------------------------------------------------
     def _work(self) -> None:
@@ -305,6 +317,7 @@ class SMCService:
             if self.failed is None:
                 with self._lock:
                     self._abandon_silent_runs()
+                    self._park_idle_agents()
             return False
         with self._marks:
             self._marks_seen = max(self._marks_seen, int(message.split()[1]))
@@ -334,16 +347,57 @@ class SMCService:
         except Exception as exc:  # the service's own code failed on this message: drop it
             self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
 
+    def _parks(self) -> bool:
+        return self._parking is not None and self.limits.idle_after_s > 0
+
     def _sweep_now_and_then(self) -> None:
-        """Ask the worker to look for silent runs, a tenth of the abandon time apart."""
-        period = min(60.0, max(0.05, self.limits.abandon_after_s / 10))
+        """Ask the worker to look for silent runs and idle agents, a tenth of the shorter
+        of the two times apart."""
+        times = [self.limits.abandon_after_s, self.limits.idle_after_s if self._parks() else 0]
+        period = min(60.0, max(0.05, min(t for t in times if t > 0) / 10))
         while not self._sweeping.wait(period):
             self._tell_worker(b"sweep")
+
+    def _park_idle_agents(self) -> None:
+        """Agents idle for ``limits.idle_after_s`` leave memory (services/parking.py)."""
+        if self._parking is None or not self._parks():
+            return
+        now, seq = time.monotonic(), None
+        for slot in list(self._slots.values()):
+            if now - slot.seen < self.limits.idle_after_s:
+                continue
+            seq = self.recorder.last_seq() if seq is None else seq
+            key = (slot.run, slot.agent)
+            try:
+                self._parking.park(self.fold, self.fold.agents[key], seq)
+            except Exception as exc:  # it stays in memory; the log is the truth anyway
+                self.rejections.add("park-failed", slot.agent, str(exc))
+                continue
+            del self.fold.agents[key], self._slots[slot.agent]
+            self._away[slot.agent] = (slot.run, slot.seen)
+            self.stats.parked += 1
+
+    def _come_back(self, agent: str, run: str | None = None) -> AgentSlot | None:
+        """The slot of a parked agent, brought back from its snapshot and the log."""
+        away = self._away.get(agent)
+        if away is None or self._parking is None or (run is not None and away[0] != run):
+            return None
+        st = self._parking.fetch(self.fold, away[0], agent)  # may fail: it stays parked
+        del self._away[agent]
+        if st is None or st.ended:
+            return None
+        self.fold.agents[(away[0], agent)] = st
+        slot = self._slots[agent] = AgentSlot(away[0], agent)
+        self._recall_from_fold(slot)
+        self.stats.returned += 1
+        return slot
 
     def _abandon_silent_runs(self) -> None:
         """End every run silent for ``limits.abandon_after_s``: an ``end`` event in the log,
         so that no run stays open forever (an adapter that comes back gets its run refused
         as ended, and starts a new one)."""
+        if self.limits.abandon_after_s <= 0:
+            return
         now = time.monotonic()
         for slot in list(self._slots.values()):
             silent = now - slot.seen
@@ -353,13 +407,21 @@ class SMCService:
             if self._append([end]).stored:
                 self.fold.apply(end)
             del self._slots[slot.agent]
-            self.stats.abandoned += 1
-            log.warning(
-                "run %s of agent %s abandoned: nothing from it for %.0f s; its run is ended",
-                slot.run,
-                slot.agent,
-                silent,
-            )
+            self._abandoned(slot.run, slot.agent, silent)
+        for agent, (run, seen) in list(self._away.items()):  # parked: the log only
+            if now - seen >= self.limits.abandon_after_s:
+                self._append([EndEvent(run=run, agent=agent)])
+                del self._away[agent]
+                self._abandoned(run, agent, now - seen)
+
+    def _abandoned(self, run: str, agent: str, silent: float) -> None:
+        self.stats.abandoned += 1
+        log.warning(
+            "run %s of agent %s abandoned: nothing from it for %.0f s; its run is ended",
+            run,
+            agent,
+            silent,
+        )
 
     def _reject(self, key_expr: str, reason: str, why: str, *, traceback: bool = False) -> None:
         self.stats.rejected += 1
@@ -370,7 +432,7 @@ class SMCService:
         if isinstance(event, RunEvent):
             self._run(event)
             return
-        slot = self._slots.get(event.agent)
+        slot = self._slots.get(event.agent) or self._come_back(event.agent, event.run)
         if isinstance(event, EndEvent) and (slot is None or slot.run != event.run):
             st = self.fold.agents.get((event.run, event.agent))
             if st is not None and st.ended:
@@ -401,9 +463,10 @@ class SMCService:
             raise FoldError(f"{event.kind} events are the service's own; not accepted")
 
     def _run(self, event: RunEvent) -> None:
-        if (event.run, event.agent) in self.fold.agents:
+        if (event.run, event.agent) in self.fold.agents or self._come_back(event.agent, event.run):
             self.stats.duplicates += 1  # a retried run announcement
             return
+        self._away.pop(event.agent, None)  # a new run: the parked one stays in the log
         name = event.config.get("strategy", "schema")
         if name not in STRATEGIES:
             raise FoldError(f"run config strategy {name!r}; allowed: {', '.join(STRATEGIES)}")
@@ -477,7 +540,7 @@ class SMCService:
     def _maybe_snapshot(self) -> None:
         """Snapshot once enough is logged; called after an event is both logged and folded,
         so the snapshot covers exactly the log up to its seq."""
-        if not self.snapshot_every or self._since_snapshot < self.snapshot_every:
+        if not self.snapshot_every or self._since_snapshot < self.snapshot_every or self._away:
             return
         if self._snapshot is not None:
             self._snapshot(self.fold, self.recorder.last_seq())
@@ -496,7 +559,7 @@ class SMCService:
     # -- control and state ----------------------------------------------------------------
     def _control(self, control: protocol.Control) -> None:
         with self._lock:
-            slot = self._slots.get(control.agent)
+            slot = self._slots.get(control.agent) or self._come_back(control.agent)
             if slot is None:
                 raise _Refused(
                     "no-run", f"control for agent {control.agent!r}, which has no run here"

@@ -12,6 +12,7 @@ import zenoh
 from sct_model.events import ObsEvent, RunEvent
 from sensorimotor.adapters.bridge import BridgeReport, RunRefused, run_world
 from sensorimotor.services.limits import Limits
+from sensorimotor.services.parking import LogParking
 from sensorimotor.services.link import AgentLink, LinkError
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
@@ -103,3 +104,50 @@ def test_a_silent_run_is_abandoned(session: zenoh.Session, tmp_path: Path) -> No
         assert svc.stats.abandoned == 1
         assert svc.fold.agents[("q", "quiet")].ended
         assert [s.event.kind for s in log.read()][-1] == "end"
+
+
+def test_an_idle_agent_leaves_memory_and_comes_back_exactly(
+    session: zenoh.Session, tmp_path: Path
+) -> None:
+    limits = Limits(idle_after_s=0.2, abandon_after_s=0)
+    with SqlLog.open(str(tmp_path / "p.db")) as log:
+        svc = SMCService(session, log, limits=limits, parking=LogParking(log)).start()
+        try:
+            world = ToyWorld()
+            with AgentLink(session, "idle", spin_s=0, give_up_after=5) as link:
+                link.wait_for_service()
+                link.start(
+                    RunEvent(
+                        run="p",
+                        agent="idle",
+                        world=world.name,
+                        n_actions=world.n_actions,
+                        n_sensors=world.n_sensors,
+                        histories=(1, 2),
+                        seed=4,
+                    )
+                )
+                s, _ = world.reset(seed=4)
+                t = 0
+                for phase in range(3):
+                    for _ in range(15):
+                        a = link.observe(ObsEvent(run="p", agent="idle", t=t, s=s)).a
+                        s, feedback, _ = world.step(a)
+                        if feedback:
+                            link.reward(t, feedback)
+                        t += 1
+                    if (
+                        phase < 2
+                    ):  # idle: it leaves memory, then its next observation brings it back
+                        deadline = time.monotonic() + 5
+                        while ("p", "idle") in svc.fold.agents and time.monotonic() < deadline:
+                            time.sleep(0.02)
+                        assert ("p", "idle") not in svc.fold.agents
+                link.observe(ObsEvent(run="p", agent="idle", t=t, s=s))
+                assert svc.stats.parked == 2 and svc.stats.returned == 2
+                assert link.end()
+        finally:
+            svc.stop()
+        verified = replay(log, verify=True, use_snapshots=False).fold
+        assert verified.verify_stats()["share"] == 1.0  # every decision after a return equal
+        assert verified.agents[("p", "idle")].model.total_steps == 45
