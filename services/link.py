@@ -186,7 +186,8 @@ class AgentLink:
             if time.monotonic() > deadline:
                 raise LinkError(
                     f"no SMC service subscribes to {protocol.key(self.agent, 'obs')} after "
-                    f"{timeout:.0f} s: is `sct serve` running and are the endpoints right?"
+                    f"{timeout:.0f} s: is `sct serve` running, are the endpoints right, and "
+                    "(with a zenoh config) do the user name and password match the service's?"
                 )
             time.sleep(0.01)
 

@@ -281,3 +281,39 @@ def test_a_damaged_log_through_the_real_command_prints_no_traceback(tmp_path: Pa
     )
     assert done.returncode == 2
     assert "Traceback" not in done.stderr and "error:" in done.stderr
+
+
+@pytest.mark.skipif(not ROOT or shutil.which("setpriv") is None, reason="needs root and setpriv")
+def test_an_unreadable_log_as_an_unprivileged_user(tmp_path: Path) -> None:
+    """Root reads every file, so the unreadable-file case runs as nobody here."""
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="sct-unreadable-"))
+    try:
+        folder.chmod(0o755)
+        db = good_log(folder / "u.db", steps=5)
+        db.chmod(0)
+        done = subprocess.run(
+            [
+                "setpriv",
+                "--reuid=65534",
+                "--regid=65534",
+                "--clear-groups",
+                sys.executable,
+                "-m",
+                "sensorimotor.cli.main",
+                "replay",
+                "--db",
+                str(db),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=folder,
+            env={"PATH": os.environ.get("PATH", ""), "HOME": str(folder)},
+        )
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "cannot read" in done.stderr and "Permission denied" in done.stderr, done.stderr

@@ -12,8 +12,8 @@ import zenoh
 from sct_model.events import ObsEvent, RunEvent
 from sensorimotor.adapters.bridge import BridgeReport, RunRefused, run_world
 from sensorimotor.services.limits import Limits
-from sensorimotor.services.parking import LogParking
 from sensorimotor.services.link import AgentLink, LinkError
+from sensorimotor.services.parking import LogParking
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
