@@ -43,7 +43,7 @@ SPIN_S = 0.002
 """How long :meth:`AgentLink.observe` polls for the action before it sleeps between polls."""
 GIVE_UP_AFTER_S = 300.0
 """How long a link waits for an action through an outage before it gives up (5 minutes)."""
-MAX_BACKOFF_S = 15.0
+MAX_BACKOFF_S = 5.0
 """The longest wait between two tries."""
 
 log = logging.getLogger("sct.link")
