@@ -590,8 +590,11 @@ class SMCService:
             log.info("agent %s: %s %s", control.agent, control.command, control.value or "")
 
     def state(self, agent: str | None = None) -> dict[str, Any]:
-        """The model state of one agent (or all), as the queryable answers it."""
+        """The model state of one agent (or all), as the queryable answers it; a parked
+        agent asked for by name comes back for it (all: only those in memory)."""
         with self._lock:
+            if agent is not None and agent in self._away:
+                self._come_back(agent)
             agents = [
                 {
                     **st.summary(),

@@ -145,6 +145,11 @@ def test_an_idle_agent_leaves_memory_and_comes_back_exactly(
                         assert ("p", "idle") not in svc.fold.agents
                 link.observe(ObsEvent(run="p", agent="idle", t=t, s=s))
                 assert svc.stats.parked == 2 and svc.stats.returned == 2
+                deadline = time.monotonic() + 5
+                while svc.stats.parked < 3 and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                assert link.run_state("p") is not None  # asked by name, it comes back
+                assert svc.stats.returned == 3
                 assert link.end()
         finally:
             svc.stop()
