@@ -149,6 +149,11 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
             )
         if "unable to open" in message:
             return LogError(cannot_open(path, message))
+        if "locked" in message:
+            return LogError(
+                f"the log {path} is locked ({message}): another program holds its write lock "
+                "for more than 10 s (another `sct serve` on the same file?)"
+            )
         if "disk is full" in message or "disk I/O" in message:
             return LogError(f"the log {path}: {message} (is the disk full?)")
         return LogError(f"the log {path}: {message}")

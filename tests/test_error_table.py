@@ -317,3 +317,23 @@ def test_an_unreadable_log_as_an_unprivileged_user(tmp_path: Path) -> None:
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
     assert "cannot read" in done.stderr and "Permission denied" in done.stderr, done.stderr
+
+
+@pytest.mark.slow
+def test_a_log_locked_by_another_writer_is_named_as_such(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Another program holds the write lock past the 10 s busy timeout (about 10 s)."""
+    import sqlite3
+
+    db = good_log(tmp_path / "locked.db", steps=5)
+    holder = sqlite3.connect(db, isolation_level=None)
+    try:
+        holder.execute("BEGIN IMMEDIATE")
+        code = main(["serve", "--db", str(db)])
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "is locked (database is locked): another program holds its write lock" in err
