@@ -49,10 +49,12 @@ def main(
 ) -> int:
     """Run the service until ``stop`` is set (or SIGINT/SIGTERM); the exit code."""
     stop = stop or threading.Event()
-    settings.bus.config()  # a bad bus setting is refused before the log is touched
     restore = _install_signals(stop)
     try:
-        with SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log:  # type: ignore[arg-type]
+        with (  # the bus first: a bad zenoh setting leaves no new log behind
+            open_session(settings.bus) as session,
+            SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log,  # type: ignore[arg-type]
+        ):
             sql_log.check_writable()  # refused now, not on the first message
             result = replay(sql_log, progress=False)
             log.info(
@@ -67,25 +69,24 @@ def main(
                 save_snapshot(sql_log, fold, seq)
                 prune_snapshots(sql_log, keep=2)
 
-            with open_session(settings.bus) as session:
-                service = SMCService(
-                    session,
-                    sql_log,
-                    result.fold,
-                    service_id=settings.service_id,
-                    snapshot_every=settings.snapshot_every,
-                    snapshot=snapshot,
-                    spin_s=settings.spin_s,
-                    limits=settings.limits,
-                    parking=LogParking(sql_log),
-                )
-                with service:
-                    if ready is not None:
-                        ready(service)
-                    while not stop.wait(0.1):
-                        if service.failed is not None:
-                            break
-                failed = service.failed
+            service = SMCService(
+                session,
+                sql_log,
+                result.fold,
+                service_id=settings.service_id,
+                snapshot_every=settings.snapshot_every,
+                snapshot=snapshot,
+                spin_s=settings.spin_s,
+                limits=settings.limits,
+                parking=LogParking(sql_log),
+            )
+            with service:
+                if ready is not None:
+                    ready(service)
+                while not stop.wait(0.1):
+                    if service.failed is not None:
+                        break
+            failed = service.failed
         if failed is not None:
             log.error(
                 "the service stopped: %s. Nothing it acknowledged is lost; fix the log "

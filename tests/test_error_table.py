@@ -218,6 +218,13 @@ CASES = [
         r"database 'mysql' is not supported",
     ),
     Case(
+        "serve: zenoh password file missing",
+        lambda d: _bad_auth(d),
+        2,
+        r"could not open a zenoh session: .*Invalid user-password dictionary file",
+        lambda d: not (d / "s.db").exists(),
+    ),
+    Case(
         "serve: zenoh config missing",
         lambda d: ["serve", "--db", str(d / "s.db"), "--zenoh-config", str(d / "z.json5")],
         2,
@@ -230,6 +237,23 @@ CASES = [
         r"zenoh config file .*z.json5",
     ),
 ]
+
+
+def _bad_auth(d: Path) -> list[str]:
+    conf = d / "auth.json5"
+    conf.write_text(
+        '{ transport: { auth: { usrpwd: { user: "s", password: "p", '
+        f'dictionary_file: "{d / "no-such-users.txt"}" }} }} }} }}'
+    )
+    return [
+        "serve",
+        "--db",
+        str(d / "s.db"),
+        "--zenoh-config",
+        str(conf),
+        "--listen",
+        "tcp/127.0.0.1:0",
+    ]
 
 
 def _touch(path: Path) -> Path:
