@@ -10,10 +10,13 @@ sct/<agent>/obs         adapter                     ``obs`` events
 sct/<agent>/reward      adapter, observer, person   ``reward`` events
 sct/<agent>/object      adapter, experimenter       ``object`` events
 sct/<agent>/action      service                     ``action`` events, after they are logged
-sct/<agent>/control     anyone                      control messages (phase, strategy, pause)
+sct/<agent>/control     person (operator)           control messages (phase, strategy, pause)
 sct/<agent>/state       service (queryable)         the agent's model state, on request
 sct/live/<role>/<id>    every process (liveliness)  -
 ======================  ==========================  =========================================
+
+On an open bus anyone can publish on any of these keys; the locked-down configuration of
+docs/security.md lets only the publishers named here do so.
 
 Every payload is MessagePack (msgspec): an event is the dict of the events contract
 (``event_to_dict``), a control message ``{"kind": "control", "agent", "command", ...}``, a state
