@@ -7,10 +7,12 @@ import logging
 import signal
 import sys
 import threading
+from dataclasses import replace
 from types import FrameType
 
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from sensorimotor.services.daemon import ServeSettings, main
+from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.service import SPIN_S, SMCService
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -46,6 +48,12 @@ def run(args: argparse.Namespace) -> int:
         service_id=args.id,
         spin_s=args.spin_ms / 1000.0,
         strict=args.strict,
+        limits=replace(
+            DEFAULT_LIMITS,
+            max_live_agents=args.max_agents,
+            abandon_after_s=args.abandon_after * 60.0,
+            idle_after_s=args.park_after * 60.0,
+        ),
     )
     interrupted = threading.Event()
 
@@ -134,6 +142,36 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help=(
             "refuse to start on a log that holds an event the fold does not take (default: "
             "skip such events with a warning; `sct log info --check` lists them)"
+        ),
+    )
+    p.add_argument(
+        "--max-agents",
+        type=int,
+        default=DEFAULT_LIMITS.max_live_agents,
+        metavar="N",
+        help=(
+            "running agents at most; more runs are refused "
+            f"(default {DEFAULT_LIMITS.max_live_agents})"
+        ),
+    )
+    p.add_argument(
+        "--abandon-after",
+        type=float,
+        default=DEFAULT_LIMITS.abandon_after_s / 60.0,
+        metavar="MIN",
+        help=(
+            "end a run that sent nothing for MIN minutes (0: never; default "
+            f"{DEFAULT_LIMITS.abandon_after_s / 60.0:g})"
+        ),
+    )
+    p.add_argument(
+        "--park-after",
+        type=float,
+        default=DEFAULT_LIMITS.idle_after_s / 60.0,
+        metavar="MIN",
+        help=(
+            "an agent idle for MIN minutes leaves memory (a snapshot of it is kept) and comes "
+            f"back on its next message (0: never; default {DEFAULT_LIMITS.idle_after_s / 60.0:g})"
         ),
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")

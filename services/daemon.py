@@ -17,6 +17,8 @@ from types import FrameType
 
 from sct_model.fold import Fold
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
+from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.parking import LogParking
 from sensorimotor.services.service import SPIN_S, SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
@@ -38,6 +40,8 @@ class ServeSettings:
     """How long the worker polls for the next message before it blocks (0: never polls)."""
     strict: bool = False
     """Refuse a log that holds an event the fold does not take (default: skip it, warn)."""
+    limits: Limits = DEFAULT_LIMITS
+    """What the service accepts and holds (services/limits.py)."""
 
 
 def main(
@@ -49,7 +53,11 @@ def main(
     stop = stop or threading.Event()
     restore = _install_signals(stop)
     try:
-        with SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log:  # type: ignore[arg-type]
+        with (  # the bus first: a bad zenoh setting leaves no new log behind
+            open_session(settings.bus) as session,
+            SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log,  # type: ignore[arg-type]
+        ):
+            sql_log.check_writable()  # refused now, not on the first message
             result = replay(sql_log, progress=False, strict=settings.strict)
             if result.skipped:  # a log written before the write-time rule, or by hand
                 seq, why = result.skipped[0]
@@ -73,25 +81,30 @@ def main(
                 save_snapshot(sql_log, fold, seq)
                 prune_snapshots(sql_log, keep=2)
 
-            with open_session(settings.bus) as session:
-                service = SMCService(
-                    session,
-                    sql_log,
-                    result.fold,
-                    service_id=settings.service_id,
-                    snapshot_every=settings.snapshot_every,
-                    snapshot=snapshot,
-                    spin_s=settings.spin_s,
-                )
-                with service:
-                    if ready is not None:
-                        ready(service)
-                    while not stop.wait(0.1):
-                        if service.failed is not None:
-                            break
-                failed = service.failed
+            service = SMCService(
+                session,
+                sql_log,
+                result.fold,
+                service_id=settings.service_id,
+                snapshot_every=settings.snapshot_every,
+                snapshot=snapshot,
+                spin_s=settings.spin_s,
+                limits=settings.limits,
+                parking=LogParking(sql_log),
+            )
+            with service:
+                if ready is not None:
+                    ready(service)
+                while not stop.wait(0.1):
+                    if service.failed is not None:
+                        break
+            failed = service.failed
         if failed is not None:
-            log.error("the service stopped on an error: %s", failed)
+            log.error(
+                "the service stopped: %s. Nothing it acknowledged is lost; fix the log "
+                "(free disk space, restore the database) and start it again to resume",
+                failed,
+            )
             return 1
         log.info("service stopped")
         return 0

@@ -10,9 +10,13 @@ one transaction, and only then publishes the action.  A refused event is counted
 once per reason and key, and never stored.
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
-them in arrival order, so an agent's events are folded in the order they are logged.  A
-malformed or unknown message is counted, logged once per key, and dropped: it never reaches
-the log.
+them in arrival order, so an agent's events are folded in the order they are logged.
+Whatever goes wrong while handling one message (malformed, over a limit of
+:class:`~sensorimotor.services.limits.Limits`, out of order, or a failure of the service's own
+code) drops that message: it is counted by reason, logged once per reason, shown in the state
+reply, and never reaches the log.  Only a failure of the log itself (a full disk, a lost
+database) stops the service, since what it acknowledges must be stored; a restart resumes
+from the log.
 
 After each message the worker polls the channel for ``spin_s`` (2 ms by default, yielding the
 CPU between polls) before it blocks: in a closed loop the next observation comes well within
@@ -24,11 +28,10 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import threading
 import time
 import uuid
-from collections import Counter, OrderedDict
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,6 +52,9 @@ from sct_model.fold import Fold, FoldError
 from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
+from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.parking import Parking
+from sensorimotor.services.rejections import Rejections
 from sensorimotor.store.recorder import Recorder
 
 log = logging.getLogger("sct.service")
@@ -71,7 +77,9 @@ class ServiceStats:
     rejected: int = 0
     retries: int = 0
     snapshots: int = 0
-    by_key: Counter[str] = field(default_factory=Counter)
+    abandoned: int = 0
+    parked: int = 0
+    returned: int = 0
     started: float = field(default_factory=time.time)
 
     def as_dict(self) -> dict[str, Any]:
@@ -83,6 +91,9 @@ class ServiceStats:
             "rejected": self.rejected,
             "retries": self.retries,
             "snapshots": self.snapshots,
+            "abandoned": self.abandoned,
+            "parked": self.parked,
+            "returned": self.returned,
             "uptime_s": time.time() - self.started,
         }
 
@@ -97,6 +108,12 @@ class AgentSlot:
     last_obs: ObsEvent | None = None
     recent: OrderedDict[tuple[int, int], ActionEvent] = field(default_factory=OrderedDict)
     """(episode, t) -> the action published for it."""
+    seen: float = field(default_factory=time.monotonic)
+    """When the agent last sent something (or the service started)."""
+
+
+class StorageFailure(RuntimeError):
+    """The log could not store what the service must acknowledge: the service stops."""
 
 
 class SMCService:
@@ -112,8 +129,15 @@ class SMCService:
         snapshot_every: int = 0,
         snapshot: Any = None,
         spin_s: float = SPIN_S,
+        limits: Limits = DEFAULT_LIMITS,
+        parking: Parking | None = None,
     ) -> None:
         self.session = session
+        self.limits = limits
+        self.rejections = Rejections(log)
+        self._parking = parking
+        self._away: dict[str, tuple[str, float]] = {}
+        """Agents parked out of memory (services/parking.py): agent -> (run, last seen)."""
         self.recorder = recorder
         self.fold = fold if fold is not None else Fold()
         self.id = service_id or uuid.uuid4().hex[:8]
@@ -132,10 +156,11 @@ class SMCService:
         self._marks_seen = 0
         self._lock = threading.Lock()
         self._slots: dict[str, AgentSlot] = {}
-        self._warned: set[tuple[str, str]] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
+        self._sweeper: threading.Thread | None = None
+        self._sweeping = threading.Event()
         self.failed: BaseException | None = None
         """Set when the worker stopped on an error of the log or the bus (a restart resumes
         from the log)."""
@@ -157,11 +182,19 @@ class SMCService:
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
         self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
         self._worker.start()
+        if self.limits.abandon_after_s > 0 or self._parks():
+            self._sweeping.clear()
+            self._sweeper = threading.Thread(target=self._sweep_now_and_then, daemon=True)
+            self._sweeper.start()
         log.info("service %s up: %d agent(s) continue", self.id, len(self._slots))
         return self
 
     def stop(self) -> None:
         """Finish what is queued, snapshot, undeclare everything; safe to call twice."""
+        if self._sweeper is not None:
+            self._sweeping.set()
+            self._sweeper.join()
+            self._sweeper = None
         if self._worker is not None:
             self._tell_worker(b"stop")
             self._worker.join()
@@ -196,8 +229,8 @@ class SMCService:
         self.session.put(self._own_key, message, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def take_snapshot(self) -> None:
-        if self._snapshot is None or self.failed is not None:
-            return
+        if self._snapshot is None or self.failed is not None or self._away:
+            return  # with agents parked the fold is not all of the log: the next one will be
         with self._lock:
             seq = self.recorder.last_seq()
             if seq == 0:
@@ -225,12 +258,15 @@ class SMCService:
             elif isinstance(e, ActionEvent) and st.last_action == (e.t, e.a):
                 slot.recent[(st.episode, e.t)] = e
         for slot in self._slots.values():  # older than the tail: the fold still knows a(t)
-            st = self.fold.position(slot.run, slot.agent)
-            last = st.last_action
-            if last is not None and (st.episode, last[0]) not in slot.recent:
-                slot.recent[(st.episode, last[0])] = ActionEvent(
-                    run=slot.run, agent=slot.agent, t=last[0], a=last[1], mode="recalled"
-                )
+            self._recall_from_fold(slot)
+
+    def _recall_from_fold(self, slot: AgentSlot) -> None:
+        st = self.fold.position(slot.run, slot.agent)
+        last = st.last_action
+        if last is not None and (st.episode, last[0]) not in slot.recent:
+            slot.recent[(st.episode, last[0])] = ActionEvent(
+                run=slot.run, agent=slot.agent, t=last[0], a=last[1], mode="recalled"
+            )
 
     # -- receiving ------------------------------------------------------------------------
     def _work(self) -> None:
@@ -246,8 +282,14 @@ class SMCService:
                     return
             key_expr = str(sample.key_expr)
             if key_expr == self._own_key:
-                if self._own_message(sample.payload.to_bytes()):
-                    return
+                try:
+                    if self._own_message(sample.payload.to_bytes()):
+                        return
+                except StorageFailure as exc:
+                    log.error("stopping: %s", exc)
+                    with self._marks:
+                        self.failed = exc
+                        self._marks.notify_all()
                 continue
             if self.failed is not None or key_expr.count("/") != 2:
                 continue  # not sct/<agent>/<topic>; anything after a failure
@@ -256,7 +298,7 @@ class SMCService:
             try:
                 self.handle(key_expr, sample.payload.to_bytes())
             except Exception as exc:  # the log or the bus failed: the fold may be ahead of it
-                log.exception("stopping: could not handle a message on %s", key_expr)
+                log.error("stopping: could not handle a message on %s: %s", key_expr, exc)
                 with self._marks:
                     self.failed = exc
                     self._marks.notify_all()
@@ -275,6 +317,12 @@ class SMCService:
         """A mark of :meth:`wait_idle` (False) or the stop of :meth:`stop` (True)."""
         if message == b"stop":
             return True
+        if message == b"sweep":
+            if self.failed is None:
+                with self._lock:
+                    self._abandon_silent_runs()
+                    self._park_idle_agents()
+            return False
         with self._marks:
             self._marks_seen = max(self._marks_seen, int(message.split()[1]))
             self._marks.notify_all()
@@ -286,41 +334,120 @@ class SMCService:
         try:
             agent, topic = protocol.split_key(key_expr)
             if topic == "control":
-                self._control(protocol.decode_control(payload, agent))
+                self._control(protocol.decode_control(payload, agent, self.limits))
                 return
-            event = protocol.decode_event(payload, agent, topic)
+            event = protocol.decode_event(payload, agent, topic, self.limits)
             with self._lock:
                 self._event(event)
                 self._maybe_snapshot()
-        except (protocol.ProtocolError, FoldError, EventError) as exc:
-            self._reject(key_expr, str(exc))
+        except StorageFailure:
+            raise
+        except protocol.ProtocolError as exc:
+            self._reject(key_expr, exc.reason, str(exc))
+        except _Refused as exc:
+            self._reject(key_expr, exc.reason, str(exc))
+        except (FoldError, EventError) as exc:
+            self._reject(key_expr, "bad-event", str(exc))
+        except Exception as exc:  # the service's own code failed on this message: drop it
+            self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
 
-    def _reject(self, key_expr: str, why: str) -> None:
+    def _parks(self) -> bool:
+        return self._parking is not None and self.limits.idle_after_s > 0
+
+    def _sweep_now_and_then(self) -> None:
+        """Ask the worker to look for silent runs and idle agents, a tenth of the shorter
+        of the two times apart."""
+        times = [self.limits.abandon_after_s, self.limits.idle_after_s if self._parks() else 0]
+        period = min(60.0, max(0.05, min(t for t in times if t > 0) / 10))
+        while not self._sweeping.wait(period):
+            self._tell_worker(b"sweep")
+
+    def _park_idle_agents(self) -> None:
+        """Agents idle for ``limits.idle_after_s`` leave memory (services/parking.py)."""
+        if self._parking is None or not self._parks():
+            return
+        now, seq = time.monotonic(), None
+        for slot in list(self._slots.values()):
+            if now - slot.seen < self.limits.idle_after_s:
+                continue
+            seq = self.recorder.last_seq() if seq is None else seq
+            key = (slot.run, slot.agent)
+            try:
+                self._parking.park(self.fold, self.fold.agents[key], seq)
+            except Exception as exc:  # it stays in memory; the log is the truth anyway
+                self.rejections.add("park-failed", slot.agent, str(exc))
+                continue
+            del self.fold.agents[key], self._slots[slot.agent]
+            self._away[slot.agent] = (slot.run, slot.seen)
+            self.stats.parked += 1
+
+    def _come_back(self, agent: str, run: str | None = None) -> AgentSlot | None:
+        """The slot of a parked agent, brought back from its snapshot and the log."""
+        away = self._away.get(agent)
+        if away is None or self._parking is None or (run is not None and away[0] != run):
+            return None
+        st = self._parking.fetch(self.fold, away[0], agent)  # may fail: it stays parked
+        del self._away[agent]
+        if st is None or st.ended:
+            return None
+        self.fold.agents[(away[0], agent)] = st
+        slot = self._slots[agent] = AgentSlot(away[0], agent)
+        self._recall_from_fold(slot)
+        self.stats.returned += 1
+        return slot
+
+    def _abandon_silent_runs(self) -> None:
+        """End every run silent for ``limits.abandon_after_s``: an ``end`` event in the log,
+        so that no run stays open forever (an adapter that comes back gets its run refused
+        as ended, and starts a new one)."""
+        if self.limits.abandon_after_s <= 0:
+            return
+        now = time.monotonic()
+        for slot in list(self._slots.values()):
+            silent = now - slot.seen
+            if silent < self.limits.abandon_after_s:
+                continue
+            end = EndEvent(run=slot.run, agent=slot.agent)
+            if self.fold.apply(end):  # the fold first: the log holds only what it takes
+                self._append([end])
+            del self._slots[slot.agent]
+            self._abandoned(slot.run, slot.agent, silent)
+        for agent, (run, seen) in list(self._away.items()):  # parked: the log only
+            if now - seen >= self.limits.abandon_after_s:
+                self._append([EndEvent(run=run, agent=agent)])
+                del self._away[agent]
+                self._abandoned(run, agent, now - seen)
+
+    def _abandoned(self, run: str, agent: str, silent: float) -> None:
+        self.stats.abandoned += 1
+        log.warning(
+            "run %s of agent %s abandoned: nothing from it for %.0f s; its run is ended",
+            run,
+            agent,
+            silent,
+        )
+
+    def _reject(self, key_expr: str, reason: str, why: str, *, traceback: bool = False) -> None:
         self.stats.rejected += 1
-        self.stats.by_key[key_expr] += 1
-        reason = re.sub(r"\d+", "N", why)  # one warning per kind of reason, whatever t or s
-        if (key_expr, reason) not in self._warned and len(self._warned) < 4096:
-            self._warned.add((key_expr, reason))
-            log.warning(
-                "refused a message on %s: %s (further ones like it on this key are counted)",
-                key_expr,
-                why,
-            )
+        self.rejections.add(reason, key_expr, why, traceback=traceback)
 
     # -- events ---------------------------------------------------------------------------
     def _event(self, event: Event) -> None:
         if isinstance(event, RunEvent):
             self._run(event)
             return
-        slot = self._slots.get(event.agent)
+        slot = self._slots.get(event.agent) or self._come_back(event.agent, event.run)
         ended = self.fold.knows(event.run, event.agent) and self._ended(event)
         if isinstance(event, EndEvent) and (slot is None or slot.run != event.run) and ended:
             self.stats.duplicates += 1  # a repeated end of a run that has ended
             return
+        if slot is not None and slot.run == event.run:
+            slot.seen = time.monotonic()
         if slot is None or slot.run != event.run:
-            raise FoldError(
+            raise _Refused(
+                "no-run",
                 f"{event.kind} event for run {event.run!r} of agent "
-                f"{event.agent!r}, which has no running run here"
+                f"{event.agent!r}, which has no running run here",
             )
         if isinstance(event, ObsEvent):
             self._obs(slot, event)
@@ -345,6 +472,16 @@ class SMCService:
         return self.fold.position(event.run, event.agent).ended
 
     def _run(self, event: RunEvent) -> None:
+        self._come_back(event.agent, event.run)  # a parked run announced again
+        if not self.fold.knows(event.run, event.agent):
+            self._away.pop(event.agent, None)  # a new run: a parked one stays in the log
+            if event.agent not in self._slots and len(self._slots) >= self.limits.max_live_agents:
+                raise _Refused(
+                    "too-many-agents",
+                    f"run {event.run!r} of agent {event.agent!r}: this service already runs "
+                    f"{len(self._slots)} agents; allowed: at most {self.limits.max_live_agents} "
+                    "(end a run, or start another service)",
+                )
         # the fold refuses a run whose strategy or model cannot be, or another run event for
         # a stream that has one; the same one again is a retried announcement
         if not self.fold.apply(event):
@@ -394,7 +531,12 @@ class SMCService:
         self._publish(action)
 
     def _append(self, events: list[Event]) -> Any:
-        receipt = self.recorder.append(events)
+        try:
+            receipt = self.recorder.append(events)
+        except Exception as exc:  # nothing of it is stored: stop before acknowledging it
+            raise StorageFailure(
+                f"the log could not store {events[0].kind} event(s): {exc}"
+            ) from exc
         self.stats.logged += receipt.stored
         self.stats.duplicates += receipt.duplicates
         self._since_snapshot += receipt.stored
@@ -403,7 +545,7 @@ class SMCService:
     def _maybe_snapshot(self) -> None:
         """Snapshot once enough is logged; called after an event is both logged and folded,
         so the snapshot covers exactly the log up to its seq."""
-        if not self.snapshot_every or self._since_snapshot < self.snapshot_every:
+        if not self.snapshot_every or self._since_snapshot < self.snapshot_every or self._away:
             return
         if self._snapshot is not None:
             self._snapshot(self.fold, self.recorder.last_seq())
@@ -422,10 +564,13 @@ class SMCService:
     # -- control and state ----------------------------------------------------------------
     def _control(self, control: protocol.Control) -> None:
         with self._lock:
-            slot = self._slots.get(control.agent)
+            slot = self._slots.get(control.agent) or self._come_back(control.agent)
             if slot is None:
-                raise FoldError(f"control for agent {control.agent!r}, which has no run here")
+                raise _Refused(
+                    "no-run", f"control for agent {control.agent!r}, which has no run here"
+                )
             st = self.fold.position(slot.run, control.agent)
+            slot.seen = time.monotonic()
             if control.command == "pause":
                 slot.paused = True
             elif control.command == "resume":
@@ -450,8 +595,11 @@ class SMCService:
             log.info("agent %s: %s %s", control.agent, control.command, control.value or "")
 
     def state(self, agent: str | None = None) -> dict[str, Any]:
-        """The model state of one agent (or all), as the queryable answers it."""
+        """The model state of one agent (or all), as the queryable answers it; a parked
+        agent asked for by name comes back for it (all: only those in memory)."""
         with self._lock:
+            if agent is not None and agent in self._away:
+                self._come_back(agent)
             agents = [
                 {
                     **self.fold.summary_of(r, a),
@@ -464,6 +612,7 @@ class SMCService:
             return {
                 "service": self.id,
                 "stats": self.stats.as_dict(),
+                "rejected": self.rejections.as_dict(),
                 "last_seq": self.recorder.last_seq(),
                 "agents": agents,
             }
@@ -477,6 +626,9 @@ class SMCService:
             log.warning("state query %s failed: %s", query.key_expr, exc)
 
 
-def slot_t(fold: Fold, event: Event) -> int:
-    """The t of the latest observation of the event's agent."""
-    return fold.position(event.run, event.agent).t
+class _Refused(ValueError):
+    """A message that is well-formed but not accepted now, with the reason it is counted by."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
