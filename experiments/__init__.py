@@ -2,7 +2,9 @@
 
 ``sct experiment NAME --out DIR`` (:mod:`cli.experiment`) runs one. Each module holds one
 experiment (``EXPERIMENT``: settings, run, headline): :mod:`.fig3` (the arena, section III-A),
-:mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B) and :mod:`.beyond` (IV-B).
+:mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B), :mod:`.beyond` (IV-B) and
+:mod:`.baselines` (plain learners on the same task) and :mod:`.twins` (a world where only
+the contingencies name the object), issue 16.
 :mod:`.common` has the logged agent, seeds and statistics, :mod:`.pusher` the pusher's worlds
 and tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
 harnesses: they run a world and the model in one loop and never touch the bus or the store
@@ -16,7 +18,7 @@ from typing import Any
 
 __all__ = ["NAMES", "experiment"]
 
-NAMES: tuple[str, ...] = ("fig3", "fig4", "fig5", "fig6", "beyond")
+NAMES: tuple[str, ...] = ("fig3", "fig4", "fig5", "fig6", "beyond", "baselines", "twins")
 """The experiments, in the paper's order."""
 
 

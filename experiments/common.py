@@ -184,6 +184,11 @@ class LoggedAgent:
     def _start_fold(self, fold: Fold, event: RunEvent) -> None:
         """Apply the run event to ``fold``, with this agent's strategy object."""
         strategy = self._strategy
+        if strategy is not None and ":" in strategy.name:
+            # named with its settings (sct_model.baselines): the fold builds its own from the
+            # name, as a replay does (a learning strategy's table is the fold's, not shared)
+            fold.apply(event)
+            return
         if strategy is not None and strategy.name not in STRATEGIES:
             fold.apply(replace(event, config={**event.config, "strategy": "schema"}))
         else:

@@ -376,6 +376,9 @@ class AgentState(Position):
             self.rng = DecisionRNG(self.run.seed)
         mask = self.mask
         allowed = None if mask is None or all(mask) else mask
+        learn = getattr(self.strategy, "learn", None)
+        if learn is not None:  # a learning baseline (sct_model.baselines) sees the step done
+            learn(self.model, self.rewards - self.penalties, self.episode)
         return self.model.select(self.rng.at(self.episode, self.t), self.strategy, allowed)
 
     def summary(self) -> dict[str, Any]:

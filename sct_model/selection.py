@@ -200,7 +200,7 @@ class RandomExploration:
         return Decision(_uniform(_allowed(stats), rng), "explore")
 
 
-STRATEGIES: dict[str, Callable[[], Strategy]] = {
+STRATEGIES: dict[str, Callable[..., Strategy]] = {
     DecisionSchema.name: DecisionSchema,
     HierarchicalReward.name: HierarchicalReward,
     RandomExploration.name: RandomExploration,
@@ -208,10 +208,30 @@ STRATEGIES: dict[str, Callable[[], Strategy]] = {
 
 
 def strategy(name: str) -> Strategy:
-    """The strategy registered under ``name``; ValueError listing the names otherwise."""
-    try:
-        return STRATEGIES[name]()
-    except KeyError:
+    """The strategy registered under ``name``; ValueError listing the names otherwise.
+
+    ``name:key=value,...`` builds the strategy registered as ``name`` with those settings
+    (numbers), as the baselines of :mod:`sct_model.baselines` name themselves."""
+    base, _, params = name.partition(":")
+    factory = STRATEGIES.get(base)
+    if factory is None:
         raise ValueError(
-            f"unknown strategy {name!r}; allowed: {', '.join(sorted(STRATEGIES))}"
+            f"unknown strategy {base!r}; allowed: {', '.join(sorted(STRATEGIES))}"
         ) from None
+    if not params:
+        return factory()
+    kwargs: dict[str, float] = {}
+    for item in params.split(","):
+        key, eq, value = item.partition("=")
+        try:
+            if not eq or not key.isidentifier():
+                raise ValueError
+            kwargs[key] = float(value)
+        except ValueError:
+            raise ValueError(
+                f"strategy {name!r}: {item!r} is not key=number; write name:key=number,..."
+            ) from None
+    try:
+        return factory(**kwargs)
+    except TypeError:
+        raise ValueError(f"strategy {name!r}: {base!r} takes no such setting") from None

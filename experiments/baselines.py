@@ -1,0 +1,311 @@
+"""Behaviour baselines (issue 16, item 1): does the SMC method sort better than plain learners?
+
+Every strategy decides through the fold (:meth:`sct_model.Fold.act`) on the same pusher, the
+same contexts c^h(t) of the same model (histories 1-3), the same reward rules (the paper's can
+right and box left; with 4 classes :mod:`experiments.pusher`'s alternating sides), seeded by
+``DecisionRNG(seed)``. The strategies:
+
+* ``random``: uniform among the possible actions;
+* ``schema``: the decision schema of Fig. 2 (the paper's);
+* ``count``: the count-based exploration of :mod:`sct_model.exploration` (its defaults);
+* ``ucb``: UCB1 per context c^h, ``qlearning`` and ``sarsa``: tabular, epsilon-greedy on c^h
+  (:mod:`sct_model.baselines`), each with the setting chosen on the tuning grid.
+
+**Tuning.** Each of ``ucb``, ``qlearning`` and ``sarsa`` is run with every setting of its
+grid (``ucb_grid``: c; ``td_grid``: alpha/epsilon pairs, gamma ``gamma``, context ``h``) on
+the tuning seeds ``tune_seeds`` (disjoint from ``seeds``), 2 classes, ``tune_steps`` steps;
+the setting with the best mean accuracy over the last ``eval_share`` of its steps is kept
+(the first in grid order on a tie). The schema and the count strategy are not tuned (the
+count strategy's settings were chosen when it was written, on seeds 0-4 of ``beyond``: an
+advantage the baselines get here through their grid).
+
+**Measured** per run, over ``seeds``: ``accuracy``, the share of the pushes in the last
+``eval_steps`` steps that went to the correct side (chance: 50 %); ``mastery_step``, the first
+step at which ``mastery_share`` of the last ``mastery_window`` pushes were correct (None:
+not within ``steps``); pushes per 1,000 steps in the evaluation window. Every run, the
+tuning runs too, is in the log, and ``sct replay --verify`` recomputes its decisions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+from sct_model import Strategy, strategy
+from sct_model.events import Event
+from sensorimotor.experiments.common import (
+    NO_PROGRESS,
+    EventLog,
+    Experiment,
+    Progress,
+    Results,
+    fmt,
+    settings_dict,
+    spread,
+    wilson,
+)
+from sensorimotor.experiments.pusher import (
+    CLASS_ORDER,
+    PusherSetup,
+    PushTally,
+    accuracy,
+    logged_pusher,
+    make_world,
+    mastery_step,
+)
+from sensorimotor.experiments.training import correct_sides, train_pusher
+
+__all__ = ["BaselineSettings", "run_baselines"]
+
+NAME = "baselines"
+FIXED = ("random", "schema", "count")
+TUNED = ("ucb", "qlearning", "sarsa")
+
+
+@dataclass(frozen=True)
+class BaselineSettings:
+    """Settings of the behaviour baselines (module docstring)."""
+
+    seeds: tuple[int, ...] = tuple(range(10))
+    steps: int = 20_000
+    eval_steps: int = 5_000
+    classes: tuple[int, ...] = (2, 4)
+    strategies: tuple[str, ...] = (*FIXED, *TUNED)
+    tune_seeds: tuple[int, ...] = (100, 101, 102)
+    tune_steps: int = 6_000
+    eval_share: float = 0.33
+    ucb_grid: tuple[float, ...] = (0.1, 0.5, 1.0)
+    td_grid: tuple[str, ...] = ("0.1/0.02", "0.1/0.1", "0.3/0.02", "0.3/0.1")
+    gamma: float = 0.9
+    h: int = 2
+    mastery_window: int = 50
+    mastery_share: float = 0.9
+    workers: int = 1
+
+    @classmethod
+    def quick(cls) -> BaselineSettings:
+        return cls(
+            seeds=(0, 1),
+            steps=1_000,
+            eval_steps=400,
+            classes=(2,),
+            tune_seeds=(100,),
+            tune_steps=400,
+            ucb_grid=(0.5,),
+            td_grid=("0.2/0.1", "0.3/0.02"),
+            mastery_window=20,
+        )
+
+    def grid(self, name: str) -> list[str]:
+        """The strategy names of the tuning grid of ``name`` (one for an untuned one)."""
+        if name in FIXED:
+            return [name]
+        if name == "ucb":
+            return [strategy(f"ucb:c={c:g},h={self.h}").name for c in self.ucb_grid]
+        if name in ("qlearning", "sarsa"):
+            out = []
+            for pair in self.td_grid:
+                alpha, _, epsilon = pair.partition("/")
+                spec = f"{name}:alpha={alpha},epsilon={epsilon},gamma={self.gamma:g},h={self.h}"
+                out.append(strategy(spec).name)  # as the strategy names itself
+            return out
+        allowed = ", ".join((*FIXED, *TUNED))
+        raise ValueError(f"strategy {name!r}; allowed: {allowed}")
+
+    def total_steps(self) -> int:
+        if self.steps < 1 or not 0 < self.eval_steps <= self.steps:
+            raise ValueError("steps must be >= 1 and eval_steps in 1..steps")
+        if not 0 < self.eval_share <= 1 or self.workers < 1:
+            raise ValueError("eval_share must be in (0, 1], workers >= 1")
+        for k in self.classes:
+            if not 2 <= k <= len(CLASS_ORDER):
+                raise ValueError(f"classes {k}; allowed: 2..{len(CLASS_ORDER)}")
+        tuning = sum(len(self.grid(s)) for s in self.strategies if s in TUNED)
+        for s in self.strategies:
+            for name in self.grid(s):
+                strategy(name)  # a bad grid value is refused before anything runs
+        return (
+            tuning * len(self.tune_seeds) * self.tune_steps
+            + len(self.strategies) * len(self.classes) * len(self.seeds) * self.steps
+        )
+
+
+@dataclass(frozen=True)
+class _Job:
+    run: str
+    name: str
+    classes: int
+    seed: int
+    steps: int
+    eval_steps: int
+    mastery_window: int
+    mastery_share: float
+
+
+def _one(job: _Job) -> tuple[dict[str, Any], list[Event]]:
+    """One run, its events kept (so runs in worker processes log the same events)."""
+    log = EventLog(keep=True)
+    setup = PusherSetup(CLASS_ORDER[: job.classes])
+    world = make_world(setup)
+    chosen: Strategy = strategy(job.name)
+    agent = logged_pusher(
+        log,
+        world,
+        run=job.run,
+        seed=job.seed,
+        histories=(1, 2, 3),
+        strategy=chosen,
+        config={"experiment": NAME, "classes": list(setup.classes)},
+    )
+    tally = PushTally(correct_sides(world))
+    train_pusher(job.steps, job.seed, world=world, agent=agent, on_step=tally)
+    agent.end()
+    acc = accuracy(tally.pushes, job.steps - job.eval_steps)
+    return {
+        "seed": job.seed,
+        "run": job.run,
+        "strategy": chosen.name,
+        "accuracy": acc["share"],
+        "pushes": acc["pushes"],
+        "correct": acc["correct"],
+        "pushes_per_1000": 1000 * acc["pushes"] / job.eval_steps,
+        "mastery_step": mastery_step(tally.pushes, job.mastery_window, job.mastery_share),
+    }, log.events
+
+
+def _run_jobs(
+    jobs: list[_Job], log: EventLog, progress: Progress, workers: int
+) -> list[dict[str, Any]]:
+    """Every job, in order; their events go to ``log`` in job order (whatever ``workers``)."""
+
+    def done(results: Iterator[tuple[dict[str, Any], list[Event]]]) -> list[dict[str, Any]]:
+        out = []
+        for (row, events), job in zip(results, jobs, strict=True):
+            for event in events:
+                log.add(event)
+            progress(job.steps)
+            out.append(row)
+        return out
+
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            return done(pool.map(_one, jobs))
+    return done(_one(job) for job in jobs)
+
+
+def _short(name: str) -> str:
+    """A run-id part for a strategy name (``qlearning:alpha=0.1,...`` -> ``qlearning-a0.1...``)."""
+    return name.replace(":", "-").replace(",", "-").replace("=", "")
+
+
+def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    pushes = sum(r["pushes"] for r in rows)
+    correct = sum(r["correct"] for r in rows)
+    return {
+        "accuracy": spread([r["accuracy"] for r in rows]),
+        "pooled": {"pushes": pushes, "correct": correct, "wilson95": wilson(correct, pushes)},
+        "mastery_step": spread([r["mastery_step"] for r in rows]),
+        "pushes_per_1000": spread([r["pushes_per_1000"] for r in rows]),
+    }
+
+
+def run_baselines(
+    settings: BaselineSettings, log: EventLog, progress: Progress = NO_PROGRESS
+) -> Results:
+    """Tune the tuned strategies, then run every strategy x classes x seed (module docstring)."""
+    tuning: dict[str, list[dict[str, Any]]] = {}
+    chosen: dict[str, str] = {}
+    for s in settings.strategies:
+        grid = settings.grid(s)
+        if s not in TUNED:
+            chosen[s] = grid[0]
+            continue
+        jobs = [
+            _Job(
+                f"{NAME}-tune-{_short(name)}-s{seed}",
+                name,
+                2,
+                seed,
+                settings.tune_steps,
+                max(1, round(settings.eval_share * settings.tune_steps)),
+                settings.mastery_window,
+                settings.mastery_share,
+            )
+            for name in grid
+            for seed in settings.tune_seeds
+        ]
+        rows = _run_jobs(jobs, log, progress, settings.workers)
+        table = []
+        for name in grid:
+            mine = [r for r in rows if r["strategy"] == name]
+            table.append({"strategy": name, **_summary(mine)})
+        tuning[s] = table
+        best = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)  # first on a tie
+        chosen[s] = best["strategy"]
+    jobs = [
+        _Job(
+            f"{NAME}-{s}-k{k}-s{seed}",
+            chosen[s],
+            k,
+            seed,
+            settings.steps,
+            settings.eval_steps,
+            settings.mastery_window,
+            settings.mastery_share,
+        )
+        for s in settings.strategies
+        for k in settings.classes
+        for seed in settings.seeds
+    ]
+    rows = _run_jobs(jobs, log, progress, settings.workers)
+    runs: dict[str, list[dict[str, Any]]] = {}
+    table = []
+    for s in settings.strategies:
+        for k in settings.classes:
+            key = f"{s}-k{k}"
+            runs[key] = [
+                r for r, j in zip(rows, jobs, strict=True) if j.run.startswith(f"{NAME}-{key}-s")
+            ]
+            table.append(
+                {
+                    "key": key,
+                    "strategy": s,
+                    "setting": chosen[s],
+                    "classes": k,
+                    **_summary(runs[key]),
+                }
+            )
+    return {
+        "experiment": NAME,
+        "settings": settings_dict(settings),
+        "summary": {"conditions": table, "chosen": chosen, "tuning": tuning},
+        "runs": runs,
+        "figure": {"conditions": table},
+    }
+
+
+def headline(res: Results) -> list[tuple[str, str]]:
+    rows = []
+    for c in res["summary"]["conditions"]:
+        rows.append(
+            (
+                f"{c['strategy']}, {c['classes']} classes",
+                f"sorted {fmt(c['accuracy'], scale=100, unit=' %')}; mastery "
+                f"{fmt(c['mastery_step'], digits=0)}",
+            )
+        )
+    for s, name in res["summary"]["chosen"].items():
+        if s in TUNED:
+            rows.append((f"{s}: chosen on the grid", name))
+    return rows
+
+
+EXPERIMENT = Experiment(
+    NAME,
+    BaselineSettings,
+    run_baselines,
+    headline,
+    "behaviour baselines: random, Q-learning, SARSA, UCB against the schema and count",
+)

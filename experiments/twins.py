@@ -1,0 +1,246 @@
+"""A world where contingencies must matter (issue 16, item 3): recognition in the twins world.
+
+The world (:mod:`adapters.sim.twins`): four objects on a turntable, in two pairs that look
+alike, whose readings occur in the same proportions under random actions and which differ only
+in how they turn when pushed (the mirror block the other way, the heavy ball resisting).
+
+Protocol per seed: ``learn_steps`` steps of random actions (strategy ``random``), the object
+changed every ``block`` steps (a random other one, from the seed's own stream), labelled, so
+each object gets its own SMC set p_o^h (h = 1, 2, 3); then a test episode with the labels
+withheld (phase events ``present:<label>`` hold the truth): ``presentations`` presentations of
+``presentation_steps`` steps each, each of another object than the last, random actions again.
+
+Classifiers, all integrating the same way over the last ``window`` steps as the model's own
+belief does (``sum log(epsilon + p)``, :mod:`sct_model.belief`; the object with the largest
+sum is named, a tie counts as wrong), from the same learning steps:
+
+* ``sensor``: the sensor reading alone, p_o(s(t+1)) (no action, no context);
+* ``action``: p_o(s(t+1) | a(t)) (the action, no context);
+* ``smc1``..``smc3``: the SMC belief of the model at h = 1, 2, 3 (``model.belief_values``).
+
+Measured: the share of presentations whose object is named at step ``score_step`` and at the
+last step, among all four objects (chance 25 %) and within the presented object's pair (its
+twin the only other candidate; chance 50 %). The first presentation follows the episode's
+start and is left out. Per seed, then a t interval over seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sensorimotor.adapters.sim.twins import TWINS, TwinsWorld
+from sensorimotor.experiments.common import (
+    NO_PROGRESS,
+    EventLog,
+    Experiment,
+    LoggedAgent,
+    Progress,
+    Results,
+    fmt,
+    settings_dict,
+    spread,
+    stream_rng,
+    sub_seed,
+)
+
+__all__ = ["TwinsSettings", "run_twins"]
+
+NAME = "twins"
+PAIRS = {"block": "mirror block", "mirror block": "block", "ball": "heavy ball",
+         "heavy ball": "ball"}  # fmt: skip
+ORDER_STREAM, TEST_STREAM = 31, 32
+
+
+@dataclass(frozen=True)
+class TwinsSettings:
+    """Settings of the twins study (module docstring)."""
+
+    seeds: tuple[int, ...] = tuple(range(10))
+    learn_steps: int = 20_000
+    block: int = 100
+    presentations: int = 60
+    presentation_steps: int = 30
+    score_step: int = 10
+    window: int = 10
+    epsilon: float = 0.01
+    noise: float = 0.1
+    resist: float = 0.6
+
+    @classmethod
+    def quick(cls) -> TwinsSettings:
+        return cls(seeds=(0, 1), learn_steps=1_500, presentations=12)
+
+    def total_steps(self) -> int:
+        if self.learn_steps < 1 or self.block < 1 or self.presentations < 2:
+            raise ValueError("learn_steps and block must be >= 1, presentations >= 2")
+        if not 1 <= self.score_step <= self.presentation_steps or self.window < 1:
+            raise ValueError("score_step must be in 1..presentation_steps, window >= 1")
+        TwinsWorld(noise=self.noise, resist=self.resist)  # refuses bad values
+        return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
+
+
+class _Frequencies:
+    """Per object: counts of s(t+1) and of (a(t), s(t+1)) over the learning steps."""
+
+    def __init__(self, n_actions: int, n_sensors: int) -> None:
+        self.shape = (n_actions, n_sensors)
+        self.counts: dict[str, np.ndarray] = {}
+
+    def add(self, label: str, a: int, s: int) -> None:
+        table = self.counts.setdefault(label, np.zeros(self.shape, dtype=np.int64))
+        table[a, s] += 1
+
+    def p_sensor(self, label: str, s: int) -> float:
+        table = self.counts.get(label)
+        if table is None:  # never met while learning: it predicts nothing
+            return 0.0
+        return float(table[:, s].sum() / table.sum())
+
+    def p_action(self, label: str, a: int, s: int) -> float:
+        table = self.counts.get(label)
+        if table is None:
+            return 0.0
+        n = table[a].sum()
+        return float(table[a, s] / n) if n else 0.0
+
+
+def _named(scores: dict[str, float], label: str, among: tuple[str, ...]) -> bool:
+    mine = scores[label]
+    return all(mine > scores[o] for o in among if o != label)
+
+
+def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progress) -> Any:
+    world = TwinsWorld(noise=settings.noise, resist=settings.resist)
+    objects = world.objects
+    agent = LoggedAgent(
+        log,
+        run=f"{NAME}-s{seed}",
+        world=world.name,
+        n_actions=world.n_actions,
+        n_sensors=world.n_sensors,
+        histories=(1, 2, 3),
+        seed=seed,
+        config={"strategy": "random", "phase": "learn", "experiment": NAME},
+    )
+    order = stream_rng(seed, ORDER_STREAM)
+    freq = _Frequencies(world.n_actions, world.n_sensors)
+    s, info = world.reset(seed=seed)
+    agent.start(s, info)
+    for t in range(1, settings.learn_steps + 1):
+        decision = agent.decide()
+        s, feedback, info = world.step(decision.action)
+        freq.add(info["object"], decision.action, s)
+        if t % settings.block == 0:  # the experimenter swaps the object after this step
+            others = [o for o in objects if o != info["object"]]
+            world.place_object(others[int(order.integers(len(others)))])  # logged next step
+        agent.observe(decision, s, feedback, info)
+    progress(settings.learn_steps)
+    rng = stream_rng(seed, TEST_STREAM)
+    agent.labelled = False
+    agent.set_object(None)
+    agent.phase("test")
+    label = objects[int(rng.integers(len(objects)))]
+    s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
+    agent.start(s, info)
+    model = agent.model
+    methods = ("sensor", "action", *(f"smc{h}" for h in model.histories))
+    marks = {"score": settings.score_step - 1, "last": settings.presentation_steps - 1}
+    hits: dict[str, dict[str, dict[str, list[bool]]]] = {
+        m: {k: {"all": [], "pair": []} for k in marks} for m in methods
+    }
+    eps = settings.epsilon
+    for k in range(settings.presentations):
+        if k > 0:
+            others = [o for o in objects if o != label]
+            label = others[int(rng.integers(len(others)))]
+            world.place_object(label)
+        agent.phase(f"present:{label}")
+        recent: deque[dict[str, float]] = deque(maxlen=settings.window)
+        for step in range(settings.presentation_steps):
+            decision = agent.decide()
+            s, feedback, info = world.step(decision.action)
+            agent.observe(decision, s, feedback, info)
+            recent.append(
+                {
+                    **{f"sensor:{o}": math.log(eps + freq.p_sensor(o, s)) for o in objects},
+                    **{
+                        f"action:{o}": math.log(eps + freq.p_action(o, decision.action, s))
+                        for o in objects
+                    },
+                }
+            )
+            if k == 0 or step not in marks.values():
+                continue
+            scored: dict[str, dict[str, float]] = {
+                m: {o: sum(r[f"{m}:{o}"] for r in recent) for o in objects}
+                for m in ("sensor", "action")
+            }
+            for h in model.histories:
+                scored[f"smc{h}"] = {o: model.belief_values(h).get(o, 0.0) for o in objects}
+            for mark, at in marks.items():
+                if step != at:
+                    continue
+                for m in methods:
+                    hits[m][mark]["all"].append(_named(scored[m], label, objects))
+                    hits[m][mark]["pair"].append(_named(scored[m], label, (label, PAIRS[label])))
+        progress(settings.presentation_steps)
+    agent.end()
+    return {
+        "seed": seed,
+        "run": agent.run_id,
+        "accuracy": {
+            m: {mark: {w: float(np.mean(v)) for w, v in by.items()} for mark, by in per.items()}
+            for m, per in hits.items()
+        },
+        "presentations": settings.presentations - 1,
+        "sensor_share": {
+            o: (freq.counts[o].sum(axis=0) / freq.counts[o].sum()).round(4).tolist()
+            for o in objects
+            if o in freq.counts
+        },
+        "smcs": {str(h): {o: model.n_smcs(h, o) for o in objects} for h in model.histories},
+    }
+
+
+def run_twins(settings: TwinsSettings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+    """Every seed (module docstring)."""
+    runs = [_one_run(log, settings, seed, progress) for seed in settings.seeds]
+    methods = list(runs[0]["accuracy"])
+    summary = {
+        m: {
+            mark: {w: spread([r["accuracy"][m][mark][w] for r in runs]) for w in ("all", "pair")}
+            for mark in ("score", "last")
+        }
+        for m in methods
+    }
+    return {
+        "experiment": NAME,
+        "settings": settings_dict(settings),
+        "summary": {"accuracy": summary, "chance": {"all": 1 / len(TWINS), "pair": 0.5}},
+        "runs": runs,
+        "figure": {"accuracy": summary},
+    }
+
+
+def headline(res: Results) -> list[tuple[str, str]]:
+    step = res["settings"]["score_step"]
+    rows = []
+    for m, per in res["summary"]["accuracy"].items():
+        rows.append(
+            (
+                f"{m}: named at step {step} (of 4 / within the pair)",
+                f"{fmt(per['score']['all'], scale=100, unit=' %')} / "
+                f"{fmt(per['score']['pair'], scale=100, unit=' %')}",
+            )
+        )
+    return rows
+
+
+EXPERIMENT = Experiment(
+    NAME, TwinsSettings, run_twins, headline, "a world where only the contingencies name the object"
+)
