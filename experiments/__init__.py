@@ -3,7 +3,8 @@
 ``sct experiment NAME --out DIR`` (:mod:`cli.experiment`) runs one. Each module holds one
 experiment (``EXPERIMENT``: settings, run, headline): :mod:`.fig3` (the arena, section III-A),
 :mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B), :mod:`.beyond` (IV-B) and
-:mod:`.baselines` (plain learners on the same task) and :mod:`.twins` (a world where only
+:mod:`.baselines` (plain learners on the same task), :mod:`.recognition` (recognition
+without contingencies) and :mod:`.twins` (a world where only
 the contingencies name the object), issue 16.
 :mod:`.common` has the logged agent, seeds and statistics, :mod:`.pusher` the pusher's worlds
 and tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
@@ -18,7 +19,16 @@ from typing import Any
 
 __all__ = ["NAMES", "experiment"]
 
-NAMES: tuple[str, ...] = ("fig3", "fig4", "fig5", "fig6", "beyond", "baselines", "twins")
+NAMES: tuple[str, ...] = (
+    "fig3",
+    "fig4",
+    "fig5",
+    "fig6",
+    "beyond",
+    "baselines",
+    "recognition",
+    "twins",
+)
 """The experiments, in the paper's order."""
 
 

@@ -363,12 +363,104 @@ def beyond(res: Results, out: Path) -> list[Path]:
     return paths
 
 
+def baselines(res: Results, out: Path) -> list[Path]:
+    """Accuracy and steps to mastery per strategy, 2 and 4 classes (95 % t intervals)."""
+    plt = _pyplot()
+    rows = res["summary"]["conditions"]
+    names = list(dict.fromkeys(r["strategy"] for r in rows))
+    classes = sorted({r["classes"] for r in rows})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    width = 0.8 / max(1, len(classes))
+    for j, k in enumerate(classes):
+        mine = {r["strategy"]: r for r in rows if r["classes"] == k}
+        xs = np.arange(len(names)) + (j - (len(classes) - 1) / 2) * width
+        for ax, field, scale in ((axes[0], "accuracy", 100.0), (axes[1], "mastery_step", 1.0)):
+            means, lows, highs = [], [], []
+            for n in names:
+                v = mine[n][field] if n in mine else {"mean": None}
+                m = v.get("mean")
+                ci = v.get("ci95") or [m, m]
+                means.append(np.nan if m is None else m * scale)
+                lows.append(0.0 if m is None else (m - ci[0]) * scale)
+                highs.append(0.0 if m is None else (ci[1] - m) * scale)
+            ax.bar(xs, means, width, yerr=[lows, highs], capsize=3, label=f"{k} classes",
+                   color=CLASS_COLOURS[j % len(CLASS_COLOURS)])  # fmt: skip
+            if field == "mastery_step":
+                for x, n in zip(xs, names, strict=True):
+                    v = mine[n][field] if n in mine else None
+                    if v and v["missing"]:
+                        ax.annotate(f"{v['missing']} never", xy=(x, 0), ha="center",
+                                    va="bottom", fontsize=7, rotation=90)  # fmt: skip
+    for ax in axes:
+        ax.set_xticks(np.arange(len(names)), names, rotation=20)
+        ax.legend(fontsize=8)
+    axes[0].axhline(50, color="k", ls=":", lw=0.8)
+    axes[0].set_ylim(0, 105)
+    axes[0].set_ylabel("pushes to the correct side (%), last steps")
+    axes[0].set_title("Sorting accuracy (mean over seeds, 95 % t interval)")
+    axes[1].set_ylabel("steps")
+    axes[1].set_title("Steps to mastery (90 % of the last 50 pushes)")
+    return [_save(fig, out / "baselines.png")]
+
+
+def twins(res: Results, out: Path) -> list[Path]:
+    """Recognition in the twins world per classifier, among all four and within the pair."""
+    plt = _pyplot()
+    acc = res["summary"]["accuracy"]
+    names = list(acc)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    chance = res["summary"]["chance"]
+    for ax, which, title in ((axes[0], "all", "among the 4 objects"),
+                             (axes[1], "pair", "against its twin")):  # fmt: skip
+        for j, (mark, label) in enumerate((("score", f"step {res['settings']['score_step']}"),
+                                           ("last", "last step"))):  # fmt: skip
+            xs = np.arange(len(names)) + (j - 0.5) * 0.38
+            vals = [acc[n][mark][which] for n in names]
+            means = [100 * v["mean"] for v in vals]
+            err = [[100 * (v["mean"] - v["ci95"][0]) for v in vals],
+                   [100 * (v["ci95"][1] - v["mean"]) for v in vals]]  # fmt: skip
+            ax.bar(xs, means, 0.38, yerr=err, capsize=3, label=label,
+                   color=CLASS_COLOURS[j])  # fmt: skip
+        ax.axhline(100 * chance[which], color="k", ls=":", lw=0.8)
+        ax.set_xticks(np.arange(len(names)), names)
+        ax.set_title(f"Object named {title}")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("presentations (%), mean over seeds, 95 % t interval")
+    return [_save(fig, out / "twins.png")]
+
+
+def recognition(res: Results, out: Path) -> list[Path]:
+    """Survival of non-recognition per evidence (window 10), and per integration (SMC h=1)."""
+    plt = _pyplot()
+    surv = res["figure"]["survival"]
+    steps = np.arange(1, res["figure"]["steps"] + 1)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    evidence = list(dict.fromkeys(m.split(":")[0] for m in surv))
+    for j, e in enumerate(evidence):
+        axes[0].step(steps, surv[f"{e}:w10"], where="post", label=e,
+                     color=CLASS_COLOURS[j % len(CLASS_COLOURS)] if j < 5 else "k")  # fmt: skip
+    integrations = [m.split(":")[1] for m in surv if m.startswith("smc1:")]
+    for j, i in enumerate(integrations):
+        axes[1].step(steps, surv[f"smc1:{i}"], where="post", label=i,
+                     color=CLASS_COLOURS[j % len(CLASS_COLOURS)])  # fmt: skip
+    axes[0].set_title("Not yet recognised (window 10)")
+    axes[1].set_title("Not yet recognised (SMC h=1, per integration)")
+    for ax in axes:
+        ax.set_xlabel("steps after the swap")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("share of presentations (misses never leave)")
+    return [_save(fig, out / "recognition.png")]
+
+
 DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "fig3": fig3,
     "fig4": fig4,
     "fig5": fig5,
     "fig6": fig6,
     "beyond": beyond,
+    "baselines": baselines,
+    "recognition": recognition,
+    "twins": twins,
 }
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from sensorimotor.experiments.baselines import BaselineSettings
@@ -34,3 +36,13 @@ def test_in_the_twins_world_the_contingencies_name_the_object(quick: Run) -> Non
     acc = res["summary"]["accuracy"]
     assert acc["smc1"]["last"]["pair"]["mean"] > acc["sensor"]["last"]["pair"]["mean"] + 0.2
     assert res["summary"]["chance"] == {"all": 0.25, "pair": 0.5}
+
+
+def test_recognition_baselines_score_every_evidence_and_integration(quick: Run) -> None:
+    res = quick("recognition")
+    summary = res["summary"]
+    evidence = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
+    assert set(summary) == {f"{e}:{i}" for e in evidence for i in ("w5", "w10", "w20", "leaky")}
+    curve = res["figure"]["survival"]["smc1:w10"]
+    assert len(curve) == 30 and all(a >= b for a, b in itertools.pairwise(curve))
+    assert summary["sensor:w10"]["presentations"] == 10  # 2 seeds x (6 - the first)

@@ -22,6 +22,7 @@ SMALL: dict[str, dict[str, Any]] = {
     "beyond": {"steps": 400, "eval_steps": 200, "presentations": 3,
                "studies": ("sorting", "jitter")},
     "baselines": {"seeds": (0,), "steps": 400, "eval_steps": 200, "tune_steps": 300},
+    "recognition": {"seeds": (0,), "learn_steps": 400, "presentations": 3},
     "twins": {"seeds": (0,), "learn_steps": 400, "presentations": 3},
 }  # fmt: skip
 

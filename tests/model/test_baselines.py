@@ -45,9 +45,9 @@ def test_ucb_tries_untried_actions_then_the_best_upper_bound() -> None:
 def _play(fold: Fold, steps: int) -> list[int]:
     """A one-reading world: action 1 is rewarded, the others not (gamma 0: a bandit whose
     contexts are the last action); the actions taken."""
+    config = {"strategy": "qlearning:alpha=0.5,epsilon=0.1,gamma=0,h=1"}
     fold.apply(RunEvent(run="r", agent="a", world="w", n_actions=3, n_sensors=2,
-                        histories=(1,), seed=7,
-                        config={"strategy": "qlearning:alpha=0.5,epsilon=0.1,gamma=0,h=1"}))  # fmt: skip
+                        histories=(1,), seed=7, config=config))  # fmt: skip
     fold.apply(ObsEvent(run="r", agent="a", t=0, s=0))
     taken = []
     for t in range(steps):

@@ -1,0 +1,279 @@
+"""Recognition baselines on the pusher (issue 16, item 2): does recognition need the SMCs?
+
+Per seed: the learning phase of Fig. 5 (operant conditioning with the decision schema,
+``learn_steps`` steps, labelled, so each object gets its own SMC set p_o^h), then a test
+episode with the labels withheld (phase events ``present:<label>`` hold the truth):
+``presentations`` presentations of ``presentation_steps`` steps (30: long enough to see when
+recognition happens, where Fig. 5's 10 steps cut it off), each of the other object, the robot
+choosing by the schema as before.
+
+**Evidence** of a test step (a(t), s(t+1)) for object o, each from the same learning steps:
+
+* ``sensor``: p_o(s(t+1)), the reading alone (no action, no context);
+* ``action``: p_o(s(t+1) | a(t)), the action but no context;
+* ``smc1``..``smc3``: the model's p_o^h(s(t+1) | a(t), c^h(t)) (eq. 1), read before the step
+  is counted (as :mod:`sct_model.belief` does);
+* ``mix``: a shrinkage mixture over history lengths, from ``action`` up:
+  ``q^h = (N_o(s', a, c^h) + k q^{h-1}) / (N_o(a, c^h) + k)`` with ``q^0`` the ``action``
+  estimate and ``k`` = ``prior`` (the same hierarchical shrinkage the count strategy applies
+  to rewards: a context seen often speaks for itself, a rare one borrows from shorter ones).
+  It is computed here from the model's counts; it is not yet a belief of the model.
+
+**Integration** over time, the same for every kind of evidence: ``w5``, ``w10``, ``w20``, the
+sum of ``log(epsilon + p)`` over the last 5, 10 or 20 steps (the model's window belief);
+``leaky``, ``b = decay * b + (1 - decay) * p``. The object with the largest value is named
+(a tie counts as wrong).
+
+**Measured** per seed, then the 95 % t interval over seeds: the share of presentations whose
+object is named 10 steps after the swap (``at10``) and at the last step (``at_end``); the
+latency, the first step of a presentation from which its object stays named to the end, as a
+survival curve (the share of presentations not yet recognised k steps after the swap, misses
+never leaving it), its median and 90th percentile (None where more than half, or more than
+10 %, are never recognised) and the share never recognised (``misses``). The first
+presentation of a seed follows the episode's start and is left out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sensorimotor.experiments.common import (
+    NO_PROGRESS,
+    EventLog,
+    Experiment,
+    Progress,
+    Results,
+    fmt,
+    settings_dict,
+    spread,
+    stream_rng,
+    sub_seed,
+)
+from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
+from sensorimotor.experiments.training import StepRecord, train_pusher
+
+__all__ = ["RecognitionSettings", "run_recognition"]
+
+NAME = "recognition"
+TEST_STREAM = 41
+EVIDENCE = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
+
+
+@dataclass(frozen=True)
+class RecognitionSettings:
+    """Settings of the recognition baselines (module docstring)."""
+
+    seeds: tuple[int, ...] = tuple(range(10))
+    learn_steps: int = 20_000
+    presentations: int = 40
+    presentation_steps: int = 30
+    windows: tuple[int, ...] = (5, 10, 20)
+    decay: float = 0.8
+    epsilon: float = 0.01
+    prior: float = 2.0
+
+    @classmethod
+    def quick(cls) -> RecognitionSettings:
+        return cls(seeds=(0, 1), learn_steps=2_000, presentations=6)
+
+    def integrations(self) -> list[str]:
+        return [*(f"w{w}" for w in self.windows), "leaky"]
+
+    def total_steps(self) -> int:
+        if self.learn_steps < 1 or self.presentations < 2 or self.presentation_steps < 10:
+            raise ValueError("learn_steps >= 1, presentations >= 2, presentation_steps >= 10")
+        if not self.windows or min(self.windows) < 1 or not 0 <= self.decay < 1:
+            raise ValueError("windows must be >= 1, decay in [0, 1)")
+        if not 0 < self.epsilon <= 1 or self.prior <= 0:
+            raise ValueError("epsilon must be in (0, 1], prior > 0")
+        return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
+
+
+class _Tally:
+    """Per object: counts of (a(t), s(t+1)) over the learning steps with it in front."""
+
+    def __init__(self, n_actions: int, n_sensors: int) -> None:
+        self.shape = (n_actions, n_sensors)
+        self.counts: dict[str, np.ndarray] = {}
+
+    def __call__(self, record: StepRecord) -> None:
+        label = record.info["object"]
+        if label is not None:
+            table = self.counts.setdefault(label, np.zeros(self.shape, dtype=np.int64))
+            table[record.decision.action, record.s] += 1
+
+    def sensor(self, label: str, s: int) -> float:
+        table = self.counts.get(label)
+        return 0.0 if table is None else float(table[:, s].sum() / table.sum())
+
+    def action(self, label: str, a: int, s: int) -> float:
+        table = self.counts.get(label)
+        if table is None or not table[a].sum():
+            return 0.0
+        return float(table[a, s] / table[a].sum())
+
+
+def _latency(hits: list[bool]) -> int | None:
+    """The first step (1-based) from which every step is a hit; None if the last is not."""
+    if not hits[-1]:
+        return None
+    k = len(hits)
+    while k > 0 and hits[k - 1]:
+        k -= 1
+    return k + 1
+
+
+def _quantile(latencies: list[int | None], q: float) -> float | None:
+    """The q quantile of the latencies, misses counted as never (None if it is a miss)."""
+    ordered = sorted(math.inf if x is None else x for x in latencies)
+    value = ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
+    return None if math.isinf(value) else float(value)
+
+
+def _one_seed(
+    log: EventLog, settings: RecognitionSettings, seed: int, progress: Progress
+) -> dict[str, Any]:
+    setup = PusherSetup()
+    world = make_world(setup)
+    agent = logged_pusher(
+        log, world, run=f"{NAME}-s{seed}", seed=seed, histories=(1, 2, 3),
+        config={"experiment": NAME},
+    )  # fmt: skip
+    tally = _Tally(world.n_actions, world.n_sensors)
+    step = counted(tally, progress)
+    train_pusher(settings.learn_steps, seed, world=world, agent=agent, on_step=step)
+    step.finish()
+    model = agent.model
+    classes = setup.classes
+    rng = stream_rng(seed, TEST_STREAM)
+    agent.labelled = False
+    agent.set_object(None)
+    agent.phase("test")
+    label = str(classes[int(rng.integers(len(classes)))])
+    s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
+    agent.start(s, info)
+    eps, k_prior, decay = settings.epsilon, settings.prior, settings.decay
+    methods = [f"{e}:{i}" for e in EVIDENCE for i in settings.integrations()]
+    hits: dict[str, list[list[bool]]] = {m: [] for m in methods}
+    for n in range(settings.presentations):
+        if n > 0:
+            label = str(next(c for c in classes if c != label))  # two classes: the other
+            world.place_object(label)
+        agent.phase(f"present:{label}")
+        recent: deque[dict[str, dict[str, float]]] = deque(maxlen=max(settings.windows))
+        leaky = {e: dict.fromkeys(classes, 0.0) for e in EVIDENCE}
+        mine: dict[str, list[bool]] = {m: [] for m in methods}
+        for _ in range(settings.presentation_steps):
+            decision = agent.decide()
+            a = decision.action
+            s, feedback, info = world.step(a)
+            p: dict[str, dict[str, float]] = {e: {} for e in EVIDENCE}
+            for o in classes:
+                p["sensor"][o] = tally.sensor(o, s)
+                q = p["action"][o] = tally.action(o, a, s)
+                for h in model.histories:
+                    p[f"smc{h}"][o] = model.p(h, a, s, o)
+                    q = (model.count(h, a, s, o) + k_prior * q) / (
+                        model.count(h, a, None, o) + k_prior
+                    )
+                p["mix"][o] = q
+            agent.observe(decision, s, feedback, info)
+            if info["placed"] is not None and info["placed"] != label:
+                world.place_object(label)  # the experimenter keeps presenting this class
+            recent.append(p)
+            for e in EVIDENCE:
+                for o in classes:
+                    leaky[e][o] = decay * leaky[e][o] + (1 - decay) * p[e][o]
+            for e in EVIDENCE:
+                for i in settings.integrations():
+                    if i == "leaky":
+                        score = leaky[e]
+                    else:
+                        w = int(i[1:])
+                        last = list(recent)[-w:]
+                        score = {o: sum(math.log(eps + r[e][o]) for r in last) for o in classes}
+                    mine[f"{e}:{i}"].append(
+                        all(score[label] > v for o, v in score.items() if o != label)
+                    )
+        progress(settings.presentation_steps)
+        if n > 0:
+            for m in methods:
+                hits[m].append(mine[m])
+    agent.end()
+    out: dict[str, Any] = {}
+    for m in methods:
+        lat = [_latency(h) for h in hits[m]]
+        out[m] = {
+            "at10": float(np.mean([h[9] for h in hits[m]])),
+            "at_end": float(np.mean([h[-1] for h in hits[m]])),
+            "median": _quantile(lat, 0.5),
+            "p90": _quantile(lat, 0.9),
+            "misses": float(np.mean([x is None for x in lat])),
+            "latencies": lat,
+        }
+    return {"seed": seed, "run": agent.run_id, "methods": out}
+
+
+def _survival(latencies: list[int | None], steps: int) -> list[float]:
+    """Share of presentations not yet recognised k = 1..steps steps after the swap."""
+    n = len(latencies)
+    return [sum(1 for x in latencies if x is None or x > k) / n for k in range(1, steps + 1)]
+
+
+def run_recognition(
+    settings: RecognitionSettings, log: EventLog, progress: Progress = NO_PROGRESS
+) -> Results:
+    """Every seed (module docstring); per method the spread over seeds and the survival."""
+    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    summary: dict[str, Any] = {}
+    survival: dict[str, list[float]] = {}
+    for m in runs[0]["methods"]:
+        summary[m] = {
+            key: spread([r["methods"][m][key] for r in runs])
+            for key in ("at10", "at_end", "median", "p90", "misses")
+        }
+        pooled = [x for r in runs for x in r["methods"][m]["latencies"]]
+        survival[m] = [round(v, 4) for v in _survival(pooled, settings.presentation_steps)]
+        summary[m]["pooled_median"] = _quantile(pooled, 0.5)
+        summary[m]["pooled_p90"] = _quantile(pooled, 0.9)
+        summary[m]["presentations"] = len(pooled)
+    for r in runs:
+        for v in r["methods"].values():
+            v.pop("latencies")
+    return {
+        "experiment": NAME,
+        "settings": settings_dict(settings),
+        "summary": summary,
+        "runs": runs,
+        "figure": {"survival": survival, "steps": settings.presentation_steps},
+    }
+
+
+def headline(res: Results) -> list[tuple[str, str]]:
+    rows = []
+    for m, v in res["summary"].items():
+        if not m.endswith(":w10"):
+            continue
+        rows.append(
+            (
+                m,
+                f"at step 10 {fmt(v['at10'], scale=100, unit=' %')}; latency median "
+                f"{v['pooled_median']}, p90 {v['pooled_p90']}; never "
+                f"{fmt(v['misses'], scale=100, unit=' %')}",
+            )
+        )
+    return rows
+
+
+EXPERIMENT = Experiment(
+    NAME,
+    RecognitionSettings,
+    run_recognition,
+    headline,
+    "recognition baselines: the reading alone, p(s'|a), SMCs per h, a mixture over h",
+)
