@@ -2,10 +2,10 @@
 
 ``sct experiment NAME --out DIR`` (:mod:`cli.experiment`) runs one. Each module holds one
 experiment (``EXPERIMENT``: settings, run, headline): :mod:`.fig3` (the arena, section III-A),
-:mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B), :mod:`.beyond` (IV-B) and
-:mod:`.baselines` (plain learners on the same task), :mod:`.recognition` (recognition
-without contingencies) and :mod:`.twins` (a world where only
-the contingencies name the object), issue 16.
+:mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B), :mod:`.beyond` (IV-B); and
+issue 16's studies: :mod:`.baselines` (plain learners on the same task), :mod:`.recognition`
+(recognition without contingencies), :mod:`.twins` (a world where only the contingencies name
+the object) and :mod:`.nullmodel` (a null model for Fig. 3c).
 :mod:`.common` has the logged agent, seeds and statistics, :mod:`.pusher` the pusher's worlds
 and tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
 harnesses: they run a world and the model in one loop and never touch the bus or the store
@@ -28,6 +28,7 @@ NAMES: tuple[str, ...] = (
     "baselines",
     "recognition",
     "twins",
+    "nullmodel",
 )
 """The experiments, in the paper's order."""
 

@@ -452,6 +452,35 @@ def recognition(res: Results, out: Path) -> list[Path]:
     return [_save(fig, out / "recognition.png")]
 
 
+def nullmodel(res: Results, out: Path) -> list[Path]:
+    """Fig. 3c's share with the true labels and under block-permuted labels, per h."""
+    plt = _pyplot()
+    shares = res["figure"]["shares"]
+    hs = [int(h) for h in shares]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for key, colour, label in (("real", "tab:red", "true labels"),
+                               ("null", "tab:gray", "block-permuted labels")):  # fmt: skip
+        m = [100 * shares[str(h)][key]["mean"] for h in hs]
+        ci = [shares[str(h)][key]["ci95"] for h in hs]
+        axes[0].errorbar(hs, m, yerr=[[v - 100 * c[0] for v, c in zip(m, ci, strict=True)],
+                                      [100 * c[1] - v for v, c in zip(m, ci, strict=True)]],
+                         marker="o", capsize=3, color=colour, label=label)  # fmt: skip
+    ex = [shares[str(h)]["excess"] for h in hs]
+    axes[1].errorbar(hs, [100 * e["mean"] for e in ex],
+                     yerr=[[100 * (e["mean"] - e["ci95"][0]) for e in ex],
+                           [100 * (e["ci95"][1] - e["mean"]) for e in ex]],
+                     marker="o", capsize=3, color="k")  # fmt: skip
+    axes[1].axhline(0, color="k", ls=":", lw=0.8)
+    axes[0].set_ylabel("object-specific SMCs (%)")
+    axes[0].set_title("Fig. 3c and its null (mean, 95 % t interval)")
+    axes[0].legend(fontsize=8)
+    axes[1].set_ylabel("true - null (percentage points)")
+    axes[1].set_title("Excess over the null")
+    for ax in axes:
+        ax.set_xlabel("history length h")
+    return [_save(fig, out / "nullmodel.png")]
+
+
 DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "fig3": fig3,
     "fig4": fig4,
@@ -461,6 +490,7 @@ DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "baselines": baselines,
     "recognition": recognition,
     "twins": twins,
+    "nullmodel": nullmodel,
 }
 
 

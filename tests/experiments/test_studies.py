@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
 import pytest
 
 from sensorimotor.experiments.baselines import BaselineSettings
+from sensorimotor.experiments.nullmodel import shares
 from tests.experiments.conftest import Run
 
 
@@ -46,3 +48,25 @@ def test_recognition_baselines_score_every_evidence_and_integration(quick: Run) 
     curve = res["figure"]["survival"]["smc1:w10"]
     assert len(curve) == 30 and all(a >= b for a, b in itertools.pairwise(curve))
     assert summary["sensor:w10"]["presentations"] == 10  # 2 seeds x (6 - the first)
+
+
+def test_the_null_model_keeps_the_data_and_breaks_the_labels(quick: Run) -> None:
+    res = quick("nullmodel")  # the run itself checks the shares against the model's
+    shares = res["summary"]["shares"]
+    assert set(shares) == {"1", "2", "3", "4", "5", "6"}
+    assert shares["1"]["real"]["mean"] > shares["1"]["null"]["mean"]
+    assert all(v["null"]["mean"] > 0.5 for v in shares.values())  # sparsity alone
+
+
+def test_shares_count_smcs_seen_with_one_object_only() -> None:
+    s = np.array([0, 1, 0, 1, 0, 1], dtype=np.int64)
+    a = np.array([0, 0, 0, 0, 0], dtype=np.int64)
+    # steps 1..4 give the keys (s(t-1), s(t), s(t+1)) 010, 101, 010, 101 (step 0: no context)
+    both = np.array([-1, 0, 0, 1, 1], dtype=np.int64)  # each key seen with both objects
+    assert shares(s, a, both, 1, 2, 1) == pytest.approx(0.0)
+    apart = np.array([-1, 0, 1, 0, 1], dtype=np.int64)  # 010 with 0 only, 101 with 1 only
+    assert shares(s, a, apart, 1, 2, 1) == pytest.approx(1.0)
+    half = np.array([-1, 0, 0, 0, -1], dtype=np.int64)  # an unlabelled step counts for none
+    assert shares(s, a, half, 1, 2, 1) == pytest.approx(1.0)
+    mixed = np.array([-1, 0, 0, 0, 1], dtype=np.int64)
+    assert shares(s, a, mixed, 1, 2, 1) == pytest.approx(0.5)
