@@ -5,7 +5,8 @@ experiment (``EXPERIMENT``: settings, run, headline): :mod:`.fig3` (the arena, s
 :mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B), :mod:`.beyond` (IV-B); and
 issue 16's studies: :mod:`.baselines` (plain learners on the same task), :mod:`.recognition`
 (recognition without contingencies), :mod:`.twins` (a world where only the contingencies name
-the object) and :mod:`.nullmodel` (a null model for Fig. 3c).
+the object), :mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.prediction` (log-loss
+per h and a mixture over h).
 :mod:`.common` has the logged agent, seeds and statistics, :mod:`.pusher` the pusher's worlds
 and tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
 harnesses: they run a world and the model in one loop and never touch the bus or the store
@@ -29,6 +30,7 @@ NAMES: tuple[str, ...] = (
     "recognition",
     "twins",
     "nullmodel",
+    "prediction",
 )
 """The experiments, in the paper's order."""
 

@@ -607,6 +607,23 @@ class SMCModel:
             return table.pair(pair)[0]
         return table.smc.get(pair * self.n_sensors + s_next)[0]
 
+    def p_mixture(self, a: int, s_next: int, obj: str | None = None, prior: float = 2.0) -> float:
+        """p(s_next | a, c(t)) mixed over every history length by hierarchical shrinkage.
+
+        From the uniform 1/S up through the history lengths, shortest first:
+        ``q^h = (N(s_next, a, c^h) + prior * q^{h-1}) / (N(a, c^h) + prior)``. A context
+        seen often speaks for itself, a rare or new one borrows from the shorter ones (the
+        Dirichlet-prior form of PPM-style backoff: no escape counts, one setting), and the
+        result is never 0, so its log-loss is finite where a single h has never seen the
+        context."""
+        if not prior > 0:
+            raise ValueError(f"prior {prior!r}; allowed: a number > 0")
+        q = 1.0 / self.n_sensors
+        for h in sorted(self.histories):
+            n = self.count(h, a, None, obj)
+            q = (self.count(h, a, s_next, obj) + prior * q) / (n + prior)
+        return q
+
     def stats(self, allowed: Sequence[bool] | None = None) -> ContextStats:
         """Counts of the current context for every h that has one, for the strategies."""
         if allowed is not None:

@@ -70,3 +70,13 @@ def test_shares_count_smcs_seen_with_one_object_only() -> None:
     assert shares(s, a, half, 1, 2, 1) == pytest.approx(1.0)
     mixed = np.array([-1, 0, 0, 0, 1], dtype=np.int64)
     assert shares(s, a, mixed, 1, 2, 1) == pytest.approx(0.5)
+
+
+def test_prediction_scores_every_h_and_the_mixture_never_infinite(quick: Run) -> None:
+    res = quick("prediction")
+    for name in ("schema", "random"):
+        bits = res["summary"][name]["bits"]
+        assert set(bits) == {"h1", "h2", "h3", "action", "mixture"}
+        assert all(0 < v["mean"] <= 2.33 for v in bits.values())  # log2(5) at most (KT)
+        # the schema takes actions untried in their h = 3 context: never seen before
+        assert res["summary"]["schema"]["seen_share"]["3"]["mean"] < 0.05

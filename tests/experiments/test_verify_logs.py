@@ -23,6 +23,7 @@ SMALL: dict[str, dict[str, Any]] = {
                "studies": ("sorting", "jitter")},
     "baselines": {"seeds": (0,), "steps": 400, "eval_steps": 200, "tune_steps": 300},
     "recognition": {"seeds": (0,), "learn_steps": 400, "presentations": 3},
+    "prediction": {"seeds": (0,), "learn_steps": 300, "test_steps": 100},
     "nullmodel": {"seeds": (0,), "explore_steps": 300, "permutations": 2},
     "twins": {"seeds": (0,), "learn_steps": 400, "presentations": 3},
 }  # fmt: skip

@@ -80,3 +80,19 @@ def test_q_learning_learns_in_the_fold_and_a_refold_decides_alike() -> None:
         checker.apply(event)  # type: ignore[arg-type]
     stats = checker.verify_stats()
     assert stats["decisions"] == 300 and stats["share"] == 1.0
+
+
+def test_the_mixture_over_h_backs_off_to_shorter_histories() -> None:
+    from sct_model import SMCModel
+
+    model = SMCModel(2, 3, (1, 2))
+    model.reset(0)
+    assert model.p_mixture(0, 1) == pytest.approx(1 / 3)  # nothing seen: uniform
+    for _ in range(6):
+        model.step(0, 0)
+    # context (0, 0, a=0) seen often with s' = 0: close to 1, never 1; others never 0
+    assert 0.7 < model.p_mixture(0, 0) < 1.0
+    assert 0 < model.p_mixture(0, 2) < 0.1
+    assert sum(model.p_mixture(0, s) for s in range(3)) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="allowed"):
+        model.p_mixture(0, 0, prior=0)

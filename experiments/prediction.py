@@ -1,0 +1,168 @@
+"""Prediction (issue 16, item 4): held-out log-loss per history length and for a mixture.
+
+Per strategy (``schema``: the decision schema, Fig. 6's conditioning; ``random``: random
+actions, the same rewards) and seed: the pusher (histories 1-3) for ``learn_steps`` steps,
+then ``test_steps`` held-out steps of the same run, each predicted
+before it is counted (prequential: the prediction of a step never sees it). Predictors of
+s(t+1) given a(t) and the context:
+
+* ``h1``..``h3``: p^h(s(t+1) | a(t), c^h(t)) of eq. 1, with the Krichevsky-Trofimov estimate
+  ``(N(s', a, c^h) + 1/2) / (N(a, c^h) + S/2)`` so an unseen context costs log2 S bits, not
+  infinity;
+* ``action``: p(s(t+1) | a(t)) without context (KT too), counted over the same steps;
+* ``mixture``: :meth:`sct_model.SMCModel.p_mixture`, hierarchical shrinkage from the uniform
+  through h = 1, 2, 3 (``prior`` k). Chosen over context-tree weighting and PPM's escapes
+  because it needs only the counts the model already keeps (CTW needs a weight per context
+  node, updated every step), has one setting, and is the form the count strategy already uses
+  for rewards.
+
+The schema tries every action untried in the current context at *any* h first, so while it
+explores, the action it takes has almost never been taken in its h = 3 context: its held-out
+h = 3 predictions are of unseen contexts by construction (``seen_share``: the held-out steps
+whose (c^h, a(t)) was met before). Random actions have no such bias.
+
+Measured per seed: the mean log-loss in bits per step over the held-out steps; then the
+spread over seeds, and per seed the mixture's loss minus the best single h's (the mixture
+beats every single h if the interval of that difference lies below 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sct_model import strategy
+from sensorimotor.experiments.common import (
+    NO_PROGRESS,
+    EventLog,
+    Experiment,
+    Progress,
+    Results,
+    fmt,
+    settings_dict,
+    spread,
+)
+from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
+from sensorimotor.experiments.training import train_pusher
+
+__all__ = ["PredictionSettings", "run_prediction"]
+
+NAME = "prediction"
+
+
+@dataclass(frozen=True)
+class PredictionSettings:
+    """Settings of the prediction study (module docstring)."""
+
+    seeds: tuple[int, ...] = tuple(range(10))
+    learn_steps: int = 20_000
+    test_steps: int = 5_000
+    prior: float = 2.0
+    strategies: tuple[str, ...] = ("schema", "random")
+
+    @classmethod
+    def quick(cls) -> PredictionSettings:
+        return cls(seeds=(0, 1), learn_steps=1_500, test_steps=500)
+
+    def total_steps(self) -> int:
+        if self.learn_steps < 1 or self.test_steps < 1 or not self.prior > 0:
+            raise ValueError("learn_steps and test_steps must be >= 1, prior > 0")
+        for name in self.strategies:
+            if name not in ("schema", "random"):
+                raise ValueError(f"strategy {name!r}; allowed: schema, random")
+        return len(self.strategies) * len(self.seeds) * (self.learn_steps + self.test_steps)
+
+
+def _one_seed(
+    log: EventLog, settings: PredictionSettings, name: str, seed: int, progress: Progress
+) -> dict[str, Any]:
+    world = make_world(PusherSetup())
+    agent = logged_pusher(
+        log, world, run=f"{NAME}-{name}-s{seed}", seed=seed, histories=(1, 2, 3),
+        strategy=strategy(name), config={"experiment": NAME},
+    )  # fmt: skip
+    model = agent.model
+    S = world.n_sensors
+    action_counts = np.zeros((world.n_actions, S), dtype=np.int64)
+    loss = {k: 0.0 for k in ("h1", "h2", "h3", "action", "mixture")}
+    seen = dict.fromkeys(model.histories, 0)  # held-out steps whose (c^h, a) was met before
+    tested = 0
+    original = agent.observe
+
+    def observe(decision: Any, s: int, feedback: int, info: Any, **kw: Any) -> None:
+        # the prediction of step t, from the state before it is counted
+        nonlocal tested
+        a = decision.action
+        if model.total_steps >= settings.learn_steps:
+            tested += 1
+            for h in model.histories:
+                n = model.count(h, a, None) if model.context(h) is not None else 0
+                k = model.count(h, a, s) if n else 0
+                seen[h] += n > 0
+                loss[f"h{h}"] -= math.log2((k + 0.5) / (n + S / 2))
+            row = action_counts[a]
+            loss["action"] -= math.log2((row[s] + 0.5) / (row.sum() + S / 2))
+            loss["mixture"] -= math.log2(model.p_mixture(a, s, prior=settings.prior))
+        action_counts[a, s] += 1
+        original(decision, s, feedback, info, **kw)
+
+    agent.observe = observe  # type: ignore[method-assign]
+    step = counted(lambda _r: None, progress)
+    steps = settings.learn_steps + settings.test_steps
+    train_pusher(steps, seed, world=world, agent=agent, on_step=step)
+    step.finish()
+    agent.end()
+    bits = {k: v / tested for k, v in loss.items()}
+    best = min(bits[f"h{h}"] for h in model.histories)
+    return {
+        "seed": seed,
+        "run": agent.run_id,
+        "bits": bits,
+        "mixture_minus_best_h": bits["mixture"] - best,
+        "tested": tested,
+        "seen_share": {str(h): n / tested for h, n in seen.items()},
+    }
+
+
+def run_prediction(
+    settings: PredictionSettings, log: EventLog, progress: Progress = NO_PROGRESS
+) -> Results:
+    """Every seed (module docstring)."""
+    runs: dict[str, list[dict[str, Any]]] = {}
+    summary: dict[str, Any] = {}
+    for name in settings.strategies:
+        mine = runs[name] = [_one_seed(log, settings, name, s, progress) for s in settings.seeds]
+        keys = list(mine[0]["bits"])
+        one: dict[str, Any] = {
+            "bits": {k: spread([r["bits"][k] for r in mine]) for k in keys},
+            "mixture_minus_best_h": spread([r["mixture_minus_best_h"] for r in mine]),
+            "seen_share": {
+                h: spread([r["seen_share"][h] for r in mine]) for h in mine[0]["seen_share"]
+            },
+        }
+        ci = one["mixture_minus_best_h"]["ci95"]
+        one["mixture_beats_every_h"] = bool(ci and ci[1] < 0)
+        summary[name] = one
+    return {
+        "experiment": NAME,
+        "settings": settings_dict(settings),
+        "summary": summary,
+        "runs": runs,
+        "figure": {name: v["bits"] for name, v in summary.items()},
+    }
+
+
+def headline(res: Results) -> list[tuple[str, str]]:
+    rows = []
+    for name, s in res["summary"].items():
+        rows += [(f"{name}, {k}: bits per step", fmt(v, digits=3)) for k, v in s["bits"].items()]
+        rows.append((f"{name}, mixture - best h", fmt(s["mixture_minus_best_h"], digits=3)))
+    return rows
+
+
+EXPERIMENT = Experiment(
+    NAME, PredictionSettings, run_prediction, headline, "held-out log-loss per h and a mixture"
+)
