@@ -160,13 +160,15 @@ def _one_seed(
     eps, k_prior, decay = settings.epsilon, settings.prior, settings.decay
     methods = [f"{e}:{i}" for e in EVIDENCE for i in settings.integrations()]
     hits: dict[str, list[list[bool]]] = {m: [] for m in methods}
+    # the evidence runs on across swaps, as the model's belief does: right after a swap the
+    # window still holds the previous object's steps (what makes recognition take time)
+    recent: deque[dict[str, dict[str, float]]] = deque(maxlen=max(settings.windows))
+    leaky = {e: dict.fromkeys(classes, 0.0) for e in EVIDENCE}
     for n in range(settings.presentations):
         if n > 0:
             label = str(next(c for c in classes if c != label))  # two classes: the other
             world.place_object(label)
         agent.phase(f"present:{label}")
-        recent: deque[dict[str, dict[str, float]]] = deque(maxlen=max(settings.windows))
-        leaky = {e: dict.fromkeys(classes, 0.0) for e in EVIDENCE}
         mine: dict[str, list[bool]] = {m: [] for m in methods}
         for _ in range(settings.presentation_steps):
             decision = agent.decide()
