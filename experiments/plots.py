@@ -481,6 +481,28 @@ def nullmodel(res: Results, out: Path) -> list[Path]:
     return [_save(fig, out / "nullmodel.png")]
 
 
+def prediction(res: Results, out: Path) -> list[Path]:
+    """Held-out log-loss per predictor, under the schema and under random actions."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    names = list(res["figure"])
+    keys = list(res["figure"][names[0]])
+    width = 0.8 / len(names)
+    for j, name in enumerate(names):
+        bits = res["figure"][name]
+        xs = np.arange(len(keys)) + (j - (len(names) - 1) / 2) * width
+        means = [bits[k]["mean"] for k in keys]
+        err = [[bits[k]["mean"] - bits[k]["ci95"][0] for k in keys],
+               [bits[k]["ci95"][1] - bits[k]["mean"] for k in keys]]  # fmt: skip
+        ax.bar(xs, means, width, yerr=err, capsize=3, label=name, color=CLASS_COLOURS[j])
+    ax.axhline(math.log2(5), color="k", ls=":", lw=0.8)
+    ax.set_xticks(np.arange(len(keys)), keys)
+    ax.set_ylabel("held-out log-loss (bits per step)")
+    ax.set_title("Predicting s(t+1) (mean over seeds, 95 % t interval; dotted: log2 5)")
+    ax.legend(fontsize=8)
+    return [_save(fig, out / "prediction.png")]
+
+
 DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "fig3": fig3,
     "fig4": fig4,
@@ -491,6 +513,7 @@ DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "recognition": recognition,
     "twins": twins,
     "nullmodel": nullmodel,
+    "prediction": prediction,
 }
 
 
