@@ -80,3 +80,10 @@ def test_prediction_scores_every_h_and_the_mixture_never_infinite(quick: Run) ->
         assert all(0 < v["mean"] <= 2.33 for v in bits.values())  # log2(5) at most (KT)
         # the schema takes actions untried in their h = 3 context: never seen before
         assert res["summary"]["schema"]["seen_share"]["3"]["mean"] < 0.05
+
+
+def test_every_experiment_has_its_figures() -> None:
+    from sensorimotor.experiments import NAMES
+    from sensorimotor.experiments.plots import DRAWERS
+
+    assert set(NAMES) == set(DRAWERS)
