@@ -16,10 +16,10 @@ s(t+1) given a(t) and the context:
   node, updated every step), has one setting, and is the form the count strategy already uses
   for rewards.
 
-The schema tries every action untried in the current context at *any* h first, so while it
-explores, the action it takes has almost never been taken in its h = 3 context: its held-out
-h = 3 predictions are of unseen contexts by construction (``seen_share``: the held-out steps
-whose (c^h, a(t)) was met before). Random actions have no such bias.
+While the schema explores, it takes an action untried in its current context at *some* h,
+so early in a run its h = 3 predictions are almost all of unseen (c^3, a) (``seen_share``:
+the held-out steps whose (c^h, a(t)) was met before; about 0 after 1,500 steps, 0.43 after
+20,000, as for random actions).
 
 Measured per seed: the mean log-loss in bits per step over the held-out steps; then the
 spread over seeds, and per seed the mixture's loss minus the best single h's (the mixture

@@ -78,7 +78,7 @@ def test_prediction_scores_every_h_and_the_mixture_never_infinite(quick: Run) ->
         bits = res["summary"][name]["bits"]
         assert set(bits) == {"h1", "h2", "h3", "action", "mixture"}
         assert all(0 < v["mean"] <= 2.33 for v in bits.values())  # log2(5) at most (KT)
-        # the schema takes actions untried in their h = 3 context: never seen before
+        # early on the schema takes actions untried in their h = 3 context: unseen ones
         assert res["summary"]["schema"]["seen_share"]["3"]["mean"] < 0.05
 
 
