@@ -306,7 +306,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     p = sub.add_parser(
         "experiment",
-        help="reproduce the paper's figures (fig3-fig6) or the studies beyond it (beyond)",
+        help="reproduce the paper's figures (fig3-fig6), go past it (beyond), or test it "
+        "against baselines (baselines, recognition, twins, prediction, nullmodel)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     names = p.add_subparsers(dest="experiment_name", metavar="NAME", required=True)
