@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from sct_model import Fold, HierarchicalReward, RandomExploration, SMCModel
+from sct_model import Fold, HierarchicalReward, RandomExploration, SMCModel, strategy
 from sensorimotor.adapters.sim.arena import ArenaGeometry, ArenaWorld
 from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
@@ -87,12 +87,20 @@ class Fig3Settings:
     figure_seed: int | None = None
     """The seed whose run the figures show (default: the run with the median share of steps
     with the pole in view, so the figure is a typical run, not the best)."""
+    learn_strategy: str = RandomExploration.name
+    """The strategy of the learning phase (III-A-1: random actions; ``schema``: the decision
+    schema of Fig. 2, learning by what it does)."""
+    follow_strategy: str = HierarchicalReward.name
+    """The strategy while following (III-A-3: maximise p^3, p^2, p^1; ``schema``: Fig. 2's,
+    which goes on learning: the observer rewards facing the pole throughout)."""
 
     @classmethod
     def quick(cls) -> Fig3Settings:
         return cls(seeds=(0, 1), explore_steps=3_000, learn_steps=3_000, follow_steps=360)
 
     def total_steps(self) -> int:
+        for name in (self.learn_strategy, self.follow_strategy):
+            strategy(name)  # an unknown one is refused before anything runs
         per = self.explore_steps + self.learn_steps + 2 * (self.search_steps + self.follow_steps)
         return len(self.seeds) * per
 
@@ -296,11 +304,14 @@ def _one_seed(
     explored = refold.state(agent.run_id, agent.agent_id).model
     spec = [specificity(explored, h) for h in settings.specificity_histories]
     fig3b = panels(agent.model)
-    agent.phase("learn")
+    if settings.learn_strategy == RandomExploration.name:
+        agent.phase("learn")  # the run's strategy goes on (the log as it always was)
+    else:
+        agent.phase("learn", settings.learn_strategy)
     world.rewarded = "pole"
     info = _random_steps(agent, world, info, settings.learn_steps, progress)
     learned_rewards = agent.state.rewards
-    agent.phase("follow", HierarchicalReward.name)
+    agent.phase("follow", settings.follow_strategy)
     follow = _follow(agent, world, settings, seed, 2, progress)
     agent.phase("baseline", RandomExploration.name)
     baseline = _follow(agent, world, settings, seed, 3, progress)
@@ -415,7 +426,10 @@ def headline(res: Results) -> list[tuple[str, str]]:
         for h, v in s["specificity_share"].items()
     ]
     rows += [
-        ("pole in view after t1 (hierarchical)", fmt(s["in_view_share"], scale=100, unit=" %")),
+        (
+            f"pole in view after t1 ({res['settings'].get('follow_strategy', 'hierarchical')})",
+            fmt(s["in_view_share"], scale=100, unit=" %"),
+        ),
         ("  same, random actions", fmt(s["baseline_in_view_share"], scale=100, unit=" %")),
         ("steps to find the pole (t1)", fmt(s["t1"], digits=0)),
         ("steps to re-acquire after the wall", fmt(s["reacquire_steps"], digits=0)),

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from pathlib import Path
 
+import pytest
+
+from sensorimotor.experiments.fig3 import Fig3Settings
 from sensorimotor.store.replay import replay
 from tests.experiments.conftest import Run
 
@@ -57,3 +61,11 @@ def test_the_files_are_written(quick: Run) -> None:
     assert Path(res["log"]).exists() and Path(res["json"]).exists()
     names = sorted(Path(p).name for p in res["figures"])
     assert names == ["fig3b.png", "fig3c.png", "fig3d.png"]
+
+
+def test_fig3_takes_the_strategies_of_learning_and_following(quick: Run) -> None:
+    res = quick("fig3", learn_strategy="schema", follow_strategy="schema", seeds=(0,))
+    assert res["settings"]["follow_strategy"] == "schema"
+    assert res["summary"]["verify_share"]["mean"] == 1.0
+    with pytest.raises(ValueError, match="unknown strategy"):
+        dataclasses.replace(Fig3Settings(), follow_strategy="greedy").total_steps()
