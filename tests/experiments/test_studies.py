@@ -1,0 +1,89 @@
+"""The issue-16 studies at their quick size: baselines on the pusher, the twins world."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from sensorimotor.experiments.baselines import BaselineSettings
+from sensorimotor.experiments.nullmodel import shares
+from tests.experiments.conftest import Run
+
+
+def test_baselines_tune_on_their_own_seeds_and_report_every_strategy(quick: Run) -> None:
+    res = quick("baselines")
+    rows = {c["strategy"]: c for c in res["summary"]["conditions"]}
+    assert set(rows) == {"random", "schema", "count", "ucb", "qlearning", "sarsa"}
+    assert res["summary"]["chosen"]["qlearning"] in [
+        t["strategy"] for t in res["summary"]["tuning"]["qlearning"]
+    ]
+    assert all(r["accuracy"]["n"] + r["accuracy"]["missing"] == 2 for r in rows.values())
+    # the count strategy and Q-learning sort well above a random policy even this early
+    assert rows["count"]["accuracy"]["mean"] > 0.8 > rows["random"]["accuracy"]["mean"]
+    runs = [r["run"] for rs in res["runs"].values() for r in rs]
+    assert len(runs) == len(set(runs)) == 12
+
+
+def test_baseline_settings_refuse_a_bad_grid() -> None:
+    with pytest.raises(ValueError, match="allowed"):
+        BaselineSettings(td_grid=("2/0.1",)).total_steps()
+    with pytest.raises(ValueError, match="allowed"):
+        BaselineSettings(strategies=("dqn",)).total_steps()
+
+
+def test_in_the_twins_world_the_contingencies_name_the_object(quick: Run) -> None:
+    res = quick("twins")
+    acc = res["summary"]["accuracy"]
+    assert acc["smc1"]["last"]["pair"]["mean"] > acc["sensor"]["last"]["pair"]["mean"] + 0.2
+    assert res["summary"]["chance"] == {"all": 0.25, "pair": 0.5}
+
+
+def test_recognition_baselines_score_every_evidence_and_integration(quick: Run) -> None:
+    res = quick("recognition")
+    summary = res["summary"]
+    evidence = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
+    assert set(summary) == {f"{e}:{i}" for e in evidence for i in ("w5", "w10", "w20", "leaky")}
+    curve = res["figure"]["survival"]["smc1:w10"]
+    assert len(curve) == 30 and all(a >= b for a, b in itertools.pairwise(curve))
+    assert summary["sensor:w10"]["presentations"] == 10  # 2 seeds x (6 - the first)
+
+
+def test_the_null_model_keeps_the_data_and_breaks_the_labels(quick: Run) -> None:
+    res = quick("nullmodel")  # the run itself checks the shares against the model's
+    shares = res["summary"]["shares"]
+    assert set(shares) == {"1", "2", "3", "4", "5", "6"}
+    assert shares["1"]["real"]["mean"] > shares["1"]["null"]["mean"]
+    assert all(v["null"]["mean"] > 0.5 for v in shares.values())  # sparsity alone
+
+
+def test_shares_count_smcs_seen_with_one_object_only() -> None:
+    s = np.array([0, 1, 0, 1, 0, 1], dtype=np.int64)
+    a = np.array([0, 0, 0, 0, 0], dtype=np.int64)
+    # steps 1..4 give the keys (s(t-1), s(t), s(t+1)) 010, 101, 010, 101 (step 0: no context)
+    both = np.array([-1, 0, 0, 1, 1], dtype=np.int64)  # each key seen with both objects
+    assert shares(s, a, both, 1, 2, 1) == pytest.approx(0.0)
+    apart = np.array([-1, 0, 1, 0, 1], dtype=np.int64)  # 010 with 0 only, 101 with 1 only
+    assert shares(s, a, apart, 1, 2, 1) == pytest.approx(1.0)
+    half = np.array([-1, 0, 0, 0, -1], dtype=np.int64)  # an unlabelled step counts for none
+    assert shares(s, a, half, 1, 2, 1) == pytest.approx(1.0)
+    mixed = np.array([-1, 0, 0, 0, 1], dtype=np.int64)
+    assert shares(s, a, mixed, 1, 2, 1) == pytest.approx(0.5)
+
+
+def test_prediction_scores_every_h_and_the_mixture_never_infinite(quick: Run) -> None:
+    res = quick("prediction")
+    for name in ("schema", "random"):
+        bits = res["summary"][name]["bits"]
+        assert set(bits) == {"h1", "h2", "h3", "action", "mixture"}
+        assert all(0 < v["mean"] <= 2.33 for v in bits.values())  # log2(5) at most (KT)
+        # early on the schema takes actions untried in their h = 3 context: unseen ones
+        assert res["summary"]["schema"]["seen_share"]["3"]["mean"] < 0.05
+
+
+def test_every_experiment_has_its_figures() -> None:
+    from sensorimotor.experiments import NAMES
+    from sensorimotor.experiments.plots import DRAWERS
+
+    assert set(NAMES) == set(DRAWERS)
