@@ -59,6 +59,8 @@ def main(
         ):
             sql_log.check_writable()  # refused now, not on the first message
             result = replay(sql_log, progress=False, strict=settings.strict)
+            if not settings.strict:  # rows raw SQL made: skipped as the replay skipped them
+                sql_log.on_broken = lambda seq, why: None
             if result.skipped:  # a log written before the write-time rule, or by hand
                 seq, why = result.skipped[0]
                 log.warning(

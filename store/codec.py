@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sct_model import events as ev
-from sensorimotor.store.errors import LogError
+from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.schema import KIND_CODES, KIND_NAMES
 
 FIELDS: dict[int, dict[str, tuple[str | None, str | None, str | None]]] = {
@@ -119,7 +119,7 @@ def decode(
     does not make a valid event."""
     name = KIND_NAMES.get(kind)
     if name is None:
-        raise LogError(f"event seq {seq}: unknown kind code {kind}")
+        raise BrokenEvent(f"event seq {seq}: unknown kind code {kind}")
     current = ev.SCHEMA_VERSION
     if v > current:
         raise LogError(
@@ -131,9 +131,12 @@ def decode(
     data: dict[str, Any] = {"kind": name, "run": run, "agent": agent, "v": v}
     if payload is not None:
         try:
-            data.update(json.loads(payload))
+            fields = json.loads(payload)
         except ValueError as exc:
-            raise LogError(f"event seq {seq}: payload is not JSON ({exc})") from None
+            raise BrokenEvent(f"event seq {seq}: payload is not JSON ({exc})") from None
+        if not isinstance(fields, dict) or set(fields) & set(data):
+            raise BrokenEvent(f"event seq {seq}: payload is not an object of the event's fields")
+        data.update(fields)
     if t_field:
         data[t_field] = t
     if x_field:
@@ -144,8 +147,8 @@ def decode(
         data["episode"] = ep
     try:
         return ev.event_from_dict(data)
-    except ev.EventError as exc:
-        raise LogError(f"event seq {seq}: {exc}") from None
+    except (ev.EventError, TypeError, ValueError) as exc:
+        raise BrokenEvent(f"event seq {seq}: {exc}") from None
 
 
 Opening = tuple[Any, ...]

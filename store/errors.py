@@ -6,3 +6,9 @@ from __future__ import annotations
 class LogError(ValueError):
     """A log that cannot be used as given: not a log, corrupt, newer than this sct, or a bad
     import line.  The message says what was found and what to do; nothing was modified."""
+
+
+class BrokenEvent(LogError):
+    """A stored row that makes no event (a payload that is not JSON, an unknown kind or stream,
+    fields the event refuses): written around sct, by raw SQL.  Readers that skip events the
+    fold refuses skip it too (:attr:`sensorimotor.store.log.SqlLog.on_broken`)."""

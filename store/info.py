@@ -126,7 +126,11 @@ def fold_check(log: SqlLog) -> list[dict[str, Any]]:
     an empty list for a log that folds from the first event to the last."""
     gate = Gate()
     refused: list[dict[str, Any]] = []
-    for stored in log.read():
+
+    def broken(seq: int, why: str) -> None:  # a row that makes no event (raw SQL)
+        refused.append({"seq": seq, "kind": "?", "run": "?", "agent": "?", "why": why})
+
+    for stored in log.read(on_broken=broken):
         try:
             gate.admit(stored.event)
         except FoldError as exc:

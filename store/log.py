@@ -14,7 +14,7 @@ writer per stream (run, agent): the episode count is cached per stream.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, NoReturn
 
@@ -35,7 +35,7 @@ from sensorimotor.store.engine import (
     resolve_url,
     sqlite_path,
 )
-from sensorimotor.store.errors import LogError
+from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.recorder import (
     Receipt,
     StoredEvent,
@@ -68,6 +68,9 @@ class SqlLog:
         self._db_error: type[Exception] = engine.dialect.loaded_dbapi.DatabaseError
         self._conn: Connection | None = engine.connect()
         self._streams: dict[tuple[str, str], int] = {}
+        self.on_broken: Callable[[int, str], None] | None = None
+        """Where set, :meth:`read` hands it (seq, why) of each stored row that makes no event
+        (:class:`BrokenEvent`: raw SQL) and goes on; else reading such a row raises."""
         self._stream_names: dict[int, tuple[str, str]] = {}
         self._labels: dict[str, int] = {}
         self._label_names: dict[int, str] = {}
@@ -397,9 +400,13 @@ class SqlLog:
         *,
         run: str | None = None,
         agent: str | None = None,
+        on_broken: Callable[[int, str], None] | None = None,
     ) -> Iterator[StoredEvent]:
         """Events with ``since < seq <= upto`` in seq order (upcast to the current schema
-        version), optionally of one run and/or agent; read in pages of ``READ_PAGE``."""
+        version), optionally of one run and/or agent; read in pages of ``READ_PAGE``.  A row
+        that makes no event raises :class:`BrokenEvent`, unless ``on_broken`` (or the log's
+        :attr:`on_broken`) is given: it gets (seq, why) and the row is skipped."""
+        skip = on_broken or self.on_broken
         with self.read_tx() as conn:
             wanted = self.select_streams(conn, run, agent)
             last = self._max_seq(conn)
@@ -431,7 +438,15 @@ class SqlLog:
             if not page:
                 return
             for row in page:
-                yield stored_from_row(row, names, labels)
+                try:
+                    stored = stored_from_row(row, names, labels)
+                except BrokenEvent as exc:
+                    if skip is None:
+                        raise
+                    seq = int(row[0])
+                    skip(seq, str(exc).removeprefix(f"event seq {seq}: "))
+                    continue
+                yield stored
             position = int(page[-1][0])
 
     # -- lifetime -----------------------------------------------------------------------

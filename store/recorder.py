@@ -14,7 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from sct_model.events import Event
 from sensorimotor.store.codec import EpisodeCounter, RowParts, decode, encode
-from sensorimotor.store.errors import LogError
+from sensorimotor.store.errors import BrokenEvent, LogError
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +40,12 @@ def stored_from_row(
     """A row ``(seq, stream, kind, v, t, x, label, payload, ep)`` of ``sct_events`` as an
     event."""
     seq, sid, kind, v, t, x, lid, payload, ep = row
-    run, agent = streams[int(sid)]
+    try:
+        run, agent = streams[int(sid)]
+        label = labels[int(lid)] if lid else None
+    except KeyError:
+        why = f"stream {sid} or label {lid} is not in the log"
+        raise BrokenEvent(f"event seq {seq}: {why}") from None
     return StoredEvent(
         int(seq),
         decode(
@@ -49,7 +54,7 @@ def stored_from_row(
             v=int(v),
             t=int(t),
             x=int(x),
-            label=labels[int(lid)] if lid else None,
+            label=label,
             payload=payload,
             run=run,
             agent=agent,

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from sct_model.belief import BeliefConfig
 from sct_model.events import SCHEMA_VERSION, ObjectEvent
 from sct_model.fold import KIND_OBJECT, Fold, FoldError, StepColumns
-from sensorimotor.store.errors import LogError
+from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Recorder
 from sensorimotor.store.scan import Scan, scan_log
@@ -144,7 +144,7 @@ def replay(
                 result = _replay_columns(
                     source, fold, since, upto, run, agent, bar, timeline_points
                 )
-            except FoldError:
+            except (FoldError, BrokenEvent):
                 result = None  # find the failing event (and its seq) the slow way
         if result is not None:
             result.seconds = time.perf_counter() - started
@@ -174,7 +174,13 @@ def _replay_events(
     timeline = _Timeline(fold, timeline_points, end)
     folded = 0
     skipped: list[tuple[int, str]] = []
-    for stored in source.read(0, upto, run=run, agent=agent):
+    if isinstance(source, SqlLog) and not strict:  # a row raw SQL made: skipped alike
+        events = source.read(
+            0, upto, run=run, agent=agent, on_broken=lambda seq, why: skipped.append((seq, why))
+        )
+    else:
+        events = source.read(0, upto, run=run, agent=agent)
+    for stored in events:
         event = stored.event
         try:
             fold.apply(event)

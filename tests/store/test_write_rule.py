@@ -225,3 +225,44 @@ def test_sct_serve_starts_on_a_broken_log_and_strict_refuses(
             serve(ServeSettings(db=db, bus=bus, strict=True), never)
     finally:
         timer.cancel()
+
+
+@pytest.mark.parametrize(
+    ("columns", "why"),
+    [
+        ("stream, ep, 1, v, t + 1, x, label, 5, at, '{not json'", "payload is not JSON"),
+        ("stream, ep, 1, v, t + 1, x, label, 6, at, '[1, 2]'", "payload is not an object"),
+        ('stream, ep, 1, v, t + 1, x, label, 7, at, \'{"run": "x"}\'', "payload is not an"),
+        ("stream, ep, 1, v, t + 1, x, label, 8, at, '{\"mask\": 3}'", "mask"),
+        ("stream, ep, 99, v, t, x, label, dig, at, payload", "unknown kind code 99"),
+        ("stream + 40, ep, kind, v, t + 1, x, label, dig, at, payload", "not in the log"),
+    ],
+)
+def test_a_raw_sql_row_that_makes_no_event_is_skipped_like_one_the_fold_refuses(
+    tmp_path: Path, columns: str, why: str
+) -> None:
+    """A row no event can be made of (a payload that is not JSON, an unknown kind or stream)
+    is named by `sct log info --check`, skipped by replay and by the service's start, and
+    refused with --strict: it never keeps the service from starting."""
+    db = str(tmp_path / "rows.db")
+    with SqlLog.open(db) as log:
+        log.append(decided_events(40, episode=20))
+        with log.write_tx() as conn:
+            conn.exec_driver_sql(
+                "INSERT INTO sct_events (stream, ep, kind, v, t, x, label, dig, at, payload) "
+                f"SELECT {columns} FROM sct_events WHERE kind = 1 ORDER BY seq DESC LIMIT 1"
+            )
+        bad = log.last_seq()
+        with pytest.raises(LogError, match=f"event seq {bad}"):
+            list(log.read())
+    info = info_main(db, check=True)
+    assert [r["seq"] for r in info["refused"]] == [bad] and why in info["refused"][0]["why"]
+    report = replay_main(db)
+    assert report["skipped"]["count"] == 1 and report["skipped"]["first"][0]["seq"] == bad
+    with pytest.raises(LogError, match=f"event seq {bad}"):
+        replay_main(db, strict=True)
+    with SqlLog.open(db, create=False) as log:  # as `sct serve` reads it after its replay
+        log.on_broken = lambda seq, why: None
+        assert len(list(log.read())) == bad - 1
+        svc = SMCService(Session(), log, replay(log).fold)  # type: ignore[arg-type]
+        assert svc.state()["agents"][0]["steps"] == 40
