@@ -1,12 +1,16 @@
 """``sct tail``: every event as it happens, one JSON line each (like zenoh's ``z_sub``).
 
-From the bus (the default) it subscribes to ``sct/*/event``, where the service republishes
-each event it logged, so what it prints is what the log holds, in the order the service logged
-it.  With ``--db`` it follows the log instead (as ``tail -f`` follows a file): from its end, or
-from ``--since SEQ`` (``--since 0``: from the start), polling for new events.  Each line is the
-event as ``sct log export`` writes it (the events contract's field names: ``sct log import``
-reads it back), filtered by ``--run``, ``--agent`` and ``--kind``; ``--count N`` stops after N
-lines.  Ctrl-C stops it (exit 130); a reader that goes away (``| head``) stops it quietly.
+From the bus (the default) it subscribes to the keys events travel on (``sct/<agent>/run``,
+``obs``, ``reward``, ``object``, ``action``, and ``control`` for phase events) and prints each
+event as it goes by, from the adapters and the service alike, also one the service then
+refuses; messages that are no event are named on stderr.  Like ``sct monitor`` it is a zenoh
+client unless ``--mode`` says otherwise (a peer connected to ``sct serve`` sees only what the
+service publishes).  For what the log holds, in its order, follow the log: with ``--db`` (as
+``tail -f`` follows a file) from its end, or from ``--since SEQ`` (``--since 0``: from the
+start), polling for new events.  Each line is the event as ``sct log export`` writes it (the
+events contract's field names: ``sct log import`` reads it back), filtered by ``--run``,
+``--agent`` and ``--kind``; ``--count N`` stops after N lines.  Ctrl-C stops it (exit 130); a
+reader that goes away (``| head``) stops it quietly.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from sensorimotor.services.bus import (
     BusSettings,
     add_bus_arguments,
     open_session,
-    settings_from_args,
+    undeclare_all,
 )
 
 POLL_S = 0.2
@@ -50,13 +54,18 @@ def bus_events(
     duration: float | None = None,
     on_malformed: Callable[[str], None] | None = None,
 ) -> Iterator[Event]:
-    """The events logged by any service, as they are published (for ``duration`` seconds)."""
+    """The events published on the bus (for ``duration`` seconds), as they go by."""
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     agent = wanted.agent or "*"
-    subscriber = session.declare_subscriber(
-        protocol.key(agent, "event"),
-        lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes())),
-    )
+    kinds = wanted.kinds or frozenset(protocol.KIND_TOPIC)
+    topics = sorted({protocol.KIND_TOPIC[kind] for kind in kinds if kind in protocol.KIND_TOPIC})
+    subscribers = [
+        session.declare_subscriber(
+            protocol.key(agent, topic),
+            lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes())),
+        )
+        for topic in topics
+    ]
     end = None if duration is None else time.monotonic() + duration
     try:
         while end is None or time.monotonic() < end:
@@ -66,15 +75,25 @@ def bus_events(
             except queue.Empty:
                 continue
             try:
-                event = protocol.decode_event(payload, protocol.split_key(key_expr)[0])
+                event = protocol.decode_event(payload, *protocol.split_key(key_expr))
             except protocol.ProtocolError as exc:
+                if key_expr.endswith("/control") and _is_control(payload):
+                    continue  # a control command (pause, strategy): no event
                 if on_malformed is not None:
                     on_malformed(f"{key_expr}: {exc}")
                 continue
             if wanted(event):
                 yield event
     finally:
-        subscriber.undeclare()
+        undeclare_all(subscribers)
+
+
+def _is_control(payload: bytes) -> bool:
+    try:
+        protocol.decode_control(payload)
+    except protocol.ProtocolError:
+        return False
+    return True
 
 
 def log_events(
@@ -130,8 +149,10 @@ def run(args: argparse.Namespace) -> int:
     if args.db is None:
         if args.since is not None or args.no_follow:
             raise UsageError("--since and --no-follow read a log: give it with --db")
-        bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
-        return _from_bus(bus, wanted, args.count, args.duration)
+        from sensorimotor.cli.monitor import monitor_settings
+
+        # as the monitor: a zenoh client, which the service's peer routes the adapters' events to
+        return _from_bus(monitor_settings(args), wanted, args.count, args.duration)
     events = log_events(
         args.db, wanted, since=args.since, follow=not args.no_follow, duration=args.duration
     )
@@ -153,7 +174,7 @@ def _from_bus(
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "tail",
-        help="print each event as it is logged, one JSON line (from the bus, or follow a log)",
+        help="print each event as it goes by, one JSON line (from the bus, or follow a log)",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -87,10 +87,11 @@ def test_from_the_bus_like_z_sub(session: zenoh.Session) -> None:
 
     def publish() -> None:
         time.sleep(0.3)
-        session.put(protocol.key("a1", "event"), b"\x01junk")
+        session.put(protocol.key("a1", "obs"), b"\x01junk")
         for event in walk_events(3, run="r", agent="a1", seed=1):
-            session.put(protocol.key("a1", "event"), protocol.encode_event(event))
-        session.put(protocol.key("a1", "event"), protocol.encode_event(obs))
+            topic = protocol.KIND_TOPIC[event.kind]
+            session.put(protocol.key("a1", topic), protocol.encode_event(event))
+        session.put(protocol.key("a1", "obs"), protocol.encode_event(obs))
 
     sender = threading.Thread(target=publish)
     sender.start()
@@ -99,4 +100,26 @@ def test_from_the_bus_like_z_sub(session: zenoh.Session) -> None:
     sender.join()
     rows = [json.loads(line) for line in out.getvalue().splitlines()]
     assert n == 4 and all(r["kind"] == "obs" for r in rows)
-    assert malformed and "sct/a1/event" in malformed[0]
+    assert malformed and "sct/a1/obs" in malformed[0]
+
+
+def test_from_the_bus_it_shows_a_run_as_it_goes(session: zenoh.Session, tmp_path: Path) -> None:
+    """Against a real service and adapter: the run, its observations and the service's
+    actions go by (before, it listened on a key nothing publishes and printed nothing)."""
+    from sensorimotor.adapters.bridge import run_world
+    from sensorimotor.services.link import AgentLink
+    from sensorimotor.services.service import SMCService
+    from tests.services.toy import ToyWorld
+
+    events = bus_events(session, EventFilter(agent="toy"), duration=20.0)
+    out = io.StringIO()
+    with SqlLog.open(str(tmp_path / "t.db")) as log, SMCService(session, log):
+        with AgentLink(session, "toy", spin_s=0) as link:
+            reader = threading.Thread(target=lambda: main(events, out, count=7))
+            reader.start()
+            time.sleep(0.3)  # the subscriptions are declared on the first next()
+            report = run_world(ToyWorld(), link, steps=10, seed=1)
+            reader.join(20)
+    kinds = [json.loads(line)["kind"] for line in out.getvalue().splitlines()]
+    assert report.steps == 10
+    assert kinds[0] == "run" and {"obs", "action"} <= set(kinds) and len(kinds) == 7
