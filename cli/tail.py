@@ -21,7 +21,7 @@ import queue
 import sys
 import time
 from collections.abc import Callable, Iterator
-from typing import TextIO
+from typing import Any, TextIO
 
 import zenoh
 
@@ -54,7 +54,8 @@ def bus_events(
     duration: float | None = None,
     on_malformed: Callable[[str], None] | None = None,
 ) -> Iterator[Event]:
-    """The events published on the bus (for ``duration`` seconds), as they go by."""
+    """The events published on the bus (for ``duration`` seconds), as they go by: subscribed
+    at once, so what is published after this call returns is seen."""
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     agent = wanted.agent or "*"
     kinds = wanted.kinds or frozenset(protocol.KIND_TOPIC)
@@ -66,6 +67,16 @@ def bus_events(
         )
         for topic in topics
     ]
+    return _received(inbox, subscribers, wanted, duration, on_malformed)
+
+
+def _received(
+    inbox: queue.SimpleQueue[tuple[str, bytes]],
+    subscribers: list[Any],
+    wanted: EventFilter,
+    duration: float | None,
+    on_malformed: Callable[[str], None] | None,
+) -> Iterator[Event]:
     end = None if duration is None else time.monotonic() + duration
     try:
         while end is None or time.monotonic() < end:

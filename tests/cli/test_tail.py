@@ -113,13 +113,15 @@ def test_from_the_bus_it_shows_a_run_as_it_goes(session: zenoh.Session, tmp_path
 
     events = bus_events(session, EventFilter(agent="toy"), duration=20.0)
     out = io.StringIO()
-    with SqlLog.open(str(tmp_path / "t.db")) as log, SMCService(session, log):
-        with AgentLink(session, "toy", spin_s=0) as link:
-            reader = threading.Thread(target=lambda: main(events, out, count=7))
-            reader.start()
-            time.sleep(0.3)  # the subscriptions are declared on the first next()
-            report = run_world(ToyWorld(), link, steps=10, seed=1)
-            reader.join(20)
+    with (
+        SqlLog.open(str(tmp_path / "t.db")) as log,
+        SMCService(session, log),
+        AgentLink(session, "toy", spin_s=0) as link,
+    ):
+        reader = threading.Thread(target=lambda: main(events, out, count=7))
+        reader.start()
+        report = run_world(ToyWorld(), link, steps=10, seed=1)
+        reader.join(20)
     kinds = [json.loads(line)["kind"] for line in out.getvalue().splitlines()]
     assert report.steps == 10
     assert kinds[0] == "run" and {"obs", "action"} <= set(kinds) and len(kinds) == 7
