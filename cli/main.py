@@ -20,7 +20,7 @@ import os
 import re
 import sys
 from collections.abc import Iterator, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from sensorimotor.cli.dbarg import db_value
 from sensorimotor.cli.errors import describe_failure
@@ -62,6 +62,7 @@ class SctParser(argparse.ArgumentParser):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs["allow_abbrev"] = False
+        kwargs["formatter_class"] = ParagraphFormatter
         super().__init__(*args, **kwargs)
 
     def format_help(self) -> str:
@@ -70,11 +71,32 @@ class SctParser(argparse.ArgumentParser):
     def format_usage(self) -> str:
         return plain(super().format_usage())
 
+    def error(self, message: str) -> NoReturn:
+        """A usage error: one line naming the command, what was wrong and where help is."""
+        self.exit(2, f"{self.prog}: error: {plain(message)} (see {self.prog} --help)\n")
+
+
+class ParagraphFormatter(argparse.HelpFormatter):
+    """Descriptions and epilogs filled to the terminal's width paragraph by paragraph (a
+    blank line between them), their reST markup taken out first; an indented line is kept
+    as it is (a table, an example)."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        paragraphs = []
+        for block in re.split(r"\n\s*\n", plain(text).strip("\n")):
+            lines = block.splitlines()
+            if any(line.startswith((" ", "\t")) for line in lines):
+                paragraphs.append("\n".join(indent + line for line in lines))
+            else:
+                paragraphs.append(super()._fill_text(block, width, indent))
+        return "\n\n".join(paragraphs)
+
 
 def plain(text: str) -> str:
-    """Help text without reST markup: ``x`` and :role:`x` become x."""
+    """Help text without reST markup: ``x``, `x` and :role:`x` become x."""
     text = re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", text)
-    return text.replace("``", "")
+    text = text.replace("``", "")
+    return re.sub(r"`([^`\n]+)`", r"\1", text)
 
 
 def subparsers(parser: argparse.ArgumentParser) -> Iterator[tuple[str, argparse.ArgumentParser]]:
@@ -95,6 +117,7 @@ def _describe(parser: argparse.ArgumentParser) -> None:
                 if not child.description and helps.get(name):
                     text = str(helps[name])
                     child.description = text[0].upper() + text[1:] + "."
+                child.set_defaults(_sct_parser=child)  # the deepest one wins: whose error it is
                 _describe(child)
 
 
@@ -131,7 +154,9 @@ def _complete(parser: argparse.ArgumentParser) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     _complete(parser)
-    args = parser.parse_args(argv)  # a usage error exits 2 here
+    args, extra = parser.parse_known_args(argv)  # a usage error exits 2 here
+    if extra:  # told by the command they were given to, not by bare sct
+        getattr(args, "_sct_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         print("sct: error: give a COMMAND", file=sys.stderr)

@@ -175,3 +175,31 @@ def test_shell_completion(tmp_path: Path) -> None:
     subprocess.run([sys.executable, "-m", "sensorimotor.cli.main"], env=env, check=True)
     words = out.read_text().replace("\x0b", " ").split()
     assert set(words) == {"--log", "--loop"}
+
+
+def test_help_fits_80_columns_in_plain_text(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "80")
+    parser = build_parser()
+    for name, child in [("sct", parser), *subparsers(parser)]:
+        text = child.format_help()
+        assert all(len(line) <= 80 for line in text.splitlines()), name
+        assert "`" not in text, name
+
+
+@pytest.mark.parametrize(
+    ("argv", "command"),
+    [
+        (["demo", "--bogus"], "sct demo"),
+        (["sim", "pusher", "--step", "3"], "sct sim pusher"),
+        (["experiment", "fig3", "--quick"], "sct experiment fig3"),
+        (["replay", "--history"], "sct replay"),
+    ],
+)
+def test_a_usage_error_is_one_line_naming_the_command(
+    argv: list[str], command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1
+    assert err.startswith(f"{command}: error: ") and f"see {command} --help" in err
