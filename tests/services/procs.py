@@ -24,3 +24,14 @@ def adapt(connect: str, steps: int, seed: int, out: str) -> None:
         report = run_world(ToyWorld(), link, steps=steps, seed=seed, run="two-procs")
     with open(out, "w") as f:
         f.write(f"{report.steps} {report.rewards}\n")
+
+
+def adapt_run(connect: str, steps: int, run: str, out: str) -> None:
+    """An adapter for ``run`` of agent "again" that writes what its bridge reported."""
+    with (
+        open_session(BusSettings(connect=(connect,))) as session,
+        AgentLink(session, "again", timeout=1.0, give_up_after=30) as link,
+    ):
+        report = run_world(ToyWorld(), link, steps=steps, seed=7, run=run)
+    with open(out, "w") as f:
+        f.write(f"{report.steps} {report.continued_from or 0} {int(report.ended)}\n")

@@ -141,3 +141,65 @@ def test_a_peer_with_the_wrong_password_is_refused(tmp_path: Path, endpoint: str
                 else:
                     with pytest.raises(Exception, match="no SMC service"):
                         link.wait_for_service(1.5)
+
+
+def test_an_adapter_killed_and_restarted_with_its_run_continues_it(
+    tmp_path: Path, endpoint: str
+) -> None:
+    """Three processes: a service; an adapter SIGKILLed mid-run (its run left open); a new
+    adapter with the same --run, which goes on with the service's next episode, so that every
+    action carries the episode of the observation it answers and the log verifies."""
+    import time
+
+    from sct_model.events import ActionEvent, ObsEvent
+
+    db = str(tmp_path / "again.db")
+    service = SPAWN.Process(target=procs.serve, args=(db, endpoint))
+    first = SPAWN.Process(
+        target=procs.adapt_run, args=(endpoint, 100_000, "same", str(tmp_path / "1.txt"))
+    )
+    second = SPAWN.Process(
+        target=procs.adapt_run, args=(endpoint, 50, "same", str(tmp_path / "2.txt"))
+    )
+    service.start()
+    try:
+        first.start()
+        deadline = time.monotonic() + 60
+        seen = 0
+        while seen < 200 and time.monotonic() < deadline and first.is_alive():
+            time.sleep(0.2)
+            if os.path.exists(db):
+                with SqlLog.open(db, create=False) as log:
+                    seen = log.last_seq()
+        assert seen >= 200 and first.pid is not None
+        os.kill(first.pid, signal.SIGKILL)
+        first.join(10)
+        second.start()
+        second.join(60)
+        assert second.exitcode == 0
+    finally:
+        for proc in (first, second):
+            if proc.pid is not None and proc.is_alive():
+                proc.kill()
+        assert service.pid is not None
+        os.kill(service.pid, signal.SIGTERM)
+        service.join(30)
+    steps, continued_from, ended = map(int, (tmp_path / "2.txt").read_text().split())
+    assert (steps, continued_from, ended) == (50, 1, 1)
+    with SqlLog.open(db, create=False) as log:
+        stored = list(log.read())
+    obs_episode: dict[int, int] = {}
+    episode = 0
+    for s in stored:  # the episode of each obs, counted as the fold counts them
+        e = s.event
+        if isinstance(e, ObsEvent):
+            if e.t == 0:
+                episode += 1
+            obs_episode[e.t] = episode
+        elif isinstance(e, ActionEvent):
+            assert e.episode == obs_episode[e.t], s.seq
+    assert episode == 2
+    result = replay(db, verify=True, progress=False)
+    assert result.fold.verify_stats()["share"] == 1.0 and not result.skipped
+    st = result.fold.state("same", "again")
+    assert st.model.episodes == 2 and st.ended
