@@ -78,6 +78,9 @@ class AgentLink:
         self.run: str | None = None
         self.episode = 0
         """Episodes begun on this link (an obs t=0 begins one), as the fold counts them."""
+        self.n_actions: int | None = None
+        """The run's actions: an action outside them, or one the observation's mask does not
+        allow, is no answer (no service decides it; a peer on an open bus may send it)."""
         self.spin_s = spin_s
         """How long :meth:`observe` polls for the action, giving up the CPU between polls,
         before it sleeps between polls: across processes on these VMs a thread that sleeps
@@ -210,6 +213,7 @@ class AgentLink:
             raise ValueError(f"run event of agent {run.agent!r} on the link of {self.agent!r}")
         self.run = run.run
         self.episode = episodes
+        self.n_actions = run.n_actions
         self.publish(run)
 
     def observe(self, obs: ObsEvent) -> ActionEvent:
@@ -257,9 +261,19 @@ class AgentLink:
                 continue
             same_episode = action.episode is None or action.episode == self.episode
             if action.run == obs.run and action.t == obs.t and same_episode:
+                if not self._possible(action.a, obs):
+                    log.warning(
+                        "skipped action a=%d for %s t=%d: not allowed", action.a, self.agent, obs.t
+                    )
+                    continue
                 self._unacked.clear()
                 return action
             # a late answer to an earlier retry: skip it
+
+    def _possible(self, a: int, obs: ObsEvent) -> bool:
+        if self.n_actions is not None and not 0 <= a < self.n_actions:
+            return False
+        return obs.mask is None or (0 <= a < len(obs.mask) and obs.mask[a])
 
     def _give_up(self, tries: int, waited: float) -> bool:
         if self.retries is not None:

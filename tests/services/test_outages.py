@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from sct_model.events import ObsEvent, RunEvent
+from sct_model.events import ActionEvent, ObsEvent, RunEvent
 from sensorimotor.adapters.bridge import BridgeReport, RunRefused, run_world
 from sensorimotor.services.limits import Limits
 from sensorimotor.services.link import AgentLink, LinkError
@@ -156,3 +156,34 @@ def test_an_idle_agent_leaves_memory_and_comes_back_exactly(
         verified = replay(log, verify=True, use_snapshots=False).fold
         assert verified.verify_stats()["share"] == 1.0  # every decision after a return equal
         assert verified.agents[("p", "idle")].model.total_steps == 45
+
+
+def test_an_action_no_service_would_send_is_no_answer(session: zenoh.Session) -> None:
+    """On an open bus a peer may answer an observation first: an action outside the run's
+    actions, or one the observation's mask forbids, is skipped, and the service's is taken."""
+    from sensorimotor.services import protocol
+
+    def answer(sample: zenoh.Sample) -> None:
+        obs = protocol.decode_event(sample.payload.to_bytes(), "spoofed", "obs")
+        assert isinstance(obs, ObsEvent)
+        for a in (99, 0, 2):  # out of range, masked, the real answer
+            action = ActionEvent(run=obs.run, agent="spoofed", t=obs.t, a=a, episode=1)
+            session.put(protocol.key("spoofed", "action"), protocol.encode_event(action))
+
+    responder = session.declare_subscriber(protocol.key("spoofed", "obs"), answer)
+    try:
+        with AgentLink(session, "spoofed", timeout=2.0, give_up_after=5, spin_s=0) as link:
+            run = RunEvent(
+                run="s",
+                agent="spoofed",
+                world="toy",
+                n_actions=3,
+                n_sensors=2,
+                histories=(1,),
+                seed=0,
+            )
+            link.start(run)
+            obs = ObsEvent(run="s", agent="spoofed", t=0, s=0, mask=(False, True, True))
+            assert link.observe(obs).a == 2
+    finally:
+        responder.undeclare()  # type: ignore[no-untyped-call]
