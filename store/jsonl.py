@@ -103,7 +103,19 @@ def read_numbered(path: str | Path) -> list[tuple[int, Event]]:
     except FileNotFoundError:
         raise LogError(f"{p}: no such file") from None
     except UnicodeDecodeError as exc:
+        with p.open("rb") as fh:
+            head = fh.read(8)
+        if head.startswith(MCAP_MAGIC) or head.startswith(SQLITE_MAGIC[:8]):
+            what = "an MCAP file" if head.startswith(MCAP_MAGIC) else "a SQLite database"
+            raise LogError(
+                f"{p}: {what}, not JSON Lines; import reads what `sct log export --format "
+                "jsonl` writes (a log is opened with --db)"
+            ) from None
         raise LogError(f"{p}: not UTF-8 text ({exc})") from None
+
+
+MCAP_MAGIC = b"\x89MCAP"
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 def import_jsonl(recorder: Recorder, path: str | Path) -> ImportReport:

@@ -95,6 +95,16 @@ def _jsonl(d: Path, line: str) -> str:
     return str(d / "in.jsonl")
 
 
+def _mcap(d: Path) -> str:
+    from sensorimotor.cli.main import main
+
+    assert (
+        main(["log", "export", "--db", str(good_log(d / "m.db")), "--out", str(d / "out.mcap")])
+        == 0
+    )
+    return str(d / "out.mcap")
+
+
 RUN_LINE = (
     '{"kind":"run","run":"r","agent":"a","world":"w","n_actions":2,"n_sensors":2,'
     '"histories":[1],"seed":SEED}'
@@ -182,6 +192,20 @@ CASES = [
         lambda d: ["log", "import", "--db", str(d / "new.db"), str(d / "none.jsonl")],
         2,
         r"none.jsonl: no such file",
+        lambda d: not (d / "new.db").exists(),
+    ),
+    Case(
+        "log import: an MCAP export",
+        lambda d: ["log", "import", "--db", str(d / "new.db"), _mcap(d)],
+        2,
+        r"out.mcap: an MCAP file, not JSON Lines; import reads what `sct log export --format",
+        lambda d: not (d / "new.db").exists(),
+    ),
+    Case(
+        "log import: a log given as the file",
+        lambda d: ["log", "import", "--db", str(d / "new.db"), str(good_log(d / "g.db"))],
+        2,
+        r"g.db: a SQLite database, not JSON Lines",
         lambda d: not (d / "new.db").exists(),
     ),
     Case(
