@@ -84,6 +84,8 @@ def print_report(report: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from sensorimotor.cli.monitor.render import NO_EVIDENCE, no_evidence
+
     console = Console()
     source = (
         f"from the snapshot at seq {report['snapshot_seq']} + " if report["snapshot_seq"] else ""
@@ -93,21 +95,20 @@ def print_report(report: dict[str, Any]) -> None:
         f"{report['last_seq']} in {report['seconds']:.2f} s ({report['version_tag']})"
     )
     for a in report["agents"]:
-        table = Table(
-            "h",
-            "SMCs",
-            "contexts",
-            "possible SMCs",
-            title=(
-                f"{a['run']} / {a['agent']} ({a['world']}): {a['steps']} steps, "
-                f"{a['episodes']} episodes, {a['rewards']} rewards, {a['penalties']} penalties"
-            ),
+        episodes = f"{a['episodes']} episode{'' if a['episodes'] == 1 else 's'}"
+        console.print(  # a line of its own: a table's title wraps at the table's width
+            f"[bold]{a['run']} / {a['agent']}[/] ({a['world']}): {a['steps']} steps, "
+            f"{episodes}, {a['rewards']} rewards, {a['penalties']} penalties"
         )
+        table = Table("h", "SMCs", "contexts", "possible SMCs")
         for h, row in a["histories"].items():
             table.add_row(h, str(row["smcs"]), str(row["contexts"]), str(row["possible_smcs"]))
         console.print(table)
         beliefs = {h: b for h, b in a["belief"].items() if b}
         for h, b in beliefs.items():
+            if no_evidence(b):
+                console.print(f"  belief h={h}: {NO_EVIDENCE} (no object predicts these steps)")
+                continue
             ranked = ", ".join(
                 f"{label} {p:.2f}" for label, p in sorted(b.items(), key=lambda x: -x[1])
             )

@@ -111,3 +111,10 @@ def test_no_service_yet() -> None:
     state.query_sent(0.0)
     text = screen(state, now=1.0)
     assert "no service seen yet" in text and "no agents yet" in text
+
+
+def test_a_uniform_belief_is_no_evidence() -> None:
+    from sensorimotor.cli.monitor.render import no_evidence
+
+    assert no_evidence({"box": 0.5, "can": 0.5}) and not no_evidence({"box": 0.6, "can": 0.4})
+    assert not no_evidence({"cup": 1.0})

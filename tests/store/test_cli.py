@@ -120,3 +120,23 @@ def test_user_mistakes_are_one_line_errors(
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "new.db").exists()
     assert (tmp_path / "text.db").read_text() == "not a database\n"
+
+
+def test_the_replay_report_at_80_columns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each run's line is one line (it was a table title, wrapped at the table's width), and
+    an episode is counted in the singular."""
+    from sct_model.events import ObsEvent, RunEvent
+
+    monkeypatch.setenv("COLUMNS", "80")
+    db = str(tmp_path / "r.db")
+    run = RunEvent(
+        run="one", agent="a", world="w", n_actions=2, n_sensors=2, histories=(1,), seed=0
+    )
+    with SqlLog.open(db) as log:
+        log.append([run, ObsEvent(run="one", agent="a", t=0, s=0, object="cup")])
+    assert main(["replay", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert "one / a (w): 0 steps, 1 episode, 0 rewards, 0 penalties\n" in out
+    assert all(len(line) <= 80 for line in out.splitlines())
