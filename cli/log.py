@@ -202,12 +202,16 @@ def print_info(info: dict[str, Any]) -> None:
         f"recorded {_when(info['first_at_ms'])} .. {_when(info['last_at_ms'])}"
     )
     kinds = ("run", "obs", "action", "reward", "object", "phase", "end")
+    wide = console.width >= 120  # else the counts per kind go below the table, one line each
     table = Table()
-    for name in ("run", "agent", "seq", "episodes", "max t", "duration", "steps/s", "kinds"):
-        table.add_column(name, overflow="fold")
+    for name in ("run", "agent", "seq", "episodes", "max t", "duration", "steps/s"):
+        table.add_column(name, overflow="fold", no_wrap=name not in ("run", "agent"))
+    if wide:
+        table.add_column("kinds", overflow="fold")
+    below = []
     for a in info["agents"]:
         counts = ", ".join(f"{k} {a['kinds'][k]}" for k in kinds if a["kinds"].get(k))
-        table.add_row(
+        row = [
             a["run"],
             a["agent"],
             f"{a['first_seq']}..{a['last_seq']}",
@@ -215,9 +219,13 @@ def print_info(info: dict[str, Any]) -> None:
             str(a["max_t"]),
             _duration(a["duration_s"]),
             _rate(a["steps_per_s"]),
-            counts,
-        )
+        ]
+        table.add_row(*row, *([counts] if wide else []))
+        below.append(f"{a['run']} / {a['agent']}: {counts}")
     console.print(table)
+    if not wide:
+        for line in below:
+            console.print(line)
     if len(info["agents"]) > 1:
         for r in info["run_rates"]:
             console.print(

@@ -140,3 +140,19 @@ def test_the_replay_report_at_80_columns(
     out = capsys.readouterr().out
     assert "one / a (w): 0 steps, 1 episode, 0 rewards, 0 penalties\n" in out
     assert all(len(line) <= 80 for line in out.splitlines())
+
+
+def test_log_info_fits_80_columns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At 80 columns the counts per kind go below the table instead of wrapping in it."""
+    monkeypatch.setenv("COLUMNS", "80")
+    db = str(tmp_path / "i.db")
+    with SqlLog.open(db) as log:
+        log.append(decided_events(30, episode=10))
+    assert main(["log", "info", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert all(len(line) <= 80 for line in out.splitlines())
+    assert any(
+        line.startswith("run1 / agent1: run 1, obs 33, action 30") for line in out.splitlines()
+    )
