@@ -124,4 +124,4 @@ def test_from_the_bus_it_shows_a_run_as_it_goes(session: zenoh.Session, tmp_path
         reader.join(20)
     kinds = [json.loads(line)["kind"] for line in out.getvalue().splitlines()]
     assert report.steps == 10
-    assert kinds[0] == "run" and {"obs", "action"} <= set(kinds) and len(kinds) == 7
+    assert {"run", "obs", "action"} <= set(kinds) and len(kinds) == 7  # keys: no order across
