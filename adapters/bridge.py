@@ -142,6 +142,13 @@ def _continues(link: AgentLink, event: RunEvent) -> int | None:
             f"{state.get('world')!r} and history lengths {theirs}; this one is "
             f"{event.world!r} with {ours}: use the same settings or a new --run"
         )
+    for name in ("seed", "n_actions", "n_sensors"):  # the service keeps the run's own
+        if name in state and state[name] != getattr(event, name):
+            raise RunRefused(
+                f"run {event.run!r} of agent {event.agent!r} exists with {name} "
+                f"{state[name]}; this one has {getattr(event, name)}: use the same settings "
+                "or a new --run"
+            )
     return int(state.get("episodes", 0))
 
 

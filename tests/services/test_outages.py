@@ -71,6 +71,8 @@ def test_a_restarted_adapter_continues_its_run_and_an_ended_one_is_refused(
             )
             for t in range(3):
                 crashed.observe(ObsEvent(run="same", agent="c", t=t, s=0))
+        with AgentLink(session, "c", spin_s=0) as other, pytest.raises(RunRefused, match="seed"):
+            run_world(ToyWorld(), other, steps=5, run="same", seed=5)  # the service keeps 0
         with AgentLink(session, "c", spin_s=0) as again:
             report = run_world(ToyWorld(), again, steps=20, run="same")
         assert report.continued_from == 1 and report.ended
