@@ -194,9 +194,9 @@ def print_info(info: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = Console(markup=False)  # run, agent and world names are data, not markup
     console.print(
-        f"[bold]{info['log']}[/] ({info['dialect']}, layout v{info['layout_version']}): "
+        f"{info['log']} ({info['dialect']}, layout v{info['layout_version']}): "
         f"{info['events']} events, seq {info['first_seq']}..{info['last_seq']}, "
         f"{len(info['runs'])} run(s), {len(info['agents'])} agent(s), "
         f"recorded {_when(info['first_at_ms'])} .. {_when(info['last_at_ms'])}"

@@ -86,18 +86,18 @@ def print_report(report: dict[str, Any]) -> None:
 
     from sensorimotor.cli.monitor.render import NO_EVIDENCE, no_evidence
 
-    console = Console()
+    console = Console(markup=False)  # run, agent, world and object names are data, not markup
     source = (
         f"from the snapshot at seq {report['snapshot_seq']} + " if report["snapshot_seq"] else ""
     )
     console.print(
-        f"[bold]{report['log']}[/]: folded {source}{report['folded_events']} events up to seq "
+        f"{report['log']}: folded {source}{report['folded_events']} events up to seq "
         f"{report['last_seq']} in {report['seconds']:.2f} s ({report['version_tag']})"
     )
     for a in report["agents"]:
         episodes = f"{a['episodes']} episode{'' if a['episodes'] == 1 else 's'}"
         console.print(  # a line of its own: a table's title wraps at the table's width
-            f"[bold]{a['run']} / {a['agent']}[/] ({a['world']}): {a['steps']} steps, "
+            f"{a['run']} / {a['agent']} ({a['world']}): {a['steps']} steps, "
             f"{episodes}, {a['rewards']} rewards, {a['penalties']} penalties"
         )
         table = Table("h", "SMCs", "contexts", "possible SMCs")
@@ -121,7 +121,7 @@ def print_report(report: dict[str, Any]) -> None:
             "strategy and seed"
         )
         if d.get("first_mismatch"):
-            console.print(f"[red]{mismatch_text(d['first_mismatch'])}[/]")
+            console.print(mismatch_text(d["first_mismatch"]), style="red")
 
 
 def mismatch_text(m: dict[str, Any]) -> str:

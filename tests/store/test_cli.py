@@ -156,3 +156,27 @@ def test_log_info_fits_80_columns(
     assert any(
         line.startswith("run1 / agent1: run 1, obs 33, action 30") for line in out.splitlines()
     )
+
+
+def test_names_in_a_log_are_printed_as_they_are_not_as_markup(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Any peer on an open bus picks run, agent, world and object names: rich markup in them
+    ("[/w]") made `sct replay` fail on the log and `sct log info` print other names."""
+    from sct_model.events import ActionEvent, ObsEvent, RunEvent
+
+    db = str(tmp_path / "m.db")
+    ids = {"run": "r[x]", "agent": "[bold]x"}
+    with SqlLog.open(db) as log:
+        log.append(
+            [
+                RunEvent(**ids, world="[/w]", n_actions=2, n_sensors=2, histories=(1,), seed=0),
+                ObsEvent(**ids, t=0, s=0, object="[/o]"),
+                ActionEvent(**ids, t=0, a=0, episode=1),
+            ]
+        )
+    assert main(["replay", "--db", db]) == 0
+    assert "r[x] / [bold]x ([/w])" in capsys.readouterr().out
+    assert main(["log", "info", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert "r[x]" in out and "[bold]x" in out
