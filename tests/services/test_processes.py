@@ -16,6 +16,7 @@ from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
+from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
@@ -168,9 +169,11 @@ def test_an_adapter_killed_and_restarted_with_its_run_continues_it(
         seen = 0
         while seen < 200 and time.monotonic() < deadline and first.is_alive():
             time.sleep(0.2)
-            if os.path.exists(db):
+            try:
                 with SqlLog.open(db, create=False) as log:
                     seen = log.last_seq()
+            except LogError:  # the service has not made it yet
+                continue
         assert seen >= 200 and first.pid is not None
         os.kill(first.pid, signal.SIGKILL)
         first.join(10)
