@@ -120,3 +120,63 @@ def test_user_mistakes_are_one_line_errors(
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "new.db").exists()
     assert (tmp_path / "text.db").read_text() == "not a database\n"
+
+
+def test_the_replay_report_at_80_columns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each run's line is one line (it was a table title, wrapped at the table's width), and
+    an episode is counted in the singular."""
+    from sct_model.events import ObsEvent, RunEvent
+
+    monkeypatch.setenv("COLUMNS", "80")
+    db = str(tmp_path / "r.db")
+    run = RunEvent(
+        run="one", agent="a", world="w", n_actions=2, n_sensors=2, histories=(1,), seed=0
+    )
+    with SqlLog.open(db) as log:
+        log.append([run, ObsEvent(run="one", agent="a", t=0, s=0, object="cup")])
+    assert main(["replay", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert "one / a (w): 0 steps, 1 episode, 0 rewards, 0 penalties\n" in out
+    assert all(len(line) <= 80 for line in out.splitlines())
+
+
+def test_log_info_fits_80_columns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At 80 columns the counts per kind go below the table instead of wrapping in it."""
+    monkeypatch.setenv("COLUMNS", "80")
+    db = str(tmp_path / "i.db")
+    with SqlLog.open(db) as log:
+        log.append(decided_events(30, episode=10))
+    assert main(["log", "info", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert all(len(line) <= 80 for line in out.splitlines())
+    assert any(
+        line.startswith("run1 / agent1: run 1, obs 33, action 30") for line in out.splitlines()
+    )
+
+
+def test_names_in_a_log_are_printed_as_they_are_not_as_markup(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Any peer on an open bus picks run, agent, world and object names: rich markup in them
+    ("[/w]") made `sct replay` fail on the log and `sct log info` print other names."""
+    from sct_model.events import ActionEvent, ObsEvent, RunEvent
+
+    db = str(tmp_path / "m.db")
+    ids = {"run": "r[x]", "agent": "[bold]x"}
+    with SqlLog.open(db) as log:
+        log.append(
+            [
+                RunEvent(**ids, world="[/w]", n_actions=2, n_sensors=2, histories=(1,), seed=0),
+                ObsEvent(**ids, t=0, s=0, object="[/o]"),
+                ActionEvent(**ids, t=0, a=0, episode=1),
+            ]
+        )
+    assert main(["replay", "--db", db]) == 0
+    assert "r[x] / [bold]x ([/w])" in capsys.readouterr().out
+    assert main(["log", "info", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert "r[x]" in out and "[bold]x" in out
