@@ -50,7 +50,8 @@ def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) ->
         "--strategy",
         choices=sorted(STRATEGIES),
         default="schema",
-        help="action selection (default: schema, Fig. 2)",
+        metavar="NAME",
+        help=f"action selection: {', '.join(sorted(STRATEGIES))} (default: schema, Fig. 2)",
     )
     p.add_argument(
         "--give-up-after",
