@@ -28,6 +28,7 @@ from sensorimotor.cli.errors import describe_failure
 SUBCOMMANDS: tuple[str, ...] = (
     "sensorimotor.cli.demo",
     "sensorimotor.cli.serve",
+    "sensorimotor.cli.router",
     "sensorimotor.cli.sim",
     "sensorimotor.cli.ev3",
     "sensorimotor.cli.monitor",

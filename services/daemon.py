@@ -1,16 +1,21 @@
 """``sct serve``: the SMC service as a long-running daemon.
 
 On start it opens the log, loads the latest valid snapshot and folds the log's tail, so a
-killed and restarted service continues every run exactly where it was.  SIGINT and SIGTERM
+killed and restarted service continues every run exactly where it was.  On SQLite it serves
+the file alone (a second service is refused); on PostgreSQL it is one shard among any number:
+it starts with no agent and owns each agent it takes (services/ownership.py), loading the
+agent from the shared log as it takes it.  SIGINT and SIGTERM
 stop it gracefully: what is queued is handled, a snapshot is written, the zenoh session is
 closed, and the exit code is 0.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import threading
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import FrameType
@@ -18,10 +23,12 @@ from types import FrameType
 from sct_model.fold import Fold
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.ownership import AdvisoryLocks, FileLock
 from sensorimotor.services.parking import LogParking
 from sensorimotor.services.service import SPIN_S, SMCService
+from sensorimotor.store.engine import resolve_url, sqlite_path
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.replay import replay
+from sensorimotor.store.replay import DEFAULT_BELIEF, ReplayResult, replay
 from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
 
 log = logging.getLogger("sct.service")
@@ -52,13 +59,23 @@ def main(
     """Run the service until ``stop`` is set (or SIGINT/SIGTERM); the exit code."""
     stop = stop or threading.Event()
     restore = _install_signals(stop)
+    service_id = settings.service_id or uuid.uuid4().hex[:8]
     try:
         with (  # the bus first: a bad zenoh setting leaves no new log behind
             open_session(settings.bus) as session,
             SqlLog.open(settings.db, synchronous=settings.synchronous) as sql_log,  # type: ignore[arg-type]
+            contextlib.ExitStack() as held,
         ):
             sql_log.check_writable()  # refused now, not on the first message
-            result = replay(sql_log, progress=False, strict=settings.strict)
+            shards = None
+            if sql_log.dialect == "postgresql":  # one shard of many: agents as it takes them
+                shards = AdvisoryLocks(sql_log, service_id)
+                result = ReplayResult(Fold(None, DEFAULT_BELIEF), 0, 0, None, True, 0.0)
+            else:
+                path = sqlite_path(resolve_url(settings.db))
+                if path is not None:  # one service per file
+                    held.enter_context(FileLock(path, service_id))
+                result = replay(sql_log, progress=False, strict=settings.strict)
             if result.skipped:  # a log written before the write-time rule, or by hand
                 seq, why = result.skipped[0]
                 log.warning(
@@ -69,15 +86,25 @@ def main(
                     seq,
                     why,
                 )
-            log.info(
-                "log %s: %d events, resumed from %s in %.2f s",
-                sql_log.where,
-                result.last_seq,
-                "a snapshot" if result.snapshot_seq else "the start",
-                result.seconds,
-            )
+            if shards is not None:
+                log.info(
+                    "log %s: a shard (service %s); it takes agents as they come, each from the log",
+                    sql_log.where,
+                    service_id,
+                )
+            else:
+                log.info(
+                    "log %s: %d events, resumed from %s in %.2f s",
+                    sql_log.where,
+                    result.last_seq,
+                    "a snapshot" if result.snapshot_seq else "the start",
+                    result.seconds,
+                )
 
             def snapshot(fold: Fold, seq: int) -> None:
+                if shards is not None:  # a shard's fold is not all of the log
+                    shards.save(fold, seq)
+                    return
                 save_snapshot(sql_log, fold, seq)
                 prune_snapshots(sql_log, keep=2)
 
@@ -85,12 +112,13 @@ def main(
                 session,
                 sql_log,
                 result.fold,
-                service_id=settings.service_id,
+                service_id=service_id,
                 snapshot_every=settings.snapshot_every,
                 snapshot=snapshot,
                 spin_s=settings.spin_s,
                 limits=settings.limits,
                 parking=LogParking(sql_log),
+                ownership=shards,
             )
             with service:
                 if ready is not None:

@@ -53,6 +53,7 @@ from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.ownership import Ownership
 from sensorimotor.services.parking import Parking
 from sensorimotor.services.rejections import Rejections
 from sensorimotor.store.recorder import Recorder
@@ -80,6 +81,10 @@ class ServiceStats:
     abandoned: int = 0
     parked: int = 0
     returned: int = 0
+    foreign: int = 0
+    """Messages of agents another service owns (not answered)."""
+    taken: int = 0
+    """Agents this service took (new ones, and those whose owner went away)."""
     started: float = field(default_factory=time.time)
 
     def as_dict(self) -> dict[str, Any]:
@@ -94,6 +99,8 @@ class ServiceStats:
             "abandoned": self.abandoned,
             "parked": self.parked,
             "returned": self.returned,
+            "foreign": self.foreign,
+            "taken": self.taken,
             "uptime_s": time.time() - self.started,
         }
 
@@ -131,11 +138,15 @@ class SMCService:
         spin_s: float = SPIN_S,
         limits: Limits = DEFAULT_LIMITS,
         parking: Parking | None = None,
+        ownership: Ownership | None = None,
     ) -> None:
         self.session = session
         self.limits = limits
         self.rejections = Rejections(log)
         self._parking = parking
+        self._ownership = ownership
+        self._owned: set[str] = set()
+        """With ``ownership``: the agents this service owns (it answers no other)."""
         self._away: dict[str, tuple[str, float]] = {}
         """Agents parked out of memory (services/parking.py): agent -> (run, last seen)."""
         self.recorder = recorder
@@ -333,6 +344,9 @@ class SMCService:
         self.stats.received += 1
         try:
             agent, topic = protocol.split_key(key_expr)
+            if self._ownership is not None and agent not in self._owned and not self._take(agent):
+                self.stats.foreign += 1  # another service's agent: it answers, not this one
+                return
             if topic == "control":
                 self._control(protocol.decode_control(payload, agent, self.limits))
                 return
@@ -350,6 +364,35 @@ class SMCService:
             self._reject(key_expr, "bad-event", str(exc))
         except Exception as exc:  # the service's own code failed on this message: drop it
             self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
+
+    def _take(self, agent: str) -> bool:
+        """Own ``agent`` if nobody does (services/ownership.py): load every run of it from
+        the shared log, so that a run another service was serving goes on where the log has
+        it.  False where another service owns it."""
+        own = self._ownership
+        assert own is not None
+        with self._lock:
+            if agent in self._owned:  # taken meanwhile, for a state query
+                return True
+            try:
+                if not own.claim(agent):
+                    return False
+                states = own.load(self.fold, agent)
+            except Exception as exc:  # holding a lock on an agent it cannot serve: stop
+                raise StorageFailure(f"could not take agent {agent!r} from the log: {exc}") from exc
+            for key in [k for k in self.fold.agents if k[1] == agent]:
+                del self.fold.agents[key]
+            self.fold.agents.update(states)
+            self._slots.pop(agent, None)
+            running = [run for (run, _a), st in states.items() if not st.ended]
+            if running:
+                slot = self._slots[agent] = AgentSlot(running[-1], agent)
+                self._recall_from_fold(slot)
+            self._owned.add(agent)
+            self.stats.taken += 1
+        if running:
+            log.info("agent %s taken: run %s goes on from the log", agent, running[-1])
+        return True
 
     def _parks(self) -> bool:
         return self._parking is not None and self.limits.idle_after_s > 0
@@ -605,9 +648,10 @@ class SMCService:
                     **self.fold.summary_of(r, a),
                     "paused": self._slots.get(a, AgentSlot(r, a)).paused,
                     "running": a in self._slots and self._slots[a].run == r,
+                    "owner": self.id,
                 }
                 for (r, a), _pos in self.fold.positions()
-                if agent is None or a == agent
+                if (agent is None or a == agent) and self.answers(a)
             ]
             return {
                 "service": self.id,
@@ -617,9 +661,15 @@ class SMCService:
                 "agents": agents,
             }
 
+    def answers(self, agent: str) -> bool:
+        """Whether this service answers ``agent`` (with ownership: it owns it)."""
+        return self._ownership is None or agent in self._owned
+
     def _answer(self, query: zenoh.Query) -> None:
         try:
             agent, _ = protocol.split_key(str(query.key_expr))
+            if agent != "*" and not self.answers(agent) and not self._take(agent):
+                return  # another service's agent: its owner answers
             reply = self.state(None if agent == "*" else agent)
             query.reply(query.key_expr, protocol.encode(reply))
         except Exception as exc:  # a bad query must not take the service down

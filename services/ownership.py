@@ -1,0 +1,180 @@
+"""Who answers an agent: exactly one service at a time, decided by the database.
+
+Several ``sct serve`` processes (shards) may share one PostgreSQL log.  Each agent is owned by
+the one service that holds **a PostgreSQL session-level advisory lock** on the agent, taken
+with ``pg_try_advisory_lock`` on the very connection the service appends with.  A service
+that does not hold an agent's lock does not fold, log or answer anything of that agent.
+
+Why an advisory lock and not a lease row: PostgreSQL releases the lock itself the moment the
+owner's connection ends (a killed process, a lost network), so there is no expiry to choose,
+no clock to trust and no heartbeat to write; and because the lock lives on the connection that
+appends, an owner that lost its lock has lost the connection it writes with too: it cannot
+append (and so cannot answer, since the service logs before it publishes) once another may
+own the agent.  The lock key is 64 bits of BLAKE2b of the schema and the agent name (so
+tests in separate schemas of one database do not meet); two agents whose keys collide are
+simply owned by the same service.
+
+A new agent goes to the first service that asks for the lock (both hear its run announcement;
+the other one stops trying for :data:`RETRY_S`).  When an owner dies, the adapter's retried
+observation reaches the others; the first to take the free lock loads the agent from the
+shared log (its snapshot and the events after it) and answers the retry with the action that
+was logged, or decides the step that was not.
+
+On SQLite only one service may serve a file: :class:`FileLock` holds an exclusive ``flock``
+on ``<log>-service`` beside it for the service's lifetime (the kernel drops it when the
+process dies); a second service gets a clear :class:`~store.errors.LogError`.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import time
+from pathlib import Path
+from typing import IO, Protocol
+
+from sct_model.fold import AgentState, Fold
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from sensorimotor.store.snapshots import prune_snapshots, save_snapshot, scope_of
+
+RETRY_S = 0.25
+"""How long a service leaves an agent it could not take before it asks again."""
+APPLICATION = "sct-service:"
+"""The PostgreSQL ``application_name`` prefix that names an owner by its service id."""
+
+
+class Ownership(Protocol):
+    """The service's view of which agents it owns."""
+
+    def claim(self, agent: str) -> bool:
+        """Take ``agent`` if nobody holds it; True when this service owns it now and did
+        not before (the caller loads it from the log)."""
+
+    def owned(self) -> frozenset[str]:
+        """The agents this service owns."""
+
+    def load(self, fold: Fold, agent: str) -> dict[tuple[str, str], AgentState]:
+        """Every run of ``agent`` as the log holds it, for ``fold``'s settings."""
+
+
+def lock_key(schema: str, agent: str) -> int:
+    """The advisory lock key (a signed 64-bit integer) of ``agent`` in ``schema``."""
+    digest = hashlib.blake2b(f"{schema}\0{agent}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big", signed=True)
+
+
+class AdvisoryLocks:
+    """:class:`Ownership` by PostgreSQL advisory locks on the log's own connection."""
+
+    def __init__(self, log: SqlLog, service_id: str) -> None:
+        if log.dialect != "postgresql":
+            raise LogError(f"{log.where}: agent ownership by advisory lock needs PostgreSQL")
+        self.log = log
+        self._mine: set[str] = set()
+        self._not_now: dict[str, float] = {}
+        with log.read_tx() as conn:
+            conn.exec_driver_sql(
+                "SELECT set_config('application_name', %(name)s, false)",
+                {"name": f"{APPLICATION}{service_id}"[:63]},
+            )
+            self.schema = str(conn.exec_driver_sql("SELECT current_schema()").scalar())
+
+    def claim(self, agent: str) -> bool:
+        if agent in self._mine:
+            return False
+        now = time.monotonic()
+        if self._not_now.get(agent, 0.0) > now:
+            return False
+        with self.log.read_tx() as conn:
+            got = bool(
+                conn.exec_driver_sql(
+                    "SELECT pg_try_advisory_lock(%(key)s)", {"key": lock_key(self.schema, agent)}
+                ).scalar()
+            )
+        if not got:
+            self._not_now[agent] = now + RETRY_S
+            return False
+        self._not_now.pop(agent, None)
+        self._mine.add(agent)
+        return True
+
+    def owned(self) -> frozenset[str]:
+        return frozenset(self._mine)
+
+    def load(self, fold: Fold, agent: str) -> dict[tuple[str, str], AgentState]:
+        """Every run of ``agent`` as the shared log holds it (from the agent's snapshot and
+        the events after it), folded with ``fold``'s settings."""
+        result = replay(
+            self.log, histories=fold.histories, belief=fold.belief, agent=agent, progress=False
+        )
+        return dict(result.fold.agents)
+
+    def save(self, fold: Fold, seq: int) -> None:
+        """A snapshot of each owned agent alone (scope: the agent), covering the log up to
+        ``seq``: a shard's fold is not all of the log, so it never saves one of everything."""
+        for agent in sorted(self._mine):
+            one = Fold(fold.histories, fold.belief)
+            one.agents.update({k: st for k, st in fold.agents.items() if k[1] == agent})
+            if one.agents:
+                save_snapshot(self.log, one, seq, scope=scope_of(None, agent))
+        prune_snapshots(self.log, keep=2)
+
+
+def owners(log: SqlLog, agents: list[str]) -> dict[str, str | None]:
+    """Agent -> the id of the service that owns it now (None: nobody), from PostgreSQL's
+    lock table; on SQLite every agent is the one service's (None here)."""
+    if log.dialect != "postgresql" or not agents:
+        return dict.fromkeys(agents)
+    with log.read_tx() as conn:
+        schema = str(conn.exec_driver_sql("SELECT current_schema()").scalar())
+        rows = conn.exec_driver_sql(
+            "SELECT (l.classid::bigint << 32) | l.objid::bigint, a.application_name "
+            "FROM pg_locks l JOIN pg_stat_activity a ON a.pid = l.pid "
+            "WHERE l.locktype = 'advisory' AND l.granted AND l.objsubid = 1"
+        ).all()
+    held = {int(key): str(name) for key, name in rows}
+    out: dict[str, str | None] = {}
+    for agent in agents:
+        name = held.get(lock_key(schema, agent))
+        out[agent] = name.removeprefix(APPLICATION) if name is not None else None
+    return out
+
+
+class FileLock:
+    """One service per SQLite file: an exclusive ``flock`` on ``<path>-service``."""
+
+    def __init__(self, path: str | Path, service_id: str) -> None:
+        self.path = Path(f"{path}-service")
+        self._file: IO[str] | None = None
+        f = self.path.open("a+")
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            raise LogError(
+                f"the log {path} is already served by {holder}; one service per SQLite file "
+                "(stop that one, or put the log on PostgreSQL to run several services)"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"service {service_id} (pid {os.getpid()})\n")
+        f.flush()
+        self._file = f
+
+    def close(self) -> None:
+        """Let the file go; safe to call twice."""
+        if self._file is not None:
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_UN)
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> FileLock:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

@@ -1,0 +1,158 @@
+"""Agent ownership: one service answers an agent; another takes it over from the shared log
+when the owner goes; on SQLite a second service on one file is refused."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from sct_model import Fold
+from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.ownership import AdvisoryLocks, FileLock, lock_key, owners
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import InMemoryRecorder
+from sensorimotor.store.replay import replay
+from tests.fleet import procs
+from tests.fleet.conftest import free_port
+from tests.services.toy import ToyWorld
+
+
+def models(fold: Fold) -> list[dict[str, object]]:
+    return [{k: v for k, v in a.items() if k != "belief"} for a in fold.summary()["agents"]]
+
+
+def shard(session: zenoh.Session, log: SqlLog, sid: str) -> SMCService:
+    return SMCService(
+        session, log, Fold(), service_id=sid, ownership=AdvisoryLocks(log, sid)
+    ).start()
+
+
+def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
+    with (
+        open_session(BusSettings()) as session,
+        SqlLog.open(pg_url) as log_a,
+        SqlLog.open(pg_url) as log_b,
+        SqlLog.open(pg_url) as reader,
+    ):
+        a = shard(session, log_a, "a")
+        try:
+            with AgentLink(session, "r1", spin_s=0) as link:
+                run_world(ToyWorld(), link, steps=60, seed=3, run="own")
+            assert a.wait_idle()
+            b = shard(session, log_b, "b")
+            try:
+                assert owners(reader, ["r1", "r2"]) == {"r1": "a", "r2": None}
+                # whichever takes r2 first owns it; only that one answers it
+                with AgentLink(session, "r2", spin_s=0) as link:
+                    run_world(ToyWorld(), link, steps=60, seed=4, run="own")
+                assert a.wait_idle() and b.wait_idle()
+                owner = owners(reader, ["r2"])["r2"]
+                assert owner in ("a", "b")
+                other = b if owner == "a" else a
+                # the other one heard every message of r2 and took nothing of it
+                assert other.stats.foreign >= 60  # 60 observations, the run, rewards, the end
+                assert other.stats.taken == (1 if other is a else 0)
+                # a non-owner does not answer a state query of the agent
+                assert not b.answers("r1")
+                assert all(s["service"] == "a" for s in _states(session, "r1"))
+                # mid-run, r3's owner goes (its connection ends: PostgreSQL lets the lock go)
+                logs = {"a": log_a, "b": log_b}
+                gone: list[str] = []
+
+                def owner_goes(t: int, _info: object) -> None:
+                    if t == 40:
+                        victim = owners(reader, ["r3"])["r3"]
+                        assert victim in logs
+                        (a if victim == "a" else b).stop()
+                        logs[victim].close()
+                        gone.append(victim)
+
+                with AgentLink(session, "r3", timeout=0.3, spin_s=0) as link:
+                    report = run_world(
+                        ToyWorld(), link, steps=90, seed=5, run="own", on_step=owner_goes
+                    )
+                assert report.steps == 90 and report.ended and gone
+                assert report.retries >= 1  # the step the owner did not answer, retried
+                survivor = b if gone[0] == "a" else a
+                assert survivor.wait_idle()
+                assert owners(reader, ["r3"]) == {"r3": survivor.id}
+                assert survivor.stats.taken >= 1
+                shared = {m["agent"]: m for m in models(replay(pg_url, progress=False).fold)}
+            finally:
+                b.stop()
+        finally:
+            a.stop()
+    # the same steps on one service, never interrupted
+    with (
+        open_session(BusSettings()) as session,
+        SMCService(session, InMemoryRecorder()) as svc,
+    ):
+        for agent, seed, steps in (("r1", 3, 60), ("r2", 4, 60), ("r3", 5, 90)):
+            with AgentLink(session, agent, spin_s=0) as link:
+                run_world(ToyWorld(), link, steps=steps, seed=seed, run="own")
+        assert svc.wait_idle()
+        alone = {m["agent"]: m for m in models(svc.fold)}
+    assert shared == alone
+
+
+def _states(session: zenoh.Session, agent: str) -> list[dict[str, object]]:
+    replies = session.get(protocol.key(agent, "state"), timeout=1.0)
+    return [protocol.decode(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+
+def test_lock_keys_differ_by_schema_and_agent() -> None:
+    keys = {lock_key(s, a) for s in ("public", "other") for a in ("r1", "r2")}
+    assert len(keys) == 4
+    assert all(-(2**63) <= k < 2**63 for k in keys)
+
+
+def test_advisory_locks_need_postgresql(tmp_path: Path) -> None:
+    with SqlLog.open(str(tmp_path / "log.db")) as log, pytest.raises(LogError, match="PostgreSQL"):
+        AdvisoryLocks(log, "x")
+
+
+def test_one_service_per_sqlite_file(tmp_path: Path) -> None:
+    db = tmp_path / "log.db"
+    with FileLock(db, "first"), pytest.raises(LogError, match="served by service first"):
+        FileLock(db, "second")
+    with FileLock(db, "third"):  # let go: the next one may serve it
+        pass
+
+
+def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) -> None:
+    db = str(tmp_path / "log.db")
+    port = free_port()
+    serve = [*procs.SCT, "serve", "--db", db, "--snapshot-every", "0"]
+    with (tmp_path / "first.log").open("wb") as err:
+        first = subprocess.Popen(
+            [*serve, "--id", "one", "--listen", f"tcp/127.0.0.1:{port}"], stderr=err
+        )
+    try:
+        deadline = time.monotonic() + 30
+        while b"up:" not in (tmp_path / "first.log").read_bytes():
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        second = subprocess.run(
+            [*serve, "--id", "two", "--listen", f"tcp/127.0.0.1:{free_port()}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert second.returncode == 2
+        assert second.stderr.strip().splitlines()[-1] == (
+            f"sct serve: error: the log {db} is already served by service one (pid "
+            f"{first.pid}); one service per SQLite file (stop that one, or put the log on "
+            "PostgreSQL to run several services)"
+        )
+    finally:
+        first.kill()
+        first.wait(10)
