@@ -11,6 +11,10 @@ once per reason and key, and never stored.
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
 them in arrival order, so an agent's events are folded in the order they are logged.
+**Group commit**: the worker handles every message that is waiting (a burst, up to
+:data:`MAX_BURST`) before it appends what they logged, all agents' events in one transaction,
+and only after that commit publishes the burst's actions; so many agents' decisions share one
+commit instead of each waiting on the others' (a lone message is a burst of one).
 Whatever goes wrong while handling one message (malformed, over a limit of
 :class:`~sensorimotor.services.limits.Limits`, out of order, or a failure of the service's own
 code) drops that message: it is counted by reason, logged once per reason, shown in the state
@@ -67,6 +71,8 @@ SPIN_S = 0.002
 """How long the worker polls for the next message before it blocks (see the docstring)."""
 CHANNEL_CAPACITY = 1 << 16
 """Messages the inbound channel holds; a full channel holds up the session's receiving."""
+MAX_BURST = 512
+"""Messages the worker handles at most before it commits what they logged (group commit)."""
 
 
 @dataclass
@@ -162,6 +168,11 @@ class SMCService:
         # (one chunk deeper than sct/<agent>/<topic>, and never leaving this session)
         self._own_key = f"{protocol.key('_service', uuid.uuid4().hex)}/worker"
         self._inbound: Any = None
+        self._grouping = False
+        """Set while the worker handles a burst: appends and actions wait for its commit."""
+        self._grouped_events: list[list[Event]] = []
+        self._grouped_actions: list[tuple[int, ActionEvent]] = []
+        """Each action with the number of grouped appends that must commit before it."""
         self._marks = threading.Condition()
         self._marks_sent = 0
         self._marks_seen = 0
@@ -243,6 +254,7 @@ class SMCService:
         if self._snapshot is None or self.failed is not None or self._away:
             return  # with agents parked the fold is not all of the log: the next one will be
         with self._lock:
+            self._flush()
             seq = self.recorder.last_seq()
             if seq == 0:
                 return
@@ -282,8 +294,13 @@ class SMCService:
     # -- receiving ------------------------------------------------------------------------
     def _work(self) -> None:
         inbound = self._inbound
+        burst = 0
         while True:
-            sample = inbound.try_recv()
+            sample = inbound.try_recv() if burst < MAX_BURST else None
+            if sample is None and (burst or self._grouped):
+                burst = 0
+                self._commit_burst()  # nothing more waiting: commit, then publish
+                continue
             if sample is None and self.spin_s > 0:
                 sample = self._spin(inbound)
             if sample is None:
@@ -293,6 +310,7 @@ class SMCService:
                     return
             key_expr = str(sample.key_expr)
             if key_expr == self._own_key:
+                self._commit_burst()  # a mark means handled and published; a stop, all of it
                 try:
                     if self._own_message(sample.payload.to_bytes()):
                         return
@@ -307,12 +325,58 @@ class SMCService:
             if key_expr.rpartition("/")[2] not in _INBOUND:
                 continue  # actions (ours), monitor traffic
             try:
+                self._grouping = True
+                burst += 1
                 self.handle(key_expr, sample.payload.to_bytes())
             except Exception as exc:  # the log or the bus failed: the fold may be ahead of it
                 log.error("stopping: could not handle a message on %s: %s", key_expr, exc)
                 with self._marks:
                     self.failed = exc
                     self._marks.notify_all()
+
+    @property
+    def _grouped(self) -> bool:
+        return bool(self._grouped_events or self._grouped_actions)
+
+    def _commit_burst(self) -> None:
+        """Append what the burst logged in one transaction, then publish its actions."""
+        self._grouping = False
+        if self.failed is not None:  # nothing more is stored or published
+            self._grouped_events, self._grouped_actions = [], []
+        if not self._grouped:
+            return
+        try:
+            with self._lock:
+                self._flush()
+        except StorageFailure as exc:
+            log.error("stopping: %s", exc)
+            with self._marks:
+                self.failed = exc
+                self._marks.notify_all()
+
+    def _flush(self) -> None:
+        """(With the lock held.) Commit the grouped events in one transaction, then publish
+        the actions.  Where that transaction fails, each message's events are committed
+        alone, in order, each followed by its actions, up to the one that fails (so what
+        was stored before a full disk is still answered); that one stops the service."""
+        groups, self._grouped_events = self._grouped_events, []
+        actions, self._grouped_actions = self._grouped_actions, []
+        grouping, self._grouping = self._grouping, False
+        try:
+            if groups:
+                try:
+                    self._append([e for group in groups for e in group])
+                except StorageFailure:
+                    if len(groups) == 1:
+                        raise
+                    for i, group in enumerate(groups):
+                        self._append(group)
+                        while actions and actions[0][0] <= i + 1:
+                            self._put(actions.pop(0)[1])
+            for _after, action in actions:
+                self._put(action)
+        finally:
+            self._grouping = grouping
 
     def _spin(self, inbound: Any) -> Any:
         """Poll for the next message for ``spin_s``, giving up the CPU between polls."""
@@ -573,7 +637,10 @@ class SMCService:
         self.stats.actions += 1
         self._publish(action)
 
-    def _append(self, events: list[Event]) -> Any:
+    def _append(self, events: list[Event]) -> None:
+        if self._grouping:  # within a burst: committed with the rest of it
+            self._grouped_events.append(events)
+            return
         try:
             receipt = self.recorder.append(events)
         except Exception as exc:  # nothing of it is stored: stop before acknowledging it
@@ -583,19 +650,25 @@ class SMCService:
         self.stats.logged += receipt.stored
         self.stats.duplicates += receipt.duplicates
         self._since_snapshot += receipt.stored
-        return receipt
 
     def _maybe_snapshot(self) -> None:
         """Snapshot once enough is logged; called after an event is both logged and folded,
         so the snapshot covers exactly the log up to its seq."""
         if not self.snapshot_every or self._since_snapshot < self.snapshot_every or self._away:
             return
+        self._flush()  # the snapshot covers the log: what the burst holds goes there first
         if self._snapshot is not None:
             self._snapshot(self.fold, self.recorder.last_seq())
             self.stats.snapshots += 1
         self._since_snapshot = 0
 
     def _publish(self, action: ActionEvent) -> None:
+        if self._grouping:  # within a burst: after its commit (of what was logged before it)
+            self._grouped_actions.append((len(self._grouped_events), action))
+            return
+        self._put(action)
+
+    def _put(self, action: ActionEvent) -> None:
         pub = self._publishers.get(action.agent)
         if pub is None:
             pub = self._publishers[action.agent] = self.session.declare_publisher(
