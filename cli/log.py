@@ -161,11 +161,16 @@ def slice_from_args(args: argparse.Namespace) -> LogSlice:
 def info_main(db: str, check: bool = False) -> dict[str, Any]:
     """The description of the log at ``db`` (with ``check``: SQLite's integrity check, and
     every event the fold refuses)."""
+    from sensorimotor.services.ownership import owners
     from sensorimotor.store.info import fold_check, integrity_check, log_info
     from sensorimotor.store.log import SqlLog
 
     with SqlLog.open(db, create=False) as log:
         info = log_info(log)
+        if log.dialect == "postgresql":  # shards: who owns each agent now
+            owner = owners(log, sorted({a["agent"] for a in info["agents"]}))
+            for a in info["agents"]:
+                a["owner"] = owner[a["agent"]]
         if check:
             info["integrity_check"] = integrity_check(log)
             info["refused"] = fold_check(log)
@@ -203,13 +208,17 @@ def print_info(info: dict[str, Any]) -> None:
     )
     kinds = ("run", "obs", "action", "reward", "object", "phase", "end")
     table = Table()
-    for name in ("run", "agent", "seq", "episodes", "max t", "duration", "steps/s", "kinds"):
+    shards = any("owner" in a for a in info["agents"])
+    names = ("run", "agent", *(("owner",) if shards else ()), "seq", "episodes", "max t")
+    for name in (*names, "duration", "steps/s", "kinds"):
         table.add_column(name, overflow="fold")
     for a in info["agents"]:
         counts = ", ".join(f"{k} {a['kinds'][k]}" for k in kinds if a["kinds"].get(k))
+        owner = ((a.get("owner") or "nobody"),) if shards else ()
         table.add_row(
             a["run"],
             a["agent"],
+            *owner,
             f"{a['first_seq']}..{a['last_seq']}",
             str(a["episodes"]),
             str(a["max_t"]),

@@ -12,6 +12,7 @@ import zenoh
 
 from sct_model import Fold
 from sensorimotor.adapters.bridge import run_world
+from sensorimotor.cli.log import info_main
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
@@ -85,6 +86,9 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
                 survivor = b if gone[0] == "a" else a
                 assert survivor.wait_idle()
                 assert owners(reader, ["r3"]) == {"r3": survivor.id}
+                # sct log info names the owners (and its per-agent rates stay)
+                info = {a["agent"]: a for a in info_main(pg_url)["agents"]}
+                assert info["r3"]["owner"] == survivor.id and info["r3"]["steps_per_s"]
                 assert survivor.stats.taken >= 1
                 shared = {m["agent"]: m for m in models(replay(pg_url, progress=False).fold)}
             finally:
