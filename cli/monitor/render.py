@@ -214,6 +214,8 @@ def _title(view: AgentView) -> Text:
         parts += [("  world ", "dim"), (view.world, "")]
     parts += [("  phase ", "dim"), (view.phase or "–", "bold")]
     parts += [("  strategy ", "dim"), (view.strategy or "–", "bold")]
+    if view.owner:
+        parts += [("  owner ", "dim"), (view.owner, "")]
     if view.paused:
         parts.append(("  PAUSED", "bold yellow"))
     if view.ended:

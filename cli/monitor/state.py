@@ -155,6 +155,8 @@ class AgentView:
     phase: str | None = None
     strategy: str | None = None
     paused: bool = False
+    owner: str | None = None
+    """The service that answers this agent (its state replies name it)."""
     ended: bool = False
     episode: int = 0
     """Episodes seen (obs with t = 0)."""
@@ -333,6 +335,9 @@ class AgentView:
             if isinstance(value, str):
                 setattr(self, name, value)
         self.paused = bool(summary.get("paused", self.paused))
+        owner = summary.get("owner")
+        if isinstance(owner, str):
+            self.owner = owner
         self.ended = bool(summary.get("ended", self.ended))
         if self.object is not None:
             for h, values in self.belief().items():

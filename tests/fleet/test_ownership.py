@@ -13,6 +13,8 @@ import zenoh
 from sct_model import Fold
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.cli.log import info_main
+from sensorimotor.cli.monitor.render import _title as agent_title
+from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
@@ -89,6 +91,12 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
                 # sct log info names the owners (and its per-agent rates stay)
                 info = {a["agent"]: a for a in info_main(pg_url)["agents"]}
                 assert info["r3"]["owner"] == survivor.id and info["r3"]["steps_per_s"]
+                # the monitor shows every agent of every shard with its owner
+                monitor = MonitorState()
+                for reply in _states(session, "*"):
+                    monitor.ingest_state(reply, 1.0)
+                assert monitor.agents["r3"].owner == survivor.id
+                assert f"owner {survivor.id}" in agent_title(monitor.agents["r3"]).plain
                 assert survivor.stats.taken >= 1
                 shared = {m["agent"]: m for m in models(replay(pg_url, progress=False).fold)}
             finally:
