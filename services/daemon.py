@@ -12,6 +12,7 @@ closed, and the exit code is 0.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import signal
 import threading
@@ -120,6 +121,9 @@ def main(
                 parking=LogParking(sql_log),
                 ownership=shards,
             )
+            # what was loaded at start stays for the service's life: out of the collector's
+            # scans, a full collection takes 0.05 ms instead of 7 (bench/bench_pauses.py)
+            gc.freeze()
             with service:
                 if ready is not None:
                     ready(service)

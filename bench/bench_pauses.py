@@ -1,0 +1,89 @@
+"""Pauses in handling one observation: garbage collection with a large model in memory.
+
+    .venv/bin/python bench/bench_pauses.py [--counts 1000000 10000000] [--steps 20000]
+
+For each size, a model is filled with random steps to that many stored SMC counts; then each
+timed step does what the service does for one observation besides the log: decode the
+message, fold the observation, select the action, encode it.  Three settings in the same run:
+Python's default garbage collector; ``gc.freeze()`` after the fill (the model's objects move to
+a generation the collector never scans); and the default thresholds raised tenfold.  Also the
+time of one full ``gc.collect()`` with and without the freeze.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.bench_model import HISTORIES, fill
+from sct_model import SMCModel
+from sct_model.events import ActionEvent, ObsEvent
+from sensorimotor.services import protocol
+
+
+def handle_steps(model: SMCModel, steps: int, rng: np.random.Generator) -> dict[str, float]:
+    obs = rng.integers(model.n_sensors, size=steps).tolist()
+    times = np.empty(steps, dtype=np.int64)
+    clock = time.perf_counter_ns
+    d = model.select(rng)
+    for i in range(steps):
+        payload = protocol.encode_event(ObsEvent(run="r", agent="a", t=i + 1, s=obs[i]))
+        t0 = clock()
+        event = protocol.decode_event(payload, "a", "obs")
+        model.step(d.action, event.s)  # type: ignore[attr-defined]
+        d = model.select(rng)
+        protocol.encode_event(ActionEvent(run="r", agent="a", t=i + 1, a=d.action))
+        times[i] = clock() - t0
+    ms = times / 1e6
+    return {
+        "median_ms": round(float(np.median(ms)), 4),
+        "p99_ms": round(float(np.percentile(ms, 99)), 4),
+        "max_ms": round(float(ms.max()), 3),
+    }
+
+
+def full_collect_ms() -> float:
+    t0 = time.perf_counter()
+    gc.collect()
+    return round((time.perf_counter() - t0) * 1000, 2)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--counts", type=int, nargs="+", default=[1_000_000])
+    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--out", type=Path, default=Path("bench/results/pauses.json"))
+    args = ap.parse_args()
+    rows: list[dict[str, Any]] = []
+    default = gc.get_threshold()
+    for target in args.counts:
+        rng = np.random.default_rng(0)
+        model = SMCModel(8, 16, HISTORIES)
+        fill(model, target, rng)
+        row: dict[str, Any] = {"smc_counts": sum(model.n_smcs(h) for h in HISTORIES)}
+        row["gc_objects"] = len(gc.get_objects())
+        row["full_collect_ms"] = full_collect_ms()
+        row["default"] = handle_steps(model, args.steps, rng)
+        gc.set_threshold(default[0] * 10, default[1] * 10, default[2] * 10)
+        row["thresholds_x10"] = handle_steps(model, args.steps, rng)
+        gc.set_threshold(*default)
+        gc.freeze()
+        row["full_collect_ms_frozen"] = full_collect_ms()
+        row["frozen"] = handle_steps(model, args.steps, rng)
+        gc.unfreeze()
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+        del model
+        gc.collect()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"rows": rows}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
