@@ -11,6 +11,10 @@ once per reason and key, and never stored.
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them from it and handles
 them in arrival order, so an agent's events are folded in the order they are logged.
+**Group commit**: the worker handles every message that is waiting (a burst, up to
+:data:`MAX_BURST`) before it appends what they logged, all agents' events in one transaction,
+and only after that commit publishes the burst's actions; so many agents' decisions share one
+commit instead of each waiting on the others' (a lone message is a burst of one).
 Whatever goes wrong while handling one message (malformed, over a limit of
 :class:`~sensorimotor.services.limits.Limits`, out of order, or a failure of the service's own
 code) drops that message: it is counted by reason, logged once per reason, shown in the state
@@ -53,6 +57,7 @@ from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import undeclare_all
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.ownership import Ownership
 from sensorimotor.services.parking import Parking
 from sensorimotor.services.rejections import Rejections
 from sensorimotor.store.recorder import Recorder
@@ -66,6 +71,8 @@ SPIN_S = 0.002
 """How long the worker polls for the next message before it blocks (see the docstring)."""
 CHANNEL_CAPACITY = 1 << 16
 """Messages the inbound channel holds; a full channel holds up the session's receiving."""
+MAX_BURST = 512
+"""Messages the worker handles at most before it commits what they logged (group commit)."""
 
 
 @dataclass
@@ -80,6 +87,10 @@ class ServiceStats:
     abandoned: int = 0
     parked: int = 0
     returned: int = 0
+    foreign: int = 0
+    """Messages of agents another service owns (not answered)."""
+    taken: int = 0
+    """Agents this service took (new ones, and those whose owner went away)."""
     started: float = field(default_factory=time.time)
 
     def as_dict(self) -> dict[str, Any]:
@@ -94,6 +105,8 @@ class ServiceStats:
             "abandoned": self.abandoned,
             "parked": self.parked,
             "returned": self.returned,
+            "foreign": self.foreign,
+            "taken": self.taken,
             "uptime_s": time.time() - self.started,
         }
 
@@ -131,11 +144,15 @@ class SMCService:
         spin_s: float = SPIN_S,
         limits: Limits = DEFAULT_LIMITS,
         parking: Parking | None = None,
+        ownership: Ownership | None = None,
     ) -> None:
         self.session = session
         self.limits = limits
         self.rejections = Rejections(log)
         self._parking = parking
+        self._ownership = ownership
+        self._owned: set[str] = set()
+        """With ``ownership``: the agents this service owns (it answers no other)."""
         self._away: dict[str, tuple[str, float]] = {}
         """Agents parked out of memory (services/parking.py): agent -> (run, last seen)."""
         self.recorder = recorder
@@ -151,6 +168,11 @@ class SMCService:
         # (one chunk deeper than sct/<agent>/<topic>, and never leaving this session)
         self._own_key = f"{protocol.key('_service', uuid.uuid4().hex)}/worker"
         self._inbound: Any = None
+        self._grouping = False
+        """Set while the worker handles a burst: appends and actions wait for its commit."""
+        self._grouped_events: list[list[Event]] = []
+        self._grouped_actions: list[tuple[int, ActionEvent]] = []
+        """Each action with the number of grouped appends that must commit before it."""
         self._marks = threading.Condition()
         self._marks_sent = 0
         self._marks_seen = 0
@@ -232,6 +254,7 @@ class SMCService:
         if self._snapshot is None or self.failed is not None or self._away:
             return  # with agents parked the fold is not all of the log: the next one will be
         with self._lock:
+            self._flush()
             seq = self.recorder.last_seq()
             if seq == 0:
                 return
@@ -271,8 +294,13 @@ class SMCService:
     # -- receiving ------------------------------------------------------------------------
     def _work(self) -> None:
         inbound = self._inbound
+        burst = 0
         while True:
-            sample = inbound.try_recv()
+            sample = inbound.try_recv() if burst < MAX_BURST else None
+            if sample is None and (burst or self._grouped):
+                burst = 0
+                self._commit_burst()  # nothing more waiting: commit, then publish
+                continue
             if sample is None and self.spin_s > 0:
                 sample = self._spin(inbound)
             if sample is None:
@@ -282,6 +310,7 @@ class SMCService:
                     return
             key_expr = str(sample.key_expr)
             if key_expr == self._own_key:
+                self._commit_burst()  # a mark means handled and published; a stop, all of it
                 try:
                     if self._own_message(sample.payload.to_bytes()):
                         return
@@ -296,12 +325,58 @@ class SMCService:
             if key_expr.rpartition("/")[2] not in _INBOUND:
                 continue  # actions (ours), monitor traffic
             try:
+                self._grouping = True
+                burst += 1
                 self.handle(key_expr, sample.payload.to_bytes())
             except Exception as exc:  # the log or the bus failed: the fold may be ahead of it
                 log.error("stopping: could not handle a message on %s: %s", key_expr, exc)
                 with self._marks:
                     self.failed = exc
                     self._marks.notify_all()
+
+    @property
+    def _grouped(self) -> bool:
+        return bool(self._grouped_events or self._grouped_actions)
+
+    def _commit_burst(self) -> None:
+        """Append what the burst logged in one transaction, then publish its actions."""
+        self._grouping = False
+        if self.failed is not None:  # nothing more is stored or published
+            self._grouped_events, self._grouped_actions = [], []
+        if not self._grouped:
+            return
+        try:
+            with self._lock:
+                self._flush()
+        except StorageFailure as exc:
+            log.error("stopping: %s", exc)
+            with self._marks:
+                self.failed = exc
+                self._marks.notify_all()
+
+    def _flush(self) -> None:
+        """(With the lock held.) Commit the grouped events in one transaction, then publish
+        the actions.  Where that transaction fails, each message's events are committed
+        alone, in order, each followed by its actions, up to the one that fails (so what
+        was stored before a full disk is still answered); that one stops the service."""
+        groups, self._grouped_events = self._grouped_events, []
+        actions, self._grouped_actions = self._grouped_actions, []
+        grouping, self._grouping = self._grouping, False
+        try:
+            if groups:
+                try:
+                    self._append([e for group in groups for e in group])
+                except StorageFailure:
+                    if len(groups) == 1:
+                        raise
+                    for i, group in enumerate(groups):
+                        self._append(group)
+                        while actions and actions[0][0] <= i + 1:
+                            self._put(actions.pop(0)[1])
+            for _after, action in actions:
+                self._put(action)
+        finally:
+            self._grouping = grouping
 
     def _spin(self, inbound: Any) -> Any:
         """Poll for the next message for ``spin_s``, giving up the CPU between polls."""
@@ -333,6 +408,9 @@ class SMCService:
         self.stats.received += 1
         try:
             agent, topic = protocol.split_key(key_expr)
+            if self._ownership is not None and agent not in self._owned and not self._take(agent):
+                self.stats.foreign += 1  # another service's agent: it answers, not this one
+                return
             if topic == "control":
                 self._control(protocol.decode_control(payload, agent, self.limits))
                 return
@@ -350,6 +428,35 @@ class SMCService:
             self._reject(key_expr, "bad-event", str(exc))
         except Exception as exc:  # the service's own code failed on this message: drop it
             self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
+
+    def _take(self, agent: str) -> bool:
+        """Own ``agent`` if nobody does (services/ownership.py): load every run of it from
+        the shared log, so that a run another service was serving goes on where the log has
+        it.  False where another service owns it."""
+        own = self._ownership
+        assert own is not None
+        with self._lock:
+            if agent in self._owned:  # taken meanwhile, for a state query
+                return True
+            try:
+                if not own.claim(agent):
+                    return False
+                states = own.load(self.fold, agent)
+            except Exception as exc:  # holding a lock on an agent it cannot serve: stop
+                raise StorageFailure(f"could not take agent {agent!r} from the log: {exc}") from exc
+            for key in [k for k in self.fold.agents if k[1] == agent]:
+                del self.fold.agents[key]
+            self.fold.agents.update(states)
+            self._slots.pop(agent, None)
+            running = [run for (run, _a), st in states.items() if not st.ended]
+            if running:
+                slot = self._slots[agent] = AgentSlot(running[-1], agent)
+                self._recall_from_fold(slot)
+            self._owned.add(agent)
+            self.stats.taken += 1
+        if running:
+            log.info("agent %s taken: run %s goes on from the log", agent, running[-1])
+        return True
 
     def _parks(self) -> bool:
         return self._parking is not None and self.limits.idle_after_s > 0
@@ -530,7 +637,10 @@ class SMCService:
         self.stats.actions += 1
         self._publish(action)
 
-    def _append(self, events: list[Event]) -> Any:
+    def _append(self, events: list[Event]) -> None:
+        if self._grouping:  # within a burst: committed with the rest of it
+            self._grouped_events.append(events)
+            return
         try:
             receipt = self.recorder.append(events)
         except Exception as exc:  # nothing of it is stored: stop before acknowledging it
@@ -540,19 +650,25 @@ class SMCService:
         self.stats.logged += receipt.stored
         self.stats.duplicates += receipt.duplicates
         self._since_snapshot += receipt.stored
-        return receipt
 
     def _maybe_snapshot(self) -> None:
         """Snapshot once enough is logged; called after an event is both logged and folded,
         so the snapshot covers exactly the log up to its seq."""
         if not self.snapshot_every or self._since_snapshot < self.snapshot_every or self._away:
             return
+        self._flush()  # the snapshot covers the log: what the burst holds goes there first
         if self._snapshot is not None:
             self._snapshot(self.fold, self.recorder.last_seq())
             self.stats.snapshots += 1
         self._since_snapshot = 0
 
     def _publish(self, action: ActionEvent) -> None:
+        if self._grouping:  # within a burst: after its commit (of what was logged before it)
+            self._grouped_actions.append((len(self._grouped_events), action))
+            return
+        self._put(action)
+
+    def _put(self, action: ActionEvent) -> None:
         pub = self._publishers.get(action.agent)
         if pub is None:
             pub = self._publishers[action.agent] = self.session.declare_publisher(
@@ -605,9 +721,10 @@ class SMCService:
                     **self.fold.summary_of(r, a),
                     "paused": self._slots.get(a, AgentSlot(r, a)).paused,
                     "running": a in self._slots and self._slots[a].run == r,
+                    "owner": self.id,
                 }
                 for (r, a), _pos in self.fold.positions()
-                if agent is None or a == agent
+                if (agent is None or a == agent) and self.answers(a)
             ]
             return {
                 "service": self.id,
@@ -617,9 +734,15 @@ class SMCService:
                 "agents": agents,
             }
 
+    def answers(self, agent: str) -> bool:
+        """Whether this service answers ``agent`` (with ownership: it owns it)."""
+        return self._ownership is None or agent in self._owned
+
     def _answer(self, query: zenoh.Query) -> None:
         try:
             agent, _ = protocol.split_key(str(query.key_expr))
+            if agent != "*" and not self.answers(agent) and not self._take(agent):
+                return  # another service's agent: its owner answers
             reply = self.state(None if agent == "*" else agent)
             query.reply(query.key_expr, protocol.encode(reply))
         except Exception as exc:  # a bad query must not take the service down
