@@ -1,8 +1,8 @@
 """Rejected messages, counted by reason: what the service dropped and why, in bounded memory.
 
 A reason is a short fixed name (``too-large``, ``too-deep``, ``bad-shape``, ``limit``,
-``bad-event``, ``wrong-key``, ``no-run``, ``too-many-agents``, ``internal``), never the key or
-anything else the sender chooses, so a flood of distinct keys costs no memory here.  Each
+``bad-event``, ``wrong-key``, ``no-run``, ``too-many-agents``, ``internal``, ``bad-query``),
+never the key or anything else the sender chooses, so a flood of distinct keys costs no memory here.  Each
 reason is logged once per key it comes on (for the first :data:`MAX_LOGGED` pairs of reason
 and key; after that once per reason), later ones are only counted; each keeps its count, the
 key and the message of the latest rejection (cut to :data:`MAX_WHY` characters) for the state

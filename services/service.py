@@ -181,6 +181,7 @@ class SMCService:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._worker: threading.Thread | None = None
+        self._closing = False  # set by stop(): a query still in flight gets no answer
         self._sweeper: threading.Thread | None = None
         self._sweeping = threading.Event()
         self.failed: BaseException | None = None
@@ -193,6 +194,7 @@ class SMCService:
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> SMCService:
+        self._closing = False
         s = self.session
         # one subscriber for every inbound topic, so messages keep the order they were sent in
         # (a run announcement before its first observation); sct/** for the worker's own key
@@ -213,6 +215,7 @@ class SMCService:
 
     def stop(self) -> None:
         """Finish what is queued, snapshot, undeclare everything; safe to call twice."""
+        self._closing = True
         if self._sweeper is not None:
             self._sweeping.set()
             self._sweeper.join()
@@ -739,6 +742,8 @@ class SMCService:
         return self._ownership is None or agent in self._owned
 
     def _answer(self, query: zenoh.Query) -> None:
+        if self._closing:  # stopping: the log may be closed already; the asker retries
+            return
         try:
             agent, _ = protocol.split_key(str(query.key_expr))
             if agent != "*" and not self.answers(agent) and not self._take(agent):
@@ -746,7 +751,8 @@ class SMCService:
             reply = self.state(None if agent == "*" else agent)
             query.reply(query.key_expr, protocol.encode(reply))
         except Exception as exc:  # a bad query must not take the service down
-            log.warning("state query %s failed: %s", query.key_expr, exc)
+            # counted by reason, logged once per key (bounded), as any rejected message
+            self.rejections.add("bad-query", str(query.key_expr), f"state query failed: {exc}")
 
 
 class _Refused(ValueError):

@@ -149,3 +149,29 @@ def test_bad_run_sizes_and_control_values_are_rejected_not_logged() -> None:
     svc.handle("sct/ag/control", protocol.encode(long))
     assert svc.stats.rejected == 3
     assert kinds(rec) == [("run", None)]
+
+
+class Query:
+    """A state query as zenoh hands it to the queryable."""
+
+    def __init__(self, key: str) -> None:
+        self.key_expr = key
+        self.replies: list[Any] = []
+
+    def reply(self, key: str, payload: bytes) -> None:
+        self.replies.append(protocol.decode(payload))
+
+
+def test_a_state_query_that_fails_is_counted_and_one_while_stopping_is_not_answered() -> None:
+    svc = SMCService(Session(), InMemoryRecorder())  # type: ignore[arg-type]
+    start(svc)
+    good = Query("sct/ag/state")
+    svc._answer(good)  # type: ignore[arg-type]
+    assert good.replies and good.replies[0]["agents"][0]["agent"] == "ag"
+    for _ in range(3):  # a key the protocol does not know, asked again and again
+        svc._answer(Query("sct/**"))  # type: ignore[arg-type]
+    assert svc.state()["rejected"]["bad-query"]["count"] == 3
+    svc._closing = True  # stop() sets it first: the log may be closed under a late query
+    late = Query("sct/ag/state")
+    svc._answer(late)  # type: ignore[arg-type]
+    assert late.replies == []
