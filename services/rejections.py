@@ -2,11 +2,11 @@
 
 A reason is a short fixed name (``too-large``, ``too-deep``, ``bad-shape``, ``limit``,
 ``bad-event``, ``wrong-key``, ``no-run``, ``too-many-agents``, ``internal``, ``bad-query``),
-never the key or anything else the sender chooses, so a flood of distinct keys costs no memory here.  Each
-reason is logged once per key it comes on (for the first :data:`MAX_LOGGED` pairs of reason
-and key; after that once per reason), later ones are only counted; each keeps its count, the
-key and the message of the latest rejection (cut to :data:`MAX_WHY` characters) for the state
-reply.
+never the key or anything else the sender chooses, so a flood of distinct keys costs no memory
+here.  Each reason is logged once per key it comes on (for the first :data:`MAX_LOGGED` pairs
+of reason and key; after that once per reason), later ones are only counted; each keeps its
+count, the key and the message of the latest rejection (cut to :data:`MAX_WHY` characters)
+for the state reply.
 """
 
 from __future__ import annotations
