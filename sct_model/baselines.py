@@ -14,9 +14,9 @@ any other and ``sct replay --verify`` recomputes their decisions from the log:
   same events (the live agent, ``sct replay --verify``) learns the same table. Epsilon-greedy
   (ties at random); Q-learning's target is ``r + gamma * max_a Q(c', a)`` over the actions
   allowed now, SARSA's ``r + gamma * Q(c', a')`` with the action just chosen. A new episode
-  starts without a previous step. Their table is not in a fold's snapshot: a fold restored
-  from one starts them afresh (they are baselines for the experiments, not the service's
-  strategy).
+  starts without a previous step. Their table is not in a fold's snapshot: a fold that is
+  restored from one starts them afresh (they are baselines for the experiments, not the
+  service's strategy).
 
 Names carry the settings (``qlearning:alpha=0.2,epsilon=0.1,gamma=0.9,h=2``), so the name
 in a run event rebuilds the very strategy: :func:`sct_model.selection.strategy` parses them.

@@ -36,4 +36,4 @@ def test_the_log_of_every_experiment_verifies(
     exp = experiment(name)
     settings = dataclasses.replace(exp.settings.quick(), **SMALL[name])
     results = run_experiment(name, tmp_path, settings, figures=False, progress=False)
-    verified(results["log"], capsys)
+    assert verified(results["log"], capsys)["share"] == 1.0

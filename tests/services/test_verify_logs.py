@@ -9,6 +9,7 @@ import io
 import json
 import socket
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -24,8 +25,10 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 
 
-def verified(db: str, capsys: pytest.CaptureFixture[str]) -> None:
-    """``sct replay --verify`` recomputes every decision, with and without --history."""
+def verified(db: str, capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
+    """``sct replay --verify`` recomputes every decision, with and without --history; the
+    determinism report of the last replay."""
+    d: dict[str, Any] = {}
     for extra in ([], ["--history", "1,2,3,4,5"]):
         capsys.readouterr()
         assert main(["replay", "--db", db, "--verify", "--json", *extra]) == 0
@@ -33,6 +36,7 @@ def verified(db: str, capsys: pytest.CaptureFixture[str]) -> None:
         d = report["determinism"]
         assert d["decisions"] > 0 and d["share"] == 1.0, d
         assert d["histories"] == "each run's own" and "skipped" not in report
+    return d
 
 
 def free_endpoint() -> str:
