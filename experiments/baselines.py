@@ -8,6 +8,9 @@ right and box left; with 4 classes :mod:`experiments.pusher`'s alternating sides
 * ``random``: uniform among the possible actions;
 * ``schema``: the decision schema of Fig. 2 (the paper's);
 * ``count``: the count-based exploration of :mod:`sct_model.exploration` (its defaults);
+* ``mixture`` (only when named in ``strategies``): the schema with the reward and penalty
+  probabilities mixed over h by shrinkage instead of max over h
+  (:class:`sct_model.selection.MixtureSchema`);
 * ``ucb``: UCB1 per context c^h, ``qlearning`` and ``sarsa``: tabular, epsilon-greedy on c^h
   (:mod:`sct_model.baselines`), each with the setting chosen on the tuning grid.
 
@@ -62,6 +65,8 @@ __all__ = ["BaselineSettings", "run_baselines"]
 NAME = "baselines"
 FIXED = ("random", "schema", "count")
 TUNED = ("ucb", "qlearning", "sarsa")
+EXTRA = ("mixture",)
+"""Untuned strategies run only when named (``--strategies schema,mixture``)."""
 
 
 @dataclass(frozen=True)
@@ -100,7 +105,7 @@ class BaselineSettings:
 
     def grid(self, name: str) -> list[str]:
         """The strategy names of the tuning grid of ``name`` (one for an untuned one)."""
-        if name in FIXED:
+        if name in FIXED or name in EXTRA:
             return [name]
         if name == "ucb":
             return [strategy(f"ucb:c={c:g},h={self.h}").name for c in self.ucb_grid]
@@ -111,7 +116,7 @@ class BaselineSettings:
                 spec = f"{name}:alpha={alpha},epsilon={epsilon},gamma={self.gamma:g},h={self.h}"
                 out.append(strategy(spec).name)  # as the strategy names itself
             return out
-        allowed = ", ".join((*FIXED, *TUNED))
+        allowed = ", ".join((*FIXED, *TUNED, *EXTRA))
         raise ValueError(f"strategy {name!r}; allowed: {allowed}")
 
     def total_steps(self) -> int:

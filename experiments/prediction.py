@@ -24,6 +24,11 @@ the held-out steps whose (c^h, a(t)) was met before; about 0 after 1,500 steps, 
 Measured per seed: the mean log-loss in bits per step over the held-out steps; then the
 spread over seeds, and per seed the mixture's loss minus the best single h's (the mixture
 beats every single h if the interval of that difference lies below 0).
+
+**Observed SMCs against steps** (issue 16, item 6): every ``share_every`` steps of a run (the
+held-out steps too, which are counted after they are predicted), the share of the possible
+(c^h, a, s') of each h that have been observed, ``n_smcs(h) / possible_smcs(h)``; the mean
+over seeds per checkpoint in ``summary[strategy]["smc_share"]``.
 """
 
 from __future__ import annotations
@@ -62,14 +67,17 @@ class PredictionSettings:
     test_steps: int = 5_000
     prior: float = 2.0
     strategies: tuple[str, ...] = ("schema", "random")
+    share_every: int = 2_500
 
     @classmethod
     def quick(cls) -> PredictionSettings:
-        return cls(seeds=(0, 1), learn_steps=1_500, test_steps=500)
+        return cls(seeds=(0, 1), learn_steps=1_500, test_steps=500, share_every=500)
 
     def total_steps(self) -> int:
         if self.learn_steps < 1 or self.test_steps < 1 or not self.prior > 0:
             raise ValueError("learn_steps and test_steps must be >= 1, prior > 0")
+        if self.share_every < 1:
+            raise ValueError(f"share_every {self.share_every!r}; allowed: an integer >= 1")
         for name in self.strategies:
             if name not in ("schema", "random"):
                 raise ValueError(f"strategy {name!r}; allowed: schema, random")
@@ -91,6 +99,8 @@ def _one_seed(
     seen = dict.fromkeys(model.histories, 0)  # held-out steps whose (c^h, a) was met before
     tested = 0
     original = agent.observe
+    shares: dict[str, list[float]] = {str(h): [] for h in model.histories}
+    checkpoints: list[int] = []
 
     def observe(decision: Any, s: int, feedback: int, info: Any, **kw: Any) -> None:
         # the prediction of step t, from the state before it is counted
@@ -108,6 +118,10 @@ def _one_seed(
             loss["mixture"] -= math.log2(model.p_mixture(a, s, prior=settings.prior))
         action_counts[a, s] += 1
         original(decision, s, feedback, info, **kw)
+        if model.total_steps % settings.share_every == 0:
+            checkpoints.append(model.total_steps)
+            for h in model.histories:
+                shares[str(h)].append(model.n_smcs(h) / model.possible_smcs(h))
 
     agent.observe = observe  # type: ignore[method-assign]
     step = counted(lambda _r: None, progress)
@@ -124,6 +138,7 @@ def _one_seed(
         "mixture_minus_best_h": bits["mixture"] - best,
         "tested": tested,
         "seen_share": {str(h): n / tested for h, n in seen.items()},
+        "smc_share": {"steps": checkpoints, **shares},
     }
 
 
@@ -143,6 +158,13 @@ def run_prediction(
                 h: spread([r["seen_share"][h] for r in mine]) for h in mine[0]["seen_share"]
             },
         }
+        one["smc_share"] = {
+            "steps": mine[0]["smc_share"]["steps"],
+            **{
+                h: [spread(list(col)) for col in zip(*(r["smc_share"][h] for r in mine))]
+                for h in mine[0]["seen_share"]
+            },
+        }
         ci = one["mixture_minus_best_h"]["ci95"]
         one["mixture_beats_every_h"] = bool(ci and ci[1] < 0)
         summary[name] = one
@@ -160,6 +182,14 @@ def headline(res: Results) -> list[tuple[str, str]]:
     for name, s in res["summary"].items():
         rows += [(f"{name}, {k}: bits per step", fmt(v, digits=3)) for k, v in s["bits"].items()]
         rows.append((f"{name}, mixture - best h", fmt(s["mixture_minus_best_h"], digits=3)))
+        share = s["smc_share"]
+        if share["steps"]:
+            rows.append(
+                (
+                    f"{name}, observed h = 3 SMCs after {share['steps'][-1]:,} steps",
+                    fmt(share["3"][-1], scale=100, digits=3, unit=" %"),
+                )
+            )
     return rows
 
 

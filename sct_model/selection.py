@@ -200,10 +200,67 @@ class RandomExploration:
         return Decision(_uniform(_allowed(stats), rng), "explore")
 
 
+class MixtureSchema:
+    """The decision schema of Fig. 2 with the mixture over history lengths in place of max_h.
+
+    Steps 1 (untried actions first, the union over h) and the modes are the schema's. Steps 2
+    and 3 use, instead of the maximum over h of each history length's own ratio, one estimate
+    per action mixed over every history length by hierarchical shrinkage (the model's
+    :meth:`~sct_model.SMCModel.p_mixture`, applied to the feedback): from 0 at the root,
+    shortest history first, ``r^h(a) = (N_reward(a, c^h) + k r^{h-1}(a)) / (N(a, c^h) + k)``,
+    likewise the penalty; ``k`` is ``prior``. The action with the largest ``r`` if one is
+    positive (mode ``"reward"``), else sampling by ``w(a) = 1 - p(a)`` (mode ``"penalty"``).
+    A context seen often speaks for itself; a rare long one no longer outvotes the others with
+    one lucky reward, as it can under max_h.
+    """
+
+    name = "mixture"
+
+    def __init__(self, prior: float = 2.0) -> None:
+        if not prior > 0:
+            raise ValueError(f"prior {prior!r}; allowed: a number > 0")
+        self.prior = float(prior)
+        if self.prior != 2.0:
+            self.name = f"mixture:prior={self.prior:g}"
+
+    def estimates(self, stats: ContextStats) -> tuple[list[float], list[float]]:
+        """The mixed reward and penalty probability of every action."""
+        order = sorted(range(len(stats.histories)), key=lambda i: stats.histories[i])
+        k = self.prior
+        reward = [0.0] * stats.n_actions
+        penalty = [0.0] * stats.n_actions
+        for a in range(stats.n_actions):
+            r = p = 0.0
+            for i in order:
+                n = stats.n[i][a]
+                r = (stats.reward[i][a] + k * r) / (n + k)
+                p = (stats.penalty[i][a] + k * p) / (n + k)
+            reward[a], penalty[a] = r, p
+        return reward, penalty
+
+    def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
+        allowed = _allowed(stats)
+        if not stats.histories:
+            return Decision(_uniform(allowed, rng), "explore")
+        untried = _untried(stats.n, allowed)
+        if untried:
+            return Decision(_uniform(untried, rng), "explore")
+        if not stats.feedback:  # r(a) = 0 and w(a) = 1 for every a
+            return Decision(_uniform(allowed, rng), "penalty")
+        reward, penalty = self.estimates(stats)
+        if max(reward[a] for a in allowed) > 0:
+            return Decision(_best(reward, allowed, rng), "reward")
+        weights = [1.0 - p for p in penalty]
+        if max(weights[a] for a in allowed) <= 0:
+            return Decision(_uniform(allowed, rng), "penalty")
+        return Decision(_sample(weights, allowed, rng), "penalty")
+
+
 STRATEGIES: dict[str, Callable[..., Strategy]] = {
     DecisionSchema.name: DecisionSchema,
     HierarchicalReward.name: HierarchicalReward,
     RandomExploration.name: RandomExploration,
+    MixtureSchema.name: MixtureSchema,
 }
 
 

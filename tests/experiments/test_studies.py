@@ -26,6 +26,14 @@ def test_baselines_tune_on_their_own_seeds_and_report_every_strategy(quick: Run)
     assert len(runs) == len(set(runs)) == 12
 
 
+def test_baselines_run_the_mixture_schema_when_named(quick: Run) -> None:
+    res = quick("baselines", strategies=("schema", "mixture"))
+    rows = {c["strategy"]: c for c in res["summary"]["conditions"]}
+    assert set(rows) == {"schema", "mixture"}
+    assert res["summary"]["chosen"]["mixture"] == "mixture"
+    assert rows["mixture"]["accuracy"]["n"] == 2
+
+
 def test_baseline_settings_refuse_a_bad_grid() -> None:
     with pytest.raises(ValueError, match="allowed"):
         BaselineSettings(td_grid=("2/0.1",)).total_steps()
@@ -80,6 +88,14 @@ def test_prediction_scores_every_h_and_the_mixture_never_infinite(quick: Run) ->
         assert all(0 < v["mean"] <= 2.33 for v in bits.values())  # log2(5) at most (KT)
         # early on the schema takes actions untried in their h = 3 context: unseen ones
         assert res["summary"]["schema"]["seen_share"]["3"]["mean"] < 0.05
+    # the share of possible SMCs observed, every 500 steps: it grows, and is smallest at h = 3
+    share = res["summary"]["schema"]["smc_share"]
+    assert share["steps"] == [500, 1000, 1500, 2000]
+    h3 = [v["mean"] for v in share["3"]]
+    assert all(0 < x < y for x, y in itertools.pairwise(h3))
+    assert share["1"][-1]["mean"] > share["2"][-1]["mean"] > h3[-1]
+    run = res["runs"]["schema"][0]
+    assert len(run["smc_share"]["3"]) == 4
 
 
 def test_every_experiment_has_its_figures() -> None:

@@ -12,6 +12,7 @@ from sct_model.selection import (
     ContextStats,
     DecisionSchema,
     HierarchicalReward,
+    MixtureSchema,
     RandomExploration,
     strategy,
 )
@@ -119,7 +120,7 @@ def test_random_strategy_and_registry() -> None:
     st = stats([[9, 9, 9, 9], [9, 9, 9, 9]], [[9, 0, 0, 0]] * 2, [[0] * 4] * 2)
     assert {a for a, _ in choices(st, 400, RandomExploration())} == {0, 1, 2, 3}
     assert strategy("schema").name == "schema"
-    allowed = "allowed: count, hierarchical, qlearning, random, sarsa, schema, ucb"
+    allowed = "allowed: count, hierarchical, mixture, qlearning, random, sarsa, schema, ucb"
     with pytest.raises(ValueError, match=allowed):
         strategy("greedy")
 
@@ -139,3 +140,31 @@ def test_same_seed_same_decisions() -> None:
     assert run(11) == run(11)
     assert run(11) != run(12)
     assert {mode for _, mode in run(11)} >= {"explore", "reward"}
+
+
+def test_mixture_lets_a_context_seen_often_outvote_one_lucky_reward() -> None:
+    # h=1: a0 50/100 rewarded, a1 10/100; h=2: a0 50/100, a1 1/1. The schema's max over h
+    # takes a1 (1.0 > 0.5); the mixture: a1 -> (1 + 2 * 10/102) / 3 = 0.40 < a0's 0.50
+    st = stats([[100, 100], [100, 1]], [[50, 10], [50, 1]], [[0, 0], [0, 0]])
+    assert set(choices(st, 100)) == {(1, "reward")}
+    assert set(choices(st, 100, MixtureSchema())) == {(0, "reward")}
+    reward, _ = MixtureSchema().estimates(st)
+    assert reward[1] == pytest.approx((1 + 2 * 10 / 102) / 3)
+    assert reward[0] == pytest.approx((50 + 2 * 50 / 102) / 102)
+
+
+def test_mixture_explores_and_avoids_penalties_as_the_schema_does() -> None:
+    untried = stats([[2, 0, 5, 1], [1, 1, 2, 0]], [[0] * 4] * 2, [[0] * 4] * 2)
+    assert set(choices(untried, 200, MixtureSchema())) == {(1, "explore"), (3, "explore")}
+    # no rewards; penalties: a0 always punished (weight near 0), a2, a3 never
+    st = stats([[50, 2, 2, 2], [50, 1, 1, 1]], [[0] * 4] * 2, [[50, 1, 0, 0], [50, 1, 0, 0]])
+    got = choices(st, 2000, MixtureSchema())
+    assert {m for _, m in got} == {"penalty"}
+    _, penalty = MixtureSchema().estimates(st)
+    weights = [1 - p for p in penalty]
+    for a in range(4):
+        assert got[(a, "penalty")] / 2000 == pytest.approx(weights[a] / sum(weights), abs=0.04)
+    assert strategy("mixture").name == "mixture"
+    assert strategy("mixture:prior=5").name == "mixture:prior=5"
+    with pytest.raises(ValueError, match="prior"):
+        strategy("mixture:prior=0")
