@@ -161,7 +161,10 @@ def run_prediction(
         one["smc_share"] = {
             "steps": mine[0]["smc_share"]["steps"],
             **{
-                h: [spread(list(col)) for col in zip(*(r["smc_share"][h] for r in mine))]
+                h: [
+                    spread(list(col))
+                    for col in zip(*(r["smc_share"][h] for r in mine), strict=True)
+                ]
                 for h in mine[0]["seen_share"]
             },
         }
