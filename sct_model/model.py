@@ -492,6 +492,17 @@ class SMCModel:
         """Predictive p_o^h of every step of a batch already counted: the counts before each
         step are the counts now less that step's and later ones of the batch."""
         assert self.belief is not None
+        n = len(keys)
+        starts = [
+            max(0, first_seen[label] - first) if label in first_seen else 0 for label in object_list
+        ]
+        # steps before any object existed add no evidence (as in the incremental step)
+        steps = max(max(0, n - start) for start in starts)
+        # a window belief reads only the last `window` likelihoods: the counts before each of
+        # those steps are the counts now less that step's and later ones, all in the tail
+        cut = max(0, n - self.belief.config.window) if self.belief.config.method == "window" else 0
+        keys = keys[cut:]
+        codes = codes[cut:]
         pairs = keys // self.n_sensors
         order_k = np.argsort(keys, kind="stable")
         order_p = np.argsort(pairs, kind="stable")
@@ -503,10 +514,8 @@ class SMCModel:
             n_pair = tab.pair_n_many(pairs) - _from_here(pairs, is_o, order_p)
             lik = np.zeros(len(keys), dtype=np.float64)
             np.divide(n_key, n_pair, out=lik, where=n_pair > 0)
-            start = max(0, first_seen[label] - first) if label in first_seen else 0
-            liks.append(lik[start:])
-        # steps before any object existed add no evidence (as in the incremental step)
-        self.belief.observe_many(index, max(len(lik) for lik in liks), liks)
+            liks.append(lik[max(0, starts[o] - cut) :])
+        self.belief.observe_many(index, steps, liks)
 
     def _check_range(self, name: str, arr: IntArray, n: int) -> None:
         if len(arr) and (arr.min() < 0 or arr.max() >= n):

@@ -1,0 +1,147 @@
+"""Benchmark of ``sct replay --json`` as a process against a plain read of the same rows.
+
+    .venv/bin/python bench/bench_replay.py [--steps 1000000] [--keep DIR] [--tries 3]
+        [--postgres postgresql+psycopg://127.0.0.1:5432/test]
+
+Builds two 1M-step logs once (one episode; 1,000 episodes of 1,000 steps), then times, each
+as a fresh subprocess with its process start included: ``sct replay --json`` and a Python
+process that reads the same rows with plain ``sqlite3`` (``SELECT seq, stream, kind, t, x,
+label FROM sct_events ORDER BY seq``, ``fetchall``).  With ``--postgres`` the logs are
+copied into a PostgreSQL schema and timed against a plain psycopg read of the same query.
+Best of ``--tries``; writes JSON to stdout and to bench/results/replay.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from sct_model.events import Event  # noqa: E402
+from sensorimotor.store.log import SqlLog  # noqa: E402
+from tests.synthetic import walk_events  # noqa: E402
+
+QUERY = "SELECT seq, stream, kind, t, x, label FROM sct_events ORDER BY seq"
+SQLITE_READ = (
+    "import sqlite3, sys\n"
+    "con = sqlite3.connect(sys.argv[1])\n"
+    f"rows = con.execute({QUERY!r}).fetchall()\n"
+    "con.close()\n"
+    "print(len(rows))\n"
+)
+PSYCOPG_READ = (
+    "import psycopg, sys\n"
+    "with psycopg.connect(sys.argv[1]) as con:\n"
+    "    con.execute('SET search_path TO ' + sys.argv[2])\n"
+    f"    rows = con.execute({QUERY!r}).fetchall()\n"
+    "print(len(rows))\n"
+)
+SCT = str(Path(sys.executable).with_name("sct"))
+
+
+def build(url: str, steps: int, episode: int) -> None:
+    with SqlLog.open(url) as log:
+        buf: list[Event] = []
+        for event in walk_events(steps, episode=episode, seed=0):
+            buf.append(event)
+            if len(buf) >= 20_000:
+                log.append(buf)
+                buf = []
+        log.append(buf)
+
+
+def timed(argv: list[str], tries: int) -> tuple[float, str]:
+    best = float("inf")
+    out = ""
+    for _ in range(tries):
+        t0 = time.perf_counter()
+        done = subprocess.run(argv, capture_output=True, text=True, check=True)
+        best = min(best, time.perf_counter() - t0)
+        out = done.stdout
+    return best, out
+
+
+def compare(db: str, plain: list[str], tries: int) -> dict[str, Any]:
+    plain_s, rows = timed(plain, tries)
+    replay_s, out = timed([SCT, "replay", "--db", db, "--json"], tries)
+    report = json.loads(out)
+    return {
+        "rows": int(rows),
+        "steps": sum(a["steps"] for a in report["agents"]),
+        "episodes": sum(a["episodes"] for a in report["agents"]),
+        "plain_read_s": plain_s,
+        "sct_replay_json_s": replay_s,
+        "replay_over_plain_read": replay_s / plain_s,
+    }
+
+
+def postgres_copy(url: str, schema: str, steps: int, episode: int) -> str:
+    import sqlalchemy as sa
+
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:
+        conn.execute(sa.text(f"DROP SCHEMA IF EXISTS {schema} CASCADE"))
+        conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
+    engine.dispose()
+    target = f"{url}?options=-csearch_path%3D{schema}"
+    build(target, steps, episode)
+    return target
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=1_000_000)
+    parser.add_argument("--episode", type=int, default=1000, help="steps per episode (many)")
+    parser.add_argument("--tries", type=int, default=3)
+    parser.add_argument("--keep", type=Path, default=None, help="reuse/keep the logs here")
+    parser.add_argument("--postgres", default=None, help="also time this PostgreSQL (URL)")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "replay.json")
+    args = parser.parse_args()
+
+    result: dict[str, Any] = {
+        "machine": {
+            "python": platform.python_version(),
+            "sqlite": sqlite3.sqlite_version,
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+        },
+        "command": f"{SCT} replay --db LOG --json",
+        "plain_read": QUERY,
+    }
+    shapes = {"one_episode": args.steps, "many_episodes": args.episode}
+    with tempfile.TemporaryDirectory(prefix="sct-bench-replay-") as tmp:
+        folder = args.keep or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, episode in shapes.items():
+            path = folder / f"replay-{args.steps}-{episode}.db"
+            if not path.exists():
+                build(str(path), args.steps, episode)
+            plain = [sys.executable, "-c", SQLITE_READ, str(path)]
+            result[f"sqlite_{name}"] = compare(str(path), plain, args.tries)
+        if args.postgres:
+            for name, episode in shapes.items():
+                schema = f"bench_replay_{episode}"
+                target = postgres_copy(args.postgres, schema, args.steps, episode)
+                dsn = args.postgres.replace("postgresql+psycopg://", "postgresql://")
+                plain = [sys.executable, "-c", PSYCOPG_READ, dsn, schema]
+                result[f"postgres_{name}"] = compare(target, plain, args.tries)
+    text = json.dumps(result, indent=2)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
