@@ -122,7 +122,10 @@ def _describe(parser: argparse.ArgumentParser) -> None:
                 _describe(child)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``sct`` parser with every subcommand, or with ``command``'s alone where a module
+    of that name registers it (a run of one command does not import the others: ``sct
+    replay`` starts without zenoh, pymunk or the monitor)."""
     parser = SctParser(
         prog="sct",
         description=(
@@ -134,10 +137,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"sct {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
-        importlib.import_module(name).register(sub)
+    module = f"sensorimotor.cli.{command}"
+    if command is not None and module in SUBCOMMANDS:
+        importlib.import_module(module).register(sub)
+        if command not in sub.choices:  # pragma: no cover - every module names its command
+            return build_parser()
+    else:
+        for name in SUBCOMMANDS:
+            importlib.import_module(name).register(sub)
     _describe(parser)
     return parser
+
+
+def _command(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names first, if it comes before any option; None otherwise
+    (and during shell completion, which needs them all)."""
+    if "_ARGCOMPLETE" in os.environ or not argv or argv[0].startswith("-"):
+        return None
+    return argv[0]
 
 
 def _complete(parser: argparse.ArgumentParser) -> None:
@@ -153,7 +170,7 @@ def _complete(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(_command(sys.argv[1:] if argv is None else argv))
     _complete(parser)
     args, extra = parser.parse_known_args(argv)  # a usage error exits 2 here
     if extra:  # told by the command they were given to, not by bare sct
