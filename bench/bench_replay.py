@@ -1,7 +1,7 @@
 """Benchmark of ``sct replay --json`` as a process against a plain read of the same rows.
 
     .venv/bin/python bench/bench_replay.py [--steps 1000000] [--keep DIR] [--tries 3]
-        [--postgres postgresql+psycopg://127.0.0.1:5432/test]
+        [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/test]
 
 Builds two 1M-step logs once (one episode; 1,000 episodes of 1,000 steps), then times, each
 as a fresh subprocess with its process start included: ``sct replay --json`` and a Python
@@ -86,12 +86,21 @@ def compare(db: str, plain: list[str], tries: int) -> dict[str, Any]:
     }
 
 
-def postgres_copy(url: str, schema: str, steps: int, episode: int) -> str:
+def drop_schema(url: str, schema: str) -> None:
     import sqlalchemy as sa
 
     engine = sa.create_engine(url)
     with engine.begin() as conn:
         conn.execute(sa.text(f"DROP SCHEMA IF EXISTS {schema} CASCADE"))
+    engine.dispose()
+
+
+def postgres_copy(url: str, schema: str, steps: int, episode: int) -> str:
+    import sqlalchemy as sa
+
+    drop_schema(url, schema)
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:
         conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
     engine.dispose()
     target = f"{url}?options=-csearch_path%3D{schema}"
@@ -135,7 +144,10 @@ def main() -> int:
                 target = postgres_copy(args.postgres, schema, args.steps, episode)
                 dsn = args.postgres.replace("postgresql+psycopg://", "postgresql://")
                 plain = [sys.executable, "-c", PSYCOPG_READ, dsn, schema]
-                result[f"postgres_{name}"] = compare(target, plain, args.tries)
+                try:
+                    result[f"postgres_{name}"] = compare(target, plain, args.tries)
+                finally:
+                    drop_schema(args.postgres, schema)
     text = json.dumps(result, indent=2)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
