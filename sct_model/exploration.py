@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from sct_model.selection import STRATEGIES, ContextStats, Decision
+from sct_model.selection import STRATEGIES, ContextStats, Decision, shrunk_estimates
 
 __all__ = ["CountBasedExploration"]
 
@@ -59,18 +59,7 @@ class CountBasedExploration:
 
     def estimates(self, stats: ContextStats) -> tuple[list[float], list[float]]:
         """The shrunk reward and penalty probability of every action (step 2)."""
-        order = sorted(range(len(stats.histories)), key=lambda i: stats.histories[i])
-        k = self.prior
-        reward = [0.0] * stats.n_actions
-        penalty = [0.0] * stats.n_actions
-        for a in range(stats.n_actions):
-            r = p = 0.0
-            for i in order:
-                n = stats.n[i][a]
-                r = (stats.reward[i][a] + k * r) / (n + k)
-                p = (stats.penalty[i][a] + k * p) / (n + k)
-            reward[a], penalty[a] = r, p
-        return reward, penalty
+        return shrunk_estimates(stats, self.prior)
 
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
         allowed = [a for a, ok in enumerate(stats.allowed) if ok]

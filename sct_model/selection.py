@@ -200,6 +200,24 @@ class RandomExploration:
         return Decision(_uniform(_allowed(stats), rng), "explore")
 
 
+def shrunk_estimates(stats: ContextStats, prior: float) -> tuple[list[float], list[float]]:
+    """The reward and penalty probability of every action, shrunk over the history lengths:
+    from 0, shortest h first, ``r^h = (N_r^h + k r^{h-1}) / (N^h + k)`` with ``k = prior``
+    (likewise for penalties), so a long context with few counts leans on the shorter ones."""
+    order = sorted(range(len(stats.histories)), key=lambda i: stats.histories[i])
+    k = prior
+    reward = [0.0] * stats.n_actions
+    penalty = [0.0] * stats.n_actions
+    for a in range(stats.n_actions):
+        r = p = 0.0
+        for i in order:
+            n = stats.n[i][a]
+            r = (stats.reward[i][a] + k * r) / (n + k)
+            p = (stats.penalty[i][a] + k * p) / (n + k)
+        reward[a], penalty[a] = r, p
+    return reward, penalty
+
+
 class MixtureSchema:
     """The decision schema of Fig. 2 with the mixture over history lengths in place of max_h.
 
@@ -225,18 +243,7 @@ class MixtureSchema:
 
     def estimates(self, stats: ContextStats) -> tuple[list[float], list[float]]:
         """The mixed reward and penalty probability of every action."""
-        order = sorted(range(len(stats.histories)), key=lambda i: stats.histories[i])
-        k = self.prior
-        reward = [0.0] * stats.n_actions
-        penalty = [0.0] * stats.n_actions
-        for a in range(stats.n_actions):
-            r = p = 0.0
-            for i in order:
-                n = stats.n[i][a]
-                r = (stats.reward[i][a] + k * r) / (n + k)
-                p = (stats.penalty[i][a] + k * p) / (n + k)
-            reward[a], penalty[a] = r, p
-        return reward, penalty
+        return shrunk_estimates(stats, self.prior)
 
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
         allowed = _allowed(stats)
