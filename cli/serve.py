@@ -13,6 +13,7 @@ from types import FrameType
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from sensorimotor.services.daemon import ServeSettings, main
 from sensorimotor.services.limits import DEFAULT_LIMITS
+from sensorimotor.services.ownership import OWNER_TIMEOUT_S
 from sensorimotor.services.service import SPIN_S, SMCService
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -26,6 +27,17 @@ def milliseconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of milliseconds") from None
     if not 0.0 <= value <= 1000.0:
         raise argparse.ArgumentTypeError(f"{text} ms is out of range; allowed: 0 to 1000")
+    return value
+
+
+def owner_seconds(text: str) -> float:
+    """An argparse type: the owner timeout, 1 to 3600 seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 1.0 <= value <= 3600.0:
+        raise argparse.ArgumentTypeError(f"{text} s is out of range; allowed: 1 to 3600")
     return value
 
 
@@ -48,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         service_id=args.id,
         spin_s=args.spin_ms / 1000.0,
         strict=args.strict,
+        owner_timeout_s=args.owner_timeout,
         limits=replace(
             DEFAULT_LIMITS,
             max_live_agents=args.max_agents,
@@ -172,6 +185,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help=(
             "an agent idle for MIN minutes leaves memory (a snapshot of it is kept) and comes "
             f"back on its next message (0: never; default {DEFAULT_LIMITS.idle_after_s / 60.0:g})"
+        ),
+    )
+    p.add_argument(
+        "--owner-timeout",
+        type=owner_seconds,
+        default=OWNER_TIMEOUT_S,
+        metavar="S",
+        help=(
+            "PostgreSQL shards: a service that shows no sign of life for S seconds (hung, "
+            "paused) loses its agents to the other shards and stops when it wakes "
+            f"(default {OWNER_TIMEOUT_S:g})"
         ),
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")

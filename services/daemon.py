@@ -24,7 +24,7 @@ from types import FrameType
 from sct_model.fold import Fold
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
-from sensorimotor.services.ownership import AdvisoryLocks, FileLock
+from sensorimotor.services.ownership import OWNER_TIMEOUT_S, AdvisoryLocks, FileLock
 from sensorimotor.services.parking import LogParking
 from sensorimotor.services.service import SPIN_S, SMCService
 from sensorimotor.store.engine import resolve_url, sqlite_path
@@ -50,6 +50,9 @@ class ServeSettings:
     """Refuse a log that holds an event the fold does not take (default: skip it, warn)."""
     limits: Limits = DEFAULT_LIMITS
     """What the service accepts and holds (services/limits.py)."""
+    owner_timeout_s: float = OWNER_TIMEOUT_S
+    """PostgreSQL: seconds without a sign of life after which the database frees this
+    service's agents (services/ownership.py)."""
 
 
 def main(
@@ -70,7 +73,7 @@ def main(
             sql_log.check_writable()  # refused now, not on the first message
             shards = None
             if sql_log.dialect == "postgresql":  # one shard of many: agents as it takes them
-                shards = AdvisoryLocks(sql_log, service_id)
+                shards = AdvisoryLocks(sql_log, service_id, settings.owner_timeout_s)
                 result = ReplayResult(Fold(None, DEFAULT_BELIEF), 0, 0, None, True, 0.0)
             else:
                 path = sqlite_path(resolve_url(settings.db))

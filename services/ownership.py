@@ -14,6 +14,17 @@ own the agent.  The lock key is 64 bits of BLAKE2b of the schema and the agent n
 tests in separate schemas of one database do not meet); two agents whose keys collide are
 simply owned by the same service.
 
+**A hung owner** (SIGSTOP, a stuck thread, a frozen VM) keeps its connection, so it would keep
+its locks: the owner's session therefore runs with PostgreSQL's ``idle_session_timeout`` (the
+owner timeout, default :data:`OWNER_TIMEOUT_S`), and the service's worker touches the
+connection a quarter of that apart (:meth:`AdvisoryLocks.keepalive`, on its sweep).  A worker
+that stops working stops touching it; the server then ends the session, which releases every
+lock, and the other services take its agents over.  **Fencing**: the log's connection must
+never be replaced behind the service's back (SQLAlchemy reconnects a broken connection on its
+next use, and a fresh connection holds none of the locks), so once the locks are taken any new
+database connection of that engine is refused (:class:`OwnershipLost`); the service stops
+(exit 1) instead of answering agents it may no longer own, and its supervisor restarts it.
+
 A new agent goes to the first service that asks for the lock (both hear its run announcement;
 the other one stops trying for :data:`RETRY_S`).  When an owner dies, the adapter's retried
 observation reaches the others; the first to take the free lock loads the agent from the
@@ -32,7 +43,9 @@ import hashlib
 import os
 import time
 from pathlib import Path
-from typing import IO, Protocol
+from typing import IO, Any, Protocol
+
+from sqlalchemy import event
 
 from sct_model.fold import AgentState, Fold
 from sensorimotor.store.errors import LogError
@@ -42,6 +55,9 @@ from sensorimotor.store.snapshots import prune_snapshots, save_snapshot, scope_o
 
 RETRY_S = 0.25
 """How long a service leaves an agent it could not take before it asks again."""
+OWNER_TIMEOUT_S = 10.0
+"""How long the database waits on an owner's silent connection before it ends the session
+(and so frees the owner's agents): PostgreSQL's ``idle_session_timeout`` for that session."""
 APPLICATION = "sct-service:"
 """The PostgreSQL ``application_name`` prefix that names an owner by its service id."""
 
@@ -59,6 +75,17 @@ class Ownership(Protocol):
     def load(self, fold: Fold, agent: str) -> dict[tuple[str, str], AgentState]:
         """Every run of ``agent`` as the log holds it, for ``fold``'s settings."""
 
+    @property
+    def heartbeat_s(self) -> float:
+        """How often :meth:`keepalive` must run while the service is idle (0: never)."""
+
+    def keepalive(self) -> None:
+        """Show the database this owner is alive; raises where its locks may be lost."""
+
+
+class OwnershipLost(LogError):
+    """The connection that held this service's agent locks is gone: others may own them."""
+
 
 def lock_key(schema: str, agent: str) -> int:
     """The advisory lock key (a signed 64-bit integer) of ``agent`` in ``schema``."""
@@ -69,10 +96,13 @@ def lock_key(schema: str, agent: str) -> int:
 class AdvisoryLocks:
     """:class:`Ownership` by PostgreSQL advisory locks on the log's own connection."""
 
-    def __init__(self, log: SqlLog, service_id: str) -> None:
+    def __init__(self, log: SqlLog, service_id: str, timeout_s: float = OWNER_TIMEOUT_S) -> None:
         if log.dialect != "postgresql":
             raise LogError(f"{log.where}: agent ownership by advisory lock needs PostgreSQL")
+        if not timeout_s > 0:
+            raise LogError(f"owner timeout {timeout_s!r} s; allowed: a number of seconds > 0")
         self.log = log
+        self.timeout_s = float(timeout_s)
         self._mine: set[str] = set()
         self._not_now: dict[str, float] = {}
         with log.read_tx() as conn:
@@ -80,7 +110,28 @@ class AdvisoryLocks:
                 "SELECT set_config('application_name', %(name)s, false)",
                 {"name": f"{APPLICATION}{service_id}"[:63]},
             )
+            conn.exec_driver_sql(
+                "SELECT set_config('idle_session_timeout', %(ms)s, false)",
+                {"ms": str(max(1, round(self.timeout_s * 1000)))},
+            )
             self.schema = str(conn.exec_driver_sql("SELECT current_schema()").scalar())
+        event.listen(log.engine, "connect", self._refuse_new_connection)
+
+    def _refuse_new_connection(self, _dbapi: Any, _record: Any) -> None:
+        raise OwnershipLost(
+            f"{self.log.where}: the connection that held this service's agent locks is gone "
+            f"(the database ended it, for instance after {self.timeout_s:g} s without a sign "
+            "of life: a hung or paused process); other services may own its agents now, so "
+            "it answers none. Start it again to take agents anew"
+        )
+
+    @property
+    def heartbeat_s(self) -> float:
+        return self.timeout_s / 4
+
+    def keepalive(self) -> None:
+        with self.log.read_tx() as conn:
+            conn.exec_driver_sql("SELECT 1")
 
     def claim(self, agent: str) -> bool:
         if agent in self._mine:

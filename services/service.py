@@ -206,7 +206,7 @@ class SMCService:
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
         self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
         self._worker.start()
-        if self.limits.abandon_after_s > 0 or self._parks():
+        if self.limits.abandon_after_s > 0 or self._parks() or self._heartbeat_s() > 0:
             self._sweeping.clear()
             self._sweeper = threading.Thread(target=self._sweep_now_and_then, daemon=True)
             self._sweeper.start()
@@ -398,6 +398,7 @@ class SMCService:
         if message == b"sweep":
             if self.failed is None:
                 with self._lock:
+                    self._keep_ownership()
                     self._abandon_silent_runs()
                     self._park_idle_agents()
             return False
@@ -461,6 +462,19 @@ class SMCService:
             log.info("agent %s taken: run %s goes on from the log", agent, running[-1])
         return True
 
+    def _heartbeat_s(self) -> float:
+        return self._ownership.heartbeat_s if self._ownership is not None else 0.0
+
+    def _keep_ownership(self) -> None:
+        """(Worker, on each sweep.) Show the database this owner is alive; where its locks
+        may be gone (the session ended), stop: another service may own its agents now."""
+        if self._ownership is None:
+            return
+        try:
+            self._ownership.keepalive()
+        except Exception as exc:
+            raise StorageFailure(f"lost the ownership of its agents: {exc}") from exc
+
     def _parks(self) -> bool:
         return self._parking is not None and self.limits.idle_after_s > 0
 
@@ -468,7 +482,10 @@ class SMCService:
         """Ask the worker to look for silent runs and idle agents, a tenth of the shorter
         of the two times apart."""
         times = [self.limits.abandon_after_s, self.limits.idle_after_s if self._parks() else 0]
-        period = min(60.0, max(0.05, min(t for t in times if t > 0) / 10))
+        periods = [t / 10 for t in times if t > 0]
+        if self._heartbeat_s() > 0:  # an owner's sign of life (services/ownership.py)
+            periods.append(self._heartbeat_s())
+        period = min(60.0, max(0.05, min(periods)))
         while not self._sweeping.wait(period):
             self._tell_worker(b"sweep")
 
