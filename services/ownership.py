@@ -50,7 +50,9 @@ from sqlalchemy import event
 from sct_model.fold import AgentState, Fold
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import now_ms
 from sensorimotor.store.replay import replay
+from sensorimotor.store.schema import KIND_CODES, STEP_KINDS_MAX
 from sensorimotor.store.snapshots import prune_snapshots, save_snapshot, scope_of
 
 RETRY_S = 0.25
@@ -81,6 +83,10 @@ class Ownership(Protocol):
 
     def keepalive(self) -> None:
         """Show the database this owner is alive; raises where its locks may be lost."""
+
+    def orphans(self, silent_s: float) -> list[tuple[str, str, float]]:
+        """(run, agent, seconds silent) of open runs silent ``silent_s`` or more of agents
+        this service does not own."""
 
 
 class OwnershipLost(LogError):
@@ -162,6 +168,27 @@ class AdvisoryLocks:
             self.log, histories=fold.histories, belief=fold.belief, agent=agent, progress=False
         )
         return dict(result.fold.agents)
+
+    def orphans(self, silent_s: float) -> list[tuple[str, str, float]]:
+        """(run, agent, seconds silent) of every open run (a run event, no end) of an agent
+        this service does not own whose last step was logged ``silent_s`` or more ago: a
+        run whose owner and robot are both gone, which no service would ever end.  Reads
+        the structural rows (partial index) and one index probe per open run."""
+        cutoff = now_ms() - silent_s * 1000.0
+        with self.log.read_tx() as conn:
+            rows = conn.exec_driver_sql(
+                "SELECT s.run, s.agent, (SELECT e.at FROM sct_events e WHERE e.stream = s.id "
+                "ORDER BY e.ep DESC, e.t DESC LIMIT 1) FROM sct_streams s WHERE s.id IN ("
+                f"SELECT stream FROM sct_events WHERE kind >= {STEP_KINDS_MAX + 1} "
+                f"GROUP BY stream HAVING bool_or(kind = {KIND_CODES['run']}) "
+                f"AND NOT bool_or(kind = {KIND_CODES['end']}))"
+            ).all()
+        now = now_ms()
+        return [
+            (str(run), str(agent), (now - float(at)) / 1000.0)
+            for run, agent, at in rows
+            if at is not None and float(at) <= cutoff and agent not in self._mine
+        ]
 
     def save(self, fold: Fold, seq: int) -> None:
         """A snapshot of each owned agent alone (scope: the agent), covering the log up to

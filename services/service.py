@@ -73,6 +73,8 @@ CHANNEL_CAPACITY = 1 << 16
 """Messages the inbound channel holds; a full channel holds up the session's receiving."""
 MAX_BURST = 512
 """Messages the worker handles at most before it commits what they logged (group commit)."""
+ORPHAN_SCAN_S = 60.0
+"""(Shards.) Seconds at least between two looks for open runs that nobody owns."""
 
 
 @dataclass
@@ -177,6 +179,8 @@ class SMCService:
         self._marks_sent = 0
         self._marks_seen = 0
         self._lock = threading.Lock()
+        self._orphan_scan_at = 0.0
+        """(Shards.) When the worker next looks for runs nobody would end (monotonic)."""
         self._slots: dict[str, AgentSlot] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
@@ -401,6 +405,7 @@ class SMCService:
                     self._keep_ownership()
                     self._abandon_silent_runs()
                     self._park_idle_agents()
+                self._end_orphan_runs()
             return False
         with self._marks:
             self._marks_seen = max(self._marks_seen, int(message.split()[1]))
@@ -474,6 +479,37 @@ class SMCService:
             self._ownership.keepalive()
         except Exception as exc:
             raise StorageFailure(f"lost the ownership of its agents: {exc}") from exc
+
+    def _end_orphan_runs(self) -> None:
+        """(Worker, on a sweep; shards only, now and then.) Take the agents of open runs that
+        have been silent for ``limits.abandon_after_s`` and that no service owns (their owner
+        and their robot are both gone, so nobody else would ever end them), and end those
+        runs as abandoned, as the owner would have."""
+        own = self._ownership
+        if own is None or self.limits.abandon_after_s <= 0:
+            return
+        now = time.monotonic()
+        if now < self._orphan_scan_at:
+            return
+        self._orphan_scan_at = now + max(ORPHAN_SCAN_S, self.limits.abandon_after_s / 10)
+        try:
+            orphans = own.orphans(self.limits.abandon_after_s)
+        except Exception as exc:
+            raise StorageFailure(f"could not look for abandoned runs: {exc}") from exc
+        for run, agent, silent in orphans:
+            if agent in self._owned or not self._take(agent):
+                continue  # its owner is alive and ends it itself
+            with self._lock:
+                slot = self._slots.get(agent)
+                if slot is not None and slot.run == run:
+                    slot.seen = time.monotonic() - silent  # silent since its last step
+                elif self.fold.knows(run, agent):
+                    end = EndEvent(run=run, agent=agent)
+                    if self.fold.apply(end):
+                        self._append([end])
+                        self._abandoned(run, agent, silent)
+        with self._lock:
+            self._abandon_silent_runs()
 
     def _parks(self) -> bool:
         return self._parking is not None and self.limits.idle_after_s > 0

@@ -5,18 +5,22 @@ from __future__ import annotations
 
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from sct_model import Fold
+from sct_model.events import ObsEvent, RunEvent
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.cli.log import info_main
 from sensorimotor.cli.monitor.render import _title as agent_title
 from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.services import protocol
+from sensorimotor.services import service as service_module
 from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.ownership import AdvisoryLocks, FileLock, lock_key, owners
 from sensorimotor.services.service import SMCService
@@ -168,3 +172,59 @@ def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) ->
     finally:
         first.kill()
         first.wait(10)
+
+
+def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
+    pg_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(service_module, "ORPHAN_SCAN_S", 0.1)
+    quick = replace(DEFAULT_LIMITS, abandon_after_s=1.0)
+    with (
+        open_session(BusSettings()) as session,
+        SqlLog.open(pg_url) as log_a,
+        SqlLog.open(pg_url) as log_b,
+        SqlLog.open(pg_url) as reader,
+    ):
+        a = shard(session, log_a, "a")  # abandons after a day: the run stays open while a lives
+        b = SMCService(
+            session,
+            log_b,
+            Fold(),
+            service_id="b",
+            limits=quick,
+            ownership=AdvisoryLocks(log_b, "b"),
+        )
+        # b starts once a owns the robot, so that a is the one that takes it
+        with AgentLink(session, "r1", spin_s=0) as link:
+            link.wait_for_service()
+            link.start(
+                RunEvent(
+                    run="orphan",
+                    agent="r1",
+                    world="toy",
+                    n_actions=3,
+                    n_sensors=4,
+                    histories=(1, 2),
+                    seed=0,
+                )
+            )
+            for t in range(10):
+                link.observe(ObsEvent(run="orphan", agent="r1", t=t, s=t % 4))
+        assert a.wait_idle()
+        b.start()
+        try:
+            assert owners(reader, ["r1"]) == {"r1": "a"}
+            time.sleep(2.0)  # silent for longer than b's abandon time, but a owns it
+            assert not replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
+            assert b.stats.abandoned == 0
+            a.stop()  # the owner goes, and the robot is gone too
+            log_a.close()
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and not b.stats.abandoned:
+                time.sleep(0.05)
+            assert b.stats.abandoned == 1
+            assert replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
+            assert owners(reader, ["r1"]) == {"r1": "b"}
+        finally:
+            b.stop()
+            a.stop()
