@@ -12,12 +12,34 @@ from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import parse_histories
 
+HISTORY_ALLOWED = (
+    "allowed: distinct integers >= 1 separated by commas, e.g. 1,2,3, or run (each run's "
+    "own), either followed by ,mix for the belief over them mixed (e.g. 1,2,3,mix or mix)"
+)
+
 
 def replay_histories(text: str | None) -> tuple[int, ...] | None:
-    """``"1,2,3"`` -> (1, 2, 3); None or "run" -> None (each run's own history lengths)."""
-    if text is None or text.strip().lower() == "run":
+    """``"1,2,3"`` -> (1, 2, 3); None or "run" -> None (each run's own history lengths); a
+    ``mix`` item is left out (:func:`replay_mixture` reads it)."""
+    if text is None:
         return None
-    return parse_histories(text)
+    items = [item.strip().lower() for item in text.split(",")]
+    if items.count("mix") > 1:
+        raise UsageError(f"--history {text!r}: mix given twice; {HISTORY_ALLOWED}")
+    rest = [item for item in items if item != "mix"]
+    if rest in ([], ["run"]):
+        return None
+    if "run" in rest:
+        raise UsageError(f"--history {text!r}: run with history lengths; {HISTORY_ALLOWED}")
+    try:
+        return parse_histories(",".join(rest))
+    except UsageError:
+        raise UsageError(f"--history {text!r}; {HISTORY_ALLOWED}") from None
+
+
+def replay_mixture(text: str | None) -> bool:
+    """Whether ``--history`` asks for the belief over the history lengths mixed (``mix``)."""
+    return text is not None and "mix" in (item.strip().lower() for item in text.split(","))
 
 
 def main(
@@ -27,6 +49,7 @@ def main(
     belief: str = "window",
     window: int = 10,
     decay: float = 0.8,
+    mixture: bool = False,
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
@@ -41,12 +64,19 @@ def main(
 
     ``verify`` recomputes every recorded decision with what decided it: each run's own
     history lengths, strategy and seed, whatever ``histories`` asks for the refold (a second
-    fold where ``histories`` is given; the report's ``determinism.histories`` says so)."""
+    fold where ``histories`` is given; the report's ``determinism.histories`` says so).
+    ``mixture``: the belief keeps the history lengths mixed too (``belief_mix`` per agent)."""
     from sct_model.belief import BeliefConfig
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.replay import replay
 
-    config = None if belief == "none" else BeliefConfig(belief, window=window, decay=decay)
+    if mixture and belief == "none":
+        raise UsageError("--history ...,mix asks for a belief, --belief none for none; drop one")
+    config = (
+        None
+        if belief == "none"
+        else BeliefConfig(belief, window=window, decay=decay, mixture=mixture)
+    )
     if upto is not None and upto < 0:
         raise UsageError(f"--upto {upto}: give a seq >= 0")
     with SqlLog.open(db, create=False) as log:
@@ -113,6 +143,14 @@ def print_report(report: dict[str, Any]) -> None:
                 f"{label} {p:.2f}" for label, p in sorted(b.items(), key=lambda x: -x[1])
             )
             console.print(f"  belief h={h}: {ranked}")
+        mixed = a.get("belief_mix")
+        if mixed and not no_evidence(mixed):
+            ranked = ", ".join(
+                f"{label} {p:.2f}" for label, p in sorted(mixed.items(), key=lambda x: -x[1])
+            )
+            console.print(f"  belief, h mixed: {ranked}")
+        elif mixed:
+            console.print(f"  belief, h mixed: {NO_EVIDENCE} (no object predicts these steps)")
     if "determinism" in report:
         d = report["determinism"]
         console.print(
@@ -155,6 +193,7 @@ def _run(args: argparse.Namespace) -> int:
         belief=args.belief,
         window=args.window,
         decay=args.decay,
+        mixture=replay_mixture(args.history),
         upto=args.upto,
         run=args.run,
         agent=args.agent,
@@ -191,9 +230,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_db_argument(p)
     p.add_argument(
         "--history",
-        metavar="H,H,...",
+        metavar="H,H,...[,mix]",
         default=None,
-        help="history lengths to fold, e.g. 1,2,3,4,5 (default: each run's own)",
+        help=(
+            "history lengths to fold, e.g. 1,2,3,4,5 (default: each run's own); an item mix "
+            "adds the belief over them mixed (shrinkage over h), e.g. 1,2,3,mix or mix"
+        ),
     )
     p.add_argument("--upto", type=int, metavar="SEQ", default=None, help="fold only seq <= SEQ")
     p.add_argument("--run", default=None, help="only this run")

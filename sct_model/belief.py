@@ -17,6 +17,14 @@ integrations, normalised across objects for every h:
     ``belief_o^h = b_o^h / sum_o b_o^h`` (uniform while every b is 0).
 
 A history length whose context does not exist yet at a step adds no evidence for that step.
+
+``mixture`` (off by default) adds one more belief, over the history lengths mixed: the
+evidence of a step for object o is the shrinkage mixture of its SMC sets,
+``q_o^0 = 1 / S``, ``q_o^h = (N_o(s', a, c^h) + prior * q_o^{h'}) / (N_o(a, c^h) + prior)``
+through the history lengths whose context exists, shortest first (h' the one before; the form
+of :meth:`sct_model.model.SMCModel.p_mixture`), read before the step is counted, and
+integrated as above.  It adds evidence from the first step at which the shortest history's
+context exists.  Its row comes after the history lengths' (the last of :attr:`Belief.rows`).
 """
 
 from __future__ import annotations
@@ -41,6 +49,8 @@ class BeliefConfig:
     window: int = 10
     decay: float = 0.8
     epsilon: float = 0.01
+    mixture: bool = False
+    prior: float = 2.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -51,24 +61,31 @@ class BeliefConfig:
             raise ValueError(f"belief decay {self.decay!r}; allowed: 0 <= decay < 1")
         if not 0.0 < self.epsilon <= 1.0:
             raise ValueError(f"belief epsilon {self.epsilon!r}; allowed: 0 < epsilon <= 1")
+        if not isinstance(self.mixture, bool):
+            raise ValueError(f"belief mixture {self.mixture!r}; allowed: True or False")
+        if not 0.0 < self.prior < math.inf:
+            raise ValueError(f"belief prior {self.prior!r}; allowed: a finite number > 0")
 
     def tag(self) -> str:
+        mix = f":mix:{self.prior!r}" if self.mixture else ""
         if self.method == "window":
-            return f"window:{self.window}:{self.epsilon!r}"
-        return f"leaky:{self.decay!r}"
+            return f"window:{self.window}:{self.epsilon!r}{mix}"
+        return f"leaky:{self.decay!r}{mix}"
 
 
 class Belief:
-    """Integrated evidence per object and history length; objects join as they are met."""
+    """Integrated evidence per object and history length (and, with ``mixture``, one row
+    more for the mixture over them); objects join as they are met."""
 
     def __init__(self, config: BeliefConfig, n_histories: int) -> None:
         self.config = config
-        self.n_histories = n_histories
+        self.rows = n_histories + int(config.mixture)
+        """Rows of evidence: one per history length, then the mixture's (if any)."""
         self.objects: list[str] = []
-        self._score: list[list[float]] = []  # [object][history index]
+        self._score: list[list[float]] = []  # [object][row: history index, then the mixture]
         self._recent: list[list[deque[float]]] = []
-        self.steps = [0] * n_histories
-        """Steps integrated since the last reset, per history length."""
+        self.steps = [0] * self.rows
+        """Steps integrated since the last reset, per row."""
 
     def add_object(self, label: str) -> None:
         if label in self.objects:
@@ -79,26 +96,24 @@ class Belief:
         # they count as the floor (epsilon), as they would for an object that predicted nothing
         floor = math.log(self.config.epsilon)
         recent = [
-            deque([floor] * min(window, self.steps[i]), maxlen=window)
-            for i in range(self.n_histories)
+            deque([floor] * min(window, self.steps[i]), maxlen=window) for i in range(self.rows)
         ]
         self._recent.append(recent)
         self._score.append(
-            [math.fsum(d) for d in recent]
-            if self.config.method == "window"
-            else [0.0] * self.n_histories
+            [math.fsum(d) for d in recent] if self.config.method == "window" else [0.0] * self.rows
         )
 
     def reset(self) -> None:
         """Forget the evidence (a new episode); the known objects stay."""
         for o in range(len(self.objects)):
-            self._score[o] = [0.0] * self.n_histories
+            self._score[o] = [0.0] * self.rows
             for d in self._recent[o]:
                 d.clear()
-        self.steps = [0] * self.n_histories
+        self.steps = [0] * self.rows
 
     def observe(self, index: int, likelihoods: list[float]) -> None:
-        """Integrate one step at ``histories[index]``: p_o^h of the step for each object."""
+        """Integrate one step at row ``index`` (``histories[index]``, or the mixture's):
+        p_o^h of the step for each object."""
         cfg = self.config
         self.steps[index] += 1
         if cfg.method == "window":

@@ -413,6 +413,7 @@ class AgentState(Position):
                 for label in m.object_labels
             },
             "belief": {str(h): m.belief_values(h) for h in m.histories},
+            **({"belief_mix": m.belief_values("mix")} if m.mixture_belief else {}),
         }
 
 
@@ -873,7 +874,14 @@ class Fold:
             "histories": self.histories,
             "belief": None
             if self.belief is None
-            else [self.belief.method, self.belief.window, self.belief.decay, self.belief.epsilon],
+            else [
+                self.belief.method,
+                self.belief.window,
+                self.belief.decay,
+                self.belief.epsilon,
+                self.belief.mixture,
+                self.belief.prior,
+            ],
             "events": self.events,
             "agents": agents,
         }

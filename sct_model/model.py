@@ -25,6 +25,9 @@ from sct_model.selection import ContextStats, Decision, DecisionSchema, Strategy
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
+MIX = "mix"
+"""The name of the belief over the history lengths mixed (:meth:`SMCModel.belief_values`)."""
+
 
 @dataclass(frozen=True, slots=True)
 class Steps:
@@ -237,10 +240,15 @@ class SMCModel:
         return table
 
     def _observe_belief(self, a: int, s_next: int) -> None:
-        """Feed the belief p_o^h(s(t+1) | a(t), c^h(t)) of every object, before counting."""
+        """Feed the belief p_o^h(s(t+1) | a(t), c^h(t)) of every object, before counting
+        (and, with the mixture, the shrinkage over h of the same counts)."""
         assert self.belief is not None
         tables = list(self.object_counts.values())
         A, S = self.n_actions, self.n_sensors
+        cfg = self.belief.config
+        if cfg.mixture:
+            self._observe_mixture(a, s_next, tables, cfg.prior)
+            return
         for i, c in enumerate(self._ctx):
             if c is None:
                 continue
@@ -250,6 +258,26 @@ class SMCModel:
                 n_pair = tab.pair(pair)[0]
                 lik.append(tab.smc.get(pair * S + s_next)[0] / n_pair if n_pair else 0.0)
             self.belief.observe(i, lik)
+
+    def _observe_mixture(self, a: int, s_next: int, tables: list[SMCCounts], k: float) -> None:
+        """:meth:`_observe_belief` with the mixture row: from 1/S up through the history
+        lengths whose context exists, ``q = (N(s', a, c^h) + k q) / (N(a, c^h) + k)``."""
+        assert self.belief is not None
+        A, S = self.n_actions, self.n_sensors
+        q = [1.0 / S] * len(tables)
+        for i, c in enumerate(self._ctx):
+            if c is None:
+                continue
+            pair = self.keys.offsets[i] + c * A + a
+            lik = []
+            for o, tab in enumerate(tables):
+                n_pair = tab.pair(pair)[0]
+                n_key = tab.smc.get(pair * S + s_next)[0] if n_pair else 0
+                lik.append(n_key / n_pair if n_pair else 0.0)
+                q[o] = (n_key + k * q[o]) / (n_pair + k)
+            self.belief.observe(i, lik)
+        if self._ctx[0] is not None:  # the shortest history's context exists
+            self.belief.observe(len(self.histories), q)
 
     def feedback(self, t: int, value: int) -> None:
         """A reward (+1) or penalty (-1) that arrives late, for step t of this episode.
@@ -476,9 +504,44 @@ class SMCModel:
         if pending is None:
             return
         self._pending_belief = None
+        assert self.belief is not None
         lazy, object_list, first_seen = pending
-        for i, keys, codes, first in lazy:
-            self._belief_batch(i, keys, codes, object_list, first_seen, first)
+        cfg = self.belief.config
+        mixed: list[FloatArray] = []
+        mixed_span = (0, [0] * len(object_list), 0)
+        for n, (i, keys, codes, first) in enumerate(lazy):
+            span = self._belief_span(len(keys), first, object_list, first_seen)
+            counts = self._belief_batch(i, keys, codes, object_list, span)
+            if not cfg.mixture:
+                continue
+            # the histories' keys all end at the batch's last step; the shortest one's (the
+            # first, i == 0) covers every step at which the mixture adds evidence
+            if n == 0:
+                mixed = [np.full(len(n_key), 1.0 / self.n_sensors) for n_key, _ in counts]
+                mixed_span = span
+            for q, (n_key, n_pair) in zip(mixed, counts, strict=True):
+                tail = q[len(q) - len(n_key) :]
+                tail[:] = (n_key + cfg.prior * tail) / (n_pair + cfg.prior)
+        if mixed:
+            steps, starts, cut = mixed_span
+            liks = [q[max(0, start - cut) :] for q, start in zip(mixed, starts, strict=True)]
+            self.belief.observe_many(len(self.histories), steps, liks)
+
+    def _belief_span(
+        self, n: int, first: int, object_list: list[str], first_seen: dict[str, int]
+    ) -> tuple[int, list[int], int]:
+        """Of a batch's ``n`` keyed steps (from the stretch's step ``first``): how many add
+        evidence, where each object's evidence starts, and how many the belief need not read
+        (a window belief reads only the last ``window``)."""
+        assert self.belief is not None
+        starts = [
+            max(0, first_seen[label] - first) if label in first_seen else 0 for label in object_list
+        ]
+        # steps before any object existed add no evidence (as in the incremental step)
+        steps = max(max(0, n - start) for start in starts)
+        cfg = self.belief.config
+        cut = max(0, n - cfg.window) if cfg.method == "window" else 0
+        return steps, starts, cut
 
     def _belief_batch(
         self,
@@ -486,27 +549,22 @@ class SMCModel:
         keys: IntArray,
         codes: IntArray,
         object_list: list[str],
-        first_seen: dict[str, int],
-        first: int,
-    ) -> None:
+        span: tuple[int, list[int], int],
+    ) -> list[tuple[IntArray, IntArray]]:
         """Predictive p_o^h of every step of a batch already counted: the counts before each
-        step are the counts now less that step's and later ones of the batch."""
+        step are the counts now less that step's and later ones of the batch.  Returns those
+        counts per object, N_o(s', a, c^h) and N_o(a, c^h), of the steps the belief reads."""
         assert self.belief is not None
-        n = len(keys)
-        starts = [
-            max(0, first_seen[label] - first) if label in first_seen else 0 for label in object_list
-        ]
-        # steps before any object existed add no evidence (as in the incremental step)
-        steps = max(max(0, n - start) for start in starts)
+        steps, starts, cut = span
         # a window belief reads only the last `window` likelihoods: the counts before each of
         # those steps are the counts now less that step's and later ones, all in the tail
-        cut = max(0, n - self.belief.config.window) if self.belief.config.method == "window" else 0
         keys = keys[cut:]
         codes = codes[cut:]
         pairs = keys // self.n_sensors
         order_k = np.argsort(keys, kind="stable")
         order_p = np.argsort(pairs, kind="stable")
         liks: list[FloatArray] = []
+        counts: list[tuple[IntArray, IntArray]] = []
         for o, label in enumerate(object_list):
             tab = self.object_counts[label]
             is_o = (codes == o).astype(np.int64)
@@ -515,7 +573,9 @@ class SMCModel:
             lik = np.zeros(len(keys), dtype=np.float64)
             np.divide(n_key, n_pair, out=lik, where=n_pair > 0)
             liks.append(lik[max(0, starts[o] - cut) :])
+            counts.append((n_key, n_pair))
         self.belief.observe_many(index, steps, liks)
+        return counts
 
     def _check_range(self, name: str, arr: IntArray, n: int) -> None:
         if len(arr) and (arr.min() < 0 or arr.max() >= n):
@@ -745,12 +805,31 @@ class SMCModel:
             ctx //= A
         return tuple(sensors), tuple(actions)
 
-    def belief_values(self, h: int) -> dict[str, float]:
-        """Belief per object at history length h, normalised across objects."""
+    def belief_values(self, h: int | str) -> dict[str, float]:
+        """Belief per object at history length h, normalised across objects; ``h`` =
+        ``"mix"`` (:data:`MIX`): the belief over the history lengths mixed (a
+        :class:`BeliefConfig` with ``mixture=True``)."""
         if self.belief is None:
             return {}
+        if h == MIX:
+            if not self.belief.config.mixture:
+                raise ValueError(
+                    "belief 'mix' is not kept: the model's BeliefConfig has mixture=False; "
+                    f"allowed: {list(self.histories)}"
+                )
+            index = len(self.histories)
+        elif isinstance(h, str):
+            allowed = f"{list(self.histories)}{' or mix' if self.belief.config.mixture else ''}"
+            raise ValueError(f"belief {h!r}; allowed: a history length of {allowed}")
+        else:
+            index = self._index(h)
         self._settle_belief()
-        return self.belief.values(self._index(h))
+        return self.belief.values(index)
+
+    @property
+    def mixture_belief(self) -> bool:
+        """Whether the model keeps the belief over the history lengths mixed."""
+        return self.belief is not None and self.belief.config.mixture
 
     @property
     def object_labels(self) -> tuple[str, ...]:
@@ -790,6 +869,8 @@ class SMCModel:
                 "window": self.belief_config.window,
                 "decay": self.belief_config.decay,
                 "epsilon": self.belief_config.epsilon,
+                "mixture": self.belief_config.mixture,
+                "prior": self.belief_config.prior,
             },
             "tables": tables,
             "objects": list(self.object_counts),

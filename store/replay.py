@@ -60,7 +60,8 @@ class ReplayResult:
     skipped: list[tuple[int, str]] = field(default_factory=list)
     """(seq, reason) of every event the fold refused and the replay skipped."""
     """Per agent ("run/agent"): coarse belief samples, each {events (folded so far by this
-    replay), episode, t, object (the current object label), belief: {h: {label: p}}}."""
+    replay), episode, t, object (the current object label), belief: {h: {label: p}}, and
+    with a mixture belief belief_mix: {label: p}}."""
 
     def report(self) -> dict[str, Any]:
         """A JSON-ready summary: per agent and h the distinct SMCs and contexts, the belief
@@ -335,6 +336,7 @@ class _Timeline:
                 "t": state.t,
                 "object": state.object,
                 "belief": belief,
+                **({"belief_mix": model.belief_values("mix")} if model.mixture_belief else {}),
             }
         )
 

@@ -78,3 +78,40 @@ def test_belief_is_uniform_without_evidence_and_config_is_checked() -> None:
     with pytest.raises(ValueError, match="window 0"):
         BeliefConfig(window=0)
     assert SMCModel(2, 2, belief=None).belief_values(1) == {}
+
+
+def test_mixture_belief_follows_swaps_and_survives_a_state_dict() -> None:
+    """The mixture over h is a belief of the model (``mixture=True``): it names the presented
+    object after each swap, as the single h do, and a state dict keeps it."""
+    rng = np.random.default_rng(2)
+    config = BeliefConfig(mixture=True)
+    m = SMCModel(4, 5, histories=(1, 2, 3), belief=config)
+    learn(m, rng)
+    s = 0
+    m.reset(s)
+    for obj in ["can", "box", "can", "box"]:
+        for _ in range(10):
+            a = int(rng.integers(4))
+            s = world(obj, s, a)
+            m.step(a, s)
+        assert m.belief_values("mix")[obj] > 0.9
+    copy = SMCModel.from_state_dict(m.state_dict())
+    assert copy.belief_config == config
+    assert copy.belief_values("mix") == m.belief_values("mix")
+    assert copy.belief_values(3) == m.belief_values(3)
+
+
+def test_mixture_belief_settings_are_checked() -> None:
+    assert BeliefConfig(mixture=True).tag() == "window:10:0.01:mix:2.0"
+    assert BeliefConfig("leaky", mixture=True, prior=0.5).tag() == "leaky:0.8:mix:0.5"
+    assert BeliefConfig().tag() == "window:10:0.01"  # unchanged: old snapshots stay valid
+    with pytest.raises(ValueError, match=r"belief prior 0\.0; allowed: a finite number > 0"):
+        BeliefConfig(mixture=True, prior=0.0)
+    with pytest.raises(ValueError, match="belief mixture 'yes'"):
+        BeliefConfig(mixture="yes")  # type: ignore[arg-type]
+    m = SMCModel(2, 2, belief=BeliefConfig())
+    with pytest.raises(ValueError, match="mixture=False; allowed: \\[1, 2, 3\\]"):
+        m.belief_values("mix")
+    with pytest.raises(ValueError, match="belief 'mixed'; allowed: a history length of"):
+        SMCModel(2, 2, belief=BeliefConfig(mixture=True)).belief_values("mixed")
+    assert SMCModel(2, 2, belief=None).belief_values("mix") == {}

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sct_model import Fold, FoldError, StepColumns
+from sct_model import BeliefConfig, Fold, FoldError, StepColumns
 from sct_model.events import ActionEvent, Event, ObjectEvent, ObsEvent, RewardEvent, RunEvent
 from tests.model.logs import random_log
 
@@ -85,6 +85,32 @@ def test_snapshot_then_tail_equals_full_fold() -> None:
     same_models(full, resumed)
     with pytest.raises(ValueError, match="not an sct snapshot"):
         Fold.restore(b"garbage")
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mixture_belief_alike_by_columns_by_events_and_from_a_snapshot(seed: int) -> None:
+    """The belief over the history lengths mixed: the fold by columns and the fold event by
+    event give the same summary (its ``belief_mix`` included), and so does a fold restored
+    from a snapshot half-way; a snapshot is tagged with the mixture."""
+    mix = BeliefConfig(mixture=True)
+    log = random_log(seed, steps=150, episodes=3)
+    a = Fold(belief=mix)
+    a.apply_all(log)
+    b = fold_columns(log, Fold(belief=mix), 7)
+    same_models(a, b)
+    belief = a.summary()["agents"][0]["belief_mix"]
+    assert belief and abs(sum(belief.values()) - 1.0) < 1e-12
+    half = Fold(belief=mix)
+    half.apply_all(log[: len(log) // 2])
+    resumed = Fold.restore(half.snapshot())
+    assert resumed.version_tag == half.version_tag
+    assert resumed.version_tag.endswith("/belief=window:10:0.01:mix:2.0")
+    resumed.apply_all(log[len(log) // 2 :])
+    same_models(a, resumed)
+    plain = Fold()
+    plain.apply_all(log)
+    assert "belief_mix" not in plain.summary()["agents"][0]
+    assert plain.summary()["agents"][0]["belief"] == a.summary()["agents"][0]["belief"]
 
 
 def test_out_of_order_events_are_fold_errors() -> None:

@@ -72,6 +72,34 @@ def test_import_info_export_replay(
     assert code == 0 and json.loads(out)["folded_events"] == 100
 
 
+def test_replay_with_the_mixture_belief(
+    tmp_path: Path, jsonl: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--history 1,2,3,mix``: the belief over the history lengths mixed beside each h's, in
+    the report, the timeline and the printed summary; ``mix`` alone: each run's own h."""
+    db = str(tmp_path / "log.db")
+    assert sct(capsys, "log", "import", str(jsonl), "--db", db)[0] == 0
+    code, out, _ = sct(capsys, "replay", "--db", db, "--history", "1,2,3,mix", "--json")
+    report = json.loads(out)
+    assert code == 0
+    agent = next(a for a in report["agents"] if a["run"] == "run1")
+    assert list(agent["histories"]) == ["1", "2", "3"]
+    assert agent["belief_mix"].keys() == {"cup", "ball"}
+    assert abs(sum(agent["belief_mix"].values()) - 1.0) < 1e-12
+    assert report["timeline"]["run1/agent1"][-1]["belief_mix"] == agent["belief_mix"]
+    assert report["version_tag"].endswith("/h=1,2,3/belief=window:10:0.01:mix:2.0")
+    code, plain, _ = sct(capsys, "replay", "--db", db, "--history", "1,2,3", "--json")
+    before = next(a for a in json.loads(plain)["agents"] if a["run"] == "run1")
+    assert "belief_mix" not in before and before["belief"] == agent["belief"]
+    code, out, _ = sct(capsys, "replay", "--db", db, "--history", "mix", "--belief", "leaky")
+    assert code == 0 and "belief, h mixed: " in out
+    argv = ("--history", "mix", "--run", "decided", "--verify", "--json")
+    code, out, _ = sct(capsys, "replay", "--db", db, *argv)
+    report = json.loads(out)
+    assert code == 0 and report["determinism"]["share"] == 1.0
+    assert report["version_tag"].endswith("/h=run/belief=window:10:0.01:mix:2.0")
+
+
 def test_db_defaults_to_env_then_sct_db(
     tmp_path: Path, jsonl: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -104,6 +132,13 @@ def test_postgresql_url(pg_url: str, jsonl: Path, capsys: pytest.CaptureFixture[
         (["replay", "--db", "{tmp}/log.db", "--history", "1,x"], "--history"),
         (["replay", "--db", "{tmp}/log.db", "--history", "0"], "--history"),
         (["replay", "--db", "{tmp}/log.db", "--run", "nobody"], "no events of run"),
+        (["replay", "--db", "{tmp}/log.db", "--history", "1,2,mixed"], "or run (each run's own)"),
+        (["replay", "--db", "{tmp}/log.db", "--history", "1,mix,mix"], "mix given twice"),
+        (["replay", "--db", "{tmp}/log.db", "--history", "run,2"], "run with history lengths"),
+        (
+            ["replay", "--db", "{tmp}/log.db", "--history", "mix", "--belief", "none"],
+            "--belief none",
+        ),
         (["log", "info", "--db", "mysql://u@h/db"], "not supported"),
     ],
 )
