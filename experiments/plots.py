@@ -438,7 +438,8 @@ def recognition(res: Results, out: Path) -> list[Path]:
     evidence = list(dict.fromkeys(m.split(":")[0] for m in surv))
     for j, e in enumerate(evidence):
         axes[0].step(steps, surv[f"{e}:w10"], where="post", label=e,
-                     color=CLASS_COLOURS[j % len(CLASS_COLOURS)] if j < 5 else "k")  # fmt: skip
+                     color=CLASS_COLOURS[j % len(CLASS_COLOURS)] if j < 5 else "k",
+                     linestyle="--" if e.startswith("belief") else "-")  # fmt: skip
     integrations = [m.split(":")[1] for m in surv if m.startswith("smc1:")]
     for j, i in enumerate(integrations):
         axes[1].step(steps, surv[f"smc1:{i}"], where="post", label=i,

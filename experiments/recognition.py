@@ -17,7 +17,15 @@ choosing by the schema as before.
   ``q^h = (N_o(s', a, c^h) + k q^{h-1}) / (N_o(a, c^h) + k)`` with ``q^0`` the ``action``
   estimate and ``k`` = ``prior`` (the same hierarchical shrinkage the count strategy applies
   to rewards: a context seen often speaks for itself, a rare one borrows from shorter ones).
-  It is computed here from the model's counts; it is not yet a belief of the model.
+  It is computed here from the model's counts.
+* ``belief_mix``: the model's own belief over the history lengths mixed
+  (``BeliefConfig(mixture=True)``, :mod:`sct_model.belief`): the same shrinkage from the
+  uniform ``1/S`` up (as ``SMCModel.p_mixture``, which beats every single h at predicting),
+  integrated by the model itself, step by step. Per integration a copy of the learnt model
+  with that belief setting (``w5``: ``BeliefConfig(window=5, mixture=True)``, ...) takes the
+  test steps beside the agent; the object named is the one its ``belief_values("mix")``
+  puts highest. The same copies' single-h beliefs name what ``smc1``..``smc3`` name
+  (``check``: the share of scored steps on which they agree).
 
 **Integration** over time, the same for every kind of evidence: ``w5``, ``w10``, ``w20``, the
 sum of ``log(epsilon + p)`` over the last 5, 10 or 20 steps (the model's window belief);
@@ -30,7 +38,10 @@ latency, the first step of a presentation from which its object stays named to t
 survival curve (the share of presentations not yet recognised k steps after the swap, misses
 never leaving it), its median and 90th percentile (None where more than half, or more than
 10 %, are never recognised) and the share never recognised (``misses``). The first
-presentation of a seed follows the episode's start and is left out.
+presentation of a seed follows the episode's start and is left out. ``paired``: per
+integration, ``belief_mix`` less each ``smc`` h, seed by seed (``at10``, ``at_end``,
+``misses``), and less the best single h on each measure (``best``: the h with the best mean,
+chosen after the fact), the 95 % t interval over seeds.
 """
 
 from __future__ import annotations
@@ -38,10 +49,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
 
+from sct_model import BeliefConfig, SMCModel
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
@@ -62,6 +75,9 @@ __all__ = ["RecognitionSettings", "run_recognition"]
 NAME = "recognition"
 TEST_STREAM = 41
 EVIDENCE = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
+"""Evidence the study computes from the counts and integrates itself."""
+BELIEFS = ("belief_mix",)
+"""The model's own beliefs (integrated by the model, a copy per integration)."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +151,41 @@ def _quantile(latencies: list[int | None], q: float) -> float | None:
     return None if math.isinf(value) else float(value)
 
 
+def _named(score: dict[str, float], label: str) -> bool:
+    """Whether ``label`` alone has the largest score (a tie is wrong)."""
+    return all(score[label] > v for o, v in score.items() if o != label)
+
+
+def _copies(model: SMCModel, settings: RecognitionSettings) -> dict[str, SMCModel]:
+    """Per integration, the learnt model with that belief setting and the mixture."""
+    configs = {
+        **{
+            f"w{w}": BeliefConfig(
+                "window", window=w, epsilon=settings.epsilon, mixture=True, prior=settings.prior
+            )
+            for w in settings.windows
+        },
+        "leaky": BeliefConfig(
+            "leaky", decay=settings.decay, epsilon=settings.epsilon, mixture=True,
+            prior=settings.prior,
+        ),
+    }  # fmt: skip
+    state = model.state_dict()
+    out = {}
+    for name, config in configs.items():
+        state["belief_config"] = {
+            "method": config.method,
+            "window": config.window,
+            "decay": config.decay,
+            "epsilon": config.epsilon,
+            "mixture": config.mixture,
+            "prior": config.prior,
+        }
+        state["belief"] = None  # the test episode starts the belief afresh anyway
+        out[name] = SMCModel.from_state_dict(state)
+    return out
+
+
 def _one_seed(
     log: EventLog, settings: RecognitionSettings, seed: int, progress: Progress
 ) -> dict[str, Any]:
@@ -157,8 +208,12 @@ def _one_seed(
     label = str(classes[int(rng.integers(len(classes)))])
     s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
     agent.start(s, info)
+    copies = _copies(model, settings)
+    for copy in copies.values():
+        copy.reset(s)
     eps, k_prior, decay = settings.epsilon, settings.prior, settings.decay
-    methods = [f"{e}:{i}" for e in EVIDENCE for i in settings.integrations()]
+    methods = [f"{e}:{i}" for e in (*EVIDENCE, *BELIEFS) for i in settings.integrations()]
+    agree = {f"smc{h}:{i}": [0, 0] for h in model.histories for i in settings.integrations()}
     hits: dict[str, list[list[bool]]] = {m: [] for m in methods}
     # the evidence runs on across swaps, as the model's belief does: right after a swap the
     # window still holds the previous object's steps (what makes recognition take time)
@@ -185,6 +240,8 @@ def _one_seed(
                     )
                 p["mix"][o] = q
             agent.observe(decision, s, feedback, info)
+            for copy in copies.values():
+                copy.step(a, s)  # unlabelled, as the agent's: p read before it is counted
             if info["placed"] is not None and info["placed"] != label:
                 world.place_object(label)  # the experimenter keeps presenting this class
             recent.append(p)
@@ -199,9 +256,15 @@ def _one_seed(
                         w = int(i[1:])
                         last = list(recent)[-w:]
                         score = {o: sum(math.log(eps + r[e][o]) for r in last) for o in classes}
-                    mine[f"{e}:{i}"].append(
-                        all(score[label] > v for o, v in score.items() if o != label)
-                    )
+                    mine[f"{e}:{i}"].append(_named(score, label))
+            for i, copy in copies.items():
+                mine[f"belief_mix:{i}"].append(_named(copy.belief_values("mix"), label))
+                if n > 0:
+                    for h in model.histories:
+                        own = _named(copy.belief_values(h), label)
+                        tally_h = agree[f"smc{h}:{i}"]
+                        tally_h[0] += own == mine[f"smc{h}:{i}"][-1]
+                        tally_h[1] += 1
         progress(settings.presentation_steps)
         if n > 0:
             for m in methods:
@@ -218,7 +281,8 @@ def _one_seed(
             "misses": float(np.mean([x is None for x in lat])),
             "latencies": lat,
         }
-    return {"seed": seed, "run": agent.run_id, "methods": out}
+    check = {m: a / n_ if n_ else None for m, (a, n_) in agree.items()}
+    return {"seed": seed, "run": agent.run_id, "methods": out, "check": check}
 
 
 def _survival(latencies: list[int | None], steps: int) -> list[float]:
@@ -251,9 +315,41 @@ def run_recognition(
         "experiment": NAME,
         "settings": settings_dict(settings),
         "summary": summary,
+        "paired": _paired(runs, settings),
+        "check": {m: spread([r["check"][m] for r in runs]) for m in runs[0]["check"]},
         "runs": runs,
         "figure": {"survival": survival, "steps": settings.presentation_steps},
     }
+
+
+def _signed_mean(
+    runs: list[dict[str, Any]], integration: str, key: str, sign: float, evidence: str
+) -> float:
+    return sign * float(np.mean([r["methods"][f"{evidence}:{integration}"][key] for r in runs]))
+
+
+def _paired(runs: list[dict[str, Any]], settings: RecognitionSettings) -> dict[str, Any]:
+    """Per integration: the model's mixture belief less each single h, seed by seed; ``best``:
+    less the h with the best mean on each measure (chosen after the fact, which favours the
+    single h)."""
+    out: dict[str, Any] = {}
+    hs = [e for e in EVIDENCE if e.startswith("smc")]
+    for i in settings.integrations():
+        for e in (*hs, "best"):
+            row: dict[str, Any] = {"against": {}}
+            for key in ("at10", "at_end", "misses"):
+                if e == "best":  # the most named, the fewest missed
+                    sign = -1.0 if key == "misses" else 1.0
+                    other = max(hs, key=partial(_signed_mean, runs, i, key, sign))
+                else:
+                    other = e
+                row["against"][key] = other
+                row[key] = spread(
+                    [r["methods"][f"belief_mix:{i}"][key] - r["methods"][f"{other}:{i}"][key]
+                     for r in runs]
+                )  # fmt: skip
+            out[f"belief_mix-{e}:{i}"] = row
+    return out
 
 
 def headline(res: Results) -> list[tuple[str, str]]:
@@ -269,6 +365,15 @@ def headline(res: Results) -> list[tuple[str, str]]:
                 f"{fmt(v['misses'], scale=100, unit=' %')}",
             )
         )
+    paired = res.get("paired", {}).get("belief_mix-best:w10")
+    if paired is not None:
+        rows.append(
+            (
+                "belief_mix - best h:w10",
+                f"at step 10 {fmt(paired['at10'], scale=100, unit=' points')}; never "
+                f"{fmt(paired['misses'], scale=100, unit=' points')} (paired by seed)",
+            )
+        )
     return rows
 
 
@@ -277,5 +382,5 @@ EXPERIMENT = Experiment(
     RecognitionSettings,
     run_recognition,
     headline,
-    "recognition baselines: the reading alone, p(s'|a), SMCs per h, a mixture over h",
+    "recognition baselines: the reading alone, p(s'|a), SMCs per h, the mixture over h",
 )

@@ -898,8 +898,12 @@ class SMCModel:
         model.counts = load(tables[""])
         model.object_counts = {label: load(tables[label]) for label in state["objects"]}
         model._object_ids = {label: i for i, label in enumerate(model.object_counts)}
-        if model.belief is not None and state["belief"] is not None:
-            model.belief.load_state(state["belief"])
+        if model.belief is not None:
+            if state["belief"] is not None:
+                model.belief.load_state(state["belief"])
+            else:  # a state without one (saved with another belief, or none): start afresh
+                for label in model.object_counts:
+                    model.belief.add_object(label)
         model.episodes = int(state["episodes"])
         model.total_steps = int(state["total_steps"])
         ep = state["episode"]

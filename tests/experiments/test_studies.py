@@ -51,11 +51,33 @@ def test_in_the_twins_world_the_contingencies_name_the_object(quick: Run) -> Non
 def test_recognition_baselines_score_every_evidence_and_integration(quick: Run) -> None:
     res = quick("recognition")
     summary = res["summary"]
-    evidence = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
-    assert set(summary) == {f"{e}:{i}" for e in evidence for i in ("w5", "w10", "w20", "leaky")}
+    evidence = ("sensor", "action", "smc1", "smc2", "smc3", "mix", "belief_mix")
+    integrations = ("w5", "w10", "w20", "leaky")
+    assert set(summary) == {f"{e}:{i}" for e in evidence for i in integrations}
     curve = res["figure"]["survival"]["smc1:w10"]
     assert len(curve) == 30 and all(a >= b for a, b in itertools.pairwise(curve))
     assert summary["sensor:w10"]["presentations"] == 10  # 2 seeds x (6 - the first)
+    assert len(res["figure"]["survival"]["belief_mix:leaky"]) == 30
+    # the model's own single-h beliefs (the copies that carry the mixture belief) name what
+    # the study's smc evidence names, step for step (but for a rare near tie)
+    assert set(res["check"]) == {f"smc{h}:{i}" for h in (1, 2, 3) for i in integrations}
+    assert all(c["min"] >= 0.95 for c in res["check"].values())
+    assert sum(c["mean"] for c in res["check"].values()) / len(res["check"]) > 0.99
+    paired = res["paired"]
+    assert set(paired) == {f"belief_mix-{e}:{i}" for e in ("smc1", "smc2", "smc3", "best")
+                           for i in integrations}  # fmt: skip
+    row = paired["belief_mix-smc1:w10"]
+    at10 = [r["methods"]["belief_mix:w10"]["at10"] - r["methods"]["smc1:w10"]["at10"]
+            for r in res["runs"]]  # fmt: skip
+    assert row["at10"]["mean"] == pytest.approx(sum(at10) / 2) and row["at10"]["n"] == 2
+    best = paired["belief_mix-best:w10"]["against"]
+    assert set(best) == {"at10", "at_end", "misses"}
+    assert all(e in ("smc1", "smc2", "smc3") for e in best.values())
+    fewest = min(("smc1", "smc2", "smc3"), key=lambda e: summary[f"{e}:w10"]["misses"]["mean"])
+    assert (
+        summary[f"{best['misses']}:w10"]["misses"]["mean"]
+        == summary[f"{fewest}:w10"]["misses"]["mean"]
+    )
 
 
 def test_the_null_model_keeps_the_data_and_breaks_the_labels(quick: Run) -> None:

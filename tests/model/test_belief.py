@@ -115,3 +115,23 @@ def test_mixture_belief_settings_are_checked() -> None:
     with pytest.raises(ValueError, match="belief 'mixed'; allowed: a history length of"):
         SMCModel(2, 2, belief=BeliefConfig(mixture=True)).belief_values("mixed")
     assert SMCModel(2, 2, belief=None).belief_values("mix") == {}
+
+
+def test_a_state_without_belief_restores_into_a_model_with_one() -> None:
+    """A state dict saved without a belief (belief=None, or one dropped to change the
+    setting) gives a model whose belief starts afresh with every known object."""
+    rng = np.random.default_rng(3)
+    m = SMCModel(4, 5, histories=(1, 2), belief=None)
+    learn(m, rng, steps=500)
+    state = m.state_dict()
+    state["belief_config"] = {"method": "leaky", "mixture": True}
+    copy = SMCModel.from_state_dict(state)
+    assert copy.belief_config == BeliefConfig("leaky", mixture=True)
+    s = 0
+    copy.reset(s)
+    for _ in range(10):
+        a = int(rng.integers(4))
+        s = world("box", s, a)
+        copy.step(a, s)
+    assert copy.belief_values("mix").keys() == {"can", "box"}
+    assert copy.belief_values("mix")["box"] > 0.5
