@@ -14,9 +14,9 @@ any other and ``sct replay --verify`` recomputes their decisions from the log:
   same events (the live agent, ``sct replay --verify``) learns the same table. Epsilon-greedy
   (ties at random); Q-learning's target is ``r + gamma * max_a Q(c', a)`` over the actions
   allowed now, SARSA's ``r + gamma * Q(c', a')`` with the action just chosen. A new episode
-  starts without a previous step. Their table is not in a fold's snapshot: a fold that is
-  restored from one starts them afresh (they are baselines for the experiments, not the
-  service's strategy).
+  starts without a previous step. Their table and the step in progress are part of a fold's
+  snapshot (:meth:`_TabularTD.state` / :meth:`_TabularTD.load_state`), so a service restored
+  from one decides as a fold of the whole log does.
 
 Names carry the settings (``qlearning:alpha=0.2,epsilon=0.1,gamma=0.9,h=2``), so the name
 in a run event rebuilds the very strategy: :func:`sct_model.selection.strategy` parses them.
@@ -111,6 +111,28 @@ class _TabularTD:
         self._reward = 0.0  # of the step just completed
         self._episode = -1
         self._current: int | None = None
+
+    def state(self) -> dict[str, Any]:
+        """What this strategy has learnt, as JSON values (for a fold's snapshot)."""
+        return {
+            "q": [[ctx, row] for ctx, row in self.q.items()],
+            "prev": None if self._prev is None else list(self._prev),
+            "total": self._total,
+            "reward": self._reward,
+            "episode": self._episode,
+            "current": self._current,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Take what :meth:`state` gave (the table keeps its order: ties stay ties)."""
+        self.q = {int(ctx): [float(v) for v in row] for ctx, row in state["q"]}
+        prev = state["prev"]
+        self._prev = None if prev is None else (int(prev[0]), int(prev[1]))
+        self._total = int(state["total"])
+        self._reward = float(state["reward"])
+        self._episode = int(state["episode"])
+        current = state["current"]
+        self._current = None if current is None else int(current)
 
     def _values(self, ctx: int, n_actions: int) -> list[float]:
         row = self.q.get(ctx)

@@ -852,6 +852,7 @@ class Fold:
                     "tables": names,
                     "episode_labels": labels,
                     "strategy": st.strategy.name,
+                    "strategy_state": _strategy_state(st.strategy),
                     "phase": st.phase,
                     "object": st.object,
                     "t": st.t,
@@ -925,6 +926,9 @@ class Fold:
                 None if c < 0 else labels[c] for c in data[f"a{k}_ep_objects"].tolist()
             ]
             chosen = strategy(a["strategy"])
+            learnt = a.get("strategy_state")
+            if learnt is not None:  # a learning strategy's table (sct_model/baselines.py)
+                chosen.load_state(learnt)  # type: ignore[attr-defined]
             model = SMCModel.from_state_dict(state, chosen)
             last = a["last_action"]
             opening, last_obs = a.get("opening"), a.get("last_obs")
@@ -953,6 +957,13 @@ class Fold:
 
 def _decided(last_action: tuple[int, int] | None, t: int) -> bool:
     return last_action is not None and last_action[0] == t
+
+
+def _strategy_state(chosen: Strategy) -> dict[str, Any] | None:
+    """What a learning strategy has learnt (JSON values), None for one that learns nothing
+    of its own (it decides from the model's counts alone)."""
+    state = getattr(chosen, "state", None)
+    return None if state is None else dict(state())
 
 
 def _obs_event(data: dict[str, Any]) -> ObsEvent:

@@ -96,3 +96,26 @@ def test_the_mixture_over_h_backs_off_to_shorter_histories() -> None:
     assert sum(model.p_mixture(0, s) for s in range(3)) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="allowed"):
         model.p_mixture(0, 0, prior=0)
+
+
+def test_a_fold_restored_from_a_snapshot_keeps_what_q_learning_learnt() -> None:
+    whole = Fold()
+    taken = _play(whole, 300)
+    half = Fold()
+    first = _play(half, 150)
+    restored = Fold.restore(half.snapshot())
+    q_half = half.state("r", "a").strategy
+    q_restored = restored.state("r", "a").strategy
+    assert isinstance(q_half, QLearning) and isinstance(q_restored, QLearning)
+    assert q_restored is not q_half and q_restored.q == q_half.q and q_restored.q
+    rest = []
+    for t in range(150, 300):  # the second half of _play, on the restored fold
+        action = restored.act("r", "a")
+        rest.append(action.a)
+        if action.a == 1:
+            restored.apply(RewardEvent(run="r", agent="a", t=t, value=1))
+        restored.apply(ObsEvent(run="r", agent="a", t=t + 1, s=0))
+    assert first + rest == taken  # the same decisions as a fold that was never restored
+    q_whole = whole.state("r", "a").strategy
+    assert isinstance(q_whole, QLearning)
+    assert q_restored.q == q_whole.q
