@@ -17,8 +17,12 @@ order the service writes them: obs(t), action(t), reward(t), obs(t+1), ...
 presentations) comes from :func:`stream_rng` ``(seed, stream)``, a generator of its own.
 
 **Statistics.** :func:`spread` gives mean, sample standard deviation, a 95 % t interval of the
-mean, min, max and n of a list of per-seed values; :func:`wilson` a 95 % Wilson score interval
-of a pooled proportion.
+mean, min, max and n of a list of per-seed values; :func:`paired_differences` the same of one
+method less others, seed by seed; :func:`wilson` a 95 % Wilson score interval of a pooled
+proportion.
+
+**Belief copies.** :func:`with_belief` gives a copy of a learnt model with another belief
+setting (the mixture belief, another window), which can take a test's steps beside the agent.
 """
 
 from __future__ import annotations
@@ -52,11 +56,13 @@ __all__ = [
     "Progress",
     "Results",
     "fmt",
+    "paired_differences",
     "settings_dict",
     "spread",
     "stream_rng",
     "sub_seed",
     "wilson",
+    "with_belief",
 ]
 
 Results = dict[str, Any]
@@ -340,6 +346,38 @@ def spread(values: Sequence[float | None]) -> dict[str, Any]:
     half = t975(len(known) - 1) * sd / math.sqrt(len(known)) if len(known) > 1 else None
     ci = None if half is None else [mean - half, mean + half]
     return {**out, "mean": mean, "sd": sd, "ci95": ci, "min": min(known), "max": max(known)}
+
+
+def paired_differences(
+    values: Mapping[str, Sequence[float]],
+    mine: str,
+    others: Sequence[str],
+    *,
+    lower_is_better: bool = False,
+) -> tuple[dict[str, dict[str, Any]], str]:
+    """``mine`` less each of ``others``, seed by seed: per other the :func:`spread` of the
+    differences (its 95 % t interval), and under ``"best"`` the same less the other with the
+    best mean (the highest; the lowest with ``lower_is_better``), chosen after the fact, which
+    favours it; with the name of that other. ``values[m]``: method m's value per seed, every
+    list in the same order of seeds."""
+    if not others:
+        raise ValueError("paired_differences needs at least one other method")
+    sign = -1.0 if lower_is_better else 1.0
+    best = max(others, key=lambda o: sign * float(np.mean(values[o])))
+    out = {
+        name: spread([a - b for a, b in zip(values[mine], values[o], strict=True)])
+        for name, o in (*((o, o) for o in others), ("best", best))
+    }
+    return out, best
+
+
+def with_belief(model: SMCModel, config: BeliefConfig) -> SMCModel:
+    """A copy of ``model`` (its counts and objects) whose belief is kept by ``config``, the
+    belief itself started afresh (reset it with the test episode's first reading)."""
+    state = model.state_dict()
+    state["belief_config"] = {f.name: getattr(config, f.name) for f in fields(config)}
+    state["belief"] = None
+    return SMCModel.from_state_dict(state)
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> list[float] | None:

@@ -422,7 +422,7 @@ def twins(res: Results, out: Path) -> list[Path]:
             ax.bar(xs, means, 0.38, yerr=err, capsize=3, label=label,
                    color=CLASS_COLOURS[j])  # fmt: skip
         ax.axhline(100 * chance[which], color="k", ls=":", lw=0.8)
-        ax.set_xticks(np.arange(len(names)), names)
+        ax.set_xticks(np.arange(len(names)), [n.replace("_", "\n") for n in names])
         ax.set_title(f"Object named {title}")
         ax.legend(fontsize=8)
     axes[0].set_ylabel("presentations (%), mean over seeds, 95 % t interval")

@@ -49,7 +49,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -62,10 +61,12 @@ from sensorimotor.experiments.common import (
     Progress,
     Results,
     fmt,
+    paired_differences,
     settings_dict,
     spread,
     stream_rng,
     sub_seed,
+    with_belief,
 )
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
@@ -170,20 +171,7 @@ def _copies(model: SMCModel, settings: RecognitionSettings) -> dict[str, SMCMode
             prior=settings.prior,
         ),
     }  # fmt: skip
-    state = model.state_dict()
-    out = {}
-    for name, config in configs.items():
-        state["belief_config"] = {
-            "method": config.method,
-            "window": config.window,
-            "decay": config.decay,
-            "epsilon": config.epsilon,
-            "mixture": config.mixture,
-            "prior": config.prior,
-        }
-        state["belief"] = None  # the test episode starts the belief afresh anyway
-        out[name] = SMCModel.from_state_dict(state)
-    return out
+    return {name: with_belief(model, config) for name, config in configs.items()}
 
 
 def _one_seed(
@@ -322,12 +310,6 @@ def run_recognition(
     }
 
 
-def _signed_mean(
-    runs: list[dict[str, Any]], integration: str, key: str, sign: float, evidence: str
-) -> float:
-    return sign * float(np.mean([r["methods"][f"{evidence}:{integration}"][key] for r in runs]))
-
-
 def _paired(runs: list[dict[str, Any]], settings: RecognitionSettings) -> dict[str, Any]:
     """Per integration: the model's mixture belief less each single h, seed by seed; ``best``:
     less the h with the best mean on each measure (chosen after the fact, which favours the
@@ -335,19 +317,16 @@ def _paired(runs: list[dict[str, Any]], settings: RecognitionSettings) -> dict[s
     out: dict[str, Any] = {}
     hs = [e for e in EVIDENCE if e.startswith("smc")]
     for i in settings.integrations():
-        for e in (*hs, "best"):
-            row: dict[str, Any] = {"against": {}}
-            for key in ("at10", "at_end", "misses"):
-                if e == "best":  # the most named, the fewest missed
-                    sign = -1.0 if key == "misses" else 1.0
-                    other = max(hs, key=partial(_signed_mean, runs, i, key, sign))
-                else:
-                    other = e
-                row["against"][key] = other
-                row[key] = spread(
-                    [r["methods"][f"belief_mix:{i}"][key] - r["methods"][f"{other}:{i}"][key]
-                     for r in runs]
-                )  # fmt: skip
+        rows: dict[str, dict[str, Any]] = {e: {"against": {}} for e in (*hs, "best")}
+        for key in ("at10", "at_end", "misses"):  # the most named, the fewest missed
+            values = {e: [r["methods"][f"{e}:{i}"][key] for r in runs] for e in (*hs, BELIEFS[0])}
+            diffs, best = paired_differences(
+                values, BELIEFS[0], hs, lower_is_better=key == "misses"
+            )
+            for e, row in rows.items():
+                row["against"][key] = best if e == "best" else e
+                row[key] = diffs[e]
+        for e, row in rows.items():
             out[f"belief_mix-{e}:{i}"] = row
     return out
 

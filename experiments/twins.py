@@ -16,23 +16,35 @@ sum is named, a tie counts as wrong), from the same learning steps:
 
 * ``sensor``: the sensor reading alone, p_o(s(t+1)) (no action, no context);
 * ``action``: p_o(s(t+1) | a(t)) (the action, no context);
-* ``smc1``..``smc3``: the SMC belief of the model at h = 1, 2, 3 (``model.belief_values``).
+* ``smc1``..``smc3``: the SMC belief of the model at h = 1, 2, 3 (``model.belief_values``);
+* ``belief_mix``: the model's own belief over the history lengths mixed
+  (``BeliefConfig(mixture=True, prior=prior)``, :mod:`sct_model.belief`: the shrinkage of
+  ``SMCModel.p_mixture`` from the uniform ``1/S`` up through h = 1, 2, 3), integrated by the
+  model itself. A copy of the learnt model with the agent's belief setting and the mixture on
+  (:func:`~experiments.common.with_belief`) takes the test steps beside the agent; the object
+  named is the one its ``belief_values("mix")`` puts highest. The copy's single-h beliefs name
+  what ``smc1``..``smc3`` name (``check``: the share of scored steps on which they agree).
 
 Measured: the share of presentations whose object is named at step ``score_step`` and at the
 last step, among all four objects (chance 25 %) and within the presented object's pair (its
 twin the only other candidate; chance 50 %). The first presentation follows the episode's
-start and is left out. Per seed, then a t interval over seeds.
+start and is left out. Per seed, then a t interval over seeds. ``paired``: ``belief_mix`` less
+each ``smc`` h, seed by seed, per measure (mark, among all or within the pair), and less the
+best single h on that measure (``best``: the h with the best mean, chosen after the fact,
+which favours the single h; ``against`` names it), the 95 % t interval over seeds
+(:func:`~experiments.common.paired_differences`).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
+from sct_model import BeliefConfig
 from sensorimotor.adapters.sim.twins import TWINS, TwinsWorld
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
@@ -42,10 +54,12 @@ from sensorimotor.experiments.common import (
     Progress,
     Results,
     fmt,
+    paired_differences,
     settings_dict,
     spread,
     stream_rng,
     sub_seed,
+    with_belief,
 )
 
 __all__ = ["TwinsSettings", "run_twins"]
@@ -54,6 +68,7 @@ NAME = "twins"
 PAIRS = {"block": "mirror block", "mirror block": "block", "ball": "heavy ball",
          "heavy ball": "ball"}  # fmt: skip
 ORDER_STREAM, TEST_STREAM = 31, 32
+MARKS, AMONG = ("score", "last"), ("all", "pair")
 
 
 @dataclass(frozen=True)
@@ -70,6 +85,7 @@ class TwinsSettings:
     epsilon: float = 0.01
     noise: float = 0.1
     resist: float = 0.6
+    prior: float = 2.0
 
     @classmethod
     def quick(cls) -> TwinsSettings:
@@ -81,6 +97,7 @@ class TwinsSettings:
         if not 1 <= self.score_step <= self.presentation_steps or self.window < 1:
             raise ValueError("score_step must be in 1..presentation_steps, window >= 1")
         TwinsWorld(noise=self.noise, resist=self.resist)  # refuses bad values
+        BeliefConfig(mixture=True, prior=self.prior)  # likewise
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
 
 
@@ -148,7 +165,12 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
     s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
     agent.start(s, info)
     model = agent.model
-    methods = ("sensor", "action", *(f"smc{h}" for h in model.histories))
+    assert model.belief_config is not None
+    mixed = with_belief(model, replace(model.belief_config, mixture=True, prior=settings.prior))
+    mixed.reset(s)
+    methods = ("sensor", "action", *(f"smc{h}" for h in model.histories), "belief_mix")
+    agree = dict.fromkeys(model.histories, 0)
+    checked = 0
     marks = {"score": settings.score_step - 1, "last": settings.presentation_steps - 1}
     hits: dict[str, dict[str, dict[str, list[bool]]]] = {
         m: {k: {"all": [], "pair": []} for k in marks} for m in methods
@@ -165,6 +187,7 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
             decision = agent.decide()
             s, feedback, info = world.step(decision.action)
             agent.observe(decision, s, feedback, info)
+            mixed.step(decision.action, s)  # unlabelled, as the agent's: read before counted
             recent.append(
                 {
                     **{f"sensor:{o}": math.log(eps + freq.p_sensor(o, s)) for o in objects},
@@ -182,6 +205,10 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
             }
             for h in model.histories:
                 scored[f"smc{h}"] = {o: model.belief_values(h).get(o, 0.0) for o in objects}
+                own = {o: mixed.belief_values(h).get(o, 0.0) for o in objects}
+                agree[h] += _named(own, label, objects) == _named(scored[f"smc{h}"], label, objects)
+            scored["belief_mix"] = {o: mixed.belief_values("mix").get(o, 0.0) for o in objects}
+            checked += 1
             for mark, at in marks.items():
                 if step != at:
                     continue
@@ -204,6 +231,7 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
             if o in freq.counts
         },
         "smcs": {str(h): {o: model.n_smcs(h, o) for o in objects} for h in model.histories},
+        "check": {f"smc{h}": agree[h] / checked for h in model.histories},
     }
 
 
@@ -224,7 +252,27 @@ def run_twins(settings: TwinsSettings, log: EventLog, progress: Progress = NO_PR
         "summary": {"accuracy": summary, "chance": {"all": 1 / len(TWINS), "pair": 0.5}},
         "runs": runs,
         "figure": {"accuracy": summary},
+        "paired": _paired(runs),
+        "check": {m: spread([r["check"][m] for r in runs]) for m in runs[0]["check"]},
     }
+
+
+def _paired(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The model's mixture belief less each single h and less the best h, per measure, seed
+    by seed (module docstring)."""
+    hs = [m for m in runs[0]["accuracy"] if m.startswith("smc")]
+    rows: dict[str, dict[str, Any]] = {
+        e: {"against": {mark: {} for mark in MARKS}, **{mark: {} for mark in MARKS}}
+        for e in (*hs, "best")
+    }
+    for mark in MARKS:
+        for w in AMONG:
+            values = {m: [r["accuracy"][m][mark][w] for r in runs] for m in (*hs, "belief_mix")}
+            diffs, best = paired_differences(values, "belief_mix", hs)
+            for e, row in rows.items():
+                row["against"][mark][w] = best if e == "best" else e
+                row[mark][w] = diffs[e]
+    return {f"belief_mix-{e}": row for e, row in rows.items()}
 
 
 def headline(res: Results) -> list[tuple[str, str]]:
@@ -236,6 +284,15 @@ def headline(res: Results) -> list[tuple[str, str]]:
                 f"{m}: named at step {step} (of 4 / within the pair)",
                 f"{fmt(per['score']['all'], scale=100, unit=' %')} / "
                 f"{fmt(per['score']['pair'], scale=100, unit=' %')}",
+            )
+        )
+    paired = res.get("paired", {}).get("belief_mix-best")
+    if paired is not None:
+        rows.append(
+            (
+                f"belief_mix - best h: at step {step} (of 4 / within the pair)",
+                f"{fmt(paired['score']['all'], scale=100, unit=' points')} / "
+                f"{fmt(paired['score']['pair'], scale=100, unit=' points')} (paired by seed)",
             )
         )
     return rows

@@ -7,7 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
+from sct_model import BeliefConfig, SMCModel
 from sensorimotor.experiments.baselines import BaselineSettings
+from sensorimotor.experiments.common import paired_differences, with_belief
 from sensorimotor.experiments.nullmodel import shares
 from tests.experiments.conftest import Run
 
@@ -46,6 +48,75 @@ def test_in_the_twins_world_the_contingencies_name_the_object(quick: Run) -> Non
     acc = res["summary"]["accuracy"]
     assert acc["smc1"]["last"]["pair"]["mean"] > acc["sensor"]["last"]["pair"]["mean"] + 0.2
     assert res["summary"]["chance"] == {"all": 0.25, "pair": 0.5}
+
+
+def test_the_twins_study_scores_the_models_mixture_belief_paired_by_seed(quick: Run) -> None:
+    res = quick("twins")
+    acc = res["summary"]["accuracy"]
+    hs = ("smc1", "smc2", "smc3")
+    assert list(acc) == ["sensor", "action", *hs, "belief_mix"]
+    marks = [(mark, w) for mark in ("score", "last") for w in ("all", "pair")]
+    for mark, w in marks:
+        v = acc["belief_mix"][mark][w]
+        assert v["n"] == 2 and 0.0 <= v["min"] <= v["mean"] <= v["max"] <= 1.0
+    # the mixture recognises far above chance already at the quick size, as h = 1 does
+    assert acc["belief_mix"]["last"]["pair"]["mean"] > acc["sensor"]["last"]["pair"]["mean"] + 0.2
+    # the copy that carries the mixture belief names what the agent's own belief names per h
+    assert set(res["check"]) == set(hs)
+    assert all(c["min"] == 1.0 and c["n"] == 2 for c in res["check"].values())
+    paired = res["paired"]
+    assert set(paired) == {f"belief_mix-{e}" for e in (*hs, "best")}
+    for key, row in paired.items():
+        e = key.removeprefix("belief_mix-")
+        for mark, w in marks:
+            other = row["against"][mark][w]
+            per_seed = [r["accuracy"]["belief_mix"][mark][w] - r["accuracy"][other][mark][w]
+                        for r in res["runs"]]  # fmt: skip
+            assert row[mark][w]["n"] == 2 and -1.0 <= row[mark][w]["mean"] <= 1.0
+            assert row[mark][w]["mean"] == pytest.approx(sum(per_seed) / 2)
+            if e == "best":  # the h with the highest mean on this measure
+                top = max(acc[h][mark][w]["mean"] for h in hs)
+                assert acc[row["against"][mark][w]][mark][w]["mean"] == top
+            else:
+                assert row["against"][mark][w] == e
+    assert res["settings"]["prior"] == 2.0
+
+
+def test_paired_differences_take_the_best_other_after_the_fact() -> None:
+    values = {"mine": [0.5, 0.7, 0.9], "a": [0.4, 0.6, 0.8], "b": [0.7, 0.7, 0.7]}
+    diffs, best = paired_differences(values, "mine", ["a", "b"])
+    assert best == "b" and set(diffs) == {"a", "b", "best"}
+    assert diffs["a"]["mean"] == pytest.approx(0.1) and diffs["a"]["sd"] == pytest.approx(0.0)
+    assert diffs["best"] == diffs["b"] and diffs["b"]["mean"] == pytest.approx(0.0)
+    assert diffs["b"]["ci95"][0] < 0 < diffs["b"]["ci95"][1]
+    tied = {**values, "b": list(values["a"])}  # a tie goes to the first named
+    assert paired_differences(tied, "mine", ["a", "b"])[1] == "a"
+    assert paired_differences(tied, "mine", ["b", "a"])[1] == "b"
+    assert paired_differences(values, "mine", ["a", "b"], lower_is_better=True)[1] == "a"
+    with pytest.raises(ValueError, match="at least one"):
+        paired_differences(values, "mine", [])
+    with pytest.raises(ValueError):  # seeds must pair up
+        paired_differences({"mine": [1.0], "a": [1.0, 2.0]}, "mine", ["a"])
+
+
+def test_with_belief_copies_the_counts_and_changes_only_the_belief() -> None:
+    model = SMCModel(2, 3, (1, 2))
+    model.reset(0)
+    for t in range(40):
+        model.step(t % 2, (t * 7) % 3, obj="x" if t < 20 else "y")
+    copy = with_belief(model, BeliefConfig(window=5, mixture=True))
+    assert copy.belief_config == BeliefConfig(window=5, mixture=True)
+    assert model.belief_config == BeliefConfig() and not model.mixture_belief
+    assert [copy.n_smcs(h, o) for h in (1, 2) for o in "xy"] == [
+        model.n_smcs(h, o) for h in (1, 2) for o in "xy"
+    ]
+    assert copy.total_steps == model.total_steps == 40 and model.n_smcs(1, "x") > 0
+    copy.reset(0)
+    model.reset(0)
+    for t in range(8):
+        copy.step(t % 2, (t * 7) % 3)
+    assert set(copy.belief_values("mix")) == {"x", "y"}
+    assert copy.total_steps == 48 and model.total_steps == 40  # the copy counts alone
 
 
 def test_recognition_baselines_score_every_evidence_and_integration(quick: Run) -> None:
