@@ -6,7 +6,8 @@ experiment (``EXPERIMENT``: settings, run, headline): :mod:`.fig3` (the arena, s
 issue 16's studies: :mod:`.baselines` (plain learners on the same task), :mod:`.recognition`
 (recognition without contingencies), :mod:`.twins` (a world where only the contingencies name
 the object), :mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.prediction` (log-loss
-per h and a mixture over h).
+per h and a mixture over h), :mod:`.sensitivity` (what moves Fig. 6's can/box ratio: the
+exploitation criterion and the world's parameters).
 :mod:`.common` has the logged agent, seeds and statistics, :mod:`.pusher` the pusher's worlds
 and tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
 harnesses: they run a world and the model in one loop and never touch the bus or the store
@@ -31,6 +32,7 @@ NAMES: tuple[str, ...] = (
     "twins",
     "nullmodel",
     "prediction",
+    "sensitivity",
 )
 """The experiments, in the paper's order."""
 

@@ -84,7 +84,7 @@ class Condition:
 class BeyondSettings:
     """Settings of the studies beyond the paper (module docstring)."""
 
-    seeds: tuple[int, ...] = tuple(range(5))
+    seeds: tuple[int, ...] = tuple(range(10))
     steps: int = 40_000
     eval_steps: int = 10_000
     strategies: tuple[str, ...] = STRATEGY_NAMES

@@ -59,7 +59,7 @@ Counts = npt.NDArray[np.int64]
 class Fig4Settings:
     """Settings of the Fig. 4 experiment (module docstring)."""
 
-    seeds: tuple[int, ...] = tuple(range(5))
+    seeds: tuple[int, ...] = tuple(range(10))
     steps: int = 30_000
     histories: tuple[int, ...] = (1, 2, 3)
     figure_seed: int | None = None

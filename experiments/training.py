@@ -182,6 +182,7 @@ def train_pusher(
     progress: Callable[[Figures], None] | None = None,
     agent: LoggedAgent | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> Figures:
     """Train the pusher for ``steps`` steps from ``seed``; return the figures (module docstring).
 
@@ -192,7 +193,9 @@ def train_pusher(
     ``exploit_window`` and ``exploit_share`` define the start of exploitation.
     ``agent``: who decides and learns (default: a :class:`LoggedAgent` of run
     ``train-s<seed>`` whose events stay in memory; when given, ``histories`` and ``strategy``
-    are unused). ``on_step`` is called with every step.
+    are unused). ``on_step`` is called with every step. ``stop``, asked after every step (after
+    ``on_step``), ends the run early when it says True: the figures are then those of the
+    steps run (``steps`` in them says how many).
     """
     if steps < 0 or window < 1 or exploit_window < 1:
         raise ValueError("steps must be >= 0, window and exploit_window >= 1")
@@ -223,6 +226,7 @@ def train_pusher(
     exploit = _Exploitation(exploit_window, exploit_share)
     pushes: list[tuple[int, bool]] = []  # (step, correct side)
     rewards = penalties = 0
+    done = steps
     for t in range(1, steps + 1):
         decision = agent.decide()  # within the mask of the observation, as the service does
         s_before, info_before = s, info
@@ -247,12 +251,16 @@ def train_pusher(
             pushes.append((t, ok))
             tally.pushes += 1
             tally.correct += ok
-        if t % window == 0 or t == steps:
+        stopping = stop is not None and stop()
+        if t % window == 0 or t == steps or stopping:
             windows.append(tally.figures(t))
             if progress is not None:
                 progress(windows[-1])
             tally = _Window()
-    return _figures(world, model, steps, seed, windows, exploit, pushes, rewards, penalties)
+        if stopping:
+            done = t
+            break
+    return _figures(world, model, done, seed, windows, exploit, pushes, rewards, penalties)
 
 
 def _figures(

@@ -37,7 +37,7 @@ The physics time step is fixed (``PusherGeometry.dt_s``); a move of nominal leng
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -86,7 +86,9 @@ class PusherWorld:
     Parameters: ``classes`` (object classes the experimenter draws from, labels of
     :data:`adapters.sim.objects.OBJECT_CATALOGUE`; default the paper's can and box),
     ``observer`` (:class:`PusherObserver`, the reward rules), ``slip`` (:class:`SlipConfig`),
-    ``sonar`` (:class:`SonarConfig`), ``geometry`` (:class:`PusherGeometry`),
+    ``sonar`` (:class:`SonarConfig`), ``geometry`` (:class:`PusherGeometry`), ``objects``
+    (:class:`~adapters.sim.objects.ObjectSpec` by label, replacing the catalogue's entry of
+    that label or adding one: a can of another radius, a box put down square),
     ``variance_threshold`` (cm², footnote 1's 0.2), ``lost_steps`` (steps with nothing in sight
     before the experimenter puts a new object in front) and ``raise_arms`` (the experimenter
     raises both arms whenever they put a new object down; off by default).
@@ -126,6 +128,7 @@ class PusherWorld:
         variance_threshold: float = 0.2,
         lost_steps: int | None = 8,
         raise_arms: bool = False,
+        objects: Mapping[str, ObjectSpec] | None = None,
     ) -> None:
         if lost_steps is not None and lost_steps < 1:
             raise ValueError(f"lost_steps must be >= 1 or None, got {lost_steps}")
@@ -136,6 +139,7 @@ class PusherWorld:
         """The experimenter raises both arms whenever they put a new object down (after one
         was pushed away or lost from sight), so every object starts with the arms up."""
         self._unseen = 0
+        self._catalogue = {**OBJECT_CATALOGUE, **dict(objects or {})}
         if not classes:
             raise ValueError("classes must name at least one object class")
         for label in classes:
@@ -162,13 +166,12 @@ class PusherWorld:
         self._counts: dict[str, dict[str, int]] = {}
         self._open = False
 
-    @staticmethod
-    def _spec(label: str) -> ObjectSpec:
+    def _spec(self, label: str) -> ObjectSpec:
         try:
-            return OBJECT_CATALOGUE[label]
+            return self._catalogue[label]
         except KeyError:
             raise ValueError(
-                f"unknown object class {label!r}; known: {sorted(OBJECT_CATALOGUE)}"
+                f"unknown object class {label!r}; known: {sorted(self._catalogue)}"
             ) from None
 
     # -- building -------------------------------------------------------------------------

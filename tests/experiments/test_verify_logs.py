@@ -28,6 +28,7 @@ SMALL: dict[str, dict[str, Any]] = {
     "prediction": {"seeds": (0,), "learn_steps": 300, "test_steps": 100},
     "nullmodel": {"seeds": (0,), "explore_steps": 300, "permutations": 2},
     "twins": {"seeds": (0,), "learn_steps": 400, "presentations": 3},
+    "sensitivity": {"seeds": (0,), "max_steps": 400},
 }  # fmt: skip
 
 
