@@ -307,7 +307,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "experiment",
         help="reproduce the paper's figures (fig3-fig6), go past it (beyond), or test it "
-        "against baselines (baselines, recognition, twins, prediction, nullmodel)",
+        "against baselines (baselines, recognition, twins, prediction, nullmodel); what moves "
+        "Fig. 6's can/box ratio (sensitivity)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     names = p.add_subparsers(dest="experiment_name", metavar="NAME", required=True)

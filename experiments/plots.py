@@ -503,6 +503,42 @@ def prediction(res: Results, out: Path) -> list[Path]:
     return [_save(fig, out / "prediction.png")]
 
 
+def _ratio_panel(ax: Any, names: Sequence[str], ratios: Sequence[dict[str, Any]]) -> None:
+    ys = np.arange(len(names))[::-1]
+    for y, r in zip(ys, ratios, strict=True):
+        if r.get("mean") is None:
+            continue
+        ci = r.get("ci95") or [r["mean"], r["mean"]]
+        ax.errorbar(
+            r["mean"], y, xerr=[[r["mean"] - ci[0]], [ci[1] - r["mean"]]], marker="o",
+            capsize=3, color="tab:blue",
+        )  # fmt: skip
+    ax.axvline(11_000 / 3_000, color="k", ls=":", lw=0.8)
+    ax.axvline(1.0, color="k", ls="--", lw=0.6)
+    ax.set_yticks(ys, list(names), fontsize=7)
+    ax.set_xlabel("can / box, steps with it in front until exploiting")
+
+
+def sensitivity(res: Results, out: Path) -> list[Path]:
+    """The can/box ratio per criterion (default world) and per world cell (Fig. 6's
+    criterion), with 95 % t intervals over seeds; dotted: the paper's 11,000 / 3,000."""
+    plt = _pyplot()
+    s = res["summary"]
+    cells = s["cells"]
+    default = next((c for c in cells if c["cell"] == "default"), cells[0])
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.5 + 0.28 * max(len(s["criteria"]), len(cells))))
+    keys = list(default["criteria"])
+    _ratio_panel(axes[0], keys, [default["criteria"][k]["ratio"] for k in keys])
+    axes[0].set_title(f"criteria, world of Fig. 6 ({default['cell']})", fontsize=9)
+    primary = s["primary"]
+    _ratio_panel(
+        axes[1], [c["cell"] for c in cells], [c["criteria"][primary]["ratio"] for c in cells]
+    )
+    axes[1].set_title(f"world cells, criterion {primary}", fontsize=9)
+    fig.tight_layout()
+    return [_save(fig, out / "sensitivity.png")]
+
+
 DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "fig3": fig3,
     "fig4": fig4,
@@ -514,6 +550,7 @@ DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "twins": twins,
     "nullmodel": nullmodel,
     "prediction": prediction,
+    "sensitivity": sensitivity,
 }
 
 

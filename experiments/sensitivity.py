@@ -247,15 +247,12 @@ class SensitivitySettings:
     cells: tuple[str, ...] = (
         "default",
         "box_tilt_deg=0",
-        "oblique_noise_cm=2",
-        "noise_cm=0.3",
-        "variance_threshold=0.05",
         "variance_threshold=0.8",
-        "can_radius_cm=2.2",
-        "box_width_cm=12",
-        "slip_scale=0",
-        "slip_scale=3",
+        "box_tilt_deg=0+variance_threshold=0.8",
+        "variance_threshold=0.05",
+        "oblique_noise_cm=2",
     )
+    """The cells that moved the ratio most in a look at seed 0 (docs/results.md has more)."""
     max_steps: int = 40_000
     windows: tuple[int, ...] = (500, 1000, 2000)
     shares: tuple[float, ...] = (0.3, 0.5, 0.7)

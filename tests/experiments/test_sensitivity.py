@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
 from sct_model import Decision
 from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.experiments.plots import draw
 from sensorimotor.experiments.sensitivity import CriteriaTally, parse_cell, world_of
 from sensorimotor.experiments.training import StepRecord, train_pusher
 from tests.experiments.conftest import Run
@@ -69,7 +71,7 @@ def test_a_run_may_stop_early() -> None:
     assert figures["steps"] == 1 and len(figures["windows"]) == 1
 
 
-def test_the_quick_study_gives_a_ratio_per_seed(quick: Run) -> None:
+def test_the_quick_study_gives_a_ratio_per_seed(quick: Run, tmp_path: Path) -> None:
     res = quick("sensitivity")
     s = res["summary"]
     assert [c["cell"] for c in s["cells"]] == list(res["settings"]["cells"])
@@ -84,3 +86,4 @@ def test_the_quick_study_gives_a_ratio_per_seed(quick: Run) -> None:
             for hit in met.values():
                 assert hit is None or (hit[0] <= hit[1] <= r["steps"])
     assert all(c["verify_share"]["min"] == 1.0 for c in s["cells"])
+    assert [p.name for p in draw(res, tmp_path)] == ["sensitivity.png"]
