@@ -27,7 +27,6 @@ import numpy.typing as npt
 from PIL import Image, ImageDraw, ImageFont
 
 from sensorimotor.adapters.sim.arena import ArenaWorld
-from sensorimotor.adapters.sim.objects import OBJECT_CATALOGUE
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.adapters.world import Info, World
 
@@ -168,10 +167,10 @@ def draw_pusher(
 
     # the object at its pose
     pose = info.get("object_pose")
-    label = info.get("placed") or info.get("object")
-    if pose is not None and label in OBJECT_CATALOGUE:
+    label = str(info.get("placed") or info.get("object"))
+    spec = world.catalogue.get(label)  # a world's own shapes (PusherWorld(objects=...))
+    if pose is not None and spec is not None:
         ox, oy, angle = (float(v) for v in pose)
-        spec = OBJECT_CATALOGUE[label]
         fill = _OBJECT_COLOURS.get(label, (90, 90, 90))
         if spec.is_round:
             cx, cy = px(ox, oy)

@@ -166,6 +166,11 @@ class PusherWorld:
         self._counts: dict[str, dict[str, int]] = {}
         self._open = False
 
+    @property
+    def catalogue(self) -> Mapping[str, ObjectSpec]:
+        """The object classes this world knows, by label (the catalogue with ``objects``)."""
+        return self._catalogue
+
     def _spec(self, label: str) -> ObjectSpec:
         try:
             return self._catalogue[label]

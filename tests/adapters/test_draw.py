@@ -34,6 +34,20 @@ def test_pusher_arms_object_and_feedback_are_drawn() -> None:
     assert count(penalised, PENALTY) > 1000 and count(penalised, REWARD) == 0
 
 
+def test_a_world_with_a_box_of_its_own_draws_that_box() -> None:
+    from dataclasses import replace
+
+    from sensorimotor.adapters.sim.objects import OBJECT_CATALOGUE
+
+    wide = ((-8.0, -2.5), (8.0, -2.5), (8.0, 2.5), (-8.0, 2.5))  # 16 cm instead of 8
+    world = PusherWorld(objects={"box": replace(OBJECT_CATALOGUE["box"], vertices=wide)})
+    _, info = world.reset(seed=0, options={"object": "box"})
+    plain = PusherWorld()
+    _, plain_info = plain.reset(seed=0, options={"object": "box"})
+    big = count(rgb_array(draw_world(world, info)), BOX)
+    assert big > 1.7 * count(rgb_array(draw_world(plain, plain_info)), BOX)
+
+
 def test_pusher_beam_reaches_the_object_or_goes_on() -> None:
     world = PusherWorld()
     _, info = world.reset(seed=0, options={"object": "can"})

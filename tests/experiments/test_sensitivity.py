@@ -59,9 +59,9 @@ def test_cells_change_the_world_one_parameter_at_a_time() -> None:
     default = world_of("default")
     assert default.sonar == PusherWorld().sonar and default.geometry == PusherWorld().geometry
     world = world_of("can_radius_cm=2.2+box_tilt_deg=0+oblique_noise_cm=2+slip_scale=0")
-    assert world._spec("can").radius == 2.2 and world._spec("box").max_tilt_deg == 0
+    assert world.catalogue["can"].radius == 2.2 and world.catalogue["box"].max_tilt_deg == 0
     assert world.sonar.oblique_noise_cm == 2.0 and world.slip.sd == 0.0
-    assert default._spec("can").radius == 3.3  # the catalogue itself is untouched
+    assert default.catalogue["can"].radius == 3.3  # the catalogue itself is untouched
     world.reset(seed=0, options={"object": "box"})
     assert world.step(0)[2]["object_pose"][2] == 0.0  # put down square
 
