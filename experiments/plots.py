@@ -503,38 +503,51 @@ def prediction(res: Results, out: Path) -> list[Path]:
     return [_save(fig, out / "prediction.png")]
 
 
-def _ratio_panel(ax: Any, names: Sequence[str], ratios: Sequence[dict[str, Any]]) -> None:
+def _ratio_panel(
+    ax: Any, names: Sequence[str], series: Sequence[tuple[str, Sequence[dict[str, Any]]]]
+) -> None:
+    """Per name a point with its 95 % interval for each (label, ratios) of ``series``."""
     ys = np.arange(len(names))[::-1]
-    for y, r in zip(ys, ratios, strict=True):
-        if r.get("mean") is None:
-            continue
-        ci = r.get("ci95") or [r["mean"], r["mean"]]
-        ax.errorbar(
-            r["mean"], y, xerr=[[r["mean"] - ci[0]], [ci[1] - r["mean"]]], marker="o",
-            capsize=3, color="tab:blue",
-        )  # fmt: skip
+    for j, (label, ratios) in enumerate(series):
+        shift = (j - (len(series) - 1) / 2) * 0.25
+        for y, r in zip(ys, ratios, strict=True):
+            if r.get("mean") is None:
+                continue
+            ci = r.get("ci95") or [r["mean"], r["mean"]]
+            ax.errorbar(
+                r["mean"], y + shift, xerr=[[r["mean"] - ci[0]], [ci[1] - r["mean"]]],
+                marker="os"[j % 2], capsize=3, color=CLASS_COLOURS[j],
+                label=label if y == ys[0] else None,
+            )  # fmt: skip
     ax.axvline(11_000 / 3_000, color="k", ls=":", lw=0.8)
     ax.axvline(1.0, color="k", ls="--", lw=0.6)
     ax.set_yticks(ys, list(names), fontsize=7)
     ax.set_xlabel("can / box, steps with it in front until exploiting")
+    if len(series) > 1:
+        ax.legend(fontsize=7, loc="lower right")
 
 
 def sensitivity(res: Results, out: Path) -> list[Path]:
     """The can/box ratio per criterion (default world) and per world cell (Fig. 6's
-    criterion), with 95 % t intervals over seeds; dotted: the paper's 11,000 / 3,000."""
+    criterion and the strictest run criterion), with 95 % t intervals over seeds; dotted: the
+    paper's 11,000 / 3,000."""
     plt = _pyplot()
-    s = res["summary"]
+    s, settings = res["summary"], res["settings"]
     cells = s["cells"]
     default = next((c for c in cells if c["cell"] == "default"), cells[0])
-    fig, axes = plt.subplots(1, 2, figsize=(10, 0.5 + 0.28 * max(len(s["criteria"]), len(cells))))
+    rows = max(len(s["criteria"]), len(cells))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.8 + 0.28 * rows))
     keys = list(default["criteria"])
-    _ratio_panel(axes[0], keys, [default["criteria"][k]["ratio"] for k in keys])
-    axes[0].set_title(f"criteria, world of Fig. 6 ({default['cell']})", fontsize=9)
-    primary = s["primary"]
-    _ratio_panel(
-        axes[1], [c["cell"] for c in cells], [c["criteria"][primary]["ratio"] for c in cells]
-    )
-    axes[1].set_title(f"world cells, criterion {primary}", fontsize=9)
+    _ratio_panel(axes[0], keys, [("ratio", [default["criteria"][k]["ratio"] for k in keys])])
+    where = "the world of Fig. 6" if default["cell"] == "default" else default["cell"]
+    axes[0].set_title(f"criteria, {where}", fontsize=9)
+    chosen = [s["primary"]]
+    if settings.get("run_lengths") and settings.get("run_medians"):
+        runs = f"runs{max(settings['run_lengths'])}@{max(settings['run_medians'])}"
+        chosen += [runs] if runs in default["criteria"] else []
+    names = [c["cell"].replace("+", "+\n") for c in cells]
+    _ratio_panel(axes[1], names, [(k, [c["criteria"][k]["ratio"] for c in cells]) for k in chosen])
+    axes[1].set_title("world cells (one parameter at a time)", fontsize=9)
     fig.tight_layout()
     return [_save(fig, out / "sensitivity.png")]
 

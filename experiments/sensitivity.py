@@ -391,6 +391,13 @@ def _primary(settings: SensitivitySettings) -> str:
     return f"mode{_name(settings.shares[0])}@{settings.windows[0]}"
 
 
+def _strictest_runs(settings: dict[str, Any]) -> str | None:
+    """The run criterion with the longest runs over the most windows (the paper's reading)."""
+    if not settings.get("run_lengths") or not settings.get("run_medians"):
+        return None
+    return f"runs{max(settings['run_lengths'])}@{max(settings['run_medians'])}"
+
+
 def _row(values: dict[str, Any]) -> str:
     def mean(v: dict[str, Any]) -> str:
         if v.get("mean") is None:
@@ -411,10 +418,12 @@ def headline(res: Results) -> list[tuple[str, str]]:
     default = next((c for c in s["cells"] if c["cell"] == "default"), None)
     if default is not None:
         rows += [(f"default, {key}", _row(v)) for key, v in default["criteria"].items()]
+    chosen = [primary, *[k for k in s["criteria"] if k == _strictest_runs(res["settings"])]]
     rows += [
-        (f"{c['cell']}, {primary}", _row(c["criteria"][primary]))
+        (f"{c['cell']}, {key}", _row(c["criteria"][key]))
         for c in s["cells"]
         if c["cell"] != "default"
+        for key in chosen
     ]
     verify = [c["verify_share"] for c in s["cells"]]
     checked = [v for v in verify if v.get("mean") is not None]
