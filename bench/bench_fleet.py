@@ -1,17 +1,31 @@
 """Benchmark of a fleet: many agents stepping at once against one service or two shards.
 
-    .venv/bin/python bench/bench_fleet.py [--agents 1 10 100] [--steps-per-run 3000]
-        [--pg postgresql+psycopg://postgres@127.0.0.1:5432/test] [--out bench/results/fleet.json]
+    .venv/bin/python bench/bench_fleet.py [--agents 1 10 100] [--steps-per-run 20000]
+        [--pg postgresql+psycopg://postgres@127.0.0.1:5432/test] [--no-pg] [--no-sqlite]
+        [--shards 1 2] [--commit pipelined grouped baseline] [--out bench/results/fleet.json]
 
 A zenoh router (``sct router``'s router-mode session) runs in this process; the services are
-``sct serve`` code in processes of their own (spawn), connected to it as clients; one driver
-here steps all agents in lockstep: it publishes every agent's observation s(t), then waits for
-every action a(t), timing each agent's step from its publish to its action.  Figures per
-configuration: aggregate agent-steps/s and per-step latency (median, p99).  Configurations:
-1, 10, 100 agents; one service, or two shards (PostgreSQL only: on SQLite one service serves a
-file); the log on SQLite (a temporary file) or PostgreSQL (a fresh schema).  The baseline, in
-the same run, is the same service with group commit off (one transaction per message,
-``MAX_BURST = 1``).
+``sct serve`` code in processes of their own (spawn), connected to it as clients, and so is
+the driver, in a process of its own.  Every agent steps on its own in a closed loop: it
+publishes s(t), and the moment its a(t) arrives it publishes s(t+1); so the agents are not in
+lockstep, and an agent waits only on its own step.  The driver is harness and kept cheap: it
+declares one publisher per agent before it starts, encodes every observation before the clock
+starts, publishes the next one from the action's callback, and decodes of each action only
+its agent and t (a MessagePack struct decoder that skips the other fields).  An agent whose
+action does not come within a second sends its observation again (the service answers a
+retry with the action it logged; at the start, before the router has matched everything).
+
+Figures per configuration: aggregate agent-steps/s and per-step latency (publish of s(t) to
+arrival of a(t); median, p99), over the window in which every agent is past its warm-up
+steps and none has finished (steady state, all agents busy).  Configurations: 1, 10 and 100
+agents; one service, or two shards (PostgreSQL only: on SQLite one service serves a file, so
+there are no shards to share it); the log on SQLite (a temporary file) or PostgreSQL (a fresh
+schema, dropped afterwards).  Commit modes, all in the same run: ``pipelined`` (the default
+service: group commit, the burst's transaction committed by the service's log thread while
+the worker goes on with the next burst), ``grouped`` (group commit with the worker waiting for
+each commit: the service before pipelining), ``baseline`` (one transaction per message,
+``MAX_BURST = 1``, as before issue 15).  ``--synchronous-commit-off`` adds PostgreSQL rows
+with ``synchronous_commit = off`` (see docs/performance.md for what that risks).
 """
 
 from __future__ import annotations
@@ -21,6 +35,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import queue
 import signal
 import socket
 import tempfile
@@ -31,16 +46,24 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+import msgspec
 import numpy as np
 import zenoh
 
-from sct_model.events import ActionEvent, ObsEvent, RunEvent
+from sct_model.events import ObsEvent, RunEvent
 from sensorimotor.services import protocol, service
-from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.bus import BusSettings, open_session, undeclare_all
 from sensorimotor.services.daemon import ServeSettings
 from sensorimotor.services.daemon import main as serve
 
 SPAWN = mp.get_context("spawn")
+WARM_STEPS = 5
+"""Steps of each agent before the window opens (runs taken, publishers matched, caches)."""
+MODES = {
+    "pipelined": (service.MAX_BURST, True),
+    "grouped": (service.MAX_BURST, False),
+    "baseline": (1, False),
+}
 
 
 def free_port() -> int:
@@ -49,89 +72,124 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def shard(db: str, router: str, sid: str, burst: int) -> None:
+def shard(db: str, router: str, sid: str, burst: int, pipeline: bool) -> None:
     service.MAX_BURST = burst
+    service.PIPELINE = pipeline
+    if os.environ.get("TP_SWITCH"):
+        import sys
+
+        sys.setswitchinterval(float(os.environ["TP_SWITCH"]))
     bus = BusSettings(mode="client", connect=(router,))
     raise SystemExit(serve(ServeSettings(db=db, bus=bus, service_id=sid, snapshot_every=0)))
 
 
-def drive(session: zenoh.Session, n: int, steps: int, tag: str) -> dict[str, Any]:
+class _Action(msgspec.Struct):
+    agent: str
+    t: int
+
+
+def driver(router: str, n: int, steps: int, tag: str, out: Any) -> None:
+    """The agents' side, in a process of its own; puts its raw timings on ``out``."""
+    bus = BusSettings(mode="client", connect=(router,))
     agents = [f"{tag}-{i}" for i in range(n)]
-    arrived: dict[str, float] = {}
-    want = {"t": -1}
-    cond = threading.Condition()
-
-    def on_action(sample: zenoh.Sample) -> None:
-        action = protocol.decode_event(sample.payload.to_bytes())
-        if isinstance(action, ActionEvent) and action.t == want["t"]:
-            with cond:
-                arrived.setdefault(action.agent, time.perf_counter())
-                cond.notify_all()
-
-    sub = session.declare_subscriber(f"sct/{tag}-$*/action", on_action)
-    pubs = {
-        (a, k): session.declare_publisher(
-            protocol.key(a, k), congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        for a in agents
-        for k in ("run", "obs")
-    }
-    latencies: list[float] = []
-    try:
-        for i, a in enumerate(agents):
-            run = RunEvent(
-                run="bench",
-                agent=a,
-                world="toy",
-                n_actions=3,
-                n_sensors=4,
-                histories=(1, 2, 3),
-                seed=i,
+    last = WARM_STEPS + steps - 1
+    obs = [
+        [
+            protocol.encode_event(ObsEvent(run="bench", agent=a, t=t, s=(t + i) % 4))
+            for i, a in enumerate(agents)
+        ]
+        for t in range(last + 1)
+    ]
+    index = {a: i for i, a in enumerate(agents)}
+    at = [0] * n  # the step each agent waits for
+    sent = [0.0] * n
+    got: list[list[tuple[float, float]]] = [[] for _ in range(n)]  # (arrival, latency)
+    done = threading.Event()
+    finished = [0]
+    decode = msgspec.msgpack.Decoder(_Action).decode
+    clock = time.perf_counter
+    with open_session(bus) as session:
+        pubs = [
+            session.declare_publisher(
+                protocol.key(a, "obs"), congestion_control=zenoh.CongestionControl.BLOCK
             )
-            pubs[(a, "run")].put(protocol.encode_event(run))
-        started = None
-        for t in range(steps + 1):  # step 0 warms up (runs taken, publishers matched)
-            with cond:
-                arrived.clear()
-                want["t"] = t
-            sent = {}
-            obs = {
-                a: protocol.encode_event(ObsEvent(run="bench", agent=a, t=t, s=(t + i) % 4))
-                for i, a in enumerate(agents)
-            }
-            deadline = time.perf_counter() + 60
-            while True:
-                for a in agents:
-                    if a not in arrived:
-                        sent.setdefault(a, time.perf_counter())
-                        pubs[(a, "obs")].put(obs[a])
-                with cond:
-                    cond.wait_for(lambda: len(arrived) == n, 1.0 if t == 0 else 5.0)
-                    if len(arrived) == n:
-                        break
-                if time.perf_counter() > deadline:
-                    raise RuntimeError(f"step {t}: {n - len(arrived)} agents got no action")
-            if t == 0:
-                started = time.perf_counter()
-                continue
-            latencies += [arrived[a] - sent[a] for a in agents]
-        assert started is not None
-        seconds = time.perf_counter() - started
-    finally:
-        sub.undeclare()
-        for p in pubs.values():
-            p.undeclare()
-    lat = np.array(latencies) * 1000
+            for a in agents
+        ]
+
+        def on_action(sample: zenoh.Sample) -> None:
+            now = clock()
+            action = decode(sample.payload.to_bytes())
+            i = index.get(action.agent)
+            if i is None or action.t != at[i]:
+                return  # a repeated answer to a retry
+            got[i].append((now, now - sent[i]))
+            if action.t == last:
+                at[i] = -1
+                finished[0] += 1
+                if finished[0] == n:
+                    done.set()
+                return
+            t = at[i] = action.t + 1
+            sent[i] = clock()
+            pubs[i].put(obs[t][i])
+
+        sub = session.declare_subscriber(f"sct/{tag}-$*/action", on_action)
+        try:
+            for i, a in enumerate(agents):
+                run = RunEvent(
+                    run="bench",
+                    agent=a,
+                    world="toy",
+                    n_actions=3,
+                    n_sensors=4,
+                    histories=(1, 2, 3),
+                    seed=i,
+                )
+                session.put(protocol.key(a, "run"), protocol.encode_event(run))
+            seen = [-2] * n
+            cpu = time.process_time()
+            for i in range(n):
+                sent[i] = clock()
+                pubs[i].put(obs[0][i])
+            deadline = time.monotonic() + 120
+            while not done.wait(1.0):  # retry an agent that got no action for a second
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{n - finished[0]} agents did not finish")
+                for i in range(n):
+                    t = at[i]
+                    if t >= 0 and t == seen[i]:
+                        pubs[i].put(obs[t][i])
+                    seen[i] = t
+        finally:
+            undeclare_all([sub, *pubs])
+    out.put((got, time.process_time() - cpu))
+
+
+def figures(got: list[list[tuple[float, float]]], steps: int) -> dict[str, Any]:
+    """Steady-state figures: the window from when the last agent is past its warm-up to when
+    the first agent has finished, the steps that arrived within it."""
+    opened = max(g[WARM_STEPS - 1][0] for g in got)
+    closed = min(g[-1][0] for g in got)
+    inside = [lat for g in got for (arrived, lat) in g if opened < arrived <= closed]
+    lat = np.array(inside) * 1000
     return {
-        "agents": n,
+        "agents": len(got),
         "steps": steps,
-        "agent_steps_per_s": round(n * steps / seconds, 1),
+        "window_s": round(closed - opened, 3),
+        "window_agent_steps": len(inside),
+        "agent_steps_per_s": round(len(inside) / (closed - opened), 1),
         "median_ms": round(float(np.median(lat)), 3),
         "p99_ms": round(float(np.percentile(lat, 99)), 3),
     }
 
 
-def pg_schema(url: str) -> str:
+def cpu_seconds(pid: int | None) -> float:
+    """CPU time (user and system) a process has used so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def pg_schema(url: str) -> tuple[str, str]:
     import psycopg
 
     schema = f"sct_bench_{uuid.uuid4().hex[:10]}"
@@ -139,15 +197,25 @@ def pg_schema(url: str) -> str:
     with psycopg.connect(plain, autocommit=True) as conn:
         conn.execute(f'CREATE SCHEMA "{schema}"')
     sep = "&" if "?" in url else "?"
-    return f"{url}{sep}options={quote(f'-csearch_path={schema}')}"
+    return f"{url}{sep}options={quote(f'-csearch_path={schema}')}", schema
 
 
-def one(db: str, shards: int, agents: int, steps: int, burst: int) -> dict[str, Any]:
+def drop_schema(url: str, schema: str) -> None:
+    import psycopg
+
+    plain = url.replace("postgresql+psycopg://", "postgresql://", 1)
+    with psycopg.connect(plain, autocommit=True) as conn:
+        conn.execute(f'DROP SCHEMA "{schema}" CASCADE')
+
+
+def one(db: str, shards: int, agents: int, steps: int, mode: str) -> dict[str, Any]:
+    burst, pipeline = MODES[mode]
     router = f"tcp/127.0.0.1:{free_port()}"
     bus = BusSettings(mode="router", listen=(router,))
     with open_session(bus) as session:
         procs = [
-            SPAWN.Process(target=shard, args=(db, router, f"s{k}", burst)) for k in range(shards)
+            SPAWN.Process(target=shard, args=(db, router, f"s{k}", burst, pipeline))
+            for k in range(shards)
         ]
         for p in procs:
             p.start()
@@ -158,7 +226,34 @@ def one(db: str, shards: int, agents: int, steps: int, burst: int) -> dict[str, 
                 if sum(r.ok is not None for r in live) >= shards:
                     break
                 time.sleep(0.2)
-            return drive(session, agents, steps, f"b{uuid.uuid4().hex[:6]}")
+            out = SPAWN.Queue()
+            cpu = sum(cpu_seconds(p.pid) for p in procs)
+            tag = f"b{uuid.uuid4().hex[:6]}"
+            drv = SPAWN.Process(target=driver, args=(router, agents, steps, tag, out))
+            drv.start()
+            got: Any = None
+            while got is None:
+                try:
+                    got = out.get(timeout=1.0)
+                except queue.Empty:
+                    if not drv.is_alive():
+                        raise RuntimeError(
+                            f"the driver failed (exit code {drv.exitcode})"
+                        ) from None
+            drv.join(30)
+            cpu = sum(cpu_seconds(p.pid) for p in procs) - cpu
+            if os.environ.get("TP_THREADS"):
+                for p in procs:
+                    for task in sorted(Path(f"/proc/{p.pid}/task").iterdir()):
+                        comm = (task / "comm").read_text().strip()
+                        f = (task / "stat").read_text().rsplit(")", 1)[1].split()
+                        print(p.pid, task.name, comm, (int(f[11]) + int(f[12])))
+            timings, driver_cpu = got
+            row = figures(timings, steps)
+            done = agents * (steps + WARM_STEPS)
+            row["service_cpu_us_per_step"] = round(cpu / done * 1e6, 1)
+            row["driver_cpu_us_per_step"] = round(driver_cpu / done * 1e6, 1)
+            return row
         finally:
             for p in procs:
                 if p.pid is not None and p.is_alive():
@@ -169,29 +264,59 @@ def one(db: str, shards: int, agents: int, steps: int, burst: int) -> dict[str, 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--agents", type=int, nargs="+", default=[1, 10, 100])
-    ap.add_argument("--steps-per-run", type=int, default=3000, help="agent-steps per figure")
+    ap.add_argument("--steps-per-run", type=int, default=20000, help="agent-steps per figure")
     ap.add_argument("--pg", default="postgresql+psycopg://postgres@127.0.0.1:5432/test")
     ap.add_argument("--no-pg", action="store_true")
+    ap.add_argument("--no-sqlite", action="store_true")
+    ap.add_argument("--shards", type=int, nargs="+", default=[1, 2], help="on PostgreSQL")
+    ap.add_argument("--commit", nargs="+", default=list(MODES), choices=list(MODES))
+    ap.add_argument(
+        "--synchronous-commit-off",
+        action="store_true",
+        help="also PostgreSQL with synchronous_commit = off (pipelined only)",
+    )
     ap.add_argument("--out", type=Path, default=Path("bench/results/fleet.json"))
     args = ap.parse_args()
+    backends = [b for b, off in (("sqlite", args.no_sqlite), ("postgresql", args.no_pg)) if not off]
+    runs: list[tuple[str, int, str, bool]] = []
+    for backend in backends:
+        for shards in args.shards if backend == "postgresql" else [1]:
+            runs += [(backend, shards, mode, False) for mode in args.commit]
+            if backend == "postgresql" and args.synchronous_commit_off:
+                runs.append((backend, shards, "pipelined", True))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for backend in ("sqlite", *(() if args.no_pg else ("postgresql",))):
-            for shards in (1, 2) if backend == "postgresql" else (1,):
-                for agents in args.agents:
-                    steps = max(20, args.steps_per_run // agents)
-                    for burst, name in ((service.MAX_BURST, "group commit"), (1, "baseline")):
-                        if backend == "sqlite":
-                            db = str(Path(tmp) / f"{uuid.uuid4().hex}.db")
-                        else:
-                            db = pg_schema(args.pg)
-                        row = {"log": backend, "shards": shards, "commit": name}
-                        row |= one(db, shards, agents, steps, burst)
-                        print(json.dumps(row), flush=True)
-                        rows.append(row)
+        for backend, shards, mode, async_commit in runs:
+            for agents in args.agents:
+                steps = max(20, args.steps_per_run // agents)
+                schema = None
+                if backend == "sqlite":
+                    db = str(Path(tmp) / f"{uuid.uuid4().hex}.db")
+                else:
+                    db, schema = pg_schema(args.pg)
+                    if async_commit:
+                        db += quote(" -csynchronous_commit=off")
+                try:
+                    row: dict[str, Any] = {"log": backend, "shards": shards, "commit": mode}
+                    if async_commit:
+                        row["synchronous_commit"] = "off"
+                    row |= one(db, shards, agents, steps, mode)
+                finally:
+                    if schema is not None:
+                        drop_schema(args.pg, schema)
+                print(json.dumps(row), flush=True)
+                rows.append(row)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
-        json.dumps({"machine": platform.platform(), "cpus": os.cpu_count(), "rows": rows}, indent=1)
+        json.dumps(
+            {
+                "machine": platform.platform(),
+                "cpus": os.cpu_count(),
+                "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "rows": rows,
+            },
+            indent=1,
+        )
         + "\n"
     )
 

@@ -10,6 +10,8 @@ It is a counter-based Philox generator: the key is the run's seed, the counter s
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 _MASK64 = (1 << 64) - 1
@@ -25,19 +27,22 @@ class DecisionRNG:
         self._key = np.array([seed & _MASK64, seed >> 64], dtype=np.uint64)
         self._bits = np.random.Philox(key=self._key)
         self._generator = np.random.Generator(self._bits)
-        self._empty = np.zeros(4, dtype=np.uint64)
-
-    def at(self, episode: int, t: int) -> np.random.Generator:
-        """The generator for decision a(t) of episode ``episode`` (counted from 1)."""
-        self._bits.state = {
+        self._counter = np.zeros(4, dtype=np.uint64)
+        self._state: Any = {
             "bit_generator": "Philox",
-            "state": {
-                "counter": np.array([t & _MASK64, episode & _MASK64, 0, 0], dtype=np.uint64),
-                "key": self._key,
-            },
-            "buffer": self._empty,
+            "state": {"counter": self._counter, "key": self._key},
+            "buffer": np.zeros(4, dtype=np.uint64),
             "buffer_pos": 4,
             "has_uint32": 0,
             "uinteger": 0,
         }
+        """The state set for each decision: the generator copies it in; only the counter's
+        first two words change (no arrays or dicts made per decision)."""
+
+    def at(self, episode: int, t: int) -> np.random.Generator:
+        """The generator for decision a(t) of episode ``episode`` (counted from 1)."""
+        counter = self._counter
+        counter[0] = t & _MASK64
+        counter[1] = episode & _MASK64
+        self._bits.state = self._state
         return self._generator

@@ -37,11 +37,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import msgspec
 
-from sct_model.events import Event, EventError, event_from_dict, event_to_dict
+from sct_model.events import (
+    SCHEMA_VERSION,
+    ActionEvent,
+    Event,
+    EventError,
+    ObsEvent,
+    event_from_dict,
+    event_to_dict,
+)
 from sensorimotor.services.limits import DEFAULT_LIMITS, INT64_MAX, INT64_MIN, Limits, key_space
 
 ROOT = "sct"
@@ -65,7 +73,21 @@ _Value = _Leaf | dict[str, _Leaf]
 _Message = dict[str, _Value]
 """The shape of every inbound message: what msgspec checks while it decodes."""
 
+
+class _PlainObs(msgspec.Struct, forbid_unknown_fields=True):
+    """An observation with nothing but its step (the hot path of :func:`decode_event`)."""
+
+    kind: Literal["obs"]
+    run: str
+    agent: str
+    v: _Int64
+    t: _Int64
+    s: _Int64
+    object: str | None = None
+
+
 _encoder = msgspec.msgpack.Encoder()
+_plain_obs = msgspec.msgpack.Decoder(_PlainObs).decode
 _decoder = msgspec.msgpack.Decoder()
 _inbound_decoder = msgspec.msgpack.Decoder(_Message)
 MAX_REPLY = 64 * 1024 * 1024
@@ -104,6 +126,19 @@ def encode(message: dict[str, Any]) -> bytes:
 
 
 def encode_event(event: Event) -> bytes:
+    if type(event) is ActionEvent and event.episode is not None:  # the hot path: the same map
+        return _encoder.encode(
+            {
+                "kind": "action",
+                "run": event.run,
+                "agent": event.agent,
+                "v": event.v,
+                "t": event.t,
+                "a": event.a,
+                "mode": event.mode,
+                "episode": event.episode,
+            }
+        )
     return _encoder.encode(event_to_dict(event))
 
 
@@ -154,6 +189,10 @@ def decode_event(
 ) -> Event:
     """The event in ``payload``; checks it belongs to ``agent`` and ``topic`` when given, and
     that it is within ``limits``."""
+    if topic == "obs" and len(payload) <= limits.max_payload:
+        plain = _decode_plain_obs(payload)
+        if plain is not None and (agent is None or plain.agent == agent):
+            return plain
     message = decode_message(payload, limits)
     check_limits(message, limits)
     try:
@@ -169,6 +208,22 @@ def decode_event(
     if topic is not None and KIND_TOPIC.get(event.kind) != topic:
         raise ProtocolError(f"{event.kind} event on topic {topic!r}", "wrong-key")
     return event
+
+
+def _decode_plain_obs(payload: bytes) -> ObsEvent | None:
+    """The hot path: an observation of the current schema version with no raw measurement
+    and no mask, decoded straight into its fields; None for anything else (or anything wrong
+    with it), which the general path then decodes, or refuses with its reason."""
+    try:
+        m = _plain_obs(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    if m.v != SCHEMA_VERSION:
+        return None
+    try:
+        return ObsEvent(run=m.run, agent=m.agent, v=m.v, t=m.t, s=m.s, object=m.object)
+    except EventError:
+        return None
 
 
 def _check_size(payload: bytes, limit: int) -> None:

@@ -73,6 +73,13 @@ CHANNEL_CAPACITY = 1 << 16
 """Messages the inbound channel holds; a full channel holds up the session's receiving."""
 MAX_BURST = 512
 """Messages the worker handles at most before it commits what they logged (group commit)."""
+PIPELINE: bool | None = None
+"""Commit each burst in the service's log thread while the worker handles the next one: True,
+False, or None for where the commit waits on a server (PostgreSQL: yes; SQLite: no, see the
+module doc)."""
+MAX_QUEUED = 4 * MAX_BURST
+"""Messages' events handed to the log thread and not yet committed, at most: the worker waits
+for the log thread beyond that."""
 
 
 @dataclass
@@ -145,8 +152,15 @@ class SMCService:
         limits: Limits = DEFAULT_LIMITS,
         parking: Parking | None = None,
         ownership: Ownership | None = None,
+        pipeline: bool | None = None,
     ) -> None:
         self.session = session
+        if pipeline is None:
+            pipeline = PIPELINE
+        if pipeline is None:
+            pipeline = getattr(recorder, "dialect", None) == "postgresql"
+        self.pipeline = pipeline
+        """Whether the running service commits in its log thread (see the module doc)."""
         self.limits = limits
         self.rejections = Rejections(log)
         self._parking = parking
@@ -173,6 +187,15 @@ class SMCService:
         self._grouped_events: list[list[Event]] = []
         self._grouped_actions: list[tuple[int, ActionEvent]] = []
         """Each action with the number of grouped appends that must commit before it."""
+        self._db = threading.Lock()
+        """Held by whoever uses the log's connection while the log thread runs."""
+        self._handed = threading.Condition()
+        self._queue: list[tuple[list[list[Event]], list[tuple[int, ActionEvent]]]] = []
+        """Bursts handed to the log thread, oldest first (under ``_handed``)."""
+        self._queued = 0
+        self._committing = False
+        self._logger: threading.Thread | None = None
+        self._closing_log = False
         self._marks = threading.Condition()
         self._marks_sent = 0
         self._marks_seen = 0
@@ -204,6 +227,9 @@ class SMCService:
         self._declared.append(self._inbound)
         self._declared.append(s.declare_queryable(protocol.key("*", "state"), self._answer))
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
+        if self.pipeline:
+            self._logger = threading.Thread(target=self._log_bursts, name="sct-log", daemon=True)
+            self._logger.start()
         self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
         self._worker.start()
         if self.limits.abandon_after_s > 0 or self._parks():
@@ -224,8 +250,10 @@ class SMCService:
             self._tell_worker(b"stop")
             self._worker.join()
             self._worker = None
+            self._stop_logger()
             if self.failed is None:  # after a failure the fold may be ahead of the log
                 self.take_snapshot()
+        self._stop_logger()
         undeclare_all([*reversed(self._declared), *self._publishers.values()])
         self._declared.clear()
         self._publishers.clear()
@@ -258,10 +286,11 @@ class SMCService:
             return  # with agents parked the fold is not all of the log: the next one will be
         with self._lock:
             self._flush()
-            seq = self.recorder.last_seq()
-            if seq == 0:
-                return
-            self._snapshot(self.fold, seq)
+            with self._db:
+                seq = self.recorder.last_seq()
+                if seq == 0:
+                    return
+                self._snapshot(self.fold, seq)
             self.stats.snapshots += 1
             self._since_snapshot = 0
 
@@ -304,7 +333,9 @@ class SMCService:
                 burst = 0
                 self._commit_burst()  # nothing more waiting: commit, then publish
                 continue
-            if sample is None and self.spin_s > 0:
+            if sample is None and self.spin_s > 0 and not self._queue and not self._committing:
+                # (while the log thread commits, the next messages wait for its answers: the
+                # worker sleeps and leaves the CPU to it, the bus and the agents)
                 sample = self._spin(inbound)
             if sample is None:
                 try:
@@ -314,14 +345,12 @@ class SMCService:
             key_expr = str(sample.key_expr)
             if key_expr == self._own_key:
                 self._commit_burst()  # a mark means handled and published; a stop, all of it
+                self._drain()
                 try:
                     if self._own_message(sample.payload.to_bytes()):
                         return
                 except StorageFailure as exc:
-                    log.error("stopping: %s", exc)
-                    with self._marks:
-                        self.failed = exc
-                        self._marks.notify_all()
+                    self._fail(exc)
                 continue
             if self.failed is not None or key_expr.count("/") != 2:
                 continue  # not sct/<agent>/<topic>; anything after a failure
@@ -342,44 +371,122 @@ class SMCService:
         return bool(self._grouped_events or self._grouped_actions)
 
     def _commit_burst(self) -> None:
-        """Append what the burst logged in one transaction, then publish its actions."""
+        """Append what the burst logged in one transaction, then publish its actions: in the
+        log thread where it runs (the worker goes on with the next burst), else here."""
         self._grouping = False
         if self.failed is not None:  # nothing more is stored or published
             self._grouped_events, self._grouped_actions = [], []
         if not self._grouped:
             return
         try:
-            with self._lock:
-                self._flush()
+            if self._logger is not None:
+                self._hand_over()
+            else:
+                with self._lock:
+                    self._flush()
         except StorageFailure as exc:
-            log.error("stopping: %s", exc)
-            with self._marks:
-                self.failed = exc
-                self._marks.notify_all()
+            self._fail(exc)
+
+    def _fail(self, exc: BaseException) -> None:
+        log.error("stopping: %s", exc)
+        with self._marks:
+            self.failed = exc
+            self._marks.notify_all()
+        with self._handed:
+            self._handed.notify_all()
 
     def _flush(self) -> None:
         """(With the lock held.) Commit the grouped events in one transaction, then publish
-        the actions.  Where that transaction fails, each message's events are committed
-        alone, in order, each followed by its actions, up to the one that fails (so what
-        was stored before a full disk is still answered); that one stops the service."""
+        the actions; with the log thread, wait until it has done so with all it was given.
+        Raises :class:`StorageFailure` where the log failed."""
+        if self._logger is not None:
+            if self._grouped:
+                self._hand_over()
+            self._drain()
+            if self.failed is not None:
+                raise StorageFailure(f"the log failed before: {self.failed}")
+            return
         groups, self._grouped_events = self._grouped_events, []
         actions, self._grouped_actions = self._grouped_actions, []
-        grouping, self._grouping = self._grouping, False
-        try:
-            if groups:
-                try:
-                    self._append([e for group in groups for e in group])
-                except StorageFailure:
-                    if len(groups) == 1:
-                        raise
-                    for i, group in enumerate(groups):
-                        self._append(group)
-                        while actions and actions[0][0] <= i + 1:
-                            self._put(actions.pop(0)[1])
-            for _after, action in actions:
-                self._put(action)
-        finally:
-            self._grouping = grouping
+        with self._db:
+            self._store(groups, actions)
+
+    def _store(self, groups: list[list[Event]], actions: list[tuple[int, ActionEvent]]) -> None:
+        """(With ``_db`` held.) Commit ``groups`` (each message's events) in one transaction,
+        then publish ``actions``.  Where that transaction fails, each message's events are
+        committed alone, in order, each followed by its actions, up to the one that fails (so
+        what was stored before a full disk is still answered); that one stops the service."""
+        if groups:
+            try:
+                self._store_events([e for group in groups for e in group])
+            except StorageFailure:
+                if len(groups) == 1:
+                    raise
+                for i, group in enumerate(groups):
+                    self._store_events(group)
+                    while actions and actions[0][0] <= i + 1:
+                        self._put(actions.pop(0)[1])
+        for _after, action in actions:
+            self._put(action)
+
+    # -- the log thread -------------------------------------------------------------------
+    def _hand_over(self) -> None:
+        """Give the burst to the log thread, which commits it after those given before it
+        (the worker waits only while the thread holds :data:`MAX_QUEUED` messages)."""
+        burst = (self._grouped_events, self._grouped_actions)
+        self._grouped_events, self._grouped_actions = [], []
+        with self._handed:
+            self._handed.wait_for(lambda: self._queued < MAX_QUEUED or self.failed is not None)
+            self._queue.append(burst)
+            self._queued += len(burst[0]) + len(burst[1])
+            self._handed.notify_all()
+
+    def _drain(self) -> None:
+        """Wait until the log thread has committed and published everything given to it."""
+        if self._logger is None:
+            return
+        with self._handed:
+            self._handed.wait_for(lambda: not (self._queue or self._committing))
+
+    def _log_bursts(self) -> None:
+        """The log thread: every burst waiting is committed in one transaction (so bursts
+        that pile up while a commit waits for the disk share the next one), then their
+        actions are published, all in the order the worker handed them over.  After a
+        failure of the log nothing more is stored or published."""
+        while True:
+            with self._handed:
+                self._handed.wait_for(lambda: bool(self._queue) or self._closing_log)
+                if not self._queue:
+                    return
+                bursts, self._queue = self._queue, []
+                self._committing = True
+            groups: list[list[Event]] = []
+            actions: list[tuple[int, ActionEvent]] = []
+            for burst_groups, burst_actions in bursts:
+                actions += [(after + len(groups), action) for after, action in burst_actions]
+                groups += burst_groups
+            try:
+                if self.failed is None:
+                    with self._db:
+                        self._store(groups, actions)
+            except Exception as exc:  # the log or the bus failed: stop (a restart resumes)
+                self._fail(exc)
+            finally:
+                with self._handed:
+                    self._committing = False
+                    self._queued -= sum(len(g) + len(a) for g, a in bursts)
+                    self._handed.notify_all()
+
+    def _stop_logger(self) -> None:
+        """Let the log thread commit what it was given, and end it."""
+        if self._logger is None:
+            return
+        with self._handed:
+            self._closing_log = True
+            self._handed.notify_all()
+        self._logger.join()
+        self._logger = None
+        self._closing_log = False
 
     def _spin(self, inbound: Any) -> Any:
         """Poll for the next message for ``spin_s``, giving up the CPU between polls."""
@@ -442,9 +549,10 @@ class SMCService:
             if agent in self._owned:  # taken meanwhile, for a state query
                 return True
             try:
-                if not own.claim(agent):
-                    return False
-                states = own.load(self.fold, agent)
+                with self._db:  # the connection the log thread appends with
+                    if not own.claim(agent):
+                        return False
+                    states = own.load(self.fold, agent)
             except Exception as exc:  # holding a lock on an agent it cannot serve: stop
                 raise StorageFailure(f"could not take agent {agent!r} from the log: {exc}") from exc
             for key in [k for k in self.fold.agents if k[1] == agent]:
@@ -477,13 +585,15 @@ class SMCService:
         if self._parking is None or not self._parks():
             return
         now, seq = time.monotonic(), None
+        self._drain()  # a parked agent's snapshot covers all of its events
         for slot in list(self._slots.values()):
             if now - slot.seen < self.limits.idle_after_s:
                 continue
-            seq = self.recorder.last_seq() if seq is None else seq
             key = (slot.run, slot.agent)
             try:
-                self._parking.park(self.fold, self.fold.agents[key], seq)
+                with self._db:
+                    seq = self.recorder.last_seq() if seq is None else seq
+                    self._parking.park(self.fold, self.fold.agents[key], seq)
             except Exception as exc:  # it stays in memory; the log is the truth anyway
                 self.rejections.add("park-failed", slot.agent, str(exc))
                 continue
@@ -496,7 +606,8 @@ class SMCService:
         away = self._away.get(agent)
         if away is None or self._parking is None or (run is not None and away[0] != run):
             return None
-        st = self._parking.fetch(self.fold, away[0], agent)  # may fail: it stays parked
+        with self._db:
+            st = self._parking.fetch(self.fold, away[0], agent)  # may fail: it stays parked
         del self._away[agent]
         if st is None or st.ended:
             return None
@@ -644,6 +755,13 @@ class SMCService:
         if self._grouping:  # within a burst: committed with the rest of it
             self._grouped_events.append(events)
             return
+        self._drain()  # after what the log thread was given
+        if self.failed is not None:
+            raise StorageFailure(f"the log failed before: {self.failed}")
+        with self._db:
+            self._store_events(events)
+
+    def _store_events(self, events: list[Event]) -> None:
         try:
             receipt = self.recorder.append(events)
         except Exception as exc:  # nothing of it is stored: stop before acknowledging it
@@ -661,7 +779,8 @@ class SMCService:
             return
         self._flush()  # the snapshot covers the log: what the burst holds goes there first
         if self._snapshot is not None:
-            self._snapshot(self.fold, self.recorder.last_seq())
+            with self._db:
+                self._snapshot(self.fold, self.recorder.last_seq())
             self.stats.snapshots += 1
         self._since_snapshot = 0
 
@@ -669,6 +788,7 @@ class SMCService:
         if self._grouping:  # within a burst: after its commit (of what was logged before it)
             self._grouped_actions.append((len(self._grouped_events), action))
             return
+        self._drain()  # after the commit of what the log thread holds
         self._put(action)
 
     def _put(self, action: ActionEvent) -> None:
@@ -733,9 +853,13 @@ class SMCService:
                 "service": self.id,
                 "stats": self.stats.as_dict(),
                 "rejected": self.rejections.as_dict(),
-                "last_seq": self.recorder.last_seq(),
+                "last_seq": self._last_seq(),
                 "agents": agents,
             }
+
+    def _last_seq(self) -> int:
+        with self._db:
+            return self.recorder.last_seq()
 
     def answers(self, agent: str) -> bool:
         """Whether this service answers ``agent`` (with ownership: it owns it)."""

@@ -13,6 +13,7 @@ writer per stream (run, agent): the episode count is cached per stream.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -55,6 +56,20 @@ def _insert_rows(insert_one: str, n: int) -> str:
     """The single-row INSERT ... VALUES (?, ...) extended to ``n`` rows."""
     head, values = insert_one.rsplit(" VALUES ", 1)
     return f"{head} VALUES {', '.join([values] * n)}"
+
+
+def _column_arrays(rows: list[tuple[Any, ...]]) -> list[Any]:
+    """The rows as one array per column for :attr:`Statements.insert_columns`: the integer
+    columns as PostgreSQL array literals (cheaper to send than lists the driver adapts), the
+    payloads as a list where some are text (the driver quotes them)."""
+    columns = list(zip(*rows, strict=True))
+    arrays: list[Any] = ["{" + ",".join(map(str, column)) + "}" for column in columns[:-1]]
+    payloads = columns[-1]
+    if any(p is not None for p in payloads):
+        arrays.append(list(payloads))
+    else:
+        arrays.append("{" + ",".join(["NULL"] * len(payloads)) + "}")
+    return arrays
 
 
 class SqlLog:
@@ -184,61 +199,71 @@ class SqlLog:
         restarted: set[int] = set()
         at = now_ms()
         rows: list[tuple[Any, ...]] = []
+        # on PostgreSQL many rows go in one statement, sent with BEGIN and the table lock in
+        # one round trip (libpq's pipeline mode): two round trips with the COMMIT, not five
+        many = sql.insert_columns is not None and len(events) > 1
+        pipeline = dbapi.pipeline() if many else contextlib.nullcontext()
         try:
-            cur.execute(sql.begin_write)
-            for event in events:
-                parts = encode(event)
-                name = (event.run, event.agent)
-                sid = self._streams.get(name) or new_streams.get(name)
-                if sid is None:
-                    sid = new_streams[name] = self._intern(
-                        cur, sql.insert_stream, sql.select_stream, name
-                    )
-                label = parts.label
-                lid = 0
-                if label is not None:
-                    lid = self._labels.get(label) or new_labels.get(label) or 0
-                    if not lid:
-                        lid = new_labels[label] = self._intern(
-                            cur, sql.insert_label, sql.select_label, (label,)
+            with pipeline:
+                cur.execute(sql.begin_write)
+                for event in events:
+                    parts = encode(event)
+                    name = (event.run, event.agent)
+                    sid = self._streams.get(name) or new_streams.get(name)
+                    if sid is None:
+                        sid = new_streams[name] = self._intern(
+                            cur, sql.insert_stream, sql.select_stream, name
                         )
-                counter = episodes.get(sid)
-                if counter is None:
-                    counter = episodes[sid] = self._episode_counter(cur, sid).copy()
-                ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
-                check_episode(event, ep)
-                if parts.kind == RUN:
-                    restarted.add(sid)
-                rows.append(
-                    (
-                        sid,
-                        ep,
-                        parts.kind,
-                        parts.v,
-                        parts.t,
-                        parts.x,
-                        lid,
-                        parts.dig,
-                        at,
-                        parts.payload,
+                    label = parts.label
+                    lid = 0
+                    if label is not None:
+                        lid = self._labels.get(label) or new_labels.get(label) or 0
+                        if not lid:
+                            lid = new_labels[label] = self._intern(
+                                cur, sql.insert_label, sql.select_label, (label,)
+                            )
+                    counter = episodes.get(sid)
+                    if counter is None:
+                        counter = episodes[sid] = self._episode_counter(cur, sid).copy()
+                    ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
+                    check_episode(event, ep)
+                    if parts.kind == RUN:
+                        restarted.add(sid)
+                    rows.append(
+                        (
+                            sid,
+                            ep,
+                            parts.kind,
+                            parts.v,
+                            parts.t,
+                            parts.x,
+                            lid,
+                            parts.dig,
+                            at,
+                            parts.payload,
+                        )
                     )
-                )
-            last = None
-            if self.dialect == "sqlite" and len(rows) <= 8:
-                # a few rows (an observation and its action): one execute each, and the seq
-                # of the last one stored is its rowid, with no query for max(seq)
-                stored = 0
-                for row in rows:
-                    cur.execute(sql.insert_event, row)
-                    if cur.rowcount > 0:
-                        stored += 1
-                        last = cur.lastrowid
-            else:
-                cur.executemany(sql.insert_event, rows)
-                stored = max(int(cur.rowcount), 0)
-            if not last:
-                cur.execute(sql.max_seq)
-                last = cur.fetchone()[0]
+                last = None
+                if self.dialect == "sqlite" and len(rows) <= 8:
+                    # a few rows (an observation and its action): one execute each, and the seq
+                    # of the last one stored is its rowid, with no query for max(seq)
+                    stored = 0
+                    for row in rows:
+                        cur.execute(sql.insert_event, row)
+                        if cur.rowcount > 0:
+                            stored += 1
+                            last = cur.lastrowid
+                elif many:
+                    # one statement (an array per column) instead of a round of one per row
+                    cur.execute(sql.insert_columns, _column_arrays(rows))
+                    count, last = cur.fetchone()
+                    stored = int(count)
+                else:
+                    cur.executemany(sql.insert_event, rows)
+                    stored = max(int(cur.rowcount), 0)
+                if not last:
+                    cur.execute(sql.max_seq)
+                    last = cur.fetchone()[0]
             if self.dialect == "sqlite":
                 cur.execute(sql.commit)
             else:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 COLUMNS = ("stream", "ep", "kind", "v", "t", "x", "label", "dig", "at", "payload")
 """The columns an append writes, in the order of its row tuples."""
@@ -22,6 +22,10 @@ class Statements:
     progressed: str
     opening: str
     max_seq: str = "SELECT max(seq) FROM sct_events"
+    insert_columns: str | None = None
+    """Where the dialect has one: an INSERT of many rows given as one array per column (in
+    the order of :data:`COLUMNS`), stored in the arrays' order; one statement for a batch,
+    whose one row is (rows stored, the last seq stored or NULL)."""
 
 
 def _marks(mark: str, n: int) -> str:
@@ -59,10 +63,20 @@ def _build(mark: str, begin: str, ignore_prefix: str, ignore_suffix: str) -> Sta
     )
 
 
+_PG_TYPES = ("int", "int", "smallint", "smallint", "bigint", "bigint", "int", "bigint", "bigint")
+_PG_INSERT_COLUMNS = (
+    f"WITH stored AS (INSERT INTO sct_events ({', '.join(COLUMNS)}) "
+    f"SELECT {', '.join(f'u.{c}' for c in COLUMNS)} FROM unnest("
+    + ", ".join([f"%s::{t}[]" for t in _PG_TYPES] + ["%s::text[]"])
+    + f") WITH ORDINALITY AS u({', '.join(COLUMNS)}, n) ORDER BY u.n "
+    "ON CONFLICT DO NOTHING RETURNING seq) SELECT count(*), max(seq) FROM stored"
+)
+
 STATEMENTS: dict[str, Statements] = {
     "sqlite": _build("?", "BEGIN IMMEDIATE", "OR IGNORE ", ""),
     # psycopg opens the transaction itself; the lock makes seq order equal commit order
-    "postgresql": _build(
-        "%s", "LOCK TABLE sct_events IN EXCLUSIVE MODE", "", " ON CONFLICT DO NOTHING"
+    "postgresql": replace(
+        _build("%s", "LOCK TABLE sct_events IN EXCLUSIVE MODE", "", " ON CONFLICT DO NOTHING"),
+        insert_columns=_PG_INSERT_COLUMNS,
     ),
 }
