@@ -77,6 +77,11 @@ PIPELINE: bool | None = None
 """Commit each burst in the service's log thread while the worker handles the next one: True,
 False, or None for where the commit waits on a server (PostgreSQL: yes; SQLite: no, see the
 module doc)."""
+SPARSE_S = 1.0
+"""An agent of another service silent this long is claimed even while a commit is in flight
+(see :meth:`SMCService._take`)."""
+MAX_REFUSED = 100_000
+"""Agents of other services remembered at most (then forgotten all at once)."""
 MAX_QUEUED = 4 * MAX_BURST
 """Messages' events handed to the log thread and not yet committed, at most: the worker waits
 for the log thread beyond that."""
@@ -195,6 +200,9 @@ class SMCService:
         self._queued = 0
         self._committing = False
         self._logger: threading.Thread | None = None
+        self._refused: dict[str, float] = {}
+        """With ``ownership``: agents another service owns -> when this one last did not
+        take it."""
         self._closing_log = False
         self._marks = threading.Condition()
         self._marks_sent = 0
@@ -518,7 +526,11 @@ class SMCService:
         self.stats.received += 1
         try:
             agent, topic = protocol.split_key(key_expr)
-            if self._ownership is not None and agent not in self._owned and not self._take(agent):
+            if (
+                self._ownership is not None
+                and agent not in self._owned
+                and not self._take(agent, topic)
+            ):
                 self.stats.foreign += 1  # another service's agent: it answers, not this one
                 return
             if topic == "control":
@@ -539,22 +551,39 @@ class SMCService:
         except Exception as exc:  # the service's own code failed on this message: drop it
             self._reject(key_expr, "internal", f"{type(exc).__name__}: {exc}", traceback=True)
 
-    def _take(self, agent: str) -> bool:
+    def _take(self, agent: str, topic: str | None = None) -> bool:
         """Own ``agent`` if nobody does (services/ownership.py): load every run of it from
         the shared log, so that a run another service was serving goes on where the log has
-        it.  False where another service owns it."""
+        it.  False where another service owns it.
+
+        The claim asks the database on the connection the log thread commits with.  For an
+        agent another service owns and steps right now (its messages come thick and fast),
+        the worker asks only while that connection is free, rather than wait for a commit in
+        flight; a new agent, a run announcement, or an agent silent for :data:`SPARSE_S`
+        (the retry of an adapter whose service went away) waits for it."""
         own = self._ownership
         assert own is not None
         with self._lock:
             if agent in self._owned:  # taken meanwhile, for a state query
                 return True
-            try:
-                with self._db:  # the connection the log thread appends with
-                    if not own.claim(agent):
-                        return False
-                    states = own.load(self.fold, agent)
+            now = time.monotonic()
+            refused = self._refused.get(agent)
+            wait = refused is None or topic in (None, "run") or now - refused > SPARSE_S
+            if not self._db.acquire(blocking=wait):
+                self._refused[agent] = now
+                return False
+            try:  # the connection the log thread appends with
+                if not own.claim(agent):
+                    if len(self._refused) >= MAX_REFUSED:
+                        self._refused.clear()
+                    self._refused[agent] = now
+                    return False
+                states = own.load(self.fold, agent)
             except Exception as exc:  # holding a lock on an agent it cannot serve: stop
                 raise StorageFailure(f"could not take agent {agent!r} from the log: {exc}") from exc
+            finally:
+                self._db.release()
+            self._refused.pop(agent, None)
             for key in [k for k in self.fold.agents if k[1] == agent]:
                 del self.fold.agents[key]
             self.fold.agents.update(states)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sct_model.events import ObsEvent, RewardEvent
+from sct_model.events import ActionEvent, ObsEvent, RewardEvent, event_to_dict
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusError, BusSettings, add_bus_arguments, settings_from_args
 
@@ -49,6 +49,52 @@ def test_malformed_messages_are_protocol_errors(
 ) -> None:
     with pytest.raises(protocol.ProtocolError, match=message):
         protocol.decode_event(payload, agent, topic)
+
+
+@pytest.mark.parametrize(
+    "message",
+    [
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": 4, "s": 1},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": 4, "s": 1, "object": "cup"},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 1, "t": 4, "s": 1},  # upcast
+        {"kind": "obs", "run": "r", "agent": "a1", "t": 4, "s": 1},  # no version
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": 4, "s": 1, "mask": [True, False]},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": True, "s": 1},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": -1, "s": 1},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": 2**63, "s": 1},
+        {"kind": "obs", "run": "r", "agent": "a/1", "v": 2, "t": 0, "s": 1},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 9, "t": 0, "s": 1},
+        {"kind": "obs", "run": "r", "agent": "a1", "v": 2, "t": 0, "s": 1, "extra": 1},
+        {"kind": "reward", "run": "r", "agent": "a1", "v": 2, "t": 0, "value": 1},
+    ],
+)
+def test_the_fast_path_of_observations_decodes_as_the_general_one(
+    message: dict[str, object],
+) -> None:
+    """An observation decoded on the obs topic (the hot path) gives the same event, or the
+    same error with the same reason, as the general decoder."""
+    payload = protocol.encode(message)
+
+    def outcome(topic: str | None) -> object:
+        try:
+            return protocol.decode_event(payload, "a1", topic)
+        except protocol.ProtocolError as exc:
+            return (exc.reason, str(exc))
+
+    general = outcome(None)
+    fast = outcome("obs")
+    if isinstance(general, ObsEvent):
+        assert fast == general
+    else:
+        assert isinstance(fast, tuple)
+        assert fast[0] == ("wrong-key" if message["kind"] != "obs" else general[0])  # type: ignore[index]
+
+
+@pytest.mark.parametrize("episode", [None, 1, 12])
+def test_actions_encode_as_their_dict(episode: int | None) -> None:
+    action = ActionEvent(run="r", agent="a1", t=5, a=2, mode="reward", episode=episode)
+    assert protocol.encode_event(action) == protocol.encode(event_to_dict(action))
+    assert protocol.decode_event(protocol.encode_event(action)) == action
 
 
 def test_control_messages() -> None:
