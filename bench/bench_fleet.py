@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/bench_fleet.py [--agents 1 10 100] [--steps-per-run 20000]
         [--pg postgresql+psycopg://postgres@127.0.0.1:5432/test] [--no-pg] [--no-sqlite]
-        [--shards 1 2] [--commit pipelined grouped baseline] [--out bench/results/fleet.json]
+        [--shards 1 2] [--commit pipelined grouped baseline] [--synchronous-commit-off]
+        [--repeat 1] [--max-steps 1000] [--out bench/results/fleet.json] [--merge]
 
 A zenoh router (``sct router``'s router-mode session) runs in this process; the services are
 ``sct serve`` code in processes of their own (spawn), connected to it as clients, and so is
@@ -38,6 +39,7 @@ import platform
 import queue
 import signal
 import socket
+import sys
 import tempfile
 import threading
 import time
@@ -75,10 +77,6 @@ def free_port() -> int:
 def shard(db: str, router: str, sid: str, burst: int, pipeline: bool) -> None:
     service.MAX_BURST = burst
     service.PIPELINE = pipeline
-    if os.environ.get("TP_SWITCH"):
-        import sys
-
-        sys.setswitchinterval(float(os.environ["TP_SWITCH"]))
     bus = BusSettings(mode="client", connect=(router,))
     raise SystemExit(serve(ServeSettings(db=db, bus=bus, service_id=sid, snapshot_every=0)))
 
@@ -242,12 +240,6 @@ def one(db: str, shards: int, agents: int, steps: int, mode: str) -> dict[str, A
                         ) from None
             drv.join(30)
             cpu = sum(cpu_seconds(p.pid) for p in procs) - cpu
-            if os.environ.get("TP_THREADS"):
-                for p in procs:
-                    for task in sorted(Path(f"/proc/{p.pid}/task").iterdir()):
-                        comm = (task / "comm").read_text().strip()
-                        f = (task / "stat").read_text().rsplit(")", 1)[1].split()
-                        print(p.pid, task.name, comm, (int(f[11]) + int(f[12])))
             timings, driver_cpu = got
             row = figures(timings, steps)
             done = agents * (steps + WARM_STEPS)
@@ -265,6 +257,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--agents", type=int, nargs="+", default=[1, 10, 100])
     ap.add_argument("--steps-per-run", type=int, default=20000, help="agent-steps per figure")
+    ap.add_argument("--max-steps", type=int, default=1000, help="steps of one agent at most")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per figure (the median)")
     ap.add_argument("--pg", default="postgresql+psycopg://postgres@127.0.0.1:5432/test")
     ap.add_argument("--no-pg", action="store_true")
     ap.add_argument("--no-sqlite", action="store_true")
@@ -276,36 +270,53 @@ def main() -> None:
         help="also PostgreSQL with synchronous_commit = off (pipelined only)",
     )
     ap.add_argument("--out", type=Path, default=Path("bench/results/fleet.json"))
+    ap.add_argument(
+        "--merge", action="store_true", help="keep the rows of --out this run does not redo"
+    )
     args = ap.parse_args()
     backends = [b for b, off in (("sqlite", args.no_sqlite), ("postgresql", args.no_pg)) if not off]
-    runs: list[tuple[str, int, str, bool]] = []
+    configs: list[tuple[str, int, str, bool]] = []
     for backend in backends:
         for shards in args.shards if backend == "postgresql" else [1]:
-            runs += [(backend, shards, mode, False) for mode in args.commit]
+            configs += [(backend, shards, mode, False) for mode in args.commit]
             if backend == "postgresql" and args.synchronous_commit_off:
-                runs.append((backend, shards, "pipelined", True))
+                configs.append((backend, shards, "pipelined", True))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for backend, shards, mode, async_commit in runs:
-            for agents in args.agents:
-                steps = max(20, args.steps_per_run // agents)
-                schema = None
-                if backend == "sqlite":
-                    db = str(Path(tmp) / f"{uuid.uuid4().hex}.db")
-                else:
-                    db, schema = pg_schema(args.pg)
-                    if async_commit:
-                        db += quote(" -csynchronous_commit=off")
-                try:
-                    row: dict[str, Any] = {"log": backend, "shards": shards, "commit": mode}
-                    if async_commit:
-                        row["synchronous_commit"] = "off"
-                    row |= one(db, shards, agents, steps, mode)
-                finally:
-                    if schema is not None:
-                        drop_schema(args.pg, schema)
+        for agents in args.agents:
+            steps = max(20, min(args.max_steps, args.steps_per_run // agents))
+            tries: dict[tuple[str, int, str, bool], list[dict[str, Any]]] = {}
+            for _ in range(args.repeat):  # the configurations in turn, so that they share the
+                for config in configs:  # machine's moods alike
+                    backend, shards, mode, async_commit = config
+                    n = steps if mode != "baseline" else max(20, steps // 4)
+                    schema = None
+                    if backend == "sqlite":
+                        db = str(Path(tmp) / f"{uuid.uuid4().hex}.db")
+                    else:
+                        db, schema = pg_schema(args.pg)
+                        if async_commit:
+                            db += quote(" -csynchronous_commit=off")
+                    try:
+                        tries.setdefault(config, []).append(one(db, shards, agents, n, mode))
+                    finally:
+                        if schema is not None:
+                            drop_schema(args.pg, schema)
+            for config, got in tries.items():
+                backend, shards, mode, async_commit = config
+                row: dict[str, Any] = {"log": backend, "shards": shards, "commit": mode}
+                if async_commit:
+                    row["synchronous_commit"] = "off"
+                got.sort(key=lambda r: float(r["agent_steps_per_s"]))
+                row |= got[len(got) // 2]
+                row["runs_agent_steps_per_s"] = [r["agent_steps_per_s"] for r in got]
                 print(json.dumps(row), flush=True)
                 rows.append(row)
+    if args.merge and args.out.exists():
+        redone = {_key(r) for r in rows}
+        old = json.loads(args.out.read_text())["rows"]
+        rows = [r for r in old if _key(r) not in redone] + rows
+    rows.sort(key=_order)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
         json.dumps(
@@ -313,12 +324,28 @@ def main() -> None:
                 "machine": platform.platform(),
                 "cpus": os.cpu_count(),
                 "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "command": "bench/bench_fleet.py " + " ".join(sys.argv[1:]),
                 "rows": rows,
             },
             indent=1,
         )
         + "\n"
     )
+
+
+def _key(row: dict[str, Any]) -> tuple[Any, ...]:
+    return (
+        row["log"],
+        row["shards"],
+        row["commit"],
+        row.get("synchronous_commit", "on"),
+        row["agents"],
+    )
+
+
+def _order(row: dict[str, Any]) -> tuple[Any, ...]:
+    log, shards, commit, sync, agents = _key(row)
+    return (log != "sqlite", shards, sync, agents, list(MODES).index(commit))
 
 
 if __name__ == "__main__":
