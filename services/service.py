@@ -15,6 +15,16 @@ them in arrival order, so an agent's events are folded in the order they are log
 :data:`MAX_BURST`) before it appends what they logged, all agents' events in one transaction,
 and only after that commit publishes the burst's actions; so many agents' decisions share one
 commit instead of each waiting on the others' (a lone message is a burst of one).
+**Pipelining** (:data:`PIPELINE`; by default on PostgreSQL, where a commit waits for the
+server's disk): the worker hands each burst to the service's log thread, which commits it and
+then publishes its actions, while the worker goes on with the next burst; every burst waiting
+when the log thread is free goes into its next transaction, in the order handed over.  Whoever
+else uses the log's connection (a claim of an agent, a snapshot, a state query) holds ``_db``,
+which the log thread holds while it commits; what must follow every commit so far (a mark of
+:meth:`wait_idle`, a snapshot, an append outside a burst) waits for the log thread to drain.
+On SQLite the commit is mostly work under the interpreter's lock (binding rows, the B-tree):
+a log thread only contends with the worker for it (measured: a little more CPU, no more
+throughput), so there the worker commits itself.
 Whatever goes wrong while handling one message (malformed, over a limit of
 :class:`~sensorimotor.services.limits.Limits`, out of order, or a failure of the service's own
 code) drops that message: it is counted by reason, logged once per reason, shown in the state
