@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from types import FrameType
 
 from sct_model.fold import Fold
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, one_line, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
 from sensorimotor.services.ownership import OWNER_TIMEOUT_S, AdvisoryLocks, FileLock
 from sensorimotor.services.parking import LogParking
@@ -136,6 +136,17 @@ def main(
                     if service.failed is not None:
                         break
             failed = service.failed
+            lost = shards is not None and sql_log.connection_lost
+        if failed is not None and lost:
+            log.error(
+                "the service stopped: the database ended its session (after %g s without a "
+                "sign of life, a paused or hung process; or the server went away), so other "
+                "shards may own its agents now and it answers none. Nothing it acknowledged "
+                "is lost; start it again to take agents anew (%s)",
+                settings.owner_timeout_s,
+                one_line(failed),
+            )
+            return 1
         if failed is not None:
             log.error(
                 "the service stopped: %s. Nothing it acknowledged is lost; fix the log "

@@ -124,6 +124,7 @@ class AdvisoryLocks:
         event.listen(log.engine, "connect", self._refuse_new_connection)
 
     def _refuse_new_connection(self, _dbapi: Any, _record: Any) -> None:
+        self.log.connection_lost = True
         raise OwnershipLost(
             f"{self.log.where}: the connection that held this service's agent locks is gone "
             f"(the database ended it, for instance after {self.timeout_s:g} s without a sign "
@@ -136,8 +137,12 @@ class AdvisoryLocks:
         return self.timeout_s / 4
 
     def keepalive(self) -> None:
-        with self.log.read_tx() as conn:
-            conn.exec_driver_sql("SELECT 1")
+        try:
+            with self.log.read_tx() as conn:
+                conn.exec_driver_sql("SELECT 1")
+        except Exception:
+            self.log.connection_lost = True
+            raise
 
     def claim(self, agent: str) -> bool:
         if agent in self._mine:

@@ -86,7 +86,7 @@ def test_a_hung_shard_loses_its_robot_and_stops_when_it_wakes(pg_url: str, tmp_p
                 proc.wait(10)
         stop(router)
     said = (tmp_path / "first.log").read_text()
-    assert "lost the ownership of its agents" in said, said[-2000:]
+    assert "other shards may own its agents now and it answers none" in said, said[-2000:]
     assert "Traceback" not in said
     assert "taken: run hung goes on" in (tmp_path / "second.log").read_text()
     verified = subprocess.run(
