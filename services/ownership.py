@@ -15,11 +15,18 @@ tests in separate schemas of one database do not meet); two agents whose keys co
 simply owned by the same service.
 
 **A hung owner** (SIGSTOP, a stuck thread, a frozen VM) keeps its connection, so it would keep
-its locks: the owner's session therefore runs with PostgreSQL's ``idle_session_timeout`` (the
-owner timeout, default :data:`OWNER_TIMEOUT_S`), and the service's worker touches the
+its locks (and, paused inside a transaction, the events table's lock, which would stop every
+shard): the owner's session therefore runs with PostgreSQL's ``idle_session_timeout`` and
+``idle_in_transaction_session_timeout`` (the owner timeout, default :data:`OWNER_TIMEOUT_S`),
+and the service's worker touches the
 connection a quarter of that apart (:meth:`AdvisoryLocks.keepalive`, on its sweep).  A worker
 that stops working stops touching it; the server then ends the session, which releases every
-lock, and the other services take its agents over.  **Fencing**: the log's connection must
+lock, and the other services take its agents over.  A process stopped in the middle of
+sending a pipeline of statements leaves its session "active" (waiting to read from it), which
+no server timeout covers: a service whose claim of an agent keeps failing looks at the
+holder's session, and ends it (``pg_terminate_backend``: the same database user, or the
+``pg_signal_backend`` role) where it has shown no sign of life for the owner timeout.
+**Fencing**: the log's connection must
 never be replaced behind the service's back (SQLAlchemy reconnects a broken connection on its
 next use, and a fresh connection holds none of the locks), so once the locks are taken any new
 database connection of that engine is refused (:class:`OwnershipLost`); the service stops
@@ -40,8 +47,10 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import logging
 import os
 import time
+from datetime import timedelta
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -54,6 +63,8 @@ from sensorimotor.store.recorder import now_ms
 from sensorimotor.store.replay import replay
 from sensorimotor.store.schema import KIND_CODES, STEP_KINDS_MAX
 from sensorimotor.store.snapshots import prune_snapshots, save_snapshot, scope_of
+
+log = logging.getLogger("sct.service")
 
 RETRY_S = 0.25
 """How long a service leaves an agent it could not take before it asks again."""
@@ -111,15 +122,17 @@ class AdvisoryLocks:
         self.timeout_s = float(timeout_s)
         self._mine: set[str] = set()
         self._not_now: dict[str, float] = {}
+        self._holder_checked: dict[str, float] = {}
         with log.read_tx() as conn:
             conn.exec_driver_sql(
                 "SELECT set_config('application_name', %(name)s, false)",
                 {"name": f"{APPLICATION}{service_id}"[:63]},
             )
-            conn.exec_driver_sql(
-                "SELECT set_config('idle_session_timeout', %(ms)s, false)",
-                {"ms": str(max(1, round(self.timeout_s * 1000)))},
-            )
+            for setting in ("idle_session_timeout", "idle_in_transaction_session_timeout"):
+                conn.exec_driver_sql(  # silent between transactions, or inside one
+                    "SELECT set_config(%(name)s, %(ms)s, false)",
+                    {"name": setting, "ms": str(max(1, round(self.timeout_s * 1000)))},
+                )
             self.schema = str(conn.exec_driver_sql("SELECT current_schema()").scalar())
         event.listen(log.engine, "connect", self._refuse_new_connection)
 
@@ -150,18 +163,77 @@ class AdvisoryLocks:
         now = time.monotonic()
         if self._not_now.get(agent, 0.0) > now:
             return False
+        key = lock_key(self.schema, agent)
         with self.log.read_tx() as conn:
-            got = bool(
-                conn.exec_driver_sql(
-                    "SELECT pg_try_advisory_lock(%(key)s)", {"key": lock_key(self.schema, agent)}
-                ).scalar()
-            )
+            got = self._try_lock(conn, key)
+            if (
+                not got
+                and self._check_holder_now(agent, now)
+                and self._end_stale_holder(conn, agent, key)
+            ):
+                got = self._try_lock(conn, key)
         if not got:
             self._not_now[agent] = now + RETRY_S
             return False
         self._not_now.pop(agent, None)
+        self._holder_checked.pop(agent, None)
         self._mine.add(agent)
         return True
+
+    @staticmethod
+    def _try_lock(conn: Any, key: int) -> bool:
+        return bool(
+            conn.exec_driver_sql("SELECT pg_try_advisory_lock(%(key)s)", {"key": key}).scalar()
+        )
+
+    def _check_holder_now(self, agent: str, now: float) -> bool:
+        """Whether to look at who holds ``agent`` (at most every half owner timeout per
+        agent, and only once its messages have found it held for that long)."""
+        first = self._holder_checked.get(agent)
+        if first is None:
+            if len(self._holder_checked) >= 100_000:
+                self._holder_checked.clear()
+            self._holder_checked[agent] = now
+            return False
+        if now - first < self.timeout_s / 2:
+            return False
+        self._holder_checked[agent] = now
+        return True
+
+    def _end_stale_holder(self, conn: Any, agent: str, key: int) -> bool:
+        """End the database session holding ``key`` if it shows no sign of life for the owner
+        timeout: idle (the idle timeouts would end it soon anyway) or stopped in the middle of
+        sending a pipeline of statements (``ClientRead`` while active), which no timeout of
+        the server's covers.  A session running a statement is left alone.  True where one
+        was ended (its locks are free now)."""
+        row = conn.exec_driver_sql(
+            "SELECT a.pid, a.application_name, "
+            "extract(epoch FROM now() - a.state_change) FROM pg_locks l "
+            "JOIN pg_stat_activity a ON a.pid = l.pid WHERE l.locktype = 'advisory' "
+            "AND l.granted AND l.objsubid = 1 "
+            "AND ((l.classid::bigint << 32) | l.objid::bigint) = %(key)s "
+            "AND a.pid <> pg_backend_pid() AND now() - a.state_change > %(silent)s "
+            "AND (a.state <> 'active' OR a.wait_event = 'ClientRead')",
+            {"key": key, "silent": timedelta(seconds=self.timeout_s)},
+        ).first()
+        if row is None:
+            return False
+        pid, name, silent = int(row[0]), str(row[1]), float(row[2])
+        ended = bool(
+            conn.exec_driver_sql(
+                "SELECT pg_terminate_backend(%(pid)s, 5000)", {"pid": pid}
+            ).scalar()
+        )
+        if ended:
+            log.warning(
+                "agent %s: its owner %s (database session %d) showed no sign of life for "
+                "%.0f s; its session is ended, and this service takes the agent",
+                agent,
+                name.removeprefix(APPLICATION) or "?",
+                pid,
+                silent,
+            )
+        return ended
 
     def owned(self) -> frozenset[str]:
         return frozenset(self._mine)
