@@ -16,7 +16,8 @@ query in the same seq order and turned into events.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,18 +39,8 @@ MIN_T_BITS = 20
 I64 = npt.NDArray[np.int64]
 Progress = Callable[[int], None]
 """Called with the number of seq positions just read."""
-
-_PACKED = np.dtype([("p", np.int64)])
-_PLAIN = np.dtype(
-    [
-        ("kind", np.int64),
-        ("stream", np.int64),
-        ("t", np.int64),
-        ("x", np.int64),
-        ("label", np.int64),
-        ("v", np.int64),
-    ]
-)
+PLAIN = ("kind", "stream", "t", "x", "label", "v")
+"""The columns of the fallback read."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,16 +127,19 @@ def scan_log(
             if wanted is not None:
                 stream_filter = " AND stream IN (" + (",".join(map(str, wanted)) or "NULL") + ")"
             layout = _Layout.for_log(max(streams, default=0), max(labels, default=0))
+            read = _READERS[log.dialect]
             columns = None
             if allow_packed and layout is not None:
-                columns = _read_packed(cur, since, last, stream_filter, layout, current, progress)
+                columns = _read_packed(
+                    read, cur, since, last, stream_filter, layout, current, progress
+                )
             if columns is not None:
                 kind, stream, t, x, label = columns
                 decoded = kind > STEP_KINDS_MAX
                 condition = f"kind >= {STEP_KINDS_MAX + 1}"
             else:
                 kind, stream, t, x, label, v = _read_plain(
-                    cur, since, last, stream_filter, progress
+                    read, cur, since, last, stream_filter, progress
                 )
                 decoded = (kind > STEP_KINDS_MAX) | (v != current)
                 condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v <> {current})"
@@ -181,7 +175,70 @@ def _windows(since: int, last: int) -> list[tuple[int, int]]:
     return [(lo, min(lo + CHUNK, last)) for lo in range(since, last, CHUNK)]
 
 
+Reader = Callable[[Any, Sequence[str], str], I64]
+"""(cursor, integer expressions, the WHERE condition of the rows) -> the values: one row of
+the array per row of the log, in seq order, one column per expression."""
+
+
+def _sqlite_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
+    """SQLite: the values of each row in seq order, as one text of comma-separated integers
+    that the database builds itself (``group_concat``, all of it inside ``sqlite3_step``:
+    no Python object per row) and numpy parses.  ``NOT INDEXED`` keeps the scan to the
+    rowid (seq) order, whatever index the stream filter could use; the row count read with
+    the text checks that every value was parsed."""
+    n = len(columns)
+    value = " || ',' || ".join(f"({c})" for c in columns)
+    cur.execute(
+        f"SELECT count(*), group_concat(p, ',') FROM (SELECT {value} AS p "
+        f"FROM sct_events NOT INDEXED WHERE {where} ORDER BY seq)"
+    )
+    count, text = cur.fetchone()
+    if not count:
+        return np.zeros((0, n), np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a value numpy cannot parse: an error, not a warning
+        values = np.fromstring(text, dtype=np.int64, sep=",")
+    if len(values) != count * n:  # pragma: no cover - integers in, integers out
+        raise LogError(f"read {len(values)} values of {count} rows of {n} columns")
+    return values.reshape(count, n)
+
+
+_PG_SIGNATURE = b"PGCOPY\n\xff\r\n\x00"
+
+
+def _postgres_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
+    """PostgreSQL: the values of each row in seq order through ``COPY ... TO STDOUT (FORMAT
+    BINARY)``, each as a BIGINT: every row then has the same size (a field count, and a
+    length and 8 bytes per value) and numpy reads the whole answer as one array."""
+    n = len(columns)
+    typed = ", ".join(f"({c})::bigint" for c in columns)
+    sql = f"COPY (SELECT {typed} FROM sct_events WHERE {where} ORDER BY seq) TO STDOUT"
+    with cur.copy(f"{sql} (FORMAT BINARY)") as copy:
+        data = b"".join(copy)
+    if data[: len(_PG_SIGNATURE)] != _PG_SIGNATURE or data[-2:] != b"\xff\xff":
+        raise LogError("COPY BINARY answered something else than its documented format")
+    extension = int.from_bytes(data[15:19], "big")
+    body = data[19 + extension : -2]
+    fields: list[tuple[str, str]] = [("n", ">i2")]
+    for i in range(n):
+        fields += [(f"l{i}", ">i4"), (f"v{i}", ">i8")]
+    row = np.dtype(fields)
+    if len(body) % row.itemsize:
+        raise LogError("COPY BINARY rows of an unexpected size")
+    table = np.frombuffer(body, dtype=row)
+    if (table["n"] != n).any() or any((table[f"l{i}"] != 8).any() for i in range(n)):
+        raise LogError("COPY BINARY rows of an unexpected layout")
+    out = np.empty((len(table), n), dtype=np.int64)
+    for i in range(n):
+        out[:, i] = table[f"v{i}"]
+    return out
+
+
+_READERS: dict[str, Reader] = {"sqlite": _sqlite_columns, "postgresql": _postgres_columns}
+
+
 def _read_packed(
+    read: Reader,
     cur: Any,
     since: int,
     last: int,
@@ -193,11 +250,7 @@ def _read_packed(
     expression = layout.expression(current)
     parts: list[I64] = []
     for lo, hi in _windows(since, last):
-        cur.execute(
-            f"SELECT {expression} FROM sct_events "
-            f"WHERE seq > {lo} AND seq <= {hi}{stream_filter} ORDER BY seq"
-        )
-        parts.append(np.fromiter(cur, _PACKED)["p"])
+        parts.append(read(cur, [expression], f"seq > {lo} AND seq <= {hi}{stream_filter}")[:, 0])
         if progress is not None:
             progress(hi - lo)
     packed = np.concatenate(parts) if parts else np.zeros(0, np.int64)
@@ -216,26 +269,20 @@ def _read_packed(
 
 
 def _read_plain(
-    cur: Any, since: int, last: int, stream_filter: str, progress: Progress | None
+    read: Reader,
+    cur: Any,
+    since: int,
+    last: int,
+    stream_filter: str,
+    progress: Progress | None,
 ) -> tuple[I64, I64, I64, I64, I64, I64]:
     parts = []
     for lo, hi in _windows(since, last):
-        cur.execute(
-            "SELECT kind, stream, t, x, label, v FROM sct_events "
-            f"WHERE seq > {lo} AND seq <= {hi}{stream_filter} ORDER BY seq"
-        )
-        parts.append(np.fromiter(cur, _PLAIN))
+        parts.append(read(cur, PLAIN, f"seq > {lo} AND seq <= {hi}{stream_filter}"))
         if progress is not None:
             progress(hi - lo)
-    rows = np.concatenate(parts) if parts else np.zeros(0, _PLAIN)
-    return (
-        np.ascontiguousarray(rows["kind"]),
-        np.ascontiguousarray(rows["stream"]),
-        np.ascontiguousarray(rows["t"]),
-        np.ascontiguousarray(rows["x"]),
-        np.ascontiguousarray(rows["label"]),
-        np.ascontiguousarray(rows["v"]),
-    )
+    table = np.concatenate(parts) if parts else np.zeros((0, 6), np.int64)
+    return tuple(np.ascontiguousarray(table[:, i]) for i in range(6))  # type: ignore[return-value]
 
 
 def _read_decoded(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -124,27 +122,52 @@ def test_sql_and_memory_recorders_agree(events: list[Event], cut: int) -> None:
         assert [s.event for s in memory.read()] == [s.event for s in sql.read()]
 
 
-def scans_agree(path: Path) -> None:
-    with SqlLog.open(str(path), create=False) as log:
+def plain_rows(log: SqlLog) -> list[tuple[int, ...]]:
+    """kind, stream, t, x, label of every row in seq order, read row by row through the
+    driver: what the column reads must give."""
+    with log.read_tx() as conn:
+        return [
+            tuple(int(v) for v in row)
+            for row in conn.exec_driver_sql(
+                "SELECT kind, stream, t, x, label FROM sct_events ORDER BY seq"
+            )
+        ]
+
+
+def scans_agree(db: str) -> None:
+    with SqlLog.open(db, create=False) as log:
         packed = scan_log(log)
         plain = scan_log(log, allow_packed=False)
         for since, upto in ((0, None), (7, 40), (3, 3)):
             part = scan_log(log, since=since, upto=upto, agent="b")
             full = scan_log(log, since=since, upto=upto, agent="b", allow_packed=False)
             assert np.array_equal(part.t, full.t) and part.events == full.events
+        rows = plain_rows(log)
     assert packed.packed and not plain.packed
     for name in ("kind", "stream", "t", "x", "label", "decoded"):
         assert np.array_equal(getattr(packed, name), getattr(plain, name)), name
     assert packed.events == plain.events
     assert packed.last_seq == plain.last_seq
+    columns = np.stack([packed.kind, packed.stream, packed.t, packed.x, packed.label], axis=1)
+    assert columns.tolist() == [list(row) for row in rows]
 
 
-def test_packed_and_plain_reads_agree(tmp_path: Path) -> None:
-    path = tmp_path / "log.db"
-    with SqlLog.open(str(path)) as log:
+def test_packed_and_plain_reads_agree(sql_db: str) -> None:
+    with SqlLog.open(sql_db) as log:
         log.append(list(walk_events(300, episode=40, label_obs=True, reward_share=0.5)))
         log.append(list(walk_events(200, run="r2", agent="b", objects=("x", "y", "z"))))
-    scans_agree(path)
+    scans_agree(sql_db)
+
+
+def test_column_reads_span_many_windows(sql_db: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Rows read window by window (and, with a stream filter, windows with no row of the
+    stream) are put together in seq order."""
+    monkeypatch.setattr("sensorimotor.store.scan.CHUNK", 64)
+    with SqlLog.open(sql_db) as log:
+        for k in range(4):
+            log.append(list(walk_events(60, run=f"r{k}", agent="b", episode=25, seed=k)))
+        log.append(list(walk_events(100, run="r9", agent="c", episode=30)))
+    scans_agree(sql_db)
 
 
 @pytest.mark.parametrize(
@@ -155,9 +178,8 @@ def test_packed_and_plain_reads_agree(tmp_path: Path) -> None:
     ],
     ids=["huge-t", "huge-s"],
 )
-def test_values_too_big_to_pack_fall_back_to_plain_columns(tmp_path: Path, odd: Event) -> None:
-    path = tmp_path / "log.db"
-    with SqlLog.open(str(path)) as log:
+def test_values_too_big_to_pack_fall_back_to_plain_columns(sql_db: str, odd: Event) -> None:
+    with SqlLog.open(sql_db) as log:
         log.append(list(walk_events(50, run="r2", agent="b", end=False)))
         log.append([odd])
         scan = scan_log(log)
