@@ -24,6 +24,9 @@ IntArray = npt.NDArray[np.int64]
 MIN_DELTA = 1 << 15
 """The delta is merged into the arrays when it holds more than max(MIN_DELTA, len/8) keys,
 and the recent arrays into main when they would pass max(MIN_DELTA, len(main)/8)."""
+FEW_PAIRS = 256
+"""Up to this many pair keys, :meth:`SMCCounts.pair_n_many` sums each pair's SMC keys in the
+sorted levels instead of building the pair arrays of the whole table."""
 
 
 def _empty() -> tuple[IntArray, IntArray]:
@@ -164,6 +167,20 @@ class SparseCounts:
         if not len(parts[1]) and len(parts) == 2:
             return parts[0]
         return np.unique(np.concatenate(parts))
+
+    def range_n(self, lo: IntArray, hi: IntArray) -> IntArray:
+        """Per range, the sum of n over the keys k with lo <= k < hi, in the sorted levels
+        (the delta, if any, is not looked at: the caller flushes it or has none)."""
+        out = np.zeros(len(lo), dtype=np.int64)
+        for keys, vals in ((self.keys, self.vals), (self._rk, self._rv)):
+            if not len(keys):
+                continue
+            a = keys.searchsorted(lo)
+            b = keys.searchsorted(hi)
+            for i, (x, y) in enumerate(zip(a.tolist(), b.tolist(), strict=True)):
+                if y > x:
+                    out[i] += int(vals[x:y, 0].sum())
+        return out
 
     def count_range(self, lo: int, hi: int) -> int:
         """Number of distinct keys k with lo <= k < hi."""
@@ -380,6 +397,11 @@ class SMCCounts:
 
     def pair_n_many(self, pairs: IntArray) -> IntArray:
         """N(a, c) of many pair keys."""
+        if self._pairs is None and len(pairs) <= FEW_PAIRS and not self.smc._delta:
+            # a few pairs (the steps of a window belief): the SMC keys of a pair are one run
+            # of every sorted level, summed there, without merging the levels or building
+            # the pair arrays of every context
+            return self.smc.range_n(pairs * self.n_sensors, (pairs + 1) * self.n_sensors)
         pk, pv = self.pair_arrays()
         out = np.zeros(len(pairs), dtype=np.int64)
         if len(pk):

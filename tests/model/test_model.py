@@ -214,3 +214,24 @@ def test_memory_per_count_stays_small() -> None:
     m.select(rng)  # builds the per-context rows of action selection
     assert m.nbytes() > folded
     assert (m.nbytes() - folded) / contexts < 250  # a dict entry and a list of 8 counts
+
+
+def test_pair_counts_of_a_few_pairs_equal_the_pair_arrays() -> None:
+    """N(a, c) of a few pairs, summed in the sorted levels as they stand, equals N(a, c) from
+    the pair arrays of the merged table."""
+    from sct_model.counts import FEW_PAIRS, SMCCounts, pair_histogram
+
+    rng = np.random.default_rng(5)
+    n_actions, n_sensors = 3, 7
+    table = SMCCounts(n_actions, n_sensors)
+    for size in (40_000, 3_000, 500):  # main, then batches small enough for the recent level
+        table.merge_sequence(rng.integers(0, 60_000, size=size, dtype=np.int64))
+    assert len(table.smc._rk)  # the levels are not merged: the few-pairs path reads both
+    pairs = rng.integers(0, 60_000 // n_sensors + 2, size=FEW_PAIRS, dtype=np.int64)
+    few = table.pair_n_many(pairs)
+    pk, pv = pair_histogram(*table.smc.arrays(), n_sensors)
+    expected = [int(pv[pk == p, 0].sum()) for p in pairs.tolist()]
+    assert few.tolist() == expected
+    more = np.concatenate((pairs, pairs[:1]))  # past FEW_PAIRS: from the pair arrays
+    assert table.pair_n_many(more).tolist() == [*expected, expected[0]]
+    assert any(expected) and not all(expected)
