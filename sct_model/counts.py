@@ -182,12 +182,18 @@ class SparseCounts:
                     out[i] += int(vals[x:y, 0].sum())
         return out
 
+    def sorted_in(self, lo: int, hi: int) -> tuple[IntArray, IntArray]:
+        """The keys k with lo <= k < hi of the main and of the recent arrays (each sorted and
+        distinct; a key may be in both), as views; the delta is not looked at."""
+        a, b = self.keys.searchsorted([lo, hi])
+        c, d = self._rk.searchsorted([lo, hi])
+        return self.keys[a:b], self._rk[c:d]
+
     def count_range(self, lo: int, hi: int) -> int:
         """Number of distinct keys k with lo <= k < hi."""
-        if not len(self._rk) and not self._delta:
-            a, b = self.keys.searchsorted([lo, hi])
-            return int(b - a)
-        return len(self.keys_in(lo, hi))
+        if self._delta:
+            return len(self.keys_in(lo, hi))
+        return union_size(*self.sorted_in(lo, hi))
 
     def nbytes(self) -> int:
         """Bytes held by the arrays (after consolidating, the other levels are empty)."""
@@ -209,6 +215,22 @@ class SparseCounts:
         out.vals = np.ascontiguousarray(vals, dtype=np.int64).reshape(-1, 3)
         out._limit = max(MIN_DELTA, len(out.keys) // 8)
         return out
+
+
+def distinct(sorted_keys: IntArray) -> IntArray:
+    """The distinct values of a sorted array."""
+    if len(sorted_keys) < 2:
+        return sorted_keys
+    return sorted_keys[np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1]))]
+
+
+def union_size(a: IntArray, b: IntArray) -> int:
+    """Number of distinct values in two sorted arrays of distinct values, together (without
+    merging them)."""
+    if not len(a) or not len(b):
+        return len(a) + len(b)
+    pos = np.minimum(a.searchsorted(b), len(a) - 1)
+    return len(a) + len(b) - int(np.count_nonzero(a[pos] == b))
 
 
 def fold_keys(
@@ -415,7 +437,10 @@ class SMCCounts:
         """Number of contexts with a base pair key in [lo, hi) that have a count."""
         if self._rows is None:  # not worth building the rows for
             S, A = self.n_sensors, self.n_actions
-            return len(np.unique(self.smc.keys_in(lo * S, hi * S) // (S * A)))
+            if self.smc._delta:
+                return len(np.unique(self.smc.keys_in(lo * S, hi * S) // (S * A)))
+            main, recent = self.smc.sorted_in(lo * S, hi * S)
+            return union_size(distinct(main // (S * A)), distinct(recent // (S * A)))
         return sum(1 for base in self._rows if lo <= base < hi)
 
     def nbytes(self) -> int:

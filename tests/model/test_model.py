@@ -235,3 +235,25 @@ def test_pair_counts_of_a_few_pairs_equal_the_pair_arrays() -> None:
     more = np.concatenate((pairs, pairs[:1]))  # past FEW_PAIRS: from the pair arrays
     assert table.pair_n_many(more).tolist() == [*expected, expected[0]]
     assert any(expected) and not all(expected)
+
+
+def test_distinct_counts_of_unmerged_levels() -> None:
+    """SMCs and contexts counted over the main and the recent arrays (a key in both counted
+    once) equal those of the merged table."""
+    from sct_model.counts import SMCCounts
+
+    rng = np.random.default_rng(8)
+    table = SMCCounts(4, 6)
+    table.merge_sequence(rng.integers(0, 50_000, size=30_000, dtype=np.int64))
+    table.merge_sequence(rng.integers(0, 50_000, size=2_000, dtype=np.int64))
+    assert len(table.smc._rk) and not table.smc._delta
+    ranges = [(0, 50_000), (1_234, 20_011), (7, 8), (60_000, 70_000)]
+    found = [
+        (table.smc.count_range(lo, hi), table.n_contexts(lo // 6, hi // 6)) for lo, hi in ranges
+    ]
+    keys, _ = table.smc.arrays()  # merged now
+    assert not len(table.smc._rk)
+    for (lo, hi), (smcs, contexts) in zip(ranges, found, strict=True):
+        inside = keys[(keys >= lo) & (keys < hi)]
+        assert smcs == len(inside)
+        assert contexts == len(np.unique(keys[(keys >= lo // 6 * 6) & (keys < hi // 6 * 6)] // 24))
