@@ -48,8 +48,18 @@ def _merged(
     fresh = ~found
     if fresh.any():
         keys = np.insert(keys, pos[fresh], new_keys[fresh])
-        vals = np.insert(vals, pos[fresh], new_vals[fresh], axis=0)
+        vals = _rows_inserted(vals, pos[fresh], new_vals[fresh])
     return keys, vals
+
+
+def _rows_inserted(vals: IntArray, at: IntArray, rows: IntArray) -> IntArray:
+    """``np.insert(vals, at, rows, axis=0)``, faster: each row of counts moved as one item
+    (a 1-d insert of fixed-size records is several times quicker than an axis-0 insert)."""
+    row = np.dtype((np.void, vals.shape[1] * vals.itemsize))
+    flat = np.ascontiguousarray(vals).view(row).reshape(-1)
+    new = np.ascontiguousarray(rows, dtype=vals.dtype).view(row).reshape(-1)
+    out: IntArray = np.insert(flat, at, new).view(vals.dtype).reshape(-1, vals.shape[1])
+    return out
 
 
 def _lookup(keys: IntArray, vals: IntArray, query: IntArray, out: IntArray) -> None:
@@ -239,6 +249,9 @@ def fold_keys(
     """Histogram of a key sequence: sorted unique keys and their (n, reward, penalty) sums.
 
     ``rewards``/``penalties`` are small non-negative counts per position (mostly 0)."""
+    flagged = _flagged_fold(keys, rewards, penalties)
+    if flagged is not None:
+        return flagged
     uk, n = _unique_counts(keys)
     vals = np.zeros((len(uk), 3), dtype=np.int64)
     vals[:, 0] = n
@@ -250,6 +263,36 @@ def fold_keys(
             rk, rn = _unique_counts(np.repeat(keys[hit], extra[hit]))
             vals[uk.searchsorted(rk), col] = rn
     return uk, vals
+
+
+def _flagged_fold(
+    keys: IntArray, rewards: IntArray | None, penalties: IntArray | None
+) -> tuple[IntArray, IntArray] | None:
+    """:func:`fold_keys` with one sort where many steps have feedback of at most one reward
+    and one penalty each (a step as the model counts it): each key carries its two flags in
+    two low bits, so a single sort orders keys and flags at once.  None where that does not
+    apply (no feedback to count, counts above 1, keys too large to shift)."""
+    if rewards is None or penalties is None or len(keys) == 0:
+        return None
+    lo, hi = int(keys.min()), int(keys.max())
+    if lo < 0 or hi >= 1 << 61:
+        return None
+    flags = rewards * 2 + penalties
+    if int(flags.min()) < 0 or int(rewards.max()) > 1 or int(penalties.max()) > 1:
+        return None
+    if np.count_nonzero(flags) * 4 < len(keys):
+        return None  # few steps have feedback: counting those apart is cheaper
+    sk = np.sort(keys * 4 + flags)
+    starts = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
+    counts = np.diff(np.append(starts, len(sk)))
+    tagged = sk[starts]
+    key = tagged >> 2
+    first = np.flatnonzero(np.concatenate(([True], key[1:] != key[:-1])))
+    vals = np.zeros((len(first), 3), dtype=np.int64)
+    vals[:, 0] = np.add.reduceat(counts, first)
+    vals[:, 1] = np.add.reduceat(counts * ((tagged >> 1) & 1), first)
+    vals[:, 2] = np.add.reduceat(counts * (tagged & 1), first)
+    return key[first], vals
 
 
 def _unique_counts(keys: IntArray) -> tuple[IntArray, IntArray]:

@@ -257,3 +257,38 @@ def test_distinct_counts_of_unmerged_levels() -> None:
         inside = keys[(keys >= lo) & (keys < hi)]
         assert smcs == len(inside)
         assert contexts == len(np.unique(keys[(keys >= lo // 6 * 6) & (keys < hi // 6 * 6)] // 24))
+
+
+@pytest.mark.parametrize("share", [0.1, 0.5, 1.0])
+def test_fold_keys_with_flags_in_the_low_bits_equals_counting_them_apart(share: float) -> None:
+    """The one-sort histogram (flags carried in two low bits) equals counting the rewarded and
+    the penalized keys apart, with both flags on one step too."""
+    from sct_model import counts
+
+    def apart(keys: np.ndarray, r: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        uk, n = counts._unique_counts(keys)
+        vals = np.zeros((len(uk), 3), dtype=np.int64)
+        vals[:, 0] = n
+        for col, extra in ((1, r), (2, p)):
+            rk, rn = counts._unique_counts(keys[extra > 0])
+            vals[uk.searchsorted(rk), col] = rn
+        return uk, vals
+
+    rng = np.random.default_rng(int(share * 10))
+    for n in (1, 7, 5_000):
+        keys = rng.integers(0, 3 * n + 1, size=n, dtype=np.int64)
+        r = (rng.random(n) < share).astype(np.int64)
+        for p in ((1 - r) * (rng.random(n) < share), (rng.random(n) < share).astype(np.int64)):
+            got, expected = counts.fold_keys(keys, r, p), apart(keys, r, p)
+            assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+
+
+def test_rows_inserted_equals_numpy_insert() -> None:
+    from sct_model.counts import _rows_inserted
+
+    rng = np.random.default_rng(3)
+    for n, m in ((0, 3), (5, 0), (10, 4), (1000, 300)):
+        vals = rng.integers(0, 9, size=(n, 3), dtype=np.int64)
+        at = np.sort(rng.integers(0, n + 1, size=m))
+        rows = rng.integers(0, 9, size=(m, 3), dtype=np.int64)
+        assert np.array_equal(_rows_inserted(vals, at, rows), np.insert(vals, at, rows, axis=0))
