@@ -8,8 +8,6 @@ from dataclasses import dataclass
 
 from sct_model.selection import STRATEGIES
 from sensorimotor.cli.errors import UsageError
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
-from sensorimotor.services.link import GIVE_UP_AFTER_S
 
 
 def parse_int_list(flag: str, text: str, example: str = "1,2,3") -> tuple[int, ...]:
@@ -41,6 +39,11 @@ def minutes(text: str) -> float:
 
 
 def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) -> None:
+    # the bus (zenoh) only for the commands that run an agent: ``sct replay`` parses its
+    # history lengths here too and starts without it
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
+    from sensorimotor.services.link import GIVE_UP_AFTER_S
+
     p.add_argument("--steps", type=int, default=10_000, help="stop after N steps (10000)")
     p.add_argument("--seed", type=int, default=0, help=f"{seed_help} (0)")
     p.add_argument("--agent", default=agent, help=f"agent id (default: {agent})")
