@@ -719,14 +719,16 @@ class Fold:
         # beyond it wait
         rt, rv = t[is_rew], value[is_rew]
         if len(rt):  # a reward repeated in its episode is a duplicate, as in ``apply``
-            pairs = list(zip(rt.tolist(), rv.tolist(), strict=True))
-            new = set(pairs)
-            if len(new) == len(pairs) and new.isdisjoint(st.feedback):
+            new = set(zip(rt.tolist(), rv.tolist(), strict=True))
+            if len(new) == len(rt) and new.isdisjoint(st.feedback):
                 fresh = [True]  # the usual case, without a loop in Python
-                st.feedback |= new
+                if st.feedback:
+                    st.feedback |= new
+                else:  # the first rewards of an episode: no copy
+                    st.feedback = new
             else:
                 fresh = []
-                for pair in pairs:
+                for pair in zip(rt.tolist(), rv.tolist(), strict=True):
                     fresh.append(pair not in st.feedback)
                     st.feedback.add(pair)
             if not all(fresh):
