@@ -16,8 +16,11 @@ query in the same seq order and turned into events.
 
 from __future__ import annotations
 
+import os
+import sqlite3
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model import events as ev
+from sensorimotor.store.engine import sqlite_path
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import StoredEvent, stored_from_row
@@ -111,10 +115,13 @@ def scan_log(
     agent: str | None = None,
     progress: Progress | None = None,
     allow_packed: bool = True,
+    parallel: bool = True,
 ) -> Scan:
     """Read the rows of ``log`` with ``since < seq <= upto`` (optionally of one run / agent),
-    all in one read transaction."""
+    all in one read transaction.  ``parallel``: a SQLite file is read by two connections at
+    once, each half of the windows (on a machine with more than one CPU)."""
     current = ev.SCHEMA_VERSION
+    helper = _second_connection(log) if parallel else None
     with log.read_tx() as conn:
         cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
         try:
@@ -131,7 +138,7 @@ def scan_log(
             columns = None
             if allow_packed and layout is not None:
                 columns = _read_packed(
-                    read, cur, since, last, stream_filter, layout, current, progress
+                    read, cur, since, last, stream_filter, layout, current, progress, helper
                 )
             if columns is not None:
                 kind, stream, t, x, label = columns
@@ -139,7 +146,7 @@ def scan_log(
                 condition = f"kind >= {STEP_KINDS_MAX + 1}"
             else:
                 kind, stream, t, x, label, v = _read_plain(
-                    read, cur, since, last, stream_filter, progress
+                    read, cur, since, last, stream_filter, progress, helper
                 )
                 decoded = (kind > STEP_KINDS_MAX) | (v != current)
                 condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v <> {current})"
@@ -163,6 +170,15 @@ def scan_log(
         last_seq=last,
         packed=columns is not None,
     )
+
+
+def _second_connection(log: SqlLog) -> Helper | None:
+    """How to open a second connection to the log's SQLite file (None: not a file, or one
+    CPU)."""
+    path = sqlite_path(log.engine.url) if log.dialect == "sqlite" else None
+    if path is None or (os.cpu_count() or 1) < 2:
+        return None
+    return lambda: sqlite3.connect(str(path), check_same_thread=False)
 
 
 def _scalar(cur: Any, sql: str) -> int:
@@ -237,6 +253,59 @@ def _postgres_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
 _READERS: dict[str, Reader] = {"sqlite": _sqlite_columns, "postgresql": _postgres_columns}
 
 
+Helper = Callable[[], Any]
+"""Opens a second connection to the same database (a DB-API connection), for a thread that
+reads half the windows while this one reads the other half."""
+
+
+def _read_windows(
+    read: Reader,
+    cur: Any,
+    columns: Sequence[str],
+    since: int,
+    last: int,
+    stream_filter: str,
+    progress: Progress | None,
+    helper: Helper | None,
+) -> list[I64]:
+    """The windows of ``since < seq <= last``, read in order; with a ``helper``, the later
+    half on a second connection in a thread, at the same time as the first half here (the
+    database works inside ``sqlite3_step``, which releases the GIL).  The second connection
+    may see a newer state of the log: the rows up to ``last`` are the same in every state,
+    rows being only ever appended after the last."""
+    windows = _windows(since, last)
+
+    def window(c: Any, lo: int, hi: int) -> I64:
+        return read(c, columns, f"seq > {lo} AND seq <= {hi}{stream_filter}")
+
+    half = len(windows) // 2 if helper is not None and len(windows) >= 2 else 0
+    if not half:
+        parts = []
+        for lo, hi in windows:
+            parts.append(window(cur, lo, hi))
+            if progress is not None:
+                progress(hi - lo)
+        return parts
+    assert helper is not None
+    second = helper()
+    try:
+        later = windows[half:]
+        with ThreadPoolExecutor(1, thread_name_prefix="sct-scan") as pool:
+            cursor = second.cursor()
+            future = pool.submit(lambda: [window(cursor, lo, hi) for lo, hi in later])
+            parts = []
+            for lo, hi in windows[:half]:
+                parts.append(window(cur, lo, hi))
+                if progress is not None:
+                    progress(hi - lo)
+            parts += future.result()
+        if progress is not None:
+            progress(sum(hi - lo for lo, hi in later))
+        return parts
+    finally:
+        second.close()
+
+
 def _read_packed(
     read: Reader,
     cur: Any,
@@ -246,14 +315,11 @@ def _read_packed(
     layout: _Layout,
     current: int,
     progress: Progress | None,
+    helper: Helper | None = None,
 ) -> tuple[I64, I64, I64, I64, I64] | None:
-    expression = layout.expression(current)
-    parts: list[I64] = []
-    for lo, hi in _windows(since, last):
-        parts.append(read(cur, [expression], f"seq > {lo} AND seq <= {hi}{stream_filter}")[:, 0])
-        if progress is not None:
-            progress(hi - lo)
-    packed = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+    columns = [layout.expression(current)]
+    parts = _read_windows(read, cur, columns, since, last, stream_filter, progress, helper)
+    packed = np.concatenate(parts)[:, 0] if parts else np.zeros(0, np.int64)
     kind = packed & 7
     x_field = (packed >> 4) & layout.x_sentinel
     t = packed >> layout.sh_t
@@ -275,12 +341,9 @@ def _read_plain(
     last: int,
     stream_filter: str,
     progress: Progress | None,
+    helper: Helper | None = None,
 ) -> tuple[I64, I64, I64, I64, I64, I64]:
-    parts = []
-    for lo, hi in _windows(since, last):
-        parts.append(read(cur, PLAIN, f"seq > {lo} AND seq <= {hi}{stream_filter}"))
-        if progress is not None:
-            progress(hi - lo)
+    parts = _read_windows(read, cur, PLAIN, since, last, stream_filter, progress, helper)
     table = np.concatenate(parts) if parts else np.zeros((0, 6), np.int64)
     return tuple(np.ascontiguousarray(table[:, i]) for i in range(6))  # type: ignore[return-value]
 
