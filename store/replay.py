@@ -32,7 +32,7 @@ from sct_model.fold import KIND_OBJECT, Fold, FoldError, StepColumns
 from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Recorder
-from sensorimotor.store.scan import Scan, scan_log
+from sensorimotor.store.scan import NotPacked, Scan, scan_log, stream_scan
 from sensorimotor.store.schema import KIND_CODES
 from sensorimotor.store.snapshots import load_snapshot, save_snapshot, scope_of
 
@@ -99,6 +99,7 @@ def replay(
     progress: bool | None = None,
     timeline_points: int = 0,
     strict: bool = False,
+    overlap: bool = True,
 ) -> ReplayResult:
     """Fold the events of ``source`` (a log, a recorder, or a ``--db`` value) with
     ``upto``/``run``/``agent`` as filters into ``Fold(histories, belief, verify)``.
@@ -109,7 +110,9 @@ def replay(
     about that many belief samples per agent (0: none; sampling cuts the vectorized fold
     into more pieces, so it costs a little).  ``strict``: an event the fold refuses raises
     :class:`LogError` (default: it is skipped and listed in ``ReplayResult.skipped``); a
-    strict replay ignores snapshots, which may cover skipped events."""
+    strict replay ignores snapshots, which may cover skipped events.  ``overlap``: the rows of
+    a log (or selection) of one stream in a SQLite file are folded while a thread reads the
+    next ones (:class:`~store.scan.StreamScan`); the result is the same."""
     if isinstance(source, str) or source is None:
         with SqlLog.open(source, create=False) as log:
             return replay(
@@ -126,6 +129,7 @@ def replay(
                 progress=progress,
                 timeline_points=timeline_points,
                 strict=strict,
+                overlap=overlap,
             )
     started = time.perf_counter()
     if strict:  # a snapshot may cover events a replay skipped: look at every event
@@ -141,9 +145,22 @@ def replay(
         show = sys.stdout.isatty() if progress is None else progress
         with _progress(show) as bar:
             try:
-                result = _replay_columns(
-                    source, fold, since, upto, run, agent, bar, timeline_points
-                )
+                result = None
+                if overlap:
+                    try:
+                        result = _replay_stream(
+                            source, fold, since, upto, run, agent, bar, timeline_points
+                        )
+                    except NotPacked:  # fold it again, from its start, the ordinary way
+                        fold, since = Fold(histories, belief, verify), 0
+                        if use_snapshots:
+                            found = load_snapshot(source, fold.version_tag, scope=scope, upto=upto)
+                            if found is not None:
+                                since, fold = found
+                if result is None:
+                    result = _replay_columns(
+                        source, fold, since, upto, run, agent, bar, timeline_points
+                    )
             except (FoldError, BrokenEvent):
                 result = None  # find the failing event (and its seq) the slow way
         if result is not None:
@@ -231,6 +248,70 @@ def _replay_columns(
     return ReplayResult(fold, scan.last_seq, len(scan), since or None, True, 0.0, points)
 
 
+def _replay_stream(
+    log: SqlLog,
+    fold: Fold,
+    since: int,
+    upto: int | None,
+    run: str | None,
+    agent: str | None,
+    bar: _Bar,
+    timeline_points: int,
+) -> ReplayResult | None:
+    """:func:`_replay_columns` for one stream, folding the rows read so far while a thread
+    reads the next (None where that does not apply): the same cuts, so the same fold and
+    timeline.  A stretch of step rows is folded in chunks of ``timeline.every`` rows counted
+    from its start; a decoded row other than an object event ends it and goes through
+    ``Fold.apply``."""
+    scan = stream_scan(log, since=since, upto=upto, run=run, agent=agent)
+    if scan is None:
+        return None
+    try:
+        n = scan.rows
+        bar.start("folding", n)
+        timeline = _Timeline(fold, timeline_points, n)
+        every = timeline.every
+        run_name, agent_name = scan.stream
+        done = pos = 0  # rows folded, the next row
+        seen = 0  # decoded rows (kinds 4-7) before pos
+        decoded = np.zeros(0, np.int64)  # positions of the decoded rows read so far
+        taken = 0  # windows whose decoded rows are in ``decoded``
+        object_code = KIND_CODES["object"]
+        while pos < n:
+            end = min(n, pos + every)  # stretches are cut every `every` rows from their start
+            scan.wait(end)
+            new = scan.decoded_parts(taken)
+            if new:
+                decoded = np.concatenate([decoded, *new])
+                taken += len(new)
+            ahead = decoded[seen:]
+            ahead = ahead[ahead < end]
+            breaks = ahead[scan.kind[ahead] != object_code]
+            stop = int(breaks[0]) if len(breaks) else end
+            if stop > pos:
+                cols = _columns_of(scan.kind, scan.t, scan.x, scan.label, scan.labels, pos, stop)
+                fold.apply_columns(run_name, agent_name, cols)
+                done += stop - pos
+                bar.advance(stop - pos)
+                timeline.sample(run_name, agent_name, done)
+            seen += int(np.count_nonzero(ahead < stop))
+            if len(breaks):
+                fold.apply(scan.events[seen].event)
+                seen += 1
+                done += 1
+                bar.advance(1)
+                pos = stop + 1
+            else:
+                pos = stop
+        scan.wait(n)
+        if len(decoded) + sum(map(len, scan.decoded_parts(taken))) != len(scan.events):
+            raise LogError(f"{log.where}: the log changed while it was being read")
+        points = timeline.finish(done)
+        return ReplayResult(fold, scan.last_seq, n, since or None, True, 0.0, points)
+    finally:
+        scan.close()
+
+
 def _stream_rows(scan: Scan) -> Iterator[npt.NDArray[np.intp]]:
     """Row positions of each stream, streams in the order of their first row."""
     n = len(scan)
@@ -283,24 +364,44 @@ def _object_rows(scan: Scan) -> npt.NDArray[np.bool_]:
 
 
 def _columns(scan: Scan, rows: npt.NDArray[np.intp]) -> StepColumns:
-    kind = scan.kind[rows]
-    label = scan.label[rows]
-    obj = np.full(len(rows), -1, dtype=np.int32)
+    return _step_columns(scan.kind[rows], scan.t[rows], scan.x[rows], scan.label[rows], scan.labels)
+
+
+def _columns_of(
+    kind: npt.NDArray[np.int8],
+    t: npt.NDArray[np.int64],
+    x: npt.NDArray[np.int64],
+    label: npt.NDArray[np.int32],
+    labels: dict[int, str],
+    lo: int,
+    hi: int,
+) -> StepColumns:
+    return _step_columns(kind[lo:hi], t[lo:hi].copy(), x[lo:hi].copy(), label[lo:hi], labels)
+
+
+def _step_columns(
+    kind: npt.NDArray[np.int8],
+    t: npt.NDArray[np.int64],
+    x: npt.NDArray[np.int64],
+    label: npt.NDArray[np.int32],
+    labels: dict[int, str],
+) -> StepColumns:
+    obj = np.full(len(kind), -1, dtype=np.int32)
     is_object = kind == KIND_CODES["object"]
     named = ((kind == 1) | is_object) & (label > 0)
-    labels: tuple[str, ...] = ()
+    names: tuple[str, ...] = ()
     if named.any():
         ids = label[named]
         unique = np.unique(ids)
         obj[named] = np.searchsorted(unique, ids).astype(np.int32)
-        labels = tuple(scan.labels[int(i)] for i in unique.tolist())
+        names = tuple(labels[int(i)] for i in unique.tolist())
     return StepColumns(
         # store codes 1, 2, 3 are KIND_OBS, _ACTION, _REWARD; an object event is KIND_OBJECT
         kind=np.where(is_object, KIND_OBJECT, kind - 1).astype(np.int8),
-        t=scan.t[rows],
-        value=scan.x[rows],
+        t=t,
+        value=x,
         obj=obj,
-        labels=labels,
+        labels=names,
     )
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -356,3 +357,162 @@ def _read_decoded(
         "ORDER BY seq"
     )
     return [stored_from_row(row, streams, labels) for row in cur.fetchall()]
+
+
+class NotPacked(Exception):
+    """A streamed read met a row the packed read cannot take (another schema version, a
+    value that does not fit): the caller reads the log again the ordinary way."""
+
+
+class StreamScan:
+    """The rows of one stream of a SQLite file, read window by window by a thread (on a
+    connection of its own) while the caller folds the rows already read: reading and folding
+    overlap, the database's work happening inside ``sqlite3_step`` without the GIL.
+
+    The row count, the names and the decoded rows (kinds 4-7, from the partial index) are
+    read first, in the log's read transaction; the columns then fill in seq order
+    (:meth:`wait`).  Only the packed read: a row it cannot take raises :class:`NotPacked`
+    from :meth:`wait`."""
+
+    def __init__(
+        self,
+        log: SqlLog,
+        path: str,
+        *,
+        since: int,
+        last: int,
+        rows: int,
+        stream: tuple[str, str],
+        stream_filter: str,
+        layout: _Layout,
+        events: list[StoredEvent],
+        labels: dict[int, str],
+    ) -> None:
+        self.since, self.last_seq, self.rows = since, last, rows
+        self.stream = stream
+        self.events = events
+        self.labels = labels
+        self.kind = np.empty(rows, dtype=np.int8)
+        self.t = np.empty(rows, dtype=np.int64)
+        self.x = np.empty(rows, dtype=np.int64)
+        self.label = np.empty(rows, dtype=np.int32)
+        self._decoded: list[I64] = []
+        """Positions of the rows of kinds 4-7 read so far, per window."""
+        self._ready = 0
+        self._stop = False
+        self._error: BaseException | None = None
+        self._done = threading.Condition()
+        self._path, self._filter, self._layout = path, stream_filter, layout
+        self._where = log.where
+        self._thread = threading.Thread(target=self._read, name="sct-scan", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        layout = self._layout
+        expression = layout.expression(ev.SCHEMA_VERSION)
+        try:
+            con = sqlite3.connect(self._path, check_same_thread=False)
+            try:
+                cur = con.cursor()
+                at = 0
+                for lo, hi in _windows(self.since, self.last_seq):
+                    if self._stop:
+                        return
+                    where = f"seq > {lo} AND seq <= {hi}{self._filter}"
+                    packed = _sqlite_columns(cur, [expression], where)[:, 0]
+                    n = len(packed)
+                    if at + n > self.rows:
+                        raise LogError(f"{self._where}: the log changed while it was being read")
+                    t = packed >> layout.sh_t
+                    x_field = (packed >> 4) & layout.x_sentinel
+                    if (
+                        bool(((packed >> 3) & 1).any())
+                        or bool((x_field == layout.x_sentinel).any())
+                        or bool((t == layout.t_sentinel).any())
+                    ):
+                        raise NotPacked
+                    kind = (packed & 7).astype(np.int8)
+                    self.kind[at : at + n] = kind
+                    self.t[at : at + n] = t
+                    np.subtract(x_field, 1, out=self.x[at : at + n])
+                    self.label[at : at + n] = (packed >> layout.sh_l) & layout.label_mask
+                    decoded = np.flatnonzero(kind > STEP_KINDS_MAX) + at
+                    with self._done:
+                        self._decoded.append(decoded)
+                        at += n
+                        self._ready = at
+                        self._done.notify_all()
+                if at != self.rows:
+                    raise LogError(f"{self._where}: the log changed while it was being read")
+            finally:
+                con.close()
+        except BaseException as exc:  # handed to the folding thread by wait()
+            with self._done:
+                self._error = exc
+                self._done.notify_all()
+
+    def wait(self, rows: int) -> None:
+        """Return once the first ``rows`` rows are read (raise what the reading raised)."""
+        with self._done:
+            while self._ready < rows and self._error is None:
+                self._done.wait()
+            if self._error is not None:
+                raise self._error
+
+    def decoded_parts(self, taken: int) -> list[I64]:
+        """Positions of the rows of kinds 4-7, one array per window read, from window
+        ``taken`` on (the earlier ones the caller has)."""
+        with self._done:
+            return self._decoded[taken:]
+
+    def close(self) -> None:
+        """Stop the reading thread after its current window and wait for it."""
+        self._stop = True
+        self._thread.join()
+
+
+def stream_scan(
+    log: SqlLog,
+    *,
+    since: int = 0,
+    upto: int | None = None,
+    run: str | None = None,
+    agent: str | None = None,
+) -> StreamScan | None:
+    """A :class:`StreamScan` of the rows ``since < seq <= upto`` where there is exactly one
+    stream in them to fold (one in the log, or one that ``run``/``agent`` selects) and the
+    log is a SQLite file; None otherwise (read it with :func:`scan_log`)."""
+    path = sqlite_path(log.engine.url) if log.dialect == "sqlite" else None
+    if path is None or (os.cpu_count() or 1) < 2:
+        return None
+    with log.read_tx() as conn:
+        cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
+        try:
+            streams = log.stream_names(conn)
+            labels = log.label_names(conn)
+            wanted = log.select_streams(conn, run, agent)
+            selected = sorted(streams) if wanted is None else wanted
+            layout = _Layout.for_log(max(streams, default=0), max(labels, default=0))
+            if len(selected) != 1 or layout is None:
+                return None
+            last = _scalar(cur, "SELECT max(seq) FROM sct_events")
+            last = last if upto is None else max(min(upto, last), since)
+            stream_filter = "" if wanted is None else f" AND stream = {selected[0]}"
+            span = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter}"
+            rows = _scalar(cur, f"SELECT count(*) FROM sct_events WHERE {span}")
+            condition = f"kind >= {STEP_KINDS_MAX + 1}"
+            events = _read_decoded(cur, f"{span} AND {condition}", streams, labels)
+        finally:
+            cur.close()
+    return StreamScan(
+        log,
+        str(path),
+        since=since,
+        last=last,
+        rows=rows,
+        stream=streams[selected[0]],
+        stream_filter=stream_filter,
+        layout=layout,
+        events=events,
+        labels=labels,
+    )

@@ -3,6 +3,7 @@ the determinism check; snapshots that are used only when valid."""
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any
 
@@ -10,14 +11,17 @@ import numpy as np
 import pytest
 
 from sct_model.belief import BeliefConfig
-from sct_model.events import ActionEvent, Event, ObsEvent
+from sct_model.events import ActionEvent, Event, ObsEvent, PhaseEvent
 from sct_model.fold import Fold
+from sensorimotor.store import scan as scan_module
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
 from sensorimotor.store.snapshots import list_snapshots, load_snapshot, save_snapshot, scope_of
 from tests.synthetic import decided_events, walk_events
+
+replay_module = importlib.import_module("sensorimotor.store.replay")
 
 
 def two_agents() -> list[Event]:
@@ -242,3 +246,84 @@ def test_replay_and_snapshots_on_every_sql_backend(sql_db: str) -> None:
         same_model(resumed.fold, fast.fold)
         one = replay(log, agent="bot", upto=1000, use_snapshots=False)
         assert list(one.fold.agents) == [("run2", "bot")] and one.last_seq == 1000
+
+
+def one_stream(seed: int = 7) -> list[Event]:
+    """One agent's run with phase events in the middle of episodes (each ends a stretch of
+    step rows), object events before each episode (folded inside a stretch) and an end."""
+    events: list[Event] = []
+    for k, event in enumerate(walk_events(1_500, episode=130, reward_share=0.6, seed=seed)):
+        events.append(event)
+        if isinstance(event, ObsEvent) and k % 577 == 3:
+            phase = "exploit" if k % 2 else "explore"
+            events.append(PhaseEvent(run=event.run, agent=event.agent, t=event.t, phase=phase))
+    return events
+
+
+def report_of(result: Any) -> dict[str, Any]:
+    report = result.report()
+    report.pop("seconds")
+    return dict(report)
+
+
+@pytest.mark.parametrize("chunk", [64, 1 << 18])
+def test_overlapped_read_and_fold_equals_reading_first(
+    tmp_path: Path, chunk: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Folding one stream while a thread reads the next rows gives the report (timeline
+    included) of reading everything first, across windows, cuts and decoded rows."""
+    monkeypatch.setattr("sensorimotor.store.scan.CHUNK", chunk)
+    monkeypatch.setattr(replay_module, "MIN_CHUNK", 50)
+    path = tmp_path / "log.db"
+    with SqlLog.open(str(path)) as log:
+        log.append(one_stream())
+        last = log.last_seq()
+    streamed: list[int] = []
+    real = scan_module.stream_scan
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        found = real(*args, **kwargs)
+        streamed.append(found is not None)
+        return found
+
+    monkeypatch.setattr(replay_module, "stream_scan", spy)
+    for points in (0, 40, 300):
+        for upto in (None, last // 3, 5):
+            kw: dict[str, Any] = {"timeline_points": points, "upto": upto, "use_snapshots": False}
+            a = replay(str(path), **kw)
+            b = replay(str(path), overlap=False, **kw)
+            assert report_of(a) == report_of(b), (points, upto)
+            same_model(a.fold, b.fold)
+    assert streamed and all(streamed)
+
+
+def test_overlapped_fold_of_one_selected_stream(
+    log_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("sensorimotor.store.scan.CHUNK", 100)
+    for agent in ("bot", "agent1"):
+        a = replay(str(log_path), agent=agent, timeline_points=40)
+        b = replay(str(log_path), agent=agent, timeline_points=40, overlap=False)
+        assert report_of(a) == report_of(b)
+
+
+def test_overlapped_fold_restarts_where_the_packed_read_cannot_take_a_row(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A row of an older schema version in a later window: the streamed fold stops there and
+    the replay folds the log again, reading plain columns; the result is the same."""
+    monkeypatch.setattr("sensorimotor.store.scan.CHUNK", 64)
+    events = one_stream()
+    at = next(
+        i for i, e in enumerate(events) if isinstance(e, ActionEvent) and i > len(events) // 2
+    )
+    old = events[at]
+    assert isinstance(old, ActionEvent)
+    events[at] = ActionEvent(run=old.run, agent=old.agent, t=old.t, a=old.a)  # stored as v1
+    path = tmp_path / "log.db"
+    with SqlLog.open(str(path)) as log:
+        log.append(events)
+    a = replay(str(path), timeline_points=40)
+    b = replay(str(path), timeline_points=40, overlap=False)
+    assert report_of(a) == report_of(b)
+    assert a.fold.agents[(old.run, old.agent)].model.total_steps == 1_500
