@@ -8,7 +8,9 @@ as a fresh subprocess with its process start included: ``sct replay --json`` and
 process that reads the same rows with plain ``sqlite3`` (``SELECT seq, stream, kind, t, x,
 label FROM sct_events ORDER BY seq``, ``fetchall``).  With ``--postgres`` the logs are
 copied into a PostgreSQL schema and timed against a plain psycopg read of the same query.
-Best of ``--tries``; writes JSON to stdout and to bench/results/replay.json.
+Best of ``--tries``, the plain read and the replay taking turns; writes JSON to stdout and
+to bench/results/replay.json (``--out``).  With ``--keep DIR`` the logs are built once and
+reused, the PostgreSQL schemas too (``bench_replay_EPISODE``; drop them when done).
 """
 
 from __future__ import annotations
@@ -61,20 +63,22 @@ def build(url: str, steps: int, episode: int) -> None:
         log.append(buf)
 
 
-def timed(argv: list[str], tries: int) -> tuple[float, str]:
-    best = float("inf")
-    out = ""
-    for _ in range(tries):
-        t0 = time.perf_counter()
-        done = subprocess.run(argv, capture_output=True, text=True, check=True)
-        best = min(best, time.perf_counter() - t0)
-        out = done.stdout
-    return best, out
+def timed(argv: list[str]) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    done = subprocess.run(argv, capture_output=True, text=True, check=True)
+    return time.perf_counter() - t0, done.stdout
 
 
 def compare(db: str, plain: list[str], tries: int) -> dict[str, Any]:
-    plain_s, rows = timed(plain, tries)
-    replay_s, out = timed([SCT, "replay", "--db", db, "--json"], tries)
+    """Best of ``tries`` of each, the two taking turns (a change in the machine's load
+    between them then touches both alike)."""
+    plain_s = replay_s = float("inf")
+    rows = out = ""
+    for _ in range(tries):
+        seconds, rows = timed(plain)
+        plain_s = min(plain_s, seconds)
+        seconds, out = timed([SCT, "replay", "--db", db, "--json"])
+        replay_s = min(replay_s, seconds)
     report = json.loads(out)
     return {
         "rows": int(rows),
@@ -95,17 +99,40 @@ def drop_schema(url: str, schema: str) -> None:
     engine.dispose()
 
 
-def postgres_copy(url: str, schema: str, steps: int, episode: int) -> str:
+def postgres_copy(url: str, schema: str, steps: int, episode: int, reuse: bool = False) -> str:
+    """The URL of a PostgreSQL log of ``steps`` steps in ``schema``: built afresh, or with
+    ``reuse`` the one a kept earlier run left there (when it has the rows a build makes)."""
     import sqlalchemy as sa
 
-    drop_schema(url, schema)
-    engine = sa.create_engine(url)
-    with engine.begin() as conn:
-        conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
-    engine.dispose()
     target = f"{url}?options=-csearch_path%3D{schema}"
+    engine = sa.create_engine(url)
+    try:
+        if reuse:
+            with engine.connect() as conn:
+                found = conn.execute(
+                    sa.text(
+                        "SELECT count(*) FROM information_schema.tables "
+                        "WHERE table_schema = :s AND table_name = 'sct_events'"
+                    ),
+                    {"s": schema},
+                ).scalar()
+                if found:
+                    rows = conn.execute(sa.text(f"SELECT count(*) FROM {schema}.sct_events"))
+                    if rows.scalar() == expected_rows(steps, episode):
+                        return target
+        with engine.begin() as conn:
+            conn.execute(sa.text(f"DROP SCHEMA IF EXISTS {schema} CASCADE"))
+            conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
+    finally:
+        engine.dispose()
     build(target, steps, episode)
     return target
+
+
+def expected_rows(steps: int, episode: int) -> int:
+    """Events of :func:`build`'s log: run, phase and end; per step three (action, reward,
+    observation); per episode an object event and the first observation."""
+    return 3 + 3 * steps + 2 * -(-steps // episode)
 
 
 def main() -> int:
@@ -113,7 +140,15 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=1_000_000)
     parser.add_argument("--episode", type=int, default=1000, help="steps per episode (many)")
     parser.add_argument("--tries", type=int, default=3)
-    parser.add_argument("--keep", type=Path, default=None, help="reuse/keep the logs here")
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        help="reuse/keep the SQLite logs here (and the PostgreSQL schemas: not dropped)",
+    )
+    parser.add_argument(
+        "--only", choices=("sqlite", "postgres"), default=None, help="time one backend only"
+    )
     parser.add_argument("--postgres", default=None, help="also time this PostgreSQL (URL)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "replay.json")
     args = parser.parse_args()
@@ -132,22 +167,25 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="sct-bench-replay-") as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
-        for name, episode in shapes.items():
+        for name, episode in shapes.items() if args.only != "postgres" else ():
             path = folder / f"replay-{args.steps}-{episode}.db"
             if not path.exists():
                 build(str(path), args.steps, episode)
             plain = [sys.executable, "-c", SQLITE_READ, str(path)]
             result[f"sqlite_{name}"] = compare(str(path), plain, args.tries)
-        if args.postgres:
+        if args.postgres and args.only != "sqlite":
             for name, episode in shapes.items():
                 schema = f"bench_replay_{episode}"
-                target = postgres_copy(args.postgres, schema, args.steps, episode)
+                target = postgres_copy(
+                    args.postgres, schema, args.steps, episode, reuse=args.keep is not None
+                )
                 dsn = args.postgres.replace("postgresql+psycopg://", "postgresql://")
                 plain = [sys.executable, "-c", PSYCOPG_READ, dsn, schema]
                 try:
                     result[f"postgres_{name}"] = compare(target, plain, args.tries)
                 finally:
-                    drop_schema(args.postgres, schema)
+                    if args.keep is None:
+                        drop_schema(args.postgres, schema)
     text = json.dumps(result, indent=2)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -365,9 +365,10 @@ class NotPacked(Exception):
 
 
 class StreamScan:
-    """The rows of one stream of a SQLite file, read window by window by a thread (on a
-    connection of its own) while the caller folds the rows already read: reading and folding
-    overlap, the database's work happening inside ``sqlite3_step`` without the GIL.
+    """The rows of one stream, read window by window by a thread (on a connection of its own
+    from the log's engine) while the caller folds the rows already read: reading and folding
+    overlap, the database's work happening without the GIL (inside ``sqlite3_step``, or in
+    the PostgreSQL server while the driver waits).
 
     The row count, the names and the decoded rows (kinds 4-7, from the partial index) are
     read first, in the log's read transaction; the columns then fill in seq order
@@ -377,7 +378,6 @@ class StreamScan:
     def __init__(
         self,
         log: SqlLog,
-        path: str,
         *,
         since: int,
         last: int,
@@ -402,7 +402,9 @@ class StreamScan:
         self._stop = False
         self._error: BaseException | None = None
         self._done = threading.Condition()
-        self._path, self._filter, self._layout = path, stream_filter, layout
+        self._connect: Helper = log.engine.raw_connection
+        self._reader = _READERS[log.dialect]
+        self._filter, self._layout = stream_filter, layout
         self._where = log.where
         self._thread = threading.Thread(target=self._read, name="sct-scan", daemon=True)
         self._thread.start()
@@ -411,7 +413,7 @@ class StreamScan:
         layout = self._layout
         expression = layout.expression(ev.SCHEMA_VERSION)
         try:
-            con = sqlite3.connect(self._path, check_same_thread=False)
+            con = self._connect()
             try:
                 cur = con.cursor()
                 at = 0
@@ -419,7 +421,7 @@ class StreamScan:
                     if self._stop:
                         return
                     where = f"seq > {lo} AND seq <= {hi}{self._filter}"
-                    packed = _sqlite_columns(cur, [expression], where)[:, 0]
+                    packed = self._reader(cur, [expression], where)[:, 0]
                     n = len(packed)
                     if at + n > self.rows:
                         raise LogError(f"{self._where}: the log changed while it was being read")
@@ -481,9 +483,10 @@ def stream_scan(
 ) -> StreamScan | None:
     """A :class:`StreamScan` of the rows ``since < seq <= upto`` where there is exactly one
     stream in them to fold (one in the log, or one that ``run``/``agent`` selects) and the
-    log is a SQLite file; None otherwise (read it with :func:`scan_log`)."""
-    path = sqlite_path(log.engine.url) if log.dialect == "sqlite" else None
-    if path is None or (os.cpu_count() or 1) < 2:
+    log is a SQLite file or PostgreSQL; None otherwise (read it with :func:`scan_log`)."""
+    if log.dialect == "sqlite" and sqlite_path(log.engine.url) is None:
+        return None  # in memory: one connection, not to be shared with a thread
+    if log.dialect not in _READERS or (os.cpu_count() or 1) < 2:
         return None
     with log.read_tx() as conn:
         cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
@@ -506,7 +509,6 @@ def stream_scan(
             cur.close()
     return StreamScan(
         log,
-        str(path),
         since=since,
         last=last,
         rows=rows,

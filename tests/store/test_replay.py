@@ -268,14 +268,13 @@ def report_of(result: Any) -> dict[str, Any]:
 
 @pytest.mark.parametrize("chunk", [64, 1 << 18])
 def test_overlapped_read_and_fold_equals_reading_first(
-    tmp_path: Path, chunk: int, monkeypatch: pytest.MonkeyPatch
+    sql_db: str, chunk: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Folding one stream while a thread reads the next rows gives the report (timeline
     included) of reading everything first, across windows, cuts and decoded rows."""
     monkeypatch.setattr("sensorimotor.store.scan.CHUNK", chunk)
     monkeypatch.setattr(replay_module, "MIN_CHUNK", 50)
-    path = tmp_path / "log.db"
-    with SqlLog.open(str(path)) as log:
+    with SqlLog.open(sql_db) as log:
         log.append(one_stream())
         last = log.last_seq()
     streamed: list[int] = []
@@ -290,8 +289,8 @@ def test_overlapped_read_and_fold_equals_reading_first(
     for points in (0, 40, 300):
         for upto in (None, last // 3, 5):
             kw: dict[str, Any] = {"timeline_points": points, "upto": upto, "use_snapshots": False}
-            a = replay(str(path), **kw)
-            b = replay(str(path), overlap=False, **kw)
+            a = replay(sql_db, **kw)
+            b = replay(sql_db, overlap=False, **kw)
             assert report_of(a) == report_of(b), (points, upto)
             same_model(a.fold, b.fold)
     assert streamed and all(streamed)
