@@ -220,34 +220,23 @@ def _sqlite_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
     return values.reshape(count, n)
 
 
-_PG_SIGNATURE = b"PGCOPY\n\xff\r\n\x00"
-
-
 def _postgres_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
-    """PostgreSQL: the values of each row in seq order through ``COPY ... TO STDOUT (FORMAT
-    BINARY)``, each as a BIGINT: every row then has the same size (a field count, and a
-    length and 8 bytes per value) and numpy reads the whole answer as one array."""
+    """PostgreSQL: the values of each column in seq order as one ``bytea`` that the server
+    builds (``string_agg`` of each value's 8 bytes, ``int8send``, in the aggregate's ``ORDER
+    BY seq``), read by numpy as big-endian integers: no Python object per row (a ``COPY``
+    hands the driver each row apart, which is slower than a plain read)."""
     n = len(columns)
-    typed = ", ".join(f"({c})::bigint" for c in columns)
-    sql = f"COPY (SELECT {typed} FROM sct_events WHERE {where} ORDER BY seq) TO STDOUT"
-    with cur.copy(f"{sql} (FORMAT BINARY)") as copy:
-        data = b"".join(copy)
-    if data[: len(_PG_SIGNATURE)] != _PG_SIGNATURE or data[-2:] != b"\xff\xff":
-        raise LogError("COPY BINARY answered something else than its documented format")
-    extension = int.from_bytes(data[15:19], "big")
-    body = data[19 + extension : -2]
-    fields: list[tuple[str, str]] = [("n", ">i2")]
-    for i in range(n):
-        fields += [(f"l{i}", ">i4"), (f"v{i}", ">i8")]
-    row = np.dtype(fields)
-    if len(body) % row.itemsize:
-        raise LogError("COPY BINARY rows of an unexpected size")
-    table = np.frombuffer(body, dtype=row)
-    if (table["n"] != n).any() or any((table[f"l{i}"] != 8).any() for i in range(n)):
-        raise LogError("COPY BINARY rows of an unexpected layout")
-    out = np.empty((len(table), n), dtype=np.int64)
-    for i in range(n):
-        out[:, i] = table[f"v{i}"]
+    values = ", ".join(
+        f"string_agg(int8send(({c})::bigint), ''::bytea ORDER BY seq)" for c in columns
+    )
+    cur.execute(f"SELECT count(*), {values} FROM sct_events WHERE {where}")
+    count, *blobs = cur.fetchone()
+    out = np.empty((count, n), dtype=np.int64)
+    for i, blob in enumerate(blobs):
+        data = bytes(blob or b"")
+        if len(data) != 8 * count:  # pragma: no cover - 8 bytes per value, by int8send
+            raise LogError(f"read {len(data)} bytes for {count} values")
+        out[:, i] = np.frombuffer(data, dtype=">i8")
     return out
 
 
