@@ -303,8 +303,9 @@ def _replay_stream(
                 pos = stop + 1
             else:
                 pos = stop
-        scan.wait(n)
-        if len(decoded) + sum(map(len, scan.decoded_parts(taken))) != len(scan.events):
+        if scan.finish() != n or len(decoded) + sum(map(len, scan.decoded_parts(taken))) != len(
+            scan.events
+        ):
             raise LogError(f"{log.where}: the log changed while it was being read")
         points = timeline.finish(done)
         return ReplayResult(fold, scan.last_seq, n, since or None, True, 0.0, points)

@@ -370,21 +370,25 @@ class StreamScan:
         *,
         since: int,
         last: int,
-        rows: int,
         stream: tuple[str, str],
         stream_filter: str,
         layout: _Layout,
         events: list[StoredEvent],
         labels: dict[int, str],
     ) -> None:
-        self.since, self.last_seq, self.rows = since, last, rows
+        self.since, self.last_seq = since, last
+        capacity = max(0, last - since)  # at most one row per seq
+        self.rows = -1
+        """The number of rows, counted by :func:`stream_scan` while the thread reads."""
         self.stream = stream
         self.events = events
         self.labels = labels
-        self.kind = np.empty(rows, dtype=np.int8)
-        self.t = np.empty(rows, dtype=np.int64)
-        self.x = np.empty(rows, dtype=np.int64)
-        self.label = np.empty(rows, dtype=np.int32)
+        self.kind = np.empty(capacity, dtype=np.int8)
+        self.t = np.empty(capacity, dtype=np.int64)
+        self.x = np.empty(capacity, dtype=np.int64)
+        self.label = np.empty(capacity, dtype=np.int32)
+        self.read_rows = -1
+        """The rows read, once all are (-1 before)."""
         self._decoded: list[I64] = []
         """Positions of the rows of kinds 4-7 read so far, per window."""
         self._ready = 0
@@ -412,7 +416,7 @@ class StreamScan:
                     where = f"seq > {lo} AND seq <= {hi}{self._filter}"
                     packed = self._reader(cur, [expression], where)[:, 0]
                     n = len(packed)
-                    if at + n > self.rows:
+                    if at + n > len(self.kind):
                         raise LogError(f"{self._where}: the log changed while it was being read")
                     t = packed >> layout.sh_t
                     x_field = (packed >> 4) & layout.x_sentinel
@@ -433,8 +437,9 @@ class StreamScan:
                         at += n
                         self._ready = at
                         self._done.notify_all()
-                if at != self.rows:
-                    raise LogError(f"{self._where}: the log changed while it was being read")
+                with self._done:
+                    self.read_rows = at
+                    self._done.notify_all()
             finally:
                 con.close()
         except BaseException as exc:  # handed to the folding thread by wait()
@@ -445,10 +450,19 @@ class StreamScan:
     def wait(self, rows: int) -> None:
         """Return once the first ``rows`` rows are read (raise what the reading raised)."""
         with self._done:
-            while self._ready < rows and self._error is None:
+            while self._ready < rows and self._error is None and self.read_rows < 0:
                 self._done.wait()
             if self._error is not None:
                 raise self._error
+            if self._ready < rows:
+                raise LogError(f"{self._where}: the log changed while it was being read")
+
+    def finish(self) -> int:
+        """Wait for the thread to read the last window; the number of rows read."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self.read_rows
 
     def decoded_parts(self, taken: int) -> list[I64]:
         """Positions of the rows of kinds 4-7, one array per window read, from window
@@ -491,19 +505,26 @@ def stream_scan(
             last = last if upto is None else max(min(upto, last), since)
             stream_filter = "" if wanted is None else f" AND stream = {selected[0]}"
             span = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter}"
-            rows = _scalar(cur, f"SELECT count(*) FROM sct_events WHERE {span}")
             condition = f"kind >= {STEP_KINDS_MAX + 1}"
             events = _read_decoded(cur, f"{span} AND {condition}", streams, labels)
         finally:
             cur.close()
-    return StreamScan(
+    scan = StreamScan(
         log,
         since=since,
         last=last,
-        rows=rows,
         stream=streams[selected[0]],
         stream_filter=stream_filter,
         layout=layout,
         events=events,
         labels=labels,
     )
+    try:  # counted here while the thread reads (a count is a scan of its own on PostgreSQL)
+        with log.read_tx() as conn:
+            scan.rows = int(
+                conn.exec_driver_sql(f"SELECT count(*) FROM sct_events WHERE {span}").scalar() or 0
+            )
+    except BaseException:
+        scan.close()
+        raise
+    return scan
