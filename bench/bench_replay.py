@@ -1,6 +1,6 @@
 """Benchmark of ``sct replay --json`` as a process against a plain read of the same rows.
 
-    .venv/bin/python bench/bench_replay.py [--steps 1000000] [--keep DIR] [--tries 3]
+    .venv/bin/python bench/bench_replay.py [--steps 1000000] [--keep DIR] [--tries 3] [--only B]
         [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/test]
 
 Builds two 1M-step logs once (one episode; 1,000 episodes of 1,000 steps), then times, each
@@ -8,7 +8,8 @@ as a fresh subprocess with its process start included: ``sct replay --json`` and
 process that reads the same rows with plain ``sqlite3`` (``SELECT seq, stream, kind, t, x,
 label FROM sct_events ORDER BY seq``, ``fetchall``).  With ``--postgres`` the logs are
 copied into a PostgreSQL schema and timed against a plain psycopg read of the same query.
-Best of ``--tries``, the plain read and the replay taking turns; writes JSON to stdout and
+Best of ``--tries`` (wall clock, and CPU time of all the process's threads), the plain read
+and the replay taking turns; writes JSON to stdout and
 to bench/results/replay.json (``--out``).  With ``--keep DIR`` the logs are built once and
 reused, the PostgreSQL schemas too (``bench_replay_EPISODE``; drop them when done).
 """
@@ -19,6 +20,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import sqlite3
 import subprocess
 import sys
@@ -63,22 +65,27 @@ def build(url: str, steps: int, episode: int) -> None:
         log.append(buf)
 
 
-def timed(argv: list[str]) -> tuple[float, str]:
+def timed(argv: list[str]) -> tuple[float, float, str]:
+    """Wall-clock seconds, CPU seconds (user + system, all its threads) and stdout of a run."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run(argv, capture_output=True, text=True, check=True)
-    return time.perf_counter() - t0, done.stdout
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, done.stdout
 
 
 def compare(db: str, plain: list[str], tries: int) -> dict[str, Any]:
     """Best of ``tries`` of each, the two taking turns (a change in the machine's load
     between them then touches both alike)."""
-    plain_s = replay_s = float("inf")
+    plain_s = replay_s = plain_cpu = replay_cpu = float("inf")
     rows = out = ""
     for _ in range(tries):
-        seconds, rows = timed(plain)
-        plain_s = min(plain_s, seconds)
-        seconds, out = timed([SCT, "replay", "--db", db, "--json"])
-        replay_s = min(replay_s, seconds)
+        seconds, cpu, rows = timed(plain)
+        plain_s, plain_cpu = min(plain_s, seconds), min(plain_cpu, cpu)
+        seconds, cpu, out = timed([SCT, "replay", "--db", db, "--json"])
+        replay_s, replay_cpu = min(replay_s, seconds), min(replay_cpu, cpu)
     report = json.loads(out)
     return {
         "rows": int(rows),
@@ -87,6 +94,8 @@ def compare(db: str, plain: list[str], tries: int) -> dict[str, Any]:
         "plain_read_s": plain_s,
         "sct_replay_json_s": replay_s,
         "replay_over_plain_read": replay_s / plain_s,
+        "plain_read_cpu_s": plain_cpu,
+        "sct_replay_json_cpu_s": replay_cpu,
     }
 
 
