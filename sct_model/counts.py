@@ -411,9 +411,16 @@ class SMCCounts:
     # -- the batch path -------------------------------------------------------------------
     def merge_sequence(
         self, keys: IntArray, rewards: IntArray | None = None, penalties: IntArray | None = None
-    ) -> None:
-        """Add one observation per key of ``keys`` (with per-step reward/penalty counts)."""
+    ) -> tuple[IntArray, IntArray]:
+        """Add one observation per key of ``keys`` (with per-step reward/penalty counts); the
+        histogram added (:func:`fold_keys`), which another table may take as it is."""
         uk, vals = fold_keys(keys, rewards, penalties)
+        self.merge_histogram(uk, vals)
+        return uk, vals
+
+    def merge_histogram(self, uk: IntArray, vals: IntArray) -> None:
+        """Add the counts of sorted, unique SMC keys (``vals``: n, rewards, penalties), which
+        are not changed (a table merging them keeps copies)."""
         self.smc.merge(uk, vals)
         self._pairs = None
         rows = self._rows

@@ -423,10 +423,12 @@ class SMCModel:
         rewards = np.concatenate([p[1] for p in parts])
         penalties = np.concatenate([p[2] for p in parts])
         codes = np.concatenate([p[3] for p in parts])
-        self.counts.merge_sequence(keys, rewards, penalties)
+        folded = self.counts.merge_sequence(keys, rewards, penalties)
         for o, label in enumerate(self.object_counts):
             mask = codes == o
-            if mask.any():
+            if mask.all():  # every step in front of this object: the same histogram
+                self.object_counts[label].merge_histogram(*folded)
+            elif mask.any():
                 self.object_counts[label].merge_sequence(keys[mask], rewards[mask], penalties[mask])
 
     def _extend_checked(
