@@ -221,23 +221,29 @@ def _sqlite_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
 
 
 def _postgres_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
-    """PostgreSQL: the values of each column in seq order as one ``bytea`` that the server
-    builds (``string_agg`` of each value's 8 bytes, ``int8send``, in the aggregate's ``ORDER
-    BY seq``), read by numpy as big-endian integers: no Python object per row (a ``COPY``
-    hands the driver each row apart, which is slower than a plain read)."""
+    """PostgreSQL: the values of each column as one ``bytea`` that the server builds
+    (``string_agg`` of each value's 8 bytes, ``int8send``), read by numpy as big-endian
+    integers: no Python object per row (a ``COPY`` hands the driver each row apart, which is
+    slower than a plain read).  The rows come in the order the server scans them (for an
+    append-only table, its seq order) with their seq alongside: where that is not seq order,
+    numpy sorts them, so the server sorts nothing."""
     n = len(columns)
-    values = ", ".join(
-        f"string_agg(int8send(({c})::bigint), ''::bytea ORDER BY seq)" for c in columns
+    values = ", ".join(f"string_agg(int8send(({c})::bigint), ''::bytea)" for c in columns)
+    cur.execute(
+        f"SELECT count(*), string_agg(int8send(seq), ''::bytea), {values} "
+        f"FROM sct_events WHERE {where}"
     )
-    cur.execute(f"SELECT count(*), {values} FROM sct_events WHERE {where}")
     count, *blobs = cur.fetchone()
-    out = np.empty((count, n), dtype=np.int64)
+    table = np.empty((n + 1, count), dtype=np.int64)
     for i, blob in enumerate(blobs):
         data = bytes(blob or b"")
         if len(data) != 8 * count:  # pragma: no cover - 8 bytes per value, by int8send
             raise LogError(f"read {len(data)} bytes for {count} values")
-        out[:, i] = np.frombuffer(data, dtype=">i8")
-    return out
+        table[i] = np.frombuffer(data, dtype=">i8")
+    seq = table[0]
+    if count > 1 and not bool((seq[1:] > seq[:-1]).all()):
+        table = table[:, np.argsort(seq, kind="stable")]
+    return np.ascontiguousarray(table[1:].T)
 
 
 _READERS: dict[str, Reader] = {"sqlite": _sqlite_columns, "postgresql": _postgres_columns}

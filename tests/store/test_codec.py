@@ -185,3 +185,22 @@ def test_values_too_big_to_pack_fall_back_to_plain_columns(sql_db: str, odd: Eve
         scan = scan_log(log)
     assert not scan.packed
     assert int(scan.t[-1]) == odd.t and int(scan.x[-1]) == odd.s
+
+
+def test_postgres_rows_in_another_order_are_put_in_seq_order() -> None:
+    """The server hands a window's rows in its scan order, with their seq: numpy sorts them
+    where that is not seq order (no database needed: the answer is given)."""
+    from sensorimotor.store import scan as scan_module
+
+    class Answer:
+        def execute(self, sql: str) -> None:
+            assert "ORDER BY" not in sql
+
+        def fetchone(self) -> tuple[int, bytes, bytes]:
+            def blob(values: list[int]) -> bytes:
+                return np.array(values, dtype=">i8").tobytes()
+
+            return 4, blob([7, 5, 6, 9]), blob([70, -50, 60, 2**40])
+
+    out = scan_module._postgres_columns(Answer(), ["x"], "seq > 0")
+    assert out.tolist() == [[-50], [60], [70], [2**40]]
