@@ -24,6 +24,9 @@ IntArray = npt.NDArray[np.int64]
 MIN_DELTA = 1 << 15
 """The delta is merged into the arrays when it holds more than max(MIN_DELTA, len/8) keys,
 and the recent arrays into main when they would pass max(MIN_DELTA, len(main)/8)."""
+FEW_PAIRS = 256
+"""Up to this many pair keys, :meth:`SMCCounts.pair_n_many` sums each pair's SMC keys in the
+sorted levels instead of building the pair arrays of the whole table."""
 
 
 def _empty() -> tuple[IntArray, IntArray]:
@@ -45,8 +48,18 @@ def _merged(
     fresh = ~found
     if fresh.any():
         keys = np.insert(keys, pos[fresh], new_keys[fresh])
-        vals = np.insert(vals, pos[fresh], new_vals[fresh], axis=0)
+        vals = _rows_inserted(vals, pos[fresh], new_vals[fresh])
     return keys, vals
+
+
+def _rows_inserted(vals: IntArray, at: IntArray, rows: IntArray) -> IntArray:
+    """``np.insert(vals, at, rows, axis=0)``, faster: each row of counts moved as one item
+    (a 1-d insert of fixed-size records is several times quicker than an axis-0 insert)."""
+    row = np.dtype((np.void, vals.shape[1] * vals.itemsize))
+    flat = np.ascontiguousarray(vals).view(row).reshape(-1)
+    new = np.ascontiguousarray(rows, dtype=vals.dtype).view(row).reshape(-1)
+    out: IntArray = np.insert(flat, at, new).view(vals.dtype).reshape(-1, vals.shape[1])
+    return out
 
 
 def _lookup(keys: IntArray, vals: IntArray, query: IntArray, out: IntArray) -> None:
@@ -165,12 +178,32 @@ class SparseCounts:
             return parts[0]
         return np.unique(np.concatenate(parts))
 
+    def range_n(self, lo: IntArray, hi: IntArray) -> IntArray:
+        """Per range, the sum of n over the keys k with lo <= k < hi, in the sorted levels
+        (the delta, if any, is not looked at: the caller flushes it or has none)."""
+        out = np.zeros(len(lo), dtype=np.int64)
+        for keys, vals in ((self.keys, self.vals), (self._rk, self._rv)):
+            if not len(keys):
+                continue
+            a = keys.searchsorted(lo)
+            b = keys.searchsorted(hi)
+            for i, (x, y) in enumerate(zip(a.tolist(), b.tolist(), strict=True)):
+                if y > x:
+                    out[i] += int(vals[x:y, 0].sum())
+        return out
+
+    def sorted_in(self, lo: int, hi: int) -> tuple[IntArray, IntArray]:
+        """The keys k with lo <= k < hi of the main and of the recent arrays (each sorted and
+        distinct; a key may be in both), as views; the delta is not looked at."""
+        a, b = self.keys.searchsorted([lo, hi])
+        c, d = self._rk.searchsorted([lo, hi])
+        return self.keys[a:b], self._rk[c:d]
+
     def count_range(self, lo: int, hi: int) -> int:
         """Number of distinct keys k with lo <= k < hi."""
-        if not len(self._rk) and not self._delta:
-            a, b = self.keys.searchsorted([lo, hi])
-            return int(b - a)
-        return len(self.keys_in(lo, hi))
+        if self._delta:
+            return len(self.keys_in(lo, hi))
+        return union_size(*self.sorted_in(lo, hi))
 
     def nbytes(self) -> int:
         """Bytes held by the arrays (after consolidating, the other levels are empty)."""
@@ -194,12 +227,31 @@ class SparseCounts:
         return out
 
 
+def distinct(sorted_keys: IntArray) -> IntArray:
+    """The distinct values of a sorted array."""
+    if len(sorted_keys) < 2:
+        return sorted_keys
+    return sorted_keys[np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1]))]
+
+
+def union_size(a: IntArray, b: IntArray) -> int:
+    """Number of distinct values in two sorted arrays of distinct values, together (without
+    merging them)."""
+    if not len(a) or not len(b):
+        return len(a) + len(b)
+    pos = np.minimum(a.searchsorted(b), len(a) - 1)
+    return len(a) + len(b) - int(np.count_nonzero(a[pos] == b))
+
+
 def fold_keys(
     keys: IntArray, rewards: IntArray | None, penalties: IntArray | None
 ) -> tuple[IntArray, IntArray]:
     """Histogram of a key sequence: sorted unique keys and their (n, reward, penalty) sums.
 
     ``rewards``/``penalties`` are small non-negative counts per position (mostly 0)."""
+    flagged = _flagged_fold(keys, rewards, penalties)
+    if flagged is not None:
+        return flagged
     uk, n = _unique_counts(keys)
     vals = np.zeros((len(uk), 3), dtype=np.int64)
     vals[:, 0] = n
@@ -211,6 +263,36 @@ def fold_keys(
             rk, rn = _unique_counts(np.repeat(keys[hit], extra[hit]))
             vals[uk.searchsorted(rk), col] = rn
     return uk, vals
+
+
+def _flagged_fold(
+    keys: IntArray, rewards: IntArray | None, penalties: IntArray | None
+) -> tuple[IntArray, IntArray] | None:
+    """:func:`fold_keys` with one sort where many steps have feedback of at most one reward
+    and one penalty each (a step as the model counts it): each key carries its two flags in
+    two low bits, so a single sort orders keys and flags at once.  None where that does not
+    apply (no feedback to count, counts above 1, keys too large to shift)."""
+    if rewards is None or penalties is None or len(keys) == 0:
+        return None
+    lo, hi = int(keys.min()), int(keys.max())
+    if lo < 0 or hi >= 1 << 61:
+        return None
+    flags = rewards * 2 + penalties
+    if int(flags.min()) < 0 or int(rewards.max()) > 1 or int(penalties.max()) > 1:
+        return None
+    if np.count_nonzero(flags) * 4 < len(keys):
+        return None  # few steps have feedback: counting those apart is cheaper
+    sk = np.sort(keys * 4 + flags)
+    starts = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
+    counts = np.diff(np.append(starts, len(sk)))
+    tagged = sk[starts]
+    key = tagged >> 2
+    first = np.flatnonzero(np.concatenate(([True], key[1:] != key[:-1])))
+    vals = np.zeros((len(first), 3), dtype=np.int64)
+    vals[:, 0] = np.add.reduceat(counts, first)
+    vals[:, 1] = np.add.reduceat(counts * ((tagged >> 1) & 1), first)
+    vals[:, 2] = np.add.reduceat(counts * (tagged & 1), first)
+    return key[first], vals
 
 
 def _unique_counts(keys: IntArray) -> tuple[IntArray, IntArray]:
@@ -329,9 +411,16 @@ class SMCCounts:
     # -- the batch path -------------------------------------------------------------------
     def merge_sequence(
         self, keys: IntArray, rewards: IntArray | None = None, penalties: IntArray | None = None
-    ) -> None:
-        """Add one observation per key of ``keys`` (with per-step reward/penalty counts)."""
+    ) -> tuple[IntArray, IntArray]:
+        """Add one observation per key of ``keys`` (with per-step reward/penalty counts); the
+        histogram added (:func:`fold_keys`), which another table may take as it is."""
         uk, vals = fold_keys(keys, rewards, penalties)
+        self.merge_histogram(uk, vals)
+        return uk, vals
+
+    def merge_histogram(self, uk: IntArray, vals: IntArray) -> None:
+        """Add the counts of sorted, unique SMC keys (``vals``: n, rewards, penalties), which
+        are not changed (a table merging them keeps copies)."""
         self.smc.merge(uk, vals)
         self._pairs = None
         rows = self._rows
@@ -380,6 +469,11 @@ class SMCCounts:
 
     def pair_n_many(self, pairs: IntArray) -> IntArray:
         """N(a, c) of many pair keys."""
+        if self._pairs is None and len(pairs) <= FEW_PAIRS and not self.smc._delta:
+            # a few pairs (the steps of a window belief): the SMC keys of a pair are one run
+            # of every sorted level, summed there, without merging the levels or building
+            # the pair arrays of every context
+            return self.smc.range_n(pairs * self.n_sensors, (pairs + 1) * self.n_sensors)
         pk, pv = self.pair_arrays()
         out = np.zeros(len(pairs), dtype=np.int64)
         if len(pk):
@@ -393,7 +487,10 @@ class SMCCounts:
         """Number of contexts with a base pair key in [lo, hi) that have a count."""
         if self._rows is None:  # not worth building the rows for
             S, A = self.n_sensors, self.n_actions
-            return len(np.unique(self.smc.keys_in(lo * S, hi * S) // (S * A)))
+            if self.smc._delta:
+                return len(np.unique(self.smc.keys_in(lo * S, hi * S) // (S * A)))
+            main, recent = self.smc.sorted_in(lo * S, hi * S)
+            return union_size(distinct(main // (S * A)), distinct(recent // (S * A)))
         return sum(1 for base in self._rows if lo <= base < hi)
 
     def nbytes(self) -> int:

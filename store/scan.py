@@ -16,7 +16,12 @@ query in the same seq order and turned into events.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import os
+import sqlite3
+import threading
+import warnings
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model import events as ev
+from sensorimotor.store.engine import sqlite_path
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import StoredEvent, stored_from_row
@@ -38,18 +44,8 @@ MIN_T_BITS = 20
 I64 = npt.NDArray[np.int64]
 Progress = Callable[[int], None]
 """Called with the number of seq positions just read."""
-
-_PACKED = np.dtype([("p", np.int64)])
-_PLAIN = np.dtype(
-    [
-        ("kind", np.int64),
-        ("stream", np.int64),
-        ("t", np.int64),
-        ("x", np.int64),
-        ("label", np.int64),
-        ("v", np.int64),
-    ]
-)
+PLAIN = ("kind", "stream", "t", "x", "label", "v")
+"""The columns of the fallback read."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,10 +116,13 @@ def scan_log(
     agent: str | None = None,
     progress: Progress | None = None,
     allow_packed: bool = True,
+    parallel: bool = True,
 ) -> Scan:
     """Read the rows of ``log`` with ``since < seq <= upto`` (optionally of one run / agent),
-    all in one read transaction."""
+    all in one read transaction.  ``parallel``: a SQLite file is read by two connections at
+    once, each half of the windows (on a machine with more than one CPU)."""
     current = ev.SCHEMA_VERSION
+    helper = _second_connection(log) if parallel else None
     with log.read_tx() as conn:
         cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
         try:
@@ -136,16 +135,19 @@ def scan_log(
             if wanted is not None:
                 stream_filter = " AND stream IN (" + (",".join(map(str, wanted)) or "NULL") + ")"
             layout = _Layout.for_log(max(streams, default=0), max(labels, default=0))
+            read = _READERS[log.dialect]
             columns = None
             if allow_packed and layout is not None:
-                columns = _read_packed(cur, since, last, stream_filter, layout, current, progress)
+                columns = _read_packed(
+                    read, cur, since, last, stream_filter, layout, current, progress, helper
+                )
             if columns is not None:
                 kind, stream, t, x, label = columns
                 decoded = kind > STEP_KINDS_MAX
                 condition = f"kind >= {STEP_KINDS_MAX + 1}"
             else:
                 kind, stream, t, x, label, v = _read_plain(
-                    cur, since, last, stream_filter, progress
+                    read, cur, since, last, stream_filter, progress, helper
                 )
                 decoded = (kind > STEP_KINDS_MAX) | (v != current)
                 condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v <> {current})"
@@ -171,6 +173,15 @@ def scan_log(
     )
 
 
+def _second_connection(log: SqlLog) -> Helper | None:
+    """How to open a second connection to the log's SQLite file (None: not a file, or one
+    CPU)."""
+    path = sqlite_path(log.engine.url) if log.dialect == "sqlite" else None
+    if path is None or (os.cpu_count() or 1) < 2:
+        return None
+    return lambda: sqlite3.connect(str(path), check_same_thread=False)
+
+
 def _scalar(cur: Any, sql: str) -> int:
     cur.execute(sql)
     row = cur.fetchone()
@@ -181,7 +192,118 @@ def _windows(since: int, last: int) -> list[tuple[int, int]]:
     return [(lo, min(lo + CHUNK, last)) for lo in range(since, last, CHUNK)]
 
 
+Reader = Callable[[Any, Sequence[str], str], I64]
+"""(cursor, integer expressions, the WHERE condition of the rows) -> the values: one row of
+the array per row of the log, in seq order, one column per expression."""
+
+
+def _sqlite_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
+    """SQLite: the values of each row in seq order, as one text of comma-separated integers
+    that the database builds itself (``group_concat``, all of it inside ``sqlite3_step``:
+    no Python object per row) and numpy parses.  ``NOT INDEXED`` keeps the scan to the
+    rowid (seq) order, whatever index the stream filter could use; the row count read with
+    the text checks that every value was parsed."""
+    n = len(columns)
+    value = " || ',' || ".join(f"({c})" for c in columns)
+    cur.execute(
+        f"SELECT count(*), group_concat(p, ',') FROM (SELECT {value} AS p "
+        f"FROM sct_events NOT INDEXED WHERE {where} ORDER BY seq)"
+    )
+    count, text = cur.fetchone()
+    if not count:
+        return np.zeros((0, n), np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a value numpy cannot parse: an error, not a warning
+        values = np.fromstring(text, dtype=np.int64, sep=",")
+    if len(values) != count * n:  # pragma: no cover - integers in, integers out
+        raise LogError(f"read {len(values)} values of {count} rows of {n} columns")
+    return values.reshape(count, n)
+
+
+def _postgres_columns(cur: Any, columns: Sequence[str], where: str) -> I64:
+    """PostgreSQL: the values of each column as one ``bytea`` that the server builds
+    (``string_agg`` of each value's 8 bytes, ``int8send``), read by numpy as big-endian
+    integers: no Python object per row (a ``COPY`` hands the driver each row apart, which is
+    slower than a plain read).  The rows come in the order the server scans them (for an
+    append-only table, its seq order) with their seq alongside: where that is not seq order,
+    numpy sorts them, so the server sorts nothing."""
+    n = len(columns)
+    values = ", ".join(f"string_agg(int8send(({c})::bigint), ''::bytea)" for c in columns)
+    cur.execute(
+        f"SELECT count(*), string_agg(int8send(seq), ''::bytea), {values} "
+        f"FROM sct_events WHERE {where}"
+    )
+    count, *blobs = cur.fetchone()
+    table = np.empty((n + 1, count), dtype=np.int64)
+    for i, blob in enumerate(blobs):
+        data = bytes(blob or b"")
+        if len(data) != 8 * count:  # pragma: no cover - 8 bytes per value, by int8send
+            raise LogError(f"read {len(data)} bytes for {count} values")
+        table[i] = np.frombuffer(data, dtype=">i8")
+    seq = table[0]
+    if count > 1 and not bool((seq[1:] > seq[:-1]).all()):
+        table = table[:, np.argsort(seq, kind="stable")]
+    return np.ascontiguousarray(table[1:].T)
+
+
+_READERS: dict[str, Reader] = {"sqlite": _sqlite_columns, "postgresql": _postgres_columns}
+
+
+Helper = Callable[[], Any]
+"""Opens a second connection to the same database (a DB-API connection), for a thread that
+reads half the windows while this one reads the other half."""
+
+
+def _read_windows(
+    read: Reader,
+    cur: Any,
+    columns: Sequence[str],
+    since: int,
+    last: int,
+    stream_filter: str,
+    progress: Progress | None,
+    helper: Helper | None,
+) -> list[I64]:
+    """The windows of ``since < seq <= last``, read in order; with a ``helper``, the later
+    half on a second connection in a thread, at the same time as the first half here (the
+    database works inside ``sqlite3_step``, which releases the GIL).  The second connection
+    may see a newer state of the log: the rows up to ``last`` are the same in every state,
+    rows being only ever appended after the last."""
+    windows = _windows(since, last)
+
+    def window(c: Any, lo: int, hi: int) -> I64:
+        return read(c, columns, f"seq > {lo} AND seq <= {hi}{stream_filter}")
+
+    half = len(windows) // 2 if helper is not None and len(windows) >= 2 else 0
+    if not half:
+        parts = []
+        for lo, hi in windows:
+            parts.append(window(cur, lo, hi))
+            if progress is not None:
+                progress(hi - lo)
+        return parts
+    assert helper is not None
+    second = helper()
+    try:
+        later = windows[half:]
+        with ThreadPoolExecutor(1, thread_name_prefix="sct-scan") as pool:
+            cursor = second.cursor()
+            future = pool.submit(lambda: [window(cursor, lo, hi) for lo, hi in later])
+            parts = []
+            for lo, hi in windows[:half]:
+                parts.append(window(cur, lo, hi))
+                if progress is not None:
+                    progress(hi - lo)
+            parts += future.result()
+        if progress is not None:
+            progress(sum(hi - lo for lo, hi in later))
+        return parts
+    finally:
+        second.close()
+
+
 def _read_packed(
+    read: Reader,
     cur: Any,
     since: int,
     last: int,
@@ -189,18 +311,11 @@ def _read_packed(
     layout: _Layout,
     current: int,
     progress: Progress | None,
+    helper: Helper | None = None,
 ) -> tuple[I64, I64, I64, I64, I64] | None:
-    expression = layout.expression(current)
-    parts: list[I64] = []
-    for lo, hi in _windows(since, last):
-        cur.execute(
-            f"SELECT {expression} FROM sct_events "
-            f"WHERE seq > {lo} AND seq <= {hi}{stream_filter} ORDER BY seq"
-        )
-        parts.append(np.fromiter(cur, _PACKED)["p"])
-        if progress is not None:
-            progress(hi - lo)
-    packed = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+    columns = [layout.expression(current)]
+    parts = _read_windows(read, cur, columns, since, last, stream_filter, progress, helper)
+    packed = np.concatenate(parts)[:, 0] if parts else np.zeros(0, np.int64)
     kind = packed & 7
     x_field = (packed >> 4) & layout.x_sentinel
     t = packed >> layout.sh_t
@@ -216,26 +331,17 @@ def _read_packed(
 
 
 def _read_plain(
-    cur: Any, since: int, last: int, stream_filter: str, progress: Progress | None
+    read: Reader,
+    cur: Any,
+    since: int,
+    last: int,
+    stream_filter: str,
+    progress: Progress | None,
+    helper: Helper | None = None,
 ) -> tuple[I64, I64, I64, I64, I64, I64]:
-    parts = []
-    for lo, hi in _windows(since, last):
-        cur.execute(
-            "SELECT kind, stream, t, x, label, v FROM sct_events "
-            f"WHERE seq > {lo} AND seq <= {hi}{stream_filter} ORDER BY seq"
-        )
-        parts.append(np.fromiter(cur, _PLAIN))
-        if progress is not None:
-            progress(hi - lo)
-    rows = np.concatenate(parts) if parts else np.zeros(0, _PLAIN)
-    return (
-        np.ascontiguousarray(rows["kind"]),
-        np.ascontiguousarray(rows["stream"]),
-        np.ascontiguousarray(rows["t"]),
-        np.ascontiguousarray(rows["x"]),
-        np.ascontiguousarray(rows["label"]),
-        np.ascontiguousarray(rows["v"]),
-    )
+    parts = _read_windows(read, cur, PLAIN, since, last, stream_filter, progress, helper)
+    table = np.concatenate(parts) if parts else np.zeros((0, 6), np.int64)
+    return tuple(np.ascontiguousarray(table[:, i]) for i in range(6))  # type: ignore[return-value]
 
 
 def _read_decoded(
@@ -246,3 +352,185 @@ def _read_decoded(
         "ORDER BY seq"
     )
     return [stored_from_row(row, streams, labels) for row in cur.fetchall()]
+
+
+class NotPacked(Exception):
+    """A streamed read met a row the packed read cannot take (another schema version, a
+    value that does not fit): the caller reads the log again the ordinary way."""
+
+
+class StreamScan:
+    """The rows of one stream, read window by window by a thread (on a connection of its own
+    from the log's engine) while the caller folds the rows already read: reading and folding
+    overlap, the database's work happening without the GIL (inside ``sqlite3_step``, or in
+    the PostgreSQL server while the driver waits).
+
+    The row count, the names and the decoded rows (kinds 4-7, from the partial index) are
+    read first, in the log's read transaction; the columns then fill in seq order
+    (:meth:`wait`).  Only the packed read: a row it cannot take raises :class:`NotPacked`
+    from :meth:`wait`."""
+
+    def __init__(
+        self,
+        log: SqlLog,
+        *,
+        since: int,
+        last: int,
+        stream: tuple[str, str],
+        stream_filter: str,
+        layout: _Layout,
+        events: list[StoredEvent],
+        labels: dict[int, str],
+    ) -> None:
+        self.since, self.last_seq = since, last
+        capacity = max(0, last - since)  # at most one row per seq
+        self.rows = -1
+        """The number of rows, counted by :func:`stream_scan` while the thread reads."""
+        self.stream = stream
+        self.events = events
+        self.labels = labels
+        self.kind = np.empty(capacity, dtype=np.int8)
+        self.t = np.empty(capacity, dtype=np.int64)
+        self.x = np.empty(capacity, dtype=np.int64)
+        self.label = np.empty(capacity, dtype=np.int32)
+        self.read_rows = -1
+        """The rows read, once all are (-1 before)."""
+        self._decoded: list[I64] = []
+        """Positions of the rows of kinds 4-7 read so far, per window."""
+        self._ready = 0
+        self._stop = False
+        self._error: BaseException | None = None
+        self._done = threading.Condition()
+        self._connect: Helper = log.engine.raw_connection
+        self._reader = _READERS[log.dialect]
+        self._filter, self._layout = stream_filter, layout
+        self._where = log.where
+        self._thread = threading.Thread(target=self._read, name="sct-scan", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        layout = self._layout
+        expression = layout.expression(ev.SCHEMA_VERSION)
+        try:
+            con = self._connect()
+            try:
+                cur = con.cursor()
+                at = 0
+                for lo, hi in _windows(self.since, self.last_seq):
+                    if self._stop:
+                        return
+                    where = f"seq > {lo} AND seq <= {hi}{self._filter}"
+                    packed = self._reader(cur, [expression], where)[:, 0]
+                    n = len(packed)
+                    if at + n > len(self.kind):
+                        raise LogError(f"{self._where}: the log changed while it was being read")
+                    t = packed >> layout.sh_t
+                    x_field = (packed >> 4) & layout.x_sentinel
+                    if (
+                        bool(((packed >> 3) & 1).any())
+                        or bool((x_field == layout.x_sentinel).any())
+                        or bool((t == layout.t_sentinel).any())
+                    ):
+                        raise NotPacked
+                    kind = (packed & 7).astype(np.int8)
+                    self.kind[at : at + n] = kind
+                    self.t[at : at + n] = t
+                    np.subtract(x_field, 1, out=self.x[at : at + n])
+                    self.label[at : at + n] = (packed >> layout.sh_l) & layout.label_mask
+                    decoded = np.flatnonzero(kind > STEP_KINDS_MAX) + at
+                    with self._done:
+                        self._decoded.append(decoded)
+                        at += n
+                        self._ready = at
+                        self._done.notify_all()
+                with self._done:
+                    self.read_rows = at
+                    self._done.notify_all()
+            finally:
+                con.close()
+        except BaseException as exc:  # handed to the folding thread by wait()
+            with self._done:
+                self._error = exc
+                self._done.notify_all()
+
+    def wait(self, rows: int) -> None:
+        """Return once the first ``rows`` rows are read (raise what the reading raised)."""
+        with self._done:
+            while self._ready < rows and self._error is None and self.read_rows < 0:
+                self._done.wait()
+            if self._error is not None:
+                raise self._error
+            if self._ready < rows:
+                raise LogError(f"{self._where}: the log changed while it was being read")
+
+    def finish(self) -> int:
+        """Wait for the thread to read the last window; the number of rows read."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self.read_rows
+
+    def decoded_parts(self, taken: int) -> list[I64]:
+        """Positions of the rows of kinds 4-7, one array per window read, from window
+        ``taken`` on (the earlier ones the caller has)."""
+        with self._done:
+            return self._decoded[taken:]
+
+    def close(self) -> None:
+        """Stop the reading thread after its current window and wait for it."""
+        self._stop = True
+        self._thread.join()
+
+
+def stream_scan(
+    log: SqlLog,
+    *,
+    since: int = 0,
+    upto: int | None = None,
+    run: str | None = None,
+    agent: str | None = None,
+) -> StreamScan | None:
+    """A :class:`StreamScan` of the rows ``since < seq <= upto`` where there is exactly one
+    stream in them to fold (one in the log, or one that ``run``/``agent`` selects) and the
+    log is a SQLite file or PostgreSQL; None otherwise (read it with :func:`scan_log`)."""
+    if log.dialect == "sqlite" and sqlite_path(log.engine.url) is None:
+        return None  # in memory: one connection, not to be shared with a thread
+    if log.dialect not in _READERS or (os.cpu_count() or 1) < 2:
+        return None
+    with log.read_tx() as conn:
+        cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
+        try:
+            streams = log.stream_names(conn)
+            labels = log.label_names(conn)
+            wanted = log.select_streams(conn, run, agent)
+            selected = sorted(streams) if wanted is None else wanted
+            layout = _Layout.for_log(max(streams, default=0), max(labels, default=0))
+            if len(selected) != 1 or layout is None:
+                return None
+            last = _scalar(cur, "SELECT max(seq) FROM sct_events")
+            last = last if upto is None else max(min(upto, last), since)
+            stream_filter = "" if wanted is None else f" AND stream = {selected[0]}"
+            span = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter}"
+            condition = f"kind >= {STEP_KINDS_MAX + 1}"
+            events = _read_decoded(cur, f"{span} AND {condition}", streams, labels)
+        finally:
+            cur.close()
+    scan = StreamScan(
+        log,
+        since=since,
+        last=last,
+        stream=streams[selected[0]],
+        stream_filter=stream_filter,
+        layout=layout,
+        events=events,
+        labels=labels,
+    )
+    try:  # counted here while the thread reads (a count is a scan of its own on PostgreSQL)
+        with log.read_tx() as conn:
+            scan.rows = int(
+                conn.exec_driver_sql(f"SELECT count(*) FROM sct_events WHERE {span}").scalar() or 0
+            )
+    except BaseException:
+        scan.close()
+        raise
+    return scan

@@ -214,3 +214,81 @@ def test_memory_per_count_stays_small() -> None:
     m.select(rng)  # builds the per-context rows of action selection
     assert m.nbytes() > folded
     assert (m.nbytes() - folded) / contexts < 250  # a dict entry and a list of 8 counts
+
+
+def test_pair_counts_of_a_few_pairs_equal_the_pair_arrays() -> None:
+    """N(a, c) of a few pairs, summed in the sorted levels as they stand, equals N(a, c) from
+    the pair arrays of the merged table."""
+    from sct_model.counts import FEW_PAIRS, SMCCounts, pair_histogram
+
+    rng = np.random.default_rng(5)
+    n_actions, n_sensors = 3, 7
+    table = SMCCounts(n_actions, n_sensors)
+    for size in (40_000, 3_000, 500):  # main, then batches small enough for the recent level
+        table.merge_sequence(rng.integers(0, 60_000, size=size, dtype=np.int64))
+    assert len(table.smc._rk)  # the levels are not merged: the few-pairs path reads both
+    pairs = rng.integers(0, 60_000 // n_sensors + 2, size=FEW_PAIRS, dtype=np.int64)
+    few = table.pair_n_many(pairs)
+    pk, pv = pair_histogram(*table.smc.arrays(), n_sensors)
+    expected = [int(pv[pk == p, 0].sum()) for p in pairs.tolist()]
+    assert few.tolist() == expected
+    more = np.concatenate((pairs, pairs[:1]))  # past FEW_PAIRS: from the pair arrays
+    assert table.pair_n_many(more).tolist() == [*expected, expected[0]]
+    assert any(expected) and not all(expected)
+
+
+def test_distinct_counts_of_unmerged_levels() -> None:
+    """SMCs and contexts counted over the main and the recent arrays (a key in both counted
+    once) equal those of the merged table."""
+    from sct_model.counts import SMCCounts
+
+    rng = np.random.default_rng(8)
+    table = SMCCounts(4, 6)
+    table.merge_sequence(rng.integers(0, 50_000, size=30_000, dtype=np.int64))
+    table.merge_sequence(rng.integers(0, 50_000, size=2_000, dtype=np.int64))
+    assert len(table.smc._rk) and not table.smc._delta
+    ranges = [(0, 50_000), (1_234, 20_011), (7, 8), (60_000, 70_000)]
+    found = [
+        (table.smc.count_range(lo, hi), table.n_contexts(lo // 6, hi // 6)) for lo, hi in ranges
+    ]
+    keys, _ = table.smc.arrays()  # merged now
+    assert not len(table.smc._rk)
+    for (lo, hi), (smcs, contexts) in zip(ranges, found, strict=True):
+        inside = keys[(keys >= lo) & (keys < hi)]
+        assert smcs == len(inside)
+        assert contexts == len(np.unique(keys[(keys >= lo // 6 * 6) & (keys < hi // 6 * 6)] // 24))
+
+
+@pytest.mark.parametrize("share", [0.1, 0.5, 1.0])
+def test_fold_keys_with_flags_in_the_low_bits_equals_counting_them_apart(share: float) -> None:
+    """The one-sort histogram (flags carried in two low bits) equals counting the rewarded and
+    the penalized keys apart, with both flags on one step too."""
+    from sct_model import counts
+
+    def apart(keys: np.ndarray, r: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        uk, n = counts._unique_counts(keys)
+        vals = np.zeros((len(uk), 3), dtype=np.int64)
+        vals[:, 0] = n
+        for col, extra in ((1, r), (2, p)):
+            rk, rn = counts._unique_counts(keys[extra > 0])
+            vals[uk.searchsorted(rk), col] = rn
+        return uk, vals
+
+    rng = np.random.default_rng(int(share * 10))
+    for n in (1, 7, 5_000):
+        keys = rng.integers(0, 3 * n + 1, size=n, dtype=np.int64)
+        r = (rng.random(n) < share).astype(np.int64)
+        for p in ((1 - r) * (rng.random(n) < share), (rng.random(n) < share).astype(np.int64)):
+            got, expected = counts.fold_keys(keys, r, p), apart(keys, r, p)
+            assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+
+
+def test_rows_inserted_equals_numpy_insert() -> None:
+    from sct_model.counts import _rows_inserted
+
+    rng = np.random.default_rng(3)
+    for n, m in ((0, 3), (5, 0), (10, 4), (1000, 300)):
+        vals = rng.integers(0, 9, size=(n, 3), dtype=np.int64)
+        at = np.sort(rng.integers(0, n + 1, size=m))
+        rows = rng.integers(0, 9, size=(m, 3), dtype=np.int64)
+        assert np.array_equal(_rows_inserted(vals, at, rows), np.insert(vals, at, rows, axis=0))
