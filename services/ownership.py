@@ -28,8 +28,8 @@ holder's session, and ends it (``pg_terminate_backend``: the same database user,
 ``pg_signal_backend`` role) where it has shown no sign of life for the owner timeout.
 **Fencing**: the log's connection must
 never be replaced behind the service's back (SQLAlchemy reconnects a broken connection on its
-next use, and a fresh connection holds none of the locks), so once the locks are taken any new
-database connection of that engine is refused (:class:`OwnershipLost`); the service stops
+next use, and a fresh connection holds none of the locks), so once the locks are taken the
+use of another connection in its place is refused (``SqlLog.pin``); the service stops
 (exit 1) instead of answering agents it may no longer own, and its supervisor restarts it.
 
 A new agent goes to the first service that asks for the lock (both hear its run announcement;
@@ -53,8 +53,6 @@ import time
 from datetime import timedelta
 from pathlib import Path
 from typing import IO, Any, Protocol
-
-from sqlalchemy import event
 
 from sct_model.fold import AgentState, Fold
 from sensorimotor.store.errors import LogError
@@ -100,10 +98,6 @@ class Ownership(Protocol):
         this service does not own."""
 
 
-class OwnershipLost(LogError):
-    """The connection that held this service's agent locks is gone: others may own them."""
-
-
 def lock_key(schema: str, agent: str) -> int:
     """The advisory lock key (a signed 64-bit integer) of ``agent`` in ``schema``."""
     digest = hashlib.blake2b(f"{schema}\0{agent}".encode(), digest_size=8).digest()
@@ -134,15 +128,11 @@ class AdvisoryLocks:
                     {"name": setting, "ms": str(max(1, round(self.timeout_s * 1000)))},
                 )
             self.schema = str(conn.exec_driver_sql("SELECT current_schema()").scalar())
-        event.listen(log.engine, "connect", self._refuse_new_connection)
-
-    def _refuse_new_connection(self, _dbapi: Any, _record: Any) -> None:
-        self.log.connection_lost = True
-        raise OwnershipLost(
-            f"{self.log.where}: the connection that held this service's agent locks is gone "
-            f"(the database ended it, for instance after {self.timeout_s:g} s without a sign "
-            "of life: a hung or paused process); other services may own its agents now, so "
-            "it answers none. Start it again to take agents anew"
+        log.pin(
+            "the connection that held this service's agent locks is gone (the database "
+            f"ended it, for instance after {self.timeout_s:g} s without a sign of life: a "
+            "hung or paused process); other services may own its agents now, so it answers "
+            "none. Start it again to take agents anew"
         )
 
     @property

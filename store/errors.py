@@ -12,3 +12,8 @@ class BrokenEvent(LogError):
     """A stored row that makes no event (a payload that is not JSON, an unknown kind or stream,
     fields the event refuses): written around sct, by raw SQL.  Readers that skip events the
     fold refuses skip it too (:attr:`sensorimotor.store.log.SqlLog.on_broken`)."""
+
+
+class ConnectionReplaced(LogError):
+    """The database connection a log was pinned to is gone (the server ended it), and what
+    was tied to it (a PostgreSQL session's locks) with it: see :meth:`SqlLog.pin`."""

@@ -36,7 +36,7 @@ from sensorimotor.store.engine import (
     resolve_url,
     sqlite_path,
 )
-from sensorimotor.store.errors import BrokenEvent, LogError
+from sensorimotor.store.errors import BrokenEvent, ConnectionReplaced, LogError
 from sensorimotor.store.recorder import (
     Receipt,
     StoredEvent,
@@ -83,6 +83,8 @@ class SqlLog:
         self._db_error: type[Exception] = engine.dialect.loaded_dbapi.DatabaseError
         self._conn: Connection | None = engine.connect()
         self._streams: dict[tuple[str, str], int] = {}
+        self._pinned: Any | None = None
+        self._pinned_why = ""
         self.connection_lost = False
         """Set when an append found the database connection gone (the server ended it)."""
         self.on_broken: Callable[[int, str], None] | None = None
@@ -151,6 +153,7 @@ class SqlLog:
         """A read transaction: one consistent snapshot of the log."""
         conn = self.conn
         with _guard(self.where), conn.begin():
+            self._check_pinned()
             yield conn
 
     @contextmanager
@@ -162,6 +165,7 @@ class SqlLog:
         try:
             with _guard(self.where), conn.begin():
                 conn.info[WRITE_FLAG] = False
+                self._check_pinned()
                 if lock_events and self.dialect == "postgresql":
                     conn.exec_driver_sql("LOCK TABLE sct_events IN EXCLUSIVE MODE")
                 yield conn
@@ -344,7 +348,23 @@ class SqlLog:
 
     def _dbapi(self) -> Any:
         """The driver's own connection under our SQLAlchemy connection."""
+        self._check_pinned()
         return self.conn.connection.driver_connection
+
+    def pin(self, why: str) -> None:
+        """From now on this log works on its present database connection only: where it is
+        gone (SQLAlchemy would reconnect on the next use), every read and write raises
+        :class:`ConnectionReplaced` with ``why`` (and :attr:`connection_lost` is set).  A
+        PostgreSQL shard pins its log: its agents' locks live on that connection.  Other
+        connections of the engine (a replay's reader) are not concerned."""
+        self._pinned = self.conn.connection.driver_connection
+        self._pinned_why = why
+
+    def _check_pinned(self) -> None:
+        if self._pinned is None or self.conn.connection.driver_connection is self._pinned:
+            return
+        self.connection_lost = True
+        raise ConnectionReplaced(f"{self.where}: {self._pinned_why}")
 
     def _rollback(self, dbapi: Any, cur: Any) -> None:
         try:
