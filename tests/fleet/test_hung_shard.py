@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sct_model.events import EndEvent
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
@@ -34,6 +35,10 @@ def shard(db: str, router: str, sid: str, log: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen(cmd, stderr=err)
 
 
+def _ended(log: SqlLog) -> bool:
+    return any(isinstance(stored.event, EndEvent) for stored in log.read())
+
+
 def test_a_hung_shard_loses_its_robot_and_stops_when_it_wakes(pg_url: str, tmp_path: Path) -> None:
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     with SqlLog.open(pg_url):
@@ -46,13 +51,22 @@ def test_a_hung_shard_loses_its_robot_and_stops_when_it_wakes(pg_url: str, tmp_p
     try:
         wait_for_services(router_ep, 1)
 
+        reached, go_on = threading.Event(), threading.Event()
+
+        def halfway(t: int, _info: object) -> None:
+            if t == STEPS // 3:  # the robot waits here until its owner is paused
+                reached.set()
+                go_on.wait(60)
+
         def robot() -> None:
             try:
                 with (
                     open_session(BusSettings(mode="client", connect=(router_ep,))) as session,
                     AgentLink(session, "r1", timeout=0.5, give_up_after=60.0) as link,
                 ):
-                    r = run_world(ToyWorld(), link, steps=STEPS, seed=5, run="hung")
+                    r = run_world(
+                        ToyWorld(), link, steps=STEPS, seed=5, run="hung", on_step=halfway
+                    )
                 report.update(steps=r.steps, ended=r.ended)
             except Exception as exc:
                 report.update(error=f"{type(exc).__name__}: {exc}")
@@ -60,18 +74,23 @@ def test_a_hung_shard_loses_its_robot_and_stops_when_it_wakes(pg_url: str, tmp_p
         driver = threading.Thread(target=robot)
         driver.start()
         with SqlLog.open(pg_url, create=False) as log:
-            deadline = time.monotonic() + 60
-            while log.last_seq() < STEPS // 3 and time.monotonic() < deadline:
-                time.sleep(0.02)
+            assert reached.wait(60)
             assert owners(log, ["r1"]) == {"r1": "first"}
             second = shard(pg_url, router_ep, "second", tmp_path / "second.log")
             wait_for_services(router_ep, 2)
             first.send_signal(signal.SIGSTOP)
             paused = time.monotonic()
+            go_on.set()
             driver.join(90)
             assert not driver.is_alive()
             took = time.monotonic() - paused
-            assert report == {"steps": STEPS, "ended": True}, report
+            assert report.get("steps") == STEPS, report
+            # its end is in the log (the link's own check gives up after 2 s: under load the
+            # state query may still miss it)
+            deadline = time.monotonic() + 20
+            while not _ended(log) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert _ended(log)
             assert owners(log, ["r1"]) == {"r1": "second"}
         # the run went on within the owner timeout and a few retries
         assert took < TIMEOUT_S + 15, f"the run took {took:.1f} s after the pause"
