@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import replace
 from types import FrameType
 
@@ -19,26 +20,27 @@ from sensorimotor.services.service import SPIN_S, SMCService
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
-def milliseconds(text: str) -> float:
-    """An argparse type: a number of milliseconds from 0 to 1000."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of milliseconds") from None
-    if not 0.0 <= value <= 1000.0:
-        raise argparse.ArgumentTypeError(f"{text} ms is out of range; allowed: 0 to 1000")
-    return value
+def _number_in(unit: str, symbol: str, lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse type: a number of ``unit`` from ``lo`` to ``hi``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of {unit}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(
+                f"{text} {symbol} is out of range; allowed: {lo:g} to {hi:g}"
+            )
+        return value
+
+    return parse
 
 
-def owner_seconds(text: str) -> float:
-    """An argparse type: the owner timeout, 1 to 3600 seconds."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not 1.0 <= value <= 3600.0:
-        raise argparse.ArgumentTypeError(f"{text} s is out of range; allowed: 1 to 3600")
-    return value
+milliseconds = _number_in("milliseconds", "ms", 0.0, 1000.0)
+"""The ``--spin-ms`` type: 0 to 1000 milliseconds."""
+owner_seconds = _number_in("seconds", "s", 1.0, 3600.0)
+"""The ``--owner-timeout`` type: 1 to 3600 seconds."""
 
 
 def setup_logging(level: str) -> None:

@@ -347,9 +347,8 @@ class SqlLog:
         raise exc
 
     def _dbapi(self) -> Any:
-        """The driver's own connection under our SQLAlchemy connection."""
-        self._check_pinned()
-        return self.conn.connection.driver_connection
+        """The driver's own connection under our SQLAlchemy connection (the pinned one)."""
+        return self._check_pinned()
 
     def pin(self, why: str) -> None:
         """From now on this log works on its present database connection only: where it is
@@ -360,9 +359,11 @@ class SqlLog:
         self._pinned = self.conn.connection.driver_connection
         self._pinned_why = why
 
-    def _check_pinned(self) -> None:
-        if self._pinned is None or self.conn.connection.driver_connection is self._pinned:
-            return
+    def _check_pinned(self) -> Any:
+        """The driver's connection; :class:`ConnectionReplaced` where it is not the pinned one."""
+        dbapi = self.conn.connection.driver_connection
+        if self._pinned is None or dbapi is self._pinned:
+            return dbapi
         self.connection_lost = True
         raise ConnectionReplaced(f"{self.where}: {self._pinned_why}")
 
