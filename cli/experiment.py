@@ -184,8 +184,16 @@ def main(
     started = time.perf_counter()
     with SqlLog.open(str(db)) as log:
         events = EventLog(log.append)
-        with _ProgressBar(progress, settings.total_steps(), name) as advance:
-            results = exp.run(settings, events, advance)
+        try:
+            with _ProgressBar(progress, settings.total_steps(), name) as advance:
+                results = exp.run(settings, events, advance)
+        except KeyboardInterrupt:
+            print(
+                f"sct experiment {name}: stopped by Ctrl-C; no results written; the log so far "
+                f"is {db} (give --overwrite to run again there)",
+                file=sys.stderr,
+            )
+            raise
         events.flush()
     results["seconds"] = round(time.perf_counter() - started, 1)
     results["log"] = str(db)

@@ -121,3 +121,26 @@ def test_sim_waiting_for_the_service(tmp_path: Path) -> None:
         finally:
             proc.kill()
     assert proc.returncode == 130 and "Traceback" not in err and "error" not in err
+
+
+def test_an_experiment_stopped_by_ctrl_c_says_where_its_log_is(tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sensorimotor.cli.main", "experiment", "fig4", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "fig4.db").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # into its first run
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert f"stopped by Ctrl-C; no results written; the log so far is {out / 'fig4.db'}" in err
+    assert not (out / "fig4.json").exists()
