@@ -95,5 +95,11 @@ class KeySpace:
             acode *= A
             acode += actions[h - j : h - j + n]
         code += acode * (S ** (h + 1))
-        pair = code * A + actions[h:T] + self.offsets[index]
-        return pair * S + sensors[h + 1 : T + 1]
+        # In place: no temporaries, and the key stays typed int64 (numpy 2.4's stubs type the sum
+        # of two int64 arrays as signedinteger[Any], which strict mypy then reports as Any).
+        code *= A
+        code += actions[h:T]
+        code += self.offsets[index]
+        code *= S
+        code += sensors[h + 1 : T + 1]
+        return code
