@@ -1,22 +1,31 @@
-# Two commands on a fresh machine: `make demo` and `make test`.
+# Two commands on a fresh machine: `make demo` and `make test`. Both install exactly what
+# requirements.lock pins (exported from uv.lock, with hashes), with the venv's own pip: a machine
+# needs only python3 and make. `make lock` refreshes the lock; `make test-latest` runs the suite on
+# the newest releases (not gating), so a breaking release is seen here before a user meets it.
+SHELL := /bin/bash
 PYTHON ?= python3
-VENV := .venv
+VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+LOCK := requirements.lock
 SOURCES := sensorimotor/__init__.py sensorimotor/__main__.py sct_model store services adapters cli experiments tests bench docs examples
+PYTHONS := 3.11 3.12 3.13
+EXPORT := export --frozen --format requirements-txt --all-extras --no-emit-project
 
-.PHONY: demo test lint typecheck unit bench clean wheel-check
+.PHONY: demo test lint typecheck unit bench clean wheel-check lock lock-check test-latest test-pythons
 
-$(STAMP): pyproject.toml
-	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+# A lock that changed makes the venv anew, so nothing it no longer pins stays installed.
+$(STAMP): pyproject.toml $(LOCK)
+	rm -rf $(VENV)
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --require-hashes --no-deps -r $(LOCK)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/sct demo
 
-lint: $(STAMP)
+lint: $(STAMP) lock-check
 	$(VENV)/bin/ruff check $(SOURCES)
 	$(VENV)/bin/ruff format --check $(SOURCES)
 
@@ -28,6 +37,33 @@ unit: $(STAMP)
 
 test: lint typecheck unit
 
+# uv.lock agrees with pyproject.toml, and requirements.lock is its export.
+lock-check: $(STAMP)
+	$(VENV)/bin/uv lock --check --offline --quiet
+	$(VENV)/bin/uv $(EXPORT) --no-header --quiet | diff -q - <(grep -v '^#' $(LOCK) | sed '/^$$/d') >/dev/null \
+	  || { echo "$(LOCK) is not the export of uv.lock: run make lock"; exit 1; }
+
+lock: $(STAMP)
+	$(VENV)/bin/uv lock --upgrade
+	$(VENV)/bin/uv $(EXPORT) --quiet -o $(LOCK)
+
+# The newest releases of everything, no lock: a warning light, not a gate.
+test-latest:
+	rm -rf .venv-latest
+	$(PYTHON) -m venv .venv-latest
+	.venv-latest/bin/pip install --quiet --upgrade pip
+	.venv-latest/bin/pip install --quiet --upgrade -e '.[dev]'
+	.venv-latest/bin/pip list --format freeze > .venv-latest/versions.txt
+	.venv-latest/bin/ruff check $(SOURCES)
+	.venv-latest/bin/ruff format --check $(SOURCES)
+	.venv-latest/bin/mypy
+	.venv-latest/bin/python -m pytest -q
+
+# make test on each supported Python (pyenv's python3.11, python3.12, python3.13), one venv each.
+test-pythons:
+	set -e; for v in $(PYTHONS); do \
+	  echo "== Python $$v"; $(MAKE) --no-print-directory PYTHON=python$$v VENV=.venv-$$v test; done
+
 wheel-check: $(STAMP)
 	bash .ci/wheel-check
 
@@ -35,4 +71,4 @@ bench: $(STAMP)
 	$(PY) bench/bench_model.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .venv-* build *.egg-info .pytest_cache .mypy_cache .ruff_cache
