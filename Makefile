@@ -59,10 +59,17 @@ test-latest:
 	.venv-latest/bin/mypy
 	.venv-latest/bin/python -m pytest -q
 
-# make test on each supported Python (pyenv's python3.11, python3.12, python3.13), one venv each.
+# make test on each supported Python, one venv each: pyenv's newest 3.X where pyenv is there
+# (its shims refuse a version that is not selected), else python3.X from PATH.
 test-pythons:
 	set -e; for v in $(PYTHONS); do \
-	  echo "== Python $$v"; $(MAKE) --no-print-directory PYTHON=python$$v VENV=.venv-$$v test; done
+	  py=python$$v; \
+	  if command -v pyenv >/dev/null; then \
+	    pv=$$(pyenv versions --bare | grep -E "^$$v\.[0-9]+$$" | sort -t. -k3 -n | tail -n 1); \
+	    if [ -n "$$pv" ]; then py=$$(pyenv root)/versions/$$pv/bin/python$$v; fi; \
+	  fi; \
+	  echo "== Python $$v: $$py"; $(MAKE) --no-print-directory PYTHON=$$py VENV=.venv-$$v test; \
+	done
 
 wheel-check: $(STAMP)
 	bash .ci/wheel-check

@@ -116,7 +116,7 @@ def object_numbers(counts: Counts) -> dict[str, Any]:
         "cells": int((counts > 0).sum()),
         "asymmetry_little": _asymmetry(counts, 0, 2),
         "asymmetry_hard": _asymmetry(counts, 1, 3),
-        "s_next_share": (counts.sum(axis=(0, 1, 2)) / max(1, counts.sum())).round(4).tolist(),
+        "s_next_share": (counts.sum(axis=(0, 1, 2)) / max(1, int(counts.sum()))).round(4).tolist(),
     }
 
 

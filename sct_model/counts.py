@@ -274,11 +274,11 @@ def _flagged_fold(
     apply (no feedback to count, counts above 1, keys too large to shift)."""
     if rewards is None or penalties is None or len(keys) == 0:
         return None
-    lo, hi = int(keys.min()), int(keys.max())
+    lo, hi = int(np.min(keys)), int(np.max(keys))
     if lo < 0 or hi >= 1 << 61:
         return None
     flags = rewards * 2 + penalties
-    if int(flags.min()) < 0 or int(rewards.max()) > 1 or int(penalties.max()) > 1:
+    if int(np.min(flags)) < 0 or int(np.max(rewards)) > 1 or int(np.max(penalties)) > 1:
         return None
     if np.count_nonzero(flags) * 4 < len(keys):
         return None  # few steps have feedback: counting those apart is cheaper

@@ -386,7 +386,7 @@ class SMCModel:
             n_labels = len(labels.codes)
             for name in labels.labels:
                 _check_label(name)
-            if n_labels and (labels.codes.max() >= len(labels.labels) or labels.codes.min() < -1):
+            if n_labels and (np.max(labels.codes) >= len(labels.labels) or np.min(labels.codes) < -1):
                 raise ValueError("object label codes out of range of their labels")
         else:
             labels = [None] * T if seg.objects is None else list(seg.objects)
@@ -580,7 +580,7 @@ class SMCModel:
         return counts
 
     def _check_range(self, name: str, arr: IntArray, n: int) -> None:
-        if len(arr) and (arr.min() < 0 or arr.max() >= n):
+        if len(arr) and (np.min(arr) < 0 or np.max(arr) >= n):
             bad = arr[(arr < 0) | (arr >= n)][0]
             raise ValueError(f"{name} {int(bad)} out of range; allowed: 0..{n - 1}")
 
@@ -590,7 +590,7 @@ class SMCModel:
         arr = np.asarray(values, dtype=np.int64).reshape(-1)
         if len(arr) != T:
             raise ValueError(f"{T} steps but {len(arr)} {name}")
-        if len(arr) and (arr.min() < 0 or arr.max() > 1):
+        if len(arr) and (np.min(arr) < 0 or np.max(arr) > 1):
             raise ValueError(f"{name} must be 0 or 1 per step (a step takes at most one)")
         return arr
 

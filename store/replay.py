@@ -320,7 +320,7 @@ def _stream_rows(scan: Scan) -> Iterator[npt.NDArray[np.intp]]:
     if n == 0:
         return
     stream = scan.stream
-    if int(stream.min()) == int(stream.max()):
+    if int(np.min(stream)) == int(np.max(stream)):
         yield np.arange(n)
         return
     order = np.argsort(stream, kind="stable")
