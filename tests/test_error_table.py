@@ -331,7 +331,21 @@ def test_a_damaged_log_through_the_real_command_prints_no_traceback(tmp_path: Pa
     assert "Traceback" not in done.stderr and "error:" in done.stderr
 
 
-@pytest.mark.skipif(not ROOT or shutil.which("setpriv") is None, reason="needs root and setpriv")
+AS_NOBODY = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+
+
+def _nobody_runs_python() -> bool:
+    """Whether user nobody can start this interpreter at all (a pyenv Python built with a shared
+    libpython under /root, as 3.12 and 3.13 are here, cannot be loaded by nobody)."""
+    if not ROOT or shutil.which("setpriv") is None:
+        return False
+    probe = subprocess.run([*AS_NOBODY, sys.executable, "-c", "pass"], capture_output=True)
+    return probe.returncode == 0
+
+
+@pytest.mark.skipif(
+    not _nobody_runs_python(), reason="needs root, setpriv and a Python that nobody can start"
+)
 def test_an_unreadable_log_as_an_unprivileged_user(tmp_path: Path) -> None:
     """Root reads every file, so the unreadable-file case runs as nobody here."""
     import tempfile
@@ -343,10 +357,7 @@ def test_an_unreadable_log_as_an_unprivileged_user(tmp_path: Path) -> None:
         db.chmod(0)
         done = subprocess.run(
             [
-                "setpriv",
-                "--reuid=65534",
-                "--regid=65534",
-                "--clear-groups",
+                *AS_NOBODY,
                 sys.executable,
                 "-m",
                 "sensorimotor.cli.main",
