@@ -1,7 +1,7 @@
 """Benchmark of ``sct replay --json`` as a process against a plain read of the same rows.
 
     .venv/bin/python bench/bench_replay.py [--steps 1000000] [--keep DIR] [--tries 3] [--only B]
-        [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/test]
+        [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/test] [--schema 1]
 
 Builds two 1M-step logs once (one episode; 1,000 episodes of 1,000 steps), then times, each
 as a fresh subprocess with its process start included: ``sct replay --json`` and a Python
@@ -12,6 +12,8 @@ Best of ``--tries`` (wall clock, and CPU time of all the process's threads), the
 and the replay taking turns; writes JSON to stdout and
 to bench/results/replay.json (``--out``).  With ``--keep DIR`` the logs are built once and
 reused, the PostgreSQL schemas too (``bench_replay_EPISODE``; drop them when done).
+``--schema 1`` builds logs as schema version 1 wrote them (actions that name no episode, as an
+import of an old JSONL export stores them).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from sct_model.events import Event  # noqa: E402
+from sct_model.events import SCHEMA_VERSION, ActionEvent, Event  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
 from tests.synthetic import walk_events  # noqa: E402
 
@@ -54,10 +56,12 @@ PSYCOPG_READ = (
 SCT = str(Path(sys.executable).with_name("sct"))
 
 
-def build(url: str, steps: int, episode: int) -> None:
+def build(url: str, steps: int, episode: int, schema: int = SCHEMA_VERSION) -> None:
     with SqlLog.open(url) as log:
         buf: list[Event] = []
         for event in walk_events(steps, episode=episode, seed=0):
+            if schema == 1 and isinstance(event, ActionEvent):  # stored as version 1
+                event = ActionEvent(run=event.run, agent=event.agent, t=event.t, a=event.a)
             buf.append(event)
             if len(buf) >= 20_000:
                 log.append(buf)
@@ -108,7 +112,14 @@ def drop_schema(url: str, schema: str) -> None:
     engine.dispose()
 
 
-def postgres_copy(url: str, schema: str, steps: int, episode: int, reuse: bool = False) -> str:
+def postgres_copy(
+    url: str,
+    schema: str,
+    steps: int,
+    episode: int,
+    reuse: bool = False,
+    version: int = SCHEMA_VERSION,
+) -> str:
     """The URL of a PostgreSQL log of ``steps`` steps in ``schema``: built afresh, or with
     ``reuse`` the one a kept earlier run left there (when it has the rows a build makes)."""
     import sqlalchemy as sa
@@ -134,7 +145,7 @@ def postgres_copy(url: str, schema: str, steps: int, episode: int, reuse: bool =
             conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
     finally:
         engine.dispose()
-    build(target, steps, episode)
+    build(target, steps, episode, version)
     return target
 
 
@@ -159,8 +170,17 @@ def main() -> int:
         "--only", choices=("sqlite", "postgres"), default=None, help="time one backend only"
     )
     parser.add_argument("--postgres", default=None, help="also time this PostgreSQL (URL)")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "replay.json")
+    parser.add_argument(
+        "--schema",
+        type=int,
+        choices=(1, SCHEMA_VERSION),
+        default=SCHEMA_VERSION,
+        help="schema version of the logs' actions (1: they name no episode)",
+    )
+    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    suffix = "" if args.schema == SCHEMA_VERSION else f"-v{args.schema}"
+    out = args.out or ROOT / "bench" / "results" / f"replay{suffix}.json"
 
     result: dict[str, Any] = {
         "machine": {
@@ -171,22 +191,28 @@ def main() -> int:
         },
         "command": f"{SCT} replay --db LOG --json",
         "plain_read": QUERY,
+        "schema": args.schema,
     }
     shapes = {"one_episode": args.steps, "many_episodes": args.episode}
     with tempfile.TemporaryDirectory(prefix="sct-bench-replay-") as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for name, episode in shapes.items() if args.only != "postgres" else ():
-            path = folder / f"replay-{args.steps}-{episode}.db"
+            path = folder / f"replay-{args.steps}-{episode}{suffix}.db"
             if not path.exists():
-                build(str(path), args.steps, episode)
+                build(str(path), args.steps, episode, args.schema)
             plain = [sys.executable, "-c", SQLITE_READ, str(path)]
             result[f"sqlite_{name}"] = compare(str(path), plain, args.tries)
         if args.postgres and args.only != "sqlite":
             for name, episode in shapes.items():
-                schema = f"bench_replay_{episode}"
+                schema = f"bench_replay_{episode}{suffix.replace('-', '_')}"
                 target = postgres_copy(
-                    args.postgres, schema, args.steps, episode, reuse=args.keep is not None
+                    args.postgres,
+                    schema,
+                    args.steps,
+                    episode,
+                    reuse=args.keep is not None,
+                    version=args.schema,
                 )
                 dsn = args.postgres.replace("postgresql+psycopg://", "postgresql://")
                 plain = [sys.executable, "-c", PSYCOPG_READ, dsn, schema]
@@ -197,8 +223,8 @@ def main() -> int:
                         drop_schema(args.postgres, schema)
     text = json.dumps(result, indent=2)
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text + "\n")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text + "\n")
     return 0
 
 

@@ -47,7 +47,7 @@ def recognition(fold: Fold, run: str, agent: str, seed: int) -> float:
     10 steps each, unlabelled, the agent deciding as it learned to (``Fold.act``); the share
     in which the belief at the longest history length names the presented object at the end.
     Its events stay in memory: the demo's log holds the run only."""
-    copy = LoggedAgent.resume(EventLog(), Fold.restore(fold.snapshot()), run, agent)
+    copy = LoggedAgent.resume(EventLog(), fold.copy(), run, agent)
     world = PusherWorld()
     try:
         test = recognition_test(

@@ -1,4 +1,4 @@
-"""``sct log``: import, export and describe an event log."""
+"""``sct log``: import, export, describe and upgrade an event log."""
 
 from __future__ import annotations
 
@@ -259,6 +259,62 @@ def print_info(info: dict[str, Any]) -> None:
             console.print(f"  seq {r['seq']} ({r['kind']}, {r['run']}/{r['agent']}): {r['why']}")
 
 
+def upgrade_main(source: str, target: str) -> dict[str, Any]:
+    """Copy the log at ``source`` into a new log at ``target`` at the current schema version
+    (:mod:`sensorimotor.store.upgrade`), checked to fold to the same model.  ``target`` must
+    hold no log yet; a copy that fails is removed where it is a file this call made."""
+    from sensorimotor.store.engine import resolve_url, sqlite_path
+    from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.upgrade import upgrade_log
+
+    src_url, dst_url = resolve_url(source), resolve_url(target)
+    src_path, dst_path = sqlite_path(src_url), sqlite_path(dst_url)
+    same = (
+        src_path.resolve() == dst_path.resolve()
+        if src_path is not None and dst_path is not None
+        else src_url == dst_url
+    )
+    if same:
+        raise UsageError(f"DST {target!r} is SRC; upgrade writes a copy, never in place")
+    if dst_path is not None and dst_path.exists():
+        raise UsageError(f"DST {target!r} exists; give a new file (upgrade never overwrites)")
+    with SqlLog.open(source, create=False) as log:
+        try:
+            with SqlLog.open(target, create=True) as copy:
+                report = upgrade_log(log, copy)
+                where = copy.where
+        except BaseException:
+            if dst_path is not None:
+                for leftover in (dst_path, *(Path(f"{dst_path}{x}") for x in ("-wal", "-shm"))):
+                    leftover.unlink(missing_ok=True)
+            raise
+        return {
+            "log": log.where,
+            "copy": where,
+            "events": report.events,
+            "upcast_actions": report.upcast,
+            "skipped": len(report.skipped),
+            "first_skipped": [{"seq": q, "reason": why} for q, why in report.skipped[:10]],
+            "last_seq": report.last_seq,
+            "verified": True,
+        }
+
+
+def _run_upgrade(args: argparse.Namespace) -> int:
+    result = upgrade_main(args.source, args.target)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        skipped = result["skipped"]
+        print(
+            f"copied {result['events']} events of {result['log']} into {result['copy']} at "
+            f"the current schema ({result['upcast_actions']} actions now name their episode"
+            + (f"; {skipped} events the fold refuses left out" if skipped else "")
+            + "); the copy folds to the same model"
+        )
+    return 0
+
+
 def _run_import(args: argparse.Namespace) -> int:
     result = import_main(db_value(args), args.file, args.synchronous)
     if args.json:
@@ -380,3 +436,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
     )
     inf.set_defaults(func=_run_info)
+
+    upg = commands.add_parser(
+        "upgrade",
+        help="copy a log into a new one at the current schema version (never in place)",
+        description=(
+            "Write a copy of the log SRC into the new log DST with every event at the current "
+            "schema version (actions of version 1 get the episode the fold counts for them), "
+            "then check that the copy folds to the same model as SRC. SRC is never changed."
+        ),
+    )
+    upg.add_argument("source", metavar="SRC", help="the log to copy: a SQLite file or a URL")
+    upg.add_argument("target", metavar="DST", help="the new log: a SQLite file or a URL")
+    upg.add_argument("--json", action="store_true", help="print the result as JSON")
+    upg.set_defaults(func=_run_upgrade)

@@ -174,7 +174,7 @@ class LoggedAgent:
     @classmethod
     def resume(cls, log: EventLog, fold: Fold, run: str, agent: str = AGENT) -> LoggedAgent:
         """An agent that goes on with run ``run`` of ``agent`` in ``fold`` (which it takes
-        over: give it a copy, ``Fold.restore(other.snapshot())``), writing its further events
+        over: give it a copy, ``other.copy()``), writing its further events
         to ``log``; a run that has ended is reopened in that fold, so a test after a run (the
         demo's recognition test) decides and learns as the run's agent would."""
         self = cls.__new__(cls)

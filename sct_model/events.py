@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
+from enum import IntEnum
 from typing import Any, ClassVar
 
 SCHEMA_VERSION = 2
@@ -26,6 +27,34 @@ SCHEMA_VERSION = 2
 upcast by setting the version alone."""
 
 KINDS = ("run", "obs", "action", "reward", "object", "phase", "end")
+
+
+class Kind(IntEnum):
+    """The kinds of event, numbered once for the model and the log alike: these are the
+    numbers every stored row carries (``sct_events.kind``), so they never change.  The step
+    kinds (obs, action, reward) come first, the kinds a replay reads as columns."""
+
+    OBS = 1
+    ACTION = 2
+    REWARD = 3
+    RUN = 4
+    OBJECT = 5
+    PHASE = 6
+    END = 7
+
+    @property
+    def label(self) -> str:
+        """The kind's name in events (``"obs"``, ``"action"``, ...)."""
+        return self.name.lower()
+
+    @classmethod
+    def named(cls, label: str) -> Kind:
+        """The kind called ``label`` in events; KeyError for another name."""
+        return cls[label.upper()]
+
+
+STEP_KINDS = (Kind.OBS, Kind.ACTION, Kind.REWARD)
+"""The kinds of the steps, read as columns by a replay (the lowest numbers)."""
 
 MODES = ("explore", "reward", "penalty")
 """Modes of an action decision (section II-C): untried action, reward-driven, penalty-avoiding."""

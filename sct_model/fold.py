@@ -21,12 +21,11 @@ belief up to floating-point rounding).
 
 from __future__ import annotations
 
-import io
 import itertools
 import json
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Hashable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +35,7 @@ from sct_model.events import (
     ActionEvent,
     EndEvent,
     Event,
+    Kind,
     ObjectEvent,
     ObsEvent,
     PhaseEvent,
@@ -51,7 +51,8 @@ from sct_model.selection import Decision, Strategy, strategy
 MODEL_VERSION = 1
 """Bumped whenever a change makes old snapshots describe a different model."""
 
-KIND_OBS, KIND_ACTION, KIND_REWARD, KIND_OBJECT = 0, 1, 2, 3
+COLUMN_KINDS = (Kind.OBS, Kind.ACTION, Kind.REWARD, Kind.OBJECT)
+"""The kinds a :class:`StepColumns` stretch holds."""
 
 IntArray = npt.NDArray[np.int64]
 
@@ -65,6 +66,7 @@ class StepColumns:
     """A stretch of obs/action/reward/object events of one agent in seq order, as columns."""
 
     kind: npt.NDArray[np.int8]
+    """The :class:`~sct_model.events.Kind` of each event (obs, action, reward, object)."""
     t: IntArray
     value: IntArray
     """s for obs, a for action, +1/-1 for reward (unused for object)."""
@@ -84,19 +86,19 @@ class StepColumns:
         labels: dict[str, int] = {}
         for e in events:
             if isinstance(e, ObsEvent):
-                kinds.append(KIND_OBS)
+                kinds.append(Kind.OBS)
                 values.append(e.s)
                 objs.append(-1 if e.object is None else labels.setdefault(e.object, len(labels)))
             elif isinstance(e, ActionEvent):
-                kinds.append(KIND_ACTION)
+                kinds.append(Kind.ACTION)
                 values.append(e.a)
                 objs.append(-1)
             elif isinstance(e, RewardEvent):
-                kinds.append(KIND_REWARD)
+                kinds.append(Kind.REWARD)
                 values.append(e.value)
                 objs.append(-1)
             elif isinstance(e, ObjectEvent):
-                kinds.append(KIND_OBJECT)
+                kinds.append(Kind.OBJECT)
                 values.append(0)
                 objs.append(-1 if e.label is None else labels.setdefault(e.label, len(labels)))
             else:
@@ -115,14 +117,44 @@ class StepColumns:
 
 def same_obs(a: ObsEvent | None, b: ObsEvent) -> bool:
     """Whether two observations say the same (everything but the schema version)."""
-    return (
-        a is not None
-        and a.t == b.t
-        and a.s == b.s
-        and a.object == b.object
-        and a.raw == b.raw
-        and a.mask == b.mask
-    )
+    return a is not None and obs_identity(a) == obs_identity(b)
+
+
+Opening = TypeVar("Opening", bound=Hashable)
+
+
+def next_episode(
+    episode: int, opening: Opening | None, kind: int, t: int, this: Opening | None = None
+) -> tuple[int, Opening | None]:
+    """**The episode rule**, the one place it is written: the episode of an event of kind
+    ``kind`` (a :class:`~sct_model.events.Kind`) at ``t`` in a stream whose current episode
+    is ``episode`` (counted from 1; 0 before the first), and what identifies that episode's
+    opening observation afterwards.
+
+    ``opening`` identifies the current episode's obs(0) while the episode has no obs with
+    t >= 1 yet (None otherwise, or where it is not known); ``this`` identifies the event
+    itself when it is an obs.  An ``obs`` with t = 0 starts a new episode unless it is that
+    very opening again (a retry: the same episode); an ``obs`` with t >= 1 ends the opening;
+    a ``run`` event is episode 0 and starts the count afresh; other kinds change nothing.
+    The fold (:class:`Position`) identifies an observation by its fields, the store
+    (:class:`sensorimotor.store.codec.EpisodeCounter`) by its stored columns."""
+    if kind == Kind.OBS:
+        if t > 0:
+            return episode, None
+        if opening is not None and opening == this:
+            return episode, opening
+        return episode + 1, this
+    if kind == Kind.RUN:
+        return 0, None
+    return episode, opening
+
+
+def obs_identity(obs: ObsEvent | None) -> tuple[Any, ...] | None:
+    """What tells one observation from another for the episode rule (all of it but the
+    schema version); None for no observation."""
+    if obs is None:
+        return None
+    return (obs.t, obs.s, obs.object, obs.raw, obs.mask)
 
 
 def check_run(event: RunEvent) -> Strategy:
@@ -147,9 +179,9 @@ class Position:
     :class:`Gate` of positions alone) admits it after everything stored before it.
 
     * ``obs`` t = 0 starts an episode, unless the episode is still at t = 0 and began with
-      this very observation (a retry: duplicate).  ``obs`` t > 0 needs the action of t-1
-      before it; the latest observation repeated is a duplicate.  ``s`` must be in range and
-      a ``mask`` must have one entry per action.
+      this very observation (a retry: duplicate), by :func:`next_episode`.  ``obs`` t > 0
+      needs the action of t-1 before it; the latest observation repeated is a duplicate.
+      ``s`` must be in range and a ``mask`` must have one entry per action.
     * ``action`` t needs obs(t) and no action for t yet (the same action again: duplicate);
       ``a`` in range and allowed by the mask of obs(t); an ``episode`` it names must be the
       current one (an earlier one: a late duplicate).
@@ -233,15 +265,11 @@ class Position:
                 f"obs mask has {len(e.mask)} entries; allowed: one per action ({n_actions})"
             )
         if e.t == 0:
-            if self.t == 0 and same_obs(self.opening, e):
+            opening = obs_identity(self.opening) if self.t == 0 else None
+            episode, _ = next_episode(self.episode, opening, Kind.OBS, 0, obs_identity(e))
+            if episode == self.episode:
                 return False  # a retried obs(0): the episode has not moved on
-            self.episode += 1
-            self.t = 0
-            self.last_action = None
-            self.opening = self.last_obs = e
-            self.mask = e.mask
-            self.feedback = set()
-            self.marks = set()
+            self.open_episode(e)
             return True
         if e.t == self.t and same_obs(self.last_obs, e):
             return False
@@ -282,6 +310,17 @@ class Position:
         self.last_action = (e.t, e.a)
         return True
 
+    def open_episode(self, opening: ObsEvent | None) -> None:
+        """Start the next episode with its obs(0) (``opening``; None: not read, as in a
+        replay by columns)."""
+        self.episode += 1
+        self.t = 0
+        self.last_action = None
+        self.opening = self.last_obs = opening
+        self.mask = None if opening is None else opening.mask
+        self.feedback = set()
+        self.marks = set()
+
     @property
     def decided(self) -> bool:
         """Whether a(t) of the latest observation is decided."""
@@ -309,8 +348,7 @@ def _same_run(a: RunEvent, b: RunEvent) -> bool:
 class Gate:
     """The positions of many streams: what the log would take next, without the models.
 
-    ``admit`` takes one event (True new, False duplicate, FoldError refused);
-    ``admit_batch`` takes a batch all or nothing (on a refusal no position has moved)."""
+    ``admit`` takes one event (True new, False duplicate, FoldError refused)."""
 
     def __init__(self) -> None:
         self.positions: dict[tuple[str, str], Position] = {}
@@ -327,27 +365,6 @@ class Gate:
             self.positions[key] = Position(event)
             return True
         return pos.admit(event)
-
-    def admit_batch(self, events: Sequence[Event]) -> list[bool]:
-        """Per event whether it is new; FoldError (with ``.index``) for the first refused."""
-        saved: dict[tuple[str, str], Position | None] = {}
-        verdicts: list[bool] = []
-        for index, event in enumerate(events):
-            key = (event.run, event.agent)
-            if key not in saved:
-                pos = self.positions.get(key)
-                saved[key] = None if pos is None else pos.copy()
-            try:
-                verdicts.append(self.admit(event))
-            except FoldError as exc:
-                for k, old in saved.items():
-                    if old is None:
-                        self.positions.pop(k, None)
-                    else:
-                        self.positions[k] = old
-                exc.index = index  # type: ignore[attr-defined]
-                raise
-        return verdicts
 
 
 @dataclass(kw_only=True)
@@ -551,10 +568,7 @@ class Fold:
         return True
 
     def _action(self, st: AgentState, e: ActionEvent) -> bool:
-        if self.verify and st.t == e.t and not _decided(st.last_action, e.t):
-            recomputed = st.decide()
-        else:
-            recomputed = None
+        recomputed = st.decide() if self.verify and st.t == e.t and not st.decided else None
         if not st.admit(e):
             return False
         if recomputed is not None:
@@ -620,7 +634,7 @@ class Fold:
             return
         kind, t, _value = cols.kind, cols.t, cols.value
         pos = np.arange(n)
-        obs_pos = pos[kind == KIND_OBS]
+        obs_pos = pos[kind == Kind.OBS]
         ep_starts = obs_pos[t[obs_pos] == 0]
         bounds = [0, *ep_starts.tolist(), n]
         stretches = [
@@ -633,18 +647,18 @@ class Fold:
     def _columns_regular(self, st: AgentState, cols: StepColumns) -> bool:
         """True if obs and actions alternate as a well-formed log has them."""
         kind, t, value = cols.kind, cols.t, cols.value
-        if ((kind < KIND_OBS) | (kind > KIND_OBJECT)).any():
+        if not np.isin(kind, COLUMN_KINDS).all():
             raise FoldError("step columns hold a kind other than obs, action, reward, object")
         if st.ended:
             return False
-        steps = (kind == KIND_OBS) | (kind == KIND_ACTION)
+        steps = (kind == Kind.OBS) | (kind == Kind.ACTION)
         sk, stt = kind[steps], t[steps]
         if len(sk) == 0:
             return True
         m = st.model
-        if (value[kind == KIND_OBS] >= m.n_sensors).any() or (value[kind == KIND_OBS] < 0).any():
+        if (value[kind == Kind.OBS] >= m.n_sensors).any() or (value[kind == Kind.OBS] < 0).any():
             return False
-        acts = value[kind == KIND_ACTION]
+        acts = value[kind == Kind.ACTION]
         if (acts >= m.n_actions).any() or (acts < 0).any():
             return False
         # expected: ... obs(t) action(t) obs(t+1) ... with obs(0) allowed anywhere after an obs
@@ -652,12 +666,12 @@ class Fold:
         prev_kind = np.concatenate(([-1], sk[:-1]))
         prev_t = np.concatenate(([-1], stt[:-1]))
         if st.last_action is not None and st.last_action[0] == st.t:
-            prev_kind[0], prev_t[0] = KIND_ACTION, st.t
+            prev_kind[0], prev_t[0] = Kind.ACTION, st.t
         elif st.t >= 0:
-            prev_kind[0], prev_t[0] = KIND_OBS, st.t
-        is_obs = sk == KIND_OBS
-        ok_obs = is_obs & ((stt == 0) | ((prev_kind == KIND_ACTION) & (stt == prev_t + 1)))
-        ok_act = ~is_obs & (prev_kind == KIND_OBS) & (stt == prev_t)
+            prev_kind[0], prev_t[0] = Kind.OBS, st.t
+        is_obs = sk == Kind.OBS
+        ok_obs = is_obs & ((stt == 0) | ((prev_kind == Kind.ACTION) & (stt == prev_t + 1)))
+        ok_act = ~is_obs & (prev_kind == Kind.OBS) & (stt == prev_t)
         return bool((ok_obs | ok_act).all())
 
     def _apply_slow(self, st: AgentState, cols: StepColumns) -> None:
@@ -669,12 +683,12 @@ class Fold:
             cols.obj.tolist(),
             strict=True,
         ):
-            if k == KIND_OBS:
+            if k == Kind.OBS:
                 label = None if o < 0 else cols.labels[o]
                 self.apply(ObsEvent(run=run, agent=agent, t=tt, s=v, object=label))
-            elif k == KIND_ACTION:
+            elif k == Kind.ACTION:
                 self.apply(ActionEvent(run=run, agent=agent, t=tt, a=v))
-            elif k == KIND_REWARD:
+            elif k == Kind.REWARD:
                 self.apply(RewardEvent(run=run, agent=agent, t=tt, value=v))
             else:
                 label = None if o < 0 else cols.labels[o]
@@ -687,23 +701,20 @@ class Fold:
         t = cols.t[lo:hi]
         value = cols.value[lo:hi]
         obj = cols.obj[lo:hi]
-        is_obs, is_act, is_rew = kind == KIND_OBS, kind == KIND_ACTION, kind == KIND_REWARD
+        is_obs, is_act, is_rew = kind == Kind.OBS, kind == Kind.ACTION, kind == Kind.REWARD
         obs_t, obs_s, obs_o = t[is_obs], value[is_obs], obj[is_obs]
         act_a = value[is_act]
         # the current object at each observation: the last object event before it
-        current = self._current_objects(st, cols, obj, kind == KIND_OBJECT, is_obs)
+        current = self._current_objects(st, cols, obj, kind == Kind.OBJECT, is_obs)
         s0: int | None = None
         if bool(len(obs_t)) and obs_t[0] == 0 and is_obs[0]:
             st.dropped += sum(len(v) for v in st.pending.values())
             st.pending = {}
             s0 = int(obs_s[0])
-            st.t = 0
-            st.last_action = None
-            st.episode += 1
-            st.feedback, st.marks = set(), set()
+            st.open_episode(None)
             obs_t, obs_s, obs_o = obs_t[1:], obs_s[1:], obs_o[1:]
             current = (current[0], current[1][1:])
-        is_object = kind == KIND_OBJECT
+        is_object = kind == Kind.OBJECT
         if is_object.any():  # as ``apply`` marks them, for the duplicates of this episode
             for tt, code in zip(t[is_object].tolist(), obj[is_object].tolist(), strict=True):
                 st.marks.add(("object", tt, None if code < 0 else cols.labels[code]))
@@ -824,10 +835,12 @@ class Fold:
             "agents": [st.summary() for st in self.agents.values()],
         }
 
-    # -- snapshots ------------------------------------------------------------------------
-    def snapshot(self) -> bytes:
-        """The whole fold state as bytes (numpy .npz, no pickle)."""
-        arrays: dict[str, np.ndarray[Any, Any]] = {}
+    # -- state (a snapshot's content; the store encodes it) ---------------------------------
+    def state_dict(self) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
+        """The whole fold state: JSON-ready values and named numpy arrays, from which
+        :meth:`from_state_dict` rebuilds it exactly (:mod:`sensorimotor.store.snapshots` stores
+        the two as a snapshot)."""
+        arrays: dict[str, npt.NDArray[Any]] = {}
         agents: list[dict[str, Any]] = []
         for k, st in enumerate(self.agents.values()):
             state = st.model.state_dict()
@@ -888,19 +901,19 @@ class Fold:
             "events": self.events,
             "agents": agents,
         }
-        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)  # type: ignore[arg-type]
-        return buf.getvalue()
+        return meta, arrays
+
+    def copy(self) -> Fold:
+        """A fold in the same state, sharing nothing with this one."""
+        meta, arrays = self.state_dict()
+        return Fold.from_state_dict(json.loads(json.dumps(meta)), arrays, self.verify)
 
     @classmethod
-    def restore(cls, blob: bytes, verify: bool = False) -> Fold:
-        """A fold from :meth:`snapshot` bytes; ValueError if they are not a snapshot."""
-        try:
-            data = np.load(io.BytesIO(blob), allow_pickle=False)
-            meta = json.loads(bytes(data["meta"]).decode())
-        except Exception as exc:
-            raise ValueError(f"not an sct snapshot: {exc}") from None
+    def from_state_dict(
+        cls, meta: Mapping[str, Any], data: Mapping[str, npt.NDArray[Any]], verify: bool = False
+    ) -> Fold:
+        """The fold whose :meth:`state_dict` was ``(meta, data)``; ValueError where the state is
+        of another fold version."""
         belief = None if meta["belief"] is None else BeliefConfig(*meta["belief"])
         fold = cls(meta["histories"], belief, verify)
         if fold.version_tag != meta["version_tag"]:
@@ -955,10 +968,6 @@ class Fold:
                 ended=bool(a["ended"]),
             )
         return fold
-
-
-def _decided(last_action: tuple[int, int] | None, t: int) -> bool:
-    return last_action is not None and last_action[0] == t
 
 
 def _strategy_state(chosen: Strategy) -> dict[str, Any] | None:

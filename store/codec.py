@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from sct_model import events as ev
+from sct_model.events import Kind
+from sct_model.fold import next_episode
 from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.schema import KIND_CODES, KIND_NAMES
 
@@ -34,9 +36,23 @@ FIELDS: dict[int, dict[str, tuple[str | None, str | None, str | None]]] = {
 FIELDS[2] = FIELDS[1]  # version 2 added obs ``mask`` (payload) and action ``episode`` (ep)
 """Per stored schema version and kind: the fields held in the t, x and label columns."""
 
+COLUMN_VERSIONS: tuple[int, ...] = tuple(
+    v
+    for v in sorted(FIELDS)
+    if v <= ev.SCHEMA_VERSION
+    and all(
+        FIELDS[v][kind] == FIELDS[ev.SCHEMA_VERSION][kind]
+        for kind in ("obs", "action", "reward", "object")
+    )
+)
+"""Schema versions whose obs, action, reward and object rows fold from their plain columns
+as rows of the current version do, so that a replay reads them as columns.  An action of
+version 1 differs from one of version 2 only in naming no episode, which a fold by columns
+never reads: the episode follows from the stream (its observations with t = 0), as the
+fold counts it.  A row of any other version is decoded and upcast one event at a time."""
+
 _COMMON = ("kind", "run", "agent", "v")
-OBS, ACTION, REWARD = KIND_CODES["obs"], KIND_CODES["action"], KIND_CODES["reward"]
-RUN = KIND_CODES["run"]
+OBS, ACTION, REWARD, RUN = Kind.OBS, Kind.ACTION, Kind.REWARD, Kind.RUN
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,15 +173,13 @@ Opening = tuple[Any, ...]
 
 class EpisodeCounter:
     """The episode number of each event of one stream (part of the idempotency key), counted
-    as the fold counts them (:class:`sct_model.fold.Gate`).
+    by the fold's rule (:func:`sct_model.fold.next_episode`), an observation being told from
+    another by its stored columns (x, label, dig).
 
-    An ``obs`` with ``t`` = 0 starts a new episode, unless the current episode has no ``obs``
-    with ``t`` >= 1 yet and began with that very observation (same columns): then it is a
-    retry of it, in the same episode (a duplicate).  A ``run`` event is episode 0 and starts
-    the count afresh: the events after it are numbered as from the stream's start, so a batch
-    (an import) that holds a stream from its run event onwards gets the same numbers as when
-    it was first stored.  Events between a stream's run event and its first ``obs t=0`` are
-    in episode 0."""
+    A ``run`` event is episode 0 and starts the count afresh: the events after it are
+    numbered as from the stream's start, so a batch (an import) that holds a stream from its
+    run event onwards gets the same numbers as when it was first stored.  Events between a
+    stream's run event and its first ``obs t=0`` are in episode 0."""
 
     __slots__ = ("ep", "opening")
 
@@ -180,16 +194,7 @@ class EpisodeCounter:
     def place(self, kind: int, t: int, opening: Opening | None = None) -> int:
         """The episode of the next event of the stream (kind code, t; for an obs its
         columns ``opening``)."""
-        if kind == OBS:
-            if t == 0:
-                if self.opening is None or self.opening != opening:
-                    self.ep += 1
-                    self.opening = opening
-            else:
-                self.opening = None
-        elif kind == RUN:
-            self.ep = 0
-            self.opening = None
+        self.ep, self.opening = next_episode(self.ep, self.opening, kind, t, opening)
         return self.ep
 
     def note_stored(self, ep: int, kind: int, t: int, opening: Opening | None = None) -> None:

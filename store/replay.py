@@ -27,18 +27,16 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model.belief import BeliefConfig
-from sct_model.events import SCHEMA_VERSION, ObjectEvent
-from sct_model.fold import KIND_OBJECT, Fold, FoldError, StepColumns
+from sct_model.events import Kind, ObjectEvent
+from sct_model.fold import Fold, FoldError, StepColumns
+from sensorimotor.store.codec import COLUMN_VERSIONS
 from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Recorder
 from sensorimotor.store.scan import NotPacked, Scan, scan_log, stream_scan
-from sensorimotor.store.schema import KIND_CODES
 from sensorimotor.store.snapshots import load_snapshot, save_snapshot, scope_of
 
 DEFAULT_BELIEF = BeliefConfig()
-TIMELINE_POINTS = 40
-"""Belief samples per agent that ``sct replay --json`` asks for (the coarse timeline)."""
 MIN_CHUNK = 20_000
 """Fewest steps folded between two timeline samples (each cut costs the fold a merge)."""
 
@@ -231,7 +229,7 @@ def _replay_columns(
     timeline = _Timeline(fold, timeline_points, len(scan))
     event_index = np.cumsum(scan.decoded) - 1
     done = 0
-    # object events of the current schema version fold inside a stretch (their label is a
+    # object events of a column version fold inside a stretch (their label is a
     # column); every other decoded event ends the stretch and goes through Fold.apply
     breaks = scan.decoded & ~_object_rows(scan)
     for rows in _stream_rows(scan):
@@ -277,7 +275,7 @@ def _replay_stream(
         seen = 0  # decoded rows (kinds 4-7) before pos
         decoded = np.zeros(0, np.int64)  # positions of the decoded rows read so far
         taken = 0  # windows whose decoded rows are in ``decoded``
-        object_code = KIND_CODES["object"]
+        object_code = Kind.OBJECT
         while pos < n:
             end = min(n, pos + every)  # stretches are cut every `every` rows from their start
             scan.wait(end)
@@ -355,12 +353,12 @@ def _fold_stretch(
 
 def _object_rows(scan: Scan) -> npt.NDArray[np.bool_]:
     """Rows of object events whose stored columns say all there is to say about them."""
-    rows: npt.NDArray[np.bool_] = np.asarray(scan.kind == KIND_CODES["object"], dtype=bool)
+    rows: npt.NDArray[np.bool_] = np.asarray(scan.kind == Kind.OBJECT, dtype=bool)
     if rows.any():
         index = np.cumsum(scan.decoded) - 1
         for row in np.flatnonzero(rows).tolist():
             event = scan.events[int(index[row])].event
-            if not isinstance(event, ObjectEvent) or event.v != SCHEMA_VERSION:
+            if not isinstance(event, ObjectEvent) or event.v not in COLUMN_VERSIONS:
                 rows[row] = False
     return rows
 
@@ -378,7 +376,7 @@ def _columns_of(
     lo: int,
     hi: int,
 ) -> StepColumns:
-    return _step_columns(kind[lo:hi], t[lo:hi].copy(), x[lo:hi].copy(), label[lo:hi], labels)
+    return _step_columns(kind[lo:hi].copy(), t[lo:hi].copy(), x[lo:hi].copy(), label[lo:hi], labels)
 
 
 def _step_columns(
@@ -389,8 +387,7 @@ def _step_columns(
     labels: dict[int, str],
 ) -> StepColumns:
     obj = np.full(len(kind), -1, dtype=np.int32)
-    is_object = kind == KIND_CODES["object"]
-    named = ((kind == 1) | is_object) & (label > 0)
+    named = ((kind == Kind.OBS) | (kind == Kind.OBJECT)) & (label > 0)
     names: tuple[str, ...] = ()
     if named.any():
         ids = label[named]
@@ -398,8 +395,7 @@ def _step_columns(
         obj[named] = np.searchsorted(unique, ids).astype(np.int32)
         names = tuple(labels[int(i)] for i in unique.tolist())
     return StepColumns(
-        # store codes 1, 2, 3 are KIND_OBS, _ACTION, _REWARD; an object event is KIND_OBJECT
-        kind=np.where(is_object, KIND_OBJECT, kind - 1).astype(np.int8),
+        kind=kind,  # the stored codes are the model's kinds
         t=t,
         value=x,
         obj=obj,

@@ -5,13 +5,15 @@ integer per row, packed by the database itself::
 
     packed = t * 2**sh_t + stream * 2**sh_s + label * 2**sh_l + (x + 1) * 16 + old * 8 + kind
 
-(``old``: a row of another schema version), so that the driver builds one small tuple per row
+(``old``: a row of a schema version whose columns do not read as the current one's, see
+:data:`sensorimotor.store.codec.COLUMN_VERSIONS`; a version-1 action, which names no
+episode, reads as a current one), so that the driver builds one small tuple per row
 and numpy takes the fields apart.  The stream and label widths come from the largest ids in
 the log; ``x + 1`` gets 16 bits and ``t`` what is left.  A value that does not fit is clamped
 to a sentinel, and then (as for any old-version row) the scan falls back to reading plain
 columns, so nothing is misread.  The other rows (run, object, phase, end, and in the fallback
-also old-version rows, which must be upcast) are "decoded" rows: read in full by a second
-query in the same seq order and turned into events.
+also rows of versions outside ``COLUMN_VERSIONS``, which must be upcast) are "decoded" rows:
+read in full by a second query in the same seq order and turned into events.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sct_model import events as ev
+from sensorimotor.store.codec import COLUMN_VERSIONS
 from sensorimotor.store.engine import sqlite_path
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
@@ -97,13 +99,16 @@ class _Layout:
             sh_l, sh_s, sh_t, (1 << X_BITS) - 1, (1 << w_t) - 1, (1 << w_l) - 1, (1 << w_s) - 1
         )
 
-    def expression(self, current_version: int) -> str:
+    def expression(self) -> str:
+        """The packed integer of a row; ``old`` is set for a schema version outside
+        :data:`COLUMN_VERSIONS`."""
         xs, ts = self.x_sentinel, self.t_sentinel
+        known = ", ".join(str(int(v)) for v in COLUMN_VERSIONS)
         return (
             f"(CASE WHEN t >= 0 AND t < {ts} THEN t ELSE {ts} END) * {1 << self.sh_t}"
             f" + stream * {1 << self.sh_s} + label * {1 << self.sh_l}"
             f" + (CASE WHEN x >= -1 AND x <= {xs - 2} THEN x + 1 ELSE {xs} END) * 16"
-            f" + (CASE WHEN v = {current_version} THEN 0 ELSE 8 END) + kind"
+            f" + (CASE WHEN v IN ({known}) THEN 0 ELSE 8 END) + kind"
         )
 
 
@@ -121,7 +126,6 @@ def scan_log(
     """Read the rows of ``log`` with ``since < seq <= upto`` (optionally of one run / agent),
     all in one read transaction.  ``parallel``: a SQLite file is read by two connections at
     once, each half of the windows (on a machine with more than one CPU)."""
-    current = ev.SCHEMA_VERSION
     helper = _second_connection(log) if parallel else None
     with log.read_tx() as conn:
         cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
@@ -139,7 +143,7 @@ def scan_log(
             columns = None
             if allow_packed and layout is not None:
                 columns = _read_packed(
-                    read, cur, since, last, stream_filter, layout, current, progress, helper
+                    read, cur, since, last, stream_filter, layout, progress, helper
                 )
             if columns is not None:
                 kind, stream, t, x, label = columns
@@ -149,8 +153,9 @@ def scan_log(
                 kind, stream, t, x, label, v = _read_plain(
                     read, cur, since, last, stream_filter, progress, helper
                 )
-                decoded = (kind > STEP_KINDS_MAX) | (v != current)
-                condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v <> {current})"
+                decoded = (kind > STEP_KINDS_MAX) | ~np.isin(v, COLUMN_VERSIONS)
+                known = ", ".join(map(str, COLUMN_VERSIONS))
+                condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v NOT IN ({known}))"
             where = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter} AND {condition}"
             events = _read_decoded(cur, where, streams, labels)
         finally:
@@ -309,11 +314,10 @@ def _read_packed(
     last: int,
     stream_filter: str,
     layout: _Layout,
-    current: int,
     progress: Progress | None,
     helper: Helper | None = None,
 ) -> tuple[I64, I64, I64, I64, I64] | None:
-    columns = [layout.expression(current)]
+    columns = [layout.expression()]
     parts = _read_windows(read, cur, columns, since, last, stream_filter, progress, helper)
     packed = np.concatenate(parts)[:, 0] if parts else np.zeros(0, np.int64)
     kind = packed & 7
@@ -410,7 +414,7 @@ class StreamScan:
 
     def _read(self) -> None:
         layout = self._layout
-        expression = layout.expression(ev.SCHEMA_VERSION)
+        expression = layout.expression()
         try:
             con = self._connect()
             try:

@@ -40,25 +40,18 @@ from sqlalchemy import (
     text,
 )
 
+from sct_model.events import STEP_KINDS, Kind
 from sensorimotor.store.errors import LogError
 
 LAYOUT_VERSION = 1
 """Version of the table layout this code writes; a log with a newer one is refused."""
 
-KIND_CODES: dict[str, int] = {
-    "obs": 1,
-    "action": 2,
-    "reward": 3,
-    "run": 4,
-    "object": 5,
-    "phase": 6,
-    "end": 7,
-}
-KIND_NAMES: dict[int, str] = {code: name for name, code in KIND_CODES.items()}
-STEP_KINDS_MAX = 3
+KIND_CODES: dict[str, int] = {kind.label: int(kind) for kind in Kind}
+"""The stored kind code of each event kind: :class:`sct_model.events.Kind`'s numbers."""
+KIND_NAMES: dict[int, str] = {int(kind): kind.label for kind in Kind}
+STEP_KINDS_MAX = int(max(STEP_KINDS))
 """Kinds with codes 1..3 (obs, action, reward) are step events, read as columns by replay."""
 
-PREFIX = "sct_"
 metadata = MetaData()
 
 Seq = BigInteger().with_variant(Integer(), "sqlite")

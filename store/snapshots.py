@@ -1,23 +1,51 @@
 """Snapshots: a fold's state up to seq N, kept in the log's database as a disposable cache.
 
-A snapshot row holds ``Fold.snapshot()`` bytes, the seq it covers, the fold's ``version_tag``
-(code and parameter version: history lengths, belief) and the replay's scope (all agents, or
-one run / agent).  Loading takes the latest snapshot of the same tag and scope at or before the
-wanted seq that restores cleanly; any other is ignored, never trusted.  The log stays the
-truth: deleting every snapshot only makes the next replay slower.
+A snapshot row holds a fold's state (:meth:`sct_model.fold.Fold.state_dict`) encoded by
+:func:`encode_snapshot` (numpy .npz with a JSON ``meta`` array, no pickle), the seq it
+covers, the fold's ``version_tag`` (code and parameter version: history lengths, belief) and
+the replay's scope (all agents, or one run / agent).  Loading takes the latest snapshot of the
+same tag and scope at or before the wanted seq that restores cleanly; any other is ignored,
+never trusted.  The log stays the truth: deleting every snapshot only makes the next replay
+slower.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import time
 from dataclasses import dataclass
 
+import numpy as np
 from sqlalchemy import delete, func, insert, select
 
 from sct_model.fold import Fold
 from sensorimotor.store import schema
 from sensorimotor.store.log import SqlLog
+
+
+def encode_snapshot(fold: Fold) -> bytes:
+    """The whole state of ``fold`` as bytes: its arrays and its JSON values (as the array
+    ``meta``) in one numpy .npz (no pickle)."""
+    meta, arrays = fold.state_dict()
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+def decode_snapshot(blob: bytes, verify: bool = False) -> Fold:
+    """The fold of :func:`encode_snapshot` bytes; ValueError where they are not a snapshot
+    (or one of another fold version)."""
+    try:
+        data = np.load(io.BytesIO(blob), allow_pickle=False)
+        meta = json.loads(bytes(data["meta"]).decode())
+    except Exception as exc:
+        raise ValueError(f"not an sct snapshot: {exc}") from None
+    try:
+        return Fold.from_state_dict(meta, data, verify)
+    except (KeyError, TypeError, IndexError) as exc:
+        raise ValueError(f"not an sct snapshot: {exc!r} missing or malformed") from None
 
 
 def scope_of(run: str | None = None, agent: str | None = None) -> str:
@@ -37,7 +65,7 @@ class SnapshotInfo:
 
 def save_snapshot(log: SqlLog, fold: Fold, seq: int, *, scope: str | None = None) -> int:
     """Store ``fold`` as covering every event of ``scope`` with seq <= ``seq``; its id."""
-    blob = fold.snapshot()
+    blob = encode_snapshot(fold)
     with log.write_tx(lock_events=False) as conn:
         result = conn.execute(
             insert(schema.snapshots)
@@ -78,7 +106,7 @@ def load_snapshot(
         with log.read_tx() as conn:
             blob = conn.execute(select(table.c.blob).where(table.c.id == snap_id)).scalar_one()
         try:
-            fold = Fold.restore(bytes(blob), verify=verify)
+            fold = decode_snapshot(bytes(blob), verify=verify)
         except ValueError:
             continue  # not a snapshot of this code: ignore it
         if fold.version_tag == tag:

@@ -103,7 +103,7 @@ def test_a_fold_restored_from_a_snapshot_keeps_what_q_learning_learnt() -> None:
     taken = _play(whole, 300)
     half = Fold()
     first = _play(half, 150)
-    restored = Fold.restore(half.snapshot())
+    restored = half.copy()
     q_half = half.state("r", "a").strategy
     q_restored = restored.state("r", "a").strategy
     assert isinstance(q_half, QLearning) and isinstance(q_restored, QLearning)

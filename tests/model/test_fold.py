@@ -80,11 +80,13 @@ def test_snapshot_then_tail_equals_full_fold() -> None:
     full.apply_all(log)
     half = Fold()
     half.apply_all(log[: len(log) // 2])
-    resumed = Fold.restore(half.snapshot())
+    resumed = Fold.from_state_dict(*half.state_dict())
     resumed.apply_all(log[len(log) // 2 :])
     same_models(full, resumed)
-    with pytest.raises(ValueError, match="not an sct snapshot"):
-        Fold.restore(b"garbage")
+    copied = half.copy()
+    copied.apply_all(log[len(log) // 2 :])
+    same_models(full, copied)
+    assert half.events < full.events  # the copy shares nothing with the fold it copied
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -102,7 +104,7 @@ def test_mixture_belief_alike_by_columns_by_events_and_from_a_snapshot(seed: int
     assert belief and abs(sum(belief.values()) - 1.0) < 1e-12
     half = Fold(belief=mix)
     half.apply_all(log[: len(log) // 2])
-    resumed = Fold.restore(half.snapshot())
+    resumed = Fold.from_state_dict(*half.state_dict())
     assert resumed.version_tag == half.version_tag
     assert resumed.version_tag.endswith("/belief=window:10:0.01:mix:2.0")
     resumed.apply_all(log[len(log) // 2 :])

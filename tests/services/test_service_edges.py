@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from sct_model import Fold
+from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
 from sct_model.events import Event, ObsEvent, RewardEvent, RunEvent
 from sensorimotor.services import protocol
 from sensorimotor.services.service import SMCService, StorageFailure
@@ -85,14 +86,14 @@ def test_a_snapshot_covers_exactly_the_log_up_to_its_seq() -> None:
     rec, session = InMemoryRecorder(), Session()
     snaps: list[tuple[int, bytes]] = []
     svc = SMCService(  # type: ignore[arg-type]
-        session, rec, snapshot_every=8, snapshot=lambda f, seq: snaps.append((seq, f.snapshot()))
+        session, rec, snapshot_every=8, snapshot=lambda f, seq: snaps.append((seq, encode_snapshot(f)))
     )
     start(svc, n_actions=2)
     for t, s in enumerate((0, 1, 0)):
         send(svc, "obs", ObsEvent(**R, t=t, s=s))
     send(svc, "reward", RewardEvent(**R, t=1, value=1))  # the 8th event: a snapshot follows
     seq, blob = snaps[-1]
-    resumed = Fold.restore(blob)
+    resumed = decode_snapshot(blob)
     for stored in rec.read(seq):
         resumed.apply(stored.event)
     assert seq == rec.last_seq() == 8

@@ -11,14 +11,21 @@ import numpy as np
 import pytest
 
 from sct_model.belief import BeliefConfig
-from sct_model.events import ActionEvent, Event, ObsEvent, PhaseEvent
+from sct_model.events import SCHEMA_VERSION, ActionEvent, Event, ObsEvent, PhaseEvent
 from sct_model.fold import Fold
 from sensorimotor.store import scan as scan_module
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
-from sensorimotor.store.snapshots import list_snapshots, load_snapshot, save_snapshot, scope_of
+from sensorimotor.store.snapshots import (
+    decode_snapshot,
+    encode_snapshot,
+    list_snapshots,
+    load_snapshot,
+    save_snapshot,
+    scope_of,
+)
 from tests.synthetic import decided_events, walk_events
 
 replay_module = importlib.import_module("sensorimotor.store.replay")
@@ -187,7 +194,7 @@ def test_a_snapshot_whose_content_has_another_tag_is_not_trusted(log_path: Path)
             conn.exec_driver_sql(
                 "INSERT INTO sct_snapshots (seq, tag, scope, created, blob) "
                 "VALUES (600, ?, ?, 0, ?)",
-                (mine.version_tag, scope_of(), other.snapshot()),
+                (mine.version_tag, scope_of(), encode_snapshot(other)),
             )
         assert load_snapshot(log, mine.version_tag) is None
         assert replay(log).snapshot_seq is None
@@ -309,9 +316,19 @@ def test_overlapped_fold_of_one_selected_stream(
 def test_overlapped_fold_restarts_where_the_packed_read_cannot_take_a_row(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A row of an older schema version in a later window: the streamed fold stops there and
-    the replay folds the log again, reading plain columns; the result is the same."""
+    """A row of a schema version whose columns the packed read cannot take (here: version
+    1, made one such for the test) in a later window: the streamed fold stops there and the
+    replay folds the log again, reading plain columns; the result is the same."""
     monkeypatch.setattr("sensorimotor.store.scan.CHUNK", 64)
+    monkeypatch.setattr("sensorimotor.store.scan.COLUMN_VERSIONS", (SCHEMA_VERSION,))
+    restarted: list[bool] = []
+    real = replay_module._replay_columns
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        restarted.append(True)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(replay_module, "_replay_columns", spy)
     events = one_stream()
     at = next(
         i for i, e in enumerate(events) if isinstance(e, ActionEvent) and i > len(events) // 2
@@ -323,6 +340,16 @@ def test_overlapped_fold_restarts_where_the_packed_read_cannot_take_a_row(
     with SqlLog.open(str(path)) as log:
         log.append(events)
     a = replay(str(path), timeline_points=40)
+    assert restarted == [True]
     b = replay(str(path), timeline_points=40, overlap=False)
     assert report_of(a) == report_of(b)
     assert a.fold.agents[(old.run, old.agent)].model.total_steps == 1_500
+
+
+def test_a_snapshot_encodes_the_fold_and_refuses_what_is_not_one() -> None:
+    fold = Fold()
+    fold.apply_all(one_stream()[:500])
+    back = decode_snapshot(encode_snapshot(fold))
+    assert back.summary() == fold.summary()
+    with pytest.raises(ValueError, match="not an sct snapshot"):
+        decode_snapshot(b"garbage")
