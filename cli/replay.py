@@ -67,6 +67,7 @@ def main(
     fold where ``histories`` is given; the report's ``determinism.histories`` says so).
     ``mixture``: the belief keeps the history lengths mixed too (``belief_mix`` per agent)."""
     from sct_model.belief import BeliefConfig
+    from sensorimotor.cli.progress import replay_bar
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.replay import replay
 
@@ -80,20 +81,21 @@ def main(
     if upto is not None and upto < 0:
         raise UsageError(f"--upto {upto}: give a seq >= 0")
     with SqlLog.open(db, create=False) as log:
-        result = replay(
-            log,
-            histories=histories,
-            belief=config,
-            upto=upto,
-            run=run,
-            agent=agent,
-            verify=verify and histories is None,
-            use_snapshots=use_snapshots,
-            save=save_snapshot,
-            progress=progress,
-            timeline_points=timeline_points,
-            strict=strict,
-        )
+        with replay_bar(progress) as bar:
+            result = replay(
+                log,
+                histories=histories,
+                belief=config,
+                upto=upto,
+                run=run,
+                agent=agent,
+                verify=verify and histories is None,
+                use_snapshots=use_snapshots,
+                save=save_snapshot,
+                progress=bar,
+                timeline_points=timeline_points,
+                strict=strict,
+            )
         if not result.fold.agents and (run is not None or agent is not None):
             raise UsageError(
                 f"no events of run {run or '*'!r}, agent {agent or '*'!r} in {log.where}"

@@ -16,12 +16,10 @@ service from starting; ``strict=True`` raises :class:`LogError` naming it instea
 
 from __future__ import annotations
 
-import sys
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -32,8 +30,8 @@ from sct_model.fold import Fold, FoldError, StepColumns
 from sensorimotor.store.codec import COLUMN_VERSIONS
 from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.recorder import Recorder
-from sensorimotor.store.scan import NotPacked, Scan, scan_log, stream_scan
+from sensorimotor.store.recorder import Recorder, StoredEvent
+from sensorimotor.store.scan import NotPacked, Scan, StreamScan, scan_log, stream_scan
 from sensorimotor.store.snapshots import load_snapshot, save_snapshot, scope_of
 
 DEFAULT_BELIEF = BeliefConfig()
@@ -83,6 +81,24 @@ class ReplayResult:
         return out
 
 
+class ReplayProgress(Protocol):
+    """Where a replay tells how far it is (``sct replay`` draws a bar from it): a stage
+    begins with the number of units it has (seq positions to read, rows to fold), then
+    advances by the units done."""
+
+    def start(self, what: str, total: int) -> None: ...
+
+    def advance(self, n: int) -> None: ...
+
+
+class _NoProgress:
+    def start(self, what: str, total: int) -> None:
+        pass
+
+    def advance(self, n: int) -> None:
+        pass
+
+
 def replay(
     source: SqlLog | Recorder | str | None = None,
     *,
@@ -95,7 +111,7 @@ def replay(
     use_snapshots: bool = True,
     save: bool = False,
     vectorized: bool = True,
-    progress: bool | None = None,
+    progress: ReplayProgress | Literal[False] | None = None,
     timeline_points: int = 0,
     strict: bool = False,
     overlap: bool = True,
@@ -104,14 +120,19 @@ def replay(
     ``upto``/``run``/``agent`` as filters into ``Fold(histories, belief, verify)``.
 
     ``use_snapshots``: start from the latest valid snapshot (never with ``verify``, which
-    must see every decision); ``save``: store a snapshot of the result.  ``progress``: a
-    rich progress bar (None: only when stdout is a terminal).  ``timeline_points``: record
-    about that many belief samples per agent (0: none; sampling cuts the vectorized fold
-    into more pieces, so it costs a little).  ``strict``: an event the fold refuses raises
+    must see every decision); ``save``: store a snapshot of the result.  ``progress``: told
+    how far the replay is (None or False: nobody).  ``timeline_points``: record about that
+    many belief samples per agent (0: none; sampling cuts the vectorized fold into more
+    pieces, so it costs a little).  ``strict``: an event the fold refuses raises
     :class:`LogError` (default: it is skipped and listed in ``ReplayResult.skipped``); a
     strict replay ignores snapshots, which may cover skipped events.  ``overlap``: the rows of
     a log (or selection) of one stream in a SQLite file are folded while a thread reads the
-    next ones (:class:`~store.scan.StreamScan`); the result is the same."""
+    next ones (:class:`~sensorimotor.store.scan.StreamScan`); the result is the same.
+
+    One path folds every replay (:func:`_fold_pieces`); what differs is how the log is read
+    into pieces: stretches of step columns and single events from a whole scan, the same
+    from a streamed scan of one stream, or single events only (``verify``, a recorder, or a
+    log whose columns the fold refuses: that finds the failing event and its seq)."""
     if isinstance(source, str) or source is None:
         with SqlLog.open(source, create=False) as log:
             return replay(
@@ -131,48 +152,96 @@ def replay(
                 overlap=overlap,
             )
     started = time.perf_counter()
+    bar: ReplayProgress = progress or _NoProgress()
     if strict:  # a snapshot may cover events a replay skipped: look at every event
         use_snapshots = False
-    fresh = Fold(histories, belief, verify)
+    scope = scope_of(run, agent)
+    result: ReplayResult | None = None
     if isinstance(source, SqlLog) and vectorized and not verify:
-        scope = scope_of(run, agent)
-        fold, since = fresh, 0
-        if use_snapshots:
-            found = load_snapshot(source, fresh.version_tag, scope=scope, upto=upto)
-            if found is not None:
-                since, fold = found
-        show = sys.stdout.isatty() if progress is None else progress
-        with _progress(show) as bar:
-            try:
-                result = None
-                if overlap:
-                    try:
-                        result = _replay_stream(
-                            source, fold, since, upto, run, agent, bar, timeline_points
-                        )
-                    except NotPacked:  # fold it again, from its start, the ordinary way
-                        fold, since = Fold(histories, belief, verify), 0
-                        if use_snapshots:
-                            found = load_snapshot(source, fold.version_tag, scope=scope, upto=upto)
-                            if found is not None:
-                                since, fold = found
-                if result is None:
-                    result = _replay_columns(
+
+        def start() -> tuple[int, Fold]:
+            fresh = Fold(histories, belief, verify)
+            if use_snapshots:
+                found = load_snapshot(source, fresh.version_tag, scope=scope, upto=upto)
+                if found is not None:
+                    return found
+            return 0, fresh
+
+        since, fold = start()
+        try:
+            if overlap:
+                try:
+                    result = _replay_stream(
                         source, fold, since, upto, run, agent, bar, timeline_points
                     )
-            except (FoldError, BrokenEvent):
-                result = None  # find the failing event (and its seq) the slow way
-        if result is not None:
-            result.seconds = time.perf_counter() - started
-            if save and result.folded:
-                save_snapshot(source, result.fold, result.last_seq, scope=scope)
-            return result
-    fold = Fold(histories, belief, verify)
-    result = _replay_events(source, fold, upto, run, agent, timeline_points, strict)
+                except NotPacked:  # fold it again, from its start, the ordinary way
+                    since, fold = start()
+            if result is None:
+                result = _replay_columns(
+                    source, fold, since, upto, run, agent, bar, timeline_points
+                )
+        except (FoldError, BrokenEvent):
+            result = None  # find the failing event (and its seq) the slow way
+    if result is None:
+        fold = Fold(histories, belief, verify)
+        result = _replay_events(source, fold, upto, run, agent, bar, timeline_points, strict)
     result.seconds = time.perf_counter() - started
     if save and isinstance(source, SqlLog) and not verify and result.folded:
-        save_snapshot(source, result.fold, result.last_seq, scope=scope_of(run, agent))
+        save_snapshot(source, result.fold, result.last_seq, scope=scope)
     return result
+
+
+@dataclass(frozen=True, slots=True)
+class _Stretch:
+    """Step rows of one stream, to fold at once (``Fold.apply_columns``)."""
+
+    run: str
+    agent: str
+    columns: StepColumns
+
+
+_Piece = _Stretch | StoredEvent
+"""What a reading strategy hands the fold: a stretch of step columns, or one event."""
+
+
+def _fold_pieces(
+    fold: Fold,
+    pieces: Iterable[_Piece],
+    bar: ReplayProgress,
+    timeline: _Timeline,
+    skipped: list[tuple[int, str]] | None = None,
+    strict: bool = False,
+    sample_events: bool = False,
+) -> int:
+    """**The replay's one fold**: every piece in order, stretches by ``apply_columns`` and
+    events by ``apply``; the number of events (rows) folded.  A belief sample follows each
+    stretch (and, with ``sample_events``, every ``timeline.every``-th event).  An event the
+    fold refuses raises FoldError, unless ``skipped`` is given: then it is listed there
+    (``strict``: :class:`LogError` naming its seq)."""
+    done = 0
+    for piece in pieces:
+        if isinstance(piece, _Stretch):
+            n = len(piece.columns)
+            fold.apply_columns(piece.run, piece.agent, piece.columns)
+            done += n
+            bar.advance(n)
+            timeline.sample(piece.run, piece.agent, done)
+            continue
+        event = piece.event
+        try:
+            fold.apply(event)
+        except FoldError as exc:
+            if skipped is None:
+                raise
+            if strict:
+                raise LogError(f"event seq {piece.seq}: {exc}") from None
+            skipped.append((piece.seq, str(exc)))
+            continue
+        done += 1
+        bar.advance(1)
+        if sample_events and done % timeline.every == 0:
+            timeline.sample(event.run, event.agent, done)
+    return done
 
 
 def _replay_events(
@@ -181,14 +250,14 @@ def _replay_events(
     upto: int | None,
     run: str | None,
     agent: str | None,
+    bar: ReplayProgress,
     timeline_points: int,
     strict: bool = False,
 ) -> ReplayResult:
-    """Every event through ``Fold.apply``; one the fold refuses is skipped (``strict``: an
-    error naming its seq)."""
+    """Step by step: every event through ``Fold.apply``; one the fold refuses is skipped
+    (``strict``: an error naming its seq)."""
     end = source.last_seq() if upto is None else min(upto, source.last_seq())
     timeline = _Timeline(fold, timeline_points, end)
-    folded = 0
     skipped: list[tuple[int, str]] = []
     if isinstance(source, SqlLog) and not strict:  # a row raw SQL made: skipped alike
         events = source.read(
@@ -196,18 +265,8 @@ def _replay_events(
         )
     else:
         events = source.read(0, upto, run=run, agent=agent)
-    for stored in events:
-        event = stored.event
-        try:
-            fold.apply(event)
-        except FoldError as exc:
-            if strict:
-                raise LogError(f"event seq {stored.seq}: {exc}") from None
-            skipped.append((stored.seq, str(exc)))
-            continue
-        folded += 1
-        if folded % timeline.every == 0:
-            timeline.sample(event.run, event.agent, folded)
+    bar.start("folding", max(end, 0))
+    folded = _fold_pieces(fold, events, bar, timeline, skipped, strict, sample_events=True)
     points = timeline.finish(folded)
     return ReplayResult(fold, max(end, 0), folded, None, False, 0.0, points, skipped)
 
@@ -219,32 +278,40 @@ def _replay_columns(
     upto: int | None,
     run: str | None,
     agent: str | None,
-    bar: _Bar,
+    bar: ReplayProgress,
     timeline_points: int,
 ) -> ReplayResult:
+    """By columns, from one scan of the whole selection (:func:`scan_log`): per stream, its
+    step rows in stretches cut by its decoded rows."""
     total = max(0, (log.last_seq() if upto is None else upto) - since)
     bar.start("reading", total)
     scan = scan_log(log, since=since, upto=upto, run=run, agent=agent, progress=bar.advance)
     bar.start("folding", len(scan))
     timeline = _Timeline(fold, timeline_points, len(scan))
+    done = _fold_pieces(fold, _scan_pieces(scan, timeline.every), bar, timeline)
+    points = timeline.finish(done)
+    return ReplayResult(fold, scan.last_seq, done, since or None, True, 0.0, points)
+
+
+def _scan_pieces(scan: Scan, every: int) -> Iterator[_Piece]:
+    """The pieces of a whole scan: stream after stream (in the order of their first row),
+    the step rows in stretches of at most ``every`` rows counted from the stretch's start,
+    cut by each decoded row other than an object event of a column version (those fold
+    inside a stretch: their label is a column), which comes as an event."""
     event_index = np.cumsum(scan.decoded) - 1
-    done = 0
-    # object events of a column version fold inside a stretch (their label is a
-    # column); every other decoded event ends the stretch and goes through Fold.apply
     breaks = scan.decoded & ~_object_rows(scan)
     for rows in _stream_rows(scan):
+        run, agent = scan.streams[int(scan.stream[rows[0]])]
         decoded_at = rows[breaks[rows]]
         bounds = np.searchsorted(rows, decoded_at)
         lo = 0
-        for b, row in zip(bounds.tolist(), decoded_at.tolist(), strict=True):
-            done = _fold_stretch(fold, scan, rows[lo:b], done, bar, timeline)
-            fold.apply(scan.events[int(event_index[row])].event)
-            done += 1
-            bar.advance(1)
+        for b, row in zip([*bounds.tolist(), len(rows)], [*decoded_at.tolist(), -1], strict=True):
+            stretch = rows[lo:b]
+            for at in range(0, len(stretch), every):
+                yield _Stretch(run, agent, _columns(scan, stretch[at : at + every]))
+            if row >= 0:
+                yield scan.events[int(event_index[row])]
             lo = b + 1
-        done = _fold_stretch(fold, scan, rows[lo:], done, bar, timeline)
-    points = timeline.finish(done)
-    return ReplayResult(fold, scan.last_seq, len(scan), since or None, True, 0.0, points)
 
 
 def _replay_stream(
@@ -254,14 +321,12 @@ def _replay_stream(
     upto: int | None,
     run: str | None,
     agent: str | None,
-    bar: _Bar,
+    bar: ReplayProgress,
     timeline_points: int,
 ) -> ReplayResult | None:
     """:func:`_replay_columns` for one stream, folding the rows read so far while a thread
     reads the next (None where that does not apply): the same cuts, so the same fold and
-    timeline.  A stretch of step rows is folded in chunks of ``timeline.every`` rows counted
-    from its start; a decoded row other than an object event ends it and goes through
-    ``Fold.apply``."""
+    timeline."""
     scan = stream_scan(log, since=since, upto=upto, run=run, agent=agent)
     if scan is None:
         return None
@@ -269,47 +334,48 @@ def _replay_stream(
         n = scan.rows
         bar.start("folding", n)
         timeline = _Timeline(fold, timeline_points, n)
-        every = timeline.every
-        run_name, agent_name = scan.stream
-        done = pos = 0  # rows folded, the next row
-        seen = 0  # decoded rows (kinds 4-7) before pos
-        decoded = np.zeros(0, np.int64)  # positions of the decoded rows read so far
-        taken = 0  # windows whose decoded rows are in ``decoded``
-        object_code = Kind.OBJECT
-        while pos < n:
-            end = min(n, pos + every)  # stretches are cut every `every` rows from their start
-            scan.wait(end)
-            new = scan.decoded_parts(taken)
-            if new:
-                decoded = np.concatenate([decoded, *new])
-                taken += len(new)
-            ahead = decoded[seen:]
-            ahead = ahead[ahead < end]
-            breaks = ahead[scan.kind[ahead] != object_code]
-            stop = int(breaks[0]) if len(breaks) else end
-            if stop > pos:
-                cols = _columns_of(scan.kind, scan.t, scan.x, scan.label, scan.labels, pos, stop)
-                fold.apply_columns(run_name, agent_name, cols)
-                done += stop - pos
-                bar.advance(stop - pos)
-                timeline.sample(run_name, agent_name, done)
-            seen += int(np.count_nonzero(ahead < stop))
-            if len(breaks):
-                fold.apply(scan.events[seen].event)
-                seen += 1
-                done += 1
-                bar.advance(1)
-                pos = stop + 1
-            else:
-                pos = stop
-        if scan.finish() != n or len(decoded) + sum(map(len, scan.decoded_parts(taken))) != len(
-            scan.events
-        ):
-            raise LogError(f"{log.where}: the log changed while it was being read")
+        done = _fold_pieces(fold, _stream_pieces(scan, timeline.every, log.where), bar, timeline)
         points = timeline.finish(done)
-        return ReplayResult(fold, scan.last_seq, n, since or None, True, 0.0, points)
+        return ReplayResult(fold, scan.last_seq, done, since or None, True, 0.0, points)
     finally:
         scan.close()
+
+
+def _stream_pieces(scan: StreamScan, every: int, where: str) -> Iterator[_Piece]:
+    """The pieces of a streamed scan, as :func:`_scan_pieces` cuts them, each as soon as
+    its rows are read: a stretch of step rows is cut every ``every`` rows from its start; a
+    decoded row other than an object event ends it and comes as an event."""
+    n = scan.rows
+    run_name, agent_name = scan.stream
+    pos = 0  # the next row
+    seen = 0  # decoded rows (kinds 4-7) before pos
+    decoded = np.zeros(0, np.int64)  # positions of the decoded rows read so far
+    taken = 0  # windows whose decoded rows are in ``decoded``
+    while pos < n:
+        end = min(n, pos + every)
+        scan.wait(end)
+        new = scan.decoded_parts(taken)
+        if new:
+            decoded = np.concatenate([decoded, *new])
+            taken += len(new)
+        ahead = decoded[seen:]
+        ahead = ahead[ahead < end]
+        breaks = ahead[scan.kind[ahead] != Kind.OBJECT]
+        stop = int(breaks[0]) if len(breaks) else end
+        if stop > pos:
+            cols = _columns_of(scan.kind, scan.t, scan.x, scan.label, scan.labels, pos, stop)
+            yield _Stretch(run_name, agent_name, cols)
+        seen += int(np.count_nonzero(ahead < stop))
+        if len(breaks):
+            yield scan.events[seen]
+            seen += 1
+            pos = stop + 1
+        else:
+            pos = stop
+    if scan.finish() != n or len(decoded) + sum(map(len, scan.decoded_parts(taken))) != len(
+        scan.events
+    ):
+        raise LogError(f"{where}: the log changed while it was being read")
 
 
 def _stream_rows(scan: Scan) -> Iterator[npt.NDArray[np.intp]]:
@@ -327,28 +393,6 @@ def _stream_rows(scan: Scan) -> Iterator[npt.NDArray[np.intp]]:
     groups = np.split(order, cuts)
     groups.sort(key=lambda g: int(g[0]))
     yield from groups
-
-
-def _fold_stretch(
-    fold: Fold,
-    scan: Scan,
-    rows: npt.NDArray[np.intp],
-    done: int,
-    bar: _Bar,
-    timeline: _Timeline,
-) -> int:
-    """Fold step rows (one stream, no decoded row among them) with ``apply_columns``, in
-    chunks of ``timeline.every`` rows; the number of rows folded so far after them."""
-    if len(rows) == 0:
-        return done
-    run, agent = scan.streams[int(scan.stream[rows[0]])]
-    for lo in range(0, len(rows), timeline.every):
-        part = rows[lo : lo + timeline.every]
-        fold.apply_columns(run, agent, _columns(scan, part))
-        done += len(part)
-        bar.advance(len(part))
-        timeline.sample(run, agent, done)
-    return done
 
 
 def _object_rows(scan: Scan) -> npt.NDArray[np.bool_]:
@@ -448,45 +492,3 @@ class _Timeline:
                 series = [series[i] for i in keep.tolist()]
             out[name] = series
         return out
-
-
-class _Bar:
-    """A rich progress bar, or nothing."""
-
-    def __init__(self, progress: Any | None) -> None:
-        self._progress = progress
-        self._task: Any = None
-
-    def start(self, what: str, total: int) -> None:
-        if self._progress is None:
-            return
-        if self._task is not None:
-            self._progress.remove_task(self._task)
-        self._task = self._progress.add_task(what, total=max(total, 1))
-
-    def advance(self, n: int) -> None:
-        if self._progress is not None and self._task is not None:
-            self._progress.advance(self._task, n)
-
-
-@contextmanager
-def _progress(show: bool) -> Iterator[_Bar]:
-    if not show:
-        yield _Bar(None)
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-    )
-
-    with Progress(
-        TextColumn("{task.description:>8}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        transient=True,
-    ) as progress:
-        yield _Bar(progress)

@@ -226,9 +226,26 @@ def test_empty_log_and_progress(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert (result.last_seq, result.folded, result.fold.agents) == (0, 0, {})
     with SqlLog.open(str(path)) as log:
         log.append(list(walk_events(100)))
-    replay(str(path))  # stdout is not a terminal here: no progress bar
+    replay(str(path))  # no progress asked for: nothing drawn
     assert capsys.readouterr().out == ""
-    assert replay(str(path), progress=True).folded == 100 * 3 + 5
+
+    class Told:
+        def __init__(self) -> None:
+            self.stages: list[tuple[str, int]] = []
+            self.done: dict[str, int] = {}
+
+        def start(self, what: str, total: int) -> None:
+            self.stages.append((what, total))
+
+        def advance(self, n: int) -> None:
+            what = self.stages[-1][0]
+            self.done[what] = self.done.get(what, 0) + n
+
+    for how in ({}, {"overlap": False}, {"vectorized": False}):
+        told = Told()
+        assert replay(str(path), progress=told, **how).folded == 100 * 3 + 5
+        assert told.stages and told.stages[-1] == ("folding", 100 * 3 + 5), how
+        assert told.done["folding"] == 100 * 3 + 5
 
 
 def test_timeline(log_path: Path) -> None:
