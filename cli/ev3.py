@@ -42,9 +42,10 @@ from sensorimotor.adapters.ev3.trace import (
     shipped_trace,
 )
 from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
+from sensorimotor.cli.busargs import settings_from_args
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import add_run_arguments, run_options
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session
 from sensorimotor.services.link import AgentLink, LinkError
 
 if TYPE_CHECKING:

@@ -30,17 +30,11 @@ from rich.live import Live
 from rich.text import Text
 
 from sct_model.events import ActionEvent, RewardEvent, RunEvent
+from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.labels import NUMBERS, Labels, labels_for
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import (
-    DEFAULT_ENDPOINT,
-    BusSettings,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-    undeclare_all,
-)
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session, undeclare_all
 
 KEYS = {"+": 1, "r": 1, "-": -1, "p": -1}
 

@@ -150,7 +150,8 @@ def main(
 def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
     """Film the world as an adapter on the bus (``--live``)."""
     from sensorimotor.adapters.bridge import run_world
-    from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+    from sensorimotor.cli.busargs import settings_from_args
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session
     from sensorimotor.services.link import AgentLink, LinkError
 
     options = run_options(args)

@@ -26,15 +26,10 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.serve import LOG_LEVELS, setup_logging
-from sensorimotor.services.bus import (
-    DEFAULT_ENDPOINT,
-    BusSettings,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-)
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
 
 log = logging.getLogger("sct.router")
 

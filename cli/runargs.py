@@ -41,7 +41,8 @@ def minutes(text: str) -> float:
 def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) -> None:
     # the bus (zenoh) only for the commands that run an agent: ``sct replay`` parses its
     # history lengths here too and starts without it
-    from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
+    from sensorimotor.cli.busargs import add_bus_arguments
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT
     from sensorimotor.services.link import GIVE_UP_AFTER_S
 
     p.add_argument("--steps", type=int, default=10_000, help="stop after N steps (10000)")

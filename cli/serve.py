@@ -11,7 +11,8 @@ from collections.abc import Callable
 from dataclasses import replace
 from types import FrameType
 
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
+from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
+from sensorimotor.services.bus import DEFAULT_ENDPOINT
 from sensorimotor.services.daemon import ServeSettings, main
 from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.ownership import OWNER_TIMEOUT_S

@@ -26,17 +26,12 @@ from typing import Any, TextIO
 import zenoh
 
 from sct_model.events import Event, event_to_dict
+from sensorimotor.cli.busargs import add_bus_arguments
 from sensorimotor.cli.dbarg import add_db_argument
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import EventFilter, add_filter_arguments, filter_from_args
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import (
-    DEFAULT_ENDPOINT,
-    BusSettings,
-    add_bus_arguments,
-    open_session,
-    undeclare_all,
-)
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session, undeclare_all
 
 POLL_S = 0.2
 """How often a followed log is asked for new events."""

@@ -14,7 +14,6 @@ the file sets them explicitly.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import re
@@ -160,37 +159,6 @@ def undeclare_all(entities: Iterable[Any]) -> None:
             entity.undeclare()
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("bus (zenoh)")
-    group.add_argument("--mode", choices=MODES, help="zenoh mode (default: peer)")
-    group.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    group.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    group.add_argument(
-        "--config",
-        "--zenoh-config",
-        dest="zenoh_config",
-        type=Path,
-        metavar="FILE",
-        help="a zenoh JSON5 config file, as zenoh's own tools take it (TLS, auth, routers)",
-    )
-    group.add_argument(
-        "--settings",
-        type=Path,
-        metavar="FILE",
-        help="an sct TOML settings file (its [bus] table: mode, listen, connect, zenoh_config)",
-    )
-
-
 TABLES = ("bus",)
 """The tables an sct TOML settings file may hold."""
 BUS_KEYS = ("mode", "listen", "connect", "zenoh_config")
@@ -247,9 +215,18 @@ def _strings(table: dict[str, Any], key: str) -> tuple[str, ...]:
     return tuple(value)
 
 
-def settings_from_args(args: argparse.Namespace) -> BusSettings:
-    """Bus settings from the TOML file's ``[bus]`` table overridden by the flags."""
-    table = load_toml(getattr(args, "settings", None)).get("bus", {})
+def settings_from(
+    *,
+    settings: Path | None = None,
+    mode: str | None = None,
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    zenoh_config: Path | None = None,
+) -> BusSettings:
+    """Bus settings from the ``[bus]`` table of the sct TOML file ``settings`` overridden by
+    the flags' values (``--mode``, ``--listen``, ``--connect``, ``--config``; None or empty:
+    not given).  :class:`BusError` names a bad setting."""
+    table = load_toml(settings).get("bus", {})
     if not isinstance(table, dict):
         raise BusError("the [bus] entry of the settings file must be a table")
     unknown = set(table) - set(BUS_KEYS)
@@ -258,22 +235,22 @@ def settings_from_args(args: argparse.Namespace) -> BusSettings:
             f"unknown [bus] setting(s) {', '.join(sorted(unknown))}; allowed: "
             + ", ".join(BUS_KEYS)
         )
-    mode = args.mode or table.get("mode")
+    mode = mode or table.get("mode")
     if mode is not None and not isinstance(mode, str):
         raise BusError(f"[bus] mode = {mode!r}; allowed: {', '.join(MODES)}")
-    listen = tuple(args.listen or _strings(table, "listen"))
-    connect = tuple(args.connect or _strings(table, "connect"))
-    zconf = args.zenoh_config or table.get("zenoh_config")
+    listening = tuple(listen or _strings(table, "listen"))
+    connecting = tuple(connect or _strings(table, "connect"))
+    zconf = zenoh_config or table.get("zenoh_config")
     if zconf is not None and not isinstance(zconf, str | Path):
         raise BusError(f"[bus] zenoh_config = {zconf!r}; allowed: a file path")
-    if args.zenoh_config is not None and _looks_sct_toml(Path(args.zenoh_config)):
+    if zenoh_config is not None and _looks_sct_toml(Path(zenoh_config)):
         raise BusError(
-            f"--config {str(args.zenoh_config)!r} is an sct TOML settings file; --config takes "
+            f"--config {str(zenoh_config)!r} is an sct TOML settings file; --config takes "
             "a zenoh JSON5 config, sct's settings go with --settings"
         )
     return BusSettings(
         mode=None if mode is None else str(mode),
-        listen=listen,
-        connect=connect,
+        listen=listening,
+        connect=connecting,
         zenoh_config=None if zconf is None else Path(zconf),
     )

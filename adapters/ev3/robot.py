@@ -41,18 +41,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from sensorimotor.adapters.ev3.trace import TraceRecorder
 
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.transport import (
     BrickConnectionError,
     BrickError,
     BrickTransport,
+    Channel,
     Sample,
     open_channel,
 )
@@ -85,13 +83,25 @@ class Motion:
     """Samples taken later than their tick (the link or the PC is too slow for sample_hz)."""
 
 
+class Recording(Protocol):
+    """What the world needs of a trace recorder
+    (:class:`sensorimotor.adapters.ev3.trace.TraceRecorder`): a channel that records every
+    frame, and a mark per reset and step.  Named here so that the trace module imports the
+    world (to replay a trace) and the world imports no trace."""
+
+    def wrap(self, channel: Channel) -> Channel: ...
+
+    def mark(self, mark: str, **data: Any) -> None: ...
+
+
 class EV3PusherWorld:
     """The III-B pusher on an EV3 brick (see the module docstring).
 
     ``transport``: a :class:`BrickTransport` (default: one for ``config``, connected at the
     first ``reset``). ``observer``: the III-B-3 rules (default :class:`PusherObserver`).
     ``clock``/``sleep``: for pacing the samples (``time.monotonic``/``time.sleep``).
-    ``trace``: a :class:`~adapters.ev3.trace.TraceRecorder` that records every frame and
+    ``trace``: a :class:`Recording` (a :class:`sensorimotor.adapters.ev3.trace.TraceRecorder`)
+    that records every frame and
     reply (on the default transport) and marks each reset and step.
     """
 
@@ -109,7 +119,7 @@ class EV3PusherWorld:
         observer: PusherObserver | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
-        trace: TraceRecorder | None = None,
+        trace: Recording | None = None,
     ) -> None:
         self.config = config
         self.trace = trace

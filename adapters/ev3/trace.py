@@ -42,10 +42,12 @@ from types import TracebackType
 from typing import IO, Any
 
 from sensorimotor.adapters.ev3.config import RobotConfig, robot_from_dict, robot_to_dict
+from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.adapters.ev3.transport import (
     BrickCommandError,
     BrickConnectionError,
     BrickError,
+    BrickTransport,
     Channel,
 )
 
@@ -389,10 +391,6 @@ class ReplayReport:
 
 @contextmanager
 def _replaying(trace: Trace, config: RobotConfig | None) -> Iterator[tuple[Any, ReplayChannel]]:
-    # the robot module imports this one (for recording); imported here to keep it one-way
-    from sensorimotor.adapters.ev3.robot import EV3PusherWorld
-    from sensorimotor.adapters.ev3.transport import BrickTransport
-
     clock = ReplayClock()
     channel = ReplayChannel(trace, clock)
     if config is None:  # the trace answers, on its own recorded time

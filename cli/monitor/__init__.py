@@ -14,15 +14,10 @@ import argparse
 from dataclasses import replace
 
 from sct_model.events import KINDS
+from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import filter_from_args
-from sensorimotor.services.bus import (
-    DEFAULT_ENDPOINT,
-    BusSettings,
-    add_bus_arguments,
-    load_toml,
-    settings_from_args,
-)
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, load_toml
 
 
 def monitor_settings(args: argparse.Namespace) -> BusSettings:

@@ -13,10 +13,11 @@ from pathlib import Path
 
 import pytest
 
+from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.main import build_parser, main, subparsers
 from sensorimotor.cli.runargs import parse_histories
-from sensorimotor.services.bus import BusError, add_bus_arguments, settings_from_args
+from sensorimotor.services.bus import BusError
 from tests.cli.test_interrupt import free_port
 
 

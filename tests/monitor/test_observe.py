@@ -120,7 +120,7 @@ def test_register_connects_to_the_default_endpoint() -> None:
     observe_cli.register(p.add_subparsers(dest="command"))
     args = p.parse_args(["observe", "--agent", "pet"])
     assert args.agent == "pet" and args.func is observe_cli.run
-    from sensorimotor.services.bus import settings_from_args
+    from sensorimotor.cli.busargs import settings_from_args
 
     assert settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,)).connect == (
         DEFAULT_ENDPOINT,

@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 from sct_model.events import ActionEvent, ObsEvent, RewardEvent, event_to_dict
+from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import BusError, BusSettings, add_bus_arguments, settings_from_args
+from sensorimotor.services.bus import BusError, BusSettings
 
 
 def test_events_round_trip_through_the_codec() -> None:

@@ -8,13 +8,12 @@ from typing import Any
 
 import pytest
 
-from sct_model import Fold
-from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
 from sct_model.events import Event, ObsEvent, RewardEvent, RunEvent
 from sensorimotor.services import protocol
 from sensorimotor.services.service import SMCService, StorageFailure
 from sensorimotor.store.recorder import InMemoryRecorder, Receipt
 from sensorimotor.store.replay import replay
+from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
 
 R = {"run": "r", "agent": "ag"}
 
@@ -86,7 +85,10 @@ def test_a_snapshot_covers_exactly_the_log_up_to_its_seq() -> None:
     rec, session = InMemoryRecorder(), Session()
     snaps: list[tuple[int, bytes]] = []
     svc = SMCService(  # type: ignore[arg-type]
-        session, rec, snapshot_every=8, snapshot=lambda f, seq: snaps.append((seq, encode_snapshot(f)))
+        session,
+        rec,
+        snapshot_every=8,
+        snapshot=lambda f, seq: snaps.append((seq, encode_snapshot(f))),
     )
     start(svc, n_actions=2)
     for t, s in enumerate((0, 1, 0)):
