@@ -57,8 +57,6 @@ class CheckedLog:
         self.gate = Gate()
         self._loaded: set[Stream] = set()
         self._undo: dict[Stream, Position | None] = {}
-        self.skipped_in_log = 0
-        """Events of the log itself that the fold refuses (a log written before the rule)."""
 
     def __enter__(self) -> CheckedLog:
         return self
@@ -76,7 +74,7 @@ class CheckedLog:
                 if gate.admit(stored.event):
                     out.append(stored.event)
             except FoldError:
-                self.skipped_in_log += 1
+                continue  # refused by the fold (a log written before the rule): skipped
         return out
 
     def _load(self, stream: Stream) -> None:

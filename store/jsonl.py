@@ -42,15 +42,9 @@ class ImportReport:
     last_seq: int
 
 
-def parse_lines(lines: Iterable[str], source: str = "<input>") -> Iterator[Event]:
-    """Events of JSON Lines text; :class:`LogError` names ``source:line`` of a bad line.
-    Blank lines are skipped."""
-    for _number, event in numbered_events(lines, source):
-        yield event
-
-
 def numbered_events(lines: Iterable[str], source: str = "<input>") -> Iterator[tuple[int, Event]]:
-    """(line number, event) of JSON Lines text, as :func:`parse_lines` reads it."""
+    """(line number, event) of JSON Lines text, blank lines skipped; :class:`LogError`
+    names ``source:line`` of a bad line."""
     for number, line in enumerate(lines, start=1):
         text = line.strip()
         if not text:

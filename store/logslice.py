@@ -69,18 +69,6 @@ class LogSlice:
         if since is not None and until is not None and since > until:
             raise LogError("time range: the start is after the end")
 
-    @property
-    def whole_streams(self) -> bool:
-        """Whether the slice holds every event of the streams it takes (only run and agent
-        filters): then it folds from its first event to its last, as the log does."""
-        return (
-            self.kinds is None
-            and self.first_seq is None
-            and self.last_seq is None
-            and self.since_ms is None
-            and self.until_ms is None
-        )
-
     def streams_only(self) -> LogSlice:
         """The same run and agent filters, nothing else (the streams this slice is cut from)."""
         return LogSlice(run=self.run, agent=self.agent)

@@ -14,10 +14,6 @@ from the latest state reply for the agent's run.  Totals (steps, rewards, penalt
 reply's count plus what the bus showed since that reply, or the bus's own count when that is
 larger: a monitor started in the middle of a run shows the totals of the log, and one that saw
 everything is not held back by the reply's age.
-
-Where the service republishes every logged event on ``sct/<agent>/event`` (the protocol's topic
-for monitors), that stream is used for the agent and the adapters' own topics are ignored for it,
-so nothing is counted twice and only what the log accepted is shown.
 """
 
 from __future__ import annotations
@@ -44,8 +40,6 @@ ROWS = 300
 """Steps remembered per agent: the window of the sparklines and of the recent reward rate."""
 STALE_S = 3.0
 """A service that has not answered a state query for this long is shown as not answering."""
-LOGGED_TOPIC = "event"
-"""``sct/<agent>/event``: every logged event, where the service republishes them."""
 LAG_NOTE_S = 5.0
 """For how long the header says the monitor skipped messages to keep up."""
 BELIEF_POINTS = 120
@@ -453,10 +447,8 @@ class MonitorState:
         self.period_s: float | None = None
         """The time a frame may take (1 / refresh)."""
         self.queries = 0
-        self.last_query_at: float | None = None
         self.replay: ReplayInfo | None = None
         self.started: float | None = None
-        self._logged: set[str] = set()
 
     def reset(self) -> None:
         """Forget everything seen (a playback that starts again); the settings stay."""
@@ -479,13 +471,7 @@ class MonitorState:
                 return
             if topic == "state":
                 return  # a query, not a sample
-            if topic == LOGGED_TOPIC:
-                event = protocol.decode_event(payload, agent)
-                self._logged.add(agent)
-            elif agent in self._logged:
-                return  # the logged stream of this agent has it too
-            else:
-                event = protocol.decode_event(payload, agent, topic)
+            event = protocol.decode_event(payload, agent, topic)
         except protocol.ProtocolError as exc:
             self.malformed += 1
             self.last_error = f"{key_expr}: {exc}"
@@ -538,7 +524,6 @@ class MonitorState:
     def query_sent(self, now: float) -> None:
         self._touch(now)
         self.queries += 1
-        self.last_query_at = now
 
     def ingest_state(self, reply: Mapping[str, Any], now: float) -> None:
         """A state reply of a service: its stats and log size, and every agent's summary."""

@@ -117,19 +117,6 @@ def test_messages_controls_malformed_and_focus() -> None:
     assert state.messages == 2 * len(pusher_run()) + 3
 
 
-def test_the_logged_stream_wins_over_the_adapters_topics() -> None:
-    state = MonitorState()
-    events = pusher_run()
-    for event in events[:2]:
-        state.ingest_message(protocol.key("pusher", "event"), protocol.encode_event(event), 1.0)
-    for event in events[2:]:  # both streams from here on: counted once
-        payload = protocol.encode_event(event)
-        state.ingest_message(protocol.key("pusher", "event"), payload, 1.0)
-        state.ingest_message(protocol.key("pusher", protocol.KIND_TOPIC[event.kind]), payload, 1.0)
-    view = state.agents["pusher"]
-    assert view.steps == 20 and view.rewards == 7 and state.malformed == 0
-
-
 def test_liveliness_and_service_staleness() -> None:
     state = MonitorState(own_id="me")
     state.ingest_liveliness("sct/live/monitor/me", True, 0.0)
