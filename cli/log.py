@@ -135,7 +135,7 @@ def parse_time(value: str, flag: str) -> int:
 
 
 def slice_from_args(args: argparse.Namespace) -> LogSlice:
-    """The :class:`~store.logslice.LogSlice` the export flags describe."""
+    """The :class:`~sensorimotor.store.logslice.LogSlice` the export flags describe."""
     from sensorimotor.store.errors import LogError
     from sensorimotor.store.logslice import LogSlice, parse_kinds
 

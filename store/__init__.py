@@ -1,11 +1,14 @@
 """The event log: append-only, idempotent, replayable (see docs/store.md).
 
-Layers: :mod:`store.schema` (tables, triggers, layout version), :mod:`store.engine` (``--db``
-values, connection settings), :mod:`store.codec` (event <-> row), :mod:`store.recorder` (the
-recorder interface and the in-memory recorder), :mod:`store.log` (the SQLAlchemy recorder),
-:mod:`store.writer` (batched writer thread), :mod:`store.jsonl` (JSON Lines),
-:mod:`store.scan` + :mod:`store.replay` (vectorized replay), :mod:`store.snapshots`,
-:mod:`store.info`.
+Layers: :mod:`~sensorimotor.store.schema` (tables, triggers, layout version),
+:mod:`~sensorimotor.store.engine` (``--db`` values, connection settings),
+:mod:`~sensorimotor.store.codec` (event <-> row), :mod:`~sensorimotor.store.recorder` (the
+recorder interface and the in-memory recorder), :mod:`~sensorimotor.store.log` (the SQLAlchemy
+recorder), :mod:`~sensorimotor.store.writer` (batched writer thread),
+:mod:`~sensorimotor.store.jsonl` (JSON Lines), :mod:`~sensorimotor.store.scan` +
+:mod:`~sensorimotor.store.replay` (vectorized replay), :mod:`~sensorimotor.store.snapshots`,
+:mod:`~sensorimotor.store.upgrade` (a copy at the current schema),
+:mod:`~sensorimotor.store.info`.
 """
 
 from sensorimotor.store.engine import DEFAULT_DB, ENV_DB, resolve_url

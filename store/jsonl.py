@@ -1,15 +1,15 @@
 """JSON Lines import and export: one event per line, exactly the contract's field names.
 
-Export writes ``event_to_dict`` of every event in seq order (compact JSON), each line led by
-the event's place in the log: ``seq`` and ``at_ms`` (its wall-clock commit time, unix
-milliseconds; :data:`POSITION_FIELDS`), which import ignores.  Import reads and
-validates every line first (``event_from_dict``: ``v`` may be left out, older versions are
-upcast, newer ones refused), naming the line of the first bad one; then every event goes
-through the fold's rule after the streams already in the log (:class:`~store.checked.CheckedLog`):
-an event out of order (a swapped or shuffled file) refuses the whole file, naming its line and
-why.  Only then are the new events appended, in one transaction: a failed import applies
-nothing.  Events already in the log are skipped, so importing a file twice, or a longer export
-of the same runs, only adds what is new.
+Export writes ``event_to_dict`` of every event in seq order (compact JSON), each line led by the
+event's place in the log: ``seq`` and ``at_ms`` (its wall-clock commit time, unix milliseconds;
+:data:`POSITION_FIELDS`), which import ignores.  Import reads and validates every line first
+(``event_from_dict``: ``v`` may be left out, older versions are upcast, newer ones refused),
+naming the line of the first bad one; then every event goes through the fold's rule after the
+streams already in the log (:class:`~sensorimotor.store.checked.CheckedLog`): an event out of
+order (a swapped or shuffled file) refuses the whole file, naming its line and why.  Only then
+are the new events appended, in one transaction: a failed import applies nothing.  Events
+already in the log are skipped, so importing a file twice, or a longer export of the same runs,
+only adds what is new.
 """
 
 from __future__ import annotations
@@ -169,8 +169,9 @@ def export_jsonl(
     part: LogSlice | None = None,
 ) -> int:
     """Write the log's events (seq order; optionally a prefix, one run / agent, or any
-    :class:`~store.logslice.LogSlice`) as JSON Lines to ``out``; the number written.  From an
-    SQL log each line has ``seq`` and ``at_ms``; from another recorder ``seq`` only."""
+    :class:`~sensorimotor.store.logslice.LogSlice`) as JSON Lines to ``out``; the number
+    written.  From an SQL log each line has ``seq`` and ``at_ms``; from another recorder ``seq``
+    only."""
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.logslice import LogSlice, read_slice
 

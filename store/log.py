@@ -1,7 +1,7 @@
 """The SQLAlchemy recorder: append (idempotent, one transaction per batch) and read back.
 
 One :class:`SqlLog` owns one database connection and is used from one thread (the batched
-writer of :mod:`store.writer` gives each writer thread its own).  The hot path is a
+writer of :mod:`sensorimotor.store.writer` gives each writer thread its own).  The hot path is a
 driver-level ``executemany`` of plain tuples; streams and labels are interned into small
 integers, cached, and the caches only take what a committed transaction wrote.
 

@@ -5,8 +5,8 @@ one run and/or agent, some kinds, a seq range and a range of wall-clock times (t
 column: when the event was committed, unix milliseconds; not part of the event). Every
 filter is checked when the slice is made, with a one-line error naming what is allowed.
 
-:func:`read_slice` reads a slice of an :class:`~store.log.SqlLog` in seq order, in pages, with
-every filter in the query.
+:func:`read_slice` reads a slice of an :class:`~sensorimotor.store.log.SqlLog` in seq order, in
+pages, with every filter in the query.
 """
 
 from __future__ import annotations

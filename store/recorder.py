@@ -1,8 +1,9 @@
 """The recorder interface of the log, and the in-memory recorder beside the SQL one.
 
-A recorder appends batches of events (one transaction each, idempotent) and reads them back
-in ``seq`` order, all or since a position.  :class:`store.log.SqlLog` is the SQLAlchemy one;
-:class:`InMemoryRecorder` keeps the same promises in a list, for tests and experiments.
+A recorder appends batches of events (one transaction each, idempotent) and reads them back in
+``seq`` order, all or since a position.  :class:`sensorimotor.store.log.SqlLog` is the
+SQLAlchemy one; :class:`InMemoryRecorder` keeps the same promises in a list, for tests and
+experiments.
 """
 
 from __future__ import annotations

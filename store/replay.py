@@ -1,13 +1,13 @@
 """Replay: fold a log (all of it, a prefix up to seq N, one run, one agent) into a fresh
 :class:`~sct_model.fold.Fold` with any history lengths and belief settings.
 
-The fast path reads the log as numpy columns (:mod:`store.scan`) and folds each stretch of
-obs/action/reward events of one agent with ``Fold.apply_columns``; every other event goes
-through ``Fold.apply`` at its place.  Agents are independent, so each agent's events are
+The fast path reads the log as numpy columns (:mod:`sensorimotor.store.scan`) and folds each
+stretch of obs/action/reward events of one agent with ``Fold.apply_columns``; every other event
+goes through ``Fold.apply`` at its place.  Agents are independent, so each agent's events are
 folded in seq order, agent after agent (in the order of their first event).  With
-``verify=True`` every event goes through ``Fold.apply``, which recomputes each recorded
-decision from the state before it (the determinism check).  A snapshot of the same fold
-version and scope, when there is one, replaces the prefix it covers.
+``verify=True`` every event goes through ``Fold.apply``, which recomputes each recorded decision
+from the state before it (the determinism check).  A snapshot of the same fold version and
+scope, when there is one, replaces the prefix it covers.
 
 An event the fold refuses (in a log written before the write-time rule, or by raw SQL) is
 skipped and counted (``ReplayResult.skipped``), so that a log never keeps a replay or the

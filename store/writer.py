@@ -3,7 +3,7 @@
 Callers :meth:`~BatchWriter.submit` events and get a :class:`Ticket`.  Submissions are
 gathered into a group until it holds ``max_batch`` events or ``max_delay`` seconds have
 passed since its first one; the writer thread appends each group in one transaction and
-resolves its tickets with the :class:`~store.recorder.Receipt` of that commit only after it
+resolves its tickets with the :class:`Receipt` of that commit only after it
 committed (the acknowledgement).  A submission is atomic: if a group's transaction fails, the
 writer retries its submissions one by one, so that one bad submission fails alone.
 

@@ -8,9 +8,9 @@ III-B-3 rewards come from a sub-function that plays the observer, or from a pers
 
 Each action starts its motors with one step-move frame and then, ``sample_hz`` times a second,
 reads the ultrasonic, every tacho and every busy flag in one frame (the profile), until the
-motors are done (at least ``min_samples`` samples). The profile (cm, ``inf`` = no echo) goes
-to :func:`adapters.profile.classify_profile` and stays in ``info["raw"]``, so a log can be
-reclassified with other thresholds.
+motors are done (at least ``min_samples`` samples). The profile (cm, ``inf`` = no echo) goes to
+:func:`sensorimotor.adapters.profile.classify_profile` and stays in ``info["raw"]``, so a log
+can be reclassified with other thresholds.
 
 Blocked arm: an arm being lowered whose tacho stops changing for ``stall_ticks`` samples while
 its motor is busy, or that ends farther than ``tolerance_deg`` from the commanded angle, is
@@ -18,10 +18,10 @@ blocked: its motor is stopped, it is driven back up, the step's feedback is the 
 and the arm counts as up. Arm angles are measured from where they were at ``reset`` (up).
 
 Feedback: with ``[observer] rewards = "rules"`` the III-B-3 rules of
-:class:`adapters.pusher_task.PusherObserver` are applied on the PC from the arm state, the
-action and the object the experimenter said is in front (``reset(options={"object": ...})``
-or :meth:`EV3PusherWorld.place`); with ``"person"`` only the penalty comes from the world and a
-person's rewards come over the bus.
+:class:`sensorimotor.adapters.pusher_task.PusherObserver` are applied on the PC from the arm
+state, the action and the object the experimenter said is in front (``reset(options={"object":
+...})`` or :meth:`EV3PusherWorld.place`); with ``"person"`` only the penalty comes from the
+world and a person's rewards come over the bus.
 
 Safety: every move is a bounded step move that brakes at its end; a move still busy after its
 timeout is stopped; :meth:`EV3PusherWorld.request_stop` (the CLI's Ctrl-C) stops all motors at

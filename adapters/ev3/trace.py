@@ -8,7 +8,7 @@ the same observations of the same replies (``sct ev3 replay run.jsonl``).
 One JSON object per line, ``kind`` first:
 
 * ``header``: ``format`` (``sct-ev3-trace``), ``version`` (1), ``created`` (UTC), ``robot``
-  (the robot file's tables, :func:`~adapters.ev3.config.robot_to_dict`), ``note``;
+  (the robot file's tables, :func:`~sensorimotor.adapters.ev3.config.robot_to_dict`), ``note``;
 * ``channel``: a connection was opened (``description``: which brick, over what);
 * ``frame``: one direct command and its answer: ``seq``, ``t`` (seconds since the trace
   began, when the answer came), ``ops`` (the operations, hex), ``local_mem`` and
@@ -20,11 +20,11 @@ One JSON object per line, ``kind`` first:
   ``object``) or ``step`` (``action``, ``obs``, ``feedback``, ``blocked``, ``object``).
 
 :class:`TraceRecorder` writes a trace (:meth:`TraceRecorder.wrap` records a channel);
-:class:`ReplayChannel` answers from one, frame by frame, and refuses a frame that differs
-from the recorded one (:class:`TraceMismatch`); :func:`replay` drives an
-:class:`~adapters.ev3.robot.EV3PusherWorld` through a trace's marks on a :class:`ReplayClock`
-(the recorded timing, without waiting) and reports what differed. :func:`shipped_trace` is
-the synthetic trace packaged with sct, recorded from the fake brick
+:class:`ReplayChannel` answers from one, frame by frame, and refuses a frame that differs from
+the recorded one (:class:`TraceMismatch`); :func:`replay` drives an
+:class:`~sensorimotor.adapters.ev3.robot.EV3PusherWorld` through a trace's marks on a
+:class:`ReplayClock` (the recorded timing, without waiting) and reports what differed.
+:func:`shipped_trace` is the synthetic trace packaged with sct, recorded from the fake brick
 (``python -m sensorimotor.adapters.ev3.synthetic``).
 """
 
@@ -409,10 +409,10 @@ def replay(trace: Trace, config: RobotConfig | None = None) -> ReplayReport:
     """Drive an EV3 world through the trace's marks; compare every frame, observation,
     feedback and blocked flag with the recorded ones.
 
-    By default the trace itself answers (:class:`ReplayChannel`, :class:`ReplayClock`);
-    with ``config`` the world connects to the brick that file names, e.g. a
-    :class:`~adapters.ev3.fake.ReplayBrick` serving the trace, and ``frames`` stays 0 (the
-    brick counts them).
+    By default the trace itself answers (:class:`ReplayChannel`, :class:`ReplayClock`); with
+    ``config`` the world connects to the brick that file names, e.g. a
+    :class:`~sensorimotor.adapters.ev3.fake.ReplayBrick` serving the trace, and ``frames`` stays
+    0 (the brick counts them).
     """
     report = ReplayReport(trace.source, total_frames=len(trace.exchanges))
     with _replaying(trace, config) as (world, channel):
