@@ -306,6 +306,9 @@ def _added_optional_fields(data: dict[str, Any]) -> dict[str, Any]:
 
 UPCASTERS: dict[int, Upcaster] = {1: _added_optional_fields}
 """``UPCASTERS[n]`` turns an event dict of schema version n into one of version n + 1."""
+ONLY_ADD_OPTIONAL: frozenset[Upcaster] = frozenset({_added_optional_fields})
+"""Upcasters that change nothing an event says, only add optional fields (an event they
+upcast reads as it was written, e.g. by a replay that reads a log's columns)."""
 
 
 def upcast(

@@ -36,20 +36,25 @@ FIELDS: dict[int, dict[str, tuple[str | None, str | None, str | None]]] = {
 FIELDS[2] = FIELDS[1]  # version 2 added obs ``mask`` (payload) and action ``episode`` (ep)
 """Per stored schema version and kind: the fields held in the t, x and label columns."""
 
-COLUMN_VERSIONS: tuple[int, ...] = tuple(
-    v
-    for v in sorted(FIELDS)
-    if v <= ev.SCHEMA_VERSION
-    and all(
-        FIELDS[v][kind] == FIELDS[ev.SCHEMA_VERSION][kind]
-        for kind in ("obs", "action", "reward", "object")
-    )
-)
-"""Schema versions whose obs, action, reward and object rows fold from their plain columns
-as rows of the current version do, so that a replay reads them as columns.  An action of
-version 1 differs from one of version 2 only in naming no episode, which a fold by columns
-never reads: the episode follows from the stream (its observations with t = 0), as the
-fold counts it.  A row of any other version is decoded and upcast one event at a time."""
+
+def column_versions() -> tuple[int, ...]:
+    """Schema versions whose obs, action, reward and object rows fold from their plain
+    columns as rows of the current version do, so that a replay reads them as columns: the
+    current one, and each older one with the same columns whose upcast to the current one
+    only adds optional fields (:data:`sct_model.events.ONLY_ADD_OPTIONAL`).  An action of
+    version 1 differs from one of version 2 only in naming no episode, which a fold by
+    columns never reads: the episode follows from the stream (its observations with t = 0),
+    as the fold counts it.  A row of any other version is decoded and upcast one event at a
+    time."""
+    current = ev.SCHEMA_VERSION
+    layout = FIELDS.get(current, FIELDS[max(FIELDS)])
+    versions = [current]
+    v = current - 1
+    while v >= 1 and ev.UPCASTERS.get(v) in ev.ONLY_ADD_OPTIONAL and FIELDS.get(v) == layout:
+        versions.append(v)
+        v -= 1
+    return tuple(sorted(versions))
+
 
 _COMMON = ("kind", "run", "agent", "v")
 OBS, ACTION, REWARD, RUN = Kind.OBS, Kind.ACTION, Kind.REWARD, Kind.RUN

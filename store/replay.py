@@ -27,7 +27,7 @@ import numpy.typing as npt
 from sct_model.belief import BeliefConfig
 from sct_model.events import Kind, ObjectEvent
 from sct_model.fold import Fold, FoldError, StepColumns
-from sensorimotor.store.codec import COLUMN_VERSIONS
+from sensorimotor.store.codec import column_versions
 from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Recorder, StoredEvent
@@ -400,9 +400,10 @@ def _object_rows(scan: Scan) -> npt.NDArray[np.bool_]:
     rows: npt.NDArray[np.bool_] = np.asarray(scan.kind == Kind.OBJECT, dtype=bool)
     if rows.any():
         index = np.cumsum(scan.decoded) - 1
+        versions = column_versions()
         for row in np.flatnonzero(rows).tolist():
             event = scan.events[int(index[row])].event
-            if not isinstance(event, ObjectEvent) or event.v not in COLUMN_VERSIONS:
+            if not isinstance(event, ObjectEvent) or event.v not in versions:
                 rows[row] = False
     return rows
 

@@ -6,13 +6,13 @@ integer per row, packed by the database itself::
     packed = t * 2**sh_t + stream * 2**sh_s + label * 2**sh_l + (x + 1) * 16 + old * 8 + kind
 
 (``old``: a row of a schema version whose columns do not read as the current one's, see
-:data:`sensorimotor.store.codec.COLUMN_VERSIONS`; a version-1 action, which names no
+:func:`sensorimotor.store.codec.column_versions`; a version-1 action, which names no
 episode, reads as a current one), so that the driver builds one small tuple per row
 and numpy takes the fields apart.  The stream and label widths come from the largest ids in
 the log; ``x + 1`` gets 16 bits and ``t`` what is left.  A value that does not fit is clamped
 to a sentinel, and then (as for any old-version row) the scan falls back to reading plain
 columns, so nothing is misread.  The other rows (run, object, phase, end, and in the fallback
-also rows of versions outside ``COLUMN_VERSIONS``, which must be upcast) are "decoded" rows:
+also rows of the other versions, which must be upcast) are "decoded" rows:
 read in full by a second query in the same seq order and turned into events.
 """
 
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sensorimotor.store.codec import COLUMN_VERSIONS
+from sensorimotor.store.codec import column_versions
 from sensorimotor.store.engine import sqlite_path
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
@@ -101,9 +101,9 @@ class _Layout:
 
     def expression(self) -> str:
         """The packed integer of a row; ``old`` is set for a schema version outside
-        :data:`COLUMN_VERSIONS`."""
+        :func:`~sensorimotor.store.codec.column_versions`."""
         xs, ts = self.x_sentinel, self.t_sentinel
-        known = ", ".join(str(int(v)) for v in COLUMN_VERSIONS)
+        known = ", ".join(str(int(v)) for v in column_versions())
         return (
             f"(CASE WHEN t >= 0 AND t < {ts} THEN t ELSE {ts} END) * {1 << self.sh_t}"
             f" + stream * {1 << self.sh_s} + label * {1 << self.sh_l}"
@@ -153,8 +153,9 @@ def scan_log(
                 kind, stream, t, x, label, v = _read_plain(
                     read, cur, since, last, stream_filter, progress, helper
                 )
-                decoded = (kind > STEP_KINDS_MAX) | ~np.isin(v, COLUMN_VERSIONS)
-                known = ", ".join(map(str, COLUMN_VERSIONS))
+                versions = column_versions()
+                decoded = (kind > STEP_KINDS_MAX) | ~np.isin(v, versions)
+                known = ", ".join(map(str, versions))
                 condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v NOT IN ({known}))"
             where = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter} AND {condition}"
             events = _read_decoded(cur, where, streams, labels)

@@ -13,6 +13,7 @@ import pytest
 
 from sct_model.events import SCHEMA_VERSION, ActionEvent, Event
 from sensorimotor.cli.main import main
+from sensorimotor.store.codec import column_versions
 from sensorimotor.store.jsonl import write_jsonl
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
@@ -54,6 +55,10 @@ def old_log(tmp_path: Path) -> str:
     path = make_log(tmp_path / "old.db", old_events())
     assert action_versions(path) == {1}
     return path
+
+
+def test_version_one_reads_as_columns_as_long_as_its_upcast_only_adds_optional_fields() -> None:
+    assert column_versions() == (1, SCHEMA_VERSION)  # version 2 added mask and episode only
 
 
 def test_the_actions_of_a_version_one_log_are_read_as_columns(old_log: str) -> None:

@@ -337,7 +337,7 @@ def test_overlapped_fold_restarts_where_the_packed_read_cannot_take_a_row(
     1, made one such for the test) in a later window: the streamed fold stops there and the
     replay folds the log again, reading plain columns; the result is the same."""
     monkeypatch.setattr("sensorimotor.store.scan.CHUNK", 64)
-    monkeypatch.setattr("sensorimotor.store.scan.COLUMN_VERSIONS", (SCHEMA_VERSION,))
+    monkeypatch.setattr("sensorimotor.store.scan.column_versions", lambda: (SCHEMA_VERSION,))
     restarted: list[bool] = []
     real = replay_module._replay_columns
 
