@@ -6,7 +6,14 @@ paper), :mod:`sct_model.events` for the event types and :class:`Fold` for the fo
 
 from sct_model import baselines as baselines  # registers qlearning, sarsa, ucb
 from sct_model.belief import Belief, BeliefConfig
-from sct_model.events import SCHEMA_VERSION, Event, EventError, event_from_dict, event_to_dict
+from sct_model.events import (
+    SCHEMA_VERSION,
+    Event,
+    EventError,
+    Kind,
+    event_from_dict,
+    event_to_dict,
+)
 from sct_model.exploration import CountBasedExploration
 from sct_model.fold import AgentState, Fold, FoldError, StepColumns
 from sct_model.model import SMCModel
@@ -36,6 +43,7 @@ __all__ = [
     "Fold",
     "FoldError",
     "HierarchicalReward",
+    "Kind",
     "RandomExploration",
     "SMCModel",
     "StepColumns",

@@ -8,20 +8,23 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sct_model.events import (
+    STEP_KINDS,
     ActionEvent,
     EndEvent,
     Event,
+    Kind,
     ObjectEvent,
     ObsEvent,
     PhaseEvent,
     RewardEvent,
     RunEvent,
 )
+from sct_model.fold import Gate
 from sensorimotor.store.codec import OBS, RUN, EpisodeCounter, decode, encode
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.scan import scan_log
-from sensorimotor.store.schema import KIND_CODES
+from sensorimotor.store.schema import KIND_CODES, STEP_KINDS_MAX
 from tests.synthetic import walk_events
 
 ids = st.sampled_from(["r1", "r2", "run-x"])
@@ -107,6 +110,44 @@ def test_episode_counter() -> None:
     assert c.place(OBS, 0, other) == 4  # after obs t>=1: a new episode
     assert c.place(RUN, 0) == 0  # a run event numbers afresh
     assert c.place(OBS, 0, first) == 1
+
+
+def test_the_store_numbers_kinds_as_the_model_does() -> None:
+    assert {name: int(code) for name, code in KIND_CODES.items()} == {
+        "obs": 1,
+        "action": 2,
+        "reward": 3,
+        "run": 4,
+        "object": 5,
+        "phase": 6,
+        "end": 7,
+    }  # the numbers every stored row carries: they never change
+    assert all(KIND_CODES[kind.label] == kind == Kind.named(kind.label) for kind in Kind)
+    assert STEP_KINDS == (Kind.OBS, Kind.ACTION, Kind.REWARD) and STEP_KINDS_MAX == Kind.REWARD
+    assert all(encode(e).kind == Kind.named(e.kind) for e in walk_events(30))
+
+
+def test_the_store_counts_episodes_as_the_fold_does() -> None:
+    """The episode of every event the fold takes, as the store counts it from the stored
+    columns (one rule, :func:`sct_model.fold.next_episode`), is the fold's own, retries of
+    an obs(0) and repeated openings included."""
+    run = RunEvent(run="r", agent="a", world="w", n_actions=2, n_sensors=3, histories=(1,), seed=0)
+    obs = [ObsEvent(run="r", agent="a", t=0, s=s) for s in (0, 1)]
+    events: list[Event] = [run]
+    for s0 in (0, 0, 1, 0, 1, 1):  # an obs(0) again: a retry, or a new episode once moved on
+        events += [obs[s0], obs[s0]]
+        events += [
+            ActionEvent(run="r", agent="a", t=0, a=1),
+            ObsEvent(run="r", agent="a", t=1, s=2),
+        ]
+    gate, counter = Gate(), EpisodeCounter()
+    for event in events:
+        if not gate.admit(event):
+            continue
+        parts = encode(event)
+        place = counter.place(parts.kind, parts.t, (parts.x, parts.label, parts.dig))
+        assert place == gate.positions[("r", "a")].episode
+    assert counter.ep == 6
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
