@@ -726,31 +726,52 @@ class Fold:
         else:
             actions = act_a
         step_actions = actions[:n_steps]
-        # rewards: count per step (a step takes one reward and one penalty, the rest is
-        # dropped); those for steps before this stretch are late feedback, those for steps
-        # beyond it wait
-        rt, rv = t[is_rew], value[is_rew]
-        if len(rt):  # a reward repeated in its episode is a duplicate, as in ``apply``
-            new = set(zip(rt.tolist(), rv.tolist(), strict=True))
-            if len(new) == len(rt) and new.isdisjoint(st.feedback):
-                fresh = [True]  # the usual case, without a loop in Python
-                if st.feedback:
-                    st.feedback |= new
-                else:  # the first rewards of an episode: no copy
-                    st.feedback = new
-            else:
-                fresh = []
-                for pair in zip(rt.tolist(), rv.tolist(), strict=True):
-                    fresh.append(pair not in st.feedback)
-                    st.feedback.add(pair)
-            if not all(fresh):
-                self._duplicates += len(fresh) - sum(fresh)
-                keep = np.array(fresh, dtype=bool)
-                rt, rv = rt[keep], rv[keep]
+        rt, rv = self._new_rewards(st, t[is_rew], value[is_rew])
         # the column path does not read payloads: the latest observation's raw values and
         # mask are not known here (the service restores them from the log's tail)
         st.opening = st.last_obs = None
         st.mask = None
+        rewarded, penalized = self._step_feedback(st, rt, rv, t0, n_steps)
+        if len(actions) > n_steps:
+            st.last_action = (st.t, int(actions[-1]))
+        elif n_steps:
+            st.last_action = (st.t - 1, int(step_actions[-1]))
+        if s0 is None and n_steps == 0:
+            return None
+        names, current_codes = current
+        codes = np.where(obs_o >= 0, obs_o, current_codes).astype(np.int64)
+        return Steps(s0, step_actions, obs_s, rewarded, penalized, LabelCodes(codes, names))
+
+    def _new_rewards(self, st: AgentState, rt: IntArray, rv: IntArray) -> tuple[IntArray, IntArray]:
+        """The rewards (t, value) of a stretch that are new in their episode (a reward
+        repeated in it is a duplicate, as in ``apply``); they join ``st.feedback``."""
+        if not len(rt):
+            return rt, rv
+        new = set(zip(rt.tolist(), rv.tolist(), strict=True))
+        if len(new) == len(rt) and new.isdisjoint(st.feedback):
+            if st.feedback:  # the usual case, without a loop in Python
+                st.feedback |= new
+            else:  # the first rewards of an episode: no copy
+                st.feedback = new
+            return rt, rv
+        fresh = []
+        for pair in zip(rt.tolist(), rv.tolist(), strict=True):
+            fresh.append(pair not in st.feedback)
+            st.feedback.add(pair)
+        if all(fresh):
+            return rt, rv
+        self._duplicates += len(fresh) - sum(fresh)
+        keep = np.array(fresh, dtype=bool)
+        return rt[keep], rv[keep]
+
+    def _step_feedback(
+        self, st: AgentState, rt: IntArray, rv: IntArray, t0: int, n_steps: int
+    ) -> tuple[IntArray, IntArray]:
+        """Per step t0 .. t0 + n_steps - 1 completed by a stretch, whether it is rewarded and
+        whether penalized (a step takes one reward and one penalty, the rest is dropped),
+        from the rewards that waited for it and those of the stretch; a reward of the stretch
+        for a step before it is late feedback, one for a step beyond it waits.  Moves the
+        agent on to t0 + n_steps."""
         early = [(k, v) for k, vals in st.pending.items() for v in vals]
         for k, _ in early:
             if t0 <= k < t0 + n_steps:
@@ -781,15 +802,7 @@ class Fold:
             st.rewards += int(flags[0].sum())
             st.penalties += int(flags[1].sum())
             st.t = t0 + n_steps
-        if len(actions) > n_steps:
-            st.last_action = (st.t, int(actions[-1]))
-        elif n_steps:
-            st.last_action = (st.t - 1, int(step_actions[-1]))
-        if s0 is None and n_steps == 0:
-            return None
-        names, current_codes = current
-        codes = np.where(obs_o >= 0, obs_o, current_codes).astype(np.int64)
-        return Steps(s0, step_actions, obs_s, flags[0], flags[1], LabelCodes(codes, names))
+        return flags[0], flags[1]
 
     @staticmethod
     def _current_objects(
