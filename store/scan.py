@@ -111,6 +111,22 @@ class _Layout:
             f" + (CASE WHEN v IN ({known}) THEN 0 ELSE 8 END) + kind"
         )
 
+    def unpack(self, packed: I64) -> tuple[I64, I64, I64, I64, I64] | None:
+        """kind, stream, t, x and label of packed rows; None where a row is of an old
+        version or holds a value that did not fit (then read plain columns)."""
+        kind = packed & 7
+        x_field = (packed >> 4) & self.x_sentinel
+        t = packed >> self.sh_t
+        if (
+            bool(((packed >> 3) & 1).any())
+            or bool((x_field == self.x_sentinel).any())
+            or bool((t == self.t_sentinel).any())
+        ):
+            return None
+        label = (packed >> self.sh_l) & self.label_mask
+        stream = (packed >> self.sh_s) & self.stream_mask
+        return kind, stream, t, x_field - 1, label
+
 
 def scan_log(
     log: SqlLog,
@@ -321,18 +337,7 @@ def _read_packed(
     columns = [layout.expression()]
     parts = _read_windows(read, cur, columns, since, last, stream_filter, progress, helper)
     packed = np.concatenate(parts)[:, 0] if parts else np.zeros(0, np.int64)
-    kind = packed & 7
-    x_field = (packed >> 4) & layout.x_sentinel
-    t = packed >> layout.sh_t
-    if (
-        bool(((packed >> 3) & 1).any())
-        or bool((x_field == layout.x_sentinel).any())
-        or bool((t == layout.t_sentinel).any())
-    ):
-        return None  # an old-version row or a value that does not fit: read plain columns
-    label = (packed >> layout.sh_l) & layout.label_mask
-    stream = (packed >> layout.sh_s) & layout.stream_mask
-    return kind, stream, t, x_field - 1, label
+    return layout.unpack(packed)
 
 
 def _read_plain(
@@ -429,19 +434,14 @@ class StreamScan:
                     n = len(packed)
                     if at + n > len(self.kind):
                         raise LogError(f"{self._where}: the log changed while it was being read")
-                    t = packed >> layout.sh_t
-                    x_field = (packed >> 4) & layout.x_sentinel
-                    if (
-                        bool(((packed >> 3) & 1).any())
-                        or bool((x_field == layout.x_sentinel).any())
-                        or bool((t == layout.t_sentinel).any())
-                    ):
+                    columns = layout.unpack(packed)
+                    if columns is None:
                         raise NotPacked
-                    kind = (packed & 7).astype(np.int8)
+                    kind, _stream, t, x, label = columns
                     self.kind[at : at + n] = kind
                     self.t[at : at + n] = t
-                    np.subtract(x_field, 1, out=self.x[at : at + n])
-                    self.label[at : at + n] = (packed >> layout.sh_l) & layout.label_mask
+                    self.x[at : at + n] = x
+                    self.label[at : at + n] = label
                     decoded = np.flatnonzero(kind > STEP_KINDS_MAX) + at
                     with self._done:
                         self._decoded.append(decoded)
