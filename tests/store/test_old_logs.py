@@ -174,3 +174,25 @@ def test_upgrade_of_a_missing_log_names_it(
     code, _, err = sct(capsys, "log", "upgrade", str(missing), str(copy))
     assert code != 0 and str(missing) in err and "Traceback" not in err
     assert not copy.exists()
+
+
+def test_a_version_one_log_reads_as_columns_on_every_sql_backend(sql_db: str) -> None:
+    with SqlLog.open(sql_db) as log:
+        log.append(old_events(1_200))
+        scan = scan_log(log)
+        assert scan.packed and len(scan.events) < 10  # no action decoded
+        fast = replay(log, use_snapshots=False)
+        slow = replay(log, use_snapshots=False, vectorized=False)
+    assert fast.vectorized and fold_difference(fast.fold, slow.fold) is None
+
+
+def test_upgrade_into_a_database_that_holds_events_is_refused(
+    old_log: str, sql_db: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with SqlLog.open(sql_db) as log:
+        log.append(old_events(10))
+    code, _, err = sct(capsys, "log", "upgrade", old_log, sql_db)
+    why = "holds events already" if "://" in sql_db else "exists"  # a file is never reused
+    assert code != 0 and why in err and "Traceback" not in err
+    with SqlLog.open(sql_db, create=False) as log:
+        assert log.last_seq() == len(old_events(10))  # untouched
