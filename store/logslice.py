@@ -5,8 +5,8 @@ one run and/or agent, some kinds, a seq range and a range of wall-clock times (t
 column: when the event was committed, unix milliseconds; not part of the event). Every
 filter is checked when the slice is made, with a one-line error naming what is allowed.
 
-:func:`read_slice` reads a slice of an :class:`~store.log.SqlLog` in seq order, in pages, with
-every filter in the query.
+:func:`read_slice` reads a slice of an :class:`~sensorimotor.store.log.SqlLog` in seq order, in
+pages, with every filter in the query.
 """
 
 from __future__ import annotations
@@ -68,18 +68,6 @@ class LogSlice:
         since, until = self.since_ms, self.until_ms
         if since is not None and until is not None and since > until:
             raise LogError("time range: the start is after the end")
-
-    @property
-    def whole_streams(self) -> bool:
-        """Whether the slice holds every event of the streams it takes (only run and agent
-        filters): then it folds from its first event to its last, as the log does."""
-        return (
-            self.kinds is None
-            and self.first_seq is None
-            and self.last_seq is None
-            and self.since_ms is None
-            and self.until_ms is None
-        )
 
     def streams_only(self) -> LogSlice:
         """The same run and agent filters, nothing else (the streams this slice is cut from)."""

@@ -8,9 +8,9 @@ III-B-3 rewards come from a sub-function that plays the observer, or from a pers
 
 Each action starts its motors with one step-move frame and then, ``sample_hz`` times a second,
 reads the ultrasonic, every tacho and every busy flag in one frame (the profile), until the
-motors are done (at least ``min_samples`` samples). The profile (cm, ``inf`` = no echo) goes
-to :func:`adapters.profile.classify_profile` and stays in ``info["raw"]``, so a log can be
-reclassified with other thresholds.
+motors are done (at least ``min_samples`` samples). The profile (cm, ``inf`` = no echo) goes to
+:func:`sensorimotor.adapters.profile.classify_profile` and stays in ``info["raw"]``, so a log
+can be reclassified with other thresholds.
 
 Blocked arm: an arm being lowered whose tacho stops changing for ``stall_ticks`` samples while
 its motor is busy, or that ends farther than ``tolerance_deg`` from the commanded angle, is
@@ -18,10 +18,10 @@ blocked: its motor is stopped, it is driven back up, the step's feedback is the 
 and the arm counts as up. Arm angles are measured from where they were at ``reset`` (up).
 
 Feedback: with ``[observer] rewards = "rules"`` the III-B-3 rules of
-:class:`adapters.pusher_task.PusherObserver` are applied on the PC from the arm state, the
-action and the object the experimenter said is in front (``reset(options={"object": ...})``
-or :meth:`EV3PusherWorld.place`); with ``"person"`` only the penalty comes from the world and a
-person's rewards come over the bus.
+:class:`sensorimotor.adapters.pusher_task.PusherObserver` are applied on the PC from the arm
+state, the action and the object the experimenter said is in front (``reset(options={"object":
+...})`` or :meth:`EV3PusherWorld.place`); with ``"person"`` only the penalty comes from the
+world and a person's rewards come over the bus.
 
 Safety: every move is a bounded step move that brakes at its end; a move still busy after its
 timeout is stopped; :meth:`EV3PusherWorld.request_stop` (the CLI's Ctrl-C) stops all motors at
@@ -41,18 +41,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from sensorimotor.adapters.ev3.trace import TraceRecorder
 
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.transport import (
     BrickConnectionError,
     BrickError,
     BrickTransport,
+    Channel,
     Sample,
     open_channel,
 )
@@ -85,13 +83,25 @@ class Motion:
     """Samples taken later than their tick (the link or the PC is too slow for sample_hz)."""
 
 
+class Recording(Protocol):
+    """What the world needs of a trace recorder
+    (:class:`sensorimotor.adapters.ev3.trace.TraceRecorder`): a channel that records every
+    frame, and a mark per reset and step.  Named here so that the trace module imports the
+    world (to replay a trace) and the world imports no trace."""
+
+    def wrap(self, channel: Channel) -> Channel: ...
+
+    def mark(self, mark: str, **data: Any) -> None: ...
+
+
 class EV3PusherWorld:
     """The III-B pusher on an EV3 brick (see the module docstring).
 
     ``transport``: a :class:`BrickTransport` (default: one for ``config``, connected at the
     first ``reset``). ``observer``: the III-B-3 rules (default :class:`PusherObserver`).
     ``clock``/``sleep``: for pacing the samples (``time.monotonic``/``time.sleep``).
-    ``trace``: a :class:`~adapters.ev3.trace.TraceRecorder` that records every frame and
+    ``trace``: a :class:`Recording` (a :class:`sensorimotor.adapters.ev3.trace.TraceRecorder`)
+    that records every frame and
     reply (on the default transport) and marks each reset and step.
     """
 
@@ -109,7 +119,7 @@ class EV3PusherWorld:
         observer: PusherObserver | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
-        trace: TraceRecorder | None = None,
+        trace: Recording | None = None,
     ) -> None:
         self.config = config
         self.trace = trace
