@@ -386,7 +386,9 @@ class SMCModel:
             n_labels = len(labels.codes)
             for name in labels.labels:
                 _check_label(name)
-            if n_labels and (np.max(labels.codes) >= len(labels.labels) or np.min(labels.codes) < -1):
+            if n_labels and (
+                np.max(labels.codes) >= len(labels.labels) or np.min(labels.codes) < -1
+            ):
                 raise ValueError("object label codes out of range of their labels")
         else:
             labels = [None] * T if seg.objects is None else list(seg.objects)
