@@ -4,8 +4,10 @@ of a log of the simulated pusher, and ``sct render``'s drawing.
     .venv/bin/python bench/bench_export.py [--steps 20000]
 
 Records ``--steps`` steps of the pusher (the experiments' logged agent: every event appended
-to an SQLite log), then times each export of the whole log, once each. Writes JSON to stdout
-and to bench/results/export.json.
+to an SQLite log), then times a plain read of the log's events (``read_slice``, what every
+export reads first: the floor under an export's time, and a gauge of the machine's load) and
+each export of the whole log, once each. Writes JSON to stdout and to
+bench/results/export.json (``--out``).
 """
 
 from __future__ import annotations
@@ -62,6 +64,9 @@ def main(steps: int) -> dict[str, Any]:
         db = str(Path(tmp) / "bench.db")
         events = record(db, steps)
         with SqlLog.open(db, create=False) as log:
+            t0 = time.perf_counter()
+            read = sum(1 for _ in read_slice(log))
+            read_s = time.perf_counter() - t0
             text = io.StringIO()
             t0 = time.perf_counter()
             export_jsonl(log, text)
@@ -80,6 +85,7 @@ def main(steps: int) -> dict[str, Any]:
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "steps": steps,
         "events": events,
+        "read": {"seconds": round(read_s, 3), "events_per_s": round(read / read_s)},
         "jsonl": {
             "seconds": round(jsonl_s, 3),
             "events_per_s": round(events / jsonl_s),
@@ -94,9 +100,9 @@ def main(steps: int) -> dict[str, Any]:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "export.json")
     args = parser.parse_args()
     result = main(args.steps)
     text = json.dumps(result, indent=2)
     print(text)
-    out = ROOT / "bench" / "results" / "export.json"
-    out.write_text(text + "\n")
+    args.out.write_text(text + "\n")

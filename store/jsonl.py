@@ -15,14 +15,15 @@ of the same runs, only adds what is new.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from sct_model.events import Event, EventError, event_from_dict, event_to_dict
+from sct_model.events import Event, EventError, event_from_dict
 from sensorimotor.store.checked import CheckedLog, Refused
 from sensorimotor.store.errors import LogError
+from sensorimotor.store.eventjson import encode_event
 from sensorimotor.store.recorder import Recorder, StoredEvent
 
 if TYPE_CHECKING:
@@ -142,26 +143,45 @@ def import_jsonl(recorder: Recorder, path: str | Path) -> ImportReport:
 def dumps(event: Event, *, seq: int | None = None, at_ms: int | None = None) -> str:
     """One JSON Lines line (without the newline) for ``event``, led by ``seq`` and ``at_ms``
     where given."""
-    data = event_to_dict(event)
-    if seq is not None or at_ms is not None:
-        place = {"seq": seq} if seq is not None else {}
-        if at_ms is not None:
-            place["at_ms"] = at_ms
-        data = {**place, **data}
-    return json.dumps(data, separators=(",", ":"), allow_nan=False)
+    return encode_event(event, seq, at_ms).decode()
 
 
-def write_jsonl(events: Iterable[TimedEvent | StoredEvent | Event], out: TextIO) -> int:
+Progress = Callable[[int], None]
+"""Called with the number of events written since the last call."""
+BATCH = 4096
+"""Lines joined into one write (and events between two progress calls)."""
+
+
+def write_jsonl(
+    events: Iterable[TimedEvent | StoredEvent | Event],
+    out: TextIO,
+    *,
+    progress: Progress | None = None,
+) -> int:
     """Write events as JSON Lines (with ``seq``, and ``at_ms``, where they have them); the
-    number written."""
+    number written.  ``progress`` is called with the number of events written since its last
+    call (every few thousand, and at the end)."""
     n = 0
+    lines: list[bytes] = []
     for item in events:
         if isinstance(item, Event):
-            out.write(dumps(item))
+            lines.append(encode_event(item))
         else:
-            out.write(dumps(item.event, seq=item.seq, at_ms=getattr(item, "at_ms", None)))
-        out.write("\n")
-        n += 1
+            lines.append(encode_event(item.event, item.seq, getattr(item, "at_ms", None)))
+        if len(lines) >= BATCH:
+            n += _flush(lines, out, progress)
+    if lines:
+        n += _flush(lines, out, progress)
+    return n
+
+
+def _flush(lines: list[bytes], out: TextIO, progress: Progress | None) -> int:
+    lines.append(b"")  # the last line's newline
+    out.write(b"\n".join(lines).decode())
+    n = len(lines) - 1
+    lines.clear()
+    if progress is not None:
+        progress(n)
     return n
 
 
@@ -173,20 +193,24 @@ def export_jsonl(
     run: str | None = None,
     agent: str | None = None,
     part: LogSlice | None = None,
+    progress: Progress | None = None,
 ) -> int:
     """Write the log's events (seq order; optionally a prefix, one run / agent, or any
     :class:`~store.logslice.LogSlice`) as JSON Lines to ``out``; the number written.  From an
-    SQL log each line has ``seq`` and ``at_ms``; from another recorder ``seq`` only."""
+    SQL log each line has ``seq`` and ``at_ms``; from another recorder ``seq`` only.
+    ``progress``: as for :func:`write_jsonl`."""
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.logslice import LogSlice, read_slice
 
     if part is None:
         part = LogSlice(run=run, agent=agent, last_seq=upto)
     if isinstance(recorder, SqlLog):
-        return write_jsonl(read_slice(recorder, part), out)
+        return write_jsonl(read_slice(recorder, part), out, progress=progress)
     if part.since_ms is not None or part.until_ms is not None:
         raise LogError("time filters need an SQL log (this recorder keeps no commit times)")
     since = max((part.first_seq or 1) - 1, 0)
     stored = recorder.read(since, part.last_seq, run=part.run, agent=part.agent)
     kinds = part.kinds
-    return write_jsonl((s for s in stored if kinds is None or s.event.kind in kinds), out)
+    return write_jsonl(
+        (s for s in stored if kinds is None or s.event.kind in kinds), out, progress=progress
+    )

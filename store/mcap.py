@@ -26,23 +26,30 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
 import msgspec
-from mcap.writer import Writer
 
-from sct_model.events import EVENT_TYPES, Event, ObsEvent, event_to_dict
+from sct_model.events import EVENT_TYPES, ObsEvent
 from sct_model.fold import Fold, FoldError
+from sct_model.model import SMCModel
 from sensorimotor.store.errors import LogError
+from sensorimotor.store.eventjson import encode_event
 from sensorimotor.store.logslice import LogSlice, TimedEvent
+from sensorimotor.store.mcapwriter import ChunkWriter
 
 __all__ = [
+    "DERIVED_NAME",
     "DERIVED_SCHEMA",
+    "DerivedMessages",
     "McapReport",
+    "Progress",
+    "belief_topic",
     "event_schema",
     "event_topic",
+    "smcs_topic",
     "topic_part",
     "write_mcap",
 ]
@@ -50,6 +57,9 @@ __all__ = [
 PROFILE = "sct"
 LIBRARY = "sensorimotor (sct) mcap export"
 
+_ENCODER = msgspec.json.Encoder()
+DERIVED_NAME = "sct.derived"
+"""The schema name of the derived channels."""
 DERIVED_SCHEMA: dict[str, Any] = {
     "title": "sct derived value",
     "description": "A value the fold of the log computes after an observation.",
@@ -104,46 +114,77 @@ class McapReport:
     """Messages per topic."""
 
 
+Progress = Callable[[int], None]
+"""Called with the number of events read since the last call."""
+PROGRESS_EVERY = 4096
+"""Events between two progress calls."""
+
+
 class _Channels:
-    """Schemas and channels registered on first use."""
+    """Schemas and channels, registered on first use; messages per channel."""
 
-    def __init__(self, writer: Writer, report: McapReport) -> None:
+    def __init__(self, writer: ChunkWriter) -> None:
         self.writer = writer
-        self.report = report
         self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self.ids: dict[str, int] = {}
+        self.topics: list[str] = []
+        self.counts: list[int] = []
 
-    def _schema(self, name: str, schema: Mapping[str, Any]) -> int:
-        if name not in self._schemas:
-            self._schemas[name] = self.writer.register_schema(
-                name=name, encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-        return self._schemas[name]
-
-    def write(
-        self,
-        topic: str,
-        schema_name: str,
-        schema: Mapping[str, Any],
-        data: Mapping[str, Any],
-        at_ms: int,
-        seq: int,
-    ) -> None:
-        channel = self._channels.get(topic)
+    def channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
+        """The id of ``topic``'s channel (0-based index in :attr:`counts`: id - 1)."""
+        channel = self.ids.get(topic)
         if channel is None:
-            channel = self.writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schema(schema_name, schema)
-            )
-            self._channels[topic] = channel
-        ns = at_ms * 1_000_000
-        self.writer.add_message(
-            channel_id=channel,
-            log_time=ns,
-            publish_time=ns,
-            sequence=seq % (1 << 32),
-            data=json.dumps(data, separators=(",", ":"), allow_nan=False).encode(),
-        )
-        self.report.channels[topic] = self.report.channels.get(topic, 0) + 1
+            schema_id = self._schemas.get(schema_name)
+            if schema_id is None:
+                schema_id = self.writer.register_schema(
+                    name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
+                )
+                self._schemas[schema_name] = schema_id
+            channel = self.writer.register_channel(topic, "json", schema_id)
+            self.ids[topic] = channel
+            self.topics.append(topic)
+            self.counts.append(0)
+        return channel
+
+    def report(self, report: McapReport) -> None:
+        report.channels = {t: n for t, n in zip(self.topics, self.counts, strict=True) if n}
+
+
+class DerivedMessages:
+    """The derived messages of one agent after an observation (module docstring): channel
+    names, schema and JSON bytes, shared by the export and the live Foxglove server."""
+
+    def __init__(self, run: str, agent: str) -> None:
+        self.run = run
+        self.agent = agent
+        self._head = '{"run":' + _ENCODER.encode(run).decode()
+        self._agent_part = topic_part(agent)
+        self._labels: dict[str, str] = {}
+
+    def belief_topic(self, h: int, label: str) -> str:
+        return belief_topic(self.agent, h, label)
+
+    def smcs_topic(self, h: int) -> str:
+        return smcs_topic(self.agent, h)
+
+    def belief(self, t: int, seq: int, label: str, value: float) -> bytes:
+        lab = self._labels.get(label)
+        if lab is None:
+            lab = self._labels[label] = _ENCODER.encode(label).decode()
+        return f'{self._head},"t":{t},"seq":{seq},"object":{lab},"value":{value!r}}}'.encode()
+
+    def smcs(self, t: int, seq: int, value: int) -> bytes:
+        return f'{self._head},"t":{t},"seq":{seq},"value":{value}}}'.encode()
+
+
+def belief_topic(agent: str, h: int, label: str) -> str:
+    """The channel of the belief in object ``label`` at history length ``h``."""
+    return f"/sct/{topic_part(agent)}/belief/h{h}/{topic_part(label)}"
+
+
+def smcs_topic(agent: str, h: int) -> str:
+    """The channel of the number of SMCs at history length ``h``."""
+    return f"/sct/{topic_part(agent)}/smcs/h{h}"
 
 
 def write_mcap(
@@ -155,82 +196,117 @@ def write_mcap(
     derive_every: int = 1,
     smcs_every: int = 100,
     metadata: Mapping[str, str] | None = None,
+    progress: Progress | None = None,
 ) -> McapReport:
     """Write ``events`` (seq order) as MCAP to ``out`` (module docstring).
 
     ``events`` must hold every event of the streams in ``part`` when ``derived`` is on (the
     fold needs them all); only those ``part`` keeps are written to the event channels.
     ``derive_every``: belief after every n-th observation of an agent (1: all);
-    ``smcs_every``: SMC counts after every n-th one.
+    ``smcs_every``: SMC counts after every n-th one.  ``progress`` is called with the number
+    of events read since its last call (every few thousand, and at the end).
     """
     for name, every in (("derive_every", derive_every), ("smcs_every", smcs_every)):
         if every < 1:
             raise LogError(f"{name} {every}; allowed: an integer >= 1")
     part = part if part is not None else LogSlice()
+    keeps_all = part == LogSlice()
     report = McapReport()
-    writer = Writer(out)
+    writer = ChunkWriter(out)
     writer.start(profile=PROFILE, library=LIBRARY)
-    channels = _Channels(writer, report)
+    channels = _Channels(writer)
+    counts = channels.counts
+    add = writer.add
     fold = Fold() if derived else None
-    seen: dict[tuple[str, str], int] = {}
+    agents: dict[tuple[str, str], _Agent] = {}
+    kind_channel: dict[str, int] = {}
+    read = 0
     for item in events:
+        read += 1
+        if progress is not None and read >= PROGRESS_EVERY:
+            progress(read)
+            read = 0
         event = item.event
         if fold is not None:
-            _apply(fold, item)
-        if not part.keeps(item):
+            try:
+                fold.apply(event)
+            except FoldError as exc:
+                raise LogError(
+                    f"seq {item.seq}: the fold refuses this event ({exc}); export without "
+                    "derived channels (--no-derived) or with the whole of its streams"
+                ) from None
+        if not keeps_all and not part.keeps(item):
             continue
-        data = {"seq": item.seq, "at_ms": item.at_ms, **event_to_dict(event)}
-        channels.write(
-            event_topic(event.kind),
-            f"sct.{event.kind}",
-            event_schema(event.kind),
-            data,
-            item.at_ms,
-            item.seq,
-        )
+        kind = event.kind
+        channel = kind_channel.get(kind)
+        if channel is None:
+            channel = channels.channel(event_topic(kind), f"sct.{kind}", event_schema(kind))
+            kind_channel[kind] = channel
+        seq, at_ms = item.seq, item.at_ms
+        ns = at_ms * 1_000_000
+        add(channel, ns, seq & 0xFFFFFFFF, encode_event(event, seq, at_ms))
+        counts[channel - 1] += 1
         report.events += 1
-        if fold is not None and isinstance(event, ObsEvent):
+        if fold is not None and type(event) is ObsEvent:
             key = (event.run, event.agent)
-            seen[key] = seen.get(key, 0) + 1
-            n = seen[key] - 1
+            agent = agents.get(key)
+            if agent is None:
+                agent = agents[key] = _Agent(event.run, event.agent)
+            n = agent.seen
+            agent.seen = n + 1
             belief, smcs = n % derive_every == 0, n % smcs_every == 0
             if belief or smcs:
-                report.derived += _derive(fold, channels, item, event, belief, smcs)
+                model = fold.state(event.run, event.agent).model
+                report.derived += agent.write(model, channels, event.t, seq, ns, belief, smcs)
+    if progress is not None and read:
+        progress(read)
     if metadata:
         writer.add_metadata(name="sct", data=dict(metadata))
-    writer.finish()  # type: ignore[no-untyped-call]
+    writer.finish()
+    channels.report(report)
     return report
 
 
-def _apply(fold: Fold, item: TimedEvent) -> None:
-    try:
-        fold.apply(item.event)
-    except FoldError as exc:
-        raise LogError(
-            f"seq {item.seq}: the fold refuses this event ({exc}); export without derived "
-            "channels (--no-derived) or with the whole of its streams"
-        ) from None
+class _Agent:
+    """One agent's derived channels in an export."""
 
+    def __init__(self, run: str, agent: str) -> None:
+        self.seen = 0
+        self.messages = DerivedMessages(run, agent)
+        self._belief: dict[tuple[int, str], int] = {}
+        self._smcs: dict[int, int] = {}
 
-def _derive(
-    fold: Fold, channels: _Channels, item: TimedEvent, event: Event, belief: bool, smcs: bool
-) -> int:
-    model = fold.state(event.run, event.agent).model
-    t = getattr(event, "t", 0)
-    n = 0
-    base = {"run": event.run, "t": t, "seq": item.seq}
-    for h in model.histories:
-        for label, value in (model.belief_values(h) if belief else {}).items():
-            topic = f"/sct/{topic_part(event.agent)}/belief/h{h}/{topic_part(label)}"
-            data = {**base, "object": label, "value": value}
-            channels.write(topic, "sct.derived", DERIVED_SCHEMA, data, item.at_ms, item.seq)
-            n += 1
-        if not smcs:
-            continue
-        topic = f"/sct/{topic_part(event.agent)}/smcs/h{h}"
-        value = model.n_smcs(h)
-        channels.write(
-            topic, "sct.derived", DERIVED_SCHEMA, {**base, "value": value}, item.at_ms, item.seq
-        )
-        n += 1
-    return n
+    def write(
+        self,
+        model: SMCModel,
+        channels: _Channels,
+        t: int,
+        seq: int,
+        ns: int,
+        belief: bool,
+        smcs: bool,
+    ) -> int:
+        """Write the belief (and SMC count) messages after observation ``seq``; how many."""
+        messages, add, counts = self.messages, channels.writer.add, channels.counts
+        sequence = seq & 0xFFFFFFFF
+        n = 0
+        for h in model.histories:
+            if belief:
+                for label, value in model.belief_values(h).items():
+                    channel = self._belief.get((h, label))
+                    if channel is None:
+                        topic = messages.belief_topic(h, label)
+                        channel = channels.channel(topic, DERIVED_NAME, DERIVED_SCHEMA)
+                        self._belief[(h, label)] = channel
+                    add(channel, ns, sequence, messages.belief(t, seq, label, value))
+                    counts[channel - 1] += 1
+                    n += 1
+            if smcs:
+                channel = self._smcs.get(h)
+                if channel is None:
+                    topic = messages.smcs_topic(h)
+                    channel = self._smcs[h] = channels.channel(topic, DERIVED_NAME, DERIVED_SCHEMA)
+                add(channel, ns, sequence, messages.smcs(t, seq, model.n_smcs(h)))
+                counts[channel - 1] += 1
+                n += 1
+        return n
