@@ -124,7 +124,9 @@ class ChunkWriter:
             index = self._index[channel] = []
         index.append(time_ns)
         index.append(self._size)
-        self._parts.append(_HEAD.pack(_MESSAGE, _FIXED + len(data), channel, sequence, time_ns, time_ns))
+        self._parts.append(
+            _HEAD.pack(_MESSAGE, _FIXED + len(data), channel, sequence, time_ns, time_ns)
+        )
         self._parts.append(data)
         self._size += _HEAD_LEN + len(data)
         if self._chunk_start is None or time_ns < self._chunk_start:
@@ -158,7 +160,9 @@ class ChunkWriter:
             n = len(pairs) // 2
             self._channel_counts[channel] += n
             pieces.append(
-                struct.pack(f"<BQHI{2 * n}Q", int(Opcode.MESSAGE_INDEX), 6 + 16 * n, channel, 16 * n, *pairs)
+                struct.pack(
+                    f"<BQHI{2 * n}Q", int(Opcode.MESSAGE_INDEX), 6 + 16 * n, channel, 16 * n, *pairs
+                )
             )
         self._write(b"".join(pieces))
         self._chunk_indexes.append(
@@ -229,7 +233,9 @@ class ChunkWriter:
         summary = builder.end()
         crc = zlib.crc32(summary)
         crc = zlib.crc32(
-            struct.pack("<BQQQ", int(Opcode.FOOTER), 8 + 8 + 4, summary_start, summary_offset_start),
+            struct.pack(
+                "<BQQQ", int(Opcode.FOOTER), 8 + 8 + 4, summary_start, summary_offset_start
+            ),
             crc,
         )
         self._write(summary)

@@ -38,6 +38,8 @@ def monitor_settings(args: argparse.Namespace) -> BusSettings:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.foxglove is not None:
+        return _foxglove(args)
     if args.refresh <= 0 or args.refresh > 30:
         raise UsageError(f"--refresh {args.refresh}; allowed: 0 < Hz <= 30")
     if args.log is None:
@@ -89,6 +91,22 @@ def run(args: argparse.Namespace) -> int:
     )
 
 
+def _foxglove(args: argparse.Namespace) -> int:
+    """``--foxglove [PORT]``: serve the live bus to Foxglove instead of drawing it."""
+    if args.log is not None:
+        raise UsageError(
+            "--foxglove serves the live bus; a recorded log opens in Foxglove as "
+            "an export: sct log export --db DB --out FILE.mcap"
+        )
+    if not 0 <= args.foxglove <= 65535:
+        raise UsageError(f"--foxglove {args.foxglove}; allowed: a TCP port 0..65535 (0: any)")
+    if args.duration is not None and args.duration <= 0:
+        raise UsageError(f"--duration {args.duration}; allowed: seconds > 0")
+    from sensorimotor.cli.monitor import foxglove
+
+    return foxglove.main(monitor_settings(args), args.foxglove, duration=args.duration)
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "monitor",
@@ -113,6 +131,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument(
         "--inline", action="store_true", help="draw in place, not on the alternate screen"
+    )
+    p.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="serve the live bus to Foxglove on ws://127.0.0.1:PORT (8765) instead of drawing it",
     )
     replay = p.add_argument_group("replay a recorded log")
     replay.add_argument(
