@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import os
 import signal
 import sys
 import threading
 from collections.abc import Callable
 from dataclasses import replace
 from types import FrameType
+from typing import Any
 
+from sensorimotor.cli.errors import UsageError
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
 from sensorimotor.services.daemon import ServeSettings, main
 from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.ownership import OWNER_TIMEOUT_S
 from sensorimotor.services.service import SPIN_S, SMCService
+from sensorimotor.store.engine import resolve_url, sqlite_path
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
@@ -71,8 +76,11 @@ def run(args: argparse.Namespace) -> int:
         ),
     )
     interrupted = threading.Event()
+    held = contextlib.ExitStack()
+    metrics = _metrics_or_usage_error(args.metrics)
 
     def ready(service: SMCService) -> None:
+        _operate(service, settings, metrics, args.metrics, held)
         # the daemon stops gracefully on SIGINT and SIGTERM; Ctrl-C (SIGINT) is also told
         # apart so that the command exits 130 as after any Ctrl-C, SIGTERM with 0
         stopping = signal.getsignal(signal.SIGINT)
@@ -85,8 +93,66 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGINT, on_interrupt)
         log_start(settings, service)
 
-    code = main(settings, ready=ready)
+    with held:
+        code = main(settings, ready=ready)
     return 130 if code == 0 and interrupted.is_set() else code
+
+
+def _metrics_or_usage_error(port: int | None) -> type[Any] | None:
+    """The metrics class where ``--metrics`` is given (prometheus-client installed)."""
+    if port is None:
+        return None
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--metrics {port}; allowed: a TCP port 0..65535")
+    try:
+        from sensorimotor.services.metrics import Metrics, _prometheus
+
+        _prometheus()
+    except ImportError as exc:
+        raise UsageError(f"--metrics: {exc}") from None
+    return Metrics
+
+
+def _operate(
+    service: SMCService,
+    settings: ServeSettings,
+    metrics_class: type[Any] | None,
+    port: int | None,
+    held: contextlib.ExitStack,
+) -> None:
+    """What an operator sees once the service is up: the metrics endpoint, systemd's
+    readiness and watchdog (services/notify.py), STOPPING=1 on SIGTERM."""
+    from sensorimotor.services.notify import Watchdog, notify
+
+    if metrics_class is not None and port is not None:
+        path = sqlite_path(resolve_url(settings.db))
+        metrics = metrics_class(
+            log_bytes=(lambda: _file_bytes(path)) if path is not None else None,
+            agents=lambda: len(service.fold.agents),
+            steps=lambda: service.stats.actions,
+            rejections=lambda: {r: v["count"] for r, v in service.rejections.as_dict().items()},
+        )
+        bound = held.enter_context(metrics.serve(port))
+        logging.getLogger("sct.service").info("metrics on http://127.0.0.1:%d/metrics", bound)
+    stopping = signal.getsignal(signal.SIGTERM)
+    if threading.current_thread() is threading.main_thread() and callable(stopping):
+
+        def on_term(signum: int, frame: FrameType | None) -> None:
+            notify("STOPPING=1")
+            stopping(signum, frame)
+
+        signal.signal(signal.SIGTERM, on_term)
+    held.enter_context(Watchdog(lambda: service.failed is None))
+    notify(f"READY=1\nSTATUS=service {service.id} up")
+
+
+def _file_bytes(path: str | os.PathLike[str]) -> float:
+    """Bytes of a SQLite log with its write-ahead log."""
+    total = 0
+    for name in (str(path), f"{path}-wal", f"{path}-shm"):
+        with contextlib.suppress(OSError):
+            total += os.path.getsize(name)
+    return float(total)
 
 
 def log_start(settings: ServeSettings, service: SMCService) -> None:
@@ -199,6 +265,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "paused) loses its agents to the other shards and stops when it wakes "
             f"(default {OWNER_TIMEOUT_S:g})"
         ),
+    )
+    p.add_argument(
+        "--metrics",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="serve Prometheus metrics on http://127.0.0.1:PORT/metrics (docs/deploy.md)",
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="default: info")
