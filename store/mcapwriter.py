@@ -37,6 +37,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
+zstandard: Any
 try:
     import zstandard
 except ImportError:  # pragma: no cover - zstandard comes with mcap
@@ -90,7 +91,7 @@ class ChunkWriter:
         """Write one ``mcap`` record object; its length in bytes."""
         builder = RecordBuilder()
         record.write(builder)
-        data = builder.end()
+        data: bytes = builder.end()  # type: ignore[no-untyped-call]
         self._write(data)
         return len(data)
 
@@ -154,9 +155,10 @@ class ChunkWriter:
         chunk_length = self._record(chunk)
         index_offset = self._pos
         offsets: dict[int, int] = {}
-        pieces = []
+        pieces: list[bytes] = []
+        at = self._pos
         for channel, pairs in self._index.items():
-            offsets[channel] = self._pos + sum(len(p) for p in pieces)
+            offsets[channel] = at
             n = len(pairs) // 2
             self._channel_counts[channel] += n
             pieces.append(
@@ -164,6 +166,7 @@ class ChunkWriter:
                     f"<BQHI{2 * n}Q", int(Opcode.MESSAGE_INDEX), 6 + 16 * n, channel, 16 * n, *pairs
                 )
             )
+            at += len(pieces[-1])
         self._write(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
@@ -230,7 +233,7 @@ class ChunkWriter:
         summary_offset_start = summary_start + builder.count
         for offset in offsets:
             offset.write(builder)
-        summary = builder.end()
+        summary: bytes = builder.end()  # type: ignore[no-untyped-call]
         crc = zlib.crc32(summary)
         crc = zlib.crc32(
             struct.pack(
