@@ -39,7 +39,7 @@ def test_every_message_reads_back_by_index_and_as_a_stream() -> None:
     got = [(m.channel_id, m.log_time, m.sequence, m.data) for _, _, m in seeking.iter_messages()]
     assert got == sent
     assert [m.publish_time for _, _, m in seeking.iter_messages()] == [s[1] for s in sent]
-    by_topic = [m.data for _, _, m in seeking.iter_messages(topics=["/t2"])]
+    by_topic = [m.data for _, _, m in seeking.iter_messages(topics=["/t1"])]
     assert by_topic == [s[3] for s in sent if s[0] == 2]
     metadata = list(seeking.iter_metadata())
     assert [(m.name, m.metadata) for m in metadata] == [("sct", {"log": "x"})]
