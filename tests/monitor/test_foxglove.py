@@ -173,3 +173,22 @@ def test_foxglove_flag_refuses_a_log_and_a_bad_port(capsys: pytest.CaptureFixtur
     assert "--foxglove serves the live bus" in capsys.readouterr().err
     assert cli_main(["monitor", "--foxglove", "70000"]) == 2
     assert "--foxglove 70000; allowed: a TCP port" in capsys.readouterr().err
+
+
+def test_the_shipped_layout_names_the_exports_channels() -> None:
+    from pathlib import Path
+
+    from sct_model.events import KINDS
+    from sensorimotor.store.mcap import belief_topic, event_topic, smcs_topic
+
+    layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove-layout.json").read_text())
+    topics = set()
+    for config in layout["configById"].values():
+        for path in config.get("paths", []):
+            topics.add(path["value"].split(".", 1)[0])
+        if "topicPath" in config:
+            topics.add(config["topicPath"])
+    known = {event_topic(k) for k in KINDS}
+    known |= {belief_topic("pusher", h, o) for h in (1, 2, 3) for o in ("can", "box")}
+    known |= {smcs_topic("pusher", h) for h in (1, 2, 3)}
+    assert topics and topics <= known, sorted(topics - known)
