@@ -23,6 +23,7 @@ a bounded deque; :meth:`FoxgloveBridge.pump` (the main loop) decodes and logs th
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import time
 from collections import deque
@@ -35,7 +36,7 @@ import zenoh
 from sct_model.events import ObsEvent, RunEvent
 from sct_model.fold import Fold, FoldError
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import BusSettings, open_session, undeclare_all
+from sensorimotor.services.bus import BusError, BusSettings, open_session, undeclare_all
 from sensorimotor.store.eventjson import encode_event
 from sensorimotor.store.mcap import (
     DERIVED_SCHEMA,
@@ -91,6 +92,11 @@ class FoxgloveBridge:
             self._channels[topic] = found
         return found
 
+    def subscribed(self, topic: str) -> bool:
+        """Whether a client subscribes to ``topic`` (False for a channel not made yet)."""
+        found = self._channels.get(topic)
+        return found is not None and found.has_sinks()
+
     def close(self) -> None:
         """Close every channel; safe to call twice."""
         for channel in self._channels.values():
@@ -140,18 +146,18 @@ class FoxgloveBridge:
 
     def _derive(self, event: Any, seq: int, now_ns: int) -> None:
         key = (event.run, event.agent)
-        if isinstance(event, RunEvent):
+        if isinstance(event, RunEvent) and not self._fold.knows(event.run, event.agent):
             self._derived[key] = (DerivedMessages(event.run, event.agent), [0])
         entry = self._derived.get(key)
         if entry is None:
             return
         try:
-            self._fold.apply(event)
+            new = self._fold.apply(event)
         except FoldError:
             self.refused += 1
             del self._derived[key]
             return
-        if not isinstance(event, ObsEvent):
+        if not new or not isinstance(event, ObsEvent):  # a retry changes nothing
             return
         messages, seen = entry
         n = seen[0]
@@ -171,8 +177,6 @@ class FoxgloveBridge:
 
 
 def _json(schema: dict[str, Any]) -> bytes:
-    import json
-
     return json.dumps(schema).encode()
 
 
@@ -238,6 +242,24 @@ def serving(settings: BusSettings, port: int) -> Iterator[FoxgloveServer]:
         yield server
 
 
+def _wait_for_bus(settings: BusSettings, console: Any) -> None:
+    """Retry once a second while a client finds nothing to connect to (zenoh refuses to open
+    a client session then), as the terminal monitor does."""
+    told = False
+    while True:
+        try:
+            with open_session(settings):
+                return
+        except BusError:
+            if settings.mode != "client":
+                raise
+            if not told:
+                where = ", ".join(settings.connect) or "the configured endpoints"
+                console.print(f"[yellow]waiting for `sct serve` at {where} (Ctrl-C quits)[/]")
+                told = True
+        time.sleep(1.0)
+
+
 def main(settings: BusSettings, port: int, *, duration: float | None = None) -> int:
     """``sct monitor --foxglove PORT``: serve until Ctrl-C (or ``duration`` seconds)."""
     from rich.console import Console
@@ -250,6 +272,7 @@ def main(settings: BusSettings, port: int, *, duration: float | None = None) -> 
         return 2
     started = time.monotonic()
     try:
+        _wait_for_bus(settings, console)
         with serving(settings, port) as server:
             console.print(
                 f"Foxglove: open ws://127.0.0.1:{server.port} (Open connection, Foxglove "

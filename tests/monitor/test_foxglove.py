@@ -192,3 +192,11 @@ def test_the_shipped_layout_names_the_exports_channels() -> None:
     known |= {belief_topic("pusher", h, o) for h in (1, 2, 3) for o in ("can", "box")}
     known |= {smcs_topic("pusher", h) for h in (1, 2, 3)}
     assert topics and topics <= known, sorted(topics - known)
+
+
+def test_main_serves_until_its_duration(capsys: pytest.CaptureFixture[str]) -> None:
+    from sensorimotor.cli.monitor.foxglove import main
+    from sensorimotor.services.bus import BusSettings
+
+    assert main(BusSettings(), 0, duration=0.3) == 0
+    assert "Foxglove: open ws://127.0.0.1:" in capsys.readouterr().err
