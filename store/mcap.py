@@ -20,6 +20,10 @@ Every message's log time (and publish time) is its event's wall-clock commit tim
 messages carry the time of the observation they follow. Derived channels need every event of
 the streams taken, so a slice cut by kind, seq or time still folds the whole of its streams and
 writes derived messages only for the observations inside the slice.
+
+docs/foxglove-layout.json plots these channels; ``sct monitor --foxglove`` serves the same
+channels live (:class:`DerivedMessages` builds the derived messages of both). The file is
+written by :class:`~store.mcapwriter.ChunkWriter` (docs/performance.md, "Export").
 """
 
 from __future__ import annotations
