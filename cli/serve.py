@@ -132,7 +132,10 @@ def _operate(
             steps=lambda: service.stats.actions,
             rejections=lambda: {r: v["count"] for r, v in service.rejections.as_dict().items()},
         )
-        bound = held.enter_context(metrics.serve(port))
+        try:
+            bound = held.enter_context(metrics.serve(port))
+        except OSError as exc:
+            raise UsageError(f"--metrics {port}: {exc.strerror or exc}; give a free port") from None
         logging.getLogger("sct.service").info("metrics on http://127.0.0.1:%d/metrics", bound)
     stopping = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread() and callable(stopping):

@@ -141,3 +141,19 @@ def test_metrics_flag_refuses_a_bad_port(capsys: pytest.CaptureFixture[str]) -> 
 
     assert main(["serve", "--db", "unused.db", "--metrics", "70000"]) == 2
     assert "--metrics 70000; allowed: a TCP port 0..65535" in capsys.readouterr().err
+
+
+def test_a_metrics_port_in_use_is_a_usage_error(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        cmd = [
+            sys.executable, "-m", "sensorimotor.cli.main", "serve",
+            "--db", str(tmp_path / "log.db"), "--listen", f"tcp/127.0.0.1:{free_port()}",
+            "--metrics", str(port), "--log-level", "warning",
+        ]  # fmt: skip
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert f"--metrics {port}: Address already in use; give a free port" in done.stderr
+    assert "Traceback" not in done.stderr
