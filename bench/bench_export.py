@@ -6,7 +6,9 @@ of a log of the simulated pusher, and ``sct render``'s drawing.
 Records ``--steps`` steps of the pusher (the experiments' logged agent: every event appended
 to an SQLite log), then times a plain read of the log's events (``read_slice``, what every
 export reads first: the floor under an export's time, and a gauge of the machine's load) and
-each export of the whole log, once each. Writes JSON to stdout and to
+each export of the whole log, once each; then, in the same run, the exports as they were
+before the chunked MCAP writer (bench/export_baseline.py) and as they are now, taking turns
+twice (``before_and_now``: the faster of each, and the speedup). Writes JSON to stdout and to
 bench/results/export.json (``--out``).
 """
 
@@ -25,6 +27,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.export_baseline import write_jsonl_before, write_mcap_before  # noqa: E402
 from sensorimotor.adapters.sim import PusherWorld  # noqa: E402
 from sensorimotor.adapters.sim.draw import Caption, draw_world  # noqa: E402
 from sensorimotor.experiments.common import EventLog  # noqa: E402
@@ -59,7 +62,47 @@ def timed_mcap(log: SqlLog, derived: bool) -> dict[str, Any]:
     }
 
 
-def main(steps: int) -> dict[str, Any]:
+def timed(fn: Any) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def compare(log: SqlLog, events: int) -> dict[str, Any]:
+    """The exports before (bench/export_baseline.py) and now, taking turns twice in this run:
+    events/s of each, and now / before."""
+    runs: dict[str, list[float]] = {}
+    cases = {
+        "jsonl": (
+            lambda: write_jsonl_before(read_slice(log), io.StringIO()),
+            lambda: export_jsonl(log, io.StringIO()),
+        ),
+        "mcap": (
+            lambda: write_mcap_before(read_slice(log), io.BytesIO()),
+            lambda: write_mcap(read_slice(log), io.BytesIO()),
+        ),
+        "mcap_no_derived": (
+            lambda: write_mcap_before(read_slice(log), io.BytesIO(), derived=False),
+            lambda: write_mcap(read_slice(log), io.BytesIO(), derived=False),
+        ),
+    }
+    for _ in range(2):
+        for name, (before, now) in cases.items():
+            runs.setdefault(f"{name}_before", []).append(timed(before))
+            runs.setdefault(f"{name}_now", []).append(timed(now))
+    out: dict[str, Any] = {}
+    for name in cases:
+        before = min(runs[f"{name}_before"])
+        now = min(runs[f"{name}_now"])
+        out[name] = {
+            "before_events_per_s": round(events / before),
+            "now_events_per_s": round(events / now),
+            "speedup": round(before / now, 2),
+        }
+    return out
+
+
+def main(steps: int, baseline: bool = True) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         db = str(Path(tmp) / "bench.db")
         events = record(db, steps)
@@ -73,6 +116,7 @@ def main(steps: int) -> dict[str, Any]:
             jsonl_s = time.perf_counter() - t0
             mcap = timed_mcap(log, derived=True)
             plain = timed_mcap(log, derived=False)
+            same_run = compare(log, events) if baseline else None
     world = PusherWorld()
     _, info = world.reset(seed=0)
     frames = 200
@@ -93,6 +137,7 @@ def main(steps: int) -> dict[str, Any]:
         },
         "mcap": mcap,
         "mcap_no_derived": plain,
+        "before_and_now": same_run,
         "draw_pusher_frames_per_s": round(frames / draw_s),
     }
 
@@ -101,8 +146,13 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "export.json")
+    parser.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="skip timing the exports before the chunked writer (bench/export_baseline.py)",
+    )
     args = parser.parse_args()
-    result = main(args.steps)
+    result = main(args.steps, baseline=not args.no_baseline)
     text = json.dumps(result, indent=2)
     print(text)
     args.out.write_text(text + "\n")
