@@ -93,6 +93,7 @@ def test_watchdog_pings_only_while_the_service_is_alive(
 def test_sct_serve_notifies_systemd_and_serves_metrics(
     tmp_path: Path, listener: tuple[socket.socket, str]
 ) -> None:
+    pytest.importorskip("prometheus_client")  # the metrics extra (in dev)
     sock, path = listener
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     metrics_port = free_port()
@@ -144,6 +145,7 @@ def test_metrics_flag_refuses_a_bad_port(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_a_metrics_port_in_use_is_a_usage_error(tmp_path: Path) -> None:
+    pytest.importorskip("prometheus_client")
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
