@@ -32,8 +32,8 @@ SIZES = ((80, 24), (120, 40), (160, 50), (240, 70))
 
 def pusher_events(steps: int) -> list[Any]:
     """The logged events of a pusher run of ``steps`` steps (service, adapter, in-process)."""
-    from sensorimotor.adapters.bridge import run_world
     from sensorimotor.adapters.sim.pusher import PusherWorld
+    from sensorimotor.services.bridge import run_world
     from sensorimotor.services.bus import BusSettings, open_session
     from sensorimotor.services.link import AgentLink
     from sensorimotor.services.service import SMCService

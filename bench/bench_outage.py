@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.sim import make_sim_world
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.store.replay import replay

@@ -24,16 +24,17 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from sct_model.fold import Fold
-from sensorimotor.adapters.bridge import BridgeReport, run_world
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.cli.monitor.live import LiveFeed
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
-from sensorimotor.experiments.common import EventLog, LoggedAgent
+from sensorimotor.experiments.common import EventLog
 from sensorimotor.experiments.fig5 import recognition_test, score_presentations
 from sensorimotor.experiments.pusher import PushTally, accuracy
 from sensorimotor.experiments.training import correct_sides
+from sensorimotor.services.bridge import BridgeReport, run_world
 from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.inprocess import InProcessBrain
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
@@ -47,7 +48,7 @@ def recognition(fold: Fold, run: str, agent: str, seed: int) -> float:
     10 steps each, unlabelled, the agent deciding as it learned to (``Fold.act``); the share
     in which the belief at the longest history length names the presented object at the end.
     Its events stay in memory: the demo's log holds the run only."""
-    copy = LoggedAgent.resume(EventLog(), Fold.restore(fold.snapshot()), run, agent)
+    copy = InProcessBrain.resume(EventLog().add, Fold.restore(fold.snapshot()), run, agent)
     world = PusherWorld()
     try:
         test = recognition_test(

@@ -3,7 +3,7 @@
 ``sct ev3 init`` writes a commented robot file for a transport; ``sct ev3 check`` walks through
 a first contact (ports, battery, sonar, each motor, each arm's blocked stop) and says what to
 fix; ``sct ev3 run --robot robot.toml`` speaks the same wire protocol as ``sct sim`` (the
-bridge of :mod:`adapters.bridge` over an :class:`~services.link.AgentLink`), and ``--trace
+bus brain of :mod:`services.bridge` over an :class:`~services.link.AgentLink`), and ``--trace
 FILE`` records every frame and reply; ``sct ev3 replay FILE`` replays such a trace without a
 brick. ``--fake`` starts a fake brick in this process (the simulated pusher's physics behind
 the real protocol): a demo without a robot. Ctrl-C stops the motors at the next sample, ends
@@ -24,7 +24,6 @@ from typing import TYPE_CHECKING
 from rich.console import Console
 from rich.markup import escape
 
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.ev3.check import check_robot
 from sensorimotor.adapters.ev3.config import (
     TRANSPORTS,
@@ -44,6 +43,7 @@ from sensorimotor.adapters.ev3.trace import (
 from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import add_run_arguments, run_options
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
 from sensorimotor.services.link import AgentLink, LinkError
 

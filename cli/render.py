@@ -22,9 +22,10 @@ from typing import Any
 from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
 from sensorimotor.adapters.sim.draw import Caption, draw_world
 from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
-from sensorimotor.adapters.world import Info, World
+from sensorimotor.adapters.world import World
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import add_run_arguments, run_options
+from sensorimotor.services.driver import Hook, Step
 
 __all__ = ["Filming", "main", "parse_window", "register"]
 
@@ -56,31 +57,19 @@ class Filming:
         return max(hi for _, hi in self.windows)
 
 
-class _FilmedWorld:
-    """A world that draws itself after the steps ``filming`` wants (for ``--live``)."""
+class _Filmed(Hook):
+    """Draws the world after the steps ``filming`` wants (with the decision's mode, if
+    ``modes``: the service's is not shown live)."""
 
-    def __init__(self, world: World, film: Film, filming: Filming) -> None:
-        self.world, self.film, self.filming = world, film, filming
-        self.name, self.n_actions, self.n_sensors = world.name, world.n_actions, world.n_sensors
-        self.action_labels, self.sensor_labels = world.action_labels, world.sensor_labels
-        self.t = 0
+    def __init__(self, world: World, film: Film, filming: Filming, *, modes: bool) -> None:
+        self.world, self.film, self.filming, self.modes = world, film, filming, modes
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[int, Info]:
-        self.t = 0
-        return self.world.reset(seed=seed, options=options)
-
-    def step(self, action: int) -> tuple[int, int, Info]:
-        s, feedback, info = self.world.step(action)
-        self.t += 1
-        if self.filming.wants(self.t):
-            label = self.world.action_labels[action]
-            self.film.add(draw_world(self.world, info, Caption(self.t, label, None, feedback)))
-        return s, feedback, info
-
-    def close(self) -> None:
-        self.world.close()
+    def observed(self, step: Step) -> None:
+        if self.filming.wants(step.t):
+            label = self.world.action_labels[step.decision.action]
+            mode = step.decision.mode if self.modes else None
+            caption = Caption(step.t, label, mode, step.feedback)
+            self.film.add(draw_world(self.world, step.info, caption))
 
 
 def main(
@@ -98,50 +87,45 @@ def main(
     """Run the model in ``world_name`` for ``steps`` steps from ``seed``, filming
     ``filming``'s steps to the GIF ``out``; what was done."""
     from sct_model.selection import strategy as make_strategy
-    from sensorimotor.experiments.common import EventLog, LoggedAgent
+    from sensorimotor.experiments.common import AGENT, EventLog
+    from sensorimotor.services.driver import drive, run_event
+    from sensorimotor.services.inprocess import InProcessBrain
 
     filming = filming or Filming()
     film = Film(fps)
     world = make_sim_world(world_name)
     chosen = make_strategy(strategy) if strategy is not None else None
-    # the one agent loop of the experiments: decisions from the fold, seeded as the service
-    # seeds them; the events stay in memory
-    agent = LoggedAgent(
-        EventLog(),
+    # the agent of the experiments: decisions from the fold, seeded as the service seeds
+    # them; the events stay in memory
+    event = run_event(
+        world,
         run=f"render-s{seed}",
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=tuple(histories),
+        agent=AGENT,
         seed=seed,
+        histories=histories,
         config={"strategy": "schema" if chosen is None else chosen.name, "phase": "learn"},
-        strategy=chosen,
     )
-    rewards = penalties = done = 0
+    agent = InProcessBrain(EventLog().add, event, strategy=chosen)
+
     try:
-        s, info = world.reset(seed=seed)
-        agent.start(s, info)
-        for t in range(1, min(steps, filming.last) + 1):
-            if stop is not None and stop.is_set():
-                break
-            decision = agent.decide()
-            s, feedback, info = world.step(decision.action)
-            agent.observe(decision, s, feedback, info)
-            done = t
-            rewards += feedback == 1
-            penalties += feedback == -1
-            if filming.wants(t):
-                label = world.action_labels[decision.action]
-                film.add(draw_world(world, info, Caption(t, label, decision.mode, feedback)))
+        report = drive(
+            world,
+            agent,
+            min(steps, filming.last),
+            [_Filmed(world, film, filming, modes=True)],
+            seed=seed,
+            raw=False,
+            stop=stop,
+        )
     finally:
         world.close()
     path = film.save(out)
     return {
         "world": world_name,
-        "steps": done,
+        "steps": report.steps,
         "frames": len(film),
-        "rewards": rewards,
-        "penalties": penalties,
+        "rewards": report.rewards,
+        "penalties": report.penalties,
         "out": str(path),
         "bytes": path.stat().st_size,
     }
@@ -149,14 +133,14 @@ def main(
 
 def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
     """Film the world as an adapter on the bus (``--live``)."""
-    from sensorimotor.adapters.bridge import run_world
+    from sensorimotor.services.bridge import run_world
     from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
     from sensorimotor.services.link import AgentLink, LinkError
 
     options = run_options(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
     film = Film(args.fps)
-    world = _FilmedWorld(make_sim_world(args.world), film, filming)
+    world = make_sim_world(args.world)
     stop = _sigint_event()
     try:
         with open_session(bus) as session, AgentLink(session, args.agent) as link:
@@ -169,6 +153,7 @@ def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
                 histories=options.histories,
                 config={"strategy": args.strategy},
                 stop=stop,
+                hooks=[_Filmed(world, film, filming, modes=False)],
             )
     except LinkError as exc:
         raise UsageError(str(exc)) from None

@@ -9,10 +9,10 @@ from types import FrameType
 
 from rich.console import Console
 
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.runargs import add_run_arguments, run_options
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
 from sensorimotor.services.link import AgentLink, LinkError
 

@@ -27,11 +27,11 @@ from rich.console import Console
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from sensorimotor.adapters.bridge import run_world  # noqa: E402
 from sensorimotor.adapters.sim.pusher import PusherWorld  # noqa: E402
 from sensorimotor.cli.monitor.live import LiveFeed  # noqa: E402
 from sensorimotor.cli.monitor.render import dashboard  # noqa: E402
 from sensorimotor.cli.monitor.state import MonitorState  # noqa: E402
+from sensorimotor.services.bridge import run_world  # noqa: E402
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session  # noqa: E402
 from sensorimotor.services.link import AgentLink  # noqa: E402
 from sensorimotor.services.service import SMCService  # noqa: E402

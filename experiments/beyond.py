@@ -36,6 +36,7 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
+    finish,
     fmt,
     settings_dict,
     spread,
@@ -203,7 +204,7 @@ def _one_run(
         classes=setup.classes,
         progress=progress,
     )
-    agent.end()
+    finish(agent, log)
     scores = score_presentations(test, cond.histories)
     return {
         "seed": seed,

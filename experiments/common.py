@@ -1,16 +1,11 @@
-"""What every experiment shares: the logged agent, seeds, progress and summary statistics.
+"""What every experiment shares: the event log, seeds, progress and summary statistics.
 
-**The logged agent.** :class:`LoggedAgent` is an agent whose model *is* the fold of its own
-events: every observation, action, reward, object and phase is built as an event of the
-events contract, applied to a :class:`~sct_model.Fold` and handed to the experiment's
-:class:`EventLog`, which passes them in batches to a sink (``sct experiment`` gives
-:meth:`store.log.SqlLog.append`, tests and the training harness keep them in memory; this
-package never imports the store). Decisions come from :meth:`~sct_model.Fold.act`, the one
-function every learning agent decides through (the service too): the agent's strategy within
-the action mask of the observation (which the world gives and the obs event carries), with one
-generator per (run seed, episode, t), so ``sct replay --verify`` recomputes them from the log,
-and ``sct replay`` folds the log into the very model the experiment measured. Events go in the
-order the service writes them: obs(t), action(t), reward(t), obs(t+1), ...
+**The agent.** Every experiment runs its worlds with :func:`services.driver.drive` and an
+:class:`~services.inprocess.InProcessBrain` (:func:`make_agent`), whose model is the fold of its own
+events, handed to the experiment's :class:`EventLog`, which passes them in batches to a sink
+(``sct experiment`` gives :meth:`store.log.SqlLog.append`, tests and the training harness keep
+them in memory; this package never imports the store). ``sct replay`` folds the log into the
+very model the experiment measured, and ``--verify`` recomputes its decisions.
 
 **Seeds.** A run of seed ``seed`` resets its world with ``seed`` and decides with
 ``DecisionRNG(seed)``; anything else an experiment draws (a heading, the order of
@@ -29,33 +24,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import Any, cast
 
 import numpy as np
 
-from sct_model import STRATEGIES, BeliefConfig, Decision, Fold, SMCModel, Strategy
-from sct_model.events import (
-    EndEvent,
-    Event,
-    ObjectEvent,
-    ObsEvent,
-    PhaseEvent,
-    RewardEvent,
-    RunEvent,
-    compact_mask,
-)
-from sct_model.fold import AgentState
-from sensorimotor.adapters.world import Info
+from sct_model import BeliefConfig, SMCModel, Strategy
+from sct_model.events import Event
+from sensorimotor.services.driver import DrivenWorld, run_event
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = [
     "EventLog",
     "EventSink",
     "Experiment",
-    "LoggedAgent",
+    "Frequencies",
     "Progress",
     "Results",
+    "finish",
     "fmt",
+    "make_agent",
     "paired_differences",
     "settings_dict",
     "spread",
@@ -120,193 +108,29 @@ class EventLog:
             self._pending = []
 
 
-class LoggedAgent:
-    """An agent whose model is the fold of the events it writes (module docstring).
-
-    ``config`` goes into the run event (``strategy``, ``phase`` and experiment settings).
-    ``strategy``, when given, is the very object that decides, and its name goes into the
-    config. A strategy whose name is not in :data:`sct_model.STRATEGIES` (one an experiment
-    brings along) is logged under its name, but the fold here starts from the schema and then
-    takes the object: a fold elsewhere (``sct replay``) needs the name registered.
-    ``labelled``: observations carry the world's object label (``info["object"]`` or the
-    ``label`` given to :meth:`observe`) and objects the experimenter puts down are logged as
-    object events; False for a test in which the truth must not reach the SMC sets.
-    """
-
-    def __init__(
-        self,
-        log: EventLog,
-        *,
-        run: str,
-        world: str,
-        n_actions: int,
-        n_sensors: int,
-        histories: Sequence[int],
-        seed: int,
-        config: Mapping[str, Any] | None = None,
-        strategy: Strategy | None = None,
-        belief: BeliefConfig | None = BeliefConfig(),  # noqa: B008 - frozen, immutable
-        agent: str = AGENT,
-    ) -> None:
-        self.log = log
-        self.fold = Fold(belief=belief)
-        cfg = dict(config or {})
-        if strategy is not None:
-            cfg["strategy"] = strategy.name
-        self.run_id, self.agent_id = run, agent
-        self._strategy = strategy
-        event = RunEvent(
-            run=run,
-            agent=agent,
-            world=world,
-            n_actions=n_actions,
-            n_sensors=n_sensors,
-            histories=tuple(histories),
-            seed=seed,
-            config=cfg,
-        )
-        self._start_fold(self.fold, event)
-        self.log.add(event)
-        self.state: AgentState = self.fold.state(run, agent)
-        self.t = -1
-        self.labelled = True
-
-    @classmethod
-    def resume(cls, log: EventLog, fold: Fold, run: str, agent: str = AGENT) -> LoggedAgent:
-        """An agent that goes on with run ``run`` of ``agent`` in ``fold`` (which it takes
-        over: give it a copy, ``Fold.restore(other.snapshot())``), writing its further events
-        to ``log``; a run that has ended is reopened in that fold, so a test after a run (the
-        demo's recognition test) decides and learns as the run's agent would."""
-        self = cls.__new__(cls)
-        self.log, self.fold = log, fold
-        self.run_id, self.agent_id = run, agent
-        self._strategy = None
-        self.state = fold.state(run, agent)
-        self.state.ended = False
-        self.t = max(self.state.t, 0)
-        self.labelled = True
-        return self
-
-    def _start_fold(self, fold: Fold, event: RunEvent) -> None:
-        """Apply the run event to ``fold``, with this agent's strategy object."""
-        strategy = self._strategy
-        if strategy is not None and ":" in strategy.name:
-            # named with its settings (sct_model.baselines): the fold builds its own from the
-            # name, as a replay does (a learning strategy's table is the fold's, not shared)
-            fold.apply(event)
-            return
-        if strategy is not None and strategy.name not in STRATEGIES:
-            fold.apply(replace(event, config={**event.config, "strategy": "schema"}))
-        else:
-            fold.apply(event)
-        if strategy is not None:  # the very object given, with whatever settings it has
-            st = fold.state(event.run, event.agent)
-            st.strategy = strategy
-            st.model.strategy = strategy
-
-    @property
-    def model(self) -> SMCModel:
-        return self.state.model
-
-    def _emit(self, event: Event) -> None:
-        if self.fold.apply(event):  # what the fold takes, and only that, is logged
-            self.log.add(event)
-
-    def _label(self, info: Info, label: str | bool | None) -> str | None:
-        if not self.labelled:
-            return None
-        if label is not False:
-            return cast(str | None, label)
-        obj = info.get("object")
-        return None if obj is None else str(obj)
-
-    def start(self, s: int, info: Info, *, label: str | bool | None = False) -> None:
-        """A new episode: obs(0) (with the world's ``info["action_mask"]``). ``label`` (if
-        not False) replaces ``info["object"]``."""
-        self.t = 0
-        self._emit(
-            ObsEvent(
-                run=self.run_id,
-                agent=self.agent_id,
-                t=0,
-                s=s,
-                object=self._label(info, label),
-                mask=_mask(info),
-            )
-        )
-
-    def decide(self) -> Decision:
-        """a(t) as the fold decides it (:meth:`~sct_model.Fold.act`: within the mask of
-        obs(t), the generator of (seed, episode, t)), logged."""
-        action = self.fold.act(self.run_id, self.agent_id)
-        self.log.add(action)
-        return Decision(action.a, action.mode)
-
-    def observe(
-        self,
-        decision: Decision,
-        s: int,
-        feedback: int,
-        info: Info,
-        *,
-        label: str | bool | None = False,
-    ) -> None:
-        """Step t gave s(t+1) = ``s`` and ``feedback``: reward(t), obs(t+1), object(t+1)."""
-        if feedback:
-            self._emit(RewardEvent(run=self.run_id, agent=self.agent_id, t=self.t, value=feedback))
-        self.t += 1
-        self._emit(
-            ObsEvent(
-                run=self.run_id,
-                agent=self.agent_id,
-                t=self.t,
-                s=s,
-                object=self._label(info, label),
-                mask=_mask(info),
-            )
-        )
-        placed = info.get("placed")
-        if self.labelled and placed is not None:
-            self._emit(ObjectEvent(run=self.run_id, agent=self.agent_id, t=self.t, label=placed))
-
-    def set_object(self, label: str | None) -> None:
-        """Log an object event at the current t (None: the current object is unknown)."""
-        self._emit(ObjectEvent(run=self.run_id, agent=self.agent_id, t=max(self.t, 0), label=label))
-
-    def phase(self, phase: str | None = None, strategy: str | None = None) -> int:
-        """Log a phase and/or strategy change at the current t; the log's seq before it."""
-        before = self.log.seq()
-        self._emit(
-            PhaseEvent(
-                run=self.run_id,
-                agent=self.agent_id,
-                t=max(self.t, 0),
-                phase=phase,
-                strategy=strategy,
-            )
-        )
-        return before
-
-    def end(self) -> None:
-        self._emit(EndEvent(run=self.run_id, agent=self.agent_id))
-        self.log.flush()
-
-    def verify_share(self) -> float:
-        """Refold this run's kept events with decision checking; the share recomputed alike."""
-        fold = Fold(belief=None, verify=True)
-        for event in self.log.events:
-            if event.run != self.run_id:
-                continue
-            if isinstance(event, RunEvent):
-                self._start_fold(fold, event)
-            else:
-                fold.apply(event)
-        return float(fold.verify_stats()["share"])
+def make_agent(
+    log: EventLog,
+    world: DrivenWorld,
+    *,
+    run: str,
+    seed: int,
+    histories: Sequence[int],
+    config: Mapping[str, Any] | None = None,
+    strategy: Strategy | None = None,
+    belief: BeliefConfig | None = BeliefConfig(),  # noqa: B008 - frozen, immutable
+) -> InProcessBrain:
+    """The agent of run ``run`` in ``world``, writing its events to ``log`` (``config`` goes
+    into the run event; ``strategy``, when given, is the object that decides)."""
+    event = run_event(
+        world, run=run, agent=AGENT, seed=seed, histories=histories, config=dict(config or {})
+    )
+    return InProcessBrain(log.add, event, strategy=strategy, belief=belief)
 
 
-def _mask(info: Info) -> tuple[bool, ...] | None:
-    """The world's action mask as the obs event carries it (None where it allows all)."""
-    return compact_mask(info.get("action_mask"))
+def finish(agent: InProcessBrain, log: EventLog) -> None:
+    """End ``agent``'s run and hand the log's pending events to its sink."""
+    agent.end()
+    log.flush()
 
 
 def sub_seed(seed: int, stream: int) -> int:
@@ -427,3 +251,31 @@ class Experiment:
     run: Callable[[Any, EventLog, Progress], Results]
     headline: Callable[[Results], list[tuple[str, str]]]
     summary: str
+
+
+class Frequencies:
+    """Per object: counts of (a(t), s(t+1)) over steps with it in front, and the sensor and
+    action frequencies they give (the baselines of the recognition studies: no context)."""
+
+    def __init__(self, n_actions: int, n_sensors: int) -> None:
+        self.shape = (n_actions, n_sensors)
+        self.counts: dict[str, np.ndarray] = {}
+
+    def add(self, label: str, a: int, s: int) -> None:
+        table = self.counts.setdefault(label, np.zeros(self.shape, dtype=np.int64))
+        table[a, s] += 1
+
+    def p_sensor(self, label: str, s: int) -> float:
+        """p_o(s(t+1)), the reading alone (0 for an object never met)."""
+        table = self.counts.get(label)
+        if table is None:
+            return 0.0
+        return float(table[:, s].sum() / table.sum())
+
+    def p_action(self, label: str, a: int, s: int) -> float:
+        """p_o(s(t+1) | a(t)), the action but no context (0 where never tried)."""
+        table = self.counts.get(label)
+        if table is None:
+            return 0.0
+        n = table[a].sum()
+        return float(table[a, s] / n) if n else 0.0

@@ -40,6 +40,7 @@ re-acquired before the run ended).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,15 +53,18 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
-    LoggedAgent,
     Progress,
     Results,
+    finish,
     fmt,
+    make_agent,
     settings_dict,
     spread,
     stream_rng,
     sub_seed,
 )
+from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["Fig3Settings", "run_fig3"]
 
@@ -113,16 +117,20 @@ def _label(before: Info | None, after: Info) -> str | None:
     return None if obj is None else str(obj)
 
 
-def _random_steps(
-    agent: LoggedAgent, world: ArenaWorld, info: Info, steps: int, progress: Progress
-) -> Info:
-    for _ in range(steps):
-        decision = agent.decide()
-        s, feedback, after = world.step(decision.action)
-        agent.observe(decision, s, feedback, after, label=_label(info, after))
-        info = after
-    progress(steps)
-    return info
+class _Once(Hook):
+    """Calls ``fn`` once, before a(``at``) is decided (or when :meth:`now` is called)."""
+
+    def __init__(self, at: int, fn: Callable[[], None]) -> None:
+        self.at, self.fn, self.done = at, fn, False
+
+    def deciding(self, t: int) -> None:
+        if t == self.at:
+            self.now()
+
+    def now(self) -> None:
+        if not self.done:
+            self.done = True
+            self.fn()
 
 
 # -- Fig. 3b and 3c -----------------------------------------------------------------------
@@ -232,8 +240,41 @@ def following_figures(
     }
 
 
+class _Following(Hook):
+    """Fig. 3d's protocol and time series: the pole starts moving once it is first in view
+    (t1), and the episode ends ``follow_steps`` steps later (or after ``search_steps``)."""
+
+    def __init__(self, world: ArenaWorld, settings: Fig3Settings) -> None:
+        self.world, self.settings = world, settings
+        self.headings: list[float] = []
+        self.poles: list[float] = []
+        self.views: list[bool] = []
+        self.t1: int | None = None
+        self.limit = settings.search_steps
+
+    def started(self, s: int, info: Info) -> None:
+        self._record(info)
+        if self.views[0]:
+            self.t1, self.limit = 0, self.settings.follow_steps
+            self.world.pole_speed_deg = self.settings.pole_speed_deg
+
+    def deciding(self, t: int) -> bool:
+        return t >= self.limit
+
+    def observed(self, step: Step) -> None:
+        self._record(step.info)
+        if self.t1 is None and self.views[-1]:
+            self.t1, self.limit = step.t, step.t + self.settings.follow_steps
+            self.world.pole_speed_deg = self.settings.pole_speed_deg  # the pole starts moving
+
+    def _record(self, info: Info) -> None:
+        self.headings.append(info["heading"])
+        self.poles.append(info["pole_angle"])
+        self.views.append(info["object"] == "pole")
+
+
 def _follow(
-    agent: LoggedAgent,
+    agent: InProcessBrain,
     world: ArenaWorld,
     settings: Fig3Settings,
     seed: int,
@@ -243,34 +284,24 @@ def _follow(
     """One following episode (t0 = 0): search, then the pole moves; the time series."""
     heading = float(stream_rng(seed, stream).uniform(-math.pi, math.pi))
     world.pole_speed_deg = 0.0
-    s, info = world.reset(seed=sub_seed(seed, stream), options={"heading": heading})
-    agent.start(s, info)
-    headings, poles, views = [info["heading"]], [info["pole_angle"]], [info["object"] == "pole"]
-    t1: int | None = None
-    limit = settings.search_steps
-    if views[0]:
-        t1, limit = 0, settings.follow_steps
-        world.pole_speed_deg = settings.pole_speed_deg
-    steps = 0
-    while steps < limit:
-        decision = agent.decide()
-        s, feedback, after = world.step(decision.action)
-        agent.observe(decision, s, feedback, after, label=_label(info, after))
-        info = after
-        steps += 1
-        headings.append(info["heading"])
-        poles.append(info["pole_angle"])
-        views.append(info["object"] == "pole")
-        if t1 is None and views[-1]:
-            t1, limit = steps, steps + settings.follow_steps
-            world.pole_speed_deg = settings.pole_speed_deg  # the pole starts moving
+    following = _Following(world, settings)
+    drive(
+        world,
+        agent,
+        settings.search_steps + settings.follow_steps,
+        [following],
+        seed=sub_seed(seed, stream),
+        options={"heading": heading},
+        label=_label,
+        raw=False,
+    )
     progress(settings.search_steps + settings.follow_steps)
     world.pole_speed_deg = 0.0
-    figures = following_figures(views, poles, t1, _wall_span(world))
+    figures = following_figures(following.views, following.poles, following.t1, _wall_span(world))
     figures["series"] = {
-        "heading": [round(x, 4) for x in headings],
-        "pole_angle": [round(x, 4) for x in poles],
-        "in_view": [int(v) for v in views],
+        "heading": [round(x, 4) for x in following.headings],
+        "pole_angle": [round(x, 4) for x in following.poles],
+        "in_view": [int(v) for v in following.views],
     }
     return figures
 
@@ -284,46 +315,53 @@ def _one_seed(
         rewarded=None,
     )
     first = len(log.events)  # this run's events are kept for the refold and the check
-    agent = LoggedAgent(
+    agent = make_agent(
         log,
+        world,
         run=f"{NAME}-s{seed}",
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=settings.histories,
         seed=seed,
+        histories=settings.histories,
         config={"strategy": RandomExploration.name, "phase": "explore", "experiment": NAME},
     )
-    s, info = world.reset(seed=seed)
-    agent.start(s, info)
-    info = _random_steps(agent, world, info, settings.explore_steps, progress)
-    explored_upto = log.seq()
-    # Fig. 3c from the exploration's own events, refolded with other history lengths
-    refold = Fold(histories=settings.specificity_histories, belief=None)
-    refold.apply_all(log.events[first:])
-    explored = refold.state(agent.run_id, agent.agent_id).model
-    spec = [specificity(explored, h) for h in settings.specificity_histories]
-    fig3b = panels(agent.model)
-    if settings.learn_strategy == RandomExploration.name:
-        agent.phase("learn")  # the run's strategy goes on (the log as it always was)
-    else:
-        agent.phase("learn", settings.learn_strategy)
-    world.rewarded = "pole"
-    info = _random_steps(agent, world, info, settings.learn_steps, progress)
+    explored: dict[str, Any] = {}
+
+    def learn() -> None:
+        """The exploration is done: Fig. 3b and 3c from it, then the learning phase."""
+        progress(settings.explore_steps)
+        explored["upto"] = log.seq()
+        # Fig. 3c from the exploration's own events, refolded with other history lengths
+        refold = Fold(histories=settings.specificity_histories, belief=None)
+        refold.apply_all(log.events[first:])
+        explored["model"] = refold.state(agent.run_id, agent.agent_id).model
+        explored["panels"] = panels(agent.model)
+        if settings.learn_strategy == RandomExploration.name:
+            agent.phase("learn")  # the run's strategy goes on (the log as it always was)
+        else:
+            agent.phase("learn", settings.learn_strategy)
+        world.rewarded = "pole"
+
+    switch = _Once(settings.explore_steps, learn)
+    steps = settings.explore_steps + settings.learn_steps
+    drive(world, agent, steps, [switch], seed=seed, label=_label, raw=False)
+    switch.now()  # where there are no learning steps
+    progress(settings.learn_steps)
+    explored_upto, explored_model = explored["upto"], explored["model"]
+    spec = [specificity(explored_model, h) for h in settings.specificity_histories]
+    fig3b = explored["panels"]
     learned_rewards = agent.state.rewards
     agent.phase("follow", settings.follow_strategy)
     follow = _follow(agent, world, settings, seed, 2, progress)
     agent.phase("baseline", RandomExploration.name)
     baseline = _follow(agent, world, settings, seed, 3, progress)
-    agent.end()
-    verify = agent.verify_share()
+    finish(agent, log)
+    verify = agent.verify_share(log.events)
     del log.events[first:]
     return {
         "seed": seed,
         "run": agent.run_id,
         "explore_upto_seq": explored_upto,
         "smcs_after_explore": {
-            str(h): {o: explored.n_smcs(h, o) for o in (None, *OBJECTS)}
+            str(h): {o: explored_model.n_smcs(h, o) for o in (None, *OBJECTS)}
             for h in settings.specificity_histories
         },
         "specificity": spec,

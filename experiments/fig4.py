@@ -39,6 +39,7 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
+    finish,
     fmt,
     settings_dict,
     spread,
@@ -134,8 +135,8 @@ def _one_seed(
     step = counted(tally, progress)
     train_pusher(settings.steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
-    agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    finish(agent, log)
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model
     return {

@@ -42,9 +42,9 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
-    LoggedAgent,
     Progress,
     Results,
+    finish,
     fmt,
     settings_dict,
     spread,
@@ -53,6 +53,8 @@ from sensorimotor.experiments.common import (
 )
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
+from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["Fig5Settings", "recognition_test", "run_fig5", "score_presentations"]
 
@@ -81,8 +83,49 @@ class Fig5Settings:
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
 
 
+class _Presentations(Hook):
+    """The experimenter of the test: a new object every ``steps`` steps (each another than
+    the one before), kept in front; the belief per h after every step."""
+
+    def __init__(
+        self,
+        agent: InProcessBrain,
+        world: PusherWorld,
+        rng: np.random.Generator,
+        label: str,
+        classes: Sequence[str],
+        steps: int,
+        progress: Progress,
+    ) -> None:
+        self.agent, self.world, self.rng, self.label = agent, world, rng, label
+        self.classes, self.steps, self.progress = classes, steps, progress
+        self.out: list[dict[str, Any]] = []
+
+    def deciding(self, t: int) -> None:
+        if t % self.steps:
+            return
+        if t > 0:
+            others = [c for c in self.classes if c != self.label]
+            self.label = str(others[int(self.rng.integers(len(others)))])
+            self.world.place_object(self.label)
+        self.agent.phase(f"present:{self.label}")
+        histories = self.agent.model.histories
+        self.out.append({"label": self.label, "belief": {str(h): [] for h in histories}})
+
+    def observed(self, step: Step) -> None:
+        placed = step.info["placed"]
+        if placed is not None and placed != self.label:
+            self.world.place_object(self.label)  # the experimenter keeps presenting this class
+        model = self.agent.model
+        beliefs = self.out[-1]["belief"]
+        for h in model.histories:
+            beliefs[str(h)].append(model.belief_values(h))
+        if step.t % self.steps == 0:
+            self.progress(self.steps)
+
+
 def recognition_test(
-    agent: LoggedAgent,
+    agent: InProcessBrain,
     world: PusherWorld,
     *,
     seed: int,
@@ -94,33 +137,21 @@ def recognition_test(
     """The test of the module docstring; per presentation its label and the belief per step
     (``belief[h]``: one dict per step, object -> belief)."""
     rng = stream_rng(seed, TEST_STREAM)
-    agent.labelled = False
     agent.set_object(None)
     agent.phase("test")
     label = str(classes[int(rng.integers(len(classes)))])
-    s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
-    agent.start(s, info)
-    model = agent.model
-    out: list[dict[str, Any]] = []
-    for k in range(presentations):
-        if k > 0:
-            others = [c for c in classes if c != label]
-            label = str(others[int(rng.integers(len(others)))])
-            world.place_object(label)
-        agent.phase(f"present:{label}")
-        beliefs: dict[str, list[dict[str, float]]] = {str(h): [] for h in model.histories}
-        for _ in range(presentation_steps):
-            decision = agent.decide()
-            s, feedback, info = world.step(decision.action)
-            agent.observe(decision, s, feedback, info)
-            if info["placed"] is not None and info["placed"] != label:
-                world.place_object(label)  # the experimenter keeps presenting this class
-            for h in model.histories:
-                beliefs[str(h)].append(model.belief_values(h))
-        progress(presentation_steps)
-        out.append({"label": label, "belief": beliefs})
-    agent.labelled = True
-    return out
+    test = _Presentations(agent, world, rng, label, classes, presentation_steps, progress)
+    drive(
+        world,
+        agent,
+        presentations * presentation_steps,
+        [test],
+        seed=sub_seed(seed, TEST_STREAM),
+        options={"object": label},
+        label=None,  # the truth stays out of the SMC sets
+        raw=False,
+    )
+    return test.out
 
 
 def _recognised(belief: dict[str, float], label: str) -> bool:
@@ -202,8 +233,8 @@ def _one_seed(
         classes=setup.classes,
         progress=progress,
     )
-    agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    finish(agent, log)
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     scores = score_presentations(test, settings.histories)
     return {

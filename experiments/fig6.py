@@ -35,6 +35,7 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
+    finish,
     fmt,
     settings_dict,
     spread,
@@ -113,8 +114,8 @@ def _one_seed(
         settings.steps, seed, world=world, agent=agent, window=settings.window, on_step=step
     )
     step.finish()
-    agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    finish(agent, log)
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model
     labels = list(figures["correct_side"])

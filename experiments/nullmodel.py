@@ -20,25 +20,28 @@ the 95 % t interval of the excess over seeds.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
 from sensorimotor.adapters.sim.arena import ArenaGeometry, ArenaWorld
+from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
-    LoggedAgent,
     Progress,
     Results,
+    finish,
     fmt,
+    make_agent,
     settings_dict,
     spread,
     stream_rng,
 )
 from sensorimotor.experiments.fig3 import _label, specificity
+from sensorimotor.services.driver import Hook, Step, drive
 
 __all__ = ["NullSettings", "run_null", "shares"]
 
@@ -95,35 +98,42 @@ def _block_shuffle(labels: IntArray, block: int, rng: np.random.Generator) -> In
     return np.concatenate([blocks[i] for i in order])
 
 
+class _Steps(Hook):
+    """The exploration's s(0..T), a(0..T-1) and the object code of each step."""
+
+    CODES: ClassVar[dict[str, int]] = {"pole": 0, "wall": 1}
+
+    def __init__(self) -> None:
+        self.sensors: list[int] = []
+        self.actions: list[int] = []
+        self.labels: list[int] = []
+
+    def started(self, s: int, info: Info) -> None:
+        self.sensors.append(s)
+
+    def observed(self, step: Step) -> None:
+        label = _label(step.info_before, step.info)
+        self.sensors.append(step.s)
+        self.actions.append(step.decision.action)
+        self.labels.append(-1 if label is None else self.CODES[label])
+
+
 def _one_seed(log: EventLog, settings: NullSettings, seed: int, progress: Progress) -> Any:
     world = ArenaWorld(geometry=ArenaGeometry(), rewarded=None)
-    agent = LoggedAgent(
+    agent = make_agent(
         log,
+        world,
         run=f"{NAME}-s{seed}",
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=settings.histories,
         seed=seed,
+        histories=settings.histories,
         config={"strategy": "random", "phase": "explore", "experiment": NAME},
         belief=None,
     )
-    s, info = world.reset(seed=seed)
-    agent.start(s, info)
-    sensors, actions, labels = [s], [], []
-    codes = {"pole": 0, "wall": 1}
-    for _ in range(settings.explore_steps):
-        decision = agent.decide()
-        s, feedback, after = world.step(decision.action)
-        label = _label(info, after)
-        agent.observe(decision, s, feedback, after, label=label)
-        sensors.append(s)
-        actions.append(decision.action)
-        labels.append(-1 if label is None else codes[label])
-        info = after
-    agent.end()
+    steps = _Steps()
+    drive(world, agent, settings.explore_steps, [steps], seed=seed, label=_label, raw=False)
+    finish(agent, log)
     progress(settings.explore_steps)
-    S, A, L = (np.array(x, dtype=np.int64) for x in (sensors, actions, labels))
+    S, A, L = (np.array(x, dtype=np.int64) for x in (steps.sensors, steps.actions, steps.labels))
     nS, nA = world.n_sensors, world.n_actions
     model = agent.model
     rng = stream_rng(seed, NULL_STREAM)

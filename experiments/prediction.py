@@ -46,12 +46,14 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
+    finish,
     fmt,
     settings_dict,
     spread,
 )
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.training import train_pusher
+from sensorimotor.services.driver import Hook, Step
 
 __all__ = ["PredictionSettings", "run_prediction"]
 
@@ -98,37 +100,37 @@ def _one_seed(
     loss = {k: 0.0 for k in ("h1", "h2", "h3", "action", "mixture")}
     seen = dict.fromkeys(model.histories, 0)  # held-out steps whose (c^h, a) was met before
     tested = 0
-    original = agent.observe
     shares: dict[str, list[float]] = {str(h): [] for h in model.histories}
     checkpoints: list[int] = []
 
-    def observe(decision: Any, s: int, feedback: int, info: Any, **kw: Any) -> None:
-        # the prediction of step t, from the state before it is counted
-        nonlocal tested
-        a = decision.action
-        if model.total_steps >= settings.learn_steps:
-            tested += 1
-            for h in model.histories:
-                n = model.count(h, a, None) if model.context(h) is not None else 0
-                k = model.count(h, a, s) if n else 0
-                seen[h] += n > 0
-                loss[f"h{h}"] -= math.log2((k + 0.5) / (n + S / 2))
-            row = action_counts[a]
-            loss["action"] -= math.log2((row[s] + 0.5) / (row.sum() + S / 2))
-            loss["mixture"] -= math.log2(model.p_mixture(a, s, prior=settings.prior))
-        action_counts[a, s] += 1
-        original(decision, s, feedback, info, **kw)
-        if model.total_steps % settings.share_every == 0:
-            checkpoints.append(model.total_steps)
-            for h in model.histories:
-                shares[str(h)].append(model.n_smcs(h) / model.possible_smcs(h))
+    class Predictions(Hook):
+        def stepped(self, step: Step) -> None:
+            # the prediction of step t, from the state before it is counted
+            nonlocal tested
+            a, s = step.decision.action, step.s
+            if model.total_steps >= settings.learn_steps:
+                tested += 1
+                for h in model.histories:
+                    n = model.count(h, a, None) if model.context(h) is not None else 0
+                    k = model.count(h, a, s) if n else 0
+                    seen[h] += n > 0
+                    loss[f"h{h}"] -= math.log2((k + 0.5) / (n + S / 2))
+                row = action_counts[a]
+                loss["action"] -= math.log2((row[s] + 0.5) / (row.sum() + S / 2))
+                loss["mixture"] -= math.log2(model.p_mixture(a, s, prior=settings.prior))
+            action_counts[a, s] += 1
 
-    agent.observe = observe  # type: ignore[method-assign]
+        def observed(self, step: Step) -> None:
+            if model.total_steps % settings.share_every == 0:
+                checkpoints.append(model.total_steps)
+                for h in model.histories:
+                    shares[str(h)].append(model.n_smcs(h) / model.possible_smcs(h))
+
     step = counted(lambda _r: None, progress)
     steps = settings.learn_steps + settings.test_steps
-    train_pusher(steps, seed, world=world, agent=agent, on_step=step)
+    train_pusher(steps, seed, world=world, agent=agent, on_step=step, hooks=[Predictions()])
     step.finish()
-    agent.end()
+    finish(agent, log)
     bits = {k: v / tested for k, v in loss.items()}
     best = min(bits[f"h{h}"] for h in model.histories)
     return {

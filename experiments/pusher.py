@@ -31,8 +31,9 @@ from sensorimotor.adapters.sim.observer import PusherObserver, PushRule, Side
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.adapters.sim.slip import SlipConfig
 from sensorimotor.adapters.world import Info
-from sensorimotor.experiments.common import EventLog, LoggedAgent, Progress
+from sensorimotor.experiments.common import EventLog, Progress, make_agent
 from sensorimotor.experiments.training import StepRecord
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = [
     "CLASS_ORDER",
@@ -105,19 +106,12 @@ def logged_pusher(
     histories: Sequence[int],
     strategy: Strategy | None = None,
     config: dict[str, Any] | None = None,
-) -> LoggedAgent:
-    """A logged agent for ``world`` (the decision schema unless ``strategy`` is given)."""
+) -> InProcessBrain:
+    """An agent for ``world`` writing to ``log`` (the decision schema unless ``strategy`` is
+    given)."""
     cfg = {"strategy": "schema", "phase": "learn", **(config or {})}
-    return LoggedAgent(
-        log,
-        run=run,
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=histories,
-        seed=seed,
-        config=cfg,
-        strategy=strategy,
+    return make_agent(
+        log, world, run=run, seed=seed, histories=histories, config=cfg, strategy=strategy
     )
 
 

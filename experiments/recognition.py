@@ -54,12 +54,16 @@ from typing import Any
 import numpy as np
 
 from sct_model import BeliefConfig, SMCModel
+from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
+    Frequencies,
     Progress,
     Results,
+    finish,
     fmt,
     paired_differences,
     settings_dict,
@@ -70,6 +74,8 @@ from sensorimotor.experiments.common import (
 )
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
+from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["RecognitionSettings", "run_recognition"]
 
@@ -109,30 +115,6 @@ class RecognitionSettings:
         if not 0 < self.epsilon <= 1 or self.prior <= 0:
             raise ValueError("epsilon must be in (0, 1], prior > 0")
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
-
-
-class _Tally:
-    """Per object: counts of (a(t), s(t+1)) over the learning steps with it in front."""
-
-    def __init__(self, n_actions: int, n_sensors: int) -> None:
-        self.shape = (n_actions, n_sensors)
-        self.counts: dict[str, np.ndarray] = {}
-
-    def __call__(self, record: StepRecord) -> None:
-        label = record.info["object"]
-        if label is not None:
-            table = self.counts.setdefault(label, np.zeros(self.shape, dtype=np.int64))
-            table[record.decision.action, record.s] += 1
-
-    def sensor(self, label: str, s: int) -> float:
-        table = self.counts.get(label)
-        return 0.0 if table is None else float(table[:, s].sum() / table.sum())
-
-    def action(self, label: str, a: int, s: int) -> float:
-        table = self.counts.get(label)
-        if table is None or not table[a].sum():
-            return 0.0
-        return float(table[a, s] / table[a].sum())
 
 
 def _latency(hits: list[bool]) -> int | None:
@@ -183,94 +165,141 @@ def _one_seed(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=(1, 2, 3),
         config={"experiment": NAME},
     )  # fmt: skip
-    tally = _Tally(world.n_actions, world.n_sensors)
-    step = counted(tally, progress)
+    tally = Frequencies(world.n_actions, world.n_sensors)
+
+    def learn(record: StepRecord) -> None:
+        label = record.info["object"]
+        if label is not None:
+            tally.add(label, record.decision.action, record.s)
+
+    step = counted(learn, progress)
     train_pusher(settings.learn_steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
-    model = agent.model
     classes = setup.classes
     rng = stream_rng(seed, TEST_STREAM)
-    agent.labelled = False
     agent.set_object(None)
     agent.phase("test")
     label = str(classes[int(rng.integers(len(classes)))])
-    s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
-    agent.start(s, info)
-    copies = _copies(model, settings)
-    for copy in copies.values():
-        copy.reset(s)
-    eps, k_prior, decay = settings.epsilon, settings.prior, settings.decay
-    methods = [f"{e}:{i}" for e in (*EVIDENCE, *BELIEFS) for i in settings.integrations()]
-    agree = {f"smc{h}:{i}": [0, 0] for h in model.histories for i in settings.integrations()}
-    hits: dict[str, list[list[bool]]] = {m: [] for m in methods}
-    # the evidence runs on across swaps, as the model's belief does: right after a swap the
-    # window still holds the previous object's steps (what makes recognition take time)
-    recent: deque[dict[str, dict[str, float]]] = deque(maxlen=max(settings.windows))
-    leaky = {e: dict.fromkeys(classes, 0.0) for e in EVIDENCE}
-    for n in range(settings.presentations):
-        if n > 0:
-            label = str(next(c for c in classes if c != label))  # two classes: the other
-            world.place_object(label)
-        agent.phase(f"present:{label}")
-        mine: dict[str, list[bool]] = {m: [] for m in methods}
-        for _ in range(settings.presentation_steps):
-            decision = agent.decide()
-            a = decision.action
-            s, feedback, info = world.step(a)
-            p: dict[str, dict[str, float]] = {e: {} for e in EVIDENCE}
-            for o in classes:
-                p["sensor"][o] = tally.sensor(o, s)
-                q = p["action"][o] = tally.action(o, a, s)
-                for h in model.histories:
-                    p[f"smc{h}"][o] = model.p(h, a, s, o)
-                    q = (model.count(h, a, s, o) + k_prior * q) / (
-                        model.count(h, a, None, o) + k_prior
-                    )
-                p["mix"][o] = q
-            agent.observe(decision, s, feedback, info)
-            for copy in copies.values():
-                copy.step(a, s)  # unlabelled, as the agent's: p read before it is counted
-            if info["placed"] is not None and info["placed"] != label:
-                world.place_object(label)  # the experimenter keeps presenting this class
-            recent.append(p)
-            for e in EVIDENCE:
-                for o in classes:
-                    leaky[e][o] = decay * leaky[e][o] + (1 - decay) * p[e][o]
-            for e in EVIDENCE:
-                for i in settings.integrations():
-                    if i == "leaky":
-                        score = leaky[e]
-                    else:
-                        w = int(i[1:])
-                        last = list(recent)[-w:]
-                        score = {o: sum(math.log(eps + r[e][o]) for r in last) for o in classes}
-                    mine[f"{e}:{i}"].append(_named(score, label))
-            for i, copy in copies.items():
-                mine[f"belief_mix:{i}"].append(_named(copy.belief_values("mix"), label))
-                if n > 0:
-                    for h in model.histories:
-                        own = _named(copy.belief_values(h), label)
-                        tally_h = agree[f"smc{h}:{i}"]
-                        tally_h[0] += own == mine[f"smc{h}:{i}"][-1]
-                        tally_h[1] += 1
-        progress(settings.presentation_steps)
-        if n > 0:
-            for m in methods:
-                hits[m].append(mine[m])
-    agent.end()
+    test = _Test(agent, world, tally, settings, label, classes, progress)
+    drive(
+        world,
+        agent,
+        settings.presentations * settings.presentation_steps,
+        [test],
+        seed=sub_seed(seed, TEST_STREAM),
+        options={"object": label},
+        label=None,  # the truth stays out of the SMC sets
+        raw=False,
+    )
+    finish(agent, log)
     out: dict[str, Any] = {}
-    for m in methods:
-        lat = [_latency(h) for h in hits[m]]
+    for m in test.methods:
+        lat = [_latency(h) for h in test.hits[m]]
         out[m] = {
-            "at10": float(np.mean([h[9] for h in hits[m]])),
-            "at_end": float(np.mean([h[-1] for h in hits[m]])),
+            "at10": float(np.mean([h[9] for h in test.hits[m]])),
+            "at_end": float(np.mean([h[-1] for h in test.hits[m]])),
             "median": _quantile(lat, 0.5),
             "p90": _quantile(lat, 0.9),
             "misses": float(np.mean([x is None for x in lat])),
             "latencies": lat,
         }
-    check = {m: a / n_ if n_ else None for m, (a, n_) in agree.items()}
+    check = {m: a / n_ if n_ else None for m, (a, n_) in test.agree.items()}
     return {"seed": seed, "run": agent.run_id, "methods": out, "check": check}
+
+
+class _Test(Hook):
+    """The test episode: the presentations, and every method's verdict after every step."""
+
+    def __init__(
+        self,
+        agent: InProcessBrain,
+        world: PusherWorld,
+        tally: Frequencies,
+        settings: RecognitionSettings,
+        label: str,
+        classes: tuple[str, ...],
+        progress: Progress,
+    ) -> None:
+        self.agent, self.world, self.tally, self.settings = agent, world, tally, settings
+        self.label, self.classes, self.progress = label, classes, progress
+        model = agent.model
+        self.methods = [f"{e}:{i}" for e in (*EVIDENCE, *BELIEFS) for i in settings.integrations()]
+        self.agree = {
+            f"smc{h}:{i}": [0, 0] for h in model.histories for i in settings.integrations()
+        }
+        self.hits: dict[str, list[list[bool]]] = {m: [] for m in self.methods}
+        # the evidence runs on across swaps, as the model's belief does: right after a swap
+        # the window still holds the previous object's steps (what makes recognition take time)
+        self.recent: deque[dict[str, dict[str, float]]] = deque(maxlen=max(settings.windows))
+        self.leaky = {e: dict.fromkeys(classes, 0.0) for e in EVIDENCE}
+        self.copies: dict[str, SMCModel] = {}
+        self.n = -1
+        self.mine: dict[str, list[bool]] = {}
+        self.p: dict[str, dict[str, float]] = {}
+
+    def started(self, s: int, info: Info) -> None:
+        self.copies = _copies(self.agent.model, self.settings)
+        for copy in self.copies.values():
+            copy.reset(s)
+
+    def deciding(self, t: int) -> None:
+        if t % self.settings.presentation_steps:
+            return
+        self.n += 1
+        if self.n > 0:
+            self.label = str(next(c for c in self.classes if c != self.label))  # the other
+            self.world.place_object(self.label)
+        self.agent.phase(f"present:{self.label}")
+        self.mine = {m: [] for m in self.methods}
+
+    def stepped(self, step: Step) -> None:
+        """The evidence of the step, read before the model counts it."""
+        model, k_prior = self.agent.model, self.settings.prior
+        a, s = step.decision.action, step.s
+        p: dict[str, dict[str, float]] = {e: {} for e in EVIDENCE}
+        for o in self.classes:
+            p["sensor"][o] = self.tally.p_sensor(o, s)
+            q = p["action"][o] = self.tally.p_action(o, a, s)
+            for h in model.histories:
+                p[f"smc{h}"][o] = model.p(h, a, s, o)
+                q = (model.count(h, a, s, o) + k_prior * q) / (model.count(h, a, None, o) + k_prior)
+            p["mix"][o] = q
+        self.p = p
+
+    def observed(self, step: Step) -> None:
+        settings, label, classes = self.settings, self.label, self.classes
+        eps, decay = settings.epsilon, settings.decay
+        a, s, p, mine = step.decision.action, step.s, self.p, self.mine
+        for copy in self.copies.values():
+            copy.step(a, s)  # unlabelled, as the agent's: p read before it is counted
+        if step.info["placed"] is not None and step.info["placed"] != label:
+            self.world.place_object(label)  # the experimenter keeps presenting this class
+        self.recent.append(p)
+        for e in EVIDENCE:
+            for o in classes:
+                self.leaky[e][o] = decay * self.leaky[e][o] + (1 - decay) * p[e][o]
+        for e in EVIDENCE:
+            for i in settings.integrations():
+                if i == "leaky":
+                    score = self.leaky[e]
+                else:
+                    w = int(i[1:])
+                    last = list(self.recent)[-w:]
+                    score = {o: sum(math.log(eps + r[e][o]) for r in last) for o in classes}
+                mine[f"{e}:{i}"].append(_named(score, label))
+        for i, copy in self.copies.items():
+            mine[f"belief_mix:{i}"].append(_named(copy.belief_values("mix"), label))
+            if self.n > 0:
+                for h in self.agent.model.histories:
+                    own = _named(copy.belief_values(h), label)
+                    tally_h = self.agree[f"smc{h}:{i}"]
+                    tally_h[0] += own == mine[f"smc{h}:{i}"][-1]
+                    tally_h[1] += 1
+        if step.t % settings.presentation_steps == 0:
+            self.progress(settings.presentation_steps)
+            if self.n > 0:
+                for m in self.methods:
+                    self.hits[m].append(mine[m])
 
 
 def _survival(latencies: list[int | None], steps: int) -> list[float]:

@@ -64,6 +64,7 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
+    finish,
     fmt,
     settings_dict,
     spread,
@@ -312,8 +313,8 @@ def _one_run(
         on_step=step, stop=stop,
     )  # fmt: skip
     step.finish()
-    agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    finish(agent, log)
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model
     return {

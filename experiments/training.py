@@ -1,8 +1,8 @@
 """Operant conditioning of the simulated pusher, in process (Maye & Engel, ICRA 2011, III-B-3).
 
-:func:`train_pusher` runs :class:`~adapters.sim.pusher.PusherWorld` with a
-:class:`~experiments.common.LoggedAgent` (the fold of its own events, deciding by the decision
-schema of Fig. 2 or another strategy, as the service does) and returns the figures of the
+:func:`train_pusher` runs :class:`~adapters.sim.pusher.PusherWorld` with an in-process agent
+(the fold of its own events, deciding by the decision schema of Fig. 2 or another strategy, as
+the service does) and returns the figures of the
 experiment: objects pushed per class and side, the share pushed to the correct side over time
 windows, when the exploitation phase starts for each class, and the SMC counts.
 :func:`train_pusher_seeds` repeats it over seeds and summarises.
@@ -33,9 +33,10 @@ Seeding: the world is reset with ``seed``; decisions come from ``Fold.act`` with
 decisions here, in ``sct experiment`` and under ``sct sim pusher``. The same seed gives the
 same figures.
 
-The agent is a :class:`~experiments.common.LoggedAgent`: by default one whose events stay in
-memory (nothing kept); the experiments of :mod:`experiments` pass one that writes its events
-to their log. ``on_step`` sees every step (:class:`StepRecord`) for figures of one's own.
+The loop is :func:`services.driver.drive`; the agent an
+:class:`~services.inprocess.InProcessBrain`: by default one whose events stay in memory
+(nothing kept); the experiments of :mod:`experiments` pass one that writes its events to their
+log. ``on_step`` sees every step (:class:`StepRecord`) for figures of one's own.
 
 Measured (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds, population sd;
 164 s on this 2-core machine)::
@@ -68,15 +69,15 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from sct_model import Decision, SMCModel, Strategy
+from sct_model import SMCModel, Strategy
 from sensorimotor.adapters.sim.pusher import PusherWorld
-from sensorimotor.adapters.world import Info
-from sensorimotor.experiments.common import EventLog, LoggedAgent
+from sensorimotor.experiments.common import AGENT, EventLog
+from sensorimotor.services.driver import Hook, RunReport, Step, drive, run_event
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = [
     "StepRecord",
@@ -88,19 +89,8 @@ __all__ = [
 
 Figures = dict[str, Any]
 
-
-@dataclass(frozen=True, slots=True)
-class StepRecord:
-    """One step of the training loop, for ``on_step``: step ``t`` (1-based) went from
-    ``s_before`` with ``info_before`` by ``decision`` to ``s`` with ``feedback`` and ``info``."""
-
-    t: int
-    s_before: int
-    info_before: Info
-    decision: Decision
-    s: int
-    feedback: int
-    info: Info
+StepRecord = Step
+"""One step of the training loop, for ``on_step`` (:class:`services.driver.Step`)."""
 
 
 def correct_sides(world: PusherWorld) -> dict[str, str]:
@@ -109,11 +99,10 @@ def correct_sides(world: PusherWorld) -> dict[str, str]:
 
 
 class _Window:
-    """Tallies of one window of steps."""
+    """Tallies of one window of steps: the steps' counts and the runs of rewards in a row."""
 
     def __init__(self) -> None:
-        self.pushes = self.correct = self.rewards = self.penalties = 0
-        self.modes: dict[str, int] = {}
+        self.counts = RunReport()
         self.run = self.longest_run = 0
         self.class_run: tuple[str | None, int] = (None, 0)
         self.longest_by_class: dict[str, int] = {}
@@ -131,15 +120,16 @@ class _Window:
         if label is not None:
             self.longest_by_class[label] = max(self.longest_by_class.get(label, 0), n)
 
-    def figures(self, end: int) -> Figures:
+    def figures(self, end: int, sides: dict[str, str]) -> Figures:
+        pushes, correct = self.counts.sorting(sides)
         return {
             "end": end,
-            "pushes": self.pushes,
-            "correct": self.correct,
-            "share": self.correct / self.pushes if self.pushes else None,
-            "rewards": self.rewards,
-            "penalties": self.penalties,
-            "modes": dict(self.modes),
+            "pushes": pushes,
+            "correct": correct,
+            "share": correct / pushes if pushes else None,
+            "rewards": self.counts.rewards,
+            "penalties": self.counts.penalties,
+            "modes": dict(self.counts.modes),
             "longest_reward_run": self.longest_run,
             "longest_reward_run_by_class": dict(self.longest_by_class),
         }
@@ -169,6 +159,52 @@ class _Exploitation:
             self.start_class_steps[label] = self.class_steps[label]
 
 
+class _Training(Hook):
+    """The figures of the training, step by step (module docstring)."""
+
+    def __init__(
+        self,
+        steps: int,
+        sides: dict[str, str],
+        window: int,
+        exploit: _Exploitation,
+        progress: Callable[[Figures], None] | None,
+        on_step: Callable[[Step], None] | None,
+        stop: Callable[[], bool] | None,
+    ) -> None:
+        self.steps, self.sides, self.window, self.exploit = steps, sides, window, exploit
+        self.progress, self.on_step, self.stop = progress, on_step, stop
+        self.windows: list[Figures] = []
+        self.tally = _Window()
+        self.pushes: list[tuple[int, bool]] = []  # (step, correct side)
+        self.done = steps
+        self.stopping = False
+
+    def deciding(self, t: int) -> bool:
+        return self.stopping
+
+    def observed(self, step: Step) -> None:
+        if self.on_step is not None:
+            self.on_step(step)
+        t, info = step.t, step.info
+        label = info["object"]
+        if label is not None:
+            self.exploit.observe(label, step.decision.mode == "reward", t)
+        self.tally.counts.count(step)
+        self.tally.reward_run(label, step.feedback)
+        pushed = info["pushed"]
+        if pushed is not None and pushed[0] in self.sides:
+            self.pushes.append((t, self.sides[pushed[0]] == pushed[1]))
+        stopping = self.stop is not None and self.stop()
+        if t % self.window == 0 or t == self.steps or stopping:
+            self.windows.append(self.tally.figures(t, self.sides))
+            if self.progress is not None:
+                self.progress(self.windows[-1])
+            self.tally = _Window()
+        if stopping:
+            self.done, self.stopping = t, True
+
+
 def train_pusher(
     steps: int,
     seed: int = 0,
@@ -180,9 +216,10 @@ def train_pusher(
     exploit_window: int = 1000,
     exploit_share: float = 0.5,
     progress: Callable[[Figures], None] | None = None,
-    agent: LoggedAgent | None = None,
-    on_step: Callable[[StepRecord], None] | None = None,
+    agent: InProcessBrain | None = None,
+    on_step: Callable[[Step], None] | None = None,
     stop: Callable[[], bool] | None = None,
+    hooks: Sequence[Hook] = (),
 ) -> Figures:
     """Train the pusher for ``steps`` steps from ``seed``; return the figures (module docstring).
 
@@ -191,11 +228,12 @@ def train_pusher(
     of Fig. 2) make the default agent. ``window``: steps
     per entry of ``windows``; ``progress`` is called with each entry as it is completed.
     ``exploit_window`` and ``exploit_share`` define the start of exploitation.
-    ``agent``: who decides and learns (default: a :class:`LoggedAgent` of run
+    ``agent``: who decides and learns (default: an :class:`InProcessBrain` of run
     ``train-s<seed>`` whose events stay in memory; when given, ``histories`` and ``strategy``
-    are unused). ``on_step`` is called with every step. ``stop``, asked after every step (after
-    ``on_step``), ends the run early when it says True: the figures are then those of the
-    steps run (``steps`` in them says how many).
+    are unused). ``on_step`` is called with every step; ``hooks`` go to the driver
+    (:func:`services.driver.drive`) before the training's own. ``stop``, asked after every
+    step (after ``on_step``), ends the run early when it says True: the figures are then those
+    of the steps run (``steps`` in them says how many).
     """
     if steps < 0 or window < 1 or exploit_window < 1:
         raise ValueError("steps must be >= 0, window and exploit_window >= 1")
@@ -204,63 +242,28 @@ def train_pusher(
     world = world if world is not None else PusherWorld()
     if agent is None:
         cfg = {"strategy": "schema" if strategy is None else strategy.name, "phase": "learn"}
-        agent = LoggedAgent(
-            EventLog(),
-            run=f"train-s{seed}",
-            world=world.name,
-            n_actions=world.n_actions,
-            n_sensors=world.n_sensors,
-            histories=histories,
-            seed=seed,
-            config=cfg,
-            strategy=strategy,
+        event = run_event(
+            world, run=f"train-s{seed}", agent=AGENT, seed=seed, histories=histories, config=cfg
         )
+        agent = InProcessBrain(EventLog().add, event, strategy=strategy)
     model = agent.model
     if (model.n_actions, model.n_sensors) != (world.n_actions, world.n_sensors):
         raise ValueError("the model's actions and sensor values do not match the world's")
-    sides = correct_sides(world)
-    s, info = world.reset(seed=seed)
-    agent.start(s, info)
-    windows: list[Figures] = []
-    tally = _Window()
     exploit = _Exploitation(exploit_window, exploit_share)
-    pushes: list[tuple[int, bool]] = []  # (step, correct side)
-    rewards = penalties = 0
-    done = steps
-    for t in range(1, steps + 1):
-        decision = agent.decide()  # within the mask of the observation, as the service does
-        s_before, info_before = s, info
-        s, feedback, info = world.step(decision.action)
-        agent.observe(decision, s, feedback, info)
-        if on_step is not None:
-            on_step(StepRecord(t, s_before, info_before, decision, s, feedback, info))
-        label = info["object"]
-        if label is not None:
-            exploit.observe(label, decision.mode == "reward", t)
-        tally.modes[decision.mode] = tally.modes.get(decision.mode, 0) + 1
-        tally.reward_run(label, feedback)
-        if feedback == 1:
-            rewards += 1
-            tally.rewards += 1
-        elif feedback == -1:
-            penalties += 1
-            tally.penalties += 1
-        if info["pushed"] is not None and info["pushed"][0] in sides:
-            pushed_label, side = info["pushed"]
-            ok = sides[pushed_label] == side
-            pushes.append((t, ok))
-            tally.pushes += 1
-            tally.correct += ok
-        stopping = stop is not None and stop()
-        if t % window == 0 or t == steps or stopping:
-            windows.append(tally.figures(t))
-            if progress is not None:
-                progress(windows[-1])
-            tally = _Window()
-        if stopping:
-            done = t
-            break
-    return _figures(world, model, done, seed, windows, exploit, pushes, rewards, penalties)
+    training = _Training(steps, correct_sides(world), window, exploit, progress, on_step, stop)
+    # decisions within the mask of the observation, as the service makes them
+    report = drive(world, agent, steps, [*hooks, training], seed=seed, raw=False)
+    return _figures(
+        world,
+        model,
+        training.done,
+        seed,
+        training.windows,
+        exploit,
+        training.pushes,
+        report.rewards,
+        report.penalties,
+    )
 
 
 def _figures(

@@ -46,14 +46,17 @@ import numpy as np
 
 from sct_model import BeliefConfig
 from sensorimotor.adapters.sim.twins import TWINS, TwinsWorld
+from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
-    LoggedAgent,
+    Frequencies,
     Progress,
     Results,
+    finish,
     fmt,
+    make_agent,
     paired_differences,
     settings_dict,
     spread,
@@ -61,6 +64,8 @@ from sensorimotor.experiments.common import (
     sub_seed,
     with_belief,
 )
+from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["TwinsSettings", "run_twins"]
 
@@ -101,128 +106,145 @@ class TwinsSettings:
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
 
 
-class _Frequencies:
-    """Per object: counts of s(t+1) and of (a(t), s(t+1)) over the learning steps."""
-
-    def __init__(self, n_actions: int, n_sensors: int) -> None:
-        self.shape = (n_actions, n_sensors)
-        self.counts: dict[str, np.ndarray] = {}
-
-    def add(self, label: str, a: int, s: int) -> None:
-        table = self.counts.setdefault(label, np.zeros(self.shape, dtype=np.int64))
-        table[a, s] += 1
-
-    def p_sensor(self, label: str, s: int) -> float:
-        table = self.counts.get(label)
-        if table is None:  # never met while learning: it predicts nothing
-            return 0.0
-        return float(table[:, s].sum() / table.sum())
-
-    def p_action(self, label: str, a: int, s: int) -> float:
-        table = self.counts.get(label)
-        if table is None:
-            return 0.0
-        n = table[a].sum()
-        return float(table[a, s] / n) if n else 0.0
-
-
 def _named(scores: dict[str, float], label: str, among: tuple[str, ...]) -> bool:
     mine = scores[label]
     return all(mine > scores[o] for o in among if o != label)
 
 
+class _Swaps(Hook):
+    """The learning phase's experimenter: counts each step's (a, s) for its object, and swaps
+    the object after every ``block`` steps (a random other one)."""
+
+    def __init__(self, world: TwinsWorld, freq: Frequencies, block: int, seed: int) -> None:
+        self.world, self.freq, self.block = world, freq, block
+        self.order = stream_rng(seed, ORDER_STREAM)
+
+    def stepped(self, step: Step) -> None:
+        self.freq.add(step.info["object"], step.decision.action, step.s)
+        if step.t % self.block == 0:  # the experimenter swaps the object after this step
+            others = [o for o in self.world.objects if o != step.info["object"]]
+            self.world.place_object(others[int(self.order.integers(len(others)))])
+
+
+class _Test(Hook):
+    """The test: the presentations, and each classifier's verdict at the marks."""
+
+    def __init__(
+        self,
+        agent: InProcessBrain,
+        world: TwinsWorld,
+        freq: Frequencies,
+        settings: TwinsSettings,
+        rng: np.random.Generator,
+        label: str,
+        progress: Progress,
+    ) -> None:
+        self.agent, self.world, self.freq, self.settings = agent, world, freq, settings
+        self.rng, self.label, self.progress = rng, label, progress
+        model = agent.model
+        self.mixed = model  # the copy with the mixture belief, made once obs(0) is in
+        self.methods = ("sensor", "action", *(f"smc{h}" for h in model.histories), "belief_mix")
+        self.agree = dict.fromkeys(model.histories, 0)
+        self.checked = 0
+        self.marks = {"score": settings.score_step - 1, "last": settings.presentation_steps - 1}
+        self.hits: dict[str, dict[str, dict[str, list[bool]]]] = {
+            m: {k: {"all": [], "pair": []} for k in self.marks} for m in self.methods
+        }
+        self.k = -1
+        self.recent: deque[dict[str, float]] = deque(maxlen=settings.window)
+
+    def started(self, s: int, info: Info) -> None:
+        model = self.agent.model
+        assert model.belief_config is not None
+        self.mixed = with_belief(
+            model, replace(model.belief_config, mixture=True, prior=self.settings.prior)
+        )
+        self.mixed.reset(s)
+
+    def deciding(self, t: int) -> None:
+        if t % self.settings.presentation_steps:
+            return
+        self.k += 1
+        if self.k > 0:
+            others = [o for o in self.world.objects if o != self.label]
+            self.label = others[int(self.rng.integers(len(others)))]
+            self.world.place_object(self.label)
+        self.agent.phase(f"present:{self.label}")
+        self.recent = deque(maxlen=self.settings.window)
+
+    def observed(self, step: Step) -> None:
+        objects, label, model, mixed = self.world.objects, self.label, self.agent.model, self.mixed
+        eps, a, s = self.settings.epsilon, step.decision.action, step.s
+        at = (step.t - 1) % self.settings.presentation_steps
+        mixed.step(a, s)  # unlabelled, as the agent's: read before counted
+        self.recent.append(
+            {
+                **{f"sensor:{o}": math.log(eps + self.freq.p_sensor(o, s)) for o in objects},
+                **{f"action:{o}": math.log(eps + self.freq.p_action(o, a, s)) for o in objects},
+            }
+        )
+        if at == self.settings.presentation_steps - 1:
+            self.progress(self.settings.presentation_steps)
+        if self.k == 0 or at not in self.marks.values():
+            return
+        scored: dict[str, dict[str, float]] = {
+            m: {o: sum(r[f"{m}:{o}"] for r in self.recent) for o in objects}
+            for m in ("sensor", "action")
+        }
+        for h in model.histories:
+            scored[f"smc{h}"] = {o: model.belief_values(h).get(o, 0.0) for o in objects}
+            own = {o: mixed.belief_values(h).get(o, 0.0) for o in objects}
+            self.agree[h] += _named(own, label, objects) == _named(
+                scored[f"smc{h}"], label, objects
+            )
+        scored["belief_mix"] = {o: mixed.belief_values("mix").get(o, 0.0) for o in objects}
+        self.checked += 1
+        for mark, mark_at in self.marks.items():
+            if at != mark_at:
+                continue
+            for m in self.methods:
+                self.hits[m][mark]["all"].append(_named(scored[m], label, objects))
+                self.hits[m][mark]["pair"].append(_named(scored[m], label, (label, PAIRS[label])))
+
+
 def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progress) -> Any:
     world = TwinsWorld(noise=settings.noise, resist=settings.resist)
     objects = world.objects
-    agent = LoggedAgent(
+    agent = make_agent(
         log,
+        world,
         run=f"{NAME}-s{seed}",
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=(1, 2, 3),
         seed=seed,
+        histories=(1, 2, 3),
         config={"strategy": "random", "phase": "learn", "experiment": NAME},
     )
-    order = stream_rng(seed, ORDER_STREAM)
-    freq = _Frequencies(world.n_actions, world.n_sensors)
-    s, info = world.reset(seed=seed)
-    agent.start(s, info)
-    for t in range(1, settings.learn_steps + 1):
-        decision = agent.decide()
-        s, feedback, info = world.step(decision.action)
-        freq.add(info["object"], decision.action, s)
-        if t % settings.block == 0:  # the experimenter swaps the object after this step
-            others = [o for o in objects if o != info["object"]]
-            world.place_object(others[int(order.integers(len(others)))])  # logged next step
-        agent.observe(decision, s, feedback, info)
+    freq = Frequencies(world.n_actions, world.n_sensors)
+    swaps = _Swaps(world, freq, settings.block, seed)
+    drive(world, agent, settings.learn_steps, [swaps], seed=seed, raw=False)
     progress(settings.learn_steps)
     rng = stream_rng(seed, TEST_STREAM)
-    agent.labelled = False
     agent.set_object(None)
     agent.phase("test")
     label = objects[int(rng.integers(len(objects)))]
-    s, info = world.reset(seed=sub_seed(seed, TEST_STREAM), options={"object": label})
-    agent.start(s, info)
+    test = _Test(agent, world, freq, settings, rng, label, progress)
+    drive(
+        world,
+        agent,
+        settings.presentations * settings.presentation_steps,
+        [test],
+        seed=sub_seed(seed, TEST_STREAM),
+        options={"object": label},
+        label=None,  # the truth stays out of the SMC sets
+        raw=False,
+    )
+    finish(agent, log)
     model = agent.model
-    assert model.belief_config is not None
-    mixed = with_belief(model, replace(model.belief_config, mixture=True, prior=settings.prior))
-    mixed.reset(s)
-    methods = ("sensor", "action", *(f"smc{h}" for h in model.histories), "belief_mix")
-    agree = dict.fromkeys(model.histories, 0)
-    checked = 0
-    marks = {"score": settings.score_step - 1, "last": settings.presentation_steps - 1}
-    hits: dict[str, dict[str, dict[str, list[bool]]]] = {
-        m: {k: {"all": [], "pair": []} for k in marks} for m in methods
-    }
-    eps = settings.epsilon
-    for k in range(settings.presentations):
-        if k > 0:
-            others = [o for o in objects if o != label]
-            label = others[int(rng.integers(len(others)))]
-            world.place_object(label)
-        agent.phase(f"present:{label}")
-        recent: deque[dict[str, float]] = deque(maxlen=settings.window)
-        for step in range(settings.presentation_steps):
-            decision = agent.decide()
-            s, feedback, info = world.step(decision.action)
-            agent.observe(decision, s, feedback, info)
-            mixed.step(decision.action, s)  # unlabelled, as the agent's: read before counted
-            recent.append(
-                {
-                    **{f"sensor:{o}": math.log(eps + freq.p_sensor(o, s)) for o in objects},
-                    **{
-                        f"action:{o}": math.log(eps + freq.p_action(o, decision.action, s))
-                        for o in objects
-                    },
-                }
-            )
-            if k == 0 or step not in marks.values():
-                continue
-            scored: dict[str, dict[str, float]] = {
-                m: {o: sum(r[f"{m}:{o}"] for r in recent) for o in objects}
-                for m in ("sensor", "action")
-            }
-            for h in model.histories:
-                scored[f"smc{h}"] = {o: model.belief_values(h).get(o, 0.0) for o in objects}
-                own = {o: mixed.belief_values(h).get(o, 0.0) for o in objects}
-                agree[h] += _named(own, label, objects) == _named(scored[f"smc{h}"], label, objects)
-            scored["belief_mix"] = {o: mixed.belief_values("mix").get(o, 0.0) for o in objects}
-            checked += 1
-            for mark, at in marks.items():
-                if step != at:
-                    continue
-                for m in methods:
-                    hits[m][mark]["all"].append(_named(scored[m], label, objects))
-                    hits[m][mark]["pair"].append(_named(scored[m], label, (label, PAIRS[label])))
-        progress(settings.presentation_steps)
-    agent.end()
     return {
         "seed": seed,
         "run": agent.run_id,
         "accuracy": {
             m: {mark: {w: float(np.mean(v)) for w, v in by.items()} for mark, by in per.items()}
-            for m, per in hits.items()
+            for m, per in test.hits.items()
         },
         "presentations": settings.presentations - 1,
         "sensor_share": {
@@ -231,7 +253,7 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
             if o in freq.counts
         },
         "smcs": {str(h): {o: model.n_smcs(h, o) for o in objects} for h in model.histories},
-        "check": {f"smc{h}": agree[h] / checked for h in model.histories},
+        "check": {f"smc{h}": test.agree[h] / test.checked for h in model.histories},
     }
 
 

@@ -1,13 +1,15 @@
-"""The thin bridge from a ``reset/step`` world to the bus: the world never knows about zenoh.
+"""The bus brain: a :class:`~services.driver.Brain` that is an SMC service on the far side of
+zenoh, so a ``reset/step`` world runs on the bus and never knows about it.
 
-``run_world`` publishes the run, then each observation with its object label and the world's
-action mask (so the service decides among the possible actions only), executes the action the
-service sends, and publishes the feedback of that step as a reward event naming it.
-An object the experimenter newly places is announced as an ``object`` event.  It stops after
-``steps`` steps, or when ``stop`` is set (SIGINT), and ends the run; it ends it too when it
-gives up waiting for the service (``LinkError``) or fails otherwise.
+:class:`BusBrain` publishes the run, then each observation with its object label and the world's
+action mask (so the service decides among the possible actions only), returns the action the
+service sends, and publishes the feedback of each step as a reward event naming it, and an
+object the experimenter newly places as an ``object`` event. :func:`run_world` drives a world
+with it (:func:`~services.driver.drive`) for ``steps`` steps, or until ``stop`` is set (SIGINT),
+and ends the run; it ends it too when it gives up waiting for the service (``LinkError``) or
+fails otherwise.
 
-Restarting with the same ``run`` id continues that run.  The rule: the bridge asks the
+Restarting with the same ``run`` id continues that run.  The rule: the brain asks the
 service where the run stands; a run the service does not know starts; a run it knows with the
 same world, sizes and history lengths continues, and since the world was reset its first
 observation (t = 0) starts the next episode of the same run (the context of the interrupted
@@ -20,13 +22,17 @@ from __future__ import annotations
 
 import threading
 import uuid
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import TracebackType
 from typing import Any
 
-from sct_model.events import ObsEvent, RunEvent, compact_mask
-from sensorimotor.adapters.world import World
+from sct_model.events import ObsEvent, RunEvent
+from sct_model.selection import Decision
+from sensorimotor.services.driver import DrivenWorld, Hook, OnStep, RunReport, drive, run_event
 from sensorimotor.services.link import AgentLink, LinkError
+
+__all__ = ["BridgeReport", "BusBrain", "RunRefused", "run_world"]
 
 
 class RunRefused(LinkError):
@@ -34,15 +40,9 @@ class RunRefused(LinkError):
 
 
 @dataclass
-class BridgeReport:
-    """What a bridged run did."""
+class BridgeReport(RunReport):
+    """What a run on the bus did: the steps' counts and the link's."""
 
-    run: str
-    steps: int = 0
-    rewards: int = 0
-    penalties: int = 0
-    modes: dict[str, int] = field(default_factory=dict)
-    pushed: dict[str, dict[str, int]] = field(default_factory=dict)
     retries: int = 0
     ended: bool = False
     """Whether the service confirmed the end of the run."""
@@ -50,76 +50,110 @@ class BridgeReport:
     """Where a restart continued an existing run: the episodes it had."""
 
 
+class BusBrain:
+    """The service's agent over ``link``: a brain for :func:`~services.driver.drive`.
+
+    A context manager: entering waits for the service and starts run ``run`` (or, with
+    ``resume``, continues it where the service has it: :attr:`continued_from`); leaving ends
+    it. An observation is published when its action is asked for (so the feedback and the
+    object of a step go out before the observation that completes it, as the service expects
+    them), and the last one when the run ends.
+    """
+
+    def __init__(self, link: AgentLink, run: RunEvent, *, resume: bool = False) -> None:
+        self.link, self.run = link, run
+        self.resume = resume
+        self.continued_from: int | None = None
+        self.ended = False
+        self._pending: ObsEvent | None = None
+
+    @property
+    def run_id(self) -> str:
+        return self.run.run
+
+    @property
+    def agent_id(self) -> str:
+        return self.run.agent
+
+    def __enter__(self) -> BusBrain:
+        self.link.wait_for_service()
+        if self.resume:
+            self.continued_from = _continues(self.link, self.run)
+        self.link.start(self.run, episodes=self.continued_from or 0)
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        try:
+            if exc_type is None:
+                self._flush()  # the last observation completes the last step
+        finally:
+            self.ended = self.link.end()
+
+    @property
+    def retries(self) -> int:
+        return self.link.resent
+
+    def _flush(self) -> None:
+        if self._pending is not None:
+            obs, self._pending = self._pending, None
+            self.link.observe(obs)  # its action is never executed
+
+    def observe(self, obs: ObsEvent) -> None:
+        self._flush()
+        self._pending = obs
+
+    def decide(self) -> Decision:
+        obs, self._pending = self._pending, None
+        if obs is None:
+            raise RuntimeError("decide() before an observation")
+        action = self.link.observe(obs)
+        return Decision(action.a, action.mode)
+
+    def reward(self, t: int, value: int) -> None:
+        self.link.reward(t, value)
+
+    def place(self, t: int, label: str) -> None:
+        self.link.place(t, label)
+
+
 def run_world(
-    world: World,
+    world: DrivenWorld,
     link: AgentLink,
     *,
     steps: int,
     seed: int = 0,
     run: str | None = None,
-    histories: tuple[int, ...] = (1, 2, 3),
+    histories: Sequence[int] = (1, 2, 3),
     config: dict[str, Any] | None = None,
     stop: threading.Event | None = None,
     on_step: Callable[[int, dict[str, Any]], None] | None = None,
+    hooks: Sequence[Hook] = (),
 ) -> BridgeReport:
-    """Drive ``world`` for ``steps`` steps with the actions the service sends over ``link``."""
+    """Drive ``world`` for ``steps`` steps with the actions the service sends over ``link``.
+
+    ``run``: the run id (a new one if None; a given one continues that run where the service
+    has it, see the module docstring). ``on_step`` is called with the steps done and the
+    step's info after every step; ``hooks`` go to :func:`~services.driver.drive`."""
     run_id = run or f"{world.name}-{uuid.uuid4().hex[:8]}"
-    report = BridgeReport(run_id)
-    agent = link.agent
-    link.wait_for_service()
-    event = RunEvent(
-        run=run_id,
-        agent=agent,
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=histories,
-        seed=seed,
-        config=dict(config or {}),
+    event = run_event(
+        world, run=run_id, agent=link.agent, seed=seed, histories=histories, config=config
     )
-    if run is not None:
-        report.continued_from = _continues(link, event)
-    link.start(event, episodes=report.continued_from or 0)
-    s, info = world.reset(seed=seed)
-    t = 0
-    try:
-        while t < steps and not (stop is not None and stop.is_set()):
-            action = link.observe(_obs(run_id, agent, t, s, info))
-            report.modes[action.mode] = report.modes.get(action.mode, 0) + 1
-            s, feedback, info = world.step(action.a)
-            if feedback:
-                link.reward(t, feedback)
-                report.rewards += feedback == 1
-                report.penalties += feedback == -1
-            if info.get("placed") is not None:
-                link.place(t + 1, info["placed"])
-            pushed = info.get("pushed")
-            if pushed is not None:
-                label, side = pushed
-                sides = report.pushed.setdefault(label, {"left": 0, "right": 0})
-                sides[side] += 1
-            t += 1
-            report.steps = t
-            if on_step is not None:
-                on_step(t, info)
-        # the last observation completes the last step (its action is never executed)
-        link.observe(_obs(run_id, agent, t, s, info))
-    finally:
-        report.ended = link.end()
-        report.retries = link.resent
-    return report
-
-
-def _obs(run: str, agent: str, t: int, s: int, info: dict[str, Any]) -> ObsEvent:
-    """Observation s(t) with the world's object label, raw values and action mask."""
-    return ObsEvent(
-        run=run,
-        agent=agent,
-        t=t,
-        s=s,
-        object=info.get("object"),
-        raw=_raw(info),
-        mask=compact_mask(info.get("action_mask")),
+    every = [*hooks]
+    if on_step is not None:
+        call = on_step
+        every.append(OnStep(lambda step: call(step.t, step.info)))
+    with BusBrain(link, event, resume=run is not None) as brain:
+        counted = drive(world, brain, steps, every, seed=seed, stop=stop)
+    return BridgeReport(
+        **vars(counted),
+        retries=brain.retries,
+        ended=brain.ended,
+        continued_from=brain.continued_from,
     )
 
 
@@ -150,8 +184,3 @@ def _continues(link: AgentLink, event: RunEvent) -> int | None:
                 "or a new --run"
             )
     return int(state.get("episodes", 0))
-
-
-def _raw(info: dict[str, Any]) -> tuple[float | None, ...] | None:
-    raw = info.get("raw")
-    return None if raw is None else tuple(float(x) for x in raw)

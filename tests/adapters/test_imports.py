@@ -44,6 +44,21 @@ HARNESSES = {
 }
 """Experiment harnesses: where a world meets the model, in process (never the bus)."""
 
+SERVICES = ADAPTERS.parent / "services"
+IN_PROCESS = {"sensorimotor.services.driver", "sensorimotor.services.inprocess"}
+"""The modules of services/ an experiment may use: the driver and the agent in this process."""
+
+
+def imported_modules(path: Path) -> set[str]:
+    """The modules a file imports by name (``from a.b import c``: ``a.b``)."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
 
 def test_worlds_know_nothing_of_the_model_or_the_bus() -> None:
     """The worlds are plain reset/step programs; only the bridge speaks the protocol."""
@@ -54,8 +69,31 @@ def test_worlds_know_nothing_of_the_model_or_the_bus() -> None:
         assert not top_level_imports(path) & {"sct_model", "services", "zenoh", "store"}, path
 
 
-def test_harnesses_use_the_model_but_not_the_bus() -> None:
+def test_no_adapter_imports_the_bus() -> None:
+    """Every world, the robot included, is a plain program: the bus brain lives in services."""
+    files = sorted(ADAPTERS.rglob("*.py"))
+    assert len(files) >= 20
+    for path in files:
+        assert not top_level_imports(path) & {"services", "zenoh", "store"}, path
+
+
+def test_harnesses_use_the_model_and_the_driver_but_not_the_bus() -> None:
+    experiments = sorted(EXPERIMENTS.glob("*.py"))
     for path in HARNESSES:
+        assert "sct_model" in top_level_imports(path), path
+    for path in experiments:
         imported = top_level_imports(path)
-        assert "sct_model" in imported, path
-        assert not imported & {"services", "zenoh", "store"}, path
+        assert not imported & {"zenoh", "store"}, path
+        services = {m for m in imported_modules(path) if m.startswith("sensorimotor.services")}
+        assert services <= IN_PROCESS, (path, services - IN_PROCESS)
+    for name in IN_PROCESS:  # and what they import is no bus either
+        path = SERVICES / f"{name.rsplit('.', 1)[1]}.py"
+        assert top_level_imports(path) <= {
+            "__future__",
+            "collections",
+            "dataclasses",
+            "threading",
+            "typing",
+            "sct_model",
+            "services",
+        }, path

@@ -106,7 +106,7 @@ def test_from_the_bus_like_z_sub(session: zenoh.Session) -> None:
 def test_from_the_bus_it_shows_a_run_as_it_goes(session: zenoh.Session, tmp_path: Path) -> None:
     """Against a real service and adapter: the run, its observations and the service's
     actions go by (before, it listened on a key nothing publishes and printed nothing)."""
-    from sensorimotor.adapters.bridge import run_world
+    from sensorimotor.services.bridge import run_world
     from sensorimotor.services.link import AgentLink
     from sensorimotor.services.service import SMCService
     from tests.services.toy import ToyWorld

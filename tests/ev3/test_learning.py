@@ -10,9 +10,9 @@ import zenoh
 
 from sct_model import Fold
 from sct_model.events import ObjectEvent, ObsEvent, RewardEvent
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder

@@ -16,7 +16,6 @@ import pytest
 import zenoh
 
 from sct_model.events import ObsEvent
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.ev3.check import check_robot
 from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.fake import FakeBrick
@@ -26,6 +25,7 @@ from sensorimotor.adapters.ev3.transport import (
     BrickConnectionError,
     open_channel,
 )
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from tests.services.toy import ToyWorld

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from sct_model import Fold
-from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.ownership import owners

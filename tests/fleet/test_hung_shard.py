@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from sct_model.events import EndEvent
-from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.ownership import owners

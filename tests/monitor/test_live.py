@@ -12,7 +12,6 @@ import zenoh
 from rich.console import Console
 
 import sensorimotor.cli.monitor as monitor_cli
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.sim.pusher import PUSHER_ACTIONS, PusherWorld
 from sensorimotor.cli.monitor import monitor_settings
 from sensorimotor.cli.monitor.keys import KeyReader
@@ -20,6 +19,7 @@ from sensorimotor.cli.monitor.live import LiveFeed, run
 from sensorimotor.cli.monitor.live import main as live_main
 from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.services import protocol
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService

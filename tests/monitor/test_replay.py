@@ -11,12 +11,12 @@ from rich.console import Console
 
 import sensorimotor.cli.monitor as monitor_cli
 from sct_model.events import ActionEvent, ObsEvent
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.sim.pusher import PUSHER_ACTIONS, PusherWorld
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.replay import Player, final_state
 from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService

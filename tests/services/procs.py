@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.daemon import ServeSettings, main
 from sensorimotor.services.link import AgentLink

@@ -7,9 +7,9 @@ import pytest
 import zenoh
 
 from sct_model.events import Event, ObsEvent, RunEvent
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.cli.main import main as sct
 from sensorimotor.services import protocol
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder

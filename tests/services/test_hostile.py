@@ -26,8 +26,8 @@ from sct_model.events import (
     RunEvent,
     event_to_dict,
 )
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services import protocol
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.limits import Limits
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService

@@ -16,8 +16,8 @@ import pytest
 import zenoh
 
 from sct_model.events import ObsEvent, RewardEvent, RunEvent
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services import protocol
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusError, BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService

@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from sct_model.events import ActionEvent, ObsEvent, RunEvent
-from sensorimotor.adapters.bridge import BridgeReport, RunRefused, run_world
+from sensorimotor.services.bridge import BridgeReport, RunRefused, run_world
 from sensorimotor.services.limits import Limits
 from sensorimotor.services.link import AgentLink, LinkError
 from sensorimotor.services.parking import LogParking

@@ -10,8 +10,8 @@ import zenoh
 
 from sct_model import Fold
 from sct_model.events import ObsEvent, RewardEvent, RunEvent
-from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services import protocol
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.link import AgentLink, LinkError
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder

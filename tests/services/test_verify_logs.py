@@ -100,10 +100,10 @@ def test_sct_demo_logs_verify(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 
 
 def test_the_same_seed_decides_alike_under_sct_sim_and_in_process(session: zenoh.Session) -> None:
-    from sensorimotor.adapters.bridge import run_world
     from sensorimotor.adapters.sim.pusher import PusherWorld
-    from sensorimotor.experiments.common import EventLog, LoggedAgent
+    from sensorimotor.experiments.common import EventLog, make_agent
     from sensorimotor.experiments.training import train_pusher
+    from sensorimotor.services.bridge import run_world
 
     steps, seed = 150, 7
     recorder = InMemoryRecorder()
@@ -115,15 +115,7 @@ def test_the_same_seed_decides_alike_under_sct_sim_and_in_process(session: zenoh
     on_bus = [(e.t, e.a, e.mode) for e in logged if isinstance(e, ActionEvent)]
     world = PusherWorld()
     memory = EventLog(keep=True)
-    agent = LoggedAgent(
-        memory,
-        run="inproc",
-        world=world.name,
-        n_actions=world.n_actions,
-        n_sensors=world.n_sensors,
-        histories=(1, 2, 3),
-        seed=seed,
-    )
+    agent = make_agent(memory, world, run="inproc", seed=seed, histories=(1, 2, 3))
     train_pusher(steps, seed, world=world, agent=agent)
     in_process = [(e.t, e.a, e.mode) for e in memory.events if isinstance(e, ActionEvent)]
     assert len(in_process) == steps and on_bus[:steps] == in_process
