@@ -120,8 +120,9 @@ class _Window:
         if label is not None:
             self.longest_by_class[label] = max(self.longest_by_class.get(label, 0), n)
 
-    def figures(self, end: int, sides: dict[str, str]) -> Figures:
-        pushes, correct = self.counts.sorting(sides)
+    def figures(self, end: int, sides: dict[str, str] | None = None) -> Figures:
+        """The window's figures; pushes count the classes with a side in ``sides``."""
+        pushes, correct = self.counts.sorting(sides or {})
         return {
             "end": end,
             "pushes": pushes,
