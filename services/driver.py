@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from sct_model.events import ObsEvent, RunEvent, compact_mask
 from sct_model.selection import Decision
@@ -82,8 +82,7 @@ class Brain(Protocol):
         """The experimenter put object ``label`` in front of the agent at t."""
 
 
-@dataclass(frozen=True, slots=True)
-class Step:
+class Step(NamedTuple):
     """One step, for hooks: the ``t``-th step of the drive (1-based) went from ``s_before``
     with ``info_before`` by ``decision`` to ``s`` with ``feedback`` and ``info``."""
 
@@ -139,14 +138,17 @@ class RunReport:
 
     def count(self, step: Step) -> None:
         """Count one step."""
+        self.add(step.decision.mode, step.feedback, step.info.get("pushed"))
+
+    def add(self, mode: str, feedback: int, pushed: tuple[str, str] | None) -> None:
+        """Count a step decided in ``mode`` that gave ``feedback`` and pushed ``pushed``
+        (label, side) away, if anything."""
         self.steps += 1
-        mode = step.decision.mode
         self.modes[mode] = self.modes.get(mode, 0) + 1
-        if step.feedback == 1:
+        if feedback == 1:
             self.rewards += 1
-        elif step.feedback == -1:
+        elif feedback == -1:
             self.penalties += 1
-        pushed = step.info.get("pushed")
         if pushed is not None:
             label, side = pushed
             sides = self.pushed.setdefault(label, {"left": 0, "right": 0})
@@ -232,6 +234,11 @@ def drive(
     ``stop`` is set or a hook's :meth:`Hook.deciding` says so.
     """
     report = RunReport(brain.run_id)
+    # only the hook points a hook fills in are called, step after step
+    deciding = [h.deciding for h in hooks if type(h).deciding is not Hook.deciding]
+    stepped = [h.stepped for h in hooks if type(h).stepped is not Hook.stepped]
+    observed = [h.observed for h in hooks if type(h).observed is not Hook.observed]
+    hooked = bool(stepped or observed)
     s, info = world.reset(seed=seed, options=options)
     first = None if label is None else label(None, info)
     brain.observe(observation(brain, 0, s, info, first, raw))
@@ -239,13 +246,14 @@ def drive(
         hook.started(s, info)
     t = 0
     while t < steps and not (stop is not None and stop.is_set()):
-        if any([hook.deciding(t) for hook in hooks]):
+        if deciding and any([ask(t) for ask in deciding]):
             break
         decision = brain.decide()
         s_next, feedback, after = world.step(decision.action)
-        step = Step(t + 1, s, info, decision, s_next, feedback, after)
-        for hook in hooks:
-            hook.stepped(step)
+        if hooked:  # a step record only for hooks that read it
+            step = Step(t + 1, s, info, decision, s_next, feedback, after)
+            for call in stepped:
+                call(step)
         if feedback:
             brain.reward(t, feedback)
         t += 1
@@ -256,8 +264,9 @@ def drive(
             placed = after.get("placed")
             if placed is not None:
                 brain.place(t, placed)
-        report.count(step)
-        for hook in hooks:
-            hook.observed(step)
+        report.add(decision.mode, feedback, after.get("pushed"))
+        if hooked:
+            for call in observed:
+                call(step)
         s, info = s_next, after
     return report
