@@ -8,10 +8,11 @@ issue 16's studies: :mod:`.baselines` (plain learners on the same task), :mod:`.
 the object), :mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.prediction` (log-loss
 per h and a mixture over h), :mod:`.sensitivity` (what moves Fig. 6's can/box ratio: the
 exploitation criterion and the world's parameters).
-:mod:`.common` has the logged agent, seeds and statistics, :mod:`.pusher` the pusher's worlds
-and tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
-harnesses: they run a world and the model in one loop and never touch the bus or the store
-(the caller passes a sink for the events).
+:mod:`.common` has the event log, the agent, seeds and statistics, :mod:`.pusher` the
+pusher's worlds and tallies, :mod:`.plots` the figures (the only matplotlib importer). These
+are experiment harnesses: they run a world and the model in one loop
+(:func:`services.driver.drive`, the agent in this process) and never touch the bus or the
+store (the caller passes a sink for the events).
 """
 
 from __future__ import annotations

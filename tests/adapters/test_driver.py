@@ -53,9 +53,7 @@ def test_the_events_come_in_the_services_order_and_fold() -> None:
     # every step: action(t), then reward(t) if any, obs(t+1), object(t+1) if one was put down
     t = 0
     for e in events[2:]:
-        if isinstance(e, ActionEvent):
-            assert e.t == t
-        elif isinstance(e, RewardEvent):
+        if isinstance(e, ActionEvent | RewardEvent):
             assert e.t == t
         elif isinstance(e, ObsEvent):
             t += 1
@@ -196,3 +194,60 @@ def test_a_resumed_agent_goes_on_where_the_fold_stands() -> None:
 
 def test_report_defaults() -> None:
     assert RunReport().sorting({"can": "right"}) == (0, 0)
+
+
+class Swaps(Hook):
+    """The experimenter puts another object down every 9 steps."""
+
+    def __init__(self, world: TwinsWorld) -> None:
+        self.world = world
+
+    def stepped(self, step: Step) -> None:
+        if step.t % 9 == 0:
+            self.world.place_object(next(o for o in self.world.objects if o != step.info["object"]))
+
+
+def test_the_bus_brain_and_the_agent_here_write_the_same_log() -> None:
+    """The same world, seed and hooks through the service over zenoh and in this process give
+    the same events, object events included: the bus's observations carry the raw readings,
+    the service decides on the last observation too, and on the bus the object put down before
+    step t+1 goes out before obs(t+1), where the agent here logs it after (as both did before
+    the one driver)."""
+    from dataclasses import replace
+
+    from sensorimotor.services.bridge import run_world
+    from sensorimotor.services.bus import BusSettings, open_session
+    from sensorimotor.services.link import AgentLink
+    from sensorimotor.services.service import SMCService
+    from sensorimotor.store.recorder import InMemoryRecorder
+
+    steps, seed = 60, 4
+    recorder = InMemoryRecorder()
+    world = TwinsWorld()
+    with (
+        open_session(BusSettings()) as session,
+        SMCService(session, recorder, service_id="same", spin_s=0) as service,
+    ):
+        with AgentLink(session, "a", spin_s=0) as link:
+            report = run_world(world, link, steps=steps, seed=seed, run="r", hooks=[Swaps(world)])
+        assert service.wait_idle()
+    assert report.steps == steps and report.ended
+    on_bus = [s.event for s in recorder.read()]
+    here: list[Event] = []
+    world = TwinsWorld()
+    agent = InProcessBrain(here.append, run_event(world, run="r", agent="a", seed=seed))
+    counted = drive(world, agent, steps, [Swaps(world)], seed=seed, raw=False)
+    agent.end()
+    assert any(isinstance(e, ObjectEvent) for e in here)
+    bus = [replace(e, raw=None) if isinstance(e, ObsEvent) else e for e in on_bus]
+    assert isinstance(bus[-2], ActionEvent) and bus[-2].t == steps  # decided, never executed
+    del bus[-2]
+    for i in range(len(bus) - 1):  # object(t+1) after obs(t+1), as the agent here logs them
+        if isinstance(bus[i], ObjectEvent) and isinstance(bus[i + 1], ObsEvent):
+            bus[i], bus[i + 1] = bus[i + 1], bus[i]
+    assert bus == here
+    assert (report.rewards, report.penalties, report.modes) == (
+        counted.rewards,
+        counted.penalties,
+        counted.modes,
+    )
