@@ -55,9 +55,9 @@ class BusBrain:
 
     A context manager: entering waits for the service and starts run ``run`` (or, with
     ``resume``, continues it where the service has it: :attr:`continued_from`); leaving ends
-    it. An observation is published when its action is asked for (so the feedback and the
-    object of a step go out before the observation that completes it, as the service expects
-    them), and the last one when the run ends.
+    it. An observation is published when its action is asked for, so the feedback of a step and
+    the object put down after it go out before the observation that completes it (the order
+    the bridge always had), and the last one when the run ends (not when it fails).
     """
 
     def __init__(self, link: AgentLink, run: RunEvent, *, resume: bool = False) -> None:
