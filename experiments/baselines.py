@@ -44,7 +44,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -167,7 +166,7 @@ def _one(job: _Job) -> tuple[dict[str, Any], list[Event]]:
     )
     tally = PushTally(correct_sides(world))
     train_pusher(job.steps, job.seed, world=world, agent=agent, on_step=tally)
-    finish(agent, log)
+    agent.end()
     acc = accuracy(tally.pushes, job.steps - job.eval_steps)
     return {
         "seed": job.seed,

@@ -36,7 +36,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -204,7 +203,7 @@ def _one_run(
         classes=setup.classes,
         progress=progress,
     )
-    finish(agent, log)
+    agent.end()
     scores = score_presentations(test, cond.histories)
     return {
         "seed": seed,

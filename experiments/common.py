@@ -41,7 +41,6 @@ __all__ = [
     "Frequencies",
     "Progress",
     "Results",
-    "finish",
     "fmt",
     "make_agent",
     "paired_differences",
@@ -119,18 +118,13 @@ def make_agent(
     strategy: Strategy | None = None,
     belief: BeliefConfig | None = BeliefConfig(),  # noqa: B008 - frozen, immutable
 ) -> InProcessBrain:
-    """The agent of run ``run`` in ``world``, writing its events to ``log`` (``config`` goes
-    into the run event; ``strategy``, when given, is the object that decides)."""
+    """The agent of run ``run`` in ``world``, writing its events to ``log``, which it flushes
+    when the run ends (``config`` goes into the run event; ``strategy``, when given, is the
+    object that decides)."""
     event = run_event(
         world, run=run, agent=AGENT, seed=seed, histories=histories, config=dict(config or {})
     )
-    return InProcessBrain(log.add, event, strategy=strategy, belief=belief)
-
-
-def finish(agent: InProcessBrain, log: EventLog) -> None:
-    """End ``agent``'s run and hand the log's pending events to its sink."""
-    agent.end()
-    log.flush()
+    return InProcessBrain(log.add, event, strategy=strategy, belief=belief, flush=log.flush)
 
 
 def sub_seed(seed: int, stream: int) -> int:

@@ -55,7 +55,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     make_agent,
     settings_dict,
@@ -353,7 +352,7 @@ def _one_seed(
     follow = _follow(agent, world, settings, seed, 2, progress)
     agent.phase("baseline", RandomExploration.name)
     baseline = _follow(agent, world, settings, seed, 3, progress)
-    finish(agent, log)
+    agent.end()
     verify = agent.verify_share(log.events)
     del log.events[first:]
     return {

@@ -39,7 +39,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -135,7 +134,7 @@ def _one_seed(
     step = counted(tally, progress)
     train_pusher(settings.steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
-    finish(agent, log)
+    agent.end()
     verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model

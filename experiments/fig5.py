@@ -44,7 +44,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -233,7 +232,7 @@ def _one_seed(
         classes=setup.classes,
         progress=progress,
     )
-    finish(agent, log)
+    agent.end()
     verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     scores = score_presentations(test, settings.histories)

@@ -35,7 +35,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -114,7 +113,7 @@ def _one_seed(
         settings.steps, seed, world=world, agent=agent, window=settings.window, on_step=step
     )
     step.finish()
-    finish(agent, log)
+    agent.end()
     verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model

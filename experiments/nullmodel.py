@@ -33,7 +33,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     make_agent,
     settings_dict,
@@ -131,7 +130,7 @@ def _one_seed(log: EventLog, settings: NullSettings, seed: int, progress: Progre
     )
     steps = _Steps()
     drive(world, agent, settings.explore_steps, [steps], seed=seed, label=_label, raw=False)
-    finish(agent, log)
+    agent.end()
     progress(settings.explore_steps)
     S, A, L = (np.array(x, dtype=np.int64) for x in (steps.sensors, steps.actions, steps.labels))
     nS, nA = world.n_sensors, world.n_actions

@@ -46,7 +46,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -130,7 +129,7 @@ def _one_seed(
     steps = settings.learn_steps + settings.test_steps
     train_pusher(steps, seed, world=world, agent=agent, on_step=step, hooks=[Predictions()])
     step.finish()
-    finish(agent, log)
+    agent.end()
     bits = {k: v / tested for k, v in loss.items()}
     best = min(bits[f"h{h}"] for h in model.histories)
     return {

@@ -63,7 +63,6 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
-    finish,
     fmt,
     paired_differences,
     settings_dict,
@@ -191,7 +190,7 @@ def _one_seed(
         label=None,  # the truth stays out of the SMC sets
         raw=False,
     )
-    finish(agent, log)
+    agent.end()
     out: dict[str, Any] = {}
     for m in test.methods:
         lat = [_latency(h) for h in test.hits[m]]

@@ -64,7 +64,6 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
-    finish,
     fmt,
     settings_dict,
     spread,
@@ -313,7 +312,7 @@ def _one_run(
         on_step=step, stop=stop,
     )  # fmt: skip
     step.finish()
-    finish(agent, log)
+    agent.end()
     verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model

@@ -54,7 +54,6 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
-    finish,
     fmt,
     make_agent,
     paired_differences,
@@ -237,7 +236,7 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
         label=None,  # the truth stays out of the SMC sets
         raw=False,
     )
-    finish(agent, log)
+    agent.end()
     model = agent.model
     return {
         "seed": seed,

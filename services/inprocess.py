@@ -39,7 +39,8 @@ class InProcessBrain:
     run's config. A strategy whose name is not in :data:`sct_model.STRATEGIES` (one an
     experiment brings along) is logged under its name, but the fold here starts from the
     schema and then takes the object: a fold elsewhere (``sct replay``) needs the name
-    registered. ``belief``: the model's belief setting (None: no belief).
+    registered. ``belief``: the model's belief setting (None: no belief). ``flush``, if
+    given, is called when the run ends (a log that batches: ``EventLog.flush``).
     """
 
     def __init__(
@@ -49,10 +50,11 @@ class InProcessBrain:
         *,
         strategy: Strategy | None = None,
         belief: BeliefConfig | None = BeliefConfig(),  # noqa: B008 - frozen, immutable
+        flush: Callable[[], object] | None = None,
     ) -> None:
         if strategy is not None:
             run = replace(run, config={**run.config, "strategy": strategy.name})
-        self.emit = emit
+        self.emit, self.flush = emit, flush
         self.fold = Fold(belief=belief)
         self.run_id, self.agent_id = run.run, run.agent
         self._strategy = strategy
@@ -69,6 +71,7 @@ class InProcessBrain:
         demo's recognition test) decides and learns as the run's agent would."""
         self = cls.__new__(cls)
         self.emit, self.fold = emit, fold
+        self.flush = None
         self.run_id, self.agent_id = run, agent
         self._strategy = None
         self.state = fold.state(run, agent)
@@ -135,7 +138,10 @@ class InProcessBrain:
         )
 
     def end(self) -> None:
+        """The run ends; the sink is flushed."""
         self._take(EndEvent(run=self.run_id, agent=self.agent_id))
+        if self.flush is not None:
+            self.flush()
 
     def verify_share(self, events: Iterable[Event]) -> float:
         """Refold this run's events of ``events`` with decision checking; the share of the

@@ -6,7 +6,7 @@ import pytest
 
 from sct_model.events import ActionEvent, EndEvent, ObsEvent, RunEvent
 from sensorimotor.adapters.sim.twins import TwinsWorld
-from sensorimotor.experiments.common import EventLog, Frequencies, finish, make_agent
+from sensorimotor.experiments.common import EventLog, Frequencies, make_agent
 from sensorimotor.services.driver import drive
 
 
@@ -28,7 +28,7 @@ def test_the_agent_logs_its_run_in_batches_and_ends_it() -> None:
     world = TwinsWorld()
     agent = make_agent(log, world, run="t-s1", seed=1, histories=(1, 2), config={"x": 1})
     drive(world, agent, 40, seed=1, raw=False)
-    finish(agent, log)
+    agent.end()
     events = [e for batch in batches for e in batch]
     assert events == log.events and len(batches) >= 2
     run = events[0]
