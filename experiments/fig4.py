@@ -135,7 +135,7 @@ def _one_seed(
     train_pusher(settings.steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
     agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model
     return {

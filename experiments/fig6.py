@@ -114,7 +114,7 @@ def _one_seed(
     )
     step.finish()
     agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model
     labels = list(figures["correct_side"])

@@ -313,7 +313,7 @@ def _one_run(
     )  # fmt: skip
     step.finish()
     agent.end()
-    verify = agent.verify_share() if settings.verify else None
+    verify = agent.verify_share(log.events) if settings.verify else None
     del log.events[first:]
     model = agent.model
     return {
