@@ -181,7 +181,7 @@ def test_a_resumed_agent_goes_on_where_the_fold_stands() -> None:
     agent.end()
     assert isinstance(events[-1], EndEvent)
     more: list[Event] = []
-    again = InProcessBrain.resume(more.append, Fold.restore(agent.fold.snapshot()), "r", "a")
+    again = InProcessBrain.resume(more.append, agent.fold.copy(), "r", "a")
     report = drive(world, again, 20, seed=2)
     assert report.steps == 20 and isinstance(more[0], ObsEvent) and more[0].t == 0
     assert again.model.total_steps == agent.model.total_steps + 20
