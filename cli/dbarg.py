@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
+from sensorimotor.cli.errors import UsageError, damage
 from sensorimotor.store.engine import DEFAULT_DB, ENV_DB
 
 
@@ -26,3 +27,17 @@ def db_value(args: argparse.Namespace) -> str:
     """The ``--db`` value given, else ``$SCT_DB``, else ``sct.db``."""
     value = getattr(args, "db", None)
     return str(value or os.environ.get(ENV_DB) or DEFAULT_DB)
+
+
+def refuse_damaged(db: str | None) -> None:
+    """Refuse a SQLite log with damaged pages before a writer (``sct serve``, ``sct demo``)
+    writes into it: SQLite's quick_check, read-only (a missing file is a new log; a server
+    database is the server's to check)."""
+    found = damage(db or os.environ.get(ENV_DB) or DEFAULT_DB)
+    if found is not None:
+        where, why = found
+        raise UsageError(
+            f"the log {where} is damaged (SQLite's check says: {why}); nothing was written. "
+            "Restore it from a copy, or export what is readable with `sct log export --upto "
+            "SEQ` and import that into a new log"
+        )

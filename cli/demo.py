@@ -26,9 +26,11 @@ from rich.table import Table
 from sct_model.fold import Fold
 from sensorimotor.adapters.bridge import BridgeReport, run_world
 from sensorimotor.adapters.sim.pusher import PusherWorld
+from sensorimotor.cli.dbarg import refuse_damaged
 from sensorimotor.cli.monitor.live import LiveFeed
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
+from sensorimotor.cli.numbers import integer_in
 from sensorimotor.experiments.common import EventLog, LoggedAgent
 from sensorimotor.experiments.fig5 import recognition_test, score_presentations
 from sensorimotor.experiments.pusher import PushTally, accuracy
@@ -93,6 +95,14 @@ def _main(
 ) -> dict[str, Any]:
     with SqlLog.open(db) as log:
         resumed = replay(log, progress=False).fold
+        earlier = sorted({run for run, _agent in resumed.agents})
+        if earlier:  # a demo run before: say what this one does with the log
+            shown = ", ".join(earlier[:3]) + (", ..." if len(earlier) > 3 else "")
+            console.print(
+                f"{log.where} holds {len(earlier)} earlier run(s) ({shown}); this demo adds "
+                f"run {run_id} to it, learning from nothing (--db NEW.db for a log of its own)",
+                style="yellow",
+            )
         with (
             open_session(BusSettings()) as session,
             # one session, one process: hand messages over without polling (polling pays
@@ -158,7 +168,8 @@ def _main(
         f"recognition: belief at h={model.histories[-1]} names the presented object after 10 "
         f"steps in {recognised:.0%} of 20 presentations (Fig. 5's test, on a copy of the agent)"
     )
-    console.print(f"log: {where}   replay it: sct replay --db {db} --verify")
+    again = f" --run {run_id}" if earlier else ""
+    console.print(f"log: {where}   replay it: sct replay --db {db}{again} --verify")
     return {
         "run": run_id,
         "steps": report.steps,
@@ -273,13 +284,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--steps", type=int, default=60_000, help="learning steps (default 60000)")
-    p.add_argument("--seed", type=int, default=0, help="world and decision seed (default 0)")
-    p.add_argument("--db", default="sct.db", help="the log (default: sct.db here)")
+    p.add_argument(
+        "--steps", type=integer_in("steps", 1), default=60_000, help="learning steps (60000)"
+    )
+    p.add_argument(
+        "--seed", type=integer_in("seed", 0), default=0, help="world and decision seed (0)"
+    )
+    p.add_argument(
+        "--db",
+        default="sct.db",
+        help="the log (default: sct.db here; a log there already gets this run added to it)",
+    )
 
     def run(args: argparse.Namespace) -> int:
-        if args.steps < 1:
-            raise ValueError(f"--steps {args.steps}; allowed: an integer >= 1")
+        refuse_damaged(args.db)
         main(args.steps, args.seed, args.db)
         return 0
 

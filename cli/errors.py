@@ -7,12 +7,15 @@ printed as they are (exit 2).  Anything else (a driver's ``DatabaseError``, a de
 deep in a read, ...) is most often a damaged log: where the command's log is a SQLite file,
 SQLite's own ``quick_check`` decides, and a damaged log is named as such.  Otherwise the
 failure is printed as one line with its type (exit 1); ``SCT_TRACEBACK=1`` prints the
-traceback too, for a bug report.
+traceback too, for a bug report.  A file system error is named as what it is (a permission
+error, a file that exists, a folder where a file was meant, a full disk), never as damage,
+and so is a log that is read-only or locked.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import sqlite3
 import traceback
@@ -29,9 +32,14 @@ def describe_failure(exc: BaseException, db: str | None = None) -> tuple[str, in
         traceback.print_exception(exc)
     if isinstance(exc, UsageError) or _designed(exc):
         return str(exc), 2
-    damage = _damage(db)
-    if damage is not None:
-        where, why = damage
+    if isinstance(exc, OSError):
+        return file_error(exc)
+    named = _named_database_error(exc, db)
+    if named is not None:
+        return named, 2
+    found = damage(db)
+    if found is not None:
+        where, why = found
         return (
             f"the log {where} is damaged (SQLite's check says: {why}); nothing was changed. "
             "Restore it from a copy, or export what is readable with `sct log export --upto SEQ`",
@@ -46,6 +54,47 @@ def describe_failure(exc: BaseException, db: str | None = None) -> tuple[str, in
             1,
         )
     return f"{what} (unexpected; SCT_TRACEBACK=1 shows where)", 1
+
+
+PERMISSION = (errno.EACCES, errno.EPERM, errno.EROFS)
+
+
+def file_error(exc: OSError) -> tuple[str, int]:
+    """The line and exit code for a file system error: what it is, and about which file."""
+    target = exc.filename if exc.filename is not None else "a file"
+    why = exc.strerror or str(exc)
+    if exc.errno in PERMISSION:
+        return (
+            f"permission denied: {target} ({why}); check the permissions of it and its folder",
+            2,
+        )
+    if isinstance(exc, FileExistsError):
+        return f"{target} exists ({why})", 2
+    if isinstance(exc, IsADirectoryError):
+        return f"{target} is a folder, not a file", 2
+    if isinstance(exc, NotADirectoryError):
+        return f"{target}: a part of the path is a file, not a folder", 2
+    if isinstance(exc, FileNotFoundError):
+        return f"{target}: no such file or folder", 2
+    if exc.errno == errno.ENOSPC:
+        return f"no space left on the device while writing {target}", 1
+    return f"{target}: {why}", 1
+
+
+def _named_database_error(exc: BaseException, db: str | None) -> str | None:
+    """A driver's error that says what is wrong with a log file (read-only, locked, not
+    openable): the store's own words for it; None for any other error."""
+    if db is None or not isinstance(getattr(exc, "orig", exc), sqlite3.Error):
+        return None
+    words = str(getattr(exc, "orig", exc)).lower()
+    if not any(w in words for w in ("readonly", "read-only", "unable to open", "locked")):
+        return None
+    from sensorimotor.store.engine import explain_open_error, resolve_url
+
+    try:
+        return str(explain_open_error(resolve_url(db), exc))
+    except ValueError:
+        return None
 
 
 def _designed(exc: BaseException) -> bool:
@@ -64,11 +113,11 @@ def _is_file(db: str) -> bool:
     return path is not None and path.is_file()
 
 
-def _damage(db: str | None) -> tuple[str, str] | None:
+def damage(db: str | None) -> tuple[str, str] | None:
     """(path, SQLite's complaint) where ``db`` names a SQLite file that fails quick_check."""
     if db is None:
         return None
-    from sensorimotor.store.engine import resolve_url, sqlite_path
+    from sensorimotor.store.engine import readonly_uri, resolve_url, sqlite_path
 
     try:
         path = sqlite_path(resolve_url(db))
@@ -77,7 +126,7 @@ def _damage(db: str | None) -> tuple[str, str] | None:
     if path is None or not path.is_file():
         return None
     try:
-        uri = path.resolve().as_uri() + "?mode=ro"
+        uri = readonly_uri(path)
         with contextlib.closing(sqlite3.connect(uri, uri=True)) as con:
             rows = con.execute("PRAGMA quick_check").fetchall()
     except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:  # a schema SQLite cannot read

@@ -43,6 +43,7 @@ from sensorimotor.adapters.ev3.trace import (
 )
 from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import number_in
 from sensorimotor.cli.runargs import add_run_arguments, run_options
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
 from sensorimotor.services.link import AgentLink, LinkError
@@ -220,7 +221,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--fake-time-scale",
-        type=float,
+        type=number_in("brick seconds per second", 0.0, 1000.0, lo_open=True),
         default=None,
         metavar="X",
         help="with --fake: brick seconds per second (default: the robot file's [fake])",

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import finite
 
 __all__ = ["main", "parse_values", "register"]
 
@@ -44,7 +45,10 @@ def parse_values(text: str, kind: type) -> tuple[Any, ...]:
         if span:
             out.extend(range(int(span[1]), int(span[2]) + 1))
         else:
-            out.append(kind(part))
+            value = kind(part)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{text!r} holds {part!r}; allowed: finite numbers")
+            out.append(value)
     if not out:
         raise ValueError(f"{text!r} holds no value")
     return tuple(out)
@@ -65,7 +69,7 @@ def _converter(default: Any, name: str) -> tuple[Callable[[str], Any], str]:
 
         return convert, "A,B,..." if kind is not int else "N,M-K,..."
     if isinstance(default, float):
-        return float, "X"
+        return finite(name.replace("_", " ")), "X"
     if isinstance(default, int) or default is None:
         return int, "N"
     return str, "TEXT"

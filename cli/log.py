@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, BinaryIO
 
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import integer_in
 
 if TYPE_CHECKING:
     from sensorimotor.store.log import SqlLog
@@ -73,7 +74,7 @@ def export_main(
     to_stdout = out is None or out == "-"
     if fmt == "mcap" and to_stdout:
         raise UsageError("--format mcap writes a binary file; give it with --out FILE.mcap")
-    with SqlLog.open(db, create=False) as log:
+    with SqlLog.open(db, create=False, readonly=True) as log:
         if to_stdout:
             return export_jsonl(log, sys.stdout, part=part)
         assert out is not None
@@ -165,7 +166,7 @@ def info_main(db: str, check: bool = False) -> dict[str, Any]:
     from sensorimotor.store.info import fold_check, integrity_check, log_info
     from sensorimotor.store.log import SqlLog
 
-    with SqlLog.open(db, create=False) as log:
+    with SqlLog.open(db, create=False, readonly=True) as log:
         info = log_info(log)
         if log.dialect == "postgresql":  # shards: who owns each agent now
             owner = owners(log, sorted({a["agent"] for a in info["agents"]}))
@@ -345,9 +346,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     exp.add_argument("--run", default=None, help="only this run")
     exp.add_argument("--agent", default=None, help="only this agent")
     exp.add_argument("--kind", metavar="KINDS", default=None, help="only these kinds: obs,action")
-    exp.add_argument("--first-seq", type=int, metavar="SEQ", default=None, help="only seq >= SEQ")
-    exp.add_argument("--last-seq", type=int, metavar="SEQ", default=None, help="only seq <= SEQ")
-    exp.add_argument("--upto", type=int, metavar="SEQ", default=None, help="the same as --last-seq")
+    seq = integer_in("seq", 0)
+    exp.add_argument("--first-seq", type=seq, metavar="SEQ", default=None, help="only seq >= SEQ")
+    exp.add_argument("--last-seq", type=seq, metavar="SEQ", default=None, help="only seq <= SEQ")
+    exp.add_argument("--upto", type=seq, metavar="SEQ", default=None, help="the same as --last-seq")
     exp.add_argument(
         "--since", metavar="TIME", default=None, help="only events committed at or after TIME"
     )
@@ -359,7 +361,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     exp.add_argument(
         "--derive-every",
-        type=int,
+        type=integer_in("observations", 1),
         metavar="N",
         default=1,
         help="mcap: belief after every N-th observation (1)",

@@ -32,6 +32,7 @@ from rich.text import Text
 from sct_model.events import ActionEvent, RewardEvent, RunEvent
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.labels import NUMBERS, Labels, labels_for
+from sensorimotor.cli.numbers import number_in
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
@@ -357,7 +358,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--agent", default="sim", help="the agent to observe (default: sim)")
     p.add_argument(
         "--wait",
-        type=float,
+        type=number_in("seconds", 0.0, 3600.0, symbol="s"),
         default=5.0,
         metavar="S",
         help="without a terminal: wait up to S s for the agent's first action (5)",

@@ -24,6 +24,7 @@ from sensorimotor.adapters.sim.draw import Caption, draw_world
 from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
 from sensorimotor.adapters.world import Info, World
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import integer_in, number_in
 from sensorimotor.cli.runargs import add_run_arguments, run_options
 
 __all__ = ["Filming", "main", "parse_window", "register"]
@@ -277,8 +278,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="FIRST-LAST",
         help="steps to film, inclusive; repeat for several (default 1-200)",
     )
-    p.add_argument("--every", type=int, default=1, help="film every N-th step of a window (1)")
-    p.add_argument("--fps", type=float, default=10.0, help="frames per second of the GIF (10)")
+    p.add_argument(
+        "--every",
+        type=integer_in("steps", 1),
+        default=1,
+        help="film every N-th step of a window (1)",
+    )
+    p.add_argument(
+        "--fps",
+        type=number_in("frames per second", 0.0, 50.0, lo_open=True),
+        default=10.0,
+        help="frames per second of the GIF (10)",
+    )
     p.add_argument(
         "--live",
         action="store_true",

@@ -10,6 +10,7 @@ from typing import Any
 
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import integer_in, number_in
 from sensorimotor.cli.runargs import parse_histories
 
 HISTORY_ALLOWED = (
@@ -79,7 +80,7 @@ def main(
     )
     if upto is not None and upto < 0:
         raise UsageError(f"--upto {upto}: give a seq >= 0")
-    with SqlLog.open(db, create=False) as log:
+    with SqlLog.open(db, create=False, readonly=not save_snapshot) as log:
         result = replay(
             log,
             histories=histories,
@@ -237,7 +238,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "adds the belief over them mixed (shrinkage over h), e.g. 1,2,3,mix or mix"
         ),
     )
-    p.add_argument("--upto", type=int, metavar="SEQ", default=None, help="fold only seq <= SEQ")
+    p.add_argument(
+        "--upto",
+        type=integer_in("seq", 0),
+        metavar="SEQ",
+        default=None,
+        help="fold only seq <= SEQ",
+    )
     p.add_argument("--run", default=None, help="only this run")
     p.add_argument("--agent", default=None, help="only this agent")
     p.add_argument(
@@ -261,11 +268,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default="window",
         help="belief integration (default: window)",
     )
-    p.add_argument("--window", type=int, default=10, help="window belief: steps (default 10)")
-    p.add_argument("--decay", type=float, default=0.8, help="leaky belief: decay (default 0.8)")
+    p.add_argument(
+        "--window",
+        type=integer_in("steps", 1),
+        default=10,
+        help="window belief: steps (default 10)",
+    )
+    p.add_argument(
+        "--decay",
+        type=number_in("decay", 0.0, 1.0),
+        default=0.8,
+        help="leaky belief: decay, 0 to 1 (default 0.8)",
+    )
     p.add_argument(
         "--timeline",
-        type=int,
+        type=integer_in("samples", 0),
         default=40,
         metavar="N",
         help="with --json: about N belief samples per agent (default 40; 0: none)",

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from sct_model.selection import STRATEGIES
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import integer_in, number_in
 
 
 def parse_int_list(flag: str, text: str, example: str = "1,2,3") -> tuple[int, ...]:
@@ -27,15 +28,10 @@ def parse_histories(text: str) -> tuple[int, ...]:
     return parse_int_list("--history", text)
 
 
-def minutes(text: str) -> float:
-    """An argparse type: a positive number of minutes."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of minutes") from None
-    if not 0 < value <= 7 * 24 * 60:
-        raise argparse.ArgumentTypeError(f"{text} minutes; allowed: more than 0, up to a week")
-    return value
+minutes = number_in("minutes", 0.0, 7 * 24 * 60, symbol="min", lo_open=True)
+"""The ``--give-up-after`` type: more than 0 minutes, up to a week."""
+steps = integer_in("steps", 0)
+seed = integer_in("seed", 0)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) -> None:
@@ -44,8 +40,8 @@ def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) ->
     from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
     from sensorimotor.services.link import GIVE_UP_AFTER_S
 
-    p.add_argument("--steps", type=int, default=10_000, help="stop after N steps (10000)")
-    p.add_argument("--seed", type=int, default=0, help=f"{seed_help} (0)")
+    p.add_argument("--steps", type=steps, default=10_000, help="stop after N steps (10000)")
+    p.add_argument("--seed", type=seed, default=0, help=f"{seed_help} (0)")
     p.add_argument("--agent", default=agent, help=f"agent id (default: {agent})")
     p.add_argument("--run", default=None, help="run id (default: a new one)")
     p.add_argument("--history", default="1,2,3", help="history lengths (default 1,2,3)")

@@ -1,4 +1,8 @@
-"""``sct serve``: run the SMC service daemon (see services/daemon.py)."""
+"""``sct serve``: run the SMC service daemon (see services/daemon.py).
+
+Its flags are parsed here, every number checked (:mod:`cli.numbers`); the service itself
+(zenoh, the store, the model) is imported only when it runs, so ``sct serve --help`` is quick.
+"""
 
 from __future__ import annotations
 
@@ -7,40 +11,33 @@ import logging
 import signal
 import sys
 import threading
-from collections.abc import Callable
 from dataclasses import replace
 from types import FrameType
+from typing import TYPE_CHECKING, Any
 
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments, settings_from_args
-from sensorimotor.services.daemon import ServeSettings, main
+from sensorimotor.cli.dbarg import refuse_damaged
+from sensorimotor.cli.numbers import integer_in, number_in
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
 from sensorimotor.services.limits import DEFAULT_LIMITS
-from sensorimotor.services.ownership import OWNER_TIMEOUT_S
-from sensorimotor.services.service import SPIN_S, SMCService
+
+if TYPE_CHECKING:
+    from sensorimotor.services.bus import BusSettings
+    from sensorimotor.services.daemon import ServeSettings
+    from sensorimotor.services.service import SMCService
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+SPIN_S = 0.002
+"""The service's default ``spin_s`` (services/service.py; a test keeps the two equal)."""
+OWNER_TIMEOUT_S = 10.0
+"""The default ``--owner-timeout`` (services/ownership.py; a test keeps the two equal)."""
+A_YEAR_MIN = 366 * 24 * 60.0
 
-
-def _number_in(unit: str, symbol: str, lo: float, hi: float) -> Callable[[str], float]:
-    """An argparse type: a number of ``unit`` from ``lo`` to ``hi``."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number of {unit}") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(
-                f"{text} {symbol} is out of range; allowed: {lo:g} to {hi:g}"
-            )
-        return value
-
-    return parse
-
-
-milliseconds = _number_in("milliseconds", "ms", 0.0, 1000.0)
+milliseconds = number_in("milliseconds", 0.0, 1000.0, symbol="ms")
 """The ``--spin-ms`` type: 0 to 1000 milliseconds."""
-owner_seconds = _number_in("seconds", "s", 1.0, 3600.0)
+owner_seconds = number_in("seconds", 1.0, 3600.0, symbol="s")
 """The ``--owner-timeout`` type: 1 to 3600 seconds."""
+idle_minutes = number_in("minutes", 0.0, A_YEAR_MIN, symbol="min")
+"""The ``--abandon-after`` and ``--park-after`` type: 0 (never) up to a year."""
 
 
 def setup_logging(level: str) -> None:
@@ -52,8 +49,12 @@ def setup_logging(level: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sensorimotor.services.bus import settings_from_args
+    from sensorimotor.services.daemon import ServeSettings, main
+
     setup_logging(args.log_level)
     bus = settings_from_args(args).with_defaults(listen=(DEFAULT_ENDPOINT,))
+    refuse_damaged(args.db)
     settings = ServeSettings(
         db=args.db,
         bus=bus,
@@ -89,20 +90,40 @@ def run(args: argparse.Namespace) -> int:
     return 130 if code == 0 and interrupted.is_set() else code
 
 
+def bus_summary(bus: BusSettings) -> str:
+    """The zenoh mode and endpoints the session was opened with, as its config has them (a
+    zenoh config file's, with what the flags set over it): "router listening on
+    tcp/127.0.0.1:7447 (zenoh config z.json5)"."""
+    import json
+
+    conf = bus.config()
+
+    def value(key: str) -> Any:
+        return json.loads(conf.get_json(key))
+
+    mode = str(value("mode") or "peer")
+
+    def endpoints(key: str) -> list[str]:
+        found = value(key) or []
+        if isinstance(found, dict):  # zenoh's per-mode form: {router: [...], peer: [...]}
+            found = found.get(mode) or []
+        return [str(e) for e in found]
+
+    listen, connect = endpoints("listen/endpoints"), endpoints("connect/endpoints")
+    where = f"{mode} listening on {', '.join(listen) or 'no endpoint'}"
+    if connect:
+        where += f", connecting to {', '.join(connect)}"
+    if bus.zenoh_config is not None:
+        where += f" (zenoh config {bus.zenoh_config})"
+    return where
+
+
 def log_start(settings: ServeSettings, service: SMCService) -> None:
     """Say where the service listens and which log it writes, once it is up."""
-    bus = settings.bus
-    if bus.zenoh_config is not None:
-        where = f"the endpoints of zenoh config {bus.zenoh_config}"
-    else:
-        where = ", ".join(bus.listen) or "no endpoint"
-        if bus.connect:
-            where += f"; connecting to {', '.join(bus.connect)}"
     logging.getLogger("sct.service").info(
-        "service %s up: zenoh %s listening on %s; log %s",
+        "service %s up: zenoh %s; log %s",
         service.id,
-        bus.mode or "peer",
-        where,
+        bus_summary(settings.bus),
         getattr(service.recorder, "where", settings.db),
     )
 
@@ -129,7 +150,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--snapshot-every",
-        type=int,
+        type=integer_in("events", 0),
         default=20_000,
         metavar="N",
         help="write a snapshot every N logged events (0: only at shutdown; default 20000)",
@@ -161,7 +182,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--max-agents",
-        type=int,
+        type=integer_in("agents", 1),
         default=DEFAULT_LIMITS.max_live_agents,
         metavar="N",
         help=(
@@ -171,7 +192,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--abandon-after",
-        type=float,
+        type=idle_minutes,
         default=DEFAULT_LIMITS.abandon_after_s / 60.0,
         metavar="MIN",
         help=(
@@ -181,7 +202,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--park-after",
-        type=float,
+        type=idle_minutes,
         default=DEFAULT_LIMITS.idle_after_s / 60.0,
         metavar="MIN",
         help=(

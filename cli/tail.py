@@ -29,6 +29,7 @@ from sct_model.events import Event, event_to_dict
 from sensorimotor.cli.dbarg import add_db_argument
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import EventFilter, add_filter_arguments, filter_from_args
+from sensorimotor.cli.numbers import integer_in, number_in
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
@@ -120,7 +121,7 @@ def log_events(
     from sensorimotor.store.log import SqlLog
 
     end = None if duration is None else time.monotonic() + duration
-    with SqlLog.open(db, create=False) as log:
+    with SqlLog.open(db, create=False, readonly=True, follow=True) as log:
         position = log.last_seq() if since is None else since
         while True:
             for stored in log.read(since=position, run=wanted.run, agent=wanted.agent):
@@ -190,13 +191,25 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_filter_arguments(p)
-    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N events")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--count",
+        type=integer_in("events", 1),
+        default=None,
+        metavar="N",
+        help="stop after N events",
+    )
+    p.add_argument(
+        "--duration",
+        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
+        default=None,
+        metavar="S",
+        help="stop after S seconds",
+    )
     log = p.add_argument_group("follow a log instead of the bus")
     add_db_argument(log)  # type: ignore[arg-type]
     log.add_argument(
         "--since",
-        type=int,
+        type=integer_in("seq", 0),
         default=None,
         metavar="SEQ",
         help="start after this seq (0: from the first event; default: the log's end)",
@@ -204,6 +217,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     log.add_argument(
         "--no-follow", action="store_true", help="stop at the log's end instead of waiting"
     )
-    add_bus_arguments(p)
+    add_bus_arguments(p, mode="client")
     p.epilog = f"Without --db, endpoints or a zenoh config it connects to {DEFAULT_ENDPOINT}."
     p.set_defaults(func=run)

@@ -160,22 +160,32 @@ def undeclare_all(entities: Iterable[Any]) -> None:
             entity.undeclare()
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+def add_bus_arguments(parser: argparse.ArgumentParser, mode: str = "peer") -> None:
+    """The bus flags, with the short forms zenoh's own tools give them (``-m``, ``-l``,
+    ``-e``, ``-c``); ``mode``: the program's default mode, as its help says it."""
     group = parser.add_argument_group("bus (zenoh)")
-    group.add_argument("--mode", choices=MODES, help="zenoh mode (default: peer)")
     group.add_argument(
+        "-m",
+        "--mode",
+        choices=MODES,
+        help=f"zenoh mode (default: {mode}, or what the zenoh config file says)",
+    )
+    group.add_argument(
+        "-l",
         "--listen",
         action="append",
         metavar="ENDPOINT",
         help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     group.add_argument(
+        "-e",
         "--connect",
         action="append",
         metavar="ENDPOINT",
         help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     group.add_argument(
+        "-c",
         "--config",
         "--zenoh-config",
         dest="zenoh_config",

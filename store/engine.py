@@ -10,6 +10,11 @@ roll back the last few transactions) or FULL (every acknowledged transaction sur
 loss, at a cost per commit), ``busy_timeout`` 10 s.  Transactions are explicit: a read
 transaction is ``BEGIN`` (one consistent snapshot), a write transaction ``BEGIN IMMEDIATE``
 (takes the write lock up front, so two writers never deadlock on a lock upgrade).
+
+A read-only command opens a SQLite file read-only (:func:`readonly_uri`): ``mode=ro``, and
+where no writer has the file open (no ``-wal`` beside it) also ``immutable=1``, so that
+reading makes no ``-wal`` and ``-shm`` files beside the log and a log in a read-only folder
+reads as any other.
 """
 
 from __future__ import annotations
@@ -96,7 +101,7 @@ def probe_sqlite_file(path: Path, create: bool) -> Literal["new", "log"]:
     sidecars = [Path(f"{path}-wal"), Path(f"{path}-shm")]
     existed = [p.exists() for p in sidecars]
     try:
-        con = sqlite3.connect(path.resolve().as_uri() + "?mode=ro", uri=True)
+        con = sqlite3.connect(readonly_uri(path), uri=True)
         try:
             names = {
                 row[0] for row in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
@@ -172,12 +177,40 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
     return LogError(f"cannot use the log {where}: {message}{hint}")
 
 
-def make_engine(url: URL, synchronous: Synchronous = "NORMAL") -> Engine:
-    """An engine for ``url`` with the log's connection settings (see the module doc)."""
+def readonly_uri(path: Path, follow: bool = False) -> str:
+    """The SQLite URI that reads ``path`` and writes nothing beside it: ``mode=ro``, and where
+    no writer has the file open (no ``-wal`` beside it: a writer in WAL mode keeps one while
+    it is open) ``immutable=1`` too, for SQLite would otherwise make ``-wal`` and ``-shm``
+    files there (and cannot, in a read-only folder).  ``follow``: a reader that waits for a
+    writer's new rows (``sct tail --db``) is never immutable."""
+    uri = path.resolve().as_uri() + "?mode=ro"
+    if not follow and not Path(f"{path}-wal").exists():
+        uri += "&immutable=1"
+    return uri
+
+
+def make_engine(
+    url: URL,
+    synchronous: Synchronous = "NORMAL",
+    *,
+    readonly: str | None = None,
+) -> Engine:
+    """An engine for ``url`` with the log's connection settings (see the module doc);
+    ``readonly``: the :func:`readonly_uri` of a SQLite file to read instead (every connection
+    is read-only)."""
     sync = str(synchronous).upper()
     if sync not in ("NORMAL", "FULL"):
         raise LogError(f"synchronous is {synchronous!r}; allowed: NORMAL, FULL")
     backend = url.get_backend_name()
+    if backend == "sqlite" and readonly is not None:
+        uri = readonly
+
+        def connect() -> sqlite3.Connection:
+            return sqlite3.connect(uri, uri=True, check_same_thread=False)
+
+        engine = create_engine(url, creator=connect)
+        _sqlite_settings(engine, None)
+        return engine
     if backend == "sqlite":
         kwargs: dict[str, Any] = {}
         if url.database in (None, "", ":memory:"):  # one in-memory database per engine
@@ -203,15 +236,19 @@ def _set_wal(cur: Any, tries: int = 200) -> None:
             time.sleep(0.01)
 
 
-def _sqlite_settings(engine: Engine, synchronous: str) -> None:
+def _sqlite_settings(engine: Engine, synchronous: str | None) -> None:
+    """The connection settings; ``synchronous`` None: a read-only connection (it leaves the
+    journal mode as the file has it)."""
+
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
         dbapi_connection.isolation_level = None  # transactions are ours, see _on_begin
         cur = dbapi_connection.cursor()
         try:
             cur.execute("PRAGMA busy_timeout = 10000")
-            _set_wal(cur)
-            cur.execute(f"PRAGMA synchronous = {synchronous}")
+            if synchronous is not None:
+                _set_wal(cur)
+                cur.execute(f"PRAGMA synchronous = {synchronous}")
         finally:
             cur.close()
 

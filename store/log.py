@@ -33,6 +33,7 @@ from sensorimotor.store.engine import (
     explain_open_error,
     make_engine,
     probe_sqlite_file,
+    readonly_uri,
     resolve_url,
     sqlite_path,
 )
@@ -82,6 +83,8 @@ class SqlLog:
         self._sql = STATEMENTS[self.dialect]
         self._db_error: type[Exception] = engine.dialect.loaded_dbapi.DatabaseError
         self._conn: Connection | None = engine.connect()
+        self.readonly_uri: str | None = None
+        """The URI of a SQLite file opened read-only (None: opened to write)."""
         self._streams: dict[tuple[str, str], int] = {}
         self._pinned: Any | None = None
         self._pinned_why = ""
@@ -102,19 +105,26 @@ class SqlLog:
         *,
         create: bool = True,
         synchronous: Synchronous = "NORMAL",
+        readonly: bool = False,
+        follow: bool = False,
     ) -> SqlLog:
         """Open the log at ``db`` (path or URL; None: ``$SCT_DB`` or ``sct.db``).
 
         ``create``: make a new log where there is none (else :class:`LogError`).  A file that
-        is not an sct log, is corrupt or has a newer layout is refused and left untouched."""
+        is not an sct log, is corrupt or has a newer layout is refused and left untouched.
+        ``readonly``: an existing SQLite file is read through read-only connections that
+        make no files beside it (:func:`~store.engine.readonly_uri`; ``follow``: a reader
+        that waits for another writer's rows)."""
         url = db if isinstance(db, URL) else resolve_url(db)
         where = display_url(url)
         path = sqlite_path(url)
         if path is not None:
-            probe_sqlite_file(path, create)
-        engine = make_engine(url, synchronous)
+            probe_sqlite_file(path, create and not readonly)
+        uri = readonly_uri(path, follow) if readonly and path is not None else None
+        engine = make_engine(url, synchronous, readonly=uri)
         try:
             log = cls(engine, where)
+            log.readonly_uri = uri
             log._prepare(create)
         except DatabaseError as exc:  # not reachable, not allowed, or not openable
             engine.dispose()

@@ -179,6 +179,9 @@ def _second_connection(log: SqlLog) -> Helper | None:
     path = sqlite_path(log.engine.url) if log.dialect == "sqlite" else None
     if path is None or (os.cpu_count() or 1) < 2:
         return None
+    uri = log.readonly_uri
+    if uri is not None:  # read-only: no files beside the log
+        return lambda: sqlite3.connect(uri, uri=True, check_same_thread=False)
     return lambda: sqlite3.connect(str(path), check_same_thread=False)
 
 

@@ -16,6 +16,7 @@ from dataclasses import replace
 from sct_model.events import KINDS
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import filter_from_args
+from sensorimotor.cli.numbers import number_in
 from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
     BusSettings,
@@ -108,9 +109,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--agent", default=None, help="show only this agent")
     p.add_argument(
-        "--refresh", type=float, default=4.0, metavar="HZ", help="redraws per second (4)"
+        "--refresh",
+        type=number_in("redraws per second", 0.0, 30.0, symbol="Hz", lo_open=True),
+        default=4.0,
+        metavar="HZ",
+        help="redraws per second (4)",
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--duration",
+        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
+        default=None,
+        metavar="S",
+        help="stop after S seconds",
+    )
     p.add_argument(
         "--inline", action="store_true", help="draw in place, not on the alternate screen"
     )
@@ -123,14 +134,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     replay.add_argument(
         "--rate",
-        type=float,
+        type=number_in("times the recorded pace", 0.0, 1e6, lo_open=True),
         default=None,
         metavar="X",
         help="play X times as fast as recorded (default 1; 0.5 half as fast)",
     )
     replay.add_argument(
         "--start-offset",
-        type=float,
+        type=number_in("seconds", 0.0, symbol="s"),
         default=None,
         metavar="S",
         help="start S recorded seconds after the log's first event",
@@ -149,7 +160,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     replay.add_argument(
         "--svg", metavar="FILE", default=None, help="also save the final screen as SVG"
     )
-    add_bus_arguments(p)
+    add_bus_arguments(p, mode="client")
     p.epilog = (
         f"Without endpoints or a zenoh config it connects to {DEFAULT_ENDPOINT}, where "
         "`sct serve` listens, as a zenoh client (so the service's peer routes the adapters' "

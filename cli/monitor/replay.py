@@ -354,7 +354,7 @@ def main(
     wanted = wanted or EventFilter(agent=agent)
     console = console or Console()
     try:
-        with SqlLog.open(db, create=False) as log, KeyReader() as keys:
+        with SqlLog.open(db, create=False, readonly=True) as log, KeyReader() as keys:
             if once or svg is not None or not (keys.tty and console.is_terminal):
                 state = final_state(log, wanted=wanted)
                 console.print(dashboard(state, 0.0, keys="", height=None))
