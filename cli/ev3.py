@@ -58,6 +58,11 @@ __all__ = ["check", "init", "register", "replay_trace", "run"]
 
 def _robot(args: argparse.Namespace) -> RobotConfig:
     if args.robot is not None:
+        if args.robot.is_dir():
+            raise UsageError(
+                f"--robot {args.robot} is a folder; allowed: a robot file (TOML), as "
+                "`sct ev3 init --out FILE` writes one"
+            )
         return load_robot(args.robot)
     if args.fake:
         return RobotConfig(source="built-in defaults")
@@ -194,6 +199,11 @@ def init(args: argparse.Namespace) -> int:
 
 
 def replay_trace(args: argparse.Namespace) -> int:
+    if args.trace is not None and args.trace.is_dir():
+        raise UsageError(
+            f"FILE {args.trace} is a folder; allowed: a brick trace (JSON lines), as "
+            "`sct ev3 run --trace FILE` records one"
+        )
     try:
         trace = Trace.load(args.trace) if args.trace is not None else shipped_trace()
         report = replay(trace)

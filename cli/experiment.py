@@ -30,6 +30,7 @@ from typing import Any
 
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.numbers import finite
+from sensorimotor.cli.paths import output_folder
 
 __all__ = ["main", "parse_values", "register"]
 
@@ -300,6 +301,7 @@ def _run(args: argparse.Namespace) -> int:
             print(f"figure: {fig}")
         return 0
     settings = _settings(experiment(name), args)
+    output_folder("--out", out)
     command = shlex.join(["sct", "experiment", name, *args.argv])
     results = main(
         name,

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import sys
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
@@ -59,11 +61,16 @@ def export_main(
     fmt: str = "jsonl",
     derived: bool = True,
     derive_every: int = 1,
+    progress: bool | None = None,
 ) -> int:
-    """Export the log at ``db`` as JSON Lines or MCAP to ``out`` (None: stdout, JSON Lines
-    only); the number of events written.  ``part`` (or ``upto``/``run``/``agent``) says which
-    events.  A file is written under a temporary name and renamed when complete."""
-    from sensorimotor.store.jsonl import export_jsonl
+    """Export the log at ``db`` as JSON Lines or MCAP to ``out`` (None or ``-``: stdout,
+    JSON Lines only); the number of events written.  ``part`` (or ``upto``/``run``/``agent``)
+    says which events; a run or agent the log does not hold is refused, naming those it
+    does.  A regular file is written under a temporary name and renamed when complete, with
+    the mode a new file gets from the umask (or the mode of the file it replaces); anything
+    else (a FIFO, a device, stdout) is written as a stream and never replaced.
+    ``progress``: a rich progress bar on stderr (None: when stderr is a terminal and the
+    events go to a file)."""
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.logslice import LogSlice
 
@@ -72,33 +79,93 @@ def export_main(
     if part is None:
         part = LogSlice(run=run, agent=agent, last_seq=upto)
     to_stdout = out is None or out == "-"
-    if fmt == "mcap" and to_stdout:
-        raise UsageError("--format mcap writes a binary file; give it with --out FILE.mcap")
-    with SqlLog.open(db, create=False, readonly=True) as log:
-        if to_stdout:
-            return export_jsonl(log, sys.stdout, part=part)
-        assert out is not None
-        target = Path(out)
+    if fmt == "mcap" and to_stdout and sys.stdout.isatty():
+        raise UsageError("--format mcap writes binary data; give a file with --out FILE.mcap")
+    target = None if to_stdout else Path(str(out))
+    if target is not None:
         folder = target.parent if str(target.parent) else Path(".")
         if not folder.is_dir():
             raise UsageError(f"--out {out}: folder {folder} does not exist")
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=folder)
-        try:
-            if fmt == "mcap":
-                with os.fdopen(fd, "wb") as bfh:
-                    n = _export_mcap(log, bfh, part, derived, derive_every)
-            else:
-                with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                    n = export_jsonl(log, fh, part=part)
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return n
+        if target.is_dir():
+            raise UsageError(f"--out {out} is a folder; allowed: a file, a FIFO or - (stdout)")
+    with SqlLog.open(db, create=False, readonly=True) as log:
+        from sensorimotor.cli.eventfilter import require_streams
+
+        require_streams(log, part.run, part.agent)
+        show = progress if progress is not None else target is not None and _stderr_tty()
+        with _ExportProgress(show, log, part) as seen:
+            if target is None:
+                if fmt == "mcap":
+                    return _export_mcap(log, sys.stdout.buffer, part, derived, derive_every, seen)
+                return _export_jsonl(log, sys.stdout, part, seen)
+            if target.exists() and not target.is_file():  # a FIFO, a device: a stream
+                with target.open("wb" if fmt == "mcap" else "w", encoding=_enc(fmt)) as fh:
+                    return _write(log, fh, fmt, part, derived, derive_every, seen)
+            return _replace_file(
+                target, lambda fh: _write(log, fh, fmt, part, derived, derive_every, seen), fmt
+            )
+
+
+def _enc(fmt: str) -> str | None:
+    return None if fmt == "mcap" else "utf-8"
+
+
+def _stderr_tty() -> bool:
+    return sys.stderr.isatty()
+
+
+def _write(
+    log: SqlLog,
+    fh: Any,
+    fmt: str,
+    part: LogSlice,
+    derived: bool,
+    derive_every: int,
+    seen: Callable[[Iterable[Any]], Iterator[Any]],
+) -> int:
+    if fmt == "mcap":
+        return _export_mcap(log, fh, part, derived, derive_every, seen)
+    return _export_jsonl(log, fh, part, seen)
+
+
+def _replace_file(target: Path, write: Callable[[Any], int], fmt: str) -> int:
+    """Write a regular file under a temporary name beside it, then rename it over
+    ``target``: a reader never sees half a file.  Its mode: that of the file it replaces,
+    else what the umask leaves of 0666 (0644 typically), as any new file gets."""
+    try:
+        mode = target.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = 0o666 & ~umask
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+    try:
+        os.fchmod(fd, mode)
+        with os.fdopen(fd, "wb" if fmt == "mcap" else "w", encoding=_enc(fmt)) as fh:
+            n = write(fh)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return n
+
+
+def _export_jsonl(
+    log: SqlLog, out: TextIO, part: LogSlice, seen: Callable[[Iterable[Any]], Iterator[Any]]
+) -> int:
+    from sensorimotor.store.jsonl import write_jsonl
+    from sensorimotor.store.logslice import read_slice
+
+    return write_jsonl(seen(read_slice(log, part)), out)
 
 
 def _export_mcap(
-    log: SqlLog, out: BinaryIO, part: LogSlice, derived: bool, derive_every: int
+    log: SqlLog,
+    out: BinaryIO,
+    part: LogSlice,
+    derived: bool,
+    derive_every: int,
+    seen: Callable[[Iterable[Any]], Iterator[Any]],
 ) -> int:
     from sensorimotor.cli.main import version
     from sensorimotor.store.logslice import read_slice
@@ -106,14 +173,92 @@ def _export_mcap(
 
     source = read_slice(log, part.streams_only() if derived else part)
     report = write_mcap(
-        source,
-        out,
+        seen(source),
+        out if out.seekable() else _Counted(out),
         part=part,
         derived=derived,
         derive_every=derive_every,
         metadata={"log": log.where, "sct": version()},
     )
     return report.events
+
+
+class _Counted(io.RawIOBase):
+    """A stream that cannot seek (a FIFO, a pipe) with the ``tell()`` the MCAP writer asks
+    for: the bytes written so far."""
+
+    def __init__(self, out: BinaryIO) -> None:
+        super().__init__()
+        self._out = out
+        self._written = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data: Any) -> int:
+        n = self._out.write(data)
+        self._written += len(data) if n is None else n
+        return len(data) if n is None else n
+
+    def tell(self) -> int:
+        return self._written
+
+    def flush(self) -> None:
+        self._out.flush()
+
+
+class _ExportProgress:
+    """A rich progress bar over the seqs an export reads (or nothing): entered, it gives
+    the wrapper that counts the events as they pass."""
+
+    def __init__(self, show: bool, log: SqlLog, part: LogSlice) -> None:
+        self.show = show
+        self._progress: Any = None
+        if show:
+            last = log.last_seq()
+            self.first = max((part.first_seq or 1) - 1, 0)
+            self.total = max((part.last_seq if part.last_seq is not None else last) - self.first, 0)
+            self.where = log.where
+
+    def __enter__(self) -> Callable[[Iterable[Any]], Iterator[Any]]:
+        if not self.show:
+            return iter
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self._progress = Progress(
+            TextColumn("[bold]export[/]"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("seqs"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        )
+        self._progress.start()
+        task = self._progress.add_task("export", total=self.total)
+        progress, first = self._progress, self.first
+
+        def seen(items: Iterable[Any]) -> Iterator[Any]:
+            for k, item in enumerate(items):
+                if k % 1000 == 0:
+                    progress.update(task, completed=item.seq - first)
+                yield item
+            progress.update(task, completed=self.total)
+
+        return seen
+
+    def __exit__(self, *_exc: object) -> None:
+        if self._progress is not None:
+            self._progress.stop()
 
 
 def parse_time(value: str, flag: str) -> int:

@@ -25,6 +25,7 @@ from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
 from sensorimotor.adapters.world import Info, World
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.numbers import integer_in, number_in
+from sensorimotor.cli.paths import output_file
 from sensorimotor.cli.runargs import add_run_arguments, run_options
 
 __all__ = ["Filming", "main", "parse_window", "register"]
@@ -230,8 +231,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".gif":
         raise UsageError(f"--out {args.out}; allowed: a file name ending in .gif")
-    if not (out.parent if str(out.parent) else Path(".")).is_dir():
-        raise UsageError(f"--out {args.out}: folder {out.parent} does not exist")
+    output_file("--out", out)
     try:
         if args.live:
             result = live(args, filming)

@@ -129,21 +129,68 @@ def _keep_safe_defaults(conf: zenoh.Config) -> None:
 def open_session(settings: BusSettings) -> Iterator[zenoh.Session]:
     """A zenoh session that is always closed (an open one keeps the interpreter alive)."""
     conf = settings.config()
+    _check_tls_files(conf)
     try:
         session = zenoh.open(conf)
     except Exception as exc:
         why = one_line(exc)
-        user = _json(conf, "transport/auth/usrpwd/user")
-        if user is not None and "Unable to connect" in why:
-            why += (
-                f": the service refused user {user!r} and its password (zenoh's log says "
-                "so), or nothing listens there"
-            )
+        if "Unable to connect" in why:
+            why += _why_unconnected(conf)
         raise BusError(f"could not open a zenoh session: {why}") from None
     try:
         yield session
     finally:
         session.close()
+
+
+TLS_FILES = (
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/link/tls/connect_private_key",
+)
+"""The zenoh config keys that name a TLS file (a CA, a certificate, a private key)."""
+
+
+def _check_tls_files(conf: zenoh.Config) -> None:
+    """Refuse a TLS file the config names that does not exist: zenoh would only say that it
+    could not connect."""
+    for key in TLS_FILES:
+        value = None
+        with contextlib.suppress(Exception):  # a key this zenoh does not know
+            value = _json(conf, key)
+        if isinstance(value, str) and value and not Path(value).is_file():
+            raise BusError(
+                f"could not open a zenoh session: {key} names {value!r}, which does not "
+                "exist (a TLS certificate, key or CA file)"
+            )
+
+
+def _uses_tls(conf: zenoh.Config) -> bool:
+    endpoints = []
+    for key in ("connect/endpoints", "listen/endpoints"):
+        value = _json(conf, key) or []
+        values = value.values() if isinstance(value, dict) else [value]
+        endpoints += [e for v in values for e in (v if isinstance(v, list) else [v])]
+    return any(str(e).startswith(("tls/", "quic/")) for e in endpoints)
+
+
+def _why_unconnected(conf: zenoh.Config) -> str:
+    """What an "Unable to connect" from zenoh may mean with this config (zenoh's log says
+    which): the TLS handshake (certificates) where an endpoint is TLS, the user and
+    password where the config has them, or nothing listening."""
+    causes = []
+    if _uses_tls(conf):
+        causes.append(
+            "the TLS handshake failed (no root_ca_certificate here signs the other side's "
+            "certificate, or the host name is not the certificate's)"
+        )
+    user = _json(conf, "transport/auth/usrpwd/user")
+    if user is not None:
+        causes.append(f"the other side refused user {user!r} and its password")
+    causes.append("nothing listens there")
+    return ": " + ", or ".join(causes) + " (zenoh's log, RUST_LOG=zenoh=debug, says which)"
 
 
 def one_line(exc: BaseException) -> str:

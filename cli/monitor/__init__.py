@@ -17,6 +17,7 @@ from sct_model.events import KINDS
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import filter_from_args
 from sensorimotor.cli.numbers import number_in
+from sensorimotor.cli.paths import output_file
 from sensorimotor.services.bus import (
     DEFAULT_ENDPOINT,
     BusSettings,
@@ -66,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
         )
     from sensorimotor.cli.monitor import replay
 
+    if args.svg is not None:
+        output_file("--svg", args.svg)
     if args.once or args.svg:
         for flag, value in (
             ("--rate", args.rate),

@@ -40,7 +40,7 @@ from sqlalchemy import bindparam, text
 
 from sct_model.events import ObsEvent
 from sct_model.fold import Fold, FoldError
-from sensorimotor.cli.eventfilter import EventFilter
+from sensorimotor.cli.eventfilter import EventFilter, require_streams
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState, ReplayInfo
@@ -355,6 +355,7 @@ def main(
     console = console or Console()
     try:
         with SqlLog.open(db, create=False, readonly=True) as log, KeyReader() as keys:
+            require_streams(log, wanted.run, wanted.agent)
             if once or svg is not None or not (keys.tty and console.is_terminal):
                 state = final_state(log, wanted=wanted)
                 console.print(dashboard(state, 0.0, keys="", height=None))
