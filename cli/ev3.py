@@ -14,11 +14,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import signal
-import threading
 import time
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING
 
 from rich.console import Console
@@ -43,6 +40,7 @@ from sensorimotor.adapters.ev3.trace import (
 )
 from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.interrupt import CtrlC, ran, stopped
 from sensorimotor.cli.numbers import number_in
 from sensorimotor.cli.runargs import add_run_arguments, run_options
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
@@ -84,7 +82,6 @@ def run(args: argparse.Namespace) -> int:
     config = _robot(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
     console = Console(stderr=True, soft_wrap=True)
-    stop = threading.Event()
     with contextlib.ExitStack() as stack:
         brick = _fake(stack, config, args) if args.fake else None
         if brick is not None:
@@ -106,13 +103,9 @@ def run(args: argparse.Namespace) -> int:
         if args.object is not None:
             world.place(args.object)
 
-        def handler(_signum: int, _frame: FrameType | None) -> None:
-            # only flags: the motors are stopped by the sampling loop, never from here
-            stop.set()
-            world.request_stop()
-
-        previous = signal.signal(signal.SIGINT, handler)
-        stack.callback(signal.signal, signal.SIGINT, previous)
+        # only flags: the motors are stopped by the sampling loop, never from the handler
+        ctrl_c = stack.enter_context(CtrlC(also=world.request_stop))
+        stop = ctrl_c.stop
         started = time.monotonic()
         try:
             session = stack.enter_context(open_session(bus))
@@ -130,15 +123,21 @@ def run(args: argparse.Namespace) -> int:
                 stop=stop,
             )
         except LinkError as exc:
+            if stop.is_set():  # Ctrl-C while it waited for the service
+                return stopped("ev3 run", "no run was started (no service answered)")
             raise UsageError(str(exc)) from None
         except (BrickError, MissingExtraError) as exc:
             raise UsageError(str(exc)) from None
         elapsed = time.monotonic() - started
     rate = report.steps / elapsed if elapsed > 0 else 0.0
+    if stop.is_set():
+        trace = f"; trace {args.trace} ({recorder.frames} frames)" if recorder is not None else ""
+        return stopped(
+            "ev3 run", f"the motors are stopped; {ran(report)}, {rate:.1f} steps/s{trace}"
+        )
     console.print(
         f"ev3 run {report.run}: {report.steps} steps ({rate:.1f}/s), {report.rewards} rewards, "
         f"{report.penalties} penalties, modes {report.modes}, reconnects {world.reconnects}"
-        + (", stopped by Ctrl-C" if stop.is_set() else "")
         + (f", trace {args.trace} ({recorder.frames} frames)" if recorder is not None else ""),
         markup=False,
     )

@@ -11,7 +11,7 @@ import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
+from typing import TYPE_CHECKING, Any, BinaryIO, TextIO, cast
 
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
@@ -174,7 +174,7 @@ def _export_mcap(
     source = read_slice(log, part.streams_only() if derived else part)
     report = write_mcap(
         seen(source),
-        out if out.seekable() else _Counted(out),
+        out if out.seekable() else cast("BinaryIO", _Counted(out)),
         part=part,
         derived=derived,
         derive_every=derive_every,

@@ -10,13 +10,11 @@ with ``--live`` the world is an adapter on the bus, driven by the actions of a r
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
@@ -24,6 +22,7 @@ from sensorimotor.adapters.sim.draw import Caption, draw_world
 from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
 from sensorimotor.adapters.world import Info, World
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.interrupt import CtrlC, stopped
 from sensorimotor.cli.numbers import integer_in, number_in
 from sensorimotor.cli.paths import output_file
 from sensorimotor.cli.runargs import add_run_arguments, run_options
@@ -149,7 +148,9 @@ def main(
     }
 
 
-def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
+def live(
+    args: argparse.Namespace, filming: Filming, stop: threading.Event | None = None
+) -> dict[str, Any]:
     """Film the world as an adapter on the bus (``--live``)."""
     from sensorimotor.adapters.bridge import run_world
     from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
@@ -159,7 +160,6 @@ def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
     film = Film(args.fps)
     world = _FilmedWorld(make_sim_world(args.world), film, filming)
-    stop = _sigint_event()
     try:
         with open_session(bus) as session, AgentLink(session, args.agent) as link:
             report = run_world(
@@ -186,17 +186,6 @@ def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
         "out": str(path),
         "bytes": path.stat().st_size,
     }
-
-
-def _sigint_event() -> threading.Event:
-    stop = threading.Event()
-
-    def handler(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, handler)
-    return stop
 
 
 def run(args: argparse.Namespace) -> int:
@@ -232,23 +221,39 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() != ".gif":
         raise UsageError(f"--out {args.out}; allowed: a file name ending in .gif")
     output_file("--out", out)
-    try:
-        if args.live:
-            result = live(args, filming)
-        else:
-            result = main(
-                args.world,
-                out,
-                steps=options.steps,
-                seed=args.seed,
-                histories=options.histories,
-                strategy=args.strategy,
-                filming=filming,
-                fps=args.fps,
-                stop=_sigint_event(),
-            )
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    with CtrlC() as ctrl_c:
+        spans = ", ".join(f"{lo}-{hi}" for lo, hi in windows)
+        print(
+            f"render {args.world}: {frames} frames of steps {spans} to {out} "
+            "(Ctrl-C stops, keeping the frames so far)",
+            file=sys.stderr,
+            flush=True,
+        )
+        try:
+            if args.live:
+                result = live(args, filming, ctrl_c.stop)
+            else:
+                result = main(
+                    args.world,
+                    out,
+                    steps=options.steps,
+                    seed=args.seed,
+                    histories=options.histories,
+                    strategy=args.strategy,
+                    filming=filming,
+                    fps=args.fps,
+                    stop=ctrl_c.stop,
+                )
+        except ValueError as exc:
+            if ctrl_c.pressed:  # before the first filmed step
+                return stopped("render", f"no frame was filmed yet; {out} was not written")
+            raise UsageError(str(exc)) from None
+    if ctrl_c.pressed:
+        return stopped(
+            "render",
+            f"{result['steps']:,} steps run; the {result['frames']} frames filmed so far are in "
+            f"{result['out']} ({result['bytes'] / 1024:,.0f} KiB)",
+        )
     print(
         f"{result['world']}: {result['steps']:,} steps, {result['rewards']:,} rewards, "
         f"{result['penalties']:,} penalties; {result['frames']} frames in {result['out']} "

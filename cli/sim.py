@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
-from types import FrameType
 
 from rich.console import Console
 
 from sensorimotor.adapters.bridge import run_world
 from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.interrupt import CtrlC, ran, stopped
 from sensorimotor.cli.runargs import add_run_arguments, run_options
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
 from sensorimotor.services.link import AgentLink, LinkError
@@ -20,14 +18,9 @@ from sensorimotor.services.link import AgentLink, LinkError
 def run(args: argparse.Namespace) -> int:
     histories = run_options(args).histories
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
-    stop = threading.Event()
-
-    def handler(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = signal.signal(signal.SIGINT, handler)
     console = Console(stderr=True)
-    try:
+    command = f"sim {args.world}"
+    with CtrlC() as ctrl_c:
         world = make_sim_world(args.world)
         with (
             open_session(bus) as session,
@@ -42,16 +35,16 @@ def run(args: argparse.Namespace) -> int:
                     run=args.run,
                     histories=histories,
                     config={"strategy": args.strategy},
-                    stop=stop,
+                    stop=ctrl_c.stop,
                 )
             except LinkError as exc:
-                if stop.is_set():  # Ctrl-C while it waited for the service
-                    return 130
+                if ctrl_c.pressed:  # Ctrl-C while it waited for the service
+                    return stopped(command, "no run was started (no service answered)")
                 raise UsageError(str(exc)) from None
             finally:
                 world.close()
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    if ctrl_c.pressed:
+        return stopped(command, ran(report))
     console.print(
         f"{args.world} run {report.run}: {report.steps} steps, {report.rewards} rewards, "
         f"{report.penalties} penalties, modes {report.modes}, retries {report.retries}"
