@@ -120,6 +120,8 @@ def _replay_pieces(state: MonitorState) -> list[Text | str]:
         pieces.append(f"at {clock(r.elapsed_s)} of {clock(r.span_s)}")
     if r.rate is not None and not r.done:
         pieces.append(f"{r.rate:g}× recorded time")
+        if r.reached is not None:
+            pieces.append(Text(f"reaching {r.reached:.3g}×", "yellow"))
     if r.loop:
         pieces.append("looping")
     if r.filters:

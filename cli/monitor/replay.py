@@ -16,9 +16,14 @@ log idle between two runs) is skipped over.
 Keys on a terminal: space pauses and resumes, ``→`` / ``←`` (or ``]`` / ``[``) seek 10 s
 forward and back, ``}`` / ``{`` 60 s, ``0`` to the start, ``e`` to the end; ``+`` / ``-``
 (or ``↑`` / ``↓``) double or halve the rate; ``n`` plays one event, ``s`` one step (up to the
-next observation); ``l`` turns looping on and off; ``q`` quits.  Going back folds the log again
-from its start up to there (quickly, without drawing).  At the end of the log the final screen
-stays until ``q`` (or, looping, it starts again).  With ``once`` (or when stdin or stdout is not
+next observation); ``l`` turns looping on and off; ``q`` quits.  A seek that passes more than
+:data:`JUMP_EVENTS` events (back, or far forward) folds the log up to there at once with the
+fast replay of :mod:`store.replay` and shows the last :data:`TAIL_EVENTS` of them, so it takes
+well under a second on a log of a million events.  A rate the fold cannot keep up with skips
+frames in the same way, never slowing the recorded time; the status line says which rate
+the playback reaches where it falls short.  At the end of the log the playback ends and the
+final screen is printed (as ``ros2 bag play`` exits), unless it loops (``--loop``, ``l``) or
+is paused.  With ``once`` (or when stdin or stdout is not
 a terminal) the whole log is read at once, folded with the fast replay of :mod:`store.replay`,
 and the final screen is printed; ``svg`` also saves it as an SVG image.
 """
@@ -29,6 +34,7 @@ import bisect
 import io
 import time
 from array import array
+from collections import deque
 from collections.abc import Iterator
 from itertools import pairwise
 from pathlib import Path
@@ -54,6 +60,12 @@ SVG_WIDTH = 120
 SEEK_S = 10.0
 SEEK_LONG_S = 60.0
 GAP_S = 10.0
+JUMP_EVENTS = 2000
+"""More events than this between the screen and where it is to be: fold them at once."""
+TAIL_EVENTS = 500
+"""After such a jump, the screen is built from this many events before the target."""
+PACE_WINDOW_S = 3.0
+"""The wall-clock seconds over which the rate a playback reaches is measured."""
 """A longer pause between two recorded events is skipped over in playback."""
 UNTIMED_S = 0.001
 """The time between two events of a log written at once (no time span)."""
@@ -178,6 +190,11 @@ class Player:
         self.span = self.times[-1] if self.times else 0.0
         self.loops = 0
         self.behind = False
+        self.jumps = 0
+        """How many times the playback folded ahead at once (seeks and skipped frames)."""
+        self.finished = False
+        """The playback reached the end, not looping and not paused: it is over."""
+        self._pace: deque[tuple[float, float]] = deque()
         self.state = state
         self.info = ReplayInfo(where=log.where)
         self._fresh(state)
@@ -240,45 +257,93 @@ class Player:
 
     def advance(self, wall_s: float, budget_s: float | None = None) -> int:
         """Move the playback clock on by ``wall_s`` wall-clock seconds (times the rate) and
-        play the events now due, for at most ``budget_s`` seconds: a fold that cannot keep up
-        plays slower (and says so) rather than piling up.  None while paused or at the end
-        (then, looping, it starts again)."""
+        play the events now due, for at most ``budget_s`` seconds; where more are due than a
+        frame can play (:data:`JUMP_EVENTS`), fold them at once and skip the frames between
+        (the recorded time keeps its pace).  None while paused or at the end (then, looping,
+        it starts again; else the playback is :attr:`finished`)."""
         info = self.info
         if info.paused:
+            self._pace.clear()
             return 0
         if info.done:
             if not info.loop or not self.seqs:
+                self.finished = True
                 return 0
             self.loops += 1
             self._fresh()
         self.now = min(self.span, self.now + wall_s * self.rate)
+        due = bisect.bisect_right(self.times, self.now)
         deadline = None if budget_s is None else time.monotonic() + budget_s
         played = 0
         self.behind = False
-        while self.index < len(self.seqs) and self.times[self.index] <= self.now:
+        if due - self.index > JUMP_EVENTS:
+            played = due - self.index
+            self._jump(due)
+        while self.index < due:
             self._next()
             played += 1
             if deadline is not None and played % 128 == 0 and time.monotonic() > deadline:
-                self.behind = True
-                self.now = self.times[self.index - 1]
+                self.behind = True  # the rest is played (or jumped over) next frame
                 break
         if self.index >= len(self.seqs) and not info.done:
             self._at_end()
+        self._measure_pace()
         self.summarize()
         return played
 
+    def _measure_pace(self) -> None:
+        """The rate the playback reaches over the last PACE_WINDOW_S seconds, shown where it
+        falls short of the one asked for."""
+        wall = time.monotonic()
+        self._pace.append((wall, self.info.elapsed_s or 0.0))
+        while len(self._pace) > 2 and wall - self._pace[0][0] > PACE_WINDOW_S:
+            self._pace.popleft()
+        (w0, e0), (w1, e1) = self._pace[0], self._pace[-1]
+        reached = (e1 - e0) / (w1 - w0) if w1 - w0 >= 1.0 else None
+        short = reached is not None and reached < 0.8 * self.rate and not self.info.done
+        self.info.reached = reached if short else None
+
+    def _jump(self, index: int) -> None:
+        """Stand just after the first ``index`` events at once: the fold from the fast replay
+        of the log up to there, the screen from its last TAIL_EVENTS events and that fold."""
+        if index <= 0:
+            self._fresh()
+            return
+        paused, loop, now = self.info.paused, self.info.loop, self.now
+        self._fresh()
+        self.info.paused, self.info.loop, self.now = paused, loop, now
+        seq = self.seqs[index - 1]
+        wanted = self.wanted
+        result = replay(self.log, upto=seq, run=wanted.run, agent=wanted.agent, progress=False)
+        self.fold = result.fold
+        first = max(0, index - TAIL_EVENTS)
+        at = first
+        for stored in self.log.read(self.seqs[first] - 1, seq, run=wanted.run, agent=wanted.agent):
+            if wanted(stored.event):
+                self.state.ingest_event(stored.event, self.times[min(at, index - 1)])
+            at += 1
+        self.index = index
+        self.info.seq = seq
+        self.info.elapsed_s = self.times[index - 1]
+        self.jumps += 1
+        self.summarize(force=True)
+
     def seek(self, seconds: float) -> None:
         """Go to ``seconds`` of recorded time from the first event (clamped to the log);
-        going back folds again from the start."""
+        going back, or far forward, folds at once (:meth:`_jump`)."""
         target = max(0.0, min(self.span, seconds))
-        if target < self.now or self.info.done:
+        wanted = bisect.bisect_right(self.times, target)
+        back = target < self.now or self.info.done
+        if (back and wanted > JUMP_EVENTS) or (not back and wanted - self.index > JUMP_EVENTS):
+            self._jump(wanted)
+        elif back:
             paused, loop = self.info.paused, self.info.loop
             self._fresh()
             self.info.paused, self.info.loop = paused, loop
-        wanted = bisect.bisect_right(self.times, target)
         while self.index < wanted and self._next() is not None:
             pass
         self.now = target
+        self._pace.clear()
         if self.index >= len(self.seqs):
             self._at_end()
         else:
@@ -371,17 +436,23 @@ def main(
                 start_offset=start_offset,
                 loop=loop,
             )
-            return _play(player, console, keys, 1.0 / refresh)
+            if _play(player, console, keys, 1.0 / refresh):  # the end: the final screen stays
+                player.info.keys = ""
+                console.print(dashboard(player.state, player.now, keys="", height=None))
+            return 0
     except KeyboardInterrupt:
         return INTERRUPTED
 
 
-def _play(player: Player, console: Console, keys: KeyReader, period: float) -> int:
+def _play(player: Player, console: Console, keys: KeyReader, period: float) -> bool:
+    """Play until ``q`` (False) or the end of the log (True)."""
     with Live(console=console, auto_refresh=False, screen=True) as live:
         last = time.monotonic()
         while True:
             now = time.monotonic()
             player.advance(now - last, budget_s=period / 2)
+            if player.finished:
+                return True
             last = now
             player.state.period_s = period
             player.info.keys = KEYS
@@ -389,4 +460,4 @@ def _play(player: Player, console: Console, keys: KeyReader, period: float) -> i
             player.state.frame_s = time.monotonic() - now
             key = keys.read(max(0.0, period - (time.monotonic() - now)))
             if key is not None and not player.key(key):
-                return 0
+                return False

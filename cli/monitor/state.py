@@ -414,6 +414,8 @@ class ReplayInfo:
     last_seq: int = 0
     rate: float | None = None
     """The playback rate: a multiple of the recorded time."""
+    reached: float | None = None
+    """The rate the playback reaches, where it falls short of ``rate`` (None: it keeps up)."""
     paused: bool = False
     done: bool = False
     loop: bool = False

@@ -145,9 +145,9 @@ def test_usage_errors(tmp_path: Path) -> None:
     args = p.parse_args(["monitor", "--log", "x.db", "--once", "--rate", "2"])
     with pytest.raises(UsageError, match="--rate paces a playback"):
         args.func(args)
-    args = p.parse_args(["monitor", "--log", "x.db", "--rate", "0"])
-    with pytest.raises(UsageError, match=r"--rate 0\.0; allowed: a multiple"):
-        args.func(args)
+    for bad in ("0", "-1", "nan", "inf"):  # refused as the flags are parsed (exit 2)
+        with pytest.raises(SystemExit):
+            p.parse_args(["monitor", "--log", "x.db", "--rate", bad])
     args = p.parse_args(["monitor", "--log", str(tmp_path / "none.db"), "--once"])
     with pytest.raises(ValueError, match=r"none\.db"):
         args.func(args)
