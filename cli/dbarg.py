@@ -6,7 +6,7 @@ import argparse
 import os
 
 from sensorimotor.cli.errors import UsageError, damage
-from sensorimotor.store.engine import DEFAULT_DB, ENV_DB
+from sensorimotor.store.names import DEFAULT_DB, ENV_DB
 
 
 def add_db_argument(parser: argparse.ArgumentParser) -> None:

@@ -30,7 +30,6 @@ from sensorimotor.cli.dbarg import refuse_damaged
 from sensorimotor.cli.monitor.live import LiveFeed
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
-from sensorimotor.cli.numbers import integer_in
 from sensorimotor.experiments.common import EventLog, LoggedAgent
 from sensorimotor.experiments.fig5 import recognition_test, score_presentations
 from sensorimotor.experiments.pusher import PushTally, accuracy
@@ -277,28 +276,8 @@ class _progress:
             self._progress.__exit__(None, None, None)
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "demo",
-        help="the main job in one process: the pusher learns to sort, then a summary",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument(
-        "--steps", type=integer_in("steps", 1), default=60_000, help="learning steps (60000)"
-    )
-    p.add_argument(
-        "--seed", type=integer_in("seed", 0), default=0, help="world and decision seed (0)"
-    )
-    p.add_argument(
-        "--db",
-        default="sct.db",
-        help="the log (default: sct.db here; a log there already gets this run added to it)",
-    )
-
-    def run(args: argparse.Namespace) -> int:
-        refuse_damaged(args.db)
-        main(args.steps, args.seed, args.db)
-        return 0
-
-    p.set_defaults(func=run)
+def run(args: argparse.Namespace) -> int:
+    """``sct demo`` (its flags: :mod:`cli.demoflags`)."""
+    refuse_damaged(args.db)
+    main(args.steps, args.seed, args.db)
+    return 0

@@ -18,11 +18,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rich.console import Console
-from rich.markup import escape
-
-from sensorimotor.adapters.bridge import run_world
-from sensorimotor.adapters.ev3.check import check_robot
 from sensorimotor.adapters.ev3.config import (
     TRANSPORTS,
     RobotConfig,
@@ -30,21 +25,10 @@ from sensorimotor.adapters.ev3.config import (
     load_robot,
     robot_file_text,
 )
-from sensorimotor.adapters.ev3.robot import EV3PusherWorld
-from sensorimotor.adapters.ev3.trace import (
-    Trace,
-    TraceError,
-    TraceRecorder,
-    replay,
-    shipped_trace,
-)
-from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.interrupt import CtrlC, ran, stopped
 from sensorimotor.cli.numbers import number_in
 from sensorimotor.cli.runargs import add_run_arguments, run_options
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
-from sensorimotor.services.link import AgentLink, LinkError
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -78,6 +62,16 @@ def _fake(
 
 
 def run(args: argparse.Namespace) -> int:
+    # the robot, the bus and rich only when it runs: ``sct ev3 run --help`` is quick
+    from rich.console import Console
+
+    from sensorimotor.adapters.bridge import run_world
+    from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+    from sensorimotor.adapters.ev3.trace import TraceError, TraceRecorder
+    from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+    from sensorimotor.services.link import AgentLink, LinkError
+
     histories = run_options(args).histories
     config = _robot(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
@@ -145,6 +139,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def check(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.markup import escape
+
+    from sensorimotor.adapters.ev3.check import check_robot
+    from sensorimotor.adapters.ev3.transport import MissingExtraError
+
     config = _robot(args)
     console = Console(highlight=False, soft_wrap=True)
     put_under: Callable[[str], None] | None = None
@@ -179,6 +179,8 @@ def check(args: argparse.Namespace) -> int:
 
 
 def init(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
     path: Path = args.out
     if path.exists() and not args.force:
         raise UsageError(f"{path} exists; give another --out FILE, or --force to overwrite it")
@@ -198,6 +200,10 @@ def init(args: argparse.Namespace) -> int:
 
 
 def replay_trace(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from sensorimotor.adapters.ev3.trace import Trace, TraceError, replay, shipped_trace
+
     if args.trace is not None and args.trace.is_dir():
         raise UsageError(
             f"FILE {args.trace} is a folder; allowed: a brick trace (JSON lines), as "

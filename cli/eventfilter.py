@@ -6,10 +6,11 @@ import argparse
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from sct_model.events import KINDS, Event
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.names import EVENT_KINDS as KINDS
 
 if TYPE_CHECKING:
+    from sct_model.events import Event
     from sensorimotor.store.log import SqlLog
 
 

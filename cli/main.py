@@ -26,7 +26,7 @@ from sensorimotor.cli.dbarg import db_value
 from sensorimotor.cli.errors import describe_failure
 
 SUBCOMMANDS: tuple[str, ...] = (
-    "sensorimotor.cli.demo",
+    "sensorimotor.cli.demoflags",
     "sensorimotor.cli.serve",
     "sensorimotor.cli.router",
     "sensorimotor.cli.sim",
@@ -40,7 +40,12 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sensorimotor.cli.tail",
     "sensorimotor.cli.completion",
 )
-"""Modules that register a subcommand, in the order ``sct --help`` lists them."""
+"""Modules that register a subcommand, in the order ``sct --help`` lists them (``sct demo``'s
+flags live apart from the demo, in ``demoflags``)."""
+COMMAND_MODULES: dict[str, str] = {
+    module.rsplit(".", 1)[1].removesuffix("flags"): module for module in SUBCOMMANDS
+}
+"""Each command's module."""
 
 INTERRUPTED = 130
 """Exit status after Ctrl-C (128 + SIGINT), as shells report it."""
@@ -54,6 +59,15 @@ def version() -> str:
         return dist_version("sensorimotor")
     except PackageNotFoundError:  # pragma: no cover - running from a source tree
         return "0+unknown"
+
+
+class _Version(argparse.Action):
+    """``--version``: the installed version, read only when asked for (reading package
+    metadata at every start would cost a tenth of a second)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: Any, **_kwargs: Any) -> None:
+        print(f"sct {version()}")
+        parser.exit()
 
 
 class SctParser(argparse.ArgumentParser):
@@ -122,10 +136,11 @@ def _describe(parser: argparse.ArgumentParser) -> None:
                 _describe(child)
 
 
-def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+def build_parser(command: str | None = None, names_only: bool = False) -> argparse.ArgumentParser:
     """The ``sct`` parser with every subcommand, or with ``command``'s alone where a module
     of that name registers it (a run of one command does not import the others: ``sct
-    replay`` starts without zenoh, pymunk or the monitor)."""
+    replay`` starts without zenoh, pymunk or the monitor).  ``names_only``: the commands'
+    names and nothing below them (what completing a command's name needs)."""
     parser = SctParser(
         prog="sct",
         description=(
@@ -135,10 +150,16 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         epilog="sct COMMAND --help describes a command. Exit status: 0 done, 1 failed, "
         "2 usage error, 130 interrupted (Ctrl-C).",
     )
-    parser.add_argument("--version", action="version", version=f"sct {version()}")
+    parser.add_argument(
+        "--version", action=_Version, nargs=0, help="show the version of sct and exit"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    module = f"sensorimotor.cli.{command}"
-    if command is not None and module in SUBCOMMANDS:
+    module = COMMAND_MODULES.get(command or "")
+    if names_only and module is None:
+        for name in COMMAND_MODULES:
+            sub.add_parser(name)
+        return parser
+    if module is not None:
         importlib.import_module(module).register(sub)
         if command not in sub.choices:  # pragma: no cover - every module names its command
             return build_parser()
@@ -150,9 +171,16 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def _command(argv: Sequence[str]) -> str | None:
-    """The subcommand ``argv`` names first, if it comes before any option; None otherwise
-    (and during shell completion, which needs them all)."""
-    if "_ARGCOMPLETE" in os.environ or not argv or argv[0].startswith("-"):
+    """The subcommand ``argv`` names first, if it comes before any option; None otherwise.
+    During shell completion (argcomplete sets _ARGCOMPLETE and COMP_LINE), the command the
+    line names, once its word is complete: completing its options needs its parser alone."""
+    if "_ARGCOMPLETE" in os.environ:
+        line = os.environ.get("COMP_LINE", "")[: int(os.environ.get("COMP_POINT", "0") or 0)]
+        words = line.split()
+        if len(words) >= 2 and (len(words) > 2 or line.endswith(" ")):
+            return words[1] if words[1] in COMMAND_MODULES else None
+        return None
+    if not argv or argv[0].startswith("-"):
         return None
     return argv[0]
 
@@ -170,8 +198,10 @@ def _complete(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser(_command(sys.argv[1:] if argv is None else argv))
-    _complete(parser)
+    command = _command(sys.argv[1:] if argv is None else argv)
+    if "_ARGCOMPLETE" in os.environ:
+        _complete(build_parser(command, names_only=True))
+    parser = build_parser(command)
     args, extra = parser.parse_known_args(argv)  # a usage error exits 2 here
     if extra:  # told by the command they were given to, not by bare sct
         getattr(args, "_sct_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")

@@ -22,26 +22,19 @@ import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import zenoh
-from rich.console import Console
-from rich.live import Live
-from rich.text import Text
-
-from sct_model.events import ActionEvent, RewardEvent, RunEvent
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.labels import NUMBERS, Labels, labels_for
 from sensorimotor.cli.numbers import number_in
-from sensorimotor.services import protocol
-from sensorimotor.services.bus import (
-    DEFAULT_ENDPOINT,
-    BusSettings,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-    undeclare_all,
-)
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, add_bus_arguments
+
+if TYPE_CHECKING:  # the model, the wire protocol and rich are imported when it runs
+    import zenoh
+    from rich.console import Console
+    from rich.text import Text
+
+    from sct_model.events import RewardEvent
 
 KEYS = {"+": 1, "r": 1, "-": -1, "p": -1}
 
@@ -74,6 +67,10 @@ class Observer:
         self._publisher: zenoh.Publisher | None = None
 
     def __enter__(self) -> Observer:
+        import zenoh
+
+        from sensorimotor.services import protocol
+
         s = self.session
         try:
             self._publisher = s.declare_publisher(
@@ -104,6 +101,8 @@ class Observer:
 
     def close(self) -> None:
         """Undeclare everything; safe to call twice."""
+        from sensorimotor.services.bus import undeclare_all
+
         entities = [*reversed(self._declared)]
         if self._publisher is not None:
             entities.append(self._publisher)
@@ -113,6 +112,9 @@ class Observer:
 
     # -- receiving ------------------------------------------------------------------------
     def _on_action(self, sample: zenoh.Sample) -> None:
+        from sct_model.events import ActionEvent
+        from sensorimotor.services import protocol
+
         try:
             event = protocol.decode_event(sample.payload.to_bytes(), self.agent, "action")
         except protocol.ProtocolError:
@@ -126,6 +128,9 @@ class Observer:
                 self._changed.notify_all()
 
     def _on_run(self, sample: zenoh.Sample) -> None:
+        from sct_model.events import RunEvent
+        from sensorimotor.services import protocol
+
         try:
             event = protocol.decode_event(sample.payload.to_bytes(), self.agent, "run")
         except protocol.ProtocolError:
@@ -137,6 +142,8 @@ class Observer:
     def learn_labels(self, timeout: float = 1.0) -> None:
         """Ask the service which world the agent's run is in, for the action's name (an
         observer started in the middle of a run never sees its run event)."""
+        from sensorimotor.services import protocol
+
         for reply in self.session.get(protocol.key(self.agent, "state"), timeout=timeout):
             if reply.ok is None:
                 continue
@@ -173,6 +180,9 @@ class Observer:
     def feedback(self, value: int, t: int | None = None) -> tuple[RewardEvent | None, str]:
         """Publish a reward (+1) or penalty (-1) for step ``t`` (default: the last step) of the
         current run; the event sent (None if nothing was) and a line saying what happened."""
+        from sct_model.events import RewardEvent
+        from sensorimotor.services import protocol
+
         if value not in (1, -1):
             raise ValueError(f"feedback value {value!r}; allowed: +1 or -1")
         last = self.last
@@ -248,6 +258,8 @@ def run_keys(
     the bottom shows the step in progress (redrawn in place by rich); each feedback sent is
     printed above it.  Keys typed before the agent's first step is known wait for it (up to
     ``wait`` s after they were typed).  Returns (feedback keys pressed, feedback sent)."""
+    from rich.live import Live
+
     console.print(
         f"observing agent [bold]{observer.agent}[/]: [green]+[/]/r reward, "
         "[red]-[/]/p penalty the last step, q quits"
@@ -283,6 +295,8 @@ def run_keys(
 
 
 def _status(observer: Observer, sent: int, waiting: int) -> Text:
+    from rich.text import Text
+
     last = observer.last
     if last is None:
         line = Text(f"waiting for agent {observer.agent!r} to act…", "dim")
@@ -313,6 +327,10 @@ def main(
 ) -> int:
     """``sct observe`` (see the module docstring); 1 when nothing could be rewarded (no step
     of the agent seen, or every feedback refused)."""
+    from rich.console import Console
+
+    from sensorimotor.services.bus import open_session
+
     console = console or Console()
     stream = stdin if stdin is not None else sys.stdin
     # the terminal is put in single-key mode first, so that keys typed while the session
@@ -344,6 +362,8 @@ def main(
 
 
 def run(args: argparse.Namespace) -> int:
+    from sensorimotor.services.bus import settings_from_args
+
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
     return main(bus, args.agent, wait=args.wait)
 

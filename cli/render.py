@@ -15,17 +15,18 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
-from sensorimotor.adapters.sim.draw import Caption, draw_world
-from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
-from sensorimotor.adapters.world import Info, World
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.interrupt import CtrlC, stopped
+from sensorimotor.cli.names import SIM_WORLD_NAMES
 from sensorimotor.cli.numbers import integer_in, number_in
 from sensorimotor.cli.paths import output_file
 from sensorimotor.cli.runargs import add_run_arguments, run_options
+
+if TYPE_CHECKING:  # the worlds, the drawing and the film are imported when a film is made
+    from sensorimotor.adapters.sim.film import Film
+    from sensorimotor.adapters.world import Info, World
 
 __all__ = ["Filming", "main", "parse_window", "register"]
 
@@ -76,6 +77,8 @@ class _FilmedWorld:
         s, feedback, info = self.world.step(action)
         self.t += 1
         if self.filming.wants(self.t):
+            from sensorimotor.adapters.sim.draw import Caption, draw_world
+
             label = self.world.action_labels[action]
             self.film.add(draw_world(self.world, info, Caption(self.t, label, None, feedback)))
         return s, feedback, info
@@ -102,6 +105,10 @@ def main(
     from sensorimotor.experiments.common import EventLog, LoggedAgent
 
     filming = filming or Filming()
+    from sensorimotor.adapters.sim import make_sim_world
+    from sensorimotor.adapters.sim.draw import Caption, draw_world
+    from sensorimotor.adapters.sim.film import Film
+
     film = Film(fps)
     world = make_sim_world(world_name)
     chosen = make_strategy(strategy) if strategy is not None else None
@@ -158,6 +165,9 @@ def live(
 
     options = run_options(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
+    from sensorimotor.adapters.sim import make_sim_world
+    from sensorimotor.adapters.sim.film import Film
+
     film = Film(args.fps)
     world = _FilmedWorld(make_sim_world(args.world), film, filming)
     try:
@@ -210,6 +220,8 @@ def run(args: argparse.Namespace) -> int:
     windows = tuple(parse_window(w) for w in (args.window or ["1-200"]))
     filming = Filming(windows, args.every)
     frames = sum(len(range(lo, hi + 1, args.every)) for lo, hi in windows)
+    from sensorimotor.adapters.sim.film import MAX_FRAMES
+
     if frames > MAX_FRAMES:
         raise UsageError(
             f"--window/--every film {frames} frames; allowed: at most {MAX_FRAMES} "
@@ -274,7 +286,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "(green) and penalties (red)."
         ),
     )
-    p.add_argument("world", choices=sorted(SIM_WORLDS), help="which world")
+    p.add_argument("world", choices=SIM_WORLD_NAMES, help="which world")
     add_run_arguments(p, agent="render", seed_help="world and decision seed")
     p.add_argument("--out", default="world.gif", help="the GIF to write (world.gif)")
     p.add_argument(

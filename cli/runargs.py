@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 
-from sct_model.selection import STRATEGIES
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.names import STRATEGY_NAMES
 from sensorimotor.cli.numbers import integer_in, number_in
 
 
@@ -30,6 +30,8 @@ def parse_histories(text: str) -> tuple[int, ...]:
 
 minutes = number_in("minutes", 0.0, 7 * 24 * 60, symbol="min", lo_open=True)
 """The ``--give-up-after`` type: more than 0 minutes, up to a week."""
+GIVE_UP_AFTER_S = 300.0
+"""The link's default (services/link.py; tests/cli/test_startup.py keeps the two equal)."""
 steps = integer_in("steps", 0)
 seed = integer_in("seed", 0)
 
@@ -38,7 +40,6 @@ def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) ->
     # the bus (zenoh) only for the commands that run an agent: ``sct replay`` parses its
     # history lengths here too and starts without it
     from sensorimotor.services.bus import DEFAULT_ENDPOINT, add_bus_arguments
-    from sensorimotor.services.link import GIVE_UP_AFTER_S
 
     p.add_argument("--steps", type=steps, default=10_000, help="stop after N steps (10000)")
     p.add_argument("--seed", type=seed, default=0, help=f"{seed_help} (0)")
@@ -47,10 +48,10 @@ def add_run_arguments(p: argparse.ArgumentParser, agent: str, seed_help: str) ->
     p.add_argument("--history", default="1,2,3", help="history lengths (default 1,2,3)")
     p.add_argument(
         "--strategy",
-        choices=sorted(STRATEGIES),
+        choices=STRATEGY_NAMES,
         default="schema",
         metavar="NAME",
-        help=f"action selection: {', '.join(sorted(STRATEGIES))} (default: schema, Fig. 2)",
+        help=f"action selection: {', '.join(STRATEGY_NAMES)} (default: schema, Fig. 2)",
     )
     p.add_argument(
         "--give-up-after",

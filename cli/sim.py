@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import argparse
 
-from rich.console import Console
-
-from sensorimotor.adapters.bridge import run_world
-from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.interrupt import CtrlC, ran, stopped
+from sensorimotor.cli.names import SIM_WORLD_NAMES
 from sensorimotor.cli.runargs import add_run_arguments, run_options
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
-from sensorimotor.services.link import AgentLink, LinkError
 
 
 def run(args: argparse.Namespace) -> int:
+    # the world, the bus and the link only when it runs: ``sct sim pusher --help`` is quick
+    from rich.console import Console
+
+    from sensorimotor.adapters.bridge import run_world
+    from sensorimotor.adapters.sim import make_sim_world
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session, settings_from_args
+    from sensorimotor.services.link import AgentLink, LinkError
+
     histories = run_options(args).histories
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
     console = Console(stderr=True)
@@ -75,7 +78,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
     )
     worlds = p.add_subparsers(dest="world", metavar="WORLD", required=True)
-    for name in sorted(SIM_WORLDS):
+    for name in SIM_WORLD_NAMES:
         text = WORLDS.get(name, f"the simulated world {name}")
         w = worlds.add_parser(name, help=text, description=f"Run {text}, as an adapter on the bus.")
         add_run_arguments(w, agent="sim", seed_help="world and decision seed")

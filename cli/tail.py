@@ -21,23 +21,18 @@ import queue
 import sys
 import time
 from collections.abc import Callable, Iterator
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
-import zenoh
-
-from sct_model.events import Event, event_to_dict
 from sensorimotor.cli.dbarg import add_db_argument
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import EventFilter, add_filter_arguments, filter_from_args
 from sensorimotor.cli.numbers import integer_in, number_in
-from sensorimotor.services import protocol
-from sensorimotor.services.bus import (
-    DEFAULT_ENDPOINT,
-    BusSettings,
-    add_bus_arguments,
-    open_session,
-    undeclare_all,
-)
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, add_bus_arguments
+
+if TYPE_CHECKING:  # the model and the wire protocol are imported when events flow
+    import zenoh
+
+    from sct_model.events import Event
 
 POLL_S = 0.2
 """How often a followed log is asked for new events."""
@@ -45,6 +40,8 @@ POLL_S = 0.2
 
 def line(event: Event) -> str:
     """One JSON line: the event as the log's export writes it."""
+    from sct_model.events import event_to_dict
+
     return json.dumps(event_to_dict(event), separators=(",", ":"))
 
 
@@ -57,6 +54,8 @@ def bus_events(
 ) -> Iterator[Event]:
     """The events published on the bus (for ``duration`` seconds), as they go by: subscribed
     at once, so what is published after this call returns is seen."""
+    from sensorimotor.services import protocol
+
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     agent = wanted.agent or "*"
     kinds = wanted.kinds or frozenset(protocol.KIND_TOPIC)
@@ -78,6 +77,9 @@ def _received(
     duration: float | None,
     on_malformed: Callable[[str], None] | None,
 ) -> Iterator[Event]:
+    from sensorimotor.services import protocol
+    from sensorimotor.services.bus import undeclare_all
+
     end = None if duration is None else time.monotonic() + duration
     try:
         while end is None or time.monotonic() < end:
@@ -101,6 +103,8 @@ def _received(
 
 
 def _is_control(payload: bytes) -> bool:
+    from sensorimotor.services import protocol
+
     try:
         protocol.decode_control(payload)
     except protocol.ProtocolError:
@@ -175,6 +179,8 @@ def run(args: argparse.Namespace) -> int:
 def _from_bus(
     bus: BusSettings, wanted: EventFilter, count: int | None, duration: float | None
 ) -> int:
+    from sensorimotor.services.bus import open_session
+
     def malformed(text: str) -> None:
         print(f"sct tail: malformed message {text}", file=sys.stderr)
 

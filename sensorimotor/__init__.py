@@ -10,15 +10,24 @@ service and the wire protocol), :mod:`sensorimotor.adapters` (the worlds and the
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError
-from importlib.metadata import version as _dist_version
+from typing import Any
 
 DISTRIBUTION = "sensorimotor"
 """The name on PyPI (``pip install sensorimotor``); ``sct`` there is another project."""
 
-try:
-    __version__ = _dist_version(DISTRIBUTION)
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0+unknown"
+
+def __getattr__(name: str) -> Any:
+    """``__version__``, read from the installed distribution when first asked for (reading
+    package metadata costs a tenth of a second at every start of ``sct``)."""
+    if name != "__version__":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version(DISTRIBUTION)
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "0+unknown"
+
 
 __all__ = ["DISTRIBUTION", "__version__"]

@@ -5,19 +5,59 @@ values, connection settings), :mod:`store.codec` (event <-> row), :mod:`store.re
 recorder interface and the in-memory recorder), :mod:`store.log` (the SQLAlchemy recorder),
 :mod:`store.writer` (batched writer thread), :mod:`store.jsonl` (JSON Lines),
 :mod:`store.scan` + :mod:`store.replay` (vectorized replay), :mod:`store.snapshots`,
-:mod:`store.info`.
+:mod:`store.info`.  The package's names are imported when first used: a command's ``--help``
+imports no SQLAlchemy.
 """
 
-from sensorimotor.store.engine import DEFAULT_DB, ENV_DB, resolve_url
-from sensorimotor.store.errors import LogError
-from sensorimotor.store.info import log_info
-from sensorimotor.store.jsonl import export_jsonl, import_jsonl, read_jsonl
-from sensorimotor.store.log import SqlLog
-from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Recorder, StoredEvent
-from sensorimotor.store.replay import ReplayResult, replay
-from sensorimotor.store.schema import LAYOUT_VERSION
-from sensorimotor.store.snapshots import load_snapshot, prune_snapshots, save_snapshot
-from sensorimotor.store.writer import BatchWriter, Ticket, WriterClosed
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sensorimotor.store.engine import DEFAULT_DB, ENV_DB, resolve_url
+    from sensorimotor.store.errors import LogError
+    from sensorimotor.store.info import log_info
+    from sensorimotor.store.jsonl import export_jsonl, import_jsonl, read_jsonl
+    from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Recorder, StoredEvent
+    from sensorimotor.store.replay import ReplayResult, replay
+    from sensorimotor.store.schema import LAYOUT_VERSION
+    from sensorimotor.store.snapshots import load_snapshot, prune_snapshots, save_snapshot
+    from sensorimotor.store.writer import BatchWriter, Ticket, WriterClosed
+
+_HOME = {
+    "DEFAULT_DB": "names",
+    "ENV_DB": "names",
+    "resolve_url": "engine",
+    "LogError": "errors",
+    "log_info": "info",
+    "export_jsonl": "jsonl",
+    "import_jsonl": "jsonl",
+    "read_jsonl": "jsonl",
+    "SqlLog": "log",
+    "InMemoryRecorder": "recorder",
+    "Receipt": "recorder",
+    "Recorder": "recorder",
+    "StoredEvent": "recorder",
+    "ReplayResult": "replay",
+    "replay": "replay",
+    "LAYOUT_VERSION": "schema",
+    "load_snapshot": "snapshots",
+    "prune_snapshots": "snapshots",
+    "save_snapshot": "snapshots",
+    "BatchWriter": "writer",
+    "Ticket": "writer",
+    "WriterClosed": "writer",
+}
+"""Where each name of the package lives: imported on first use (PEP 562), so that a module
+of the package (``store.names``, for ``sct --help``) is imported without SQLAlchemy."""
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{home}"), name)
+
 
 __all__ = [
     "DEFAULT_DB",

@@ -31,9 +31,9 @@ from sqlalchemy.exc import ArgumentError
 from sqlalchemy.pool import StaticPool
 
 from sensorimotor.store.errors import LogError
+from sensorimotor.store.names import DEFAULT_DB as DEFAULT_DB
+from sensorimotor.store.names import ENV_DB as ENV_DB
 
-DEFAULT_DB = "sct.db"
-ENV_DB = "SCT_DB"
 SQLITE_HEADER = b"SQLite format 3\x00"
 SUPPORTED_DIALECTS = ("sqlite", "postgresql")
 

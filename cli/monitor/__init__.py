@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from sct_model.events import KINDS
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import filter_from_args
+from sensorimotor.cli.names import EVENT_KINDS as KINDS
 from sensorimotor.cli.numbers import number_in
 from sensorimotor.cli.paths import output_file
 from sensorimotor.services.bus import (

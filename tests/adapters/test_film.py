@@ -88,11 +88,9 @@ def test_render_live_follows_a_running_service(
     [
         (["--window", "5"], "--window '5'; allowed: FIRST-LAST steps"),
         (["--window", "9-3"], "--window '9-3'; allowed: FIRST-LAST"),
-        (["--every", "0"], "--every 0; allowed: an integer >= 1"),
         (["--out", "x.png"], "--out x.png; allowed: a file name ending in .gif"),
         (["--window", "1-100000"], "film 100000 frames; allowed: at most 3000"),
         (["--steps", "10", "--window", "20-30"], "--steps 10 ends before the first --window"),
-        (["--fps", "0"], "--fps 0.0; allowed: a number in (0, 50]"),
         (["--connect", "tcp/127.0.0.1:7447"], "--connect: bus flags need --live"),
     ],
 )
@@ -101,6 +99,24 @@ def test_bad_render_flags_say_what_is_allowed(
 ) -> None:
     code = main(["render", "pusher", "--out", str(tmp_path / "w.gif"), *argv])
     assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--every", "0"], "argument --every: 0 is out of range; allowed: an integer >= 1"),
+        (["--fps", "0"], "argument --fps: 0 is out of range; allowed: more than 0, up to 50"),
+        (["--fps", "nan"], "argument --fps: 'nan'; allowed: a finite number"),
+    ],
+)
+def test_bad_render_numbers_are_refused_as_the_flags_are_parsed(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["render", "pusher", "--out", str(tmp_path / "w.gif"), *argv])
+    assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
 
