@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, BinaryIO, TextIO, cast
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.numbers import integer_in
+from sensorimotor.cli.paths import output_file
 
 if TYPE_CHECKING:
     from sensorimotor.store.log import SqlLog
@@ -88,6 +89,8 @@ def export_main(
             raise UsageError(f"--out {out}: folder {folder} does not exist")
         if target.is_dir():
             raise UsageError(f"--out {out} is a folder; allowed: a file, a FIFO or - (stdout)")
+        if not target.exists() or target.is_file():  # written beside it, then renamed
+            output_file("--out", target)
     with SqlLog.open(db, create=False, readonly=True) as log:
         from sensorimotor.cli.eventfilter import require_streams
 

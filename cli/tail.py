@@ -125,7 +125,7 @@ def log_events(
     from sensorimotor.store.log import SqlLog
 
     end = None if duration is None else time.monotonic() + duration
-    with SqlLog.open(db, create=False, readonly=True, follow=True) as log:
+    with SqlLog.open(db, create=False, readonly=True, follow=follow) as log:
         position = log.last_seq() if since is None else since
         while True:
             for stored in log.read(since=position, run=wanted.run, agent=wanted.agent):

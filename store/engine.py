@@ -182,9 +182,11 @@ def readonly_uri(path: Path, follow: bool = False) -> str:
     no writer has the file open (no ``-wal`` beside it: a writer in WAL mode keeps one while
     it is open) ``immutable=1`` too, for SQLite would otherwise make ``-wal`` and ``-shm``
     files there (and cannot, in a read-only folder).  ``follow``: a reader that waits for a
-    writer's new rows (``sct tail --db``) is never immutable."""
+    writer's new rows (``sct tail --db``) is immutable only where no writer can come (a
+    read-only folder: SQLite's writer needs to make its ``-wal`` there)."""
     uri = path.resolve().as_uri() + "?mode=ro"
-    if not follow and not Path(f"{path}-wal").exists():
+    writer_may_come = follow and os.access(path.parent, os.W_OK)  # a writer needs the folder
+    if not writer_may_come and not Path(f"{path}-wal").exists():
         uri += "&immutable=1"
     return uri
 

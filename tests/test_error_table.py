@@ -263,6 +263,121 @@ CASES = [
 ]
 
 
+CASES += [
+    Case(
+        "log export: an agent the log does not hold",
+        lambda d: ["log", "export", "--db", str(good_log(d / "g.db")), "--agent", "nobody",
+                   "--out", str(d / "x.jsonl")],
+        2,
+        r"--agent 'nobody': no such agent in .*g.db; it holds agent\(s\) a in run\(s\) r",
+        lambda d: not (d / "x.jsonl").exists(),
+    ),
+    Case(
+        "monitor --log: an agent the log does not hold",
+        lambda d: ["monitor", "--log", str(good_log(d / "g.db")), "--agent", "nobody", "--once"],
+        2,
+        r"--agent 'nobody': no such agent .*; it holds agent\(s\) a",
+    ),
+    Case(
+        "experiment: --out names a file",
+        lambda d: ["experiment", "fig4", "--quick", "--out", str(_touch(d / "f"))],
+        2,
+        r"--out .*f is a file; allowed: a folder",
+    ),
+    Case(
+        "experiment: --out a read-only folder",
+        lambda d: ["experiment", "fig4", "--quick", "--out", str(_locked_folder(d / "ro"))],
+        2,
+        r"--out .*ro: the folder is not writable \(permission denied\)",
+        lambda d: not (d / "ro" / "fig4.db").exists(),
+    ),
+    Case(
+        "render: --out into a read-only folder",
+        lambda d: ["render", "pusher", "--steps", "5", "--out",
+                   str(_locked_folder(d / "ro") / "w.gif")],
+        2,
+        r"--out .*w.gif: the folder .*ro is not writable \(permission denied\)",
+    ),
+    Case(
+        "monitor --svg into a read-only folder",
+        lambda d: ["monitor", "--log", str(good_log(d / "g.db")), "--svg",
+                   str(_locked_folder(d / "ro") / "s.svg")],
+        2,
+        r"--svg .*s.svg: the folder .*ro is not writable \(permission denied\)",
+    ),
+    Case(
+        "log export: --out into a read-only folder",
+        lambda d: ["log", "export", "--db", str(good_log(d / "g.db")), "--out",
+                   str(_locked_folder(d / "ro") / "x.jsonl")],
+        2,
+        r"--out .*x.jsonl: the folder .*ro is not writable \(permission denied\)",
+    ),
+    Case(
+        "ev3 run: --robot names a folder",
+        lambda d: ["ev3", "run", "--robot", str(d), "--steps", "1"],
+        2,
+        r"--robot .* is a folder; allowed: a robot file \(TOML\)",
+    ),
+    Case(
+        "ev3 replay: a folder as the trace",
+        lambda d: ["ev3", "replay", str(d)],
+        2,
+        r"FILE .* is a folder; allowed: a brick trace",
+    ),
+    Case(
+        "serve: a log with damaged pages is refused before anything is written",
+        lambda d: ["serve", "--db", str(_damaged(d / "p.db")), "--listen", "tcp/127.0.0.1:0"],
+        2,
+        r"the log .*p.db is damaged \(SQLite's check says: .*\); nothing was written",
+        lambda d: _unchanged(d / "p.db"),
+    ),
+    Case(
+        "demo: a log with damaged pages is refused before anything is written",
+        lambda d: ["demo", "--steps", "5", "--db", str(_damaged(d / "p.db"))],
+        2,
+        r"the log .*p.db is damaged \(SQLite's check says: .*\); nothing was written",
+        lambda d: _unchanged(d / "p.db"),
+    ),
+    Case(
+        "serve: a TLS CA file that does not exist",
+        lambda d: ["serve", "--db", str(d / "s.db"), "-c", str(_tls_conf(d))],
+        2,
+        r"root_ca_certificate names .*no-ca.pem', which does not exist \(a TLS certificate",
+        lambda d: not (d / "s.db").exists(),
+    ),
+]  # fmt: skip
+
+_damaged_bytes: dict[Path, bytes] = {}
+
+
+def _damaged(path: Path) -> Path:
+    flipped(path, 4096, 1 << 20)
+    _damaged_bytes[path] = path.read_bytes()
+    return path
+
+
+def _unchanged(path: Path) -> bool:
+    """Nothing was written into the damaged log, and no -wal beside it holds a write."""
+    wal = Path(f"{path}-wal")
+    return path.read_bytes() == _damaged_bytes.pop(path) and (
+        not wal.exists() or wal.stat().st_size == 0
+    )
+
+
+def _locked_folder(path: Path) -> Path:
+    path.mkdir(exist_ok=True)
+    return unwritable(path)
+
+
+def _tls_conf(d: Path) -> Path:
+    conf = d / "tls.json5"
+    conf.write_text(
+        '{ mode: "peer", listen: { endpoints: ["tls/127.0.0.1:0"] }, transport: { link: { tls: '
+        f'{{ root_ca_certificate: "{d / "no-ca.pem"}" }} }} }} }}'
+    )
+    return conf
+
+
 def _bad_auth(d: Path) -> list[str]:
     conf = d / "auth.json5"
     conf.write_text(
@@ -385,3 +500,72 @@ def test_a_log_locked_by_another_writer_is_named_as_such(
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err
     assert "is locked (database is locked): another program holds its write lock" in err
+
+
+PARSE_CASES = [
+    (["demo", "--steps", "0"], "--steps", "0 is out of range; allowed: an integer >= 1"),
+    (["demo", "--steps", "-5"], "--steps", "-5 is out of range; allowed: an integer >= 1"),
+    (["serve", "--max-agents", "-1"], "--max-agents", "allowed: an integer >= 1"),
+    (["serve", "--park-after", "-5"], "--park-after", "-5 is out of range; allowed: 0 to"),
+    (["serve", "--abandon-after", "nan"], "--abandon-after", "allowed: a finite number"),
+    (["serve", "--snapshot-every", "-1"], "--snapshot-every", "allowed: an integer >= 0"),
+    (["monitor", "--log", "x.db", "--rate", "inf"], "--rate", "allowed: a finite number"),
+    (["sim", "pusher", "--seed", "-1"], "--seed", "allowed: an integer >= 0"),
+    (["log", "export", "--derive-every", "0"], "--derive-every", "allowed: an integer >= 1"),
+    (["experiment", "fig3", "--out", "x", "--pole-speed-deg", "nan"], "--pole-speed-deg",
+     "allowed: a finite number"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag", "message"), PARSE_CASES, ids=[" ".join(c[0]) for c in PARSE_CASES]
+)
+def test_a_bad_number_is_refused_where_the_flags_are_parsed(
+    argv: list[str], flag: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"error: argument {flag}: " in lines[0] and message in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("locked", [False, True], ids=["folder", "read-only folder"])
+def test_read_only_commands_read_a_log_and_make_no_file_beside_it(
+    locked: bool, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A good log is read, also in a folder nobody may write (it is not "corrupt"), and
+    reading it makes no -wal or -shm file beside it."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    db = good_log(folder / "g.db")
+    if locked:
+        unwritable(folder)
+    out = tmp_path / "out"
+    out.mkdir()
+    for argv in (
+        ["replay", "--db", str(db)],
+        ["replay", "--db", str(db), "--json"],
+        ["log", "info", "--db", str(db), "--check"],
+        ["log", "export", "--db", str(db), "--out", str(out / "g.jsonl")],
+        ["log", "export", "--db", str(db), "--out", str(out / "g.mcap")],
+        ["monitor", "--log", str(db), "--once"],
+        ["tail", "--db", str(db), "--since", "0", "--no-follow", "--count", "3"],
+    ):
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 0, (argv, err)
+        assert sorted(p.name for p in folder.iterdir()) == ["g.db"], argv
+    assert len((out / "g.jsonl").read_text().splitlines()) == 401
+
+
+def test_a_permission_error_is_called_one() -> None:
+    from sensorimotor.cli.errors import describe_failure
+
+    message, code = describe_failure(PermissionError(13, "Permission denied", "/x/y.db"))
+    assert code == 2 and message.startswith("permission denied: /x/y.db (Permission denied)")
+    assert "damaged" not in message and "unexpected" not in message
+    message, code = describe_failure(FileExistsError(17, "File exists", "/x/f"))
+    assert code == 2 and message == "/x/f exists (File exists)"
