@@ -41,3 +41,14 @@ def refuse_damaged(db: str | None) -> None:
             "Restore it from a copy, or export what is readable with `sct log export --upto "
             "SEQ` and import that into a new log"
         )
+
+
+def ready_to_write(db: str | None) -> None:
+    """Refuse a log a writer cannot use before it starts: damaged pages (as
+    :func:`refuse_damaged`), or a file, folder or database user that may not write (the
+    store's own words: read-only, locked, ...).  A missing log is made here."""
+    from sensorimotor.store.log import SqlLog
+
+    refuse_damaged(db)
+    with SqlLog.open(db) as log:
+        log.check_writable()

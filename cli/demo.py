@@ -26,7 +26,7 @@ from rich.table import Table
 from sct_model.fold import Fold
 from sensorimotor.adapters.bridge import BridgeReport, run_world
 from sensorimotor.adapters.sim.pusher import PusherWorld
-from sensorimotor.cli.dbarg import refuse_damaged
+from sensorimotor.cli.dbarg import ready_to_write
 from sensorimotor.cli.monitor.live import LiveFeed
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
@@ -278,6 +278,6 @@ class _progress:
 
 def run(args: argparse.Namespace) -> int:
     """``sct demo`` (its flags: :mod:`cli.demoflags`)."""
-    refuse_damaged(args.db)
+    ready_to_write(args.db)
     main(args.steps, args.seed, args.db)
     return 0

@@ -159,8 +159,14 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
                 f"the log {path} is locked ({message}): another program holds its write lock "
                 "for more than 10 s (another `sct serve` on the same file?)"
             )
-        if "disk is full" in message or "disk I/O" in message:
-            return LogError(f"the log {path}: {message} (is the disk full?)")
+        if getattr(cause, "sqlite_errorname", "") == "SQLITE_FULL" or "disk is full" in message:
+            return LogError(f"the log {path}: {message} (the disk is full: free some space)")
+        if "disk I/O" in message:  # SQLITE_IOERR: a read or write the file system failed
+            code = getattr(cause, "sqlite_errorname", "SQLITE_IOERR")
+            return LogError(
+                f"the log {path}: {message} ({code}: the file system refused a read "
+                "or write; check the disk and the file's permissions)"
+            )
         return LogError(f"the log {path}: {message}")
     hint = ""
     lowered = message.lower()

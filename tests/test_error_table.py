@@ -339,6 +339,12 @@ CASES += [
         lambda d: _unchanged(d / "p.db"),
     ),
     Case(
+        "demo: a read-only log is refused before the demo starts",
+        lambda d: ["demo", "--steps", "5", "--db", str(unwritable(good_log(d / "ro.db")))],
+        2,
+        r"the log .*ro.db is read-only",
+    ),
+    Case(
         "serve: a TLS CA file that does not exist",
         lambda d: ["serve", "--db", str(d / "s.db"), "-c", str(_tls_conf(d))],
         2,

@@ -88,3 +88,15 @@ def test_a_second_demo_on_the_same_log_says_it_adds_a_run(
     second = " ".join(capsys.readouterr().out.split())  # rich wraps at the width
     assert "holds 1 earlier run(s) (demo-" in second and "this demo adds run demo-" in second
     assert "replay it: sct replay --db" in second and " --run demo-" in second
+
+
+def test_an_export_from_a_terminal_shows_its_progress(tmp_path: Path) -> None:
+    from tests.cli.terminal import terminal
+
+    db = good_log(tmp_path / "g.db", steps=3000)
+    argv = ["log", "export", "--db", str(db), "--out", str(tmp_path / "g.mcap")]
+    with terminal(argv, str(tmp_path), cols=100) as term:
+        code = term.finish(60)
+    assert code == 0, term.text
+    assert "export" in term.text and "seqs" in term.text  # rich's bar: "export ━━ 6001/6001 seqs"
+    assert "exported 6001 events" in term.text
