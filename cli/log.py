@@ -80,8 +80,11 @@ def export_main(
     if part is None:
         part = LogSlice(run=run, agent=agent, last_seq=upto)
     to_stdout = out is None or out == "-"
-    if fmt == "mcap" and to_stdout and sys.stdout.isatty():
-        raise UsageError("--format mcap writes binary data; give a file with --out FILE.mcap")
+    if fmt == "mcap" and to_stdout and (out is None or sys.stdout.isatty()):
+        raise UsageError(
+            "--format mcap writes a binary file; give it with --out FILE.mcap (or --out - "
+            "into a pipe)"
+        )
     target = None if to_stdout else Path(str(out))
     if target is not None:
         folder = target.parent if str(target.parent) else Path(".")

@@ -147,7 +147,7 @@ def test_ctrl_c_stops_the_run_and_ends_it_on_the_bus(
         timer = threading.Timer(0.5, signal.raise_signal, args=(signal.SIGINT,))
         timer.start()
         try:
-            assert args.func(args) == 0
+            assert args.func(args) == 130  # as after any Ctrl-C (it was 0, as if it ran out)
         finally:
             timer.cancel()
         assert service.wait_idle()

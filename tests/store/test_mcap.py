@@ -159,7 +159,6 @@ def test_jsonl_export_filters_by_time_and_kind(
         (["--since", "soon"], "--since 'soon'; allowed: an ISO 8601 time"),
         (["--first-seq", "9", "--last-seq", "3"], "seq range 9..3 is empty"),
         (["--format", "mcap"], "--format mcap writes a binary file; give it with --out"),
-        (["--out", "x.mcap", "--derive-every", "0"], "--derive-every 0; allowed: an integer >= 1"),
     ],
 )
 def test_bad_export_flags_say_what_is_allowed(
@@ -168,6 +167,16 @@ def test_bad_export_flags_say_what_is_allowed(
     assert main(["log", "export", "--db", db, *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_bad_number_is_refused_as_the_flags_are_parsed(
+    db: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["log", "export", "--db", db, "--out", "x.mcap", "--derive-every", "0"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --derive-every: 0 is out of range; allowed: an integer >= 1" in err
 
 
 def test_info_gives_durations_and_rates_per_run(
