@@ -140,7 +140,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=number_in("times the recorded pace", 0.0, 1e6, lo_open=True),
         default=None,
         metavar="X",
-        help="play X times as fast as recorded (default 1; 0.5 half as fast)",
+        help=(
+            "play X times as fast as recorded (default 1; 0.5 half as fast); frames are skipped "
+            "to keep the pace, and the status line says the rate reached where it falls short"
+        ),
     )
     replay.add_argument(
         "--start-offset",
@@ -149,7 +152,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="S",
         help="start S recorded seconds after the log's first event",
     )
-    replay.add_argument("--loop", action="store_true", help="start again at the end of the log")
+    replay.add_argument(
+        "--loop",
+        action="store_true",
+        help="start again at the end of the log (without it the playback ends there, printing "
+        "the final screen)",
+    )
     replay.add_argument("--run", default=None, help="play only this run")
     replay.add_argument(
         "--kind",
