@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
-from sensorimotor.cli.errors import UsageError, damage
+from sensorimotor.cli.errors import CheckUnfinished, UsageError, damage
 from sensorimotor.store.names import DEFAULT_DB, ENV_DB
 
 
@@ -29,11 +30,24 @@ def db_value(args: argparse.Namespace) -> str:
     return str(value or os.environ.get(ENV_DB) or DEFAULT_DB)
 
 
+CHECK_BUDGET_S = 3.0
+"""How long a writer's start may spend on SQLite's check of the log's pages (about 300 MB of
+log on a quiet machine); a larger log starts unchecked, with a warning."""
+
+
 def refuse_damaged(db: str | None) -> None:
     """Refuse a SQLite log with damaged pages before a writer (``sct serve``, ``sct demo``)
-    writes into it: SQLite's quick_check, read-only (a missing file is a new log; a server
-    database is the server's to check)."""
-    found = damage(db or os.environ.get(ENV_DB) or DEFAULT_DB)
+    writes into it: SQLite's quick_check, read-only, for at most CHECK_BUDGET_S (a missing
+    file is a new log; a server database is the server's to check)."""
+    try:
+        found = damage(db or os.environ.get(ENV_DB) or DEFAULT_DB, budget_s=CHECK_BUDGET_S)
+    except CheckUnfinished as unfinished:
+        print(
+            f"sct: the log {unfinished} is large: SQLite's check of its pages did not finish "
+            f"in {CHECK_BUDGET_S:g} s and was left off (`sct log info --check` runs it in full)",
+            file=sys.stderr,
+        )
+        return
     if found is not None:
         where, why = found
         raise UsageError(

@@ -18,6 +18,7 @@ import contextlib
 import errno
 import os
 import sqlite3
+import time
 import traceback
 
 
@@ -113,8 +114,14 @@ def _is_file(db: str) -> bool:
     return path is not None and path.is_file()
 
 
-def damage(db: str | None) -> tuple[str, str] | None:
-    """(path, SQLite's complaint) where ``db`` names a SQLite file that fails quick_check."""
+class CheckUnfinished(Exception):
+    """SQLite's check of a log did not finish within its time budget."""
+
+
+def damage(db: str | None, budget_s: float | None = None) -> tuple[str, str] | None:
+    """(path, SQLite's complaint) where ``db`` names a SQLite file that fails quick_check.
+    ``budget_s``: give up after that long (:class:`CheckUnfinished`): quick_check reads
+    the whole file, about 10 ms per MB."""
     if db is None:
         return None
     from sensorimotor.store.engine import readonly_uri, resolve_url, sqlite_path
@@ -125,11 +132,16 @@ def damage(db: str | None) -> tuple[str, str] | None:
         return None
     if path is None or not path.is_file():
         return None
+    deadline = None if budget_s is None else time.monotonic() + budget_s
     try:
         uri = readonly_uri(path)
         with contextlib.closing(sqlite3.connect(uri, uri=True)) as con:
+            if deadline is not None:
+                con.set_progress_handler(lambda: int(time.monotonic() > deadline), 10_000)
             rows = con.execute("PRAGMA quick_check").fetchall()
     except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:  # a schema SQLite cannot read
+        if deadline is not None and time.monotonic() > deadline and "interrupt" in str(exc):
+            raise CheckUnfinished(str(path)) from None
         return str(path), str(exc)
     found = [str(r[0]) for r in rows]
     return None if found == ["ok"] else (str(path), "; ".join(found[:3]))

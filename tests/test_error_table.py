@@ -575,3 +575,20 @@ def test_a_permission_error_is_called_one() -> None:
     assert "damaged" not in message and "unexpected" not in message
     message, code = describe_failure(FileExistsError(17, "File exists", "/x/f"))
     assert code == 2 and message == "/x/f exists (File exists)"
+
+
+def test_a_writer_s_check_of_a_large_log_is_bounded_in_time(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """quick_check reads the whole file (about 10 ms per MB): past its budget a writer starts
+    unchecked and says so, rather than taking minutes to start on a large log."""
+    import sensorimotor.cli.dbarg as dbarg
+
+    db = good_log(tmp_path / "g.db", steps=3000)
+    monkeypatch.setattr(dbarg, "CHECK_BUDGET_S", 0.0)
+    dbarg.refuse_damaged(str(db))
+    err = capsys.readouterr().err
+    assert "SQLite's check of its pages did not finish in 0 s and was left off" in err
+    monkeypatch.setattr(dbarg, "CHECK_BUDGET_S", 60.0)
+    dbarg.refuse_damaged(str(db))
+    assert capsys.readouterr().err == ""
