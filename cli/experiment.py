@@ -315,16 +315,24 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from sensorimotor.experiments import NAMES, experiment
-
-    p = sub.add_parser(
+def register_top(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
+    """The ``experiment`` command alone, without the experiments below it (``sct --help``
+    lists it without importing the experiments' settings, the model's)."""
+    return sub.add_parser(
         "experiment",
         help="reproduce the paper's figures (fig3-fig6), go past it (beyond), or test it "
         "against baselines (baselines, recognition, twins, prediction, nullmodel); what moves "
         "Fig. 6's can/box ratio (sensitivity)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from sensorimotor.experiments import NAMES, experiment
+
+    p = register_top(sub)
     names = p.add_subparsers(dest="experiment_name", metavar="NAME", required=True)
     for name in NAMES:
         exp = experiment(name)

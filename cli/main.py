@@ -136,11 +136,15 @@ def _describe(parser: argparse.ArgumentParser) -> None:
                 _describe(child)
 
 
-def build_parser(command: str | None = None, names_only: bool = False) -> argparse.ArgumentParser:
+def build_parser(
+    command: str | None = None, names_only: bool = False, top_only: bool = False
+) -> argparse.ArgumentParser:
     """The ``sct`` parser with every subcommand, or with ``command``'s alone where a module
     of that name registers it (a run of one command does not import the others: ``sct
     replay`` starts without zenoh, pymunk or the monitor).  ``names_only``: the commands'
-    names and nothing below them (what completing a command's name needs)."""
+    names and nothing below them (what completing a command's name needs); ``top_only``:
+    every command, but those with a ``register_top`` without what lies below them (``sct
+    --help`` lists the commands and needs no more)."""
     parser = SctParser(
         prog="sct",
         description=(
@@ -165,7 +169,9 @@ def build_parser(command: str | None = None, names_only: bool = False) -> argpar
             return build_parser()
     else:
         for name in SUBCOMMANDS:
-            importlib.import_module(name).register(sub)
+            registers = importlib.import_module(name)
+            register = getattr(registers, "register_top", None) if top_only else None
+            (register or registers.register)(sub)
     _describe(parser)
     return parser
 
@@ -201,7 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = _command(sys.argv[1:] if argv is None else argv)
     if "_ARGCOMPLETE" in os.environ:
         _complete(build_parser(command, names_only=True))
-    parser = build_parser(command)
+    # with no command named (``sct``, ``sct --help``, ``sct --version``, a misspelt command)
+    # only the commands' own lines are shown: what lies below them is not built
+    parser = build_parser(command, top_only=command not in COMMAND_MODULES)
     args, extra = parser.parse_known_args(argv)  # a usage error exits 2 here
     if extra:  # told by the command they were given to, not by bare sct
         getattr(args, "_sct_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")

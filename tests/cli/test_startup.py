@@ -76,6 +76,7 @@ def test_help_and_completion_import_neither_the_model_nor_the_store() -> None:
         "    for _name, p in subparsers(build_parser(command)):\n"
         "        p.format_help()\n"
         "build_parser(None, names_only=True).format_help()\n"
+        "build_parser(None, top_only=True).format_help()  # sct --help\n"
         f"print(json.dumps([m for m in {LIGHT!r} if m in sys.modules]))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
