@@ -14,17 +14,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import signal
-import threading
 import time
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING
 
-from rich.console import Console
-from rich.markup import escape
-
-from sensorimotor.adapters.ev3.check import check_robot
 from sensorimotor.adapters.ev3.config import (
     TRANSPORTS,
     RobotConfig,
@@ -32,21 +25,10 @@ from sensorimotor.adapters.ev3.config import (
     load_robot,
     robot_file_text,
 )
-from sensorimotor.adapters.ev3.robot import EV3PusherWorld
-from sensorimotor.adapters.ev3.trace import (
-    Trace,
-    TraceError,
-    TraceRecorder,
-    replay,
-    shipped_trace,
-)
-from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
-from sensorimotor.cli.busargs import settings_from_args
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.interrupt import CtrlC, ran, stopped
+from sensorimotor.cli.numbers import number_in
 from sensorimotor.cli.runargs import add_run_arguments, run_options
-from sensorimotor.services.bridge import run_world
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session
-from sensorimotor.services.link import AgentLink, LinkError
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -58,6 +40,11 @@ __all__ = ["check", "init", "register", "replay_trace", "run"]
 
 def _robot(args: argparse.Namespace) -> RobotConfig:
     if args.robot is not None:
+        if args.robot.is_dir():
+            raise UsageError(
+                f"--robot {args.robot} is a folder; allowed: a robot file (TOML), as "
+                "`sct ev3 init --out FILE` writes one"
+            )
         return load_robot(args.robot)
     if args.fake:
         return RobotConfig(source="built-in defaults")
@@ -75,11 +62,21 @@ def _fake(
 
 
 def run(args: argparse.Namespace) -> int:
+    # the robot, the bus and rich only when it runs: ``sct ev3 run --help`` is quick
+    from rich.console import Console
+
+    from sensorimotor.adapters.ev3.robot import EV3PusherWorld
+    from sensorimotor.adapters.ev3.trace import TraceError, TraceRecorder
+    from sensorimotor.adapters.ev3.transport import BrickError, MissingExtraError
+    from sensorimotor.cli.busargs import settings_from_args
+    from sensorimotor.services.bridge import run_world
+    from sensorimotor.services.bus import DEFAULT_ENDPOINT, open_session
+    from sensorimotor.services.link import AgentLink, LinkError
+
     histories = run_options(args).histories
     config = _robot(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
     console = Console(stderr=True, soft_wrap=True)
-    stop = threading.Event()
     with contextlib.ExitStack() as stack:
         brick = _fake(stack, config, args) if args.fake else None
         if brick is not None:
@@ -101,13 +98,9 @@ def run(args: argparse.Namespace) -> int:
         if args.object is not None:
             world.place(args.object)
 
-        def handler(_signum: int, _frame: FrameType | None) -> None:
-            # only flags: the motors are stopped by the sampling loop, never from here
-            stop.set()
-            world.request_stop()
-
-        previous = signal.signal(signal.SIGINT, handler)
-        stack.callback(signal.signal, signal.SIGINT, previous)
+        # only flags: the motors are stopped by the sampling loop, never from the handler
+        ctrl_c = stack.enter_context(CtrlC(also=world.request_stop))
+        stop = ctrl_c.stop
         started = time.monotonic()
         try:
             session = stack.enter_context(open_session(bus))
@@ -125,15 +118,21 @@ def run(args: argparse.Namespace) -> int:
                 stop=stop,
             )
         except LinkError as exc:
+            if stop.is_set():  # Ctrl-C while it waited for the service
+                return stopped("ev3 run", "no run was started (no service answered)")
             raise UsageError(str(exc)) from None
         except (BrickError, MissingExtraError) as exc:
             raise UsageError(str(exc)) from None
         elapsed = time.monotonic() - started
     rate = report.steps / elapsed if elapsed > 0 else 0.0
+    if stop.is_set():
+        trace = f"; trace {args.trace} ({recorder.frames} frames)" if recorder is not None else ""
+        return stopped(
+            "ev3 run", f"the motors are stopped; {ran(report)}, {rate:.1f} steps/s{trace}"
+        )
     console.print(
         f"ev3 run {report.run}: {report.steps} steps ({rate:.1f}/s), {report.rewards} rewards, "
         f"{report.penalties} penalties, modes {report.modes}, reconnects {world.reconnects}"
-        + (", stopped by Ctrl-C" if stop.is_set() else "")
         + (f", trace {args.trace} ({recorder.frames} frames)" if recorder is not None else ""),
         markup=False,
     )
@@ -141,6 +140,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def check(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.markup import escape
+
+    from sensorimotor.adapters.ev3.check import check_robot
+    from sensorimotor.adapters.ev3.transport import MissingExtraError
+
     config = _robot(args)
     console = Console(highlight=False, soft_wrap=True)
     put_under: Callable[[str], None] | None = None
@@ -175,6 +180,8 @@ def check(args: argparse.Namespace) -> int:
 
 
 def init(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
     path: Path = args.out
     if path.exists() and not args.force:
         raise UsageError(f"{path} exists; give another --out FILE, or --force to overwrite it")
@@ -194,6 +201,15 @@ def init(args: argparse.Namespace) -> int:
 
 
 def replay_trace(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from sensorimotor.adapters.ev3.trace import Trace, TraceError, replay, shipped_trace
+
+    if args.trace is not None and args.trace.is_dir():
+        raise UsageError(
+            f"FILE {args.trace} is a folder; allowed: a brick trace (JSON lines), as "
+            "`sct ev3 run --trace FILE` records one"
+        )
     try:
         trace = Trace.load(args.trace) if args.trace is not None else shipped_trace()
         report = replay(trace)
@@ -221,7 +237,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--fake-time-scale",
-        type=float,
+        type=number_in("brick seconds per second", 0.0, 1000.0, lo_open=True),
         default=None,
         metavar="X",
         help="with --fake: brick seconds per second (default: the robot file's [fake])",

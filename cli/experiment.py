@@ -29,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.numbers import finite
+from sensorimotor.cli.paths import output_folder
 
 __all__ = ["main", "parse_values", "register"]
 
@@ -44,7 +46,10 @@ def parse_values(text: str, kind: type) -> tuple[Any, ...]:
         if span:
             out.extend(range(int(span[1]), int(span[2]) + 1))
         else:
-            out.append(kind(part))
+            value = kind(part)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{text!r} holds {part!r}; allowed: finite numbers")
+            out.append(value)
     if not out:
         raise ValueError(f"{text!r} holds no value")
     return tuple(out)
@@ -65,7 +70,7 @@ def _converter(default: Any, name: str) -> tuple[Callable[[str], Any], str]:
 
         return convert, "A,B,..." if kind is not int else "N,M-K,..."
     if isinstance(default, float):
-        return float, "X"
+        return finite(name.replace("_", " ")), "X"
     if isinstance(default, int) or default is None:
         return int, "N"
     return str, "TEXT"
@@ -296,6 +301,7 @@ def _run(args: argparse.Namespace) -> int:
             print(f"figure: {fig}")
         return 0
     settings = _settings(experiment(name), args)
+    output_folder("--out", out)
     command = shlex.join(["sct", "experiment", name, *args.argv])
     results = main(
         name,
@@ -309,16 +315,24 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from sensorimotor.experiments import NAMES, experiment
-
-    p = sub.add_parser(
+def register_top(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
+    """The ``experiment`` command alone, without the experiments below it (``sct --help``
+    lists it without importing the experiments' settings, the model's)."""
+    return sub.add_parser(
         "experiment",
         help="reproduce the paper's figures (fig3-fig6), go past it (beyond), or test it "
         "against baselines (baselines, recognition, twins, prediction, nullmodel); what moves "
         "Fig. 6's can/box ratio (sensitivity)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from sensorimotor.experiments import NAMES, experiment
+
+    p = register_top(sub)
     names = p.add_subparsers(dest="experiment_name", metavar="NAME", required=True)
     for name in NAMES:
         exp = experiment(name)

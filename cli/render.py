@@ -10,22 +10,26 @@ with ``--live`` the world is an adapter on the bus, driven by the actions of a r
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from sensorimotor.adapters.sim import SIM_WORLDS, make_sim_world
-from sensorimotor.adapters.sim.draw import Caption, draw_world
-from sensorimotor.adapters.sim.film import MAX_FRAMES, Film
-from sensorimotor.adapters.world import World
 from sensorimotor.cli.errors import UsageError
+from sensorimotor.cli.interrupt import CtrlC, stopped
+from sensorimotor.cli.names import SIM_WORLD_NAMES
+from sensorimotor.cli.numbers import integer_in, number_in
+from sensorimotor.cli.paths import output_file
 from sensorimotor.cli.runargs import add_run_arguments, run_options
-from sensorimotor.services.driver import Hook, Step
+
+if (
+    TYPE_CHECKING
+):  # the worlds, the drawing, the film and the driver are imported when a film is made
+    from sensorimotor.adapters.sim.film import Film
+    from sensorimotor.adapters.world import World
+    from sensorimotor.services.driver import Hook, Step
 
 __all__ = ["Filming", "main", "parse_window", "register"]
 
@@ -57,19 +61,20 @@ class Filming:
         return max(hi for _, hi in self.windows)
 
 
-class _Filmed(Hook):
-    """Draws the world after the steps ``filming`` wants (with the decision's mode, if
-    ``modes``: the service's is not shown live)."""
+def _filming(world: World, film: Film, filming: Filming, *, modes: bool) -> Hook:
+    """A hook that draws the world after the steps ``filming`` wants (with the decision's
+    mode, if ``modes``: the service's is not shown live)."""
+    from sensorimotor.adapters.sim.draw import Caption, draw_world
+    from sensorimotor.services.driver import OnStep
 
-    def __init__(self, world: World, film: Film, filming: Filming, *, modes: bool) -> None:
-        self.world, self.film, self.filming, self.modes = world, film, filming, modes
-
-    def observed(self, step: Step) -> None:
-        if self.filming.wants(step.t):
-            label = self.world.action_labels[step.decision.action]
-            mode = step.decision.mode if self.modes else None
+    def film_step(step: Step) -> None:
+        if filming.wants(step.t):
+            label = world.action_labels[step.decision.action]
+            mode = step.decision.mode if modes else None
             caption = Caption(step.t, label, mode, step.feedback)
-            self.film.add(draw_world(self.world, step.info, caption))
+            film.add(draw_world(world, step.info, caption))
+
+    return OnStep(film_step)
 
 
 def main(
@@ -92,6 +97,9 @@ def main(
     from sensorimotor.services.inprocess import InProcessBrain
 
     filming = filming or Filming()
+    from sensorimotor.adapters.sim import make_sim_world
+    from sensorimotor.adapters.sim.film import Film
+
     film = Film(fps)
     world = make_sim_world(world_name)
     chosen = make_strategy(strategy) if strategy is not None else None
@@ -112,7 +120,7 @@ def main(
             world,
             agent,
             min(steps, filming.last),
-            [_Filmed(world, film, filming, modes=True)],
+            [_filming(world, film, filming, modes=True)],
             seed=seed,
             raw=False,
             stop=stop,
@@ -131,7 +139,9 @@ def main(
     }
 
 
-def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
+def live(
+    args: argparse.Namespace, filming: Filming, stop: threading.Event | None = None
+) -> dict[str, Any]:
     """Film the world as an adapter on the bus (``--live``)."""
     from sensorimotor.cli.busargs import settings_from_args
     from sensorimotor.services.bridge import run_world
@@ -140,9 +150,11 @@ def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
 
     options = run_options(args)
     bus = settings_from_args(args).with_defaults(connect=(DEFAULT_ENDPOINT,))
+    from sensorimotor.adapters.sim import make_sim_world
+    from sensorimotor.adapters.sim.film import Film
+
     film = Film(args.fps)
     world = make_sim_world(args.world)
-    stop = _sigint_event()
     try:
         with open_session(bus) as session, AgentLink(session, args.agent) as link:
             report = run_world(
@@ -154,7 +166,7 @@ def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
                 histories=options.histories,
                 config={"strategy": args.strategy},
                 stop=stop,
-                hooks=[_Filmed(world, film, filming, modes=False)],
+                hooks=[_filming(world, film, filming, modes=False)],
             )
     except LinkError as exc:
         raise UsageError(str(exc)) from None
@@ -170,17 +182,6 @@ def live(args: argparse.Namespace, filming: Filming) -> dict[str, Any]:
         "out": str(path),
         "bytes": path.stat().st_size,
     }
-
-
-def _sigint_event() -> threading.Event:
-    stop = threading.Event()
-
-    def handler(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, handler)
-    return stop
 
 
 def run(args: argparse.Namespace) -> int:
@@ -205,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
     windows = tuple(parse_window(w) for w in (args.window or ["1-200"]))
     filming = Filming(windows, args.every)
     frames = sum(len(range(lo, hi + 1, args.every)) for lo, hi in windows)
+    from sensorimotor.adapters.sim.film import MAX_FRAMES
+
     if frames > MAX_FRAMES:
         raise UsageError(
             f"--window/--every film {frames} frames; allowed: at most {MAX_FRAMES} "
@@ -215,25 +218,40 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".gif":
         raise UsageError(f"--out {args.out}; allowed: a file name ending in .gif")
-    if not (out.parent if str(out.parent) else Path(".")).is_dir():
-        raise UsageError(f"--out {args.out}: folder {out.parent} does not exist")
-    try:
-        if args.live:
-            result = live(args, filming)
-        else:
-            result = main(
-                args.world,
-                out,
-                steps=options.steps,
-                seed=args.seed,
-                histories=options.histories,
-                strategy=args.strategy,
-                filming=filming,
-                fps=args.fps,
-                stop=_sigint_event(),
-            )
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    output_file("--out", out)
+    with CtrlC() as ctrl_c:
+        spans = ", ".join(f"{lo}-{hi}" for lo, hi in windows)
+        print(
+            f"render {args.world}: {frames} frames of steps {spans} to {out} "
+            "(Ctrl-C stops, keeping the frames so far)",
+            file=sys.stderr,
+            flush=True,
+        )
+        try:
+            if args.live:
+                result = live(args, filming, ctrl_c.stop)
+            else:
+                result = main(
+                    args.world,
+                    out,
+                    steps=options.steps,
+                    seed=args.seed,
+                    histories=options.histories,
+                    strategy=args.strategy,
+                    filming=filming,
+                    fps=args.fps,
+                    stop=ctrl_c.stop,
+                )
+        except ValueError as exc:
+            if ctrl_c.pressed:  # before the first filmed step
+                return stopped("render", f"no frame was filmed yet; {out} was not written")
+            raise UsageError(str(exc)) from None
+    if ctrl_c.pressed:
+        return stopped(
+            "render",
+            f"{result['steps']:,} steps run; the {result['frames']} frames filmed so far are in "
+            f"{result['out']} ({result['bytes'] / 1024:,.0f} KiB)",
+        )
     print(
         f"{result['world']}: {result['steps']:,} steps, {result['rewards']:,} rewards, "
         f"{result['penalties']:,} penalties; {result['frames']} frames in {result['out']} "
@@ -254,7 +272,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "(green) and penalties (red)."
         ),
     )
-    p.add_argument("world", choices=sorted(SIM_WORLDS), help="which world")
+    p.add_argument("world", choices=SIM_WORLD_NAMES, help="which world")
     add_run_arguments(p, agent="render", seed_help="world and decision seed")
     p.add_argument("--out", default="world.gif", help="the GIF to write (world.gif)")
     p.add_argument(
@@ -263,8 +281,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="FIRST-LAST",
         help="steps to film, inclusive; repeat for several (default 1-200)",
     )
-    p.add_argument("--every", type=int, default=1, help="film every N-th step of a window (1)")
-    p.add_argument("--fps", type=float, default=10.0, help="frames per second of the GIF (10)")
+    p.add_argument(
+        "--every",
+        type=integer_in("steps", 1),
+        default=1,
+        help="film every N-th step of a window (1)",
+    )
+    p.add_argument(
+        "--fps",
+        type=number_in("frames per second", 0.0, 50.0, lo_open=True),
+        default=10.0,
+        help="frames per second of the GIF (10)",
+    )
     p.add_argument(
         "--live",
         action="store_true",

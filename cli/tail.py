@@ -21,17 +21,19 @@ import queue
 import sys
 import time
 from collections.abc import Callable, Iterator
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
-import zenoh
-
-from sct_model.events import Event, event_to_dict
 from sensorimotor.cli.busargs import add_bus_arguments
 from sensorimotor.cli.dbarg import add_db_argument
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import EventFilter, add_filter_arguments, filter_from_args
-from sensorimotor.services import protocol
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session, undeclare_all
+from sensorimotor.cli.numbers import integer_in, number_in
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings
+
+if TYPE_CHECKING:  # the model and the wire protocol are imported when events flow
+    import zenoh
+
+    from sct_model.events import Event
 
 POLL_S = 0.2
 """How often a followed log is asked for new events."""
@@ -39,6 +41,8 @@ POLL_S = 0.2
 
 def line(event: Event) -> str:
     """One JSON line: the event as the log's export writes it."""
+    from sct_model.events import event_to_dict
+
     return json.dumps(event_to_dict(event), separators=(",", ":"))
 
 
@@ -51,6 +55,8 @@ def bus_events(
 ) -> Iterator[Event]:
     """The events published on the bus (for ``duration`` seconds), as they go by: subscribed
     at once, so what is published after this call returns is seen."""
+    from sensorimotor.services import protocol
+
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     agent = wanted.agent or "*"
     kinds = wanted.kinds or frozenset(protocol.KIND_TOPIC)
@@ -72,6 +78,9 @@ def _received(
     duration: float | None,
     on_malformed: Callable[[str], None] | None,
 ) -> Iterator[Event]:
+    from sensorimotor.services import protocol
+    from sensorimotor.services.bus import undeclare_all
+
     end = None if duration is None else time.monotonic() + duration
     try:
         while end is None or time.monotonic() < end:
@@ -95,6 +104,8 @@ def _received(
 
 
 def _is_control(payload: bytes) -> bool:
+    from sensorimotor.services import protocol
+
     try:
         protocol.decode_control(payload)
     except protocol.ProtocolError:
@@ -115,7 +126,7 @@ def log_events(
     from sensorimotor.store.log import SqlLog
 
     end = None if duration is None else time.monotonic() + duration
-    with SqlLog.open(db, create=False) as log:
+    with SqlLog.open(db, create=False, readonly=True, follow=follow) as log:
         position = log.last_seq() if since is None else since
         while True:
             for stored in log.read(since=position, run=wanted.run, agent=wanted.agent):
@@ -169,6 +180,8 @@ def run(args: argparse.Namespace) -> int:
 def _from_bus(
     bus: BusSettings, wanted: EventFilter, count: int | None, duration: float | None
 ) -> int:
+    from sensorimotor.services.bus import open_session
+
     def malformed(text: str) -> None:
         print(f"sct tail: malformed message {text}", file=sys.stderr)
 
@@ -185,13 +198,25 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_filter_arguments(p)
-    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N events")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--count",
+        type=integer_in("events", 1),
+        default=None,
+        metavar="N",
+        help="stop after N events",
+    )
+    p.add_argument(
+        "--duration",
+        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
+        default=None,
+        metavar="S",
+        help="stop after S seconds",
+    )
     log = p.add_argument_group("follow a log instead of the bus")
     add_db_argument(log)  # type: ignore[arg-type]
     log.add_argument(
         "--since",
-        type=int,
+        type=integer_in("seq", 0),
         default=None,
         metavar="SEQ",
         help="start after this seq (0: from the first event; default: the log's end)",
@@ -199,6 +224,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     log.add_argument(
         "--no-follow", action="store_true", help="stop at the log's end instead of waiting"
     )
-    add_bus_arguments(p)
+    add_bus_arguments(p, mode="client")
     p.epilog = f"Without --db, endpoints or a zenoh config it connects to {DEFAULT_ENDPOINT}."
     p.set_defaults(func=run)

@@ -13,10 +13,12 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from sct_model.events import KINDS
 from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import filter_from_args
+from sensorimotor.cli.names import EVENT_KINDS as KINDS
+from sensorimotor.cli.numbers import number_in
+from sensorimotor.cli.paths import output_file
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, load_toml
 
 
@@ -62,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         )
     from sensorimotor.cli.monitor import replay
 
+    if args.svg is not None:
+        output_file("--svg", args.svg)
     if args.once or args.svg:
         for flag, value in (
             ("--rate", args.rate),
@@ -121,9 +125,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--agent", default=None, help="show only this agent")
     p.add_argument(
-        "--refresh", type=float, default=4.0, metavar="HZ", help="redraws per second (4)"
+        "--refresh",
+        type=number_in("redraws per second", 0.0, 30.0, symbol="Hz", lo_open=True),
+        default=4.0,
+        metavar="HZ",
+        help="redraws per second (4)",
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--duration",
+        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
+        default=None,
+        metavar="S",
+        help="stop after S seconds",
+    )
     p.add_argument(
         "--inline", action="store_true", help="draw in place, not on the alternate screen"
     )
@@ -145,19 +159,27 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     replay.add_argument(
         "--rate",
-        type=float,
+        type=number_in("times the recorded pace", 0.0, 1e6, lo_open=True),
         default=None,
         metavar="X",
-        help="play X times as fast as recorded (default 1; 0.5 half as fast)",
+        help=(
+            "play X times as fast as recorded (default 1; 0.5 half as fast); frames are skipped "
+            "to keep the pace, and the status line says the rate reached where it falls short"
+        ),
     )
     replay.add_argument(
         "--start-offset",
-        type=float,
+        type=number_in("seconds", 0.0, symbol="s"),
         default=None,
         metavar="S",
         help="start S recorded seconds after the log's first event",
     )
-    replay.add_argument("--loop", action="store_true", help="start again at the end of the log")
+    replay.add_argument(
+        "--loop",
+        action="store_true",
+        help="start again at the end of the log (without it the playback ends there, printing "
+        "the final screen)",
+    )
     replay.add_argument("--run", default=None, help="play only this run")
     replay.add_argument(
         "--kind",
@@ -171,7 +193,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     replay.add_argument(
         "--svg", metavar="FILE", default=None, help="also save the final screen as SVG"
     )
-    add_bus_arguments(p)
+    add_bus_arguments(p, mode="client")
     p.epilog = (
         f"Without endpoints or a zenoh config it connects to {DEFAULT_ENDPOINT}, where "
         "`sct serve` listens, as a zenoh client (so the service's peer routes the adapters' "

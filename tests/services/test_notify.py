@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from sensorimotor.adapters.bridge import run_world
+from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.notify import Watchdog, notify, watchdog_interval
