@@ -113,13 +113,13 @@ def probe_sqlite_file(path: Path, create: bool) -> Literal["new", "log"]:
         ) from None
     if "sct_meta" in names:
         return "log"
-    for sidecar, was_there in zip(sidecars, existed, strict=True):
-        if not was_there and sidecar.exists() and sidecar.stat().st_size == 0:
-            sidecar.unlink()  # left by our read-only look; the file itself is untouched
-    if not names:
-        if not create:
+    if not names:  # perhaps a log that another writer is creating right now: its -wal and
+        if not create:  # -shm files are in use, so they stay (deleting them is its I/O error)
             raise LogError(f"{path} is an empty SQLite database, not an sct event log")
         return "new"
+    for sidecar, was_there in zip(sidecars, existed, strict=True):
+        if not was_there and sidecar.exists() and sidecar.stat().st_size == 0:
+            sidecar.unlink()  # left by our read-only look at another program's database
     shown = ", ".join(sorted(names)[:5])
     raise LogError(
         f"{path} is an SQLite database of something else (tables: {shown}), not an sct "
@@ -154,7 +154,7 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
                 f"the log {path} is locked ({message}): another program holds its write lock "
                 "for more than 10 s (another `sct serve` on the same file?)"
             )
-        if "disk is full" in message or "disk I/O" in message:
+        if "disk is full" in message:  # SQLITE_FULL: ENOSPC, or a quota
             return LogError(f"the log {path}: {message} (is the disk full?)")
         return LogError(f"the log {path}: {message}")
     hint = ""
