@@ -9,7 +9,12 @@ recorder API write through it; the service and the experiments fold each event t
 before they append it (the same rule, on their own fold).
 
 A stream's position is read from the log the first time a batch touches it (events the fold
-refuses there, in a log written before this rule, are skipped as a replay skips them).  A
+refuses there, in a log written before this rule, are skipped as a replay skips them), with
+the seq of its last event; the append names those seqs as the positions it expects (the
+write discipline), so that it is checked, in the append's own transaction under the write
+lock, that no other writer moved the streams since they were read.  Where one did
+(:class:`ConcurrencyConflict`), the streams are read again and the batch is checked anew
+after what the other writer stored: it is then a duplicate, or follows, or is refused.  A
 batch that holds a stream from its ``run`` event while the log has that stream already (an
 export imported again, or a longer export of the same run) is compared with the stored stream
 from its start: the events they have in common are duplicates, the rest must follow the
@@ -18,15 +23,16 @@ stored stream.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import replace
 
 from sct_model.events import ActionEvent, Event, RunEvent
 from sct_model.fold import FoldError, Gate, Position
-from sensorimotor.store.errors import LogError
-from sensorimotor.store.recorder import Receipt, Recorder, StoredEvent
+from sensorimotor.store.errors import ConcurrencyConflict, LogError
+from sensorimotor.store.recorder import NO_STREAM, Receipt, Recorder, StoredEvent, Stream
 
-Stream = tuple[str, str]
+TRIES = 5
+"""How often an append is checked anew after other writers moved its streams."""
 
 
 class Refused(LogError):
@@ -56,6 +62,8 @@ class CheckedLog:
         self.inner = recorder
         self.gate = Gate()
         self._loaded: set[Stream] = set()
+        self.heads: dict[Stream, int] = {}
+        """The position of each loaded stream: the seq of its last event in the log."""
         self._undo: dict[Stream, Position | None] = {}
         self.skipped_in_log = 0
         """Events of the log itself that the fold refuses (a log written before the rule)."""
@@ -71,7 +79,9 @@ class CheckedLog:
         """The events of ``stream`` in the log that the fold takes, in seq order."""
         gate = Gate()
         out: list[Event] = []
+        self.heads[stream] = NO_STREAM
         for stored in self.inner.read(run=stream[0], agent=stream[1]):
+            self.heads[stream] = stored.seq
             try:
                 if gate.admit(stored.event):
                     out.append(stored.event)
@@ -125,17 +135,48 @@ class CheckedLog:
         self._undo = {}
 
     # -- the recorder -------------------------------------------------------------------
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
         """Append the new events of ``events`` in one transaction (all or nothing): a
-        refused event raises :class:`Refused` and stores nothing."""
-        fresh = self.admit(events)
-        try:
-            receipt = self.inner.append(fresh)
-        except BaseException:
-            self.undo()
-            raise
-        self._undo = {}
-        return Receipt(receipt.stored, len(events) - receipt.stored, receipt.last_seq)
+        refused event raises :class:`Refused` and stores nothing.  The positions expected
+        are those this log read (``expected`` adds the caller's own, checked alike); where
+        another writer moved a stream meanwhile, the batch is checked again after what it
+        stored, up to :data:`TRIES` times, then :class:`ConcurrencyConflict`."""
+        for attempt in range(TRIES):
+            fresh = self.admit(events)
+            named = {(e.run, e.agent): self.heads[(e.run, e.agent)] for e in events}
+            if expected is not None:
+                named.update(expected)
+            try:
+                receipt = self.inner.append(fresh, expected=named)
+            except ConcurrencyConflict as conflict:
+                self.undo()
+                if expected is not None or attempt == TRIES - 1:
+                    raise  # the caller's own positions are out of date: it reads again
+                self.forget(conflict.conflicts)
+                continue
+            except BaseException:
+                self.undo()
+                raise
+            self._undo = {}
+            self.heads.update(receipt.positions)
+            return Receipt(
+                receipt.stored,
+                len(events) - receipt.stored,
+                receipt.last_seq,
+                receipt.positions,
+                receipt.preceding,
+            )
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def forget(self, streams: Iterable[Stream]) -> None:
+        """Read ``streams`` from the log again at their next use (another writer moved
+        them)."""
+        for stream in streams:
+            self._loaded.discard(stream)
+            self.gate.positions.pop(stream, None)
+            self.heads.pop(stream, None)
 
     def read(
         self,

@@ -13,9 +13,8 @@ writer per stream (run, agent): the episode count is cached per stream.
 
 from __future__ import annotations
 
-import contextlib
 import functools
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any, NoReturn
 
@@ -36,13 +35,21 @@ from sensorimotor.store.engine import (
     resolve_url,
     sqlite_path,
 )
-from sensorimotor.store.errors import BrokenEvent, ConnectionReplaced, LogError
+from sensorimotor.store.errors import (
+    BrokenEvent,
+    ConcurrencyConflict,
+    ConnectionReplaced,
+    LogError,
+)
 from sensorimotor.store.recorder import (
+    NO_STREAM,
     Receipt,
     StoredEvent,
+    Stream,
     check_episode,
     now_ms,
     stored_from_row,
+    streams_of,
 )
 from sensorimotor.store.sqltext import STATEMENTS
 
@@ -56,6 +63,17 @@ def _insert_rows(insert_one: str, n: int) -> str:
     """The single-row INSERT ... VALUES (?, ...) extended to ``n`` rows."""
     head, values = insert_one.rsplit(" VALUES ", 1)
     return f"{head} VALUES {', '.join([values] * n)}"
+
+
+@functools.lru_cache(maxsize=_ONE_STATEMENT)
+def _insert_if_at(insert_one: str, n: int) -> str:
+    """The single-row INSERT ... VALUES (?, ...) for ``n`` rows that stores them only while
+    a stream's last seq is a given one (two more parameters: the stream, the seq)."""
+    head, values = insert_one.rsplit(" VALUES ", 1)
+    return (
+        f"{head} SELECT * FROM (VALUES {', '.join([values] * n)}) "
+        "WHERE coalesce((SELECT max(seq) FROM sct_events WHERE stream = ?), 0) = ?"
+    )
 
 
 def _column_arrays(rows: list[tuple[Any, ...]]) -> list[Any]:
@@ -94,6 +112,10 @@ class SqlLog:
         self._labels: dict[str, int] = {}
         self._label_names: dict[int, str] = {}
         self._episodes: dict[int, EpisodeCounter] = {}
+        self._heads: dict[int, int] = {}
+        """Stream id -> the seq of its last row as this log last saw it (an episode count
+        cached while another writer moved the stream is reloaded)."""
+        self._indexed = False
 
     @classmethod
     def open(
@@ -187,89 +209,80 @@ class SqlLog:
             schema.check_layout(conn, self.where)
 
     # -- append -------------------------------------------------------------------------
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
         """Store ``events`` in one transaction, in order; duplicates of stored events (same
-        idempotency key, see docs/store.md) are skipped.  All or nothing."""
-        if not events:
+        idempotency key, see docs/store.md) are skipped.  All or nothing.
+
+        ``expected``: the position (seq of the last event, :data:`NO_STREAM` for none) the
+        writer expects of each stream of the batch; checked under the write lock in the same
+        transaction, so that a writer whose streams moved meanwhile gets
+        :class:`ConcurrencyConflict` and stores nothing (the write discipline)."""
+        streams = streams_of(events, expected)
+        if not events and expected is None:
             return Receipt(0, 0, self.last_seq())
-        if self.dialect == "sqlite" and len(events) <= _ONE_STATEMENT:
-            receipt = self._append_known(events)
+        self._ensure_stream_index()
+        if self.dialect == "sqlite" and 0 < len(events) <= _ONE_STATEMENT:
+            receipt = self._append_known(events, expected)
             if receipt is not None:
                 return receipt
         sql = self._sql
         dbapi = self._dbapi()
         cur = dbapi.cursor()
-        new_streams: dict[tuple[str, str], int] = {}
+        new_streams: dict[Stream, int] = {}
         new_labels: dict[str, int] = {}
         episodes: dict[int, EpisodeCounter] = {}
         restarted: set[int] = set()
-        at = now_ms()
-        rows: list[tuple[Any, ...]] = []
-        # on PostgreSQL many rows go in one statement, sent with BEGIN and the table lock in
-        # one round trip (libpq's pipeline mode): two round trips with the COMMIT, not five
-        many = sql.insert_columns is not None and len(events) > 1
-        pipeline = dbapi.pipeline() if many else contextlib.nullcontext()
+        heads: dict[int, int] = {}
         try:
-            with pipeline:
-                cur.execute(sql.begin_write)
-                for event in events:
-                    parts = encode(event)
-                    name = (event.run, event.agent)
-                    sid = self._streams.get(name) or new_streams.get(name)
-                    if sid is None:
-                        sid = new_streams[name] = self._intern(
-                            cur, sql.insert_stream, sql.select_stream, name
-                        )
-                    label = parts.label
-                    lid = 0
-                    if label is not None:
-                        lid = self._labels.get(label) or new_labels.get(label) or 0
-                        if not lid:
-                            lid = new_labels[label] = self._intern(
-                                cur, sql.insert_label, sql.select_label, (label,)
-                            )
-                    counter = episodes.get(sid)
-                    if counter is None:
-                        counter = episodes[sid] = self._episode_counter(cur, sid).copy()
-                    ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
-                    check_episode(event, ep)
-                    if parts.kind == RUN:
-                        restarted.add(sid)
-                    rows.append(
-                        (
-                            sid,
-                            ep,
-                            parts.kind,
-                            parts.v,
-                            parts.t,
-                            parts.x,
-                            lid,
-                            parts.dig,
-                            at,
-                            parts.payload,
-                        )
+            cur.execute(sql.begin_write)  # the write lock, until COMMIT
+            sids = self._find_streams(cur, streams)
+            for sid in sids.values():
+                if sid is not None:
+                    cur.execute(sql.stream_head, (sid,))
+                    heads[sid] = int(cur.fetchone()[0] or 0)
+                    if heads[sid] != self._heads.get(sid):  # another writer's rows: an
+                        self._episodes.pop(sid, None)  # episode count cached is stale
+            cur.execute(sql.max_seq)
+            preceding = int(cur.fetchone()[0] or 0)
+            if expected is not None:
+                conflicts: dict[Stream, tuple[int, int]] = {}
+                for name, want in expected.items():
+                    sid = sids[name]
+                    got = NO_STREAM if sid is None else heads[sid]
+                    if got != want:
+                        conflicts[name] = (want, got)
+                if conflicts:
+                    raise ConcurrencyConflict(conflicts, preceding)
+            rows: list[tuple[Any, ...]] = []
+            at = now_ms()
+            for event in events:
+                parts = encode(event)
+                name = (event.run, event.agent)
+                sid = sids.get(name) or new_streams.get(name)
+                if sid is None:
+                    sid = new_streams[name] = self._intern(
+                        cur, sql.insert_stream, sql.select_stream, name
                     )
-                last = None
-                if self.dialect == "sqlite" and len(rows) <= 8:
-                    # a few rows (an observation and its action): one execute each, and the seq
-                    # of the last one stored is its rowid, with no query for max(seq)
-                    stored = 0
-                    for row in rows:
-                        cur.execute(sql.insert_event, row)
-                        if cur.rowcount > 0:
-                            stored += 1
-                            last = cur.lastrowid
-                elif many:
-                    # one statement (an array per column) instead of a round of one per row
-                    cur.execute(sql.insert_columns, _column_arrays(rows))
-                    count, last = cur.fetchone()
-                    stored = int(count)
-                else:
-                    cur.executemany(sql.insert_event, rows)
-                    stored = max(int(cur.rowcount), 0)
-                if not last:
-                    cur.execute(sql.max_seq)
-                    last = cur.fetchone()[0]
+                label = parts.label
+                lid = 0
+                if label is not None:
+                    lid = self._labels.get(label) or new_labels.get(label) or 0
+                    if not lid:
+                        lid = new_labels[label] = self._intern(
+                            cur, sql.insert_label, sql.select_label, (label,)
+                        )
+                counter = episodes.get(sid)
+                if counter is None:
+                    counter = episodes[sid] = self._episode_counter(cur, sid).copy()
+                ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
+                check_episode(event, ep)
+                if parts.kind == RUN:
+                    restarted.add(sid)
+                row = (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
+                rows.append((*row, parts.payload))
+            stored, moved = self._insert(dbapi, cur, rows, preceding)
             if self.dialect == "sqlite":
                 cur.execute(sql.commit)
             else:
@@ -281,9 +294,12 @@ class SqlLog:
             raise
         finally:
             cur.close()
-        for name, sid in new_streams.items():  # committed: the caches may take it now
-            self._streams[name] = sid
-            self._stream_names[sid] = name
+        for name, sid in new_streams.items():
+            sids[name] = sid
+        for name, found in sids.items():  # committed: the caches may take it now
+            if found is not None:
+                self._streams[name] = found
+                self._stream_names[found] = name
         for label, lid in new_labels.items():
             self._labels[label] = lid
             self._label_names[lid] = label
@@ -292,20 +308,38 @@ class SqlLog:
                 self._episodes.pop(sid, None)
             else:
                 self._episodes[sid] = counter
-        return Receipt(stored, len(events) - stored, int(last or 0))
+        heads.update(moved)
+        self._heads.update(heads)
+        positions = {
+            name: NO_STREAM if sid is None else heads.get(sid, NO_STREAM)
+            for name, sid in sids.items()
+        }
+        last = max([preceding, *moved.values()])
+        return Receipt(stored, len(events) - stored, last, positions, preceding)
 
-    def _append_known(self, events: Sequence[Event]) -> Receipt | None:
-        """The hot path (an observation and its action): where every stream, label and
-        episode count is known, one multi-row INSERT in autocommit mode, which SQLite applies
-        all or nothing like a transaction, with no BEGIN, COMMIT or max(seq) round trips.
-        None where something is not known yet (the general path then does the work)."""
-        episodes: dict[int, EpisodeCounter] = {}
+    def _append_known(
+        self, events: Sequence[Event], expected: Mapping[Stream, int] | None
+    ) -> Receipt | None:
+        """The hot path (an observation and its action of one stream): where the stream,
+        its labels, its episode count and its position are known, one INSERT in autocommit
+        mode, which SQLite applies all or nothing, and only while the stream is where this
+        log last saw it (and where ``expected`` says): no BEGIN, COMMIT or position query
+        round trips.  None where it stored nothing (duplicates, another writer's rows, or
+        something not known yet): the general path then does the work and the check."""
+        name = (events[0].run, events[0].agent)
+        sid = self._streams.get(name)
+        if sid is None or any((e.run, e.agent) != name for e in events):
+            return None
+        head = self._heads.get(sid)
+        cached = self._episodes.get(sid)
+        if head is None or cached is None:
+            return None
+        if expected is not None and (len(expected) != 1 or expected.get(name) != head):
+            return None
+        counter = cached.copy()
         at = now_ms()
         values: list[Any] = []
         for event in events:
-            sid = self._streams.get((event.run, event.agent))
-            if sid is None:
-                return None
             parts = encode(event)
             if parts.kind == RUN:
                 return None
@@ -314,30 +348,97 @@ class SqlLog:
                 lid = self._labels.get(parts.label, 0)
                 if not lid:
                     return None
-            counter = episodes.get(sid)
-            if counter is None:
-                cached = self._episodes.get(sid)
-                if cached is None:
-                    return None
-                counter = episodes[sid] = cached.copy()
             ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
             check_episode(event, ep)
             values += (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
             values.append(parts.payload)
         cur = self._dbapi().cursor()
         try:
-            cur.execute(_insert_rows(self._sql.insert_event, len(events)), values)
+            cur.execute(_insert_if_at(self._sql.insert_event, len(events)), [*values, sid, head])
             stored = max(int(cur.rowcount), 0)
-            last = cur.lastrowid if stored else None
-            if not last:
-                cur.execute(self._sql.max_seq)
-                last = cur.fetchone()[0]
+            last = int(cur.lastrowid or 0)
         except self._db_error as exc:
             self._raise_as_log_error(exc)
         finally:
             cur.close()
-        self._episodes.update(episodes)
-        return Receipt(stored, len(events) - stored, int(last or 0))
+        if not stored:
+            return None
+        self._episodes[sid] = counter
+        self._heads[sid] = last
+        # one statement under the write lock: its rows are numbered on from the last one
+        return Receipt(stored, len(events) - stored, last, {name: last}, last - stored)
+
+    def _find_streams(self, cur: Any, streams: Sequence[Stream]) -> dict[Stream, int | None]:
+        """The id of each stream (None: not in the log)."""
+        out: dict[Stream, int | None] = {}
+        for name in streams:
+            sid = self._streams.get(name)
+            if sid is None:
+                cur.execute(self._sql.select_stream, name)
+                found = cur.fetchone()
+                sid = None if found is None else int(found[0])
+            out[name] = sid
+        return out
+
+    def _insert(
+        self, dbapi: Any, cur: Any, rows: list[tuple[Any, ...]], preceding: int
+    ) -> tuple[int, dict[int, int]]:
+        """Insert ``rows`` (in the write transaction): the number stored, and stream id ->
+        the seq of its last row stored now."""
+        sql = self._sql
+        if not rows:
+            return 0, {}
+        if self.dialect == "sqlite" and len(rows) <= _ONE_STATEMENT:
+            # a few rows (an observation and its action): one multi-row INSERT; where all
+            # went in and are of one stream, the seq of its last is the rowid
+            values = [v for row in rows for v in row]
+            cur.execute(_insert_rows(sql.insert_event, len(rows)), values)
+            stored = max(int(cur.rowcount), 0)
+            if stored == len(rows) and len({row[0] for row in rows}) == 1:
+                return stored, {int(rows[0][0]): int(cur.lastrowid)}
+            return stored, self._moved(cur, preceding) if stored else {}
+        if sql.insert_columns is not None:
+            # one statement (an array per column) instead of a round of one per row
+            cur.execute(sql.insert_columns, _column_arrays(rows))
+            grouped = cur.fetchall()
+            return sum(int(n) for _s, n, _l in grouped), {int(s): int(m) for s, _n, m in grouped}
+        cur.executemany(sql.insert_event, rows)
+        stored = max(int(cur.rowcount), 0)
+        return stored, self._moved(cur, preceding) if stored else {}
+
+    def _moved(self, cur: Any, preceding: int) -> dict[int, int]:
+        """Stream id -> seq of its last row, of the rows stored after ``preceding`` (the
+        rows of this transaction: it holds the write lock)."""
+        cur.execute(self._sql.moved, (preceding,))
+        return {int(sid): int(last) for sid, last in cur.fetchall()}
+
+    def _ensure_stream_index(self) -> None:
+        """Make the index that finds a stream's position (its last seq) where the log has
+        none yet (a log made by an older sct): once, at this log's first append."""
+        if self._indexed:
+            return
+        with self.read_tx() as conn:
+            present = schema.has_stream_index(conn)
+        if not present:
+            with self.write_tx() as conn:
+                schema.create_stream_index(conn)
+        self._indexed = True
+
+    def heads(self, streams: Sequence[Stream]) -> dict[Stream, int]:
+        """The position of each of ``streams`` now: the seq of its last event
+        (:data:`NO_STREAM` where it has none)."""
+        with self.read_tx() as conn:
+            ids = {name: sid for sid, name in self.stream_names(conn).items()}
+            out: dict[Stream, int] = {}
+            for stream in streams:
+                sid = ids.get(stream)
+                head = None
+                if sid is not None:
+                    head = conn.execute(
+                        text("SELECT max(seq) FROM sct_events WHERE stream = :sid"), {"sid": sid}
+                    ).scalar()
+                out[stream] = int(head or NO_STREAM)
+        return out
 
     def _raise_as_log_error(self, exc: BaseException) -> NoReturn:
         """Raise a database error as the :class:`LogError` that says what it means."""

@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 from sct_model.events import Event
 from sensorimotor.store.codec import EpisodeCounter, RowParts, decode, encode
-from sensorimotor.store.errors import BrokenEvent, LogError
+from sensorimotor.store.errors import BrokenEvent, ConcurrencyConflict, LogError
+
+Stream = tuple[str, str]
+"""A stream of the log: (run, agent)."""
+
+NO_STREAM = 0
+"""The expected position of a stream that has no event in the log yet."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,11 +33,19 @@ class StoredEvent:
 
 @dataclass(frozen=True, slots=True)
 class Receipt:
-    """What a committed append did: events newly stored, duplicates skipped, the last seq."""
+    """What a committed append did: events newly stored, duplicates skipped, the last seq.
+
+    ``positions``: the position of each stream of the batch after it (the seq of the
+    stream's last event in the log), what the writer names as ``expected`` next time.
+    ``preceding``: the log's last seq just before this append's rows, read under the write
+    lock; a writer whose previous append ended at seq P finds the rows other writers stored
+    meanwhile in ``(P, preceding]`` (:func:`others_since`)."""
 
     stored: int
     duplicates: int
     last_seq: int
+    positions: Mapping[Stream, int] = field(default_factory=dict)
+    preceding: int = 0
 
 
 def stored_from_row(
@@ -67,9 +81,16 @@ def stored_from_row(
 class Recorder(Protocol):
     """Append batches, read in seq order (all, since a seq, up to a seq)."""
 
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
         """Store ``events`` in one transaction, in order; an event already in the log (same
-        idempotency key) is skipped.  All or nothing: on error nothing is stored."""
+        idempotency key) is skipped.  All or nothing: on error nothing is stored.
+
+        ``expected``: the position the writer expects of every stream of the batch (the seq
+        of its last event, :data:`NO_STREAM` for none), checked in the same transaction, under
+        the write lock, as the append: where one differs, :class:`ConcurrencyConflict` and
+        nothing is stored (the write discipline, docs/store.md).  None: no check."""
         ...
 
     def read(
@@ -108,6 +129,7 @@ class InMemoryRecorder:
         self._events: list[StoredEvent] = []
         self._keys: set[Key] = set()
         self._stored_state: dict[tuple[str, str], EpisodeCounter] = {}
+        self._heads: dict[Stream, int] = {}
         self.closed = False
 
     def __enter__(self) -> InMemoryRecorder:
@@ -116,7 +138,19 @@ class InMemoryRecorder:
     def __exit__(self, *_exc: object) -> None:
         self.close()
 
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
+        streams = streams_of(events, expected)
+        if expected is not None:
+            conflicts = {
+                s: (want, self._heads.get(s, NO_STREAM))
+                for s, want in expected.items()
+                if self._heads.get(s, NO_STREAM) != want
+            }
+            if conflicts:
+                raise ConcurrencyConflict(conflicts, self.last_seq())
+        preceding = self.last_seq()
         counters: dict[tuple[str, str], EpisodeCounter] = {}
         staged: list[tuple[Key, Event]] = []
         batch_keys: set[Key] = set()
@@ -142,7 +176,9 @@ class InMemoryRecorder:
             self._keys.add(key)
             state = self._stored_state.setdefault((key[0], key[1]), EpisodeCounter())
             state.note_stored(key[2], key[4], key[3], (key[5], key[6], key[7]))
-        return Receipt(len(staged), len(events) - len(staged), seq)
+            self._heads[(key[0], key[1])] = seq
+        positions = {s: self._heads.get(s, NO_STREAM) for s in streams}
+        return Receipt(len(staged), len(events) - len(staged), seq, positions, preceding)
 
     def read(
         self,
@@ -181,3 +217,29 @@ def check_episode(event: Event, ep: int) -> None:
 def now_ms() -> int:
     """Wall-clock time in unix milliseconds (the ``at`` column)."""
     return time.time_ns() // 1_000_000
+
+
+def streams_of(events: Sequence[Event], expected: Mapping[Stream, int] | None) -> list[Stream]:
+    """The streams of ``events`` and of ``expected``, in first-seen order; ``ValueError``
+    where ``expected`` is given but names no position for a stream of the batch."""
+    out: dict[Stream, None] = {}
+    for event in events:
+        out[(event.run, event.agent)] = None
+    if expected is not None:
+        missing = [s for s in out if s not in expected]
+        if missing:
+            run, agent = missing[0]
+            raise ValueError(
+                f"the append names no expected position for run {run!r}, agent {agent!r} "
+                "(name every stream of the batch, NO_STREAM for a new one)"
+            )
+        for stream in expected:
+            out[stream] = None
+    return list(out)
+
+
+def others_since(recorder: Recorder, seen: int, receipt: Receipt) -> Iterator[StoredEvent]:
+    """The events other writers stored after seq ``seen`` (where this writer's previous
+    append ended) and before ``receipt``'s append: ``(seen, receipt.preceding]``."""
+    if receipt.preceding > seen:
+        yield from recorder.read(seen, receipt.preceding)

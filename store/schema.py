@@ -113,6 +113,9 @@ Index(
     events.c.dig,
     unique=True,
 )
+STREAM_INDEX = "sct_events_stream"
+stream_index = Index(STREAM_INDEX, events.c.stream, events.c.seq)
+"""A stream's position (its last seq) in one look: the write discipline's check."""
 Index(
     "sct_events_structure",
     events.c.seq,
@@ -188,6 +191,18 @@ def create_log(conn: Connection) -> None:
             {"key": "created_by", "value": "sct"},
         ],
     )
+
+
+def has_stream_index(conn: Connection) -> bool:
+    """Whether the log has :data:`STREAM_INDEX` (logs made before it lack it)."""
+    from sqlalchemy import inspect
+
+    return any(ix["name"] == STREAM_INDEX for ix in inspect(conn).get_indexes(events.name))
+
+
+def create_stream_index(conn: Connection) -> None:
+    """Add :data:`STREAM_INDEX` to a log made without it (inside the caller's transaction)."""
+    stream_index.create(conn, checkfirst=True)
 
 
 def check_layout(conn: Connection, where: str) -> int:

@@ -21,11 +21,15 @@ class Statements:
     max_ep: str
     progressed: str
     opening: str
+    stream_head: str
+    """The position of a stream: the seq of its last row (index sct_events_stream)."""
+    moved: str
+    """(stream, last seq) of each stream with rows after a seq."""
     max_seq: str = "SELECT max(seq) FROM sct_events"
     insert_columns: str | None = None
     """Where the dialect has one: an INSERT of many rows given as one array per column (in
     the order of :data:`COLUMNS`), stored in the arrays' order; one statement for a batch,
-    whose one row is (rows stored, the last seq stored or NULL)."""
+    whose rows are (stream, rows stored, the last seq stored) of each stream with a row stored."""
 
 
 def _marks(mark: str, n: int) -> str:
@@ -56,6 +60,8 @@ def _build(mark: str, begin: str, ignore_prefix: str, ignore_suffix: str) -> Sta
             f"SELECT 1 FROM sct_events WHERE stream = {mark} AND ep = {mark} AND t >= 1 "
             f"AND kind = {mark} LIMIT 1"
         ),
+        stream_head=f"SELECT max(seq) FROM sct_events WHERE stream = {mark}",
+        moved=f"SELECT stream, max(seq) FROM sct_events WHERE seq > {mark} GROUP BY stream",
         opening=(
             f"SELECT x, label, dig FROM sct_events WHERE stream = {mark} AND ep = {mark} "
             f"AND kind = {mark} AND t = 0 ORDER BY seq DESC LIMIT 1"
@@ -69,12 +75,14 @@ _PG_INSERT_COLUMNS = (
     f"SELECT {', '.join(f'u.{c}' for c in COLUMNS)} FROM unnest("
     + ", ".join([f"%s::{t}[]" for t in _PG_TYPES] + ["%s::text[]"])
     + f") WITH ORDINALITY AS u({', '.join(COLUMNS)}, n) ORDER BY u.n "
-    "ON CONFLICT DO NOTHING RETURNING seq) SELECT count(*), max(seq) FROM stored"
+    "ON CONFLICT DO NOTHING RETURNING seq, stream) "
+    "SELECT stream, count(*), max(seq) FROM stored GROUP BY stream"
 )
 
 STATEMENTS: dict[str, Statements] = {
     "sqlite": _build("?", "BEGIN IMMEDIATE", "OR IGNORE ", ""),
-    # psycopg opens the transaction itself; the lock makes seq order equal commit order
+    # psycopg opens the transaction itself; the lock (the store's write lock) makes seq order
+    # equal commit order, and the check of an append's expected positions race-free
     "postgresql": replace(
         _build("%s", "LOCK TABLE sct_events IN EXCLUSIVE MODE", "", " ON CONFLICT DO NOTHING"),
         insert_columns=_PG_INSERT_COLUMNS,

@@ -5,7 +5,11 @@ gathered into a group until it holds ``max_batch`` events or ``max_delay`` secon
 passed since its first one; the writer thread appends each group in one transaction and
 resolves its tickets with the :class:`~store.recorder.Receipt` of that commit only after it
 committed (the acknowledgement).  A submission is atomic: if a group's transaction fails, the
-writer retries its submissions one by one, so that one bad submission fails alone.
+writer retries its submissions one by one, so that one bad submission fails alone.  A
+submission may name the stream positions it expects (``expected``, the write discipline of
+``Recorder.append``); a group holds at most one expectation per stream and none for a stream
+that an earlier submission of the group writes (such a submission starts a new group), so
+that each is checked against the log as its caller saw it.
 
 ``with BatchWriter(...)`` flushes and closes; :meth:`~BatchWriter.close` is safe to call twice.
 """
@@ -15,11 +19,11 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from types import TracebackType
 
 from sct_model.events import Event
-from sensorimotor.store.recorder import Receipt, Recorder
+from sensorimotor.store.recorder import Receipt, Recorder, Stream
 
 
 class WriterClosed(RuntimeError):
@@ -29,10 +33,22 @@ class WriterClosed(RuntimeError):
 class _Group:
     """Submissions committed together; one event wakes all their waiters."""
 
-    __slots__ = ("count", "deadline", "done", "errors", "receipt", "receipts", "submissions")
+    __slots__ = (
+        "count",
+        "deadline",
+        "done",
+        "errors",
+        "expected",
+        "receipt",
+        "receipts",
+        "streams",
+        "submissions",
+    )
 
     def __init__(self, deadline: float) -> None:
         self.submissions: list[tuple[Event, ...]] = []
+        self.expected: list[Mapping[Stream, int] | None] = []
+        self.streams: set[Stream] = set()
         self.count = 0
         self.deadline = deadline
         self.done = threading.Event()
@@ -104,9 +120,16 @@ class BatchWriter:
             raise self._open_error
 
     # -- callers ------------------------------------------------------------------------
-    def submit(self, events: Sequence[Event], *, now: bool = False) -> Ticket:
+    def submit(
+        self,
+        events: Sequence[Event],
+        *,
+        now: bool = False,
+        expected: Mapping[Stream, int] | None = None,
+    ) -> Ticket:
         """Queue ``events`` (appended together, in order); its ticket resolves after commit.
-        ``now``: commit the current group without waiting for ``max_delay``."""
+        ``now``: commit the current group without waiting for ``max_delay``.  ``expected``:
+        the stream positions the caller expects (``Recorder.append``)."""
         batch = tuple(events)
         with self._cond:
             if self._closing:
@@ -114,11 +137,18 @@ class BatchWriter:
             while self._pending >= self.max_pending and not self._closing:
                 self._cond.wait()
             group = self._open
+            if group is not None and expected and not group.streams.isdisjoint(expected):
+                self._sealed.append(group)  # checked against the log before this group
+                self._open = group = None
+                self._cond.notify_all()
             if group is None:
                 group = self._open = _Group(time.monotonic() + self.max_delay)
                 self._cond.notify_all()  # the writer starts the group's clock
             ticket = Ticket(group, len(group.submissions))
             group.submissions.append(batch)
+            group.expected.append(expected)
+            group.streams.update((e.run, e.agent) for e in batch)
+            group.streams.update(expected or ())
             group.count += len(batch)
             self._pending += len(batch)
             if now or group.count >= self.max_batch:
@@ -127,10 +157,16 @@ class BatchWriter:
                 self._cond.notify_all()
         return ticket
 
-    def append(self, events: Sequence[Event], *, now: bool = False) -> Receipt:
+    def append(
+        self,
+        events: Sequence[Event],
+        *,
+        now: bool = False,
+        expected: Mapping[Stream, int] | None = None,
+    ) -> Receipt:
         """Submit and wait for the commit (up to ``max_delay`` for others to join, unless
         ``now``)."""
-        return self.submit(events, now=now).result()
+        return self.submit(events, now=now, expected=expected).result()
 
     def flush(self) -> None:
         """Wait until everything submitted before this call is committed (or failed)."""
@@ -201,8 +237,10 @@ class BatchWriter:
             if not events:  # only flush markers
                 group.receipt = Receipt(0, 0, recorder.last_seq())
                 return
+            named = [e for e in group.expected if e is not None]
+            expected = {k: v for e in named for k, v in e.items()} if named else None
             try:
-                group.receipt = recorder.append(events)
+                group.receipt = recorder.append(events, expected=expected)
                 self.commits += 1
             except Exception as exc:
                 self._one_by_one(recorder, group, exc)
@@ -218,7 +256,7 @@ class BatchWriter:
             return
         for index, batch in enumerate(group.submissions):
             try:
-                group.receipts[index] = recorder.append(batch)
+                group.receipts[index] = recorder.append(batch, expected=group.expected[index])
                 self.commits += 1
             except Exception as single:
                 group.errors[index] = single
