@@ -55,6 +55,7 @@ from sensorimotor.store.sqltext import STATEMENTS
 
 READ_PAGE = 20_000
 _ONE_STATEMENT = 8
+_FEW_STREAMS = 64
 """Appends of up to this many events on SQLite may go as one multi-row INSERT."""
 
 
@@ -424,21 +425,43 @@ class SqlLog:
                 schema.create_stream_index(conn)
         self._indexed = True
 
-    def heads(self, streams: Sequence[Stream]) -> dict[Stream, int]:
-        """The position of each of ``streams`` now: the seq of its last event
-        (:data:`NO_STREAM` where it has none)."""
+    def positions(
+        self, upto: int | None = None, streams: Sequence[Stream] | None = None
+    ) -> dict[Stream, int]:
+        """The position of each stream of the log (or of ``streams``) as of seq ``upto``
+        (None: now): the seq of its last event at or before ``upto``; a stream with none is
+        left out.  One index look per stream."""
         with self.read_tx() as conn:
-            ids = {name: sid for sid, name in self.stream_names(conn).items()}
-            out: dict[Stream, int] = {}
-            for stream in streams:
-                sid = ids.get(stream)
-                head = None
-                if sid is not None:
-                    head = conn.execute(
-                        text("SELECT max(seq) FROM sct_events WHERE stream = :sid"), {"sid": sid}
-                    ).scalar()
-                out[stream] = int(head or NO_STREAM)
-        return out
+            names = self.stream_names(conn)
+            if streams is not None:
+                wanted = set(streams)
+                names = {sid: name for sid, name in names.items() if name in wanted}
+            if not names:
+                return {}
+            bound = "" if upto is None else " AND e.seq <= :upto"
+            if len(names) <= _FEW_STREAMS:  # a look for each, not one for every stream
+                one = text(f"SELECT max(e.seq) FROM sct_events e WHERE e.stream = :sid{bound}")
+                out: dict[Stream, int] = {}
+                for sid, name in names.items():
+                    params: dict[str, Any] = {"sid": sid}
+                    if upto is not None:
+                        params["upto"] = int(upto)
+                    head = conn.execute(one, params).scalar()
+                    if head is not None:
+                        out[name] = int(head)
+                return out
+            rows = conn.execute(
+                text(
+                    "SELECT s.id, (SELECT max(e.seq) FROM sct_events e WHERE e.stream = s.id"
+                    f"{bound}) FROM sct_streams s"
+                ),
+                {} if upto is None else {"upto": int(upto)},
+            ).all()
+        return {
+            names[int(sid)]: int(head)
+            for sid, head in rows
+            if head is not None and int(sid) in names
+        }
 
     def _raise_as_log_error(self, exc: BaseException) -> NoReturn:
         """Raise a database error as the :class:`LogError` that says what it means."""

@@ -135,6 +135,15 @@ snapshots = Table(
 )
 Index("sct_snapshots_find", snapshots.c.tag, snapshots.c.scope, snapshots.c.seq)
 
+snapshot_positions = Table(
+    "sct_snapshot_positions",
+    metadata,
+    Column("snapshot", Integer, primary_key=True, autoincrement=False),
+    Column("positions", Text, nullable=False),
+)
+"""The position of each stream a snapshot covers (JSON); a snapshot without a row here was
+written before snapshots recorded them (and is not used)."""
+
 PROTECTED = ("sct_events", "sct_streams", "sct_labels")
 """Tables whose rows are never updated or deleted (the database refuses it)."""
 

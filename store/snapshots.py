@@ -5,19 +5,30 @@ A snapshot row holds ``Fold.snapshot()`` bytes, the seq it covers, the fold's ``
 one run / agent).  Loading takes the latest snapshot of the same tag and scope at or before the
 wanted seq that restores cleanly; any other is ignored, never trusted.  The log stays the
 truth: deleting every snapshot only makes the next replay slower.
+
+A snapshot also records the position of each stream it covers (the seq of the last event of
+the stream folded into it, ``sct_snapshot_positions``), so that it never hides a row: rows
+at or before its seq that it does not cover (another writer's, stored while the fold did not
+look) are folded when it is loaded, stream by stream.  A snapshot written before snapshots
+recorded positions is ignored, with a warning.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
-from sqlalchemy import delete, func, insert, select
+from sqlalchemy import Connection, delete, func, insert, inspect, select
 
-from sct_model.fold import Fold
+from sct_model.fold import Fold, FoldError
 from sensorimotor.store import schema
 from sensorimotor.store.log import SqlLog
+from sensorimotor.store.recorder import Stream
+
+log_ = logging.getLogger("sct.store")
 
 
 def scope_of(run: str | None = None, agent: str | None = None) -> str:
@@ -35,10 +46,24 @@ class SnapshotInfo:
     size: int
 
 
-def save_snapshot(log: SqlLog, fold: Fold, seq: int, *, scope: str | None = None) -> int:
-    """Store ``fold`` as covering every event of ``scope`` with seq <= ``seq``; its id."""
+def save_snapshot(
+    log: SqlLog,
+    fold: Fold,
+    seq: int,
+    *,
+    scope: str | None = None,
+    positions: Mapping[Stream, int] | None = None,
+) -> int:
+    """Store ``fold`` as covering the events of ``scope`` with seq <= ``seq``; its id.
+
+    ``positions``: the position of each stream of ``fold`` (the seq of the last event of it
+    folded), from a writer that knows what it folded (``store.discipline.FoldWriter``);
+    None: each stream of ``fold`` counts as folded up to ``seq`` (true of a fold that has
+    read the log up to ``seq``).  Streams of the log that ``fold`` lacks are not covered."""
+    covered = _covered(log, fold, seq, positions)
     blob = fold.snapshot()
     with log.write_tx(lock_events=False) as conn:
+        schema.snapshot_positions.create(conn, checkfirst=True)
         result = conn.execute(
             insert(schema.snapshots)
             .values(
@@ -50,7 +75,36 @@ def save_snapshot(log: SqlLog, fold: Fold, seq: int, *, scope: str | None = None
             )
             .returning(schema.snapshots.c.id)
         )
-        return int(result.scalar_one())
+        snap_id = int(result.scalar_one())
+        conn.execute(
+            insert(schema.snapshot_positions).values(
+                snapshot=snap_id, positions=_dump_positions(covered)
+            )
+        )
+        return snap_id
+
+
+def _covered(
+    log: SqlLog, fold: Fold, seq: int, positions: Mapping[Stream, int] | None
+) -> dict[Stream, int]:
+    """The position of each stream of ``fold`` as the snapshot records it."""
+    mine = list(fold.agents)
+    if positions is None:
+        return log.positions(upto=seq, streams=mine)
+    return {s: min(int(positions[s]), int(seq)) for s in mine if positions.get(s)}
+
+
+def _dump_positions(positions: Mapping[Stream, int]) -> str:
+    rows = [[run, agent, int(at)] for (run, agent), at in sorted(positions.items())]
+    return json.dumps({"v": 1, "streams": rows}, separators=(",", ":"))
+
+
+def _load_positions(text: str) -> dict[Stream, int] | None:
+    try:
+        data = json.loads(text)
+        return {(str(r), str(a)): int(at) for r, a, at in data["streams"]}
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 def load_snapshot(
@@ -63,7 +117,9 @@ def load_snapshot(
 ) -> tuple[int, Fold] | None:
     """(seq, fold) of the latest valid snapshot with ``tag`` and ``scope`` at or before
     ``upto``; None if there is none.  Snapshots that do not restore, or restore to another
-    version tag, are skipped."""
+    version tag, are skipped; so are snapshots that record no stream positions (with a
+    warning).  The rows at or before ``seq`` of the streams in ``scope`` that the snapshot
+    does not cover are folded into it (module docstring)."""
     table = schema.snapshots
     query = (
         select(table.c.id, table.c.seq)
@@ -74,16 +130,68 @@ def load_snapshot(
         query = query.where(table.c.seq <= upto)
     with log.read_tx() as conn:
         candidates = [(int(i), int(s)) for i, s in conn.execute(query)]
+        recorded = _recorded_positions(conn, [i for i, _s in candidates])
+    old = [snap_id for snap_id, _seq in candidates if snap_id not in recorded]
+    if old:
+        log_.warning(
+            "log %s: %d snapshot(s) written before snapshots recorded the position of each "
+            "stream they cover are ignored (they may hide rows of another writer); the "
+            "next snapshot replaces them",
+            log.where,
+            len(old),
+        )
     for snap_id, seq in candidates:
+        covered = recorded.get(snap_id)
+        if covered is None:
+            continue
         with log.read_tx() as conn:
             blob = conn.execute(select(table.c.blob).where(table.c.id == snap_id)).scalar_one()
         try:
             fold = Fold.restore(bytes(blob), verify=verify)
         except ValueError:
             continue  # not a snapshot of this code: ignore it
-        if fold.version_tag == tag:
+        if fold.version_tag == tag and _fold_uncovered(log, fold, seq, covered, scope):
             return seq, fold
     return None
+
+
+def _recorded_positions(conn: Connection, ids: list[int]) -> dict[int, dict[Stream, int]]:
+    """Snapshot id -> the stream positions it records (snapshots without: left out)."""
+    if not ids or not inspect(conn).has_table(schema.snapshot_positions.name):
+        return {}
+    table = schema.snapshot_positions
+    out: dict[int, dict[Stream, int]] = {}
+    query = select(table.c.snapshot, table.c.positions).where(table.c.snapshot.in_(ids))
+    for snap_id, text in conn.execute(query):
+        positions = _load_positions(str(text))
+        if positions is not None:
+            out[int(snap_id)] = positions
+    return out
+
+
+def _fold_uncovered(
+    log: SqlLog, fold: Fold, seq: int, covered: Mapping[Stream, int], scope: str | None
+) -> bool:
+    """Fold into ``fold`` the rows at or before ``seq`` of the streams in ``scope`` that the
+    snapshot does not cover; False where the snapshot is not of this log (it covers rows
+    that the log does not have)."""
+    wanted = json.loads(scope or scope_of())
+    run, agent = wanted.get("run"), wanted.get("agent")
+    heads = log.positions(upto=seq)
+    for stream, head in heads.items():
+        if (run is not None and stream[0] != run) or (agent is not None and stream[1] != agent):
+            continue
+        at = covered.get(stream, 0)
+        if head < at:
+            return False
+        if head == at:
+            continue
+        for stored in log.read(at, seq, run=stream[0], agent=stream[1]):
+            try:
+                fold.apply(stored.event)
+            except FoldError:  # refused (a log written before the write-time rule): skipped
+                continue  # as a replay skips it
+    return True
 
 
 def list_snapshots(log: SqlLog) -> list[SnapshotInfo]:
@@ -115,4 +223,7 @@ def prune_snapshots(log: SqlLog, keep: int = 2) -> int:
     if gone:
         with log.write_tx(lock_events=False) as conn:
             conn.execute(delete(schema.snapshots).where(schema.snapshots.c.id.in_(gone)))
+            if inspect(conn).has_table(schema.snapshot_positions.name):
+                table = schema.snapshot_positions
+                conn.execute(delete(table).where(table.c.snapshot.in_(gone)))
     return len(gone)
