@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -32,10 +33,11 @@ def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, An
         raise UsageError(f"{path}: no such file")
     from sensorimotor.store.recorder import InMemoryRecorder
 
-    read_jsonl(path)  # every line valid, and
+    events = read_jsonl(path)  # every line valid, and
     import_jsonl(InMemoryRecorder(), path)  # in an order the fold takes, before the log is opened
     sync: Synchronous = "FULL" if synchronous.upper() == "FULL" else "NORMAL"
-    with SqlLog.open(db, create=True, synchronous=sync) as log:
+    with _not_served(db), SqlLog.open(db, create=True, synchronous=sync) as log:
+        _refuse_served_agents(log, sorted({e.agent for e in events}))
         report = import_jsonl(log, path)  # checked by the fold, then one transaction
         return {
             "log": log.where,
@@ -45,6 +47,45 @@ def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, An
             "duplicates": report.duplicates,
             "last_seq": report.last_seq,
         }
+
+
+def _not_served(db: str) -> contextlib.AbstractContextManager[object]:
+    """While it is held, no `sct serve` writes the SQLite file ``db`` (its one-service lock,
+    services/ownership.py); an import into a file a service holds is refused, naming it: the
+    service would not know the imported events, and the log would not fold."""
+    from sensorimotor.services.ownership import FileLock
+    from sensorimotor.store.engine import resolve_url, sqlite_path
+    from sensorimotor.store.errors import LogError
+
+    path = sqlite_path(resolve_url(db))
+    if path is None or not path.parent.is_dir():
+        return contextlib.nullcontext()
+    try:
+        return FileLock(path, "of `sct log import`")
+    except OSError:  # no lock file beside it: the log cannot be written either, and its
+        return contextlib.nullcontext()  # opening says why
+    except LogError as exc:
+        holder = str(exc).split(" is already served by ", 1)[-1].split("; one service", 1)[0]
+        raise LogError(
+            f"the log {path} is being written by {holder}: stop it before importing into "
+            "its log (a running service would not know the imported events), or import "
+            "into another file"
+        ) from None
+
+
+def _refuse_served_agents(log: SqlLog, agents: list[str]) -> None:
+    """PostgreSQL: refuse an import of agents that a running shard owns (it would not know
+    the imported events), naming the shard."""
+    from sensorimotor.services.ownership import owners
+    from sensorimotor.store.errors import LogError
+
+    served = {agent: who for agent, who in owners(log, agents).items() if who is not None}
+    if served:
+        shown = ", ".join(f"{agent!r} by service {who}" for agent, who in sorted(served.items()))
+        raise LogError(
+            f"the log {log.where}: agents of the file are being served ({shown}); stop those "
+            "services, or wait until they let the agents go, before importing them"
+        )
 
 
 def export_main(
