@@ -75,27 +75,39 @@ class CheckedLog:
         self.close()
 
     # -- the rule -----------------------------------------------------------------------
-    def _stored(self, stream: Stream) -> list[Event]:
-        """The events of ``stream`` in the log that the fold takes, in seq order."""
+    def _stored(self, stream: Stream) -> tuple[list[Event], int, int]:
+        """The events of ``stream`` in the log that the fold takes, in seq order, the
+        stream's position (the seq of its last event) as read, and how many the fold
+        refuses."""
         gate = Gate()
         out: list[Event] = []
-        self.heads[stream] = NO_STREAM
+        head = NO_STREAM
+        skipped = 0
         for stored in self.inner.read(run=stream[0], agent=stream[1]):
-            self.heads[stream] = stored.seq
+            head = stored.seq
             try:
                 if gate.admit(stored.event):
                     out.append(stored.event)
             except FoldError:
-                self.skipped_in_log += 1
-        return out
+                skipped += 1
+        return out, head, skipped
 
-    def _load(self, stream: Stream) -> None:
-        """The position of ``stream`` after the log's events of it."""
-        if stream in self._loaded:
+    def _load(self, stream: Stream, read: tuple[list[Event], int, int] | None = None) -> None:
+        """The position of ``stream`` after the log's events of it (those of ``read``, a
+        :meth:`_stored` of it, where given)."""
+        if stream in self._loaded and read is None:
             return
         self._loaded.add(stream)
-        for event in self._stored(stream):
+        self.gate.positions.pop(stream, None)
+        events, self.heads[stream], skipped = read if read is not None else self._stored(stream)
+        self.skipped_in_log += skipped
+        for event in events:
             self.gate.admit(event)
+
+    def position(self, stream: Stream) -> Position | None:
+        """Where ``stream`` stands as this log read it (None: it has no run yet)."""
+        self._load(stream)
+        return self.gate.positions.get(stream)
 
     def admit(self, events: Sequence[Event]) -> list[Event]:
         """The new events of ``events`` (the gate moves on past them), or :class:`Refused`
@@ -107,7 +119,10 @@ class CheckedLog:
         for stream, indexes in streams.items():
             self._load(stream)
             if stream in self.gate.positions and isinstance(events[indexes[0]], RunEvent):
-                stored = self._stored(stream)
+                read = self._stored(stream)
+                stored, head, _skipped = read
+                if head != self.heads[stream]:  # moved since it was loaded: as read now
+                    self._load(stream, read)
                 for index, old in zip(indexes, stored, strict=False):
                     if not same_event(old, events[index]):
                         break
