@@ -347,3 +347,42 @@ def test_a_snapshot_positions_row_is_json_of_the_streams(sql_db: str) -> None:
                 table.select().with_only_columns(table.c.positions).where(table.c.snapshot == snap)
             ).scalar_one()
         assert json.loads(text) == {"v": 1, "streams": [["q", "a", 7], ["r", "a", 6]]}
+
+
+def test_an_import_beside_a_running_sct_serve_is_refused(tmp_path: Path) -> None:
+    """Measured case 1 with a real `sct serve` on the file: the two lines of a live run (its
+    `run` line and an `end`) are refused, naming the service and its pid; the log folds and
+    goes on; with the service stopped, the import goes in."""
+    from sensorimotor.services.bus import BusSettings
+    from sensorimotor.services.daemon import ServeSettings
+    from sensorimotor.services.daemon import main as serve
+    from tests.services.test_verify_logs import free_endpoint
+
+    db = str(tmp_path / "log.db")
+    with SqlLog.open(db) as log:
+        log.append([start("live"), *steps("live", 0, 5)])
+    lines = jsonl(tmp_path / "end.jsonl", [start("live"), EndEvent(run="live", agent="a")])
+    up, stop = threading.Event(), threading.Event()
+    outcome: list[str] = []
+
+    def ready(_service: object) -> None:
+        up.set()
+
+    def with_serve() -> None:
+        code = serve(ServeSettings(db=db, bus=BusSettings(listen=(free_endpoint(),))), stop, ready)
+        outcome.append(f"exit {code}")
+
+    runner = threading.Thread(target=with_serve)
+    runner.start()
+    try:
+        assert up.wait(60), outcome
+        pattern = rf"being written by service \w+ \(pid {os.getpid()}\): stop it"
+        with pytest.raises(LogError, match=pattern):
+            import_main(db, lines)
+    finally:
+        stop.set()
+        runner.join(60)
+    assert outcome == ["exit 0"]
+    with SqlLog.open(db) as log:
+        assert not folds_strictly(log).position("live", "a").ended
+    assert import_main(db, lines)["stored"] == 1
