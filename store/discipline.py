@@ -18,6 +18,10 @@ ignored:
         writer.reload(fold, conflict.conflicts)      # those streams as the log has them,
         ...                                          # then fold others() and refuse the batch
 
+or, for a batch of many streams, ``receipt, moved = writer.append_folded(fold, events)``:
+the events of the ``moved`` streams are not stored and the fold holds those streams as the
+log has them; the rest is stored.
+
 ``seen`` is the seq up to which every row is folded (or, for a stream the writer does not
 follow, deliberately left: ``follows``); the positions of the streams it wrote or folded past
 ``seen`` are kept, and a snapshot records them (:meth:`FoldWriter.positions_for`).
@@ -113,6 +117,24 @@ class FoldWriter:
             self.seen = max(self.seen, receipt.last_seq)
         self._last = max(self._last, receipt.last_seq)
         return receipt
+
+    def append_folded(self, fold: Fold, events: Sequence[Event]) -> tuple[Receipt, set[Stream]]:
+        """Append ``events``, which ``fold`` has taken already, under the discipline; the
+        receipt, and the streams that other writers had moved: their events are not stored,
+        and ``fold`` holds those streams as the log has them now (:meth:`reload`).  The
+        events of the other streams are stored (a batch of several agents' events, say a
+        service's burst, loses only those of the moved streams).  The caller then folds
+        :meth:`others` and publishes nothing of the moved streams."""
+        moved: set[Stream] = set()
+        batch = list(events)
+        while True:
+            try:
+                return self.append(batch), moved
+            except ConcurrencyConflict as conflict:
+                streams = set(conflict.conflicts)
+                self.reload(fold, streams)
+                moved |= streams
+                batch = [e for e in batch if (e.run, e.agent) not in moved]
 
     def behind(self) -> bool:
         """Whether an append found rows of other writers that :meth:`others` has not handed

@@ -386,3 +386,42 @@ def test_an_import_beside_a_running_sct_serve_is_refused(tmp_path: Path) -> None
     with SqlLog.open(db) as log:
         assert not folds_strictly(log).position("live", "a").ended
     assert import_main(db, lines)["stored"] == 1
+
+
+def test_an_import_of_an_agent_a_shard_owns_is_refused(tmp_path: Path, pg_url: str) -> None:
+    """On PostgreSQL a service is one shard of many and owns agents by advisory lock: an
+    import of an agent a shard owns is refused, naming the shard; other agents go in."""
+    from sensorimotor.services.ownership import AdvisoryLocks
+
+    with SqlLog.open(pg_url) as log:
+        log.append([start("live"), *steps("live", 0, 3)])
+    lines = jsonl(tmp_path / "end.jsonl", [start("live"), EndEvent(run="live", agent="a")])
+    other = jsonl(tmp_path / "other.jsonl", [start("else", "b")])
+    with SqlLog.open(pg_url) as shard_log:
+        shard = AdvisoryLocks(shard_log, "shard-7", 30)
+        assert shard.claim("a")
+        with pytest.raises(LogError, match=r"'a' by service shard-7"):
+            import_main(pg_url, lines)
+        assert import_main(pg_url, other)["stored"] == 1
+    assert import_main(pg_url, lines)["stored"] == 1  # the shard let it go
+
+
+def test_a_burst_of_several_agents_loses_only_the_moved_stream(sql_db: str) -> None:
+    """A service's burst holds the events of many agents in one append: where another
+    writer moved one of its streams, that stream's events are not stored (and the fold
+    holds it as the log has it), the others' are."""
+    with SqlLog.open(sql_db) as log, SqlLog.open(sql_db) as other:
+        result = replay(log, progress=False)
+        fold, writer = result.fold, FoldWriter(log, seen=result.last_seq)
+        first = [start("r"), *steps("r", 0, 2), start("q", "b"), *steps("q", 0, 2, agent="b")]
+        fold.apply_all(first)
+        receipt, moved = writer.append_folded(fold, first)
+        assert (receipt.stored, moved) == (len(first), set())
+        CheckedLog(other).append([start("r"), EndEvent(run="r", agent="a")])
+        burst = [*steps("r", 2, 3)[1:], *steps("q", 2, 3, agent="b")[1:]]
+        fold.apply_all(burst)
+        receipt, moved = writer.append_folded(fold, burst)
+        assert moved == {("r", "a")} and receipt.stored == 2
+        assert fold.position("r", "a").ended and fold.position("r", "a").t == 2
+        assert list(writer.others()) == []  # the end came back by the reload
+        assert fold.summary()["agents"] == folds_strictly(log).summary()["agents"]
