@@ -220,14 +220,14 @@ class SqlLog:
         writer expects of each stream of the batch; checked under the write lock in the same
         transaction, so that a writer whose streams moved meanwhile gets
         :class:`ConcurrencyConflict` and stores nothing (the write discipline)."""
+        if self._indexed and self.dialect == "sqlite" and 0 < len(events) <= _ONE_STATEMENT:
+            receipt = self._append_known(events, expected)
+            if receipt is not None:
+                return receipt
         streams = streams_of(events, expected)
         if not events and expected is None:
             return Receipt(0, 0, self.last_seq())
         self._ensure_stream_index()
-        if self.dialect == "sqlite" and 0 < len(events) <= _ONE_STATEMENT:
-            receipt = self._append_known(events, expected)
-            if receipt is not None:
-                return receipt
         sql = self._sql
         dbapi = self._dbapi()
         cur = dbapi.cursor()
@@ -327,9 +327,9 @@ class SqlLog:
         log last saw it (and where ``expected`` says): no BEGIN, COMMIT or position query
         round trips.  None where it stored nothing (duplicates, another writer's rows, or
         something not known yet): the general path then does the work and the check."""
-        name = (events[0].run, events[0].agent)
+        run, agent = name = (events[0].run, events[0].agent)
         sid = self._streams.get(name)
-        if sid is None or any((e.run, e.agent) != name for e in events):
+        if sid is None:
             return None
         head = self._heads.get(sid)
         cached = self._episodes.get(sid)
@@ -341,6 +341,8 @@ class SqlLog:
         at = now_ms()
         values: list[Any] = []
         for event in events:
+            if event.run != run or event.agent != agent:
+                return None
             parts = encode(event)
             if parts.kind == RUN:
                 return None
