@@ -13,6 +13,7 @@ writer per stream (run, agent): the episode count is cached per stream.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -237,21 +238,19 @@ class SqlLog:
         restarted: set[int] = set()
         heads: dict[int, int] = {}
         try:
-            cur.execute(sql.begin_write)  # the write lock, until COMMIT
-            sids = self._find_streams(cur, streams)
-            for sid in sids.values():
-                if sid is not None:
-                    cur.execute(sql.stream_head, (sid,))
-                    heads[sid] = int(cur.fetchone()[0] or 0)
-                    if heads[sid] != self._heads.get(sid):  # another writer's rows: an
-                        self._episodes.pop(sid, None)  # episode count cached is stale
-            cur.execute(sql.max_seq)
-            preceding = int(cur.fetchone()[0] or 0)
+            # on PostgreSQL the lock and the look at the streams go in one round trip
+            with dbapi.pipeline() if sql.heads is not None else contextlib.nullcontext():
+                cur.execute(sql.begin_write)  # the write lock, until COMMIT
+                sids = self._find_streams(cur, streams)
+                preceding = self._look(cur, [sid for sid in sids.values() if sid], heads)
+            for known, head in heads.items():
+                if head != self._heads.get(known):  # another writer's rows: the episode
+                    self._episodes.pop(known, None)  # count cached is stale
             if expected is not None:
                 conflicts: dict[Stream, tuple[int, int]] = {}
                 for name, want in expected.items():
-                    sid = sids[name]
-                    got = NO_STREAM if sid is None else heads[sid]
+                    found = sids[name]
+                    got = NO_STREAM if found is None else heads[found]
                     if got != want:
                         conflicts[name] = (want, got)
                 if conflicts:
@@ -370,6 +369,20 @@ class SqlLog:
         self._heads[sid] = last
         # one statement under the write lock: its rows are numbered on from the last one
         return Receipt(stored, len(events) - stored, last, {name: last}, last - stored)
+
+    def _look(self, cur: Any, sids: list[int], heads: dict[int, int]) -> int:
+        """Put the position of each of ``sids`` into ``heads``; the log's last seq."""
+        sql = self._sql
+        if sql.heads is not None:
+            cur.execute(sql.heads, ("{" + ",".join(map(str, sids)) + "}",))
+            rows = cur.fetchall()
+            heads.update({int(sid): int(head or 0) for sid, head in rows if sid})
+            return max([int(head or 0) for sid, head in rows if not sid] or [0])
+        for sid in sids:
+            cur.execute(sql.stream_head, (sid,))
+            heads[sid] = int(cur.fetchone()[0] or 0)
+        cur.execute(sql.max_seq)
+        return int(cur.fetchone()[0] or 0)
 
     def _find_streams(self, cur: Any, streams: Sequence[Stream]) -> dict[Stream, int | None]:
         """The id of each stream (None: not in the log)."""

@@ -26,6 +26,9 @@ class Statements:
     moved: str
     """(stream, last seq) of each stream with rows after a seq."""
     max_seq: str = "SELECT max(seq) FROM sct_events"
+    heads: str | None = None
+    """Where the dialect has arrays: the position of each stream of an array of ids, and
+    (stream 0) the log's last seq, in one statement."""
     insert_columns: str | None = None
     """Where the dialect has one: an INSERT of many rows given as one array per column (in
     the order of :data:`COLUMNS`), stored in the arrays' order; one statement for a batch,
@@ -86,5 +89,9 @@ STATEMENTS: dict[str, Statements] = {
     "postgresql": replace(
         _build("%s", "LOCK TABLE sct_events IN EXCLUSIVE MODE", "", " ON CONFLICT DO NOTHING"),
         insert_columns=_PG_INSERT_COLUMNS,
+        heads=(
+            "SELECT u.sid, (SELECT max(e.seq) FROM sct_events e WHERE e.stream = u.sid) "
+            "FROM unnest(%s::int[]) AS u(sid) UNION ALL SELECT 0, max(seq) FROM sct_events"
+        ),
     ),
 }

@@ -425,3 +425,23 @@ def test_a_burst_of_several_agents_loses_only_the_moved_stream(sql_db: str) -> N
         assert fold.position("r", "a").ended and fold.position("r", "a").t == 2
         assert list(writer.others()) == []  # the end came back by the reload
         assert fold.summary()["agents"] == folds_strictly(log).summary()["agents"]
+
+
+def test_a_log_made_before_the_discipline_gets_its_stream_index(sql_db: str) -> None:
+    """A log written by an older sct lacks the stream index and the snapshot positions: the
+    first append makes the index, the first snapshot the table; reading needs neither."""
+    with SqlLog.open(sql_db) as log:
+        log.append([start("r"), *steps("r", 0, 2)])
+        with log.write_tx() as conn:
+            conn.exec_driver_sql(f"DROP INDEX {schema.STREAM_INDEX}")
+            conn.exec_driver_sql("DROP TABLE sct_snapshot_positions")
+    with SqlLog.open(sql_db) as log:
+        assert replay(log, progress=False).fold.position("r", "a").t == 2  # no snapshot table
+        with log.read_tx() as conn:
+            assert not schema.has_stream_index(conn)
+        at = log.last_seq()
+        log.append(steps("r", 2, 3)[1:], expected={("r", "a"): at})
+        with log.read_tx() as conn:
+            assert schema.has_stream_index(conn)
+        save_snapshot(log, folds_strictly(log), log.last_seq())
+        assert replay(log, progress=False).snapshot_seq == log.last_seq()
