@@ -164,6 +164,11 @@ class FoldWriter:
         self._last = max(self._last, high)
         self._behind = False
 
+    def adopt(self, streams: Iterable[Stream], upto: int) -> None:
+        """The writer's fold now holds ``streams`` as the log had them at seq ``upto`` (a
+        shard took an agent and loaded it from the log): their positions from there."""
+        self._positions.update(positions_of(self.recorder, upto, streams))
+
     def reload(self, fold: Fold, streams: Iterable[Stream]) -> None:
         """Put ``streams`` in ``fold`` back as the log has them now (after a
         :class:`ConcurrencyConflict`: the fold took events the log then refused), by a

@@ -445,3 +445,20 @@ def test_a_log_made_before_the_discipline_gets_its_stream_index(sql_db: str) -> 
             assert schema.has_stream_index(conn)
         save_snapshot(log, folds_strictly(log), log.last_seq())
         assert replay(log, progress=False).snapshot_seq == log.last_seq()
+
+
+def test_a_shard_adopts_the_streams_it_loads(pg_url: str) -> None:
+    """A shard starts with an empty fold, seen at the log's end, and loads an agent from the
+    log when it takes it: from then on its appends name that agent's positions."""
+    with SqlLog.open(pg_url) as log, SqlLog.open(pg_url) as other:
+        CheckedLog(other).append([start("r"), *steps("r", 0, 4)])
+        writer = FoldWriter(log, seen=log.last_seq(), follows=lambda s: s[1] == "a")
+        upto = log.last_seq()
+        fold = replay(log, run="r", agent="a", upto=upto, progress=False).fold
+        writer.adopt([("r", "a")], upto)
+        more = steps("r", 4, 5)[1:]
+        fold.apply_all(more)
+        assert writer.append(more).stored == 2
+        CheckedLog(other).append([start("q", "b")])  # another shard's agent: not followed
+        assert writer.append(steps("r", 5, 6)[1:]).stored == 2 and writer.behind()
+        assert list(writer.others()) == []
