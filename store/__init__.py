@@ -8,7 +8,8 @@ recorder), :mod:`~sensorimotor.store.writer` (batched writer thread),
 :mod:`~sensorimotor.store.jsonl` (JSON Lines), :mod:`~sensorimotor.store.scan` +
 :mod:`~sensorimotor.store.replay` (vectorized replay), :mod:`~sensorimotor.store.snapshots`,
 :mod:`~sensorimotor.store.upgrade` (a copy at the current schema),
-:mod:`~sensorimotor.store.info`.  The package's names are imported when first used: a
+:mod:`~sensorimotor.store.info`, :mod:`~sensorimotor.store.discipline` (the write discipline from a
+writer's side).  The package's names are imported when first used: a
 command's ``--help`` imports no SQLAlchemy.
 """
 
@@ -16,18 +17,28 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from sensorimotor.store.discipline import FoldWriter
     from sensorimotor.store.engine import DEFAULT_DB, ENV_DB, resolve_url
-    from sensorimotor.store.errors import LogError
+    from sensorimotor.store.errors import ConcurrencyConflict, LogError
     from sensorimotor.store.info import log_info
     from sensorimotor.store.jsonl import export_jsonl, import_jsonl, read_jsonl
     from sensorimotor.store.log import SqlLog
-    from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Recorder, StoredEvent
+    from sensorimotor.store.recorder import (
+        NO_STREAM,
+        InMemoryRecorder,
+        Receipt,
+        Recorder,
+        StoredEvent,
+    )
     from sensorimotor.store.replay import ReplayResult, replay
     from sensorimotor.store.schema import LAYOUT_VERSION
     from sensorimotor.store.snapshots import load_snapshot, prune_snapshots, save_snapshot
     from sensorimotor.store.writer import BatchWriter, Ticket, WriterClosed
 
 _HOME = {
+    "FoldWriter": "discipline",
+    "ConcurrencyConflict": "errors",
+    "NO_STREAM": "recorder",
     "DEFAULT_DB": "names",
     "ENV_DB": "names",
     "resolve_url": "engine",
@@ -66,7 +77,10 @@ __all__ = [
     "DEFAULT_DB",
     "ENV_DB",
     "LAYOUT_VERSION",
+    "NO_STREAM",
     "BatchWriter",
+    "ConcurrencyConflict",
+    "FoldWriter",
     "InMemoryRecorder",
     "LogError",
     "Receipt",
