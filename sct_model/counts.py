@@ -3,27 +3,37 @@
 Counts are kept only for keys actually met, in three levels, like a small LSM tree:
 
 * the *main* sorted numpy arrays (a key of 8 bytes and three 8-byte counts per entry);
-* a *recent* pair of sorted arrays, at most an eighth of main, that takes merged batches so that
-  many small batches do not each copy the whole main arrays;
-* a dict of the latest increments of the incremental step (the *delta*), merged into the
-  arrays once it grows past a fraction of them.
+* *middle* and *recent* sorted arrays, smaller, that take merged batches and flushed deltas,
+  so that neither copies the whole main arrays;
+* a dict of the latest increments of the incremental step (the *delta*), at most
+  :data:`DELTA_KEYS` keys.
 
-Lookups add all three.  Because counts are sums, the order in which increments arrive does
+On the incremental path no step copies the main arrays: each level that passes its bound
+goes into the next larger one a slice at each later flush (:mod:`sct_model.slicedmerge`).
+Lookups add all levels.  Because counts are sums, the order in which increments arrive does
 not matter: the incremental step and the batch fold give identical arrays.
 """
 
 from __future__ import annotations
 
-import sys
+from itertools import chain
 
 import numpy as np
 import numpy.typing as npt
 
+from sct_model.rows import LOW, SHIFT, Rows
+from sct_model.slicedmerge import SlicedMerge
+
 IntArray = npt.NDArray[np.int64]
 
+DELTA_KEYS = 1024
+"""The incremental step's delta holds at most this many keys; then it is merged into the
+recent arrays (a small dict: neither its growth nor its merge is a pause)."""
 MIN_DELTA = 1 << 15
-"""The delta is merged into the arrays when it holds more than max(MIN_DELTA, len/8) keys,
-and the recent arrays into main when they would pass max(MIN_DELTA, len(main)/8)."""
+"""A batch goes into the recent arrays while they stay within max(MIN_DELTA, len(main)/8)."""
+MIN_RECENT = 1 << 14
+"""The least number of keys the recent arrays take on the incremental path before they go
+down a level (:meth:`SparseCounts._bounds`)."""
 FEW_PAIRS = 256
 """Up to this many pair keys, :meth:`SMCCounts.pair_n_many` sums each pair's SMC keys in the
 sorted levels instead of building the pair arrays of the whole table."""
@@ -73,15 +83,26 @@ def _lookup(keys: IntArray, vals: IntArray, query: IntArray, out: IntArray) -> N
 
 
 class SparseCounts:
-    """Counts (n, reward, penalty) per int64 key: sorted arrays plus a dict of increments."""
+    """Counts (n, reward, penalty) per int64 key: sorted arrays plus a dict of increments.
 
-    __slots__ = ("_delta", "_limit", "_rk", "_rv", "keys", "vals")
+    The incremental path never copies the main arrays at once.  The delta (at most
+    :data:`DELTA_KEYS` keys) is merged into the *recent* arrays; recent arrays past their
+    bound go into the *middle* ones, and middle ones past theirs into main, each a slice at
+    every later flush (:class:`SlicedMerge`); meanwhile lookups read the merge's inputs.  With
+    the bounds of :meth:`_bounds` a flush copies about 3 (len(main) DELTA_KEYS**2)**(1/3)
+    entries.  The batch path (:meth:`merge`) merges at once, as no step waits on it.
+    """
+
+    __slots__ = ("_delta", "_into", "_limit", "_mid", "_rk", "_rv", "keys", "vals")
 
     def __init__(self) -> None:
         self.keys, self.vals = _empty()
+        self._mid = _empty()
         self._rk, self._rv = _empty()
         self._delta: dict[int, list[int]] = {}
-        self._limit = MIN_DELTA
+        self._limit = DELTA_KEYS
+        self._into: list[SlicedMerge | None] = [None, None]
+        """The merge under way into main (0) and into the middle arrays (1), if any."""
 
     # -- incremental path -------------------------------------------------------------
     def add(self, key: int, n: int, r: int, p: int) -> None:
@@ -96,10 +117,17 @@ class SparseCounts:
             d[1] += r
             d[2] += p
 
+    def _levels(self) -> list[tuple[IntArray, IntArray]]:
+        """The sorted levels: main, middle, recent, and the arrays on their way into main or
+        into the middle ones."""
+        out = [(self.keys, self.vals), self._mid, (self._rk, self._rv)]
+        out.extend(merge.new for merge in self._into if merge is not None)
+        return out
+
     def get(self, key: int) -> tuple[int, int, int]:
         """(n, reward, penalty) of one key; zeros if never met."""
         n = r = p = 0
-        for keys, vals in ((self.keys, self.vals), (self._rk, self._rv)):
+        for keys, vals in self._levels():
             if len(keys):
                 i = int(keys.searchsorted(key))
                 if i < len(keys) and int(keys[i]) == key:
@@ -115,8 +143,8 @@ class SparseCounts:
     def get_many(self, query: IntArray) -> IntArray:
         """Counts of many keys as an array of shape (len(query), 3)."""
         out = np.zeros((len(query), 3), dtype=np.int64)
-        _lookup(self.keys, self.vals, query, out)
-        _lookup(self._rk, self._rv, query, out)
+        for keys, vals in self._levels():
+            _lookup(keys, vals, query, out)
         delta = self._delta
         if delta:
             for i, key in enumerate(query.tolist()):
@@ -125,38 +153,114 @@ class SparseCounts:
                     out[i] += d
         return out
 
-    # -- batch path -------------------------------------------------------------------
     def flush(self) -> None:
-        """Merge the delta into the sorted arrays."""
+        """Merge the delta into the recent arrays, and take the next slice of the merges
+        under way (the incremental path: a bounded copy, whatever the size of main)."""
         if not self._delta:
             return
-        keys = np.fromiter(self._delta.keys(), dtype=np.int64, count=len(self._delta))
-        vals = np.array(list(self._delta.values()), dtype=np.int64).reshape(-1, 3)
+        n = len(self._delta)
+        keys = np.fromiter(self._delta.keys(), dtype=np.int64, count=n)
+        vals = np.fromiter(chain.from_iterable(self._delta.values()), dtype=np.int64, count=3 * n)
         self._delta = {}
         order = np.argsort(keys)
-        self.merge(keys[order], vals[order])
+        if len(self._rk) > self._bounds()[1]:  # (after a batch): on their way down first
+            self._push(1)
+        self._rk, self._rv = _merged(self._rk, self._rv, keys[order], vals.reshape(n, 3)[order])
+        for k in (1, 0):
+            self._advance(k)
+        if len(self._rk) > self._bounds()[1]:
+            self._push(1)
 
+    def _bounds(self) -> tuple[int, int]:
+        """The most keys the middle and the recent arrays take before they go down a level:
+        (N**2 D)**(1/3) and (N D**2)**(1/3) for N keys in main and D = DELTA_KEYS, which
+        makes the three copies of a flush (delta into recent, a slice of recent into middle,
+        a slice of middle into main) about equal."""
+        nd = len(self.keys) * DELTA_KEYS
+        recent = max(MIN_RECENT, round((nd * DELTA_KEYS) ** (1 / 3)))
+        middle = max(4 * recent, round((nd * nd / DELTA_KEYS) ** (1 / 3)))
+        return middle, recent
+
+    def _tier(self, k: int) -> tuple[IntArray, IntArray]:
+        return (self.keys, self.vals) if k == 0 else self._mid
+
+    def _set_tier(self, k: int, arrays: tuple[IntArray, IntArray]) -> None:
+        if k == 0:
+            self.keys, self.vals = arrays
+        else:
+            self._mid = arrays
+
+    def _push(self, k: int) -> None:
+        """Put the arrays above tier ``k`` (main 0, middle 1) on their way into it, to be
+        merged a slice per flush, done in half the flushes that can fill them again."""
+        if self._into[k] is not None:  # not reached with the bounds above; kept for safety
+            self._land(k)
+        if k == 1:
+            source = (self._rk, self._rv)
+            self._rk, self._rv = _empty()
+        else:
+            source = self._mid
+            self._mid = _empty()
+        target = self._tier(k)
+        if not len(target[0]):
+            self._set_tier(k, source)
+            self._landed(k)
+            return
+        flushes = max(1, self._bounds()[k] // (2 * DELTA_KEYS))
+        self._into[k] = SlicedMerge(target, source, -(-len(target[0]) // flushes), _merged)
+        self._advance(k)
+
+    def _advance(self, k: int) -> None:
+        merge = self._into[k]
+        if merge is not None and merge.advance():
+            self._land(k)
+            self._landed(k)
+
+    def _land(self, k: int) -> None:
+        """The merge into tier ``k`` done (the rest of it now, if any)."""
+        merge = self._into[k]
+        assert merge is not None
+        self._set_tier(k, merge.finish())
+        self._into[k] = None
+
+    def _landed(self, k: int) -> None:
+        if k == 1 and len(self._mid[0]) > self._bounds()[0]:
+            self._push(0)
+
+    def _settle(self) -> None:
+        """Finish the merges under way now (the batch path and whole-table views)."""
+        for k in (1, 0):
+            if self._into[k] is not None:
+                self._land(k)
+
+    # -- batch path -------------------------------------------------------------------
     def merge(self, keys: IntArray, vals: IntArray) -> None:
         """Add counts for sorted, unique ``keys`` (``vals`` of shape (len(keys), 3))."""
         if len(keys) == 0:
             return
-        if len(self.keys) == 0:
+        self._settle()
+        if len(self.keys) == 0 and not len(self._mid[0]):
             self.keys, self.vals = keys.copy(), vals.copy()
         elif len(self._rk) + len(keys) <= max(MIN_DELTA, len(self.keys) // 8):
             self._rk, self._rv = _merged(self._rk, self._rv, keys, vals)
         else:
             rk, rv = _merged(self._rk, self._rv, keys, vals)
+            if len(self._mid[0]):
+                rk, rv = _merged(*self._mid, rk, rv)
+                self._mid = _empty()
             self.keys, self.vals = _merged(self.keys, self.vals, rk, rv)
             self._rk, self._rv = _empty()
-        self._limit = max(MIN_DELTA, len(self.keys) // 8)
 
     def consolidate(self) -> None:
-        """Everything into the main arrays (the delta, then the recent arrays)."""
+        """Everything into the main arrays (the delta, the merges under way, the middle and
+        the recent arrays)."""
         self.flush()
-        if len(self._rk):
-            self.keys, self.vals = _merged(self.keys, self.vals, self._rk, self._rv)
-            self._rk, self._rv = _empty()
-            self._limit = max(MIN_DELTA, len(self.keys) // 8)
+        self._settle()
+        for arrays in (self._mid, (self._rk, self._rv)):
+            if len(arrays[0]):
+                self.keys, self.vals = _merged(self.keys, self.vals, *arrays)
+        self._mid = _empty()
+        self._rk, self._rv = _empty()
 
     # -- whole-table views --------------------------------------------------------------
     def arrays(self) -> tuple[IntArray, IntArray]:
@@ -167,22 +271,20 @@ class SparseCounts:
     def keys_in(self, lo: int, hi: int) -> IntArray:
         """The distinct keys k with lo <= k < hi, sorted, without merging the levels (a
         state query must not copy the main arrays)."""
-        parts = []
-        for keys in (self.keys, self._rk):
-            a, b = keys.searchsorted([lo, hi])
-            parts.append(keys[a:b])
+        parts = list(self.sorted_in(lo, hi))
         if self._delta:
             delta = np.fromiter(self._delta.keys(), dtype=np.int64, count=len(self._delta))
             parts.append(delta[(delta >= lo) & (delta < hi)])
-        if not len(parts[1]) and len(parts) == 2:
-            return parts[0]
-        return np.unique(np.concatenate(parts))
+        filled = [part for part in parts if len(part)]
+        if len(filled) <= 1:
+            return filled[0] if filled else parts[0]
+        return np.unique(np.concatenate(filled))
 
     def range_n(self, lo: IntArray, hi: IntArray) -> IntArray:
         """Per range, the sum of n over the keys k with lo <= k < hi, in the sorted levels
         (the delta, if any, is not looked at: the caller flushes it or has none)."""
         out = np.zeros(len(lo), dtype=np.int64)
-        for keys, vals in ((self.keys, self.vals), (self._rk, self._rv)):
+        for keys, vals in self._levels():
             if not len(keys):
                 continue
             a = keys.searchsorted(lo)
@@ -192,12 +294,14 @@ class SparseCounts:
                     out[i] += int(vals[x:y, 0].sum())
         return out
 
-    def sorted_in(self, lo: int, hi: int) -> tuple[IntArray, IntArray]:
-        """The keys k with lo <= k < hi of the main and of the recent arrays (each sorted and
-        distinct; a key may be in both), as views; the delta is not looked at."""
-        a, b = self.keys.searchsorted([lo, hi])
-        c, d = self._rk.searchsorted([lo, hi])
-        return self.keys[a:b], self._rk[c:d]
+    def sorted_in(self, lo: int, hi: int) -> tuple[IntArray, ...]:
+        """The keys k with lo <= k < hi of each sorted level (main, then the others; each
+        sorted and distinct, a key may be in several), as views; the delta is not looked at."""
+        out = []
+        for keys, _ in self._levels():
+            a, b = keys.searchsorted([lo, hi])
+            out.append(keys[a:b])
+        return tuple(out)
 
     def count_range(self, lo: int, hi: int) -> int:
         """Number of distinct keys k with lo <= k < hi."""
@@ -206,9 +310,8 @@ class SparseCounts:
         return union_size(*self.sorted_in(lo, hi))
 
     def nbytes(self) -> int:
-        """Bytes held by the arrays (after consolidating, the other levels are empty)."""
-        keys, vals = self.arrays()
-        return int(keys.nbytes + vals.nbytes)
+        """Bytes held by the sorted levels (the delta, a few thousand keys at most, aside)."""
+        return sum(int(keys.nbytes + vals.nbytes) for keys, vals in self._levels())
 
     def __len__(self) -> int:
         return len(self.arrays()[0])
@@ -223,7 +326,6 @@ class SparseCounts:
         out = cls()
         out.keys = np.ascontiguousarray(keys, dtype=np.int64)
         out.vals = np.ascontiguousarray(vals, dtype=np.int64).reshape(-1, 3)
-        out._limit = max(MIN_DELTA, len(out.keys) // 8)
         return out
 
 
@@ -234,11 +336,15 @@ def distinct(sorted_keys: IntArray) -> IntArray:
     return sorted_keys[np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1]))]
 
 
-def union_size(a: IntArray, b: IntArray) -> int:
-    """Number of distinct values in two sorted arrays of distinct values, together (without
+def union_size(*parts: IntArray) -> int:
+    """Number of distinct values in sorted arrays of distinct values, together (two without
     merging them)."""
-    if not len(a) or not len(b):
-        return len(a) + len(b)
+    filled = sorted((part for part in parts if len(part)), key=len)
+    if len(filled) <= 1:
+        return sum(len(part) for part in filled)
+    # the smaller levels together (a copy of those only), then against the largest one
+    b = filled[0] if len(filled) == 2 else np.unique(np.concatenate(filled[:-1]))
+    a = filled[-1]
     pos = np.minimum(a.searchsorted(b), len(a) - 1)
     return len(a) + len(b) - int(np.count_nonzero(a[pos] == b))
 
@@ -319,12 +425,12 @@ class SMCCounts:
     pair counts N(a, c), summed over s(t+1), as one row of every action.
 
     The rows are the hot path of action selection, which asks for N(a, c^h(t)) of every
-    action and every h at each step: a dict from a context's base pair key (the pair key of
-    action 0) to a list of counts answers that without searching the sorted arrays, however
-    many counts there are.  The rows of reward and penalty counts are kept apart and only for
-    contexts that have any (most have none).  The rows are derived from the SMC counts: built
-    when first needed (a replay that only folds never pays for them), kept up to date by
-    :meth:`observe` and :meth:`merge_sequence` from then on.
+    action and every h at each step: :class:`~sct_model.rows.Rows` from a context's base pair
+    key (the pair key of action 0) to its counts answers that without searching the sorted
+    arrays, however many counts there are.  The rows of reward and penalty counts are kept
+    apart and only for contexts that have any (most have none).  The rows are derived from the
+    SMC counts: built when first needed (a replay that only folds never pays for them), kept up
+    to date by :meth:`observe` and :meth:`merge_sequence` from then on.
     """
 
     __slots__ = ("_feedback", "_pairs", "_rows", "_zeros", "n_actions", "n_sensors", "smc")
@@ -333,9 +439,9 @@ class SMCCounts:
         self.n_actions = n_actions
         self.n_sensors = n_sensors
         self.smc = SparseCounts()
-        self._rows: dict[int, list[int]] | None = None
+        self._rows: Rows | None = None
         """Base pair key -> N(a, c) for a = 0..A-1; None until needed (or to be rebuilt)."""
-        self._feedback: dict[int, list[int]] = {}
+        self._feedback = Rows(2 * n_actions)
         """Base pair key -> rewards of a = 0..A-1, then penalties; only where any."""
         self._zeros = (0,) * n_actions
         self._pairs: tuple[IntArray, IntArray] | None = None
@@ -350,7 +456,7 @@ class SMCCounts:
             rows = self._build_rows()
         self._pairs = None
         delta = self.smc._delta
-        S = self.n_sensors
+        A, S = self.n_actions, self.n_sensors
         for base in bases:
             key = (base + a) * S + s_next
             d = delta.get(key)
@@ -362,12 +468,12 @@ class SMCCounts:
                     d[1] += 1
                 if p:
                     d[2] += 1
-            row = rows.get(base)
-            if row is None:
-                rows[base] = row = [0] * self.n_actions
-            row[a] += 1
+            i = rows.shards[base % rows.mod].get(base)
+            if i is None:
+                i = rows.new(base)
+            rows.chunks[i >> SHIFT][(i & LOW) * A + a] += 1
             if r or p:
-                self._feedback_row(base)[a if r else self.n_actions + a] += 1
+                self._add_feedback(base, a, r, p)
         if len(delta) > self.smc._limit:
             self.smc.flush()
 
@@ -377,17 +483,19 @@ class SMCCounts:
             self._build_rows()
         self._pairs = None
         self.smc.add(key, 0, r, p)
-        fb = self._feedback_row(base)
-        fb[a] += r
-        fb[self.n_actions + a] += p
+        self._add_feedback(base, a, r, p)
 
-    def _feedback_row(self, base: int) -> list[int]:
-        fb = self._feedback.get(base)
-        if fb is None:
-            self._feedback[base] = fb = [0] * (2 * self.n_actions)
-        return fb
+    def _add_feedback(self, base: int, a: int, r: int, p: int) -> None:
+        fb = self._feedback
+        i = fb.index(base)
+        if i is None:
+            i = fb.new(base)
+        chunk = fb.chunks[i >> SHIFT]
+        at = (i & LOW) * fb.width
+        chunk[at + a] += r
+        chunk[at + self.n_actions + a] += p
 
-    def rows(self) -> tuple[dict[int, list[int]], dict[int, list[int]], tuple[int, ...]]:
+    def rows(self) -> tuple[Rows, Rows, tuple[int, ...]]:
         """The pair-count rows, the feedback rows (rewards of every action, then penalties) and
         a row of zeros for a context without feedback."""
         rows = self._rows
@@ -428,12 +536,12 @@ class SMCCounts:
             return
         if len(uk) > len(rows) // 2:  # (len(uk) bounds the contexts): rebuild when needed
             self._rows = None
-            self._feedback = {}
+            self._feedback = Rows(2 * self.n_actions)
             return
         pk, pv = pair_histogram(uk, vals, self.n_sensors)
         bases, n_rows, fb_bases, fb_rows = self._grouped(pk, pv)
-        _add_rows(rows, bases, n_rows)
-        _add_rows(self._feedback, fb_bases, fb_rows)
+        rows.add(bases, n_rows)
+        self._feedback.add(fb_bases, fb_rows)
 
     def _grouped(self, pk: IntArray, pv: IntArray) -> tuple[IntArray, IntArray, IntArray, IntArray]:
         """Sorted pair keys and their counts as rows per base: n rows, then feedback rows."""
@@ -450,12 +558,12 @@ class SMCCounts:
         fb_rows[fb_inv, A + acts[has]] = pv[has, 2]
         return ub, n_rows, fb_bases, fb_rows
 
-    def _build_rows(self) -> dict[int, list[int]]:
+    def _build_rows(self) -> Rows:
         keys, vals = self.smc.arrays()
         pk, pv = pair_histogram(keys, vals, self.n_sensors)
         bases, n_rows, fb_bases, fb_rows = self._grouped(pk, pv)
-        rows = dict(zip(bases.tolist(), n_rows.tolist(), strict=True))
-        self._feedback = dict(zip(fb_bases.tolist(), fb_rows.tolist(), strict=True))
+        rows = Rows.build(self.n_actions, bases, n_rows)
+        self._feedback = Rows.build(2 * self.n_actions, fb_bases, fb_rows)
         self._rows = rows
         return rows
 
@@ -489,8 +597,8 @@ class SMCCounts:
             S, A = self.n_sensors, self.n_actions
             if self.smc._delta:
                 return len(np.unique(self.smc.keys_in(lo * S, hi * S) // (S * A)))
-            main, recent = self.smc.sorted_in(lo * S, hi * S)
-            return union_size(distinct(main // (S * A)), distinct(recent // (S * A)))
+            levels = self.smc.sorted_in(lo * S, hi * S)
+            return union_size(*(distinct(keys // (S * A)) for keys in levels))
         return sum(1 for base in self._rows if lo <= base < hi)
 
     def nbytes(self) -> int:
@@ -498,8 +606,7 @@ class SMCCounts:
         total = self.smc.nbytes()
         for table in (self._rows, self._feedback):
             if table:
-                total += sys.getsizeof(table) + sum(map(sys.getsizeof, table.values()))
-                total += sum(map(sys.getsizeof, table))
+                total += table.nbytes()
         return total
 
     @classmethod
@@ -518,12 +625,3 @@ def _groups(sorted_keys: IntArray) -> tuple[IntArray, IntArray]:
         return sorted_keys.copy(), np.empty(0, dtype=np.int64)
     new = np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1]))
     return sorted_keys[new], np.cumsum(new) - 1
-
-
-def _add_rows(table: dict[int, list[int]], bases: IntArray, rows: IntArray) -> None:
-    for base, add in zip(bases.tolist(), rows.tolist(), strict=True):
-        row = table.get(base)
-        if row is None:
-            table[base] = add
-        else:
-            table[base] = [x + y for x, y in zip(row, add, strict=True)]

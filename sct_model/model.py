@@ -713,8 +713,12 @@ class SMCModel:
     def _context_stats(self, allowed: list[bool]) -> ContextStats:
         rows, feedback, zeros = self.counts.rows()
         bases = self._bases
-        # copies of the rows (later steps change them); a tuple of zeros where none
-        n: list[Sequence[int]] = [rows.get(base, zeros)[:] for base in bases]
+        # the rows as new lists (later steps change the counts); a tuple of zeros where none
+        n: list[Sequence[int]] = []
+        get = rows.get
+        for base in bases:
+            row = get(base)
+            n.append(zeros if row is None else row)
         if not feedback:
             none = [zeros] * len(bases)
             return ContextStats(self._present, n, none, none, allowed, False)
