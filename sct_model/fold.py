@@ -839,6 +839,9 @@ class Fold:
                     keys, vals = entry[level]
                     arrays[f"a{k}_t{j}_{level}_keys"] = keys
                     arrays[f"a{k}_t{j}_{level}_vals"] = vals
+            for h, (ids, words) in state.pop("contexts").items():  # hashed context ids
+                arrays[f"a{k}_ctx{h}_ids"] = ids
+                arrays[f"a{k}_ctx{h}_words"] = words
             ep = state.pop("episode")
             for name in ("sensors", "actions", "rewarded", "penalized"):
                 arrays[f"a{k}_ep_{name}"] = np.asarray(ep[name], dtype=np.int64)
@@ -918,6 +921,11 @@ class Fold:
                     for level in ("smc",)
                 }
                 for j, label in enumerate(a["tables"])
+            }
+            state["contexts"] = {
+                str(h): (data[f"a{k}_ctx{h}_ids"], data[f"a{k}_ctx{h}_words"])
+                for h in state["histories"]
+                if f"a{k}_ctx{h}_ids" in data
             }
             labels = a["episode_labels"]
             state["episode"] = {

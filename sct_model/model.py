@@ -20,6 +20,7 @@ import numpy.typing as npt
 from sct_model.belief import Belief, BeliefConfig
 from sct_model.context import KeySpace
 from sct_model.counts import SMCCounts
+from sct_model.hashed import HashedContexts
 from sct_model.selection import ContextStats, Decision, DecisionSchema, Strategy
 
 IntArray = npt.NDArray[np.int64]
@@ -121,6 +122,16 @@ class SMCModel:
             (self.n_sensors**h, self.n_actions ** (h - 1), self.n_sensors ** (h + 1), offset)
             for h, offset in zip(self.histories, self.keys.offsets, strict=True)
         ]
+        # the ids of contexts of the hashed history lengths (None where keyed by code), and
+        # the present ones whose context has no id yet (never counted): its words and start
+        self.contexts: list[HashedContexts | None] = [
+            HashedContexts(h, self.n_actions, self.n_sensors, slots) if hashed else None
+            for h, slots, hashed in zip(
+                self.histories, self.keys.slots, self.keys.hashed, strict=True
+            )
+        ]
+        self._any_hashed = any(self.keys.hashed)
+        self._unkeyed: dict[int, tuple[tuple[int, ...], int]] = {}
         self._stats: ContextStats | None = None
         self._all_allowed = [True] * self.n_actions
 
@@ -145,6 +156,7 @@ class SMCModel:
         self._ctx = [None] * len(self.histories)
         self._present = ()
         self._bases = []
+        self._unkeyed = {}
         self._stats = None
         self.episodes += 1
         self._pending_belief = None  # the belief starts afresh
@@ -176,8 +188,38 @@ class SMCModel:
         ]
         present = [i for i, c in enumerate(self._ctx) if c is not None]
         self._present = tuple(self.histories[i] for i in present)
-        self._bases = [ks.pair_base(i, self._ctx[i]) for i in present]  # type: ignore[arg-type]
+        self._unkeyed = {}
+        self._bases = [self._current_base(i, self._ctx[i]) for i in present]  # type: ignore[arg-type]
         self._stats = None
+
+    def _current_base(self, i: int, ctx: int) -> int:
+        """The base pair key of the current context of ``histories[i]``; where a hashed one
+        has no id yet, a negative stand-in (no count has it) until the step counts in it."""
+        contexts = self.contexts[i]
+        if contexts is None:
+            return self.keys.pair_base(i, ctx)
+        words = contexts.code_words(ctx)
+        start = contexts.start(words)
+        found = contexts.find(words, start)
+        if found is None:
+            self._unkeyed[i] = (words, start)
+            return -self.n_actions * (i + 1)
+        return self.keys.pair_base(i, found)
+
+    def _key_contexts(self) -> None:
+        """Ids for the current hashed contexts that have none, as the step counts in them."""
+        for i, (words, start) in self._unkeyed.items():
+            contexts = self.contexts[i]
+            assert contexts is not None
+            self._bases[i] = self.keys.pair_base(i, contexts.assign(words, start))
+        self._unkeyed = {}
+
+    def _past_base(self, i: int, ctx: int) -> int:
+        """The base pair key of a context of ``histories[i]`` counted before."""
+        contexts = self.contexts[i]
+        if contexts is None:
+            return self.keys.pair_base(i, ctx)
+        return self.keys.pair_base(i, contexts.assign(contexts.code_words(ctx)))
 
     # -- learning -------------------------------------------------------------------------
     def step(self, a: int, s_next: int, reward: int = 0, obj: str | None = None) -> None:
@@ -205,6 +247,8 @@ class SMCModel:
         table = None
         if obj is not None or self.object_counts or self._pending_belief is not None:
             table = self._before_labelled_step(a, s_next, obj)
+        if self._unkeyed:
+            self._key_contexts()
         bases = self._bases
         self.counts.observe(bases, a, s_next, r, p)
         if table is not None:
@@ -217,8 +261,8 @@ class SMCModel:
         self.total_steps += 1
         self._stats = None
         ctx = self._ctx
-        if len(bases) < len(ctx):  # early in the episode: contexts begin to exist
-            self._update_contexts()
+        if len(bases) < len(ctx) or self._any_hashed:  # contexts begin to exist, or ids
+            self._roll_contexts(a, s_next, len(bases) < len(ctx))
             return
         for i, (s_mod, a_mod, s_high, offset) in enumerate(self._radix):
             c: int = ctx[i]  # type: ignore[assignment]
@@ -226,6 +270,19 @@ class SMCModel:
             c = s_next + S * (c % s_high % s_mod) + s_high * (a + A * (c // s_high % a_mod))
             ctx[i] = c
             bases[i] = offset + A * c
+
+    def _roll_contexts(self, a: int, s_next: int, early: bool) -> None:
+        """:meth:`step`'s roll of the contexts where some are new or hashed."""
+        if early:
+            self._update_contexts()
+            return
+        A, S = self.n_actions, self.n_sensors
+        ctx, bases = self._ctx, self._bases
+        for i, (s_mod, a_mod, s_high, _) in enumerate(self._radix):
+            c: int = ctx[i]  # type: ignore[assignment]
+            c = s_next + S * (c % s_high % s_mod) + s_high * (a + A * (c // s_high % a_mod))
+            ctx[i] = c
+            bases[i] = self._current_base(i, c)
 
     def _before_labelled_step(self, a: int, s_next: int, obj: str | None) -> SMCCounts | None:
         """What a step does first where objects are known: check the label, integrate the
@@ -244,7 +301,7 @@ class SMCModel:
         (and, with the mixture, the shrinkage over h of the same counts)."""
         assert self.belief is not None
         tables = list(self.object_counts.values())
-        A, S = self.n_actions, self.n_sensors
+        S = self.n_sensors
         cfg = self.belief.config
         if cfg.mixture:
             self._observe_mixture(a, s_next, tables, cfg.prior)
@@ -252,7 +309,7 @@ class SMCModel:
         for i, c in enumerate(self._ctx):
             if c is None:
                 continue
-            pair = self.keys.offsets[i] + c * A + a
+            pair = self._bases[i] + a
             lik = []
             for tab in tables:
                 n_pair = tab.pair(pair)[0]
@@ -263,12 +320,12 @@ class SMCModel:
         """:meth:`_observe_belief` with the mixture row: from 1/S up through the history
         lengths whose context exists, ``q = (N(s', a, c^h) + k q) / (N(a, c^h) + k)``."""
         assert self.belief is not None
-        A, S = self.n_actions, self.n_sensors
+        S = self.n_sensors
         q = [1.0 / S] * len(tables)
         for i, c in enumerate(self._ctx):
             if c is None:
                 continue
-            pair = self.keys.offsets[i] + c * A + a
+            pair = self._bases[i] + a
             lik = []
             for o, tab in enumerate(tables):
                 n_pair = tab.pair(pair)[0]
@@ -306,7 +363,7 @@ class SMCModel:
             if t < h:
                 continue
             ctx = self.keys.context(h, self._sensors, self._actions, t)
-            base = self.keys.pair_base(i, ctx)
+            base = self._past_base(i, ctx)
             key = (base + a) * self.n_sensors + s_next
             self.counts.add_feedback(key, base, a, r, p)
             if table is not None:
@@ -421,7 +478,7 @@ class SMCModel:
         out = []
         for i, h in enumerate(self.histories):
             start = max(0, tail - h)
-            keys = self.keys.smc_keys(i, sens[start:], acts[start:])
+            keys = self.keys.smc_keys(i, sens[start:], acts[start:], self.contexts[i])
             if len(keys):  # keys cover absolute steps max(t0, h) .. t0 + T - 1
                 out.append((i, keys, max(t0, h) - t0))
         return out
@@ -637,7 +694,7 @@ class SMCModel:
         table = self._table(obj)
         if ctx is None or table is None:
             return 0.0
-        pair = self.keys.pair_base(i, ctx) + a
+        pair = self._bases[i] + a
         n_pair = table.pair(pair)[0]
         if n_pair == 0:
             return 0.0
@@ -650,7 +707,7 @@ class SMCModel:
         table = self._table(obj)
         if ctx is None or table is None:
             return 0.0
-        n, r, p = table.pair(self.keys.pair_base(i, ctx) + a)
+        n, r, p = table.pair(self._bases[i] + a)
         if n == 0:
             return 0.0
         return (r if column == 1 else p) / n
@@ -673,7 +730,7 @@ class SMCModel:
         table = self._table(obj)
         if ctx is None or table is None:
             return 0
-        pair = self.keys.pair_base(i, ctx) + a
+        pair = self._bases[i] + a
         if s_next is None:
             return table.pair(pair)[0]
         return table.smc.get(pair * self.n_sensors + s_next)[0]
@@ -759,7 +816,7 @@ class SMCModel:
         if table is None:
             return 0
         lo = self.keys.offsets[i] * self.n_sensors
-        hi = lo + self.keys.n_contexts[i] * self.n_actions * self.n_sensors
+        hi = lo + self.keys.slots[i] * self.n_actions * self.n_sensors
         return table.smc.count_range(lo, hi)
 
     def n_contexts(self, h: int, obj: str | None = None) -> int:
@@ -769,14 +826,15 @@ class SMCModel:
         if table is None:
             return 0
         lo = self.keys.offsets[i]
-        return table.n_contexts(lo, lo + self.keys.n_contexts[i] * self.n_actions)
+        return table.n_contexts(lo, lo + self.keys.slots[i] * self.n_actions)
 
     def possible_smcs(self, h: int) -> int:
         """Number of possible (c^h, a, s_next): S**(h+2) * A**(h+1)."""
         return self.keys.n_contexts[self._index(h)] * self.n_actions * self.n_sensors
 
-    def smc_table(self, h: int, obj: str | None = None) -> dict[str, IntArray]:
-        """All SMCs of one history length, decoded: context code, a, s_next, n, reward, penalty."""
+    def smc_table(self, h: int, obj: str | None = None) -> dict[str, npt.NDArray[Any]]:
+        """All SMCs of one history length, decoded: context code, a, s_next, n, reward, penalty
+        (in the order of their keys)."""
         i = self._index(h)
         table = self._table(obj)
         S, A = self.n_sensors, self.n_actions
@@ -785,12 +843,14 @@ class SMCModel:
             return {k: empty for k in ("context", "a", "s_next", "n", "reward", "penalty")}
         keys, vals = table.smc.arrays()
         lo = self.keys.offsets[i] * S
-        hi = lo + self.keys.n_contexts[i] * A * S
+        hi = lo + self.keys.slots[i] * A * S
         a_, b_ = keys.searchsorted([lo, hi])
         k = keys[a_:b_] - lo
         v = vals[a_:b_]
-        return {
-            "context": k // (S * A),
+        contexts = self.contexts[i]
+        ids = k // (S * A)
+        return {  # the codes of a hashed length as Python ints (they pass int64)
+            "context": ids if contexts is None else contexts.codes(ids),
             "a": (k // S) % A,
             "s_next": k % S,
             "n": v[:, 0],
@@ -879,6 +939,11 @@ class SMCModel:
                 "prior": self.belief_config.prior,
             },
             "tables": tables,
+            "contexts": {
+                str(h): contexts.state()
+                for h, contexts in zip(self.histories, self.contexts, strict=True)
+                if contexts is not None
+            },
             "objects": list(self.object_counts),
             "belief": None if self.belief is None else self.belief.state(),
             "episodes": self.episodes,
@@ -902,6 +967,11 @@ class SMCModel:
             return SMCCounts.from_state(model.n_actions, model.n_sensors, *entry["smc"])
 
         model.counts = load(tables[""])
+        for h, (ids, words) in state.get("contexts", {}).items():
+            contexts = model.contexts[model._index(int(h))]
+            if contexts is None:
+                raise ValueError(f"a state with context ids for history length {h}, not hashed")
+            contexts.load(ids, words)
         model.object_counts = {label: load(tables[label]) for label in state["objects"]}
         model._object_ids = {label: i for i, label in enumerate(model.object_counts)}
         if model.belief is not None:

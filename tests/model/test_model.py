@@ -138,8 +138,11 @@ def test_bad_input_is_a_clear_error_and_leaves_the_model_unchanged() -> None:
         SMCModel(4, 5, histories=(0, 1))
     with pytest.raises(ValueError, match="not modelled"):
         m.p(5, 0, 0)
-    with pytest.raises(ValueError, match="more than int64"):
-        SMCModel(8, 5, histories=(20,))
+    # h = 20 with the pusher's 8 actions and 5 readings is keyed (by hashed context ids);
+    # a world so large that even those do not fit is told the longest history that does
+    assert SMCModel(8, 5, histories=(20,)).keys.hashed == (True,)
+    with pytest.raises(ValueError, match=r"context ids each.*the longest that fits is 1"):
+        SMCModel(4096, 4096, histories=(1, 2))
     with pytest.raises(RuntimeError, match="reset"):
         SMCModel(2, 2).step(0, 0)
 
