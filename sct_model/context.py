@@ -31,6 +31,10 @@ INT64_MAX = 2**63 - 1
 IntArray = npt.NDArray[np.int64]
 
 
+class KeyWidthError(ValueError):
+    """History lengths whose SMC keys do not fit int64, even with hashed context ids."""
+
+
 HASHED_MIN_SLOTS = 1 << 40
 """The fewest context ids a hashed history length may have (:mod:`sct_model.hashed`)."""
 
@@ -65,7 +69,7 @@ class KeySpace:
         except ValueError as exc:
             fits = [h for h in range(max(hs), 0, -1) if cls._fits(n_actions, n_sensors, hs, h)]
             longest = f"the longest that fits is {fits[0]}" if fits else "none fits"
-            raise ValueError(f"{exc}; {longest}") from None
+            raise KeyWidthError(f"{exc}; {longest}") from None
 
     @classmethod
     def _fits(cls, n_actions: int, n_sensors: int, hs: tuple[int, ...], h: int) -> bool:

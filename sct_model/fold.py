@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model.belief import BeliefConfig
+from sct_model.context import KeyWidthError
 from sct_model.events import (
     ActionEvent,
     EndEvent,
@@ -524,6 +525,11 @@ class Fold:
             model = SMCModel(
                 event.n_actions, event.n_sensors, histories, strategy=chosen, belief=self.belief
             )
+        except KeyWidthError as exc:  # the run is sound: the history lengths asked are not
+            raise KeyWidthError(
+                f"history lengths {list(histories)} for run {event.run!r} of agent "
+                f"{event.agent!r}: {exc}"
+            ) from None
         except ValueError as exc:
             raise FoldError(f"run {event.run!r} of agent {event.agent!r}: {exc}") from None
         phase = event.config.get("phase")

@@ -4,11 +4,13 @@ step by step and in batches alike, collisions of the hash included."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from sct_model import Fold, SMCModel
-from sct_model.context import KeySpace
+from sct_model.context import KeySpace, KeyWidthError
 from sct_model.hashed import HashedContexts
 from tests.model.logs import random_log
 from tests.model.test_fold import fold_columns, same_models
@@ -144,3 +146,13 @@ def test_a_fold_at_h_1_to_20_by_events_by_columns_and_from_a_snapshot() -> None:
     same_models(a, resumed)
     st = next(iter(a.agents.values()))
     assert int(st.model.smc_table(20)["n"].sum()) > 0
+
+
+def test_history_lengths_a_world_cannot_key_stop_the_fold_naming_the_longest() -> None:
+    """Not a refusal of every event of the run (a replay would skip them all and say so only
+    at the end): an error that names the history lengths and the longest that fits."""
+    log = random_log(7, steps=20, episodes=1, n_actions=4096, n_sensors=4096)
+    log[0] = replace(log[0], histories=(1,))  # type: ignore[call-arg]
+    with pytest.raises(KeyWidthError, match=r"history lengths \[1, 2\].*longest that fits is 1"):
+        Fold(histories=(1, 2)).apply_all(log)
+    Fold(histories=(1,)).apply_all(log)
