@@ -98,7 +98,7 @@ class KeySpace:
         share = (INT64_MAX - total * A * S) // (len(hashed) * A * S)
         if share < HASHED_MIN_SLOTS:
             raise ValueError(
-                f"history lengths {hs} with {A} actions and {S} sensor values: "
+                f"history lengths {hs}: with {A} actions and {S} sensor values, "
                 f"{len(hashed)} of them would get {share:.3g} context ids each in int64 keys, "
                 f"fewer than {HASHED_MIN_SLOTS:.3g}; use shorter or fewer history lengths"
             )

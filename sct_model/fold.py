@@ -527,8 +527,8 @@ class Fold:
             )
         except KeyWidthError as exc:  # the run is sound: the history lengths asked are not
             raise KeyWidthError(
-                f"history lengths {list(histories)} for run {event.run!r} of agent "
-                f"{event.agent!r}: {exc}"
+                f"run {event.run!r} of agent {event.agent!r}, folded with other history "
+                f"lengths: {exc}"
             ) from None
         except ValueError as exc:
             raise FoldError(f"run {event.run!r} of agent {event.agent!r}: {exc}") from None

@@ -153,6 +153,7 @@ def test_history_lengths_a_world_cannot_key_stop_the_fold_naming_the_longest() -
     at the end): an error that names the history lengths and the longest that fits."""
     log = random_log(7, steps=20, episodes=1, n_actions=4096, n_sensors=4096)
     log[0] = replace(log[0], histories=(1,))  # type: ignore[call-arg]
-    with pytest.raises(KeyWidthError, match=r"history lengths \[1, 2\].*longest that fits is 1"):
+    why = r"other history lengths: history lengths \(1, 2\).*longest that fits is 1"
+    with pytest.raises(KeyWidthError, match=why):
         Fold(histories=(1, 2)).apply_all(log)
     Fold(histories=(1,)).apply_all(log)
