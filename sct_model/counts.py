@@ -457,6 +457,7 @@ class SMCCounts:
         self._pairs = None
         delta = self.smc._delta
         A, S = self.n_actions, self.n_sensors
+        shards, mod, chunks = rows.shards, rows.mod, rows.chunks
         for base in bases:
             key = (base + a) * S + s_next
             d = delta.get(key)
@@ -468,10 +469,11 @@ class SMCCounts:
                     d[1] += 1
                 if p:
                     d[2] += 1
-            i = rows.shards[base % rows.mod].get(base)
+            i = shards[base % mod].get(base)
             if i is None:
                 i = rows.new(base)
-            rows.chunks[i >> SHIFT][(i & LOW) * A + a] += 1
+                shards, mod = rows.shards, rows.mod  # (the index may have been split)
+            chunks[i >> SHIFT][(i & LOW) * A + a] += 1
             if r or p:
                 self._add_feedback(base, a, r, p)
         if len(delta) > self.smc._limit:

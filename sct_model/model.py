@@ -21,6 +21,7 @@ from sct_model.belief import Belief, BeliefConfig
 from sct_model.context import KeySpace
 from sct_model.counts import SMCCounts
 from sct_model.hashed import HashedContexts
+from sct_model.rows import LOW, SHIFT
 from sct_model.selection import ContextStats, Decision, DecisionSchema, Strategy
 
 IntArray = npt.NDArray[np.int64]
@@ -772,14 +773,17 @@ class SMCModel:
         bases = self._bases
         # the rows as new lists (later steps change the counts); a tuple of zeros where none
         n: list[Sequence[int]] = []
-        get = rows.get
-        for base in bases:
-            row = get(base)
-            n.append(zeros if row is None else row)
+        shards, mod, chunks, A = rows.shards, rows.mod, rows.chunks, self.n_actions
+        for base in bases:  # (Rows.get, inlined: the hot path of every decision)
+            i = shards[base % mod].get(base)
+            if i is None:
+                n.append(zeros)
+            else:
+                at = (i & LOW) * A
+                n.append(chunks[i >> SHIFT][at : at + A].tolist())
         if not feedback:
             none = [zeros] * len(bases)
             return ContextStats(self._present, n, none, none, allowed, False)
-        A = self.n_actions
         r: list[Sequence[int]] = []
         p: list[Sequence[int]] = []
         some = False
