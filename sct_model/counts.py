@@ -26,7 +26,7 @@ from sct_model.slicedmerge import SlicedMerge
 
 IntArray = npt.NDArray[np.int64]
 
-DELTA_KEYS = 1024
+DELTA_KEYS = 512
 """The incremental step's delta holds at most this many keys; then it is merged into the
 recent arrays (a small dict: neither its growth nor its merge is a pause)."""
 MIN_DELTA = 1 << 15
