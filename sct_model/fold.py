@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model.belief import BeliefConfig
+from sct_model.context import KeyWidthError
 from sct_model.events import (
     ActionEvent,
     EndEvent,
@@ -541,6 +542,11 @@ class Fold:
             model = SMCModel(
                 event.n_actions, event.n_sensors, histories, strategy=chosen, belief=self.belief
             )
+        except KeyWidthError as exc:  # the run is sound: the history lengths asked are not
+            raise KeyWidthError(
+                f"run {event.run!r} of agent {event.agent!r}, folded with other history "
+                f"lengths: {exc}"
+            ) from None
         except ValueError as exc:
             raise FoldError(f"run {event.run!r} of agent {event.agent!r}: {exc}") from None
         phase = event.config.get("phase")
@@ -865,6 +871,9 @@ class Fold:
                     keys, vals = entry[level]
                     arrays[f"a{k}_t{j}_{level}_keys"] = keys
                     arrays[f"a{k}_t{j}_{level}_vals"] = vals
+            for h, (ids, words) in state.pop("contexts").items():  # hashed context ids
+                arrays[f"a{k}_ctx{h}_ids"] = ids
+                arrays[f"a{k}_ctx{h}_words"] = words
             ep = state.pop("episode")
             for name in ("sensors", "actions", "rewarded", "penalized"):
                 arrays[f"a{k}_ep_{name}"] = np.asarray(ep[name], dtype=np.int64)
@@ -944,6 +953,11 @@ class Fold:
                     for level in ("smc",)
                 }
                 for j, label in enumerate(a["tables"])
+            }
+            state["contexts"] = {
+                str(h): (data[f"a{k}_ctx{h}_ids"], data[f"a{k}_ctx{h}_words"])
+                for h in state["histories"]
+                if f"a{k}_ctx{h}_ids" in data
             }
             labels = a["episode_labels"]
             state["episode"] = {
