@@ -83,6 +83,6 @@ def _open_and_write(
 def test_only_a_full_disk_is_called_one(tmp_path: Path) -> None:
     url = URL.create("sqlite", database=str(tmp_path / "x.db"))
     io = explain_open_error(url, sqlite3.OperationalError("disk I/O error"))
-    assert "disk full" not in str(io) and "disk I/O error" in str(io)
+    assert "disk is full" not in str(io) and "disk I/O error" in str(io)
     full = explain_open_error(url, sqlite3.OperationalError("database or disk is full"))
-    assert "(is the disk full?)" in str(full)
+    assert "(the disk is full: free some space)" in str(full)
