@@ -14,6 +14,7 @@ transaction is ``BEGIN`` (one consistent snapshot), a write transaction ``BEGIN 
 
 from __future__ import annotations
 
+import errno
 import os
 import sqlite3
 import time
@@ -154,8 +155,11 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
                 f"the log {path} is locked ({message}): another program holds its write lock "
                 "for more than 10 s (another `sct serve` on the same file?)"
             )
-        if "disk is full" in message or "disk I/O" in message:
-            return LogError(f"the log {path}: {message} (is the disk full?)")
+        if _disk_full(cause):
+            return LogError(f"the log {path}: {message} (the disk is full: free some space)")
+        name = getattr(cause, "sqlite_errorname", None)
+        if "disk I/O" in message and name:
+            return LogError(f"the log {path}: {message} ({name})")
         return LogError(f"the log {path}: {message}")
     hint = ""
     lowered = message.lower()
@@ -169,7 +173,32 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
         hint = "; check the host and port in the URL and that the server is running"
     elif "permission denied" in lowered:
         hint = "; the user needs rights to create and write the sct_* tables"
+    elif _disk_full(cause):
+        hint = "; the server's disk is full"
     return LogError(f"cannot use the log {where}: {message}{hint}")
+
+
+SQLITE_FULL = 13
+"""SQLite's primary result code for a write that found no space (its ``ENOSPC``)."""
+
+
+def _disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` (or what caused it) says the disk is out of space: SQLite's
+    SQLITE_FULL, an ``OSError`` with ``ENOSPC``, or a server's "No space left on device".
+    Any other I/O error (a short read, a lock that failed) is not blamed on the disk."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        code = getattr(current, "sqlite_errorcode", None)
+        if isinstance(code, int) and code & 0xFF == SQLITE_FULL:
+            return True
+        if isinstance(current, OSError) and current.errno == errno.ENOSPC:
+            return True
+        if "no space left on device" in str(current).lower():
+            return True
+        current = getattr(current, "orig", None) or current.__cause__ or current.__context__
+    return False
 
 
 def make_engine(url: URL, synchronous: Synchronous = "NORMAL") -> Engine:
