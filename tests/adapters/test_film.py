@@ -14,7 +14,8 @@ from sensorimotor.cli.main import main
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
-from tests.services.conftest import free_port
+from tests.ports import free_port
+from tests.waiting import CEILING_S
 
 
 def frames_of(path: Path) -> list[Image.Image]:
@@ -75,7 +76,7 @@ def test_render_live_follows_a_running_service(
     ):
         argv = ["render", "arena", "--live", "--connect", endpoint, "--steps", "30"]
         code = main([*argv, "--window", "1-30", "--out", str(out), "--run", "filmed"])
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
         logged = [s.event for s in service.recorder.read()]  # type: ignore[attr-defined]
     assert code == 0
     assert len(frames_of(out)) == 30

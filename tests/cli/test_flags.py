@@ -17,7 +17,8 @@ from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.main import build_parser, main, subparsers
 from sensorimotor.cli.runargs import parse_histories
 from sensorimotor.services.bus import BusError, add_bus_arguments, settings_from_args
-from tests.cli.test_interrupt import free_port
+from tests.ports import free_port
+from tests.waiting import CEILING_S
 
 
 def test_bare_sct_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
@@ -149,7 +150,7 @@ def test_serve_says_where_it_listens_and_its_log(tmp_path: Path) -> None:
             if "listening on" in line:
                 break
         proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=20)
+        proc.communicate(timeout=CEILING_S)
     finally:
         proc.kill()
     (up,) = [line for line in lines if "listening on" in line]

@@ -4,37 +4,40 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from tests.cli.terminal import terminal
+from tests.ports import free_port
 from tests.synthetic import walk_events
+from tests.waiting import CEILING_S, wait_for_token, wait_until
 
 CTRL_C = b"\x03"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_demo_on_a_terminal(tmp_path: Path) -> None:
     with terminal(["demo", "--steps", "200000", "--db", "d.db"], str(tmp_path)) as term:
-        assert term.wait_for("agent pusher", 60), term.text[-2000:]
-        time.sleep(0.5)
+        assert term.wait_for("agent pusher", CEILING_S), term.text[-2000:]
+        wait_until(lambda: logged(tmp_path / "d.db") > 0, "the demo's first events in d.db")
         term.press(CTRL_C)
-        code = term.finish(30)
+        code = term.finish(CEILING_S)
     assert code == 130, term.text[-2000:]
     assert "Traceback" not in term.text and "KeyError" not in term.text
     assert "stopped by Ctrl-C" in term.text
-    with SqlLog.open(str(tmp_path / "d.db"), create=False) as log:
-        assert log.last_seq() > 0  # what was logged stays
+    assert logged(tmp_path / "d.db") > 0  # what was logged stays
+
+
+def logged(db: Path) -> int:
+    """How many events the log ``db`` holds (0 while it is not there)."""
+    try:
+        with SqlLog.open(str(db), create=False) as log:
+            return log.last_seq()
+    except LogError:
+        return 0
 
 
 def test_demo_off_a_terminal(tmp_path: Path) -> None:
@@ -49,7 +52,7 @@ def test_demo_off_a_terminal(tmp_path: Path) -> None:
         assert proc.stderr is not None
         assert "learning:" in proc.stderr.readline()  # the plain progress line
         proc.send_signal(signal.SIGINT)
-        _out, err = proc.communicate(timeout=30)
+        _out, err = proc.communicate(timeout=CEILING_S)
     finally:
         proc.kill()
     assert proc.returncode == 130, err
@@ -60,9 +63,9 @@ def test_live_monitor_waiting_on_a_terminal(tmp_path: Path) -> None:
     port = free_port()
     args = ["monitor", "--connect", f"tcp/127.0.0.1:{port}"]
     with terminal(args, str(tmp_path)) as term:
-        assert term.wait_for("waiting for `sct serve`", 30), term.text
+        assert term.wait_for("waiting for `sct serve`", CEILING_S), term.text
         term.press(CTRL_C)
-        assert term.finish(20) == 130
+        assert term.finish(CEILING_S) == 130
     assert "Traceback" not in term.text
 
 
@@ -71,16 +74,16 @@ def test_playback_on_a_terminal(tmp_path: Path) -> None:
     with SqlLog.open(str(db)) as log:
         log.append(list(walk_events(3000, run="w1", agent="walker", seed=2)))
     with terminal(["monitor", "--log", str(db)], str(tmp_path), cols=80, rows=24) as term:
-        assert term.wait_for("agent walker", 30), term.text[-2000:]
+        assert term.wait_for("agent walker", CEILING_S), term.text[-2000:]
         term.press(b" ")
-        assert term.wait_for("paused", 10)
+        assert term.wait_for("paused", CEILING_S)
         term.press(CTRL_C)
-        assert term.finish(20) == 130
+        assert term.finish(CEILING_S) == 130
     assert "Traceback" not in term.text
     with terminal(["monitor", "--log", str(db)], str(tmp_path)) as term:
-        assert term.wait_for("agent walker", 30)
+        assert term.wait_for("agent walker", CEILING_S)
         term.press(b"q")
-        assert term.finish(20) == 0
+        assert term.finish(CEILING_S) == 0
 
 
 def test_tail_off_a_terminal(tmp_path: Path) -> None:
@@ -97,7 +100,7 @@ def test_tail_off_a_terminal(tmp_path: Path) -> None:
     assert proc.stdout is not None
     assert proc.stdout.readline().startswith("{")  # it is up and following the log
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=20)
+    _, err = proc.communicate(timeout=CEILING_S)
     assert proc.returncode == 130 and "Traceback" not in err
 
 
@@ -111,13 +114,9 @@ def test_sim_waiting_for_the_service(tmp_path: Path) -> None:
             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
-            deadline = time.monotonic() + 30
-            up = False
-            while not up and time.monotonic() < deadline:  # its token: it waits for a service
-                up = any(r.ok for r in session.liveliness().get("sct/live/adapter/**", timeout=0.5))
-            assert up
+            wait_for_token(session, "sct/live/adapter/**", "`sct sim` up, waiting for a service")
             proc.send_signal(signal.SIGINT)
-            _, err = proc.communicate(timeout=30)
+            _, err = proc.communicate(timeout=CEILING_S)
         finally:
             proc.kill()
     assert proc.returncode == 130 and "Traceback" not in err and "error" not in err
@@ -132,14 +131,11 @@ def test_an_experiment_stopped_by_ctrl_c_says_where_its_log_is(tmp_path: Path) -
         text=True,
     )
     try:
-        deadline = time.monotonic() + 60
-        while not (out / "fig4.db").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(1.0)  # into its first run
+        wait_until(lambda: logged(out / "fig4.db") > 0, "the first events of fig4", every=0.1)
         # once, in a CI run, the first Ctrl-C went unheeded (suspected: it fell inside a
         # physics callback, which swallows the exception); a user presses again
         err = ""
-        for _ in range(10):
+        for _ in range(int(CEILING_S / 3)):
             proc.send_signal(signal.SIGINT)
             try:
                 _out, err = proc.communicate(timeout=3)

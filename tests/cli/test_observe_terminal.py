@@ -17,7 +17,8 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.cli.terminal import terminal
-from tests.cli.test_interrupt import free_port
+from tests.ports import free_port
+from tests.waiting import CEILING_S, wait_for_token
 
 RUN = RunEvent(
     run="r-key", agent="pet", world="pusher", n_actions=8, n_sensors=5, histories=(1,), seed=1
@@ -32,11 +33,12 @@ def test_keys_typed_before_it_is_ready_reward_the_first_step(tmp_path: Path) -> 
         SMCService(server, InMemoryRecorder(), service_id="svc") as service,
         AgentLink(server, "pet") as link,
         terminal(
-            ["observe", "--agent", "pet", "--wait", "20", "--connect", endpoint], str(tmp_path)
+            ["observe", "--agent", "pet", "--wait", f"{CEILING_S:.0f}", "--connect", endpoint],
+            str(tmp_path),
         ) as term,
     ):
         term.press(b"+")  # at once: the process has not even imported zenoh yet
-        link.wait_for_service()
+        link.wait_for_service(CEILING_S)
         link.start(RUN)
         actions: list[int] = []
 
@@ -48,16 +50,16 @@ def test_keys_typed_before_it_is_ready_reward_the_first_step(tmp_path: Path) -> 
                 time.sleep(0.02)
 
         worker = threading.Thread(target=agent)
-        time.sleep(1.5)  # the observer's session is up before the agent acts
+        wait_for_token(server, "sct/live/observer/**", "the observer up before the agent acts")
         worker.start()
         try:
-            assert term.wait_for("reward +1 for step t=", 30), term.text
+            assert term.wait_for("reward +1 for step t=", CEILING_S), term.text
             term.press(b"q")
-            assert term.finish(20) == 0, term.text
+            assert term.finish(CEILING_S) == 0, term.text
         finally:
             stop.set()
             worker.join()
-        service.wait_idle()
+        service.wait_idle(CEILING_S)
         rewards = [s.event for s in service.recorder.read() if isinstance(s.event, RewardEvent)]
     assert len(rewards) == 1 and rewards[0].value == 1
     line = next(x for x in term.text.splitlines() if "reward +1 for step" in x)

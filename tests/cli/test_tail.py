@@ -19,6 +19,7 @@ from sensorimotor.cli.tail import bus_events, log_events, main
 from sensorimotor.services import protocol
 from sensorimotor.store.log import SqlLog
 from tests.synthetic import walk_events
+from tests.waiting import CEILING_S, wait_until
 
 
 @pytest.fixture
@@ -68,7 +69,8 @@ def test_following_a_log_prints_what_is_appended(walk_log: Path) -> None:
     writer = threading.Thread(target=append_later)
     writer.start()
     out = io.StringIO()
-    events = log_events(str(walk_log), EventFilter(agent="late"), duration=10.0)
+    # from ``start``: the reader sees the appended events however late it starts to read
+    events = log_events(str(walk_log), EventFilter(agent="late"), since=start, duration=CEILING_S)
     n = main(events, out, count=3)
     writer.join()
     assert n == 3
@@ -81,12 +83,16 @@ def test_following_a_log_prints_what_is_appended(walk_log: Path) -> None:
 def test_from_the_bus_like_z_sub(session: zenoh.Session) -> None:
     malformed: list[str] = []
     events = bus_events(
-        session, EventFilter(kinds=frozenset({"obs"})), duration=5.0, on_malformed=malformed.append
+        session,
+        EventFilter(kinds=frozenset({"obs"})),
+        duration=CEILING_S,
+        on_malformed=malformed.append,
     )
     obs = ObsEvent(run="r", agent="a1", t=0, s=2)
 
     def publish() -> None:
-        time.sleep(0.3)
+        with session.declare_publisher(protocol.key("a1", "obs")) as pub:
+            wait_until(lambda: pub.matching_status.matching, "the reader subscribes")
         session.put(protocol.key("a1", "obs"), b"\x01junk")
         for event in walk_events(3, run="r", agent="a1", seed=1):
             topic = protocol.KIND_TOPIC[event.kind]
@@ -111,7 +117,7 @@ def test_from_the_bus_it_shows_a_run_as_it_goes(session: zenoh.Session, tmp_path
     from sensorimotor.services.service import SMCService
     from tests.services.toy import ToyWorld
 
-    events = bus_events(session, EventFilter(agent="toy"), duration=20.0)
+    events = bus_events(session, EventFilter(agent="toy"), duration=CEILING_S)
     out = io.StringIO()
     with (
         SqlLog.open(str(tmp_path / "t.db")) as log,
@@ -121,7 +127,7 @@ def test_from_the_bus_it_shows_a_run_as_it_goes(session: zenoh.Session, tmp_path
         reader = threading.Thread(target=lambda: main(events, out, count=7))
         reader.start()
         report = run_world(ToyWorld(), link, steps=10, seed=1)
-        reader.join(20)
+        reader.join(CEILING_S)
     kinds = [json.loads(line)["kind"] for line in out.getvalue().splitlines()]
     assert report.steps == 10
     assert {"run", "obs", "action"} <= set(kinds) and len(kinds) == 7  # keys: no order across

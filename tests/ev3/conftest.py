@@ -5,7 +5,6 @@ from __future__ import annotations
 import fcntl
 import socket
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ from sensorimotor.adapters.ev3.config import RobotConfig, robot_from_dict
 from sensorimotor.adapters.ev3.fake import BEACON_PORT, FakeBrick
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.services.bus import BusSettings, open_session
+from tests.waiting import wait_until
 
 TIME_SCALE = 40.0
 """The fake brick runs 40 times faster than a robot: 25 samples per brick second = 1000/s."""
@@ -75,15 +75,15 @@ def wifi_brick() -> Iterator[FakeBrick]:
     """A fake brick that sends the UDP beacon, for ev3-dc's own WiFi connect (one module at a
     time per machine: the client binds UDP 3015)."""
     with LOCK.open("w") as lock:
-        deadline = time.monotonic() + 30.0
-        while True:
+
+        def locked() -> bool:
             try:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
             except BlockingIOError:
-                if time.monotonic() > deadline:
-                    pytest.skip(f"another WiFi handshake test holds {LOCK} for over 30 s")
-                time.sleep(0.1)
+                return False
+            return True
+
+        wait_until(locked, f"the lock {LOCK} (another WiFi handshake test holds it)", every=0.1)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             try:
                 probe.bind(("", BEACON_PORT))

@@ -19,6 +19,7 @@ from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import TIME_SCALE, fast_robot
+from tests.waiting import CEILING_S
 
 FAST_ROBOT = f"""
 [brick]
@@ -100,7 +101,7 @@ def test_run_with_a_fake_brick_speaks_the_bus_like_sct_sim(
             "--agent", "robot1", "--run", "cli-run", "--connect", endpoint,
         )  # fmt: skip
         assert args.func(args) == 0
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
         assert service.stats.actions == 31
     err = capsys.readouterr().err
     assert "ev3 run cli-run: 30 steps" in err
@@ -150,7 +151,7 @@ def test_ctrl_c_stops_the_run_and_ends_it_on_the_bus(
             assert args.func(args) == 0
         finally:
             timer.cancel()
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     assert "stopped by Ctrl-C" in capsys.readouterr().err
     assert signal.getsignal(signal.SIGINT) is before  # the handler is put back
     events = [s.event for s in recorder.read()]
@@ -221,7 +222,7 @@ def test_run_records_a_trace_that_replays(
             "--connect", endpoint, "--trace", str(trace),
         )  # fmt: skip
         assert args.func(args) == 0
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     assert f"trace {trace} (" in capsys.readouterr().err
     args = parse("replay", str(trace))
     assert args.func(args) == 0

@@ -17,6 +17,7 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import connect_world
+from tests.waiting import CEILING_S
 
 
 def test_the_ev3_adapter_learns_on_a_fake_brick_over_the_bus(
@@ -28,7 +29,7 @@ def test_the_ev3_adapter_learns_on_a_fake_brick_over_the_bus(
 
         def watch(t: int, _info: dict[str, Any]) -> None:
             if t in (50, 400):
-                assert service.wait_idle()
+                assert service.wait_idle(CEILING_S)
                 smcs[t] = service.state("ev3")["agents"][0]["histories"]["1"]["smcs"]
 
         world = connect_world(fake)
@@ -43,7 +44,7 @@ def test_the_ev3_adapter_learns_on_a_fake_brick_over_the_bus(
         elapsed = time.monotonic() - started
         with AgentLink(session, "sim") as link:  # the simulated pusher, for comparison
             sim = run_world(PusherWorld(), link, steps=400, seed=5, run="sim", histories=(1, 2))
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
         sim_smcs = service.state("sim")["agents"][0]["histories"]["1"]["smcs"]
     assert report.steps == 400 and report.rewards > 0 and report.penalties > 0
     assert 0 < smcs[50] < smcs[400]  # the SMC counts grow

@@ -30,6 +30,7 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import connect_world
+from tests.waiting import CEILING_S
 
 
 def test_ev3_dc_connects_through_the_beacon_and_reads_the_fake(wifi_brick: FakeBrick) -> None:
@@ -72,7 +73,7 @@ def test_the_whole_path_over_wifi_to_the_service(
             assert world.transport.description.startswith("WiFi brick " + wifi_brick.host)
         finally:
             world.close()
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     assert report.steps == 40 and service.stats.actions == 41
     obs = [s.event for s in recorder.read() if isinstance(s.event, ObsEvent)]
     assert len(obs) == 41 and all(e.raw and len(e.raw) >= 5 for e in obs)

@@ -3,7 +3,7 @@ free loopback ports."""
 
 from __future__ import annotations
 
-from tests.services.conftest import free_port
+from tests.ports import free_port
 from tests.store.conftest import pg_unavailable, pg_url
 
 __all__ = ["free_port", "pg_unavailable", "pg_url"]

@@ -25,8 +25,9 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
 from tests.fleet import procs
-from tests.fleet.conftest import free_port
+from tests.ports import free_port
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S
 
 ROBOTS, PROCESSES, STEPS = 20, 4, 150
 
@@ -49,7 +50,7 @@ def single_service_models() -> dict[tuple[str, str], dict[str, object]]:
         for i in range(ROBOTS):
             with AgentLink(session, procs.robot_name(i), spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=STEPS, seed=i, run=procs.run_name(i))
-        assert svc.wait_idle()
+        assert svc.wait_idle(CEILING_S)
         return models(svc.fold)
 
 

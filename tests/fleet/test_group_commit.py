@@ -16,6 +16,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Receipt
 from sensorimotor.store.replay import replay
+from tests.waiting import CEILING_S
 
 AGENTS = 40
 
@@ -70,7 +71,7 @@ def test_one_burst_of_many_agents_is_one_transaction(tmp_path: Path) -> None:
                         session.put(f"sct/a{i}/obs", protocol.encode_event(obs))
                 finally:
                     svc._lock.release()
-                assert svc.wait_idle(10)
+                assert svc.wait_idle(CEILING_S)
                 deadline = time.monotonic() + 10
                 while len(published) < AGENTS and time.monotonic() < deadline:
                     time.sleep(0.01)

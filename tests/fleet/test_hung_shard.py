@@ -20,8 +20,8 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.ownership import owners
 from sensorimotor.store.log import SqlLog
 from tests.fleet import procs
-from tests.fleet.conftest import free_port
 from tests.fleet.test_fleet import stop, wait_for_services
+from tests.ports import free_port
 from tests.services.toy import ToyWorld
 
 STEPS = 300

@@ -29,8 +29,9 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
 from tests.fleet import procs
-from tests.fleet.conftest import free_port
+from tests.ports import free_port
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S
 
 
 def models(fold: Fold) -> list[dict[str, object]]:
@@ -54,14 +55,14 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
         try:
             with AgentLink(session, "r1", spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=60, seed=3, run="own")
-            assert a.wait_idle()
+            assert a.wait_idle(CEILING_S)
             b = shard(session, log_b, "b")
             try:
                 assert owners(reader, ["r1", "r2"]) == {"r1": "a", "r2": None}
                 # whichever takes r2 first owns it; only that one answers it
                 with AgentLink(session, "r2", spin_s=0) as link:
                     run_world(ToyWorld(), link, steps=60, seed=4, run="own")
-                assert a.wait_idle() and b.wait_idle()
+                assert a.wait_idle(CEILING_S) and b.wait_idle(CEILING_S)
                 owner = owners(reader, ["r2"])["r2"]
                 assert owner in ("a", "b")
                 other = b if owner == "a" else a
@@ -90,7 +91,7 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
                 assert report.steps == 90 and report.ended and gone
                 assert report.retries >= 1  # the step the owner did not answer, retried
                 survivor = b if gone[0] == "a" else a
-                assert survivor.wait_idle()
+                assert survivor.wait_idle(CEILING_S)
                 assert owners(reader, ["r3"]) == {"r3": survivor.id}
                 # sct log info names the owners (and its per-agent rates stay)
                 info = {a["agent"]: a for a in info_main(pg_url)["agents"]}
@@ -115,7 +116,7 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
         for agent, seed, steps in (("r1", 3, 60), ("r2", 4, 60), ("r3", 5, 90)):
             with AgentLink(session, agent, spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=steps, seed=seed, run="own")
-        assert svc.wait_idle()
+        assert svc.wait_idle(CEILING_S)
         alone = {m["agent"]: m for m in models(svc.fold)}
     assert shared == alone
 
@@ -196,7 +197,7 @@ def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
         )
         # b starts once a owns the robot, so that a is the one that takes it
         with AgentLink(session, "r1", spin_s=0) as link:
-            link.wait_for_service()
+            link.wait_for_service(CEILING_S)
             link.start(
                 RunEvent(
                     run="orphan",
@@ -210,7 +211,7 @@ def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
             )
             for t in range(10):
                 link.observe(ObsEvent(run="orphan", agent="r1", t=t, s=t % 4))
-        assert a.wait_idle()
+        assert a.wait_idle(CEILING_S)
         b.start()
         try:
             assert owners(reader, ["r1"]) == {"r1": "a"}

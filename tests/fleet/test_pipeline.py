@@ -18,6 +18,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Receipt
 from sensorimotor.store.replay import replay
+from tests.waiting import CEILING_S
 
 AGENTS = 20
 STEPS = 6
@@ -83,7 +84,7 @@ def _fleet(db: str, log: SqlLog, pipeline: bool) -> Iterator[tuple[str, int, boo
                 session.put(f"sct/a{i}/run", _run(f"a{i}", i))
                 session.put(f"sct/a{i}/obs", _obs(f"a{i}", 0))
             assert done.wait(30), f"{len(seen)} actions of {AGENTS * STEPS}"
-            assert svc.wait_idle(10)
+            assert svc.wait_idle(CEILING_S)
         finally:
             sub.undeclare()
     yield from seen
@@ -132,17 +133,17 @@ def test_a_failed_commit_in_the_log_thread_stops_the_service(tmp_path: Path) -> 
             with SMCService(session, log, service_id="f", pipeline=True) as svc:
                 for i in range(AGENTS):
                     session.put(f"sct/a{i}/run", _run(f"a{i}", i))
-                assert svc.wait_idle(10)
+                assert svc.wait_idle(CEILING_S)
                 for i in range(AGENTS):
                     session.put(f"sct/a{i}/obs", _obs(f"a{i}", 0))
-                assert svc.wait_idle(10)
+                assert svc.wait_idle(CEILING_S)
                 deadline = time.monotonic() + 5
                 while svc.failed is None and time.monotonic() < deadline:
                     time.sleep(0.01)
                 assert svc.failed is not None
                 assert "disk full" in str(svc.failed)
                 session.put("sct/a0/obs", _obs("a0", 0))  # after the failure: not answered
-                assert svc.wait_idle(10)
+                assert svc.wait_idle(CEILING_S)
         finally:
             sub.undeclare()
     time.sleep(0.1)

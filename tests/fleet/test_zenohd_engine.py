@@ -18,8 +18,8 @@ import pytest
 import zenoh
 
 from sensorimotor.services.bus import BusSettings, open_session
-from tests.fleet.conftest import free_port
 from tests.fleet.procs import SCT
+from tests.ports import free_port
 
 STAND_IN = """#!{python}
 import json, signal, sys, threading, zenoh

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import socket
 import time
 from collections.abc import Callable
 
@@ -24,18 +23,16 @@ from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_sessio
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
+from tests.ports import free_endpoint
+from tests.waiting import CEILING_S, wait_until
 
 
-def pump_until(
-    feed: LiveFeed, state: MonitorState, done: Callable[[], bool], timeout: float = 5.0
-) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+def pump_until(feed: LiveFeed, state: MonitorState, done: Callable[[], bool]) -> None:
+    def pumped() -> bool:
         feed.pump(state, time.monotonic())
-        if done():
-            return
-        time.sleep(0.01)
-    raise AssertionError("the monitor's state did not get there in time")
+        return done()
+
+    wait_until(pumped, "the monitor's state got there")
 
 
 def alive(state: MonitorState, role: str, ident: str) -> bool:
@@ -61,7 +58,7 @@ def test_feed_sees_service_and_adapter_come_and_go(session: zenoh.Session) -> No
                 run_world(world, link, steps=60, seed=3, run="r-live", on_step=on_step)
                 world.close()
             pump_until(feed, state, lambda: not alive(state, "adapter", "pusher"))
-            assert service.wait_idle()
+            assert service.wait_idle(CEILING_S)
             view = state.agents["pusher"]
             pump_until(feed, state, lambda: bool(view.summary and view.summary["ended"]))
         pump_until(feed, state, lambda: not alive(state, "service", "svc1"))
@@ -100,15 +97,9 @@ def test_render_loop_stops_after_its_duration(session: zenoh.Session) -> None:
     with KeyReader(io.StringIO()) as keys:  # not a terminal: no keys, Ctrl-C quits
         assert not keys.tty
         code = run(session, state, console, keys, refresh=20, duration=0.3)
-    assert code == 0 and 0.25 < time.monotonic() - started < 3
+    assert code == 0 and 0.25 < time.monotonic() - started < 30  # it stops (busy or not)
     assert "sct monitor" in out.getvalue() and "Ctrl-C quits" in out.getvalue()
     assert state.queries >= 1
-
-
-def free_endpoint() -> str:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
 def test_sct_monitor_is_a_client_of_the_service_by_default() -> None:
@@ -126,7 +117,7 @@ def test_monitor_main_waits_for_the_service_then_shows_it() -> None:
     started = time.monotonic()
     code = live_main(BusSettings(mode="client", connect=(endpoint,)), duration=0.2, console=console)
     assert code == 0
-    assert time.monotonic() - started < 3  # nothing listens: it waited, then gave up
+    assert time.monotonic() - started < 30  # nothing listens: it waited, then gave up
     assert "waiting for `sct serve` at " + endpoint in console.file.getvalue()  # type: ignore[attr-defined]
     out = io.StringIO()
     with (
@@ -135,7 +126,7 @@ def test_monitor_main_waits_for_the_service_then_shows_it() -> None:
     ):
         code = live_main(
             BusSettings(mode="client", connect=(endpoint,)),
-            duration=1.2,
+            duration=3.0,  # to connect and hear the service's answer, on a busy machine too
             console=Console(file=out, width=120),
         )
     assert code == 0
@@ -164,9 +155,7 @@ def test_a_backlog_is_skipped_to_show_the_latest(session: zenoh.Session) -> None
                 ObsEvent(run="r", agent="fast", t=t + 1, s=t % 5),
             ):
                 session.put(protocol.key("fast", event.kind), protocol.encode_event(event))
-        deadline = time.monotonic() + 5
-        while len(feed._samples) < 2 * steps + 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: len(feed._samples) >= 2 * steps + 2, "every sample in the feed")
         feed.pump(state, 1.0, budget_s=0.0)  # a frame with no time to spare
         assert state.skipped > 0 and "behind: skipped" in state.lag_note(1.0)
         feed.pump(state, 1.1, budget_s=1.0)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import socket
 import threading
 import time
 
@@ -19,6 +18,8 @@ from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_sessio
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
+from tests.ports import free_endpoint
+from tests.waiting import CEILING_S, wait_until
 
 RUN = RunEvent(
     run="r-obs", agent="pet", world="pusher", n_actions=8, n_sensors=5, histories=(1, 2), seed=1
@@ -31,14 +32,15 @@ def quiet() -> tuple[Console, io.StringIO]:
 
 
 def settle(service: SMCService, rewards: int, penalties: int = 0) -> None:
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline:
-        service.wait_idle()
+    def folded() -> tuple[int, int]:
+        service.wait_idle(CEILING_S)
         st = service.fold.state(RUN.run, RUN.agent)
-        if (st.rewards, st.penalties) == (rewards, penalties):
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"the service folded {(st.rewards, st.penalties)}")
+        return (st.rewards, st.penalties)
+
+    wait_until(
+        lambda: folded() == (rewards, penalties),
+        lambda: f"the service folded {folded()}, not {(rewards, penalties)}",
+    )
 
 
 def test_parse_line() -> None:
@@ -58,11 +60,11 @@ def test_lines_reward_the_last_step_and_the_service_folds_it(session: zenoh.Sess
     ):
         assert run_lines(observer, ["+"], console) == (1, 0)  # nothing to reward yet
         assert "no step of agent 'pet' seen yet" in out.getvalue()
-        link.wait_for_service()
+        link.wait_for_service(CEILING_S)
         link.start(RUN)
         time.sleep(0.05)
         action = link.observe(ObsEvent(run=RUN.run, agent="pet", t=0, s=1))
-        step = observer.wait_for_step(2.0)
+        step = observer.wait_for_step(CEILING_S)
         assert step is not None and (step.run, step.t, step.a) == (RUN.run, 0, action.a)
         tokens = list(session.liveliness().get("sct/live/observer/**", timeout=1.0))
         assert [str(r.ok.key_expr) for r in tokens if r.ok] == ["sct/live/observer/person"]
@@ -80,9 +82,7 @@ def test_lines_reward_the_last_step_and_the_service_folds_it(session: zenoh.Sess
 
 def test_observe_main_over_tcp(session: zenoh.Session) -> None:
     """The command's own path: its own session connects to the service's, stdin is a pipe."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    endpoint = free_endpoint()
     console, out = quiet()
     codes: list[int] = []
     with (
@@ -90,14 +90,14 @@ def test_observe_main_over_tcp(session: zenoh.Session) -> None:
         SMCService(server, InMemoryRecorder(), service_id="svc") as service,
         AgentLink(server, "pet") as link,
     ):
-        link.wait_for_service()
+        link.wait_for_service(CEILING_S)
         link.start(RUN)
         thread = threading.Thread(
             target=lambda: codes.append(
                 main(
                     BusSettings(connect=(endpoint,)),
                     "pet",
-                    wait=5.0,
+                    wait=CEILING_S,
                     stdin=io.StringIO("-\n"),
                     console=console,
                 )
@@ -105,11 +105,11 @@ def test_observe_main_over_tcp(session: zenoh.Session) -> None:
         )
         thread.start()
         t = 0
-        while thread.is_alive() and t < 500:  # the agent runs until the person has spoken
+        while thread.is_alive() and t < 20_000:  # the agent runs until the person has spoken
             link.observe(ObsEvent(run=RUN.run, agent="pet", t=t, s=t % 5))
             t += 1
             time.sleep(0.005)
-        thread.join(5)
+        thread.join(CEILING_S)
         link.observe(ObsEvent(run=RUN.run, agent="pet", t=t, s=0))  # completes the last step
         settle(service, rewards=0, penalties=1)
     assert codes == [0] and "penalty -1 for step t=" in out.getvalue()

@@ -22,6 +22,7 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from tests.synthetic import walk_events
+from tests.waiting import CEILING_S
 
 
 def parser() -> argparse.ArgumentParser:
@@ -49,7 +50,7 @@ def pusher_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
         world = PusherWorld()
         run_world(world, link, steps=120, seed=5, run="r-rec")
         world.close()
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     return db
 
 

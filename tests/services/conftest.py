@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-import socket
 from collections.abc import Iterator
 
 import pytest
 import zenoh
 
 from sensorimotor.services.bus import BusSettings, open_session
+from tests.ports import free_endpoint, free_port
+
+__all__ = ["endpoint", "free_port", "session"]
 
 
 @pytest.fixture
@@ -18,12 +20,6 @@ def session() -> Iterator[zenoh.Session]:
         yield s
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @pytest.fixture
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+    return free_endpoint()

@@ -14,6 +14,7 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S
 
 
 def one_run(session: zenoh.Session, spin_s: float) -> list[Event]:
@@ -23,7 +24,7 @@ def one_run(session: zenoh.Session, spin_s: float) -> list[Event]:
         AgentLink(session, "toy1", spin_s=spin_s) as link,
     ):
         report = run_world(ToyWorld(), link, steps=300, seed=2, run="r-deliver")
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     assert report.steps == 300 and link.resent == 0
     return [stored.event for stored in recorder.read()]
 
@@ -52,7 +53,7 @@ def test_stop_handles_every_message_that_arrived_before_it(
     assert service.stats.received == 201
     assert service.stats.actions == 200
     assert len(list(recorder.read())) == 401  # the run, each observation and its action
-    assert service.wait_idle()  # stopped: nothing to wait for
+    assert service.wait_idle(CEILING_S)  # stopped: nothing to wait for
 
 
 @pytest.mark.parametrize("value", ["-1", "1e6", "soon"])

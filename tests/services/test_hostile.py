@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import random
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 RUN = RunEvent(run="fr", agent="f", world="toy", n_actions=3, n_sensors=4, histories=(1, 2), seed=5)
 
@@ -73,10 +73,12 @@ def send(session: zenoh.Session, service: SMCService, messages: list[tuple[str, 
     before = service.stats.received
     for key, payload in messages:
         session.put(key, payload)
-    deadline = time.monotonic() + 20
-    while service.stats.received < before + len(messages) and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert service.wait_idle(20)
+    wait_until(
+        lambda: service.stats.received >= before + len(messages),
+        lambda: f"{len(messages)} messages received (got {service.stats.received - before})",
+        every=0.005,
+    )
+    assert service.wait_idle(CEILING_S)
     assert service.failed is None
 
 
@@ -294,7 +296,7 @@ def test_a_full_disk_stops_the_service_with_nothing_acknowledged_lost(
                     session.put("sct/full/obs", protocol.encode_event(obs))
                     if svc.failed is not None:
                         break
-                svc.wait_idle(20)
+                svc.wait_idle(CEILING_S)
                 failed = svc.failed
         finally:
             sub.undeclare()

@@ -22,8 +22,9 @@ from sensorimotor.services.bus import BusError, BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
-from tests.services.conftest import free_port
+from tests.ports import free_port
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "zenoh"
 PASSWORDS = dict(
@@ -126,12 +127,12 @@ def locked(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Bus]:
 
 def settled(svc: SMCService, seconds: float = 0.5) -> int:
     time.sleep(seconds)  # refused publications are silent: give them time to (not) arrive
-    assert svc.wait_idle(5)
+    assert svc.wait_idle(CEILING_S)
     return svc.stats.received
 
 
 def start_run(link: AgentLink) -> None:
-    link.wait_for_service()
+    link.wait_for_service(CEILING_S)
     link.start(
         RunEvent(
             run=f"r-{link.agent}",
@@ -151,6 +152,7 @@ def test_adapters_run_and_publish_only_their_own_agent(locked: Bus) -> None:
     with ExitStack() as stack:
         robot1, robot2 = client(stack, bus, "robot1"), client(stack, bus, "robot2")
         with AgentLink(robot1, "robot1", spin_s=0) as link1:
+            link1.wait_for_service(CEILING_S)
             report = run_world(ToyWorld(), link1, steps=20, seed=1)
         assert report.steps == 20 and report.ended
         link2 = stack.enter_context(AgentLink(robot2, "robot2", spin_s=0))
@@ -185,14 +187,10 @@ def test_adapters_run_and_publish_only_their_own_agent(locked: Bus) -> None:
         # the same penalty from the operator, who has the right, arrives and is logged
         operator = client(stack, bus, "operator")
         pub = operator.declare_publisher("sct/robot2/reward")
-        deadline = time.monotonic() + 5
-        while not pub.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: pub.matching_status.matching, "the service subscribes to rewards")
         pub.put(protocol.encode_event(penalty))
-        deadline = time.monotonic() + 5
-        while svc.stats.received == before and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert svc.wait_idle(5)
+        wait_until(lambda: svc.stats.received > before, "the operator's penalty arrives")
+        assert svc.wait_idle(CEILING_S)
         assert svc.state("robot2")["agents"][0]["pending"] == 1  # waits for s(1), as rewards do
 
 

@@ -18,6 +18,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 
 def test_a_run_rides_out_a_service_outage(session: zenoh.Session, tmp_path: Path) -> None:
@@ -26,18 +27,16 @@ def test_a_run_rides_out_a_service_outage(session: zenoh.Session, tmp_path: Path
     with SqlLog.open(str(tmp_path / "o.db")) as log:
         service = SMCService(session, log, service_id="first").start()
         reports: list[BridgeReport] = []
-        with AgentLink(session, "o", timeout=0.2, give_up_after=30, spin_s=0) as link:
+        with AgentLink(session, "o", timeout=0.2, give_up_after=CEILING_S, spin_s=0) as link:
             worker = threading.Thread(
                 target=lambda: reports.append(run_world(ToyWorld(), link, steps=400, seed=3))
             )
             worker.start()
-            deadline = time.monotonic() + 20
-            while service.stats.actions < 50 and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_until(lambda: service.stats.actions >= 50, "50 actions before the outage")
             service.stop()
-            time.sleep(3.0)
+            time.sleep(3.0)  # the outage itself (not a wait for anything)
             restarted = SMCService(session, log, replay(log).fold, service_id="second").start()
-            worker.join(60)
+            worker.join(CEILING_S)
             restarted.stop()
         assert reports and reports[0].steps == 400 and reports[0].ended
         assert reports[0].retries >= 3
@@ -57,7 +56,7 @@ def test_a_restarted_adapter_continues_its_run_and_an_ended_one_is_refused(
     with SqlLog.open(str(tmp_path / "c.db")) as log, SMCService(session, log) as service:
         world = ToyWorld()
         with AgentLink(session, "c", spin_s=0) as crashed:  # a process killed mid-run
-            crashed.wait_for_service()
+            crashed.wait_for_service(CEILING_S)
             crashed.start(
                 RunEvent(
                     run="same",
@@ -87,7 +86,7 @@ def test_a_silent_run_is_abandoned(session: zenoh.Session, tmp_path: Path) -> No
     limits = Limits(abandon_after_s=0.3)
     with SqlLog.open(str(tmp_path / "a.db")) as log, SMCService(session, log, limits=limits) as svc:
         with AgentLink(session, "quiet", spin_s=0) as link:
-            link.wait_for_service()
+            link.wait_for_service(CEILING_S)
             link.start(
                 RunEvent(
                     run="q",
@@ -100,9 +99,7 @@ def test_a_silent_run_is_abandoned(session: zenoh.Session, tmp_path: Path) -> No
                 )
             )
             link.observe(ObsEvent(run="q", agent="quiet", t=0, s=0))
-            deadline = time.monotonic() + 5
-            while svc.stats.abandoned == 0 and time.monotonic() < deadline:
-                time.sleep(0.05)
+            wait_until(lambda: svc.stats.abandoned > 0, "the quiet agent abandoned", every=0.05)
         assert svc.stats.abandoned == 1
         assert svc.fold.agents[("q", "quiet")].ended
         assert [s.event.kind for s in log.read()][-1] == "end"
@@ -111,13 +108,13 @@ def test_a_silent_run_is_abandoned(session: zenoh.Session, tmp_path: Path) -> No
 def test_an_idle_agent_leaves_memory_and_comes_back_exactly(
     session: zenoh.Session, tmp_path: Path
 ) -> None:
-    limits = Limits(idle_after_s=0.2, abandon_after_s=0)
+    limits = Limits(idle_after_s=1.0, abandon_after_s=0)  # far above a step on a busy machine
     with SqlLog.open(str(tmp_path / "p.db")) as log:
         svc = SMCService(session, log, limits=limits, parking=LogParking(log)).start()
         try:
             world = ToyWorld()
-            with AgentLink(session, "idle", spin_s=0, give_up_after=5) as link:
-                link.wait_for_service()
+            with AgentLink(session, "idle", spin_s=0, give_up_after=CEILING_S) as link:
+                link.wait_for_service(CEILING_S)
                 link.start(
                     RunEvent(
                         run="p",
@@ -141,18 +138,16 @@ def test_an_idle_agent_leaves_memory_and_comes_back_exactly(
                     if (
                         phase < 2
                     ):  # idle: it leaves memory, then its next observation brings it back
-                        deadline = time.monotonic() + 5
-                        while ("p", "idle") in svc.fold.agents and time.monotonic() < deadline:
-                            time.sleep(0.02)
-                        assert ("p", "idle") not in svc.fold.agents
+                        wait_until(
+                            lambda: ("p", "idle") not in svc.fold.agents,
+                            "the idle agent left memory",
+                        )
                 link.observe(ObsEvent(run="p", agent="idle", t=t, s=s))
                 assert svc.stats.parked == 2 and svc.stats.returned == 2
-                deadline = time.monotonic() + 5
-                while svc.stats.parked < 3 and time.monotonic() < deadline:
-                    time.sleep(0.02)
+                wait_until(lambda: svc.stats.parked >= 3, "the idle agent parked a third time")
                 assert link.run_state("p") is not None  # asked by name, it comes back
                 assert svc.stats.returned == 3
-                assert link.end()
+                assert link.end(wait=CEILING_S)
         finally:
             svc.stop()
         verified = replay(log, verify=True, use_snapshots=False).fold
@@ -174,7 +169,7 @@ def test_an_action_no_service_would_send_is_no_answer(session: zenoh.Session) ->
 
     responder = session.declare_subscriber(protocol.key("spoofed", "obs"), answer)
     try:
-        with AgentLink(session, "spoofed", timeout=2.0, give_up_after=5, spin_s=0) as link:
+        with AgentLink(session, "spoofed", timeout=2.0, give_up_after=CEILING_S, spin_s=0) as link:
             run = RunEvent(
                 run="s",
                 agent="spoofed",

@@ -22,6 +22,7 @@ from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
 from tests.services import procs
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 SPAWN = mp.get_context("spawn")  # a forked child that opens a zenoh session hangs
 
@@ -38,14 +39,14 @@ def test_service_and_adapter_in_two_processes(tmp_path: Path, endpoint: str) -> 
     service.start()
     try:
         adapter.start()
-        adapter.join(60)
+        adapter.join(CEILING_S)
         assert adapter.exitcode == 0
     finally:
         if adapter.is_alive():
             adapter.kill()
         assert service.pid is not None
         os.kill(service.pid, signal.SIGTERM)
-        service.join(30)
+        service.join(CEILING_S)
     assert service.exitcode == 0  # a graceful stop
     steps, rewards = map(int, out.read_text().split())
     assert steps == 300
@@ -68,7 +69,7 @@ def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint
         AgentLink(session, "k") as link,
     ):
         run_world(ToyWorld(), link, steps=steps, seed=seed, run="kill")
-        assert svc.wait_idle()
+        assert svc.wait_idle(CEILING_S)
         expected = summary_of(svc.fold)
     # the same run against a service that is SIGKILLed twice and restarted
     db = str(tmp_path / "log.db")
@@ -102,15 +103,16 @@ def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint
     try:
         with (
             open_session(BusSettings(connect=(endpoint,))) as session,
-            AgentLink(session, "k", timeout=0.5, retries=60) as link,
+            AgentLink(session, "k", timeout=0.5, retries=int(CEILING_S / 0.5)) as link,
         ):
+            link.wait_for_service(CEILING_S)  # the service process is up
             report = run_world(
                 ToyWorld(), link, steps=steps, seed=seed, run="kill", on_step=kill_and_restart
             )
         assert report.ended
     finally:
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(30) == 0
+        assert proc.wait(CEILING_S) == 0
     assert kills == 2
     result = replay(db, verify=True, progress=False)
     assert result.fold.verify_stats()["share"] == 1.0
@@ -137,7 +139,7 @@ def test_a_peer_with_the_wrong_password_is_refused(tmp_path: Path, endpoint: str
             client = BusSettings(connect=(endpoint,), overrides=auth("robot", password, False))
             with open_session(client) as c_session, AgentLink(c_session, "auth") as link:
                 if accepted:
-                    link.wait_for_service(5.0)
+                    link.wait_for_service(CEILING_S)
                     assert run_world(ToyWorld(), link, steps=5, seed=1).steps == 5
                 else:
                     with pytest.raises(Exception, match="no SMC service"):
@@ -150,8 +152,6 @@ def test_an_adapter_killed_and_restarted_with_its_run_continues_it(
     """Three processes: a service; an adapter SIGKILLed mid-run (its run left open); a new
     adapter with the same --run, which goes on with the service's next episode, so that every
     action carries the episode of the observation it answers and the log verifies."""
-    import time
-
     from sct_model.events import ActionEvent, ObsEvent
 
     db = str(tmp_path / "again.db")
@@ -165,20 +165,24 @@ def test_an_adapter_killed_and_restarted_with_its_run_continues_it(
     service.start()
     try:
         first.start()
-        deadline = time.monotonic() + 60
-        seen = 0
-        while seen < 200 and time.monotonic() < deadline and first.is_alive():
-            time.sleep(0.2)
+
+        def seen() -> int:
             try:
                 with SqlLog.open(db, create=False) as log:
-                    seen = log.last_seq()
+                    return log.last_seq()
             except LogError:  # the service has not made it yet
-                continue
-        assert seen >= 200 and first.pid is not None
+                return 0
+
+        wait_until(
+            lambda: seen() >= 200 or not first.is_alive(),
+            "200 events of the first adapter in the log",
+            every=0.2,
+        )
+        assert seen() >= 200 and first.pid is not None
         os.kill(first.pid, signal.SIGKILL)
-        first.join(10)
+        first.join(CEILING_S)
         second.start()
-        second.join(60)
+        second.join(CEILING_S)
         assert second.exitcode == 0
     finally:
         for proc in (first, second):
@@ -186,7 +190,7 @@ def test_an_adapter_killed_and_restarted_with_its_run_continues_it(
                 proc.kill()
         assert service.pid is not None
         os.kill(service.pid, signal.SIGTERM)
-        service.join(30)
+        service.join(CEILING_S)
     steps, continued_from, ended = map(int, (tmp_path / "2.txt").read_text().split())
     assert (steps, continued_from, ended) == (50, 1, 1)
     with SqlLog.open(db, create=False) as log:

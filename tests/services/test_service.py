@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 
 import pytest
@@ -16,6 +15,7 @@ from sensorimotor.services.link import AgentLink, LinkError
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 
 @pytest.fixture
@@ -24,14 +24,15 @@ def service(session: zenoh.Session) -> Iterator[SMCService]:
         yield svc
 
 
-def settle(service: SMCService, received: int, timeout: float = 5.0) -> None:
+def settle(service: SMCService, received: int) -> None:
     """Wait until the service has received ``received`` messages and handled them all
     (same-session delivery still goes through zenoh's callback threads)."""
-    deadline = time.monotonic() + timeout
-    while service.stats.received < received and time.monotonic() < deadline:
-        time.sleep(0.002)
-    assert service.stats.received >= received
-    assert service.wait_idle(timeout)
+    wait_until(
+        lambda: service.stats.received >= received,
+        lambda: f"{received} messages received (got {service.stats.received})",
+        every=0.002,
+    )
+    assert service.wait_idle(CEILING_S)
 
 
 def replayed(recorder: InMemoryRecorder, verify: bool = True) -> Fold:
@@ -42,7 +43,7 @@ def replayed(recorder: InMemoryRecorder, verify: bool = True) -> Fold:
 
 
 def query_state(session: zenoh.Session, agent: str) -> dict[str, object]:
-    replies = list(session.get(protocol.key(agent, "state"), timeout=2.0))
+    replies = list(session.get(protocol.key(agent, "state"), timeout=CEILING_S))
     assert replies, "the service answers the state query"
     return protocol.decode(replies[0].ok.payload.to_bytes())
 
@@ -64,7 +65,7 @@ def test_learn_then_exploit_over_the_bus(session: zenoh.Session, service: SMCSer
             histories=(1, 2),
             on_step=exploit_after_learning,
         )
-    assert service.wait_idle()
+    assert service.wait_idle(CEILING_S)
     assert report.steps == 600 and report.rewards > 0
     assert service.stats.actions == 601  # one per observation, the last one included
     fold = replayed(service.recorder)  # type: ignore[arg-type]
@@ -83,7 +84,7 @@ def test_learn_then_exploit_over_the_bus(session: zenoh.Session, service: SMCSer
 
 def test_state_queryable(session: zenoh.Session, service: SMCService) -> None:
     with AgentLink(session, "q") as link:
-        link.wait_for_service()
+        link.wait_for_service(CEILING_S)
         link.start(
             RunEvent(
                 run="r", agent="q", world="toy", n_actions=4, n_sensors=5, histories=(1, 2), seed=1
@@ -104,7 +105,7 @@ def test_rewards_may_arrive_late_or_early(session: zenoh.Session, service: SMCSe
         run="r", agent="a", world="toy", n_actions=4, n_sensors=5, histories=(1,), seed=1
     )
     with AgentLink(session, "a") as link:
-        link.wait_for_service()
+        link.wait_for_service(CEILING_S)
         link.start(run)
         link.observe(ObsEvent(run="r", agent="a", t=0, s=1))
         link.reward(0, 1)  # before the observation that completes step 0
@@ -137,9 +138,7 @@ def test_retries_get_the_same_action_and_count_once(
             session.put(protocol.key("b", "obs"), protocol.encode_event(obs))
         session.put(protocol.key("b", "run"), protocol.encode_event(run))  # retried announce
         settle(service, 5)
-        deadline = time.monotonic() + 2
-        while len(got) < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: len(got) >= 3, lambda: f"3 actions (got {len(got)})")
     finally:
         sub.undeclare()
     assert len(got) == 3 and len(set(got)) == 1
@@ -171,8 +170,8 @@ def test_malformed_and_unknown_messages_are_dropped(
 
 
 def test_pause_and_resume(session: zenoh.Session, service: SMCService) -> None:
-    with AgentLink(session, "p", timeout=0.2, retries=1) as link:
-        link.wait_for_service()
+    with AgentLink(session, "p", timeout=0.2, retries=int(CEILING_S / 0.2)) as link:
+        link.wait_for_service(CEILING_S)
         link.start(
             RunEvent(
                 run="r", agent="p", world="toy", n_actions=4, n_sensors=5, histories=(1,), seed=2
@@ -182,8 +181,9 @@ def test_pause_and_resume(session: zenoh.Session, service: SMCService) -> None:
         pause = protocol.encode(protocol.Control("p", "pause").to_message())
         session.put(protocol.key("p", "control"), pause)
         settle(service, 3)
-        assert link.paused.wait(2.0)  # the link sees the pause too
+        assert link.paused.wait(CEILING_S)  # the link sees the pause too
         link.paused.clear()  # act as an adapter that did not see the pause
+        link.retries = 1  # paused, the service does not answer: give up soon
         with pytest.raises(LinkError, match="no action"):
             link.observe(ObsEvent(run="r", agent="p", t=1, s=1))
         before = service.stats.received

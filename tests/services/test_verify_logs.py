@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import json
-import socket
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,8 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
+from tests.ports import free_endpoint
+from tests.waiting import CEILING_S
 
 
 def verified(db: str, capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
@@ -39,12 +40,6 @@ def verified(db: str, capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
     return d
 
 
-def free_endpoint() -> str:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
-
-
 @pytest.mark.parametrize("world", ["arena", "pusher"])
 def test_sct_sim_logs_verify(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], world: str
@@ -57,7 +52,7 @@ def test_sct_sim_logs_verify(
     ):
         argv = ["sim", world, "--steps", "120", "--seed", "2", "--connect", endpoint]
         assert main(argv) == 0
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     verified(db, capsys)
     if world == "pusher":  # the mask is in the log, and no decision left it
         with SqlLog.open(db, create=False) as log:
@@ -83,7 +78,7 @@ def test_sct_ev3_run_fake_logs_verify(tmp_path: Path, capsys: pytest.CaptureFixt
     ):
         argv = ["ev3", "run", "--fake", "--robot", robot_file(tmp_path), "--steps", "25"]
         assert main([*argv, "--connect", endpoint]) == 0
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
         assert service.stats.actions == 26
     verified(db, capsys)
 
@@ -110,7 +105,7 @@ def test_the_same_seed_decides_alike_under_sct_sim_and_in_process(session: zenoh
     with SMCService(session, recorder, service_id="same") as service:
         with AgentLink(session, "pusher") as link:
             run_world(PusherWorld(), link, steps=steps, seed=seed, run="bus")
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
     logged = [s.event for s in recorder.read()]
     on_bus = [(e.t, e.a, e.mode) for e in logged if isinstance(e, ActionEvent)]
     world = PusherWorld()
@@ -138,7 +133,7 @@ def test_a_late_action_of_another_one_step_episode_is_skipped(session: zenoh.Ses
         SMCService(session, InMemoryRecorder(), service_id="late") as service,
         AgentLink(session, "ep1", timeout=0.5) as link,
     ):
-        link.wait_for_service()
+        link.wait_for_service(CEILING_S)
         link.start(run)
         first = link.observe(ObsEvent(run="one", agent="ep1", t=0, s=0))
         link.observe(ObsEvent(run="one", agent="ep1", t=1, s=1))  # a one-step episode
@@ -147,7 +142,7 @@ def test_a_late_action_of_another_one_step_episode_is_skipped(session: zenoh.Ses
         session.put(protocol.key("ep1", "action"), protocol.encode_event(first))
         second = link.observe(ObsEvent(run="one", agent="ep1", t=0, s=1))
         assert second.episode == 2 and second.t == 0
-        assert service.wait_idle()
+        assert service.wait_idle(CEILING_S)
         st = service.fold.state("one", "ep1")
         assert st.episode == 2 and st.last_action == (0, second.a)
     # and in a log: an action of an earlier episode is a duplicate, not this one's answer

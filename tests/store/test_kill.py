@@ -3,6 +3,7 @@ file stays sound, every acknowledged batch is there, and no batch is there in pa
 
 from __future__ import annotations
 
+import functools
 import os
 import random
 import signal
@@ -14,6 +15,7 @@ from pathlib import Path
 
 from sct_model.events import ObsEvent
 from sensorimotor.store.log import SqlLog
+from tests.waiting import CEILING_S, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 BATCH = 250
@@ -44,6 +46,11 @@ with BatchWriter(lambda: SqlLog.open(db), max_batch=4 * BATCH, max_delay=0.001) 
 """
 
 
+def _two_acked(child: subprocess.Popen[bytes], acks: Path, tag: str) -> bool:
+    """Whether the child acknowledged two batches (or ended: the test then says why)."""
+    return child.poll() is not None or (acks.exists() and acks.read_text().count(tag) >= 2)
+
+
 def test_sigkill_in_the_middle_of_batches_loses_nothing(tmp_path: Path) -> None:
     db = tmp_path / "log.db"
     acks = tmp_path / "acks.txt"
@@ -58,15 +65,13 @@ def test_sigkill_in_the_middle_of_batches_loses_nothing(tmp_path: Path) -> None:
             cwd=ROOT,
             stderr=subprocess.PIPE,
         )
-        deadline = time.monotonic() + 20
-        seen = acks.read_text().count(f"run{round_} ") if acks.exists() else 0
-        while seen < 2 and time.monotonic() < deadline and child.poll() is None:
-            time.sleep(0.01)
-            seen = acks.read_text().count(f"run{round_} ") if acks.exists() else 0
+        wait_until(
+            functools.partial(_two_acked, child, acks, f"run{round_} "), "two batches acknowledged"
+        )
         assert child.poll() is None, child.stderr.read().decode() if child.stderr else ""
         time.sleep(rng.uniform(0.0, 0.15))  # somewhere in the middle of a batch
         child.send_signal(signal.SIGKILL)
-        child.wait(timeout=10)
+        child.wait(timeout=CEILING_S)
         if child.stderr:
             child.stderr.close()
         assert child.returncode == -signal.SIGKILL

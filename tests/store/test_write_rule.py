@@ -203,7 +203,7 @@ def test_sct_serve_starts_on_a_broken_log_and_strict_refuses(
     from sensorimotor.services.bus import BusSettings
     from sensorimotor.services.daemon import ServeSettings
     from sensorimotor.services.daemon import main as serve
-    from tests.services.test_verify_logs import free_endpoint
+    from tests.ports import free_endpoint
 
     db, bad = broken_log(tmp_path)
     bus = BusSettings(listen=(free_endpoint(),))

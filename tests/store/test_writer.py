@@ -14,6 +14,7 @@ from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.writer import BatchWriter, WriterClosed
 from tests.store.test_recorder_contract import episode, run_event
+from tests.waiting import CEILING_S
 
 
 def steps(n: int, run: str = "r1", agent: str = "a1", start: int = 0) -> list[Event]:
@@ -38,7 +39,7 @@ def test_submissions_are_batched_in_order(tmp_path: Path) -> None:
     events = steps(2000)
     with BatchWriter(lambda: SqlLog.open(str(path)), max_batch=400, max_delay=0.05) as w:
         tickets = [w.submit([e]) for e in events]
-        receipts = [t.result(timeout=30) for t in tickets]
+        receipts = [t.result(timeout=CEILING_S) for t in tickets]
         assert 5 <= w.commits <= 60
     assert sum(r.stored for r in {id(r): r for r in receipts}.values()) == 2000
     with SqlLog.open(str(path), create=False) as log:
@@ -51,10 +52,10 @@ def test_one_bad_submission_fails_alone(tmp_path: Path) -> None:
         good1 = w.submit(steps(3))
         bad = w.submit([run_event("r9", "x", unserializable=object())])
         good2 = w.submit(steps(3, start=3))
-        assert good1.result(timeout=10).stored == 3
-        assert good2.result(timeout=10).stored == 3
+        assert good1.result(timeout=CEILING_S).stored == 3
+        assert good2.result(timeout=CEILING_S).stored == 3
         with pytest.raises(LogError, match="JSON"):
-            bad.result(timeout=10)
+            bad.result(timeout=CEILING_S)
     assert count(path) == 6
 
 
@@ -121,7 +122,7 @@ def test_batched_writer_groups_one_event_submissions_into_few_commits(tmp_path: 
         for e in events:  # one event per submission: the hardest case
             last = w.submit([e])
         assert last is not None
-        assert last.result(timeout=60).last_seq == len(events)
+        assert last.result(timeout=CEILING_S).last_seq == len(events)
         commits = w.commits
     assert 1 <= commits <= len(events) // 10  # grouped by max_batch / max_delay
     with SqlLog.open(str(path), create=False) as log:
