@@ -27,8 +27,8 @@ def fast_robot(**tables: dict[str, Any]) -> RobotConfig:
     data: dict[str, dict[str, Any]] = {
         "brick": {"timeout_s": 2.0, "reconnect_tries": 2, "reconnect_delay_s": 0.0},
         "sensor": {"sample_hz": 25.0 * TIME_SCALE},
-        "drive": {"timeout_s": 0.5},
-        "arms": {"timeout_s": 0.5},
+        "drive": {"timeout_s": 3.0},  # a ceiling: a move takes about 0.1 s here, if not busy
+        "arms": {"timeout_s": 3.0},
         "fake": {"time_scale": TIME_SCALE, "seed": 3},
     }
     for name, table in tables.items():

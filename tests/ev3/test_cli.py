@@ -27,9 +27,9 @@ timeout_s = 2.0
 [sensor]
 sample_hz = {25 * TIME_SCALE}
 [drive]
-timeout_s = 0.5
+timeout_s = 3.0
 [arms]
-timeout_s = 0.5
+timeout_s = 3.0
 [fake]
 time_scale = {TIME_SCALE}
 seed = 4

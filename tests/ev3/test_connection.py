@@ -12,6 +12,7 @@ from sensorimotor.adapters.ev3.config import RobotConfig
 from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.adapters.ev3.transport import BrickConnectionError, _Deadline
+from tests.waiting import wait_until
 
 
 def slow_drive(config: RobotConfig, **brick: object) -> RobotConfig:
@@ -59,12 +60,12 @@ def test_a_connection_that_cannot_be_restored_raises_a_clear_error(fake: FakeBri
     assert fake.rejected == 2
     with fake.state() as body:
         assert body.running() == {"B", "C"}  # nobody could stop them...
-    deadline = time.monotonic() + 2.0
-    while time.monotonic() < deadline:
+
+    def stopped() -> bool:
         with fake.state() as body:
-            if not body.running():  # ...but the bounded move ended by itself, braked
-                break
-        time.sleep(0.01)
+            return not body.running()
+
+    wait_until(stopped, "the bounded move ended by itself, braked")
     with fake.state() as body:
         assert not body.running()
         assert body.motors["B"].history[-1][1] == "done"

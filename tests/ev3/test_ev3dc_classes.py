@@ -16,6 +16,7 @@ from ev3_dc.exceptions import DirCmdError
 
 from sensorimotor.adapters.ev3.fake import FakeBrick
 from tests.ev3.conftest import TIME_SCALE
+from tests.waiting import wait_until
 
 
 @pytest.fixture
@@ -30,11 +31,8 @@ def ev3(wifi_brick: FakeBrick) -> Iterator[ev3_dc.EV3]:
         brick.__exit__(None, None, None)
 
 
-def until(done: Callable[[], bool], brick_seconds: float = 20.0) -> None:
-    deadline = time.monotonic() + brick_seconds / TIME_SCALE + 2.0
-    while not done():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.002)
+def until(done: Callable[[], bool]) -> None:
+    wait_until(done, "the brick got there", every=0.002)
 
 
 def test_a_step_move_with_ramps_turns_the_motor_and_moves_the_robot(

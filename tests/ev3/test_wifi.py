@@ -30,7 +30,7 @@ from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.ev3.conftest import connect_world
-from tests.waiting import CEILING_S
+from tests.waiting import CEILING_S, wait_until
 
 
 def test_ev3_dc_connects_through_the_beacon_and_reads_the_fake(wifi_brick: FakeBrick) -> None:
@@ -54,9 +54,7 @@ def test_ev3_dc_connects_through_the_beacon_and_reads_the_fake(wifi_brick: FakeB
     finally:
         ev3.__exit__(None, None, None)
     assert wifi_brick.connections == 1 and not wifi_brick.info.errors
-    deadline = time.monotonic() + 1.0
-    while wifi_brick.nudges == 0 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_until(lambda: wifi_brick.nudges > 0, "the client's answer to the beacon")
     assert wifi_brick.nudges == 1  # the client's answer to the beacon
 
 
@@ -87,21 +85,18 @@ def test_a_silent_brick_times_out_through_ev3_dc_s_own_socket(wifi_brick: FakeBr
     try:
         reply = channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
         assert reply == bytes((wifi_brick.info.battery_percent,))
-        wifi_brick.latency_s = 1.0
+        wifi_brick.latency_s = 3.0
         started = time.monotonic()
         with pytest.raises(BrickConnectionError, match="lost the connection to the WiFi brick"):
             channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
-        assert time.monotonic() - started < 0.9
+        assert time.monotonic() - started < 2.5  # the 0.3 s timeout, not the late reply
         with pytest.raises(BrickConnectionError, match="is closed"):
             channel.send(ev3_dc.opUI_Read + ev3_dc.GET_LBATT + ev3_dc.GVX(0), 1)
     finally:
         wifi_brick.latency_s = 0.0
         channel.close()
     assert socket.getdefaulttimeout() is None  # put back after the connect
-    deadline = time.monotonic() + 5.0
-    while wifi_brick.connected:  # the fake notices the client went away
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
+    wait_until(lambda: not wifi_brick.connected, "the fake notices the client went away")
 
 
 def test_usb_without_libusb_says_so() -> None:

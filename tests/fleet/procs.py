@@ -14,6 +14,7 @@ from sensorimotor.adapters.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S
 
 SCT = [sys.executable, "-m", "sensorimotor.cli.main"]
 
@@ -48,7 +49,10 @@ def robots(connect: str, first: int, count: int, steps: int, out: str) -> None:
 
         def drive(i: int) -> None:
             try:
-                with AgentLink(session, robot_name(i), timeout=0.5, give_up_after=60.0) as link:
+                with AgentLink(
+                    session, robot_name(i), timeout=0.5, give_up_after=CEILING_S
+                ) as link:
+                    link.wait_for_service(CEILING_S)
                     report = run_world(ToyWorld(), link, steps=steps, seed=i, run=run_name(i))
                 reports[robot_name(i)] = {
                     "steps": report.steps,

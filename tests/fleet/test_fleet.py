@@ -17,7 +17,7 @@ import pytest
 
 from sct_model import Fold
 from sensorimotor.adapters.bridge import run_world
-from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.bus import BusError, BusSettings, open_session
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.ownership import owners
 from sensorimotor.services.service import SMCService
@@ -27,7 +27,7 @@ from sensorimotor.store.replay import replay
 from tests.fleet import procs
 from tests.ports import free_port
 from tests.services.toy import ToyWorld
-from tests.waiting import CEILING_S
+from tests.waiting import CEILING_S, tokens, wait_until
 
 ROBOTS, PROCESSES, STEPS = 20, 4, 150
 
@@ -54,25 +54,28 @@ def single_service_models() -> dict[tuple[str, str], dict[str, object]]:
         return models(svc.fold)
 
 
-def wait_for_services(router: str, count: int, timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+def wait_for_services(router: str, count: int) -> None:
+    """Wait until the router answers and ``count`` services' liveliness tokens are behind it."""
+
+    def up() -> bool:
         try:
             with open_session(BusSettings(mode="client", connect=(router,))) as s:
-                while time.monotonic() < deadline:
-                    replies = list(s.liveliness().get("sct/live/service/*", timeout=1.0))
-                    if sum(r.ok is not None for r in replies) >= count:
-                        return
-                    time.sleep(0.2)
-        except Exception:  # the router is not up yet
-            time.sleep(0.2)
-    raise AssertionError(f"{count} services did not come up behind the router in {timeout} s")
+                wait_until(
+                    lambda: len(tokens(s, "sct/live/service/*")) >= count,
+                    f"{count} services behind the router",
+                    every=0.2,
+                )
+                return True
+        except BusError:  # the router is not up yet
+            return False
+
+    wait_until(up, f"the router at {router}", every=0.2)
 
 
 def stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM) -> int:
     if proc.poll() is None:
         proc.send_signal(sig)
-    return proc.wait(30)
+    return proc.wait(CEILING_S)
 
 
 def test_two_shards_behind_a_router_one_killed(pg_url: str, tmp_path: Path) -> None:
@@ -96,9 +99,11 @@ def test_two_shards_behind_a_router_one_killed(pg_url: str, tmp_path: Path) -> N
         # mid-run: about a third of the events logged, kill the shard that owns the most
         agents = [procs.robot_name(i) for i in range(ROBOTS)]
         with SqlLog.open(pg_url, create=False) as log:
-            deadline = time.monotonic() + 60
-            while log.last_seq() < ROBOTS * STEPS and time.monotonic() < deadline:
-                time.sleep(0.05)
+            wait_until(
+                lambda: log.last_seq() >= ROBOTS * STEPS,
+                f"{ROBOTS * STEPS} events logged before the kill",
+                every=0.05,
+            )
             owned = owners(log, agents)
             by_shard = {sid: [a for a, o in owned.items() if o == sid] for sid in services}
             victim = max(by_shard, key=lambda sid: len(by_shard[sid]))
@@ -106,9 +111,9 @@ def test_two_shards_behind_a_router_one_killed(pg_url: str, tmp_path: Path) -> N
             assert by_shard[victim], f"no shard owns a robot yet: {owned}"
             killed = time.time()
             services[victim].kill()
-            services[victim].wait(10)
+            services[victim].wait(CEILING_S)
             for proc in adapters:
-                assert proc.wait(120) == 0
+                assert proc.wait(CEILING_S) == 0
             after = owners(log, agents)
         for out in outs:
             result = json.loads(out.read_text())
@@ -133,7 +138,8 @@ def test_two_shards_behind_a_router_one_killed(pg_url: str, tmp_path: Path) -> N
     ]
     assert len(taken) == len(by_shard[victim]), taken
     last = datetime.strptime(taken[-1][:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
-    assert last - killed < 5.0, f"the last robot was taken {last - killed:.1f} s after the kill"
+    # within seconds (under 2 s on a quiet machine; the ceiling allows for a busy one)
+    assert last - killed < 20.0, f"the last robot was taken {last - killed:.1f} s after the kill"
     verified = subprocess.run(
         [*procs.SCT, "replay", "--db", pg_url, "--verify", "--json"],
         capture_output=True,

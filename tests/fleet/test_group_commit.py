@@ -3,7 +3,6 @@ transaction, and each action is published only after the commit that stored it."
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Receipt
 from sensorimotor.store.replay import replay
-from tests.waiting import CEILING_S
+from tests.waiting import CEILING_S, wait_until
 
 AGENTS = 40
 
@@ -72,9 +71,7 @@ def test_one_burst_of_many_agents_is_one_transaction(tmp_path: Path) -> None:
                 finally:
                     svc._lock.release()
                 assert svc.wait_idle(CEILING_S)
-                deadline = time.monotonic() + 10
-                while len(published) < AGENTS and time.monotonic() < deadline:
-                    time.sleep(0.01)
+                wait_until(lambda: len(published) >= AGENTS, f"{AGENTS} actions published")
         finally:
             sub.undeclare()
     # 40 runs, 40 observations and 40 actions: far fewer transactions than messages

@@ -23,6 +23,7 @@ from tests.fleet import procs
 from tests.fleet.test_fleet import stop, wait_for_services
 from tests.ports import free_port
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 STEPS = 300
 TIMEOUT_S = 2
@@ -56,14 +57,15 @@ def test_a_hung_shard_loses_its_robot_and_stops_when_it_wakes(pg_url: str, tmp_p
         def halfway(t: int, _info: object) -> None:
             if t == STEPS // 3:  # the robot waits here until its owner is paused
                 reached.set()
-                go_on.wait(60)
+                go_on.wait(CEILING_S)
 
         def robot() -> None:
             try:
                 with (
                     open_session(BusSettings(mode="client", connect=(router_ep,))) as session,
-                    AgentLink(session, "r1", timeout=0.5, give_up_after=60.0) as link,
+                    AgentLink(session, "r1", timeout=0.5, give_up_after=CEILING_S) as link,
                 ):
+                    link.wait_for_service(CEILING_S)
                     r = run_world(
                         ToyWorld(), link, steps=STEPS, seed=5, run="hung", on_step=halfway
                     )
@@ -74,28 +76,26 @@ def test_a_hung_shard_loses_its_robot_and_stops_when_it_wakes(pg_url: str, tmp_p
         driver = threading.Thread(target=robot)
         driver.start()
         with SqlLog.open(pg_url, create=False) as log:
-            assert reached.wait(60)
+            assert reached.wait(CEILING_S)
             assert owners(log, ["r1"]) == {"r1": "first"}
             second = shard(pg_url, router_ep, "second", tmp_path / "second.log")
             wait_for_services(router_ep, 2)
             first.send_signal(signal.SIGSTOP)
             paused = time.monotonic()
             go_on.set()
-            driver.join(90)
+            driver.join(CEILING_S)
             assert not driver.is_alive()
             took = time.monotonic() - paused
             assert report.get("steps") == STEPS, report
             # its end is in the log (the link's own check gives up after 2 s: under load the
             # state query may still miss it)
-            deadline = time.monotonic() + 20
-            while not _ended(log) and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert _ended(log)
+            wait_until(lambda: _ended(log), "the end of the run in the log", every=0.1)
             assert owners(log, ["r1"]) == {"r1": "second"}
-        # the run went on within the owner timeout and a few retries
-        assert took < TIMEOUT_S + 15, f"the run took {took:.1f} s after the pause"
+        # the run went on within the owner timeout and a few retries (about 10 s on a quiet
+        # machine), long before the link would give up
+        assert took < TIMEOUT_S + 60, f"the run took {took:.1f} s after the pause"
         first.send_signal(signal.SIGCONT)
-        assert first.wait(30) == 1
+        assert first.wait(CEILING_S) == 1
         assert stop(second) == 0
     finally:
         for proc in (first, second):

@@ -31,7 +31,7 @@ from sensorimotor.store.replay import replay
 from tests.fleet import procs
 from tests.ports import free_port
 from tests.services.toy import ToyWorld
-from tests.waiting import CEILING_S
+from tests.waiting import CEILING_S, wait_until
 
 
 def models(fold: Fold) -> list[dict[str, object]]:
@@ -154,15 +154,17 @@ def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) ->
             [*serve, "--id", "one", "--listen", f"tcp/127.0.0.1:{port}"], stderr=err
         )
     try:
-        deadline = time.monotonic() + 30
-        while b"up:" not in (tmp_path / "first.log").read_bytes():
-            assert first.poll() is None and time.monotonic() < deadline
-            time.sleep(0.1)
+        wait_until(  # its "up:" line
+            lambda: b"up:" in (tmp_path / "first.log").read_bytes() or first.poll() is not None,
+            "the first `sct serve` up",
+            every=0.1,
+        )
+        assert first.poll() is None, (tmp_path / "first.log").read_text()
         second = subprocess.run(
             [*serve, "--id", "two", "--listen", f"tcp/127.0.0.1:{free_port()}"],
             capture_output=True,
             text=True,
-            timeout=60,
+            timeout=CEILING_S,
         )
         assert second.returncode == 2
         assert second.stderr.strip().splitlines()[-1] == (
@@ -172,7 +174,7 @@ def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) ->
         )
     finally:
         first.kill()
-        first.wait(10)
+        first.wait(CEILING_S)
 
 
 def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
@@ -215,14 +217,12 @@ def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
         b.start()
         try:
             assert owners(reader, ["r1"]) == {"r1": "a"}
-            time.sleep(2.0)  # silent for longer than b's abandon time, but a owns it
+            time.sleep(2.0)  # silent for longer than b's abandon time, but a owns it (no signal)
             assert not replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
             assert b.stats.abandoned == 0
             a.stop()  # the owner goes, and the robot is gone too
             log_a.close()
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and not b.stats.abandoned:
-                time.sleep(0.05)
+            wait_until(lambda: b.stats.abandoned, "b abandoned the orphaned run", every=0.05)
             assert b.stats.abandoned == 1
             assert replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
             assert owners(reader, ["r1"]) == {"r1": "b"}

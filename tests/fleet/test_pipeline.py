@@ -18,7 +18,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Receipt
 from sensorimotor.store.replay import replay
-from tests.waiting import CEILING_S
+from tests.waiting import CEILING_S, wait_until
 
 AGENTS = 20
 STEPS = 6
@@ -83,7 +83,7 @@ def _fleet(db: str, log: SqlLog, pipeline: bool) -> Iterator[tuple[str, int, boo
             for i in range(AGENTS):
                 session.put(f"sct/a{i}/run", _run(f"a{i}", i))
                 session.put(f"sct/a{i}/obs", _obs(f"a{i}", 0))
-            assert done.wait(30), f"{len(seen)} actions of {AGENTS * STEPS}"
+            assert done.wait(CEILING_S), f"{len(seen)} actions of {AGENTS * STEPS}"
             assert svc.wait_idle(CEILING_S)
         finally:
             sub.undeclare()
@@ -137,16 +137,13 @@ def test_a_failed_commit_in_the_log_thread_stops_the_service(tmp_path: Path) -> 
                 for i in range(AGENTS):
                     session.put(f"sct/a{i}/obs", _obs(f"a{i}", 0))
                 assert svc.wait_idle(CEILING_S)
-                deadline = time.monotonic() + 5
-                while svc.failed is None and time.monotonic() < deadline:
-                    time.sleep(0.01)
-                assert svc.failed is not None
+                wait_until(lambda: svc.failed is not None, "the service stops on the failure")
                 assert "disk full" in str(svc.failed)
                 session.put("sct/a0/obs", _obs("a0", 0))  # after the failure: not answered
                 assert svc.wait_idle(CEILING_S)
         finally:
             sub.undeclare()
-    time.sleep(0.1)
+    time.sleep(0.1)  # a wrong answer would have arrived (nothing to wait for when none does)
     assert published == []  # nothing that was not stored was answered
     with SqlLog.open(db) as reader:
         assert {s.event.kind for s in reader.read()} == {"run"}

@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -20,6 +19,7 @@ import zenoh
 from sensorimotor.services.bus import BusSettings, open_session
 from tests.fleet.procs import SCT
 from tests.ports import free_port
+from tests.waiting import CEILING_S, wait_until
 
 STAND_IN = """#!{python}
 import json, signal, sys, threading, zenoh
@@ -33,7 +33,7 @@ stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: stop.set())
 with zenoh.open(conf) as session:
     open({record!r} + ".up", "w").close()
-    stop.wait(60)
+    stop.wait(600)  # until SIGTERM (600 s: a stand-in never left behind)
 sys.exit(0)
 """
 
@@ -47,12 +47,9 @@ def stand_in(tmp_path: Path) -> tuple[Path, Path]:
     return script, record
 
 
-def wait_for(path: Path, proc: subprocess.Popen[bytes], seconds: float = 20.0) -> None:
-    deadline = time.monotonic() + seconds
-    while not path.exists():
-        assert proc.poll() is None, f"sct router exited early with {proc.returncode}"
-        assert time.monotonic() < deadline, f"{path.name} did not appear"
-        time.sleep(0.05)
+def wait_for(path: Path, proc: subprocess.Popen[bytes]) -> None:
+    wait_until(lambda: path.exists() or proc.poll() is not None, f"{path.name}", every=0.05)
+    assert proc.poll() is None, f"sct router exited early with {proc.returncode}"
 
 
 def test_zenohd_engine_routes_between_clients_and_stops_on_sigterm(tmp_path: Path) -> None:
@@ -77,14 +74,16 @@ def test_zenohd_engine_routes_between_clients_and_stops_on_sigterm(tmp_path: Pat
         client = BusSettings(mode="client", connect=(endpoint,))
         with open_session(client) as one, open_session(client) as two:
             sub = one.declare_subscriber("sct/test/ping", on_sample)
-            deadline = time.monotonic() + 10
-            while not arrived.is_set() and time.monotonic() < deadline:
+
+            def ping() -> bool:
                 two.put("sct/test/ping", b"through zenohd")
-                arrived.wait(0.2)
+                return arrived.wait(0.2)
+
+            wait_until(ping, "a ping through zenohd", every=0)
             sub.undeclare()
         assert got and got[0] == b"through zenohd"
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=20)
+        _, err = proc.communicate(timeout=CEILING_S)
     assert proc.returncode == 0, err.decode()
     assert "zenohd" in err.decode()
     # the config file (it may hold a password) is gone with the router
@@ -107,7 +106,7 @@ def test_zenohd_engine_errors_say_what_to_do(
         [*SCT, "router", *flags, "--listen", "tcp/127.0.0.1:1"],
         env=env,
         capture_output=True,
-        timeout=60,
+        timeout=CEILING_S,
     )
     assert proc.returncode == 2
     err = proc.stderr.decode()
