@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -17,6 +16,8 @@ import pytest
 from sct_model.events import ActionEvent, ObsEvent, RunEvent
 from sensorimotor.cli.main import main
 from sensorimotor.store.log import SqlLog
+from tests.store.conftest import pg_unavailable
+from tests.waiting import CEILING_S
 
 ROOT = os.geteuid() == 0
 
@@ -67,9 +68,7 @@ def _unlock() -> Iterator[None]:
 
 
 def postgres_up() -> bool:
-    with socket.socket() as sock:
-        sock.settimeout(0.5)
-        return sock.connect_ex(("127.0.0.1", 5432)) == 0
+    return pg_unavailable() is None  # one probe per process, with a generous connect timeout
 
 
 @dataclass(frozen=True)
@@ -324,7 +323,7 @@ def test_a_damaged_log_through_the_real_command_prints_no_traceback(tmp_path: Pa
         [sys.executable, "-m", "sensorimotor.cli.main", "log", "export", "--db", str(db)],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=CEILING_S,
         env=env,
     )
     assert done.returncode == 2
@@ -356,7 +355,7 @@ def test_an_unreadable_log_as_an_unprivileged_user(tmp_path: Path) -> None:
             ],
             capture_output=True,
             text=True,
-            timeout=60,
+            timeout=CEILING_S,
             cwd=folder,
             env={"PATH": os.environ.get("PATH", ""), "HOME": str(folder)},
         )

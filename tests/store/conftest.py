@@ -34,7 +34,7 @@ def pg_unavailable() -> str | None:
         why = "psycopg is not installed"
     else:
         try:
-            psycopg.connect(_plain(PG_URL), connect_timeout=2).close()
+            psycopg.connect(_plain(PG_URL), connect_timeout=10).close()
         except Exception as exc:
             why = f"no PostgreSQL server answers at {PG_URL}: {str(exc).strip()[:120]}"
     _pg_state["why"] = why
