@@ -59,21 +59,20 @@ def test_sigkill_in_the_middle_of_batches_loses_nothing(tmp_path: Path) -> None:
     rng = random.Random(1)
     kills = 0
     for round_ in range(5):
-        child = subprocess.Popen(
+        with subprocess.Popen(  # killed on the way out, should the test fail first
             [sys.executable, "-c", CHILD, str(db), str(acks), f"run{round_}", str(BATCH)],
             env=env,
             cwd=ROOT,
             stderr=subprocess.PIPE,
-        )
-        wait_until(
-            functools.partial(_two_acked, child, acks, f"run{round_} "), "two batches acknowledged"
-        )
-        assert child.poll() is None, child.stderr.read().decode() if child.stderr else ""
-        time.sleep(rng.uniform(0.0, 0.15))  # somewhere in the middle of a batch
-        child.send_signal(signal.SIGKILL)
-        child.wait(timeout=CEILING_S)
-        if child.stderr:
-            child.stderr.close()
+        ) as child:
+            try:
+                two_acked = functools.partial(_two_acked, child, acks, f"run{round_} ")
+                wait_until(two_acked, "two batches acknowledged")
+                assert child.poll() is None, child.stderr.read().decode() if child.stderr else ""
+                time.sleep(rng.uniform(0.0, 0.15))  # somewhere in the middle of a batch
+            finally:
+                child.send_signal(signal.SIGKILL)
+                child.wait(timeout=CEILING_S)
         assert child.returncode == -signal.SIGKILL
         kills += 1
 
