@@ -29,8 +29,9 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder
 from sensorimotor.store.replay import replay
 from tests.fleet import procs
-from tests.fleet.conftest import free_port
+from tests.ports import free_port
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 
 def models(fold: Fold) -> list[dict[str, object]]:
@@ -54,14 +55,14 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
         try:
             with AgentLink(session, "r1", spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=60, seed=3, run="own")
-            assert a.wait_idle()
+            assert a.wait_idle(CEILING_S)
             b = shard(session, log_b, "b")
             try:
                 assert owners(reader, ["r1", "r2"]) == {"r1": "a", "r2": None}
                 # whichever takes r2 first owns it; only that one answers it
                 with AgentLink(session, "r2", spin_s=0) as link:
                     run_world(ToyWorld(), link, steps=60, seed=4, run="own")
-                assert a.wait_idle() and b.wait_idle()
+                assert a.wait_idle(CEILING_S) and b.wait_idle(CEILING_S)
                 owner = owners(reader, ["r2"])["r2"]
                 assert owner in ("a", "b")
                 other = b if owner == "a" else a
@@ -90,7 +91,7 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
                 assert report.steps == 90 and report.ended and gone
                 assert report.retries >= 1  # the step the owner did not answer, retried
                 survivor = b if gone[0] == "a" else a
-                assert survivor.wait_idle()
+                assert survivor.wait_idle(CEILING_S)
                 assert owners(reader, ["r3"]) == {"r3": survivor.id}
                 # sct log info names the owners (and its per-agent rates stay)
                 info = {a["agent"]: a for a in info_main(pg_url)["agents"]}
@@ -115,7 +116,7 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
         for agent, seed, steps in (("r1", 3, 60), ("r2", 4, 60), ("r3", 5, 90)):
             with AgentLink(session, agent, spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=steps, seed=seed, run="own")
-        assert svc.wait_idle()
+        assert svc.wait_idle(CEILING_S)
         alone = {m["agent"]: m for m in models(svc.fold)}
     assert shared == alone
 
@@ -153,15 +154,17 @@ def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) ->
             [*serve, "--id", "one", "--listen", f"tcp/127.0.0.1:{port}"], stderr=err
         )
     try:
-        deadline = time.monotonic() + 30
-        while b"up:" not in (tmp_path / "first.log").read_bytes():
-            assert first.poll() is None and time.monotonic() < deadline
-            time.sleep(0.1)
+        wait_until(  # its "up:" line
+            lambda: b"up:" in (tmp_path / "first.log").read_bytes() or first.poll() is not None,
+            "the first `sct serve` up",
+            every=0.1,
+        )
+        assert first.poll() is None, (tmp_path / "first.log").read_text()
         second = subprocess.run(
             [*serve, "--id", "two", "--listen", f"tcp/127.0.0.1:{free_port()}"],
             capture_output=True,
             text=True,
-            timeout=60,
+            timeout=CEILING_S,
         )
         assert second.returncode == 2
         assert second.stderr.strip().splitlines()[-1] == (
@@ -171,7 +174,7 @@ def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) ->
         )
     finally:
         first.kill()
-        first.wait(10)
+        first.wait(CEILING_S)
 
 
 def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
@@ -196,7 +199,7 @@ def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
         )
         # b starts once a owns the robot, so that a is the one that takes it
         with AgentLink(session, "r1", spin_s=0) as link:
-            link.wait_for_service()
+            link.wait_for_service(CEILING_S)
             link.start(
                 RunEvent(
                     run="orphan",
@@ -210,18 +213,16 @@ def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
             )
             for t in range(10):
                 link.observe(ObsEvent(run="orphan", agent="r1", t=t, s=t % 4))
-        assert a.wait_idle()
+        assert a.wait_idle(CEILING_S)
         b.start()
         try:
             assert owners(reader, ["r1"]) == {"r1": "a"}
-            time.sleep(2.0)  # silent for longer than b's abandon time, but a owns it
+            time.sleep(2.0)  # silent for longer than b's abandon time, but a owns it (no signal)
             assert not replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
             assert b.stats.abandoned == 0
             a.stop()  # the owner goes, and the robot is gone too
             log_a.close()
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and not b.stats.abandoned:
-                time.sleep(0.05)
+            wait_until(lambda: b.stats.abandoned, "b abandoned the orphaned run", every=0.05)
             assert b.stats.abandoned == 1
             assert replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
             assert owners(reader, ["r1"]) == {"r1": "b"}

@@ -12,6 +12,7 @@ import pytest
 from sct_model import Fold, SMCModel
 from sct_model.context import KeySpace, KeyWidthError
 from sct_model.hashed import HashedContexts
+from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
 from tests.model.logs import random_log
 from tests.model.test_fold import fold_columns, same_models
 from tests.model.test_model import brute_force
@@ -141,7 +142,7 @@ def test_a_fold_at_h_1_to_20_by_events_by_columns_and_from_a_snapshot() -> None:
     same_models(a, fold_columns(log, Fold(histories=hs), 7))
     half = Fold(histories=hs)
     half.apply_all(log[: len(log) // 2])
-    resumed = Fold.restore(half.snapshot())
+    resumed = decode_snapshot(encode_snapshot(half))  # the store's snapshot encoding
     resumed.apply_all(log[len(log) // 2 :])
     same_models(a, resumed)
     st = next(iter(a.agents.values()))
