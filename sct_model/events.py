@@ -14,6 +14,7 @@ written by an older schema version and refuses events from a newer one.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
@@ -46,9 +47,29 @@ def _check_int(kind: str, name: str, value: object, minimum: int = 0) -> None:
         raise _fail(kind, name, value, f"an integer >= {minimum}")
 
 
-_NOT_IN_ID = frozenset("/*?#$ \t\n")
+class TextError(EventError):
+    """A string field that holds a control character (NUL, a line break, ...) or half of a
+    surrogate pair: text that not every store can hold (PostgreSQL refuses NUL)."""
+
+
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
+"""What no string field may hold: C0 and C1 control characters (NUL among them), DEL, and
+lone surrogates (which no UTF-8 store can encode)."""
+_NOT_IN_ID = frozenset("/*?#$ ")
 _GOOD_IDS: set[str] = set()
 """Ids already checked: every event of a run repeats its run and agent ids."""
+_GOOD_TEXT: set[str] = set()
+"""Labels already checked (object labels, modes and phases repeat)."""
+
+
+def check_text(kind: str, name: str, value: str) -> None:
+    """Refuse ``value`` where it holds a character of :data:`_CONTROL`."""
+    bad = _CONTROL.search(value)
+    if bad is not None:
+        raise TextError(
+            f"{kind} event: field {name!r} holds the control character "
+            f"{bad.group()!a} at position {bad.start()}; allowed: printable text"
+        )
 
 
 def _check_id(kind: str, name: str, value: object) -> None:
@@ -56,6 +77,7 @@ def _check_id(kind: str, name: str, value: object) -> None:
         return
     if not isinstance(value, str) or not value:
         raise _fail(kind, name, value, "a non-empty string")
+    check_text(kind, name, value)
     if len(value) > 200 or not _NOT_IN_ID.isdisjoint(value):
         raise _fail(kind, name, value, "at most 200 characters, none of '/*?#$' or whitespace")
     if len(_GOOD_IDS) >= 4096:
@@ -66,9 +88,29 @@ def _check_id(kind: str, name: str, value: object) -> None:
 def _check_label(kind: str, name: str, value: object, optional: bool = True) -> None:
     if value is None and optional:
         return
+    if type(value) is str and value in _GOOD_TEXT:
+        return
     if not isinstance(value, str) or not value or len(value) > 200:
         allowed = "a non-empty string of at most 200 characters"
         raise _fail(kind, name, value, allowed + (" or null" if optional else ""))
+    check_text(kind, name, value)
+    if len(_GOOD_TEXT) >= 4096:
+        _GOOD_TEXT.clear()
+    _GOOD_TEXT.add(value)
+
+
+def _check_tree(kind: str, name: str, value: object) -> None:
+    """Every string (keys included) in a JSON-like ``value``, checked as text."""
+    if isinstance(value, str):
+        check_text(kind, name, value)
+    elif isinstance(value, Mapping):
+        for k, v in value.items():
+            if isinstance(k, str):
+                check_text(kind, f"{name} key", k)
+            _check_tree(kind, f"{name}.{k}", v)
+    elif isinstance(value, list | tuple):
+        for v in value:
+            _check_tree(kind, name, v)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -126,6 +168,8 @@ class RunEvent(Event):
             raise _fail(self.kind, "seed", self.seed, "an integer >= 0")
         if not isinstance(self.config, Mapping):
             raise _fail(self.kind, "config", self.config, "an object (mapping)")
+        if self.config:
+            _check_tree(self.kind, "config", self.config)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

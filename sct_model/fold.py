@@ -463,6 +463,16 @@ class Fold:
         """The JSON-ready state of one agent (the state query's answer)."""
         return self.state(run, agent).summary()
 
+    def detach(self, run: str, agent: str) -> AgentState:
+        """Take the agent's state out of the fold (it leaves memory; the log keeps it)."""
+        state = self.state(run, agent)
+        del self.agents[(run, agent)]
+        return state
+
+    def attach(self, state: AgentState) -> None:
+        """Put back a state that :meth:`detach` took out or a replay of the log made."""
+        self.agents[(state.run.run, state.run.agent)] = state
+
     def recall(self, obs: ObsEvent) -> None:
         """Take the agent's latest observation in full (its raw values and mask), which a
         replay by columns does not read; ``obs`` must be the one at the agent's t."""

@@ -32,6 +32,11 @@ next use, and a fresh connection holds none of the locks), so once the locks are
 use of another connection in its place is refused (``SqlLog.pin``); the service stops
 (exit 1) instead of answering agents it may no longer own, and its supervisor restarts it.
 
+A service claims an agent only for a message that decodes and that its agent host admits
+(services/agent.py), holds at most ``Limits.max_live_agents`` agents, and lets go (a
+``pg_advisory_unlock``) of an agent it only looked at, of one that leaves memory, and of the
+least recently heard of agent with no running run when it needs room; so a flood of keys
+holds no more locks than that bound (docs/deploy.md has the lock table's arithmetic).
 A new agent goes to the first service that asks for the lock (both hear its run announcement;
 the other one stops trying for :data:`RETRY_S`).  When an owner dies, the adapter's retried
 observation reaches the others; the first to take the free lock loads the agent from the
@@ -79,6 +84,9 @@ class Ownership(Protocol):
     def claim(self, agent: str) -> bool:
         """Take ``agent`` if nobody holds it; True when this service owns it now and did
         not before (the caller loads it from the log)."""
+
+    def release(self, agent: str) -> None:
+        """Let ``agent`` go (another service may take it now)."""
 
     def owned(self) -> frozenset[str]:
         """The agents this service owns."""
@@ -224,6 +232,14 @@ class AdvisoryLocks:
                 silent,
             )
         return ended
+
+    def release(self, agent: str) -> None:
+        if agent not in self._mine:
+            return
+        key = lock_key(self.schema, agent)
+        with self.log.read_tx() as conn:
+            conn.exec_driver_sql("SELECT pg_advisory_unlock(%(key)s)", {"key": key})
+        self._mine.discard(agent)
 
     def owned(self) -> frozenset[str]:
         return frozenset(self._mine)

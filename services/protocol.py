@@ -30,7 +30,8 @@ map of scalars, lists of scalars and maps of those, every integer a signed 64-bi
 message nested deeper or holding a larger integer is refused at the first byte that does not
 fit, with no recursion and nothing allocated for the rest.  Each :class:`ProtocolError` carries
 a short ``reason`` (``too-large``, ``too-deep``, ``bad-shape``, ``limit``, ``bad-event``,
-``wrong-key``) under which the service counts it.
+``bad-text``: a control character such as NUL in a string field, ``wrong-key``) under which the
+service counts it.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ from sct_model.events import (
     Event,
     EventError,
     ObsEvent,
+    TextError,
+    check_text,
     event_from_dict,
     event_to_dict,
 )
@@ -197,6 +200,8 @@ def decode_event(
     check_limits(message, limits)
     try:
         event = event_from_dict(message)
+    except TextError as exc:
+        raise ProtocolError(str(exc), "bad-text") from None
     except EventError as exc:
         raise ProtocolError(str(exc)) from None
     except (TypeError, ValueError) as exc:  # a field of a type the event checks do not expect
@@ -338,4 +343,10 @@ def decode_control(
     unknown = set(message) - {"kind", "agent", "command", "value"}
     if unknown:
         raise ProtocolError(f"control message has unknown field(s) {sorted(unknown)}")
+    try:
+        check_text("control", "agent", who)
+        if isinstance(value, str):
+            check_text("control", "value", value)
+    except TextError as exc:
+        raise ProtocolError(str(exc), "bad-text") from None
     return Control(who, str(command), value if isinstance(value, str) else None)

@@ -18,7 +18,7 @@ from sensorimotor.cli.log import info_main
 from sensorimotor.cli.monitor.render import _title as agent_title
 from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.services import protocol
-from sensorimotor.services import service as service_module
+from sensorimotor.services import claims as claims_module
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.link import AgentLink
@@ -177,7 +177,7 @@ def test_second_sct_serve_on_a_sqlite_file_gets_a_clear_error(tmp_path: Path) ->
 def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
     pg_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(service_module, "ORPHAN_SCAN_S", 0.1)
+    monkeypatch.setattr(claims_module, "ORPHAN_SCAN_S", 0.1)
     quick = replace(DEFAULT_LIMITS, abandon_after_s=1.0)
     with (
         open_session(BusSettings()) as session,

@@ -1,0 +1,240 @@
+"""Group commit and durability: what the service stores before it publishes anything.
+
+The worker hands over each message's outcome (:meth:`Committer.add`: one agent's events and
+the actions that follow them) and, at the end of a burst, :meth:`Committer.commit` stores all
+of the burst's events in one transaction and only then publishes its actions, in order; so
+many agents' decisions share one commit (a lone message is a burst of one).
+
+**Pipelining** (``pipeline``; by default on PostgreSQL, where a commit waits for the server's
+disk): a log thread commits each burst and then publishes its actions while the worker goes
+on with the next burst; every burst waiting when the thread is free goes into its next
+transaction, in the order handed over, and the worker waits only while :data:`MAX_QUEUED`
+messages are handed over and not committed.  On SQLite a commit is mostly work under the
+interpreter's lock, so there the worker commits itself.  Whoever else uses the log's
+connection (a claim, a snapshot, a state query) holds :attr:`Committer.connection`.
+
+**What a failure stops.**  Where a burst's transaction fails, each message is committed alone,
+in order, each followed by its actions.  A message the store refuses for what it holds (a
+``DataError`` of the database, text it cannot encode) is refused: counted, never stored,
+its actions never published, and every later message of the same agent in flight with it
+too, since they were decided after it; the agent is then folded afresh from the log
+(:attr:`Committer.poisoned`).  Any other error means the store itself is gone (a full disk,
+a lost connection): the service stops, since what it acknowledges must be stored; a restart
+resumes from the log.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sct_model.events import ActionEvent, Event
+from sensorimotor.store.recorder import Recorder
+
+log = logging.getLogger("sct.service")
+
+MAX_QUEUED = 2048
+"""Messages handed to the log thread and not yet committed, at most."""
+
+
+class StorageFailure(RuntimeError):
+    """The log could not store what the service must acknowledge: the service stops."""
+
+
+def refuses_the_event(exc: BaseException) -> bool:
+    """Whether a failed append says the store is up but cannot hold these events (a
+    ``DataError`` of the driver or of SQLAlchemy, text the driver cannot encode)."""
+    if isinstance(exc, UnicodeError):
+        return True
+    return any(cls.__name__ == "DataError" for cls in type(exc).__mro__)
+
+
+@dataclass(slots=True)
+class Entry:
+    """One message's outcome: ``agent``'s events to store, then its actions to publish."""
+
+    agent: str
+    events: list[Event]
+    actions: list[ActionEvent]
+
+
+class Committer:
+    """Stores bursts and publishes their actions after their commit (module docstring).
+
+    ``put`` publishes one action; ``refused(entry, why)`` hears of a message the store
+    refused (``why`` None: refused after an earlier one of its agent); ``stored(new,
+    duplicates)`` of each commit's counts."""
+
+    def __init__(
+        self,
+        recorder: Recorder,
+        put: Callable[[ActionEvent], None],
+        refused: Callable[[Entry, BaseException | None], None],
+        stored: Callable[[int, int], None],
+        *,
+        pipeline: bool,
+    ) -> None:
+        self.recorder = recorder
+        self._put = put
+        self._refused = refused
+        self._stored = stored
+        self.pipeline = pipeline
+        self.connection = threading.Lock()
+        """Held by whoever uses the log's connection (the log thread while it commits)."""
+        self.poisoned: set[str] = set()
+        """Agents with a message the store refused: fold them afresh from the log (after
+        :meth:`drain`), then :meth:`cure` them; until then their messages are refused."""
+        self.failed: BaseException | None = None
+        self._burst: list[Entry] = []
+        self._handed = threading.Condition()
+        self._queue: list[list[Entry]] = []
+        self._queued = 0
+        self._committing = False
+        self._closing = False
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self.pipeline and self._thread is None:
+            self._closing = False
+            self._thread = threading.Thread(target=self._log_bursts, name="sct-log", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Let the log thread commit what it was given, and end it; safe to call twice."""
+        if self._thread is None:
+            return
+        with self._handed:
+            self._closing = True
+            self._handed.notify_all()
+        self._thread.join()
+        self._thread = None
+
+    @property
+    def threaded(self) -> bool:
+        return self._thread is not None
+
+    def add(self, agent: str, events: list[Event], actions: list[ActionEvent]) -> None:
+        """One message's outcome, committed with the rest of the burst."""
+        if events or actions:
+            self._burst.append(Entry(agent, events, actions))
+
+    @property
+    def pending(self) -> bool:
+        return bool(self._burst)
+
+    @property
+    def busy(self) -> bool:
+        """Whether the log thread has bursts to commit (the worker then sleeps, not spins)."""
+        return bool(self._queue or self._committing)
+
+    def commit(self) -> None:
+        """The burst's events in one transaction, then its actions: in the log thread where it
+        runs (the worker goes on), else here.  After a failure nothing more is stored."""
+        burst, self._burst = self._burst, []
+        if not burst or self.failed is not None:
+            return
+        if self._thread is not None:
+            with self._handed:
+                self._handed.wait_for(lambda: self._queued < MAX_QUEUED or self.failed is not None)
+                self._queue.append(burst)
+                self._queued += len(burst)
+                self._handed.notify_all()
+            return
+        try:
+            with self.connection:
+                self._store(burst)
+        except StorageFailure as exc:
+            self.fail(exc)
+
+    def flush(self) -> None:
+        """Commit the burst and wait for everything handed over; :class:`StorageFailure`
+        where the log failed (now or before)."""
+        self.commit()
+        self.drain()
+        if self.failed is not None:
+            raise StorageFailure(str(self.failed)) from self.failed
+
+    def drain(self) -> None:
+        """Wait until the log thread has committed and published everything given to it."""
+        if self._thread is None:
+            return
+        with self._handed:
+            self._handed.wait_for(lambda: not (self._queue or self._committing))
+
+    def cure(self, agent: str) -> None:
+        with self._handed:
+            self.poisoned.discard(agent)
+
+    def fail(self, exc: BaseException) -> None:
+        """The store is gone: nothing more is stored or published."""
+        log.error("stopping: %s (nothing more is stored or answered)", exc)
+        with self._handed:
+            self.failed = exc
+            self._handed.notify_all()
+
+    def _store(self, entries: list[Entry]) -> None:
+        """(With :attr:`connection` held.) Commit ``entries`` in one transaction, then publish
+        their actions; where that fails, each alone (see the module docstring)."""
+        if not self.poisoned:
+            events = [e for entry in entries for e in entry.events]
+            try:
+                if events:
+                    self._append(events)
+            except StorageFailure as exc:
+                if len(entries) == 1 and not refuses_the_event(exc.__cause__ or exc):
+                    raise
+            else:
+                for entry in entries:
+                    for action in entry.actions:
+                        self._put(action)
+                return
+        for entry in entries:
+            if entry.agent in self.poisoned:
+                self._refused(entry, None)
+                continue
+            try:
+                if entry.events:
+                    self._append(entry.events)
+            except StorageFailure as exc:
+                if not refuses_the_event(exc.__cause__ or exc):
+                    raise
+                with self._handed:
+                    self.poisoned.add(entry.agent)
+                self._refused(entry, exc.__cause__)
+                continue
+            for action in entry.actions:
+                self._put(action)
+
+    def _append(self, events: list[Event]) -> None:
+        try:
+            receipt = self.recorder.append(events)
+        except Exception as exc:  # nothing of it is stored
+            raise StorageFailure(
+                f"the log cannot store events ({len(events)} {events[0].kind} event(s) and "
+                f"after: {exc})"
+            ) from exc
+        self._stored(receipt.stored, receipt.duplicates)
+
+    def _log_bursts(self) -> None:
+        """The log thread: every burst waiting is committed in one transaction, then their
+        actions are published, all in the order handed over."""
+        while True:
+            with self._handed:
+                self._handed.wait_for(lambda: bool(self._queue) or self._closing)
+                if not self._queue:
+                    return
+                bursts, self._queue = self._queue, []
+                self._committing = True
+            try:
+                if self.failed is None:
+                    with self.connection:
+                        self._store([entry for burst in bursts for entry in burst])
+            except Exception as exc:  # the log or the bus failed: stop (a restart resumes)
+                self.fail(exc)
+            finally:
+                with self._handed:
+                    self._committing = False
+                    self._queued -= sum(len(b) for b in bursts)
+                    self._handed.notify_all()
