@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 from sct_model.events import (
     ActionEvent,
@@ -355,11 +356,21 @@ class AgentHost:
     def running(self, agent: str) -> bool:
         return agent in self.slots
 
-    def flags(self, run: str, agent: str) -> dict[str, bool]:
-        """Whether ``run`` of ``agent`` is paused and whether it is the agent's running one."""
-        slot = self.slots.get(agent)
-        mine = slot is not None and slot.run == run
-        return {"paused": mine and slot.paused, "running": mine}  # type: ignore[union-attr]
+    def answers(self, agent: str) -> bool:
+        """Whether this host speaks for ``agent`` (a shard: it holds it)."""
+        return not self.shard or agent in self.held
+
+    def summaries(self, agent: str | None = None) -> list[dict[str, Any]]:
+        """The state of every run of ``agent`` (None: of every agent) it speaks for, as the
+        state reply lists them: the fold's summary, paused, running."""
+        out = []
+        for (run, a), _pos in self.fold.positions():
+            if (agent is None or a == agent) and self.answers(a):
+                slot = self.slots.get(a)
+                mine = slot is not None and slot.run == run
+                paused = slot is not None and mine and slot.paused
+                out.append({**self.fold.summary_of(run, a), "paused": paused, "running": mine})
+        return out
 
     def need_for(self, agent: str) -> Need | None:
         """What to fetch before the host can say anything of ``agent`` (a state query)."""

@@ -17,9 +17,7 @@ only when the store itself is gone (``failed``); a restart resumes from the log.
 
 from __future__ import annotations
 
-import itertools
 import logging
-import os
 import threading
 import time
 import uuid
@@ -27,7 +25,7 @@ from typing import Any
 
 import zenoh
 
-from sct_model.events import ActionEvent, RunEvent
+from sct_model.events import RunEvent
 from sct_model.fold import Fold
 from sensorimotor.services import protocol
 from sensorimotor.services.agent import AgentHost, Message, decode
@@ -38,20 +36,19 @@ from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
 from sensorimotor.services.outcome import Need, Outcome
 from sensorimotor.services.ownership import Ownership
 from sensorimotor.services.parking import Parking
+from sensorimotor.services.publish import Publishers
 from sensorimotor.services.rejections import Rejections
 from sensorimotor.services.stats import ServiceStats
+from sensorimotor.services.supply import TAIL, States, Supply
+from sensorimotor.services.worker import Worker
 from sensorimotor.store.recorder import Recorder
-from sensorimotor.store.replay import replay
 
 __all__ = ["MAX_BURST", "PIPELINE", "SPIN_S", "SMCService", "ServiceStats", "StorageFailure"]
 
 log = logging.getLogger("sct.service")
 
-_INBOUND = frozenset(protocol.INBOUND)
 SPIN_S = 0.002
 """How long the worker polls for the next message before it blocks (see the docstring)."""
-CHANNEL_CAPACITY = 1 << 16
-"""Messages the inbound channel holds; a full channel holds up the session's receiving."""
 MAX_BURST = 512
 """Messages the worker handles at most before it commits what they logged (group commit)."""
 PIPELINE: bool | None = None
@@ -82,15 +79,16 @@ class SMCService:
         self.stats = ServiceStats()
         self.rejections = Rejections(log)
         self.snapshot_every, self._snapshot, self._since_snapshot = snapshot_every, snapshot, 0
-        self._parking = parking
+        self._publishers = Publishers(session)
         pipeline = PIPELINE if pipeline is None else pipeline
         if pipeline is None:
             pipeline = getattr(recorder, "dialect", None) == "postgresql"
         self.committer = Committer(
-            recorder, self._put, self._unstorable, self._stored, pipeline=pipeline
+            recorder, self._publishers.put, self._unstorable, self._stored, pipeline=pipeline
         )
         self.pipeline = pipeline
         self._claims = None if ownership is None else Claims(ownership, self.committer.connection)
+        self.supply = Supply(recorder, self.committer, self.rejections, self._claims, parking)
         self.host = AgentHost(
             fold,
             limits,
@@ -101,21 +99,11 @@ class SMCService:
         )
         self._lock = threading.Lock()
         """The one lock: whoever asks the host (the worker; a state query) holds it."""
-        # the worker's own messages (stop, marks, sweeps) come through the same channel, after
-        # what arrived before them, on a key only this subscriber sees (never leaving it)
-        self._own_key = f"{protocol.key('_service', uuid.uuid4().hex)}/worker"
-        self._marks: dict[int, threading.Event] = {}
-        self._mark_ids = itertools.count(1)
-        self._in_burst = False
-        self._inbound: Any = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._worker = Worker(session, self.handle, self._sweep, self.committer)
         self._declared: list[Any] = []
-        self._worker: threading.Thread | None = None
-        self._sweeper: threading.Thread | None = None
-        self._sweeping = threading.Event()
         self._closing = False  # set by stop(): a query still in flight gets no answer
         if self.host.slots:  # a restart: what each running agent was last answered
-            since = max(0, recorder.last_seq() - 4096)
+            since = max(0, recorder.last_seq() - TAIL)
             self.host.recall(s.event for s in recorder.read(since))
 
     @property
@@ -135,45 +123,29 @@ class SMCService:
     def start(self) -> SMCService:
         self._closing = False
         s = self.session
-        # one subscriber for every inbound topic, so messages keep the order they were sent in
-        self._inbound = s.declare_subscriber(
-            f"{protocol.ROOT}/**", zenoh.handlers.FifoChannel(CHANNEL_CAPACITY)
-        )
-        self._declared.append(self._inbound)
+        self.committer.start()
+        self._declared.append(self._worker.start(self.spin_s, MAX_BURST))
         self._declared.append(s.declare_queryable(protocol.key("*", "state"), self._answer))
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
-        self.committer.start()
-        self._worker = threading.Thread(target=self._work, name="sct-service", daemon=True)
-        self._worker.start()
         periods = [t / 10 for t in (self.limits.abandon_after_s, self.limits.idle_after_s) if t > 0]
         if self._claims is not None and self._claims.ownership.heartbeat_s > 0:
             periods.append(self._claims.ownership.heartbeat_s)  # an owner's sign of life
         if periods and (self.limits.abandon_after_s > 0 or self.host.parks or self._claims):
-            self._sweeping.clear()
-            period = min(60.0, max(0.05, min(periods)))
-            self._sweeper = threading.Thread(target=self._sweep_every, args=(period,), daemon=True)
-            self._sweeper.start()
+            self._worker.sweep_every(min(60.0, max(0.05, min(periods))))
         log.info("service %s up: %d agent(s) continue", self.id, len(self.host.slots))
         return self
 
     def stop(self) -> None:
         """Finish what is queued, snapshot, undeclare everything; safe to call twice."""
         self._closing = True
-        if self._sweeper is not None:
-            self._sweeping.set()
-            self._sweeper.join()
-            self._sweeper = None
-        if self._worker is not None:
-            self._tell_worker(b"stop")
-            self._worker.join()
-            self._worker = None
+        if self._worker.stop():
             self.committer.stop()
             if self.failed is None:  # after a failure the fold may be ahead of the log
                 self.take_snapshot()
         self.committer.stop()
-        undeclare_all([*reversed(self._declared), *self._publishers.values()])
+        undeclare_all(list(reversed(self._declared)))
         self._declared.clear()
-        self._publishers.clear()
+        self._publishers.close()
 
     def __enter__(self) -> SMCService:
         return self.start()
@@ -184,95 +156,26 @@ class SMCService:
     def wait_idle(self, timeout: float = 5.0) -> bool:
         """Block until the worker has handled every message that arrived before this call
         (for tests and demos); True at once where the worker is not running or has failed."""
-        if self._worker is None or not self._worker.is_alive():
-            return True
-        n = next(self._mark_ids)
-        done = self._marks[n] = threading.Event()
-        self._tell_worker(b"mark %d" % n)
-        deadline = time.monotonic() + timeout
-        while not done.wait(0.02):
-            if self.failed is not None:
-                return True
-            if time.monotonic() > deadline:
-                return False
-        return True
-
-    def _tell_worker(self, message: bytes) -> None:
-        self.session.put(self._own_key, message, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        return self._worker.wait_idle(timeout)
 
     def take_snapshot(self) -> None:
+        with self._lock:
+            self._snapshot_now()
+
+    def _snapshot_now(self) -> None:
+        """(Lock held.) A snapshot covering the log up to its last seq, where one is wanted."""
         if self._snapshot is None or self.failed is not None or self.host.away:
             return  # with agents parked the fold is not all of the log: the next one will be
-        with self._lock:
-            self.committer.flush()
-            with self.committer.connection:
-                seq = self.recorder.last_seq()
-                if seq == 0:
-                    return
-                self._snapshot(self.fold, seq)
-            self.stats.snapshots += 1
-            self._since_snapshot = 0
+        self.committer.flush()
+        with self.committer.connection:
+            seq = self.recorder.last_seq()
+            if seq == 0:
+                return
+            self._snapshot(self.fold, seq)
+        self.stats.snapshots += 1
+        self._since_snapshot = 0
 
     # -- receiving ------------------------------------------------------------------------
-    def _work(self) -> None:
-        inbound, burst, committer = self._inbound, 0, self.committer
-        while True:
-            sample = inbound.try_recv() if burst < MAX_BURST else None
-            if sample is None and (burst or committer.pending):
-                burst, self._in_burst = 0, False
-                committer.commit()  # nothing more waiting: commit, then publish
-                continue
-            if sample is None and self.spin_s > 0 and not committer.busy:
-                sample = self._spin(inbound)  # (while the log thread commits, sleep)
-            if sample is None:
-                try:
-                    sample = inbound.recv()
-                except zenoh.ZError:  # undeclared under us: nothing more will come
-                    return
-            key_expr = str(sample.key_expr)
-            if key_expr == self._own_key:
-                burst, self._in_burst = 0, False
-                committer.commit()  # a mark means handled and published; a stop, all of it
-                committer.drain()
-                if self._own_message(sample.payload.to_bytes()):
-                    return
-                continue
-            if self.failed is not None or key_expr.count("/") != 2:
-                continue  # not sct/<agent>/<topic>; anything after a failure
-            if key_expr.rpartition("/")[2] not in _INBOUND:
-                continue  # actions (ours), monitor traffic
-            try:
-                self._in_burst = True
-                burst += 1
-                self.handle(key_expr, sample.payload.to_bytes())
-            except Exception as exc:  # the store or the bus failed: the fold may be ahead
-                committer.fail(exc)
-
-    def _spin(self, inbound: Any) -> Any:
-        """Poll for the next message for ``spin_s``, giving up the CPU between polls."""
-        deadline = time.perf_counter() + self.spin_s
-        while time.perf_counter() < deadline:
-            os.sched_yield()
-            sample = inbound.try_recv()
-            if sample is not None:
-                return sample
-        return None
-
-    def _own_message(self, message: bytes) -> bool:
-        """A stop (True), a sweep, or a mark of :meth:`wait_idle`."""
-        if message == b"stop":
-            return True
-        if message == b"sweep":
-            try:
-                self._sweep()
-            except StorageFailure as exc:
-                self.committer.fail(exc)
-            return False
-        done = self._marks.pop(int(message.split()[1]), None)
-        if done is not None:
-            done.set()
-        return False
-
     def handle(self, key_expr: str, payload: bytes) -> None:
         """Handle one message (the worker calls this; tests may call it directly, and then
         it is stored at once).  Raises :class:`StorageFailure` where the store is gone."""
@@ -284,8 +187,7 @@ class SMCService:
                 message = decode(key_expr, payload, self.limits)
             except protocol.ProtocolError as exc:
                 self.stats.rejected += 1
-                self.rejections.add(exc.reason, key_expr, str(exc))
-                return
+                return self.rejections.add(exc.reason, key_expr, str(exc))
             now = time.monotonic()
             out = self.host.take(message, now)
             if out.needs is not None:
@@ -294,33 +196,18 @@ class SMCService:
                     return
                 out = self.host.take_with(out.needs, states, message, now)
             self._settle(out, key_expr)
-            if not self._in_burst:
+            if not self._worker.in_burst:
                 self.committer.flush()
             if self.snapshot_every and self._since_snapshot >= self.snapshot_every:
-                self._maybe_snapshot()
+                self._snapshot_now()
 
-    def _fetch(self, need: Need, message: Message | None, key_expr: str) -> dict[Any, Any] | None:
-        """What ``need`` asks for: a claim and the agent's runs (a shard), or a parked run;
-        None where another service owns the agent (or the parked run could not be fetched)."""
-        if need.run is None:
-            assert self._claims is not None
-            urgent = message is None or isinstance(message, RunEvent)
-            states = self._claims.take(need.agent, self.fold, urgent=urgent)
-            if states is None and message is not None:
-                self.stats.foreign += 1  # another service's agent: it answers, not this one
-            running = [run for (run, _a), st in (states or {}).items() if not st.ended]
-            if running:
-                log.info("agent %s taken: run %s goes on from the log", need.agent, running[-1])
-            return states
-        assert self._parking is not None
-        try:
-            with self.committer.connection:
-                st = self._parking.fetch(self.fold, need.run, need.agent)
-        except Exception as exc:  # it stays parked; the log is the truth anyway
-            self.stats.rejected += 1
-            self.rejections.add("internal", key_expr, f"could not bring back: {exc}")
-            return None
-        return {} if st is None else {(need.run, need.agent): st}
+    def _fetch(self, need: Need, message: Message | None, key: str) -> States | None:
+        urgent = message is None or isinstance(message, RunEvent)  # see services/claims.py
+        states = self.supply.fetch(need, self.fold, urgent=urgent, key=key)
+        if states is None and message is not None:
+            self.stats.foreign += need.run is None  # another service's agent answers it
+            self.stats.rejected += need.run is not None
+        return states
 
     def _settle(self, out: Outcome, key_expr: str) -> None:
         """(Lock held.) Count the refusal; hand the events and actions to the committer."""
@@ -328,7 +215,7 @@ class SMCService:
             r = out.refusal
             self.rejections.add(r.reason, key_expr, r.why, traceback=r.internal)
         if out.released:
-            self._release(out.released)
+            self.supply.release(out.released)
         by_agent: dict[str, list[Any]] = {}
         for e in out.events:
             by_agent.setdefault(e.agent, []).append(e)
@@ -345,34 +232,7 @@ class SMCService:
                 *(run, agent, silent),
             )
 
-    def _release(self, agents: list[str], flush: bool = True) -> None:
-        """Let go of ``agents``' claims, once what this service logged of them is stored
-        (the worker's burst is committed by the worker alone: ``flush`` False elsewhere)."""
-        if self._claims is not None:
-            if flush:
-                self.committer.flush()
-            self._claims.release(agents)
-
-    def _maybe_snapshot(self) -> None:
-        """(Lock held.) Snapshot once enough is logged (covering the log up to its seq)."""
-        if self._snapshot is None or self.host.away:
-            return
-        self.committer.flush()
-        with self.committer.connection:
-            self._snapshot(self.fold, self.recorder.last_seq())
-        self.stats.snapshots += 1
-        self._since_snapshot = 0
-
     # -- the committer's callbacks (worker or log thread) ---------------------------------
-    def _put(self, action: ActionEvent) -> None:
-        pub = self._publishers.get(action.agent)
-        if pub is None:
-            pub = self._publishers[action.agent] = self.session.declare_publisher(
-                protocol.key(action.agent, "action"),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
-        pub.put(protocol.encode_event(action))
-
     def _stored(self, new: int, duplicates: int) -> None:
         self.stats.logged += new
         self.stats.duplicates += duplicates
@@ -389,23 +249,13 @@ class SMCService:
         """(Lock held.) Agents with a message the store refused: folded afresh from the log,
         once everything decided after it is refused too."""
         self.committer.flush()
-        fold, now = self.fold, time.monotonic()
         for agent in sorted(self.committer.poisoned):
-            with self.committer.connection:
-                result = replay(
-                    self.recorder, histories=fold.histories, belief=fold.belief, agent=agent,
-                    progress=False, use_snapshots=False,
-                )  # fmt: skip
-                tail = list(self.recorder.read(max(0, self.recorder.last_seq() - 4096)))
-            self.host.reload(agent, result.fold.agents, now)
-            self.host.recall(s.event for s in tail if s.event.agent == agent)
+            states, tail = self.supply.refold(agent, self.fold)
+            self.host.reload(agent, states, time.monotonic())
+            self.host.recall(tail)
             self.committer.cure(agent)
 
     # -- time -----------------------------------------------------------------------------
-    def _sweep_every(self, period: float) -> None:
-        while not self._sweeping.wait(period):
-            self._tell_worker(b"sweep")
-
     def _sweep(self) -> None:
         """(Worker.) Keep ownership, end silent runs, park idle agents, end orphan runs."""
         if self.failed is not None:
@@ -433,21 +283,8 @@ class SMCService:
     def _settle_sweep(self, out: Outcome) -> None:
         self._settle(out, f"{protocol.ROOT}/sweep")
         self.committer.flush()
-        if not out.parked:
-            return
-        assert self._parking is not None
-        with self.committer.connection:
-            seq = self.recorder.last_seq()
-        for st in out.parked:
-            try:
-                with self.committer.connection:
-                    self._parking.park(self.fold, st, seq)
-            except Exception as exc:  # it stays in memory; the log is the truth anyway
-                self.rejections.add("park-failed", st.run.agent, str(exc))
-                self.host.keep(st, time.monotonic())
-                continue
-            if self._claims is not None:
-                self._claims.release([st.run.agent])
+        for st in self.supply.park(self.fold, out.parked):
+            self.host.keep(st, time.monotonic())
 
     # -- state ----------------------------------------------------------------------------
     def state(self, agent: str | None = None) -> dict[str, Any]:
@@ -462,11 +299,7 @@ class SMCService:
             states = self._fetch(need, None, protocol.key(agent or "*", "state"))
             if states is not None:
                 self.host.adopt(need, states, time.monotonic())
-        agents = [
-            {**self.fold.summary_of(r, a), **self.host.flags(r, a), "owner": self.id}
-            for (r, a), _pos in self.fold.positions()
-            if (agent is None or a == agent) and self.answers(a)
-        ]
+        agents = [{**a, "owner": self.id} for a in self.host.summaries(agent)]
         with self.committer.connection:
             last_seq = self.recorder.last_seq()
         return {
@@ -479,7 +312,7 @@ class SMCService:
 
     def answers(self, agent: str) -> bool:
         """Whether this service answers ``agent`` (a shard: it holds it)."""
-        return self._claims is None or agent in self.host.held
+        return self.host.answers(agent)
 
     def _answer(self, query: zenoh.Query) -> None:
         if self._closing:  # stopping: the log may be closed already; the asker retries
@@ -496,7 +329,7 @@ class SMCService:
                     reply = self._state(agent)
                     if not self.host.running(agent):  # claimed only to answer: let go
                         self.host.let_go(agent)
-                        self._release([agent], flush=False)
+                        self.supply.release([agent], flush=False)
                     else:
                         self.stats.taken += 1
                 else:
