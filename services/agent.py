@@ -98,6 +98,8 @@ class AgentHost:
         """(Not on a shard.) Parked agents: agent -> (run, when last seen)."""
         self.held: OrderedDict[str, float] = OrderedDict()
         """(Shard.) Agents this shard holds -> when last heard of, least recent first."""
+        self.ended_away: set[tuple[str, str]] = set()
+        """(Not on a shard.) Runs ended while parked: the fold no longer knows them."""
         for (run, agent), pos in self.fold.positions():  # a restart continues every run
             if not pos.ended:
                 self.slots[agent] = AgentSlot(run, agent, seen=now)
@@ -194,6 +196,8 @@ class AgentHost:
         self.let_go(idle)
 
     def _run(self, event: RunEvent, now: float, out: Outcome) -> None:
+        if (event.run, event.agent) in self.ended_away:
+            raise FoldError(f"run {event.run!r} of agent {event.agent!r} has ended")
         if not self.fold.knows(event.run, event.agent):
             self.away.pop(event.agent, None)  # a new run: a parked one stays in the log
             if event.agent not in self.slots and len(self.slots) >= self.limits.max_live_agents:
@@ -420,6 +424,7 @@ class AgentHost:
                 if now - seen >= abandon:
                     out.events.append(EndEvent(run=run, agent=agent))
                     del self.away[agent]
+                    self.ended_away.add((run, agent))
                     self._abandoned(run, agent, now - seen, out)
         idle = self.limits.idle_after_s
         if self.parks:
