@@ -52,6 +52,8 @@ from sensorimotor.services.slots import AgentSlot
 from sensorimotor.services.stats import HostStats
 
 Message = Event | protocol.Control
+MAX_UNSTORABLE = 1024
+"""Events the store refused that the host remembers, to refuse them up front."""
 
 
 def decode(key_expr: str, payload: bytes, limits: Limits = DEFAULT_LIMITS) -> Message:
@@ -98,6 +100,9 @@ class AgentHost:
         """(Not on a shard.) Parked agents: agent -> (run, when last seen)."""
         self.held: OrderedDict[str, float] = OrderedDict()
         """(Shard.) Agents this shard holds -> when last heard of, least recent first."""
+        self.refused_by_store: OrderedDict[str, None] = OrderedDict()
+        """Events the store refused (as their repr), refused when they come again (the
+        latest :data:`MAX_UNSTORABLE`)."""
         self.ended_away: set[tuple[str, str]] = set()
         """(Not on a shard.) Runs ended while parked: the fold no longer knows them."""
         for (run, agent), pos in self.fold.positions():  # a restart continues every run
@@ -149,6 +154,8 @@ class AgentHost:
         return out
 
     def _take(self, message: Message, now: float, out: Outcome) -> None:
+        if self.refused_by_store and repr(message) in self.refused_by_store:
+            raise Refused("unstorable", f"{message!r} was refused by the store before")
         need = self._need(message, out)
         if need is not None:
             out.needs = need
@@ -356,6 +363,14 @@ class AgentHost:
         if self.shard:
             self.held[agent] = now
         self.stats.parked -= 1
+
+    def unstorable(self, events: Iterable[Event]) -> None:
+        """The store refused ``events``: refuse them up front when they come again (an
+        adapter re-sends what it was not answered for)."""
+        for e in events:
+            self.refused_by_store[repr(e)] = None
+            while len(self.refused_by_store) > MAX_UNSTORABLE:
+                self.refused_by_store.popitem(last=False)
 
     def running(self, agent: str) -> bool:
         return agent in self.slots

@@ -86,6 +86,9 @@ class Committer:
         self.poisoned: set[str] = set()
         """Agents with a message the store refused: fold them afresh from the log (after
         :meth:`drain`), then :meth:`cure` them; until then their messages are refused."""
+        self.unstorable: list[Event] = []
+        """The events the store refused (the host's own actions aside), for the host to
+        refuse when they come again (:meth:`cure` empties it)."""
         self.failed: BaseException | None = None
         self._burst: list[Entry] = []
         self._handed = threading.Condition()
@@ -163,9 +166,13 @@ class Committer:
         with self._handed:
             self._handed.wait_for(lambda: not (self._queue or self._committing))
 
-    def cure(self, agent: str) -> None:
+    def cure(self) -> tuple[set[str], list[Event]]:
+        """The poisoned agents and the unstorable events, taken (the caller folds those
+        agents afresh, after a :meth:`flush`, and refuses those events from now on)."""
         with self._handed:
-            self.poisoned.discard(agent)
+            agents, self.poisoned = self.poisoned, set()
+            events, self.unstorable = self.unstorable, []
+        return agents, events
 
     def fail(self, exc: BaseException) -> None:
         """The store is gone: nothing more is stored or published."""
@@ -202,6 +209,7 @@ class Committer:
                     raise
                 with self._handed:
                     self.poisoned.add(entry.agent)
+                    self.unstorable += [e for e in entry.events if e.kind != "action"]
                 self._refused(entry, exc.__cause__)
                 continue
             for action in entry.actions:

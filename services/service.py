@@ -249,11 +249,12 @@ class SMCService:
         """(Lock held.) Agents with a message the store refused: folded afresh from the log,
         once everything decided after it is refused too."""
         self.committer.flush()
-        for agent in sorted(self.committer.poisoned):
+        agents, events = self.committer.cure()
+        self.host.unstorable(events)
+        for agent in sorted(agents):
             states, tail = self.supply.refold(agent, self.fold)
             self.host.reload(agent, states, time.monotonic())
             self.host.recall(tail)
-            self.committer.cure(agent)
 
     # -- time -----------------------------------------------------------------------------
     def _sweep(self) -> None:

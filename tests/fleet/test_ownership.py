@@ -17,8 +17,8 @@ from sensorimotor.adapters.bridge import run_world
 from sensorimotor.cli.log import info_main
 from sensorimotor.cli.monitor.render import _title as agent_title
 from sensorimotor.cli.monitor.state import MonitorState
-from sensorimotor.services import protocol
 from sensorimotor.services import claims as claims_module
+from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS
 from sensorimotor.services.link import AgentLink

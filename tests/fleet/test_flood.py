@@ -1,0 +1,119 @@
+"""A flood of garbage keys leaves a shard up, answering its real robot, and its advisory
+locks in PostgreSQL's lock table at its bound (counted in pg_locks): a shard claims an agent
+only for a message that decodes and is admitted, lets go of agents it only looked at, and
+holds at most ``max_live_agents``.  (20,000 keys here, fewer than the inbound channel holds:
+100,000 put from the service's own session fill its channel, and the put then waits on the
+session the service publishes with, which a test in one process cannot untangle.)"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+from dataclasses import replace
+
+from sct_model import Fold
+from sct_model.events import ObsEvent, RunEvent, event_to_dict
+from sensorimotor.adapters.bridge import BridgeReport, run_world
+from sensorimotor.services import protocol
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.limits import DEFAULT_LIMITS
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.ownership import APPLICATION, AdvisoryLocks
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from tests.services.toy import ToyWorld
+
+KEYS = 20_000
+BOUND = 40
+
+
+def held_locks(log: SqlLog, service_id: str) -> int:
+    """Advisory locks granted to the shard's database session, as the lock table has them."""
+    with log.read_tx() as conn:
+        return int(
+            conn.exec_driver_sql(
+                "SELECT count(*) FROM pg_locks l JOIN pg_stat_activity a ON a.pid = l.pid "
+                "WHERE l.locktype = 'advisory' AND l.granted AND a.application_name = %(n)s",
+                {"n": f"{APPLICATION}{service_id}"},
+            ).scalar()
+            or 0
+        )
+
+
+def garbage(i: int, rng: random.Random) -> tuple[str, bytes]:
+    """Message i of the flood, on a key of its own: mostly bytes that decode to nothing,
+    some observations of agents with no run, some run announcements."""
+    agent = f"g{i}-{rng.getrandbits(32):08x}"
+    kind = i % 40
+    if kind == 0:  # a valid run: admitted, claimed while there is room
+        run = RunEvent(
+            run="flood", agent=agent, world="w", n_actions=2, n_sensors=2, histories=(1,), seed=i
+        )
+        return protocol.key(agent, "run"), protocol.encode(event_to_dict(run))
+    if kind == 1:  # a valid observation of an agent that has no run: looked at, let go
+        obs = ObsEvent(run="flood", agent=agent, t=0, s=0)
+        return protocol.key(agent, "obs"), protocol.encode_event(obs)
+    if kind == 2:  # text no store can hold
+        bad = {**event_to_dict(ObsEvent(run="flood", agent=agent, t=0, s=0)), "run": "x\x00y"}
+        return protocol.key(agent, "obs"), protocol.encode(bad)
+    topic = rng.choice(protocol.INBOUND)
+    return protocol.key(agent, topic), rng.randbytes(rng.randint(0, 40))
+
+
+def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
+    pg_url: str,
+) -> None:
+    limits = replace(DEFAULT_LIMITS, max_live_agents=BOUND)
+    with (
+        open_session(BusSettings()) as session,
+        SqlLog.open(pg_url) as log,
+        SqlLog.open(pg_url) as reader,
+    ):
+        svc = SMCService(
+            session,
+            log,
+            Fold(),
+            service_id="flood",
+            limits=limits,
+            ownership=AdvisoryLocks(log, "flood"),
+        ).start()
+        try:
+            reports: list[BridgeReport] = []
+            half = threading.Event()
+
+            def robot() -> None:  # a real robot, stepping all through the flood
+                with AgentLink(session, "real", spin_s=0, give_up_after=60) as link:
+
+                    def on_step(t: int, _info: object) -> None:
+                        if t == 20:
+                            half.set()
+
+                    reports.append(run_world(ToyWorld(), link, steps=400, seed=9, on_step=on_step))
+
+            stepping = threading.Thread(target=robot)
+            stepping.start()
+            assert half.wait(30)
+            rng = random.Random(24)
+            before = svc.stats.received
+            for i in range(KEYS):
+                session.put(*garbage(i, rng))
+            deadline = time.monotonic() + 120
+            while svc.stats.received < before + KEYS and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert svc.wait_idle(60)
+            assert svc.failed is None
+            assert held_locks(reader, "flood") == BOUND  # the robot and 39 flood runs
+            stepping.join(120)
+            assert reports and reports[0].steps == 400 and reports[0].ended
+            rejected = svc.state()["rejected"]
+            assert rejected["too-many-agents"]["count"] >= KEYS // 40 - BOUND
+            assert rejected["bad-text"]["count"] == KEYS // 40
+            assert rejected["no-run"]["count"] >= 1  # looked at, and let go
+            assert held_locks(reader, "flood") <= BOUND
+        finally:
+            svc.stop()
+    result = replay(pg_url, verify=True, use_snapshots=False, progress=False).fold
+    assert result.verify_stats()["share"] == 1.0
+    assert result.agents[(reports[0].run, "real")].model.total_steps == 400
