@@ -1,7 +1,8 @@
 """Rejected messages, counted by reason: what the service dropped and why, in bounded memory.
 
-A reason is a short fixed name (``too-large``, ``too-deep``, ``bad-shape``, ``limit``,
-``bad-event``, ``wrong-key``, ``no-run``, ``too-many-agents``, ``internal``, ``bad-query``),
+A reason is a short fixed name (``too-large``, ``too-deep``, ``bad-shape``, ``limit``, ``bad-text``,
+``bad-event``, ``wrong-key``, ``no-run``, ``too-many-agents``, ``unstorable``, ``park-failed``,
+``internal``, ``bad-query``),
 never the key or anything else the sender chooses, so a flood of distinct keys costs no memory
 here.  Each reason is logged once per key it comes on (for the first :data:`MAX_LOGGED` pairs
 of reason and key; after that once per reason), later ones are only counted; each keeps its
