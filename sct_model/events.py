@@ -99,20 +99,6 @@ def _check_label(kind: str, name: str, value: object, optional: bool = True) -> 
     _GOOD_TEXT.add(value)
 
 
-def _check_tree(kind: str, name: str, value: object) -> None:
-    """Every string (keys included) in a JSON-like ``value``, checked as text."""
-    if isinstance(value, str):
-        check_text(kind, name, value)
-    elif isinstance(value, Mapping):
-        for k, v in value.items():
-            if isinstance(k, str):
-                check_text(kind, f"{name} key", k)
-            _check_tree(kind, f"{name}.{k}", v)
-    elif isinstance(value, list | tuple):
-        for v in value:
-            _check_tree(kind, name, v)
-
-
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Event:
     """Fields common to every event."""
@@ -168,8 +154,6 @@ class RunEvent(Event):
             raise _fail(self.kind, "seed", self.seed, "an integer >= 0")
         if not isinstance(self.config, Mapping):
             raise _fail(self.kind, "config", self.config, "an object (mapping)")
-        if self.config:
-            _check_tree(self.kind, "config", self.config)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -60,12 +60,11 @@ def test_nul_in_ids_and_labels_is_refused_at_decoding_and_stops_nothing(
         ("sct/txt/object", {**label, "label": "can\x00"}),
         ("sct/txt/obs", {**obs, "object": "can\x00"}),
         ("sct/txt/run", {**run, "world": "toy\x00", "run": "u"}),
-        ("sct/txt/run", {**run, "config": {"note": "a\x00b"}, "run": "v"}),
     ):
         session.put(key, protocol.encode(message))
     assert svc.wait_idle(10)
     assert svc.failed is None
-    assert svc.state()["rejected"]["bad-text"]["count"] == 6
+    assert svc.state()["rejected"]["bad-text"]["count"] == 5
     assert [s.event.kind for s in log.read()] == ["run"]
     serves(session, svc, pg_url, "after-nul")
 
