@@ -145,6 +145,9 @@ class AgentHost:
         shard, an agent claimed only to look at it is let go unless it runs here now."""
         self.adopt(need, states, now)
         out = self.take(message, now)
+        if need.room is not None and need.room in self.held and need.room not in self.slots:
+            out.released.append(need.room)
+            self.let_go(need.room)
         if self.shard and need.run is None:
             if need.agent in self.slots:
                 self.stats.taken += 1
@@ -177,8 +180,7 @@ class AgentHost:
                 return None
             if isinstance(message, RunEvent):
                 check_run(message)  # admitted as far as it can be without the agent's state
-            self._make_room(agent, out)
-            return Need(agent)
+            return Need(agent, room=self._room(agent))
         away = self.away.get(agent)
         if away is None:
             return None
@@ -186,11 +188,12 @@ class AgentHost:
             return Need(agent, away[0])
         return None
 
-    def _make_room(self, agent: str, out: Outcome) -> None:
-        """(Shard.) Room for one more claim: the least recently heard of agent with no
-        running run is let go where the shard holds its bound."""
+    def _room(self, agent: str) -> str | None:
+        """(Shard.) Room for one more claim: where the shard holds its bound, the least
+        recently heard of agent with no running run, to let go of once the claim is granted
+        (so a claim that fails lets go of nothing); refused where every held agent runs."""
         if len(self.held) < self.limits.max_live_agents:
-            return
+            return None
         idle = next((a for a in self.held if a not in self.slots), None)
         if idle is None:
             raise Refused(
@@ -199,8 +202,7 @@ class AgentHost:
                 f"running runs; allowed: at most {self.limits.max_live_agents} (end a run, "
                 "or start another shard)",
             )
-        out.released.append(idle)
-        self.let_go(idle)
+        return idle
 
     def _run(self, event: RunEvent, now: float, out: Outcome) -> None:
         if (event.run, event.agent) in self.ended_away:

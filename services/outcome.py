@@ -29,6 +29,9 @@ class Need:
 
     agent: str
     run: str | None = None
+    room: str | None = None
+    """(A claim.) The agent to let go of once the claim is granted: the shard holds its
+    bound, and this is the least recently heard of agent with no running run."""
 
 
 @dataclass(slots=True)

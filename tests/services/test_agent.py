@@ -253,8 +253,9 @@ def test_a_shard_claims_only_admitted_runs_and_holds_at_most_its_bound() -> None
         keeper.take(run_event(agent), 1.0)
     keeper.take(EndEvent(run="r-a", agent="a"), 2.0)
     out = host.take(run_event("c"), 3.0)  # at the bound: the idle ended one makes room
-    assert out.released == ["a"] and out.needs == Need("c")
-    keeper.settle(host.take_with(out.needs, {}, run_event("c"), 3.0))
+    assert out.released == [] and out.needs == Need("c", room="a")  # once the claim is granted
+    out = host.take_with(out.needs, {}, run_event("c"), 3.0)
+    assert out.released == ["a"]
     assert list(host.held) == ["b", "c"]
     refused = host.take(run_event("d"), 4.0)  # both run: no room, no claim
     assert refused.refusal is not None and refused.refusal.reason == "too-many-agents"
