@@ -19,8 +19,9 @@ In process, with a sink that stores events (a log or a list)::
 
 The zenoh service (services/service.py) is the other shell: decode, take, commit, publish.
 Where the host lacks an agent's state (a parked agent; on a shard, an agent it does not
-hold) ``Outcome.needs`` says so and nothing is done: the caller fetches it, hands it over with
-:meth:`AgentHost.adopt` and takes the message again.  A shard claims an agent only for a
+hold) ``Outcome.needs`` says so and nothing is done: the caller fetches it and calls
+:meth:`AgentHost.take_with` (hand it over, take the message again).  An in-process caller
+that never parks (``parks=False``) and is no shard never gets a need.  A shard claims an agent only for a
 message that decodes and is admitted as far as the host can tell without its state, holds at
 most ``limits.max_live_agents`` agents, and lets go (``Outcome.released``) of those it only
 looked at, of parked ones and of idle ones with no running run.
