@@ -134,6 +134,7 @@ def _operate(
             steps=lambda: service.stats.actions,
             rejections=lambda: {r: v["count"] for r, v in service.rejections.as_dict().items()},
         )
+        service.committer.on_commit = metrics.observe_commit
         try:
             bound = held.enter_context(metrics.serve(port))
         except OSError as exc:

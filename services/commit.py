@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -90,6 +91,8 @@ class Committer:
         """The events the store refused (the host's own actions aside), for the host to
         refuse when they come again (:meth:`cure` empties it)."""
         self.failed: BaseException | None = None
+        self.on_commit: Callable[[float], None] | None = None
+        """Hears the seconds of each commit to the log (``sct serve --metrics``'s histogram)."""
         self._burst: list[Entry] = []
         self._handed = threading.Condition()
         self._queue: list[list[Entry]] = []
@@ -216,6 +219,7 @@ class Committer:
                 self._put(action)
 
     def _append(self, events: list[Event]) -> None:
+        began = time.perf_counter()
         try:
             receipt = self.recorder.append(events)
         except Exception as exc:  # nothing of it is stored
@@ -223,6 +227,8 @@ class Committer:
                 f"the log cannot store events ({len(events)} {events[0].kind} event(s) and "
                 f"after: {exc})"
             ) from exc
+        if self.on_commit is not None:
+            self.on_commit(time.perf_counter() - began)
         self._stored(receipt.stored, receipt.duplicates)
 
     def _log_bursts(self) -> None:

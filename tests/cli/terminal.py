@@ -8,8 +8,8 @@ import os
 import pty
 import re
 import select
-import signal
 import struct
+import subprocess
 import sys
 import termios
 import time
@@ -23,9 +23,13 @@ ANSI = re.compile(r"\x1b(\[[0-9;?]*[ -/]*[@-~]|[()][0-9A-Za-z]|[=>78])")
 class Terminal:
     """A child process on a pseudo-terminal of ``cols`` x ``rows``; what it wrote so far."""
 
-    pid: int
+    proc: subprocess.Popen[bytes]
     fd: int
     output: bytes = b""
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
 
     def read(self, timeout: float) -> bool:
         """Read what is there within ``timeout`` s; False at the end of the output."""
@@ -56,15 +60,15 @@ class Terminal:
         """The exit status, reading the output to its end; None if it did not end in time."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            pid, status = os.waitpid(self.pid, os.WNOHANG)
-            if pid:
+            code = self.proc.poll()
+            if code is not None:
                 while self.read(0.05):
                     pass
                 os.close(self.fd)
-                return os.waitstatus_to_exitcode(status)
+                return code
             self.read(0.1)
-        os.kill(self.pid, signal.SIGKILL)
-        os.waitpid(self.pid, 0)
+        self.proc.kill()
+        self.proc.wait()
         os.close(self.fd)
         return None
 
@@ -84,19 +88,27 @@ def terminal(
     environment = {**os.environ, "TERM": "xterm-256color", **(env or {})}
     environment.pop("COLUMNS", None)
     environment.pop("LINES", None)
-    pid, fd = pty.fork()
-    if pid == 0:  # the child: its stdin, stdout and stderr are the terminal
-        try:
-            fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
-            os.chdir(cwd)
-            os.execve(argv[0], argv, environment)
-        finally:
-            os._exit(127)
-    term = Terminal(pid, fd)
+    # Not pty.fork(): forking a process with threads (zenoh's, pytest-timeout's) and running
+    # Python in the child may deadlock it.  subprocess forks and execs in C, and setsid -c
+    # makes the terminal the child's controlling terminal, so Ctrl-C reaches it as at a shell.
+    fd, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
+    try:
+        proc = subprocess.Popen(
+            ["setsid", "-c", *argv],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            cwd=cwd,
+            env=environment,
+            close_fds=True,
+        )
+    finally:
+        os.close(slave)
+    term = Terminal(proc, fd)
     try:
         yield term
     finally:
-        with contextlib.suppress(ProcessLookupError, ChildProcessError):
-            if os.waitpid(pid, os.WNOHANG) == (0, 0):
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()

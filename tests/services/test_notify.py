@@ -127,7 +127,7 @@ def test_sct_serve_notifies_systemd_and_serves_metrics(
             assert values["sct_agents"] == 1
             assert values["sct_log_bytes"] > 0
             assert values["process_resident_memory_bytes"] > 0
-            assert "sct_commit_seconds_count" in values
+            assert values["sct_commit_seconds_count"] >= 1  # every step was committed, and timed
             assert "sct_archive_bytes" in values
             proc.send_signal(signal.SIGTERM)
             receive(sock, "STOPPING=1")
