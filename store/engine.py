@@ -160,7 +160,7 @@ def explain_open_error(url: URL, exc: BaseException) -> LogError:
                 f"the log {path} is locked ({message}): another program holds its write lock "
                 "for more than 10 s (another `sct serve` on the same file?)"
             )
-        if _disk_full(cause):
+        if _disk_full(cause) or "database or disk is full" in message:  # SQLITE_FULL's words
             return LogError(f"the log {path}: {message} (the disk is full: free some space)")
         if "disk I/O" in message:  # SQLITE_IOERR: a read or write the file system failed
             code = getattr(cause, "sqlite_errorname", "SQLITE_IOERR")

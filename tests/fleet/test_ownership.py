@@ -222,9 +222,14 @@ def test_a_run_whose_owner_and_robot_are_gone_is_ended_by_another_shard(
             assert b.stats.abandoned == 0
             a.stop()  # the owner goes, and the robot is gone too
             log_a.close()
-            wait_until(lambda: b.stats.abandoned, "b abandoned the orphaned run", every=0.05)
+            # the signal is the end in the log (b counts the run abandoned before its
+            # commit of the end returns)
+            wait_until(
+                lambda: replay(reader, progress=False).fold.agents[("orphan", "r1")].ended,
+                "b ended the orphaned run in the log",
+                every=0.05,
+            )
             assert b.stats.abandoned == 1
-            assert replay(reader, progress=False).fold.agents[("orphan", "r1")].ended
             assert owners(reader, ["r1"]) == {"r1": "b"}
         finally:
             b.stop()

@@ -24,7 +24,10 @@ from sct_model.events import (
 from sensorimotor.store.eventjson import encode_event
 
 ids = st.text("abcxyz_-.0123456789", min_size=1, max_size=12)
-labels = st.none() | st.text(min_size=1, max_size=12).filter(lambda s: s.strip() == s)
+# a label is printable text: no control characters (Cc) and no lone surrogates (Cs), which
+# the events refuse (every store must hold what is stored)
+printable = st.characters(blacklist_categories=("Cc", "Cs"))
+labels = st.none() | st.text(printable, min_size=1, max_size=12).filter(lambda s: s.strip() == s)
 small = st.integers(0, 2**40)
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
