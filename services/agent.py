@@ -158,6 +158,19 @@ class AgentHost:
                 self.let_go(need.agent)
         return out
 
+    def decide(self, agent: str) -> Outcome:
+        """The action for the observation of ``agent`` that waits for one (a paused agent's:
+        an in-process shell that asks for each action itself, services/inprocess.py); no
+        action where none waits."""
+        out = Outcome()
+        slot = self.slots.get(agent)
+        if slot is None:
+            return out.refuse("no-run", f"agent {agent!r} has no running run here")
+        st = self._position(slot)
+        if st.t >= 0 and not st.decided:
+            self._decide(slot, out)
+        return out
+
     def _take(self, message: Message, now: float, out: Outcome) -> None:
         if self.refused_by_store and repr(message) in self.refused_by_store:
             raise Refused("unstorable", f"{message!r} was refused by the store before")

@@ -1,11 +1,15 @@
-"""The agent in this process: a :class:`~services.driver.Brain` whose model is the fold of the
-events it writes to a sink (a log, or memory).
+"""The agent in this process: a :class:`~sensorimotor.services.driver.Brain` that is the
+service's own agent host (:class:`~sensorimotor.services.agent.AgentHost`), writing what it
+stores to a sink (a log, or memory).
 
-Every event is applied to a :class:`~sct_model.Fold` first and handed to ``emit`` only if the
-fold takes it, so what it writes always folds. Decisions come from
-:meth:`~sct_model.Fold.act`, as the service's: the agent's strategy within the action mask of
-the observation, with the generator of (run seed, episode, t), so ``sct replay --verify``
-recomputes them and ``sct replay`` folds the log into the very model that decided. Events go in
+Every event goes through :meth:`AgentHost.take <sensorimotor.services.agent.AgentHost.take>`,
+as on the bus, and only the events of its outcome reach ``emit``, so what it writes always
+folds and is admitted by the same rules as the service's. Decisions are the host's too (the
+agent's strategy within the action mask of the observation, with the generator of (run seed,
+episode, t)), so ``sct replay --verify`` recomputes them. The driver asks for an action after
+it has shown the step's events (so that an experiment's hook can place an object or change a
+phase in between): the host holds the agent paused, so an observation waits for its action
+until :meth:`InProcessBrain.decide` asks the host for it (``AgentHost.decide``). Events go in
 the order the service writes them: obs(t), action(t), reward(t), obs(t+1), ...
 """
 
@@ -24,7 +28,10 @@ from sct_model.events import (
     RewardEvent,
     RunEvent,
 )
-from sct_model.fold import AgentState
+from sct_model.fold import AgentState, FoldError
+from sensorimotor.services.agent import AgentHost, Message
+from sensorimotor.services.outcome import Outcome
+from sensorimotor.services.protocol import Control
 
 __all__ = ["Emit", "InProcessBrain"]
 
@@ -55,10 +62,10 @@ class InProcessBrain:
         if strategy is not None:
             run = replace(run, config={**run.config, "strategy": strategy.name})
         self.emit, self.flush = emit, flush
-        self.fold = Fold(belief=belief)
+        self.host = AgentHost(Fold(belief=belief))
         self.run_id, self.agent_id = run.run, run.agent
         self._strategy = strategy
-        self._start_fold(self.fold, run)
+        self._start(self.host, run)
         emit(run)
         self.state: AgentState = self.fold.state(run.run, run.agent)
         self.t = -1
@@ -70,38 +77,56 @@ class InProcessBrain:
         to ``emit``; a run that has ended is reopened in that fold, so a test after a run (the
         demo's recognition test) decides and learns as the run's agent would."""
         self = cls.__new__(cls)
-        self.emit, self.fold = emit, fold
-        self.flush = None
+        self.emit, self.flush = emit, None
         self.run_id, self.agent_id = run, agent
         self._strategy = None
         self.state = fold.state(run, agent)
         self.state.ended = False
+        self.host = AgentHost(fold)  # it holds every run of the fold that has not ended
+        self._pause()
         self.t = max(self.state.t, 0)
         return self
 
-    def _start_fold(self, fold: Fold, event: RunEvent) -> None:
-        """Apply the run event to ``fold``, with this agent's strategy object."""
+    @property
+    def fold(self) -> Fold:
+        return self.host.fold
+
+    def _start(self, host: AgentHost, event: RunEvent) -> None:
+        """Start the run in ``host`` (its outcome is not written: the caller writes ``event``
+        itself), with this agent's strategy object."""
         strategy = self._strategy
-        if strategy is not None and ":" in strategy.name:
-            # named with its settings (sct_model.baselines): the fold builds its own from the
-            # name, as a replay does (a learning strategy's table is the fold's, not shared)
-            fold.apply(event)
-            return
-        if strategy is not None and strategy.name not in STRATEGIES:
-            fold.apply(replace(event, config={**event.config, "strategy": "schema"}))
-        else:
-            fold.apply(event)
-        if strategy is not None:  # the very object given, with whatever settings it has
-            st = fold.state(event.run, event.agent)
+        started = event
+        if strategy is not None and ":" not in strategy.name and strategy.name not in STRATEGIES:
+            # a strategy an experiment brings along: the fold starts from the schema and takes
+            # the object (a strategy named with its settings, sct_model.baselines, the fold
+            # builds from the name, as a replay does)
+            started = replace(event, config={**event.config, "strategy": "schema"})
+        self._check(host.take(started, NOW))
+        if strategy is not None and ":" not in strategy.name:
+            st = host.fold.state(event.run, event.agent)  # the very object, with its settings
             st.strategy = strategy
             st.model.strategy = strategy
+        if host is getattr(self, "host", None):
+            self._pause()
+
+    def _pause(self) -> None:
+        """Hold the agent paused: an observation waits for :meth:`decide`."""
+        self._check(self.host.take(Control(self.agent_id, "pause"), NOW))
+
+    @staticmethod
+    def _check(out: Outcome) -> list[Event]:
+        """The events of an outcome; a refusal is the caller's mistake (an event out of
+        order), raised as the fold would."""
+        if out.refusal is not None:
+            raise FoldError(out.refusal.why)
+        return out.events
 
     @property
     def model(self) -> SMCModel:
         return self.state.model
 
-    def _take(self, event: Event) -> None:
-        if self.fold.apply(event):  # what the fold takes, and only that, is written
+    def _take(self, message: Message) -> None:
+        for event in self._check(self.host.take(message, NOW)):
             self.emit(event)
 
     # -- the Brain protocol ----------------------------------------------------------------
@@ -110,8 +135,12 @@ class InProcessBrain:
         self._take(obs)
 
     def decide(self) -> Decision:
-        action = self.fold.act(self.run_id, self.agent_id)
-        self.emit(action)
+        out = self.host.decide(self.agent_id)
+        if not out.actions:
+            raise FoldError(f"run {self.run_id!r}: no observation waits for an action")
+        action = out.actions[0]
+        for event in self._check(out):
+            self.emit(event)
         return Decision(action.a, action.mode)
 
     def reward(self, t: int, value: int) -> None:
@@ -151,7 +180,11 @@ class InProcessBrain:
             if event.run != self.run_id:
                 continue
             if isinstance(event, RunEvent):
-                self._start_fold(fold, event)
+                self._start(AgentHost(fold), event)
             else:
                 fold.apply(event)
         return float(fold.verify_stats()["share"])
+
+
+NOW = 0.0
+"""The host's clock in process: constant, for nothing here parks or is abandoned."""
