@@ -21,14 +21,13 @@ import time
 import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any
 
 from sensorimotor.cli.busargs import add_bus_arguments
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.labels import NUMBERS, Labels, labels_for
 from sensorimotor.cli.numbers import number_in
-from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings
+from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, Declarations
 
 if TYPE_CHECKING:  # the model, the wire protocol and rich are imported when it runs
     import zenoh
@@ -50,10 +49,11 @@ class Step:
     mode: str
 
 
-class Observer:
+class Observer(Declarations):
     """Knows the agent's last step and publishes the person's feedback for it."""
 
     def __init__(self, session: zenoh.Session, agent: str, *, ident: str | None = None) -> None:
+        super().__init__()
         self.session = session
         self.agent = agent
         self.id = ident or f"{agent}-{uuid.uuid4().hex[:6]}"
@@ -64,51 +64,28 @@ class Observer:
         """The action of each recent step (run, t) -> a, to name it in any feedback."""
         self._labelled_run: str | None = None
         self._changed = threading.Condition()
-        self._declared: list[Any] = []
         self._publisher: zenoh.Publisher | None = None
 
-    def __enter__(self) -> Observer:
+    def _open(self) -> None:
         import zenoh
 
         from sensorimotor.services import protocol
 
         s = self.session
-        try:
-            self._publisher = s.declare_publisher(
-                protocol.key(self.agent, "reward"),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
-            self._declared.append(
-                s.declare_subscriber(protocol.key(self.agent, "action"), self._on_action)
-            )
-            self._declared.append(
-                s.declare_subscriber(protocol.key(self.agent, "run"), self._on_run)
-            )
-            self._declared.append(
-                s.liveliness().declare_token(protocol.live_key("observer", self.id))
-            )
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
+        self._publisher = s.declare_publisher(
+            protocol.key(self.agent, "reward"),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        self._declared.append(self._publisher)
+        self._declared.append(
+            s.declare_subscriber(protocol.key(self.agent, "action"), self._on_action)
+        )
+        self._declared.append(s.declare_subscriber(protocol.key(self.agent, "run"), self._on_run))
+        self._declared.append(s.liveliness().declare_token(protocol.live_key("observer", self.id)))
 
     def close(self) -> None:
-        """Undeclare everything; safe to call twice."""
-        from sensorimotor.services.bus import undeclare_all
-
-        entities = [*reversed(self._declared)]
-        if self._publisher is not None:
-            entities.append(self._publisher)
-        undeclare_all(entities)
-        self._declared.clear()
+        """Undeclare everything, the publisher last; safe to call twice."""
+        super().close()
         self._publisher = None
 
     # -- receiving ------------------------------------------------------------------------

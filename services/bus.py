@@ -22,7 +22,8 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import Any, Self
 
 import zenoh
 
@@ -204,6 +205,43 @@ def undeclare_all(entities: Iterable[Any]) -> None:
     for entity in entities:
         with contextlib.suppress(Exception):
             entity.undeclare()
+
+
+class Declarations:
+    """A context manager that owns the zenoh entities it declares.
+
+    A subclass declares its subscribers, publishers and tokens in :meth:`_open`, appending
+    each to ``_declared``; leaving the ``with`` block, or a failure half-way through
+    :meth:`_open`, undeclares them, the last declared first.  A subclass with more to release
+    extends :meth:`close`, which must stay safe to call twice.
+    """
+
+    def __init__(self) -> None:
+        self._declared: list[Any] = []
+
+    def _open(self) -> None:
+        """Declare this object's entities, appending each to ``_declared``."""
+
+    def __enter__(self) -> Self:
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything, the last declared first; safe to call twice."""
+        undeclare_all(reversed(self._declared))
+        self._declared.clear()
 
 
 TABLES = ("bus",)

@@ -28,7 +28,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
-from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 import zenoh
@@ -36,7 +35,7 @@ import zenoh
 from sct_model.events import ObsEvent, RunEvent
 from sct_model.fold import Fold, FoldError
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import BusError, BusSettings, open_session, undeclare_all
+from sensorimotor.services.bus import BusError, BusSettings, Declarations, open_session
 from sensorimotor.store.eventjson import encode_event
 from sensorimotor.store.mcap import (
     DERIVED_SCHEMA,
@@ -180,50 +179,36 @@ def _json(schema: dict[str, Any]) -> bytes:
     return json.dumps(schema).encode()
 
 
-class FoxgloveServer:
+class FoxgloveServer(Declarations):
     """The foxglove-sdk WebSocket server on 127.0.0.1:``port`` (0: any free port) and a
     subscriber on ``sct/*/*`` of ``session`` feeding a :class:`FoxgloveBridge`."""
 
     def __init__(self, session: zenoh.Session, port: int = DEFAULT_PORT) -> None:
+        super().__init__()
         self.session = session
         self.requested_port = port
         self.bridge: FoxgloveBridge | None = None
         self._server: Any = None
-        self._declared: list[Any] = []
 
     @property
     def port(self) -> int:
         assert self._server is not None
         return int(self._server.port)
 
-    def __enter__(self) -> FoxgloveServer:
+    def _open(self) -> None:
         fg = import_foxglove()
         context = fg.Context()
-        try:
-            self._server = fg.start_server(
-                name="sct", host="127.0.0.1", port=self.requested_port, context=context
-            )
-            self.bridge = FoxgloveBridge(context)
-            self._declared.append(
-                self.session.declare_subscriber(protocol.key("*", "*"), self.bridge.on_sample)
-            )
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
+        self._server = fg.start_server(
+            name="sct", host="127.0.0.1", port=self.requested_port, context=context
+        )
+        self.bridge = FoxgloveBridge(context)
+        self._declared.append(
+            self.session.declare_subscriber(protocol.key("*", "*"), self.bridge.on_sample)
+        )
 
     def close(self) -> None:
         """Undeclare the subscriber, close the channels, stop the server; safe twice."""
-        undeclare_all(reversed(self._declared))
-        self._declared.clear()
+        super().close()
         if self.bridge is not None:
             self.bridge.close()
         if self._server is not None:

@@ -32,7 +32,6 @@ import queue
 import time
 import uuid
 from collections import deque
-from types import TracebackType
 from typing import Any
 
 import zenoh
@@ -43,7 +42,7 @@ from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState
 from sensorimotor.services import protocol
-from sensorimotor.services.bus import BusError, BusSettings, open_session, undeclare_all
+from sensorimotor.services.bus import BusError, BusSettings, Declarations, open_session
 
 BUFFER = 200_000
 """Samples held between two frames at most; older ones are dropped (and counted)."""
@@ -54,7 +53,7 @@ KEEP = 2_000
 INTERRUPTED = 130
 
 
-class LiveFeed:
+class LiveFeed(Declarations):
     """The monitor's subscriptions on ``session`` (see the module docstring)."""
 
     def __init__(
@@ -72,39 +71,19 @@ class LiveFeed:
         self.id = monitor_id or uuid.uuid4().hex[:8]
         self._samples: deque[tuple[str, bytes]] = deque(maxlen=buffer)
         self._other: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()
-        self._declared: list[Any] = []
+        super().__init__()
         self._next_query = 0.0
         self.dropped = 0
 
-    def __enter__(self) -> LiveFeed:
+    def _open(self) -> None:
         s = self.session
-        try:
-            self._declared.append(
-                s.liveliness().declare_token(protocol.live_key("monitor", self.id))
+        self._declared.append(s.liveliness().declare_token(protocol.live_key("monitor", self.id)))
+        self._declared.append(s.declare_subscriber(protocol.key("*", "*"), self._on_sample))
+        self._declared.append(
+            s.liveliness().declare_subscriber(
+                f"{protocol.ROOT}/live/**", self._on_liveliness, history=True
             )
-            self._declared.append(s.declare_subscriber(protocol.key("*", "*"), self._on_sample))
-            self._declared.append(
-                s.liveliness().declare_subscriber(
-                    f"{protocol.ROOT}/live/**", self._on_liveliness, history=True
-                )
-            )
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Undeclare everything; safe to call twice."""
-        undeclare_all(reversed(self._declared))
-        self._declared.clear()
+        )
 
     # -- zenoh's threads: append only ------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
