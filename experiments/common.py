@@ -31,7 +31,7 @@ import numpy as np
 
 from sct_model import BeliefConfig, SMCModel, Strategy
 from sct_model.events import Event
-from sensorimotor.services.driver import DrivenWorld, run_event
+from sensorimotor.services.driver import DrivenWorld, Hook, drive, run_event
 from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = [
@@ -41,6 +41,8 @@ __all__ = [
     "Frequencies",
     "Progress",
     "Results",
+    "begin_test",
+    "drive_test",
     "fmt",
     "make_agent",
     "paired_differences",
@@ -135,6 +137,39 @@ def sub_seed(seed: int, stream: int) -> int:
 def stream_rng(seed: int, stream: int) -> np.random.Generator:
     """The generator of stream ``stream`` of a run with ``seed``."""
     return np.random.default_rng([seed, stream])
+
+
+def begin_test(agent: InProcessBrain, seed: int, stream: int) -> np.random.Generator:
+    """Start the test phase of a recognition run: the agent is told no object any more;
+    the generator of the test's own stream ``stream`` (which object is put down when)."""
+    rng = stream_rng(seed, stream)
+    agent.set_object(None)
+    agent.phase("test")
+    return rng
+
+
+def drive_test(
+    world: DrivenWorld,
+    agent: InProcessBrain,
+    steps: int,
+    hook: Hook,
+    *,
+    seed: int,
+    stream: int,
+    label: str,
+) -> None:
+    """The test phase's episode: ``steps`` steps with object ``label`` put down first and the
+    truth kept out of the SMC sets (``hook`` swaps the objects and scores the belief)."""
+    drive(
+        world,
+        agent,
+        steps,
+        [hook],
+        seed=sub_seed(seed, stream),
+        options={"object": label},
+        label=None,  # the truth stays out of the SMC sets
+        raw=False,
+    )
 
 
 _T975 = (

@@ -44,15 +44,15 @@ from sensorimotor.experiments.common import (
     Experiment,
     Progress,
     Results,
+    begin_test,
+    drive_test,
     fmt,
     settings_dict,
     spread,
-    stream_rng,
-    sub_seed,
 )
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
-from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.driver import Hook, Step
 from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["Fig5Settings", "recognition_test", "run_fig5", "score_presentations"]
@@ -135,20 +135,17 @@ def recognition_test(
 ) -> list[dict[str, Any]]:
     """The test of the module docstring; per presentation its label and the belief per step
     (``belief[h]``: one dict per step, object -> belief)."""
-    rng = stream_rng(seed, TEST_STREAM)
-    agent.set_object(None)
-    agent.phase("test")
+    rng = begin_test(agent, seed, TEST_STREAM)
     label = str(classes[int(rng.integers(len(classes)))])
     test = _Presentations(agent, world, rng, label, classes, presentation_steps, progress)
-    drive(
+    drive_test(
         world,
         agent,
         presentations * presentation_steps,
-        [test],
-        seed=sub_seed(seed, TEST_STREAM),
-        options={"object": label},
-        label=None,  # the truth stays out of the SMC sets
-        raw=False,
+        test,
+        seed=seed,
+        stream=TEST_STREAM,
+        label=label,
     )
     return test.out
 

@@ -63,17 +63,17 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
+    begin_test,
+    drive_test,
     fmt,
     paired_differences,
     settings_dict,
     spread,
-    stream_rng,
-    sub_seed,
     with_belief,
 )
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
-from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.driver import Hook, Step
 from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["RecognitionSettings", "run_recognition"]
@@ -175,20 +175,17 @@ def _one_seed(
     train_pusher(settings.learn_steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
     classes = setup.classes
-    rng = stream_rng(seed, TEST_STREAM)
-    agent.set_object(None)
-    agent.phase("test")
+    rng = begin_test(agent, seed, TEST_STREAM)
     label = str(classes[int(rng.integers(len(classes)))])
     test = _Test(agent, world, tally, settings, label, classes, progress)
-    drive(
+    drive_test(
         world,
         agent,
         settings.presentations * settings.presentation_steps,
-        [test],
-        seed=sub_seed(seed, TEST_STREAM),
-        options={"object": label},
-        label=None,  # the truth stays out of the SMC sets
-        raw=False,
+        test,
+        seed=seed,
+        stream=TEST_STREAM,
+        label=label,
     )
     agent.end()
     out: dict[str, Any] = {}

@@ -54,13 +54,14 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
+    begin_test,
+    drive_test,
     fmt,
     make_agent,
     paired_differences,
     settings_dict,
     spread,
     stream_rng,
-    sub_seed,
     with_belief,
 )
 from sensorimotor.services.driver import Hook, Step, drive
@@ -221,20 +222,17 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
     swaps = _Swaps(world, freq, settings.block, seed)
     drive(world, agent, settings.learn_steps, [swaps], seed=seed, raw=False)
     progress(settings.learn_steps)
-    rng = stream_rng(seed, TEST_STREAM)
-    agent.set_object(None)
-    agent.phase("test")
+    rng = begin_test(agent, seed, TEST_STREAM)
     label = objects[int(rng.integers(len(objects)))]
     test = _Test(agent, world, freq, settings, rng, label, progress)
-    drive(
+    drive_test(
         world,
         agent,
         settings.presentations * settings.presentation_steps,
-        [test],
-        seed=sub_seed(seed, TEST_STREAM),
-        options={"object": label},
-        label=None,  # the truth stays out of the SMC sets
-        raw=False,
+        test,
+        seed=seed,
+        stream=TEST_STREAM,
+        label=label,
     )
     agent.end()
     model = agent.model
