@@ -39,6 +39,7 @@ __all__ = [
     "EventSink",
     "Experiment",
     "Frequencies",
+    "KeptEvents",
     "Progress",
     "Results",
     "begin_test",
@@ -107,6 +108,27 @@ class EventLog:
         if self.sink is not None and self._pending:
             self.sink(self._pending)
             self._pending = []
+
+
+class KeptEvents:
+    """One run's events, kept in ``log.events`` while it runs when ``verify`` is set (to
+    refold them and check its decisions) and dropped after, so a log holds one run at most.
+
+    Made before the run's agent: ``first`` is where the run's events start.
+    """
+
+    def __init__(self, log: EventLog, verify: bool) -> None:
+        self.log = log
+        self.verify = verify
+        self.first = len(log.events)
+        log.keep = verify
+
+    def verify_share(self, agent: InProcessBrain) -> float | None:
+        """The share of ``agent``'s decisions that a refold recomputes alike (None: not
+        verified); the run's events are dropped."""
+        share = agent.verify_share(self.log.events) if self.verify else None
+        del self.log.events[self.first :]
+        return share
 
 
 def make_agent(

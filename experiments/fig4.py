@@ -37,6 +37,7 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
+    KeptEvents,
     Progress,
     Results,
     fmt,
@@ -124,8 +125,7 @@ def _one_seed(
     log: EventLog, settings: Fig4Settings, seed: int, progress: Progress
 ) -> dict[str, Any]:
     world = make_world(PusherSetup())
-    first = len(log.events)
-    log.keep = settings.verify
+    kept = KeptEvents(log, settings.verify)
     agent = logged_pusher(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=settings.histories,
         config={"experiment": NAME},
@@ -135,8 +135,7 @@ def _one_seed(
     train_pusher(settings.steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
     agent.end()
-    verify = agent.verify_share(log.events) if settings.verify else None
-    del log.events[first:]
+    verify = kept.verify_share(agent)
     model = agent.model
     return {
         "seed": seed,

@@ -42,6 +42,7 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
+    KeptEvents,
     Progress,
     Results,
     begin_test,
@@ -204,8 +205,7 @@ def _one_seed(
 ) -> dict[str, Any]:
     setup = PusherSetup()
     world = make_world(setup)
-    first = len(log.events)
-    log.keep = settings.verify
+    kept = KeptEvents(log, settings.verify)
     agent = logged_pusher(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=settings.histories,
         config={"experiment": NAME},
@@ -230,8 +230,7 @@ def _one_seed(
         progress=progress,
     )
     agent.end()
-    verify = agent.verify_share(log.events) if settings.verify else None
-    del log.events[first:]
+    verify = kept.verify_share(agent)
     scores = score_presentations(test, settings.histories)
     return {
         "seed": seed,

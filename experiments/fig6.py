@@ -33,6 +33,7 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
+    KeptEvents,
     Progress,
     Results,
     fmt,
@@ -101,8 +102,7 @@ def _one_seed(
     log: EventLog, settings: Fig6Settings, seed: int, progress: Progress
 ) -> dict[str, Any]:
     world = make_world(PusherSetup())
-    first = len(log.events)
-    log.keep = settings.verify
+    kept = KeptEvents(log, settings.verify)
     agent = logged_pusher(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=settings.histories,
         config={"experiment": NAME},
@@ -114,8 +114,7 @@ def _one_seed(
     )
     step.finish()
     agent.end()
-    verify = agent.verify_share(log.events) if settings.verify else None
-    del log.events[first:]
+    verify = kept.verify_share(agent)
     model = agent.model
     labels = list(figures["correct_side"])
     series = _runs_by_class(figures["windows"], labels)

@@ -62,6 +62,7 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
+    KeptEvents,
     Progress,
     Results,
     fmt,
@@ -295,8 +296,7 @@ def _one_run(
     log: EventLog, settings: SensitivitySettings, cell: str, seed: int, progress: Progress
 ) -> dict[str, Any]:
     world = world_of(cell)
-    first = len(log.events)
-    log.keep = settings.verify
+    kept = KeptEvents(log, settings.verify)
     agent = logged_pusher(
         log, world, run=f"{NAME}-{cell}-s{seed}", seed=seed, histories=settings.histories,
         config={"experiment": NAME, "cell": cell, "parameters": parse_cell(cell)},
@@ -313,8 +313,7 @@ def _one_run(
     )  # fmt: skip
     step.finish()
     agent.end()
-    verify = agent.verify_share(log.events) if settings.verify else None
-    del log.events[first:]
+    verify = kept.verify_share(agent)
     model = agent.model
     return {
         "seed": seed,
