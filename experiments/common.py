@@ -42,8 +42,7 @@ __all__ = [
     "KeptEvents",
     "Progress",
     "Results",
-    "begin_test",
-    "drive_test",
+    "TestPhase",
     "fmt",
     "make_agent",
     "paired_differences",
@@ -161,37 +160,35 @@ def stream_rng(seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng([seed, stream])
 
 
-def begin_test(agent: InProcessBrain, seed: int, stream: int) -> np.random.Generator:
-    """Start the test phase of a recognition run: the agent is told no object any more;
-    the generator of the test's own stream ``stream`` (which object is put down when)."""
-    rng = stream_rng(seed, stream)
-    agent.set_object(None)
-    agent.phase("test")
-    return rng
+class TestPhase:
+    """The test phase of a recognition run, begun: the agent is told no object any more,
+    ``rng`` is the generator of the test's own stream ``stream`` (which object is put down
+    when) and ``label`` the object put down first, drawn from ``objects``."""
 
+    def __init__(
+        self, agent: InProcessBrain, seed: int, stream: int, objects: Sequence[str]
+    ) -> None:
+        self.agent = agent
+        self.seed = seed
+        self.stream = stream
+        self.rng = stream_rng(seed, stream)
+        agent.set_object(None)
+        agent.phase("test")
+        self.label = str(objects[int(self.rng.integers(len(objects)))])
 
-def drive_test(
-    world: DrivenWorld,
-    agent: InProcessBrain,
-    steps: int,
-    hook: Hook,
-    *,
-    seed: int,
-    stream: int,
-    label: str,
-) -> None:
-    """The test phase's episode: ``steps`` steps with object ``label`` put down first and the
-    truth kept out of the SMC sets (``hook`` swaps the objects and scores the belief)."""
-    drive(
-        world,
-        agent,
-        steps,
-        [hook],
-        seed=sub_seed(seed, stream),
-        options={"object": label},
-        label=None,  # the truth stays out of the SMC sets
-        raw=False,
-    )
+    def drive(self, world: DrivenWorld, steps: int, hook: Hook) -> None:
+        """The test's episode: ``steps`` steps with ``label`` put down first and the truth
+        kept out of the SMC sets (``hook`` swaps the objects and scores the belief)."""
+        drive(
+            world,
+            self.agent,
+            steps,
+            [hook],
+            seed=sub_seed(self.seed, self.stream),
+            options={"object": self.label},
+            label=None,  # the truth stays out of the SMC sets
+            raw=False,
+        )
 
 
 _T975 = (

@@ -45,8 +45,7 @@ from sensorimotor.experiments.common import (
     KeptEvents,
     Progress,
     Results,
-    begin_test,
-    drive_test,
+    TestPhase,
     fmt,
     settings_dict,
     spread,
@@ -136,18 +135,11 @@ def recognition_test(
 ) -> list[dict[str, Any]]:
     """The test of the module docstring; per presentation its label and the belief per step
     (``belief[h]``: one dict per step, object -> belief)."""
-    rng = begin_test(agent, seed, TEST_STREAM)
-    label = str(classes[int(rng.integers(len(classes)))])
-    test = _Presentations(agent, world, rng, label, classes, presentation_steps, progress)
-    drive_test(
-        world,
-        agent,
-        presentations * presentation_steps,
-        test,
-        seed=seed,
-        stream=TEST_STREAM,
-        label=label,
+    phase = TestPhase(agent, seed, TEST_STREAM, classes)
+    test = _Presentations(
+        agent, world, phase.rng, phase.label, classes, presentation_steps, progress
     )
+    phase.drive(world, presentations * presentation_steps, test)
     return test.out
 
 

@@ -63,8 +63,7 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
-    begin_test,
-    drive_test,
+    TestPhase,
     fmt,
     paired_differences,
     settings_dict,
@@ -175,18 +174,9 @@ def _one_seed(
     train_pusher(settings.learn_steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
     classes = setup.classes
-    rng = begin_test(agent, seed, TEST_STREAM)
-    label = str(classes[int(rng.integers(len(classes)))])
-    test = _Test(agent, world, tally, settings, label, classes, progress)
-    drive_test(
-        world,
-        agent,
-        settings.presentations * settings.presentation_steps,
-        test,
-        seed=seed,
-        stream=TEST_STREAM,
-        label=label,
-    )
+    phase = TestPhase(agent, seed, TEST_STREAM, classes)
+    test = _Test(agent, world, tally, settings, phase.label, classes, progress)
+    phase.drive(world, settings.presentations * settings.presentation_steps, test)
     agent.end()
     out: dict[str, Any] = {}
     for m in test.methods:

@@ -54,8 +54,7 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
-    begin_test,
-    drive_test,
+    TestPhase,
     fmt,
     make_agent,
     paired_differences,
@@ -222,18 +221,9 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
     swaps = _Swaps(world, freq, settings.block, seed)
     drive(world, agent, settings.learn_steps, [swaps], seed=seed, raw=False)
     progress(settings.learn_steps)
-    rng = begin_test(agent, seed, TEST_STREAM)
-    label = objects[int(rng.integers(len(objects)))]
-    test = _Test(agent, world, freq, settings, rng, label, progress)
-    drive_test(
-        world,
-        agent,
-        settings.presentations * settings.presentation_steps,
-        test,
-        seed=seed,
-        stream=TEST_STREAM,
-        label=label,
-    )
+    phase = TestPhase(agent, seed, TEST_STREAM, objects)
+    test = _Test(agent, world, freq, settings, phase.rng, phase.label, progress)
+    phase.drive(world, settings.presentations * settings.presentation_steps, test)
     agent.end()
     model = agent.model
     return {
