@@ -31,7 +31,7 @@ import numpy as np
 
 from sct_model import BeliefConfig, SMCModel, Strategy
 from sct_model.events import Event
-from sensorimotor.services.driver import DrivenWorld, run_event
+from sensorimotor.services.driver import DrivenWorld, Hook, drive, run_event
 from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = [
@@ -39,8 +39,10 @@ __all__ = [
     "EventSink",
     "Experiment",
     "Frequencies",
+    "KeptEvents",
     "Progress",
     "Results",
+    "TestPhase",
     "fmt",
     "make_agent",
     "paired_differences",
@@ -107,6 +109,27 @@ class EventLog:
             self._pending = []
 
 
+class KeptEvents:
+    """One run's events, kept in ``log.events`` while it runs when ``verify`` is set (to
+    refold them and check its decisions) and dropped after, so a log holds one run at most.
+
+    Made before the run's agent: ``first`` is where the run's events start.
+    """
+
+    def __init__(self, log: EventLog, verify: bool) -> None:
+        self.log = log
+        self.verify = verify
+        self.first = len(log.events)
+        log.keep = verify
+
+    def verify_share(self, agent: InProcessBrain) -> float | None:
+        """The share of ``agent``'s decisions that a refold recomputes alike (None: not
+        verified); the run's events are dropped."""
+        share = agent.verify_share(self.log.events) if self.verify else None
+        del self.log.events[self.first :]
+        return share
+
+
 def make_agent(
     log: EventLog,
     world: DrivenWorld,
@@ -135,6 +158,37 @@ def sub_seed(seed: int, stream: int) -> int:
 def stream_rng(seed: int, stream: int) -> np.random.Generator:
     """The generator of stream ``stream`` of a run with ``seed``."""
     return np.random.default_rng([seed, stream])
+
+
+class TestPhase:
+    """The test phase of a recognition run, begun: the agent is told no object any more,
+    ``rng`` is the generator of the test's own stream ``stream`` (which object is put down
+    when) and ``label`` the object put down first, drawn from ``objects``."""
+
+    def __init__(
+        self, agent: InProcessBrain, seed: int, stream: int, objects: Sequence[str]
+    ) -> None:
+        self.agent = agent
+        self.seed = seed
+        self.stream = stream
+        self.rng = stream_rng(seed, stream)
+        agent.set_object(None)
+        agent.phase("test")
+        self.label = str(objects[int(self.rng.integers(len(objects)))])
+
+    def drive(self, world: DrivenWorld, steps: int, hook: Hook) -> None:
+        """The test's episode: ``steps`` steps with ``label`` put down first and the truth
+        kept out of the SMC sets (``hook`` swaps the objects and scores the belief)."""
+        drive(
+            world,
+            self.agent,
+            steps,
+            [hook],
+            seed=sub_seed(self.seed, self.stream),
+            options={"object": self.label},
+            label=None,  # the truth stays out of the SMC sets
+            raw=False,
+        )
 
 
 _T975 = (

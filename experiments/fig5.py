@@ -42,17 +42,17 @@ from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
     Experiment,
+    KeptEvents,
     Progress,
     Results,
+    TestPhase,
     fmt,
     settings_dict,
     spread,
-    stream_rng,
-    sub_seed,
 )
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
-from sensorimotor.services.driver import Hook, Step, drive
+from sensorimotor.services.driver import Hook, Step
 from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["Fig5Settings", "recognition_test", "run_fig5", "score_presentations"]
@@ -135,21 +135,11 @@ def recognition_test(
 ) -> list[dict[str, Any]]:
     """The test of the module docstring; per presentation its label and the belief per step
     (``belief[h]``: one dict per step, object -> belief)."""
-    rng = stream_rng(seed, TEST_STREAM)
-    agent.set_object(None)
-    agent.phase("test")
-    label = str(classes[int(rng.integers(len(classes)))])
-    test = _Presentations(agent, world, rng, label, classes, presentation_steps, progress)
-    drive(
-        world,
-        agent,
-        presentations * presentation_steps,
-        [test],
-        seed=sub_seed(seed, TEST_STREAM),
-        options={"object": label},
-        label=None,  # the truth stays out of the SMC sets
-        raw=False,
+    phase = TestPhase(agent, seed, TEST_STREAM, classes)
+    test = _Presentations(
+        agent, world, phase.rng, phase.label, classes, presentation_steps, progress
     )
+    phase.drive(world, presentations * presentation_steps, test)
     return test.out
 
 
@@ -207,8 +197,7 @@ def _one_seed(
 ) -> dict[str, Any]:
     setup = PusherSetup()
     world = make_world(setup)
-    first = len(log.events)
-    log.keep = settings.verify
+    kept = KeptEvents(log, settings.verify)
     agent = logged_pusher(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=settings.histories,
         config={"experiment": NAME},
@@ -233,8 +222,7 @@ def _one_seed(
         progress=progress,
     )
     agent.end()
-    verify = agent.verify_share(log.events) if settings.verify else None
-    del log.events[first:]
+    verify = kept.verify_share(agent)
     scores = score_presentations(test, settings.histories)
     return {
         "seed": seed,

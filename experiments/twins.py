@@ -54,13 +54,13 @@ from sensorimotor.experiments.common import (
     Frequencies,
     Progress,
     Results,
+    TestPhase,
     fmt,
     make_agent,
     paired_differences,
     settings_dict,
     spread,
     stream_rng,
-    sub_seed,
     with_belief,
 )
 from sensorimotor.services.driver import Hook, Step, drive
@@ -221,21 +221,9 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
     swaps = _Swaps(world, freq, settings.block, seed)
     drive(world, agent, settings.learn_steps, [swaps], seed=seed, raw=False)
     progress(settings.learn_steps)
-    rng = stream_rng(seed, TEST_STREAM)
-    agent.set_object(None)
-    agent.phase("test")
-    label = objects[int(rng.integers(len(objects)))]
-    test = _Test(agent, world, freq, settings, rng, label, progress)
-    drive(
-        world,
-        agent,
-        settings.presentations * settings.presentation_steps,
-        [test],
-        seed=sub_seed(seed, TEST_STREAM),
-        options={"object": label},
-        label=None,  # the truth stays out of the SMC sets
-        raw=False,
-    )
+    phase = TestPhase(agent, seed, TEST_STREAM, objects)
+    test = _Test(agent, world, freq, settings, phase.rng, phase.label, progress)
+    phase.drive(world, settings.presentations * settings.presentation_steps, test)
     agent.end()
     model = agent.model
     return {
