@@ -112,20 +112,26 @@ RUN_LINE = (
 CASES = [
     Case(
         "serve: missing folder",
-        lambda d: ["serve", "--db", str(d / "no" / "x.db")],
+        lambda d: ["serve", "--db", str(d / "no" / "x.db"), "--listen", "tcp/127.0.0.1:0"],
         2,
         r"folder .*no does not exist",
         lambda d: not (d / "no").exists(),
     ),
     Case(
         "serve: read-only log",
-        lambda d: ["serve", "--db", str(unwritable(good_log(d / "ro.db")))],
+        lambda d: [
+            "serve",
+            "--db",
+            str(unwritable(good_log(d / "ro.db"))),
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ],
         2,
         r"is read-only .* the service needs to write it",
     ),
     Case(
         "serve: unwritable folder",
-        lambda d: ["serve", "--db", str(unwritable(d) / "new.db")],
+        lambda d: ["serve", "--db", str(unwritable(d) / "new.db"), "--listen", "tcp/127.0.0.1:0"],
         2,
         r"folder .* writable",
     ),
@@ -509,7 +515,7 @@ def test_a_log_locked_by_another_writer_is_named_as_such(
     holder = sqlite3.connect(db, isolation_level=None)
     try:
         holder.execute("BEGIN IMMEDIATE")
-        code = main(["serve", "--db", str(db)])
+        code = main(["serve", "--db", str(db), "--listen", "tcp/127.0.0.1:0"])
     finally:
         holder.execute("ROLLBACK")
         holder.close()
