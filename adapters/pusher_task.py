@@ -40,7 +40,7 @@ the decision schema (II-C) never favour turning round, while a tilted box pushed
 "uneven" like a can often enough (in runs) to keep a positive reward probability on pushing on
 in the can's contexts. Rewarding the move itself makes turning round rewarded (200 of 200 for
 the can, 99 % for the box), and the agent sorts: 98.4 % of the pushes in the exploitation phase
-go to the correct side (ten seeds, 60,000 steps; see :mod:`experiments.training`).
+go to the correct side (ten seeds, 60,000 steps; see :mod:`sensorimotor.experiments.training`).
 """
 
 from __future__ import annotations

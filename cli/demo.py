@@ -278,7 +278,7 @@ class _progress:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``sct demo`` (its flags: :mod:`cli.demoflags`)."""
+    """``sct demo`` (its flags: :mod:`sensorimotor.cli.demoflags`)."""
     ready_to_write(args.db)
     main(args.steps, args.seed, args.db)
     return 0

@@ -4,7 +4,7 @@ In process (the default) the SMC model learns in the world as in ``sct experimen
 :func:`experiments.training.train_pusher` (the same seeding: the same seed gives the same run);
 with ``--live`` the world is an adapter on the bus, driven by the actions of a running
 ``sct serve``, like ``sct sim``. Either way the steps in the ``--window`` ranges (every
-``--every``-th of them) are drawn (:mod:`adapters.sim.draw`) and written as one GIF.
+``--every``-th of them) are drawn (:mod:`sensorimotor.adapters.sim.draw`) and written as one GIF.
 """
 
 from __future__ import annotations

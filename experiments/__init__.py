@@ -39,7 +39,7 @@ NAMES: tuple[str, ...] = (
 
 
 def experiment(name: str) -> Any:
-    """The :class:`~experiments.common.Experiment` called ``name``."""
+    """The :class:`~sensorimotor.experiments.common.Experiment` called ``name``."""
     if name not in NAMES:
         raise ValueError(f"unknown experiment {name!r}; allowed: {', '.join(NAMES)}")
     return importlib.import_module(f"{__name__}.{name}").EXPERIMENT

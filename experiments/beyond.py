@@ -2,11 +2,11 @@
 and an exploration strategy that need not try everything first.
 
 Every condition is ``len(seeds)`` runs of the pusher for ``steps`` steps, each followed by the
-recognition test of :mod:`experiments.fig5` (``presentations`` presentations of
+recognition test of :mod:`sensorimotor.experiments.fig5` (``presentations`` presentations of
 10 steps, every class of the run). A condition is a strategy (``schema``: the decision schema
 of Fig. 2; ``count``: :class:`sct_model.exploration.CountBasedExploration`), a number of object
-classes (the first k of :data:`~experiments.pusher.CLASS_ORDER`, sides alternating,
-see :mod:`experiments.pusher`), history lengths, placement jitter and slip scale.
+classes (the first k of :data:`~sensorimotor.experiments.pusher.CLASS_ORDER`, sides alternating,
+see :mod:`sensorimotor.experiments.pusher`), history lengths, placement jitter and slip scale.
 The studies:
 
 * ``sorting``: every strategy x ``classes`` (2..5), histories 1-3, the default world.

@@ -1,7 +1,7 @@
 """Fig. 6: operant conditioning of the pusher (Maye & Engel, ICRA 2011, section III-B-3).
 
 One run per seed (the paper's can and box, the decision schema of Fig. 2, histories 1-3,
-``steps`` steps) through :func:`~experiments.training.train_pusher`, every step logged.
+``steps`` steps) through :func:`~sensorimotor.experiments.training.train_pusher`, every step logged.
 
 * **Fig. 6** (``figure.runs``): per class and window of ``window`` steps, the most rewards in
   a row with that class in front ("maximum number of consecutive episodes of pushing the

@@ -11,7 +11,7 @@ loss after a change of direction (``reversal_loss_cm``); the mean loss stays at 
 drive without slip, 1 the default world.
 
 **Pushes and mastery.** :class:`PushTally` (an ``on_step`` of
-:func:`~experiments.training.train_pusher`) lists every push of a class with a rule as
+:func:`~sensorimotor.experiments.training.train_pusher`) lists every push of a class with a rule as
 (step, label, side, correct). :func:`mastery_step` is the first step at which ``share`` of the
 last ``window`` pushes went to the correct side: the steps-to-mastery of the sorting task,
 measured on what the robot did, whatever its strategy calls its decisions.

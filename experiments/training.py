@@ -33,8 +33,8 @@ Seeding: the world is reset with ``seed``; decisions come from ``Fold.act`` with
 decisions here, in ``sct experiment`` and under ``sct sim pusher``. The same seed gives the
 same figures.
 
-The loop is :func:`services.driver.drive`; the agent an
-:class:`~services.inprocess.InProcessBrain`: by default one whose events stay in memory
+The loop is :func:`sensorimotor.services.driver.drive`; the agent an
+:class:`~sensorimotor.services.inprocess.InProcessBrain`: by default one whose events stay in memory
 (nothing kept); the experiments of :mod:`experiments` pass one that writes its events to their
 log. ``on_step`` sees every step (:class:`StepRecord`) for figures of one's own.
 
@@ -58,7 +58,7 @@ since: the same settings give other draws now, so take them as what they were, n
 * The earlier push-only reward (``PusherObserver(moving_needs_push=True, needs_sight=False)``),
   seeds 0-4: 72 ± 13 % in the exploitation phase, 68 ± 12 % in steps 50,000-60,000; seeds 0
   and 1 run on sort 48 % and 61 % in steps 110,000-120,000, pushing nearly everything left
-  (:mod:`adapters.sim.observer` says why).
+  (:mod:`sensorimotor.adapters.sim.observer` says why).
 * ``PusherWorld(raise_arms=True)``, seeds 0-4: 97.0 ± 0.5 %, 61 ± 2 pushes per 1000 steps.
 * ``PusherGeometry(push_distance_cm=20.0)``, seeds 0-4: 99.5 ± 0.1 %, 72 ± 13 pushes per 1000
   steps (a longer push leaves more time to notice a wrong start after a new object).
@@ -90,7 +90,7 @@ __all__ = [
 Figures = dict[str, Any]
 
 StepRecord = Step
-"""One step of the training loop, for ``on_step`` (:class:`services.driver.Step`)."""
+"""One step of the training loop, for ``on_step`` (:class:`sensorimotor.services.driver.Step`)."""
 
 
 def correct_sides(world: PusherWorld) -> dict[str, str]:

@@ -32,7 +32,7 @@ start and is left out. Per seed, then a t interval over seeds. ``paired``: ``bel
 each ``smc`` h, seed by seed, per measure (mark, among all or within the pair), and less the
 best single h on that measure (``best``: the h with the best mean, chosen after the fact,
 which favours the single h; ``against`` names it), the 95 % t interval over seeds
-(:func:`~experiments.common.paired_differences`).
+(:func:`~sensorimotor.experiments.common.paired_differences`).
 """
 
 from __future__ import annotations

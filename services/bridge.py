@@ -51,7 +51,7 @@ class BridgeReport(RunReport):
 
 
 class BusBrain:
-    """The service's agent over ``link``: a brain for :func:`~services.driver.drive`.
+    """The service's agent over ``link``: a brain for :func:`~sensorimotor.services.driver.drive`.
 
     A context manager: entering waits for the service and starts run ``run`` (or, with
     ``resume``, continues it where the service has it: :attr:`continued_from`); leaving ends
@@ -138,7 +138,7 @@ def run_world(
 
     ``run``: the run id (a new one if None; a given one continues that run where the service
     has it, see the module docstring). ``on_step`` is called with the steps done and the
-    step's info after every step; ``hooks`` go to :func:`~services.driver.drive`."""
+    step's info after every step; ``hooks`` go to :func:`~sensorimotor.services.driver.drive`."""
     run_id = run or f"{world.name}-{uuid.uuid4().hex[:8]}"
     event = run_event(
         world, run=run_id, agent=link.agent, seed=seed, histories=histories, config=config

@@ -45,7 +45,7 @@ was logged, or decides the step that was not.
 
 On SQLite only one service may serve a file: :class:`FileLock` holds an exclusive ``flock``
 on ``<log>-service`` beside it for the service's lifetime (the kernel drops it when the
-process dies); a second service gets a clear :class:`~store.errors.LogError`.
+process dies); a second service gets a clear :class:`~sensorimotor.store.errors.LogError`.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ writes derived messages only for the observations inside the slice.
 
 docs/foxglove-layout.json plots these channels; ``sct monitor --foxglove`` serves the same
 channels live (:class:`DerivedMessages` builds the derived messages of both). The file is
-written by :class:`~store.mcapwriter.ChunkWriter` (docs/performance.md, "Export").
+written by :class:`~sensorimotor.store.mcapwriter.ChunkWriter` (docs/performance.md, "Export").
 """
 
 from __future__ import annotations

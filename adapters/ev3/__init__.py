@@ -8,13 +8,13 @@ commands (``ev3-dc``, the optional extra ``sensorimotor[ev3]``):
 * :mod:`adapters.ev3.transport`: the frames, over USB, Bluetooth, WiFi or TCP (the only module
   that imports ``ev3_dc``, and only its public API);
 * :mod:`adapters.ev3.robot`: :class:`~adapters.ev3.robot.EV3PusherWorld`, the ``World`` (the
-  task itself, actions, arm states, mask and rules, is :mod:`adapters.pusher_task`);
-* :mod:`adapters.ev3.check`: the first-contact check of ``sct ev3 check``;
-* :mod:`adapters.ev3.trace`: brick traces, recorded and replayed;
+  task itself, actions, arm states, mask and rules, is :mod:`sensorimotor.adapters.pusher_task`);
+* :mod:`sensorimotor.adapters.ev3.check`: the first-contact check of ``sct ev3 check``;
+* :mod:`sensorimotor.adapters.ev3.trace`: brick traces, recorded and replayed;
 * :mod:`adapters.ev3.fake`: a fake brick on 127.0.0.1 (WiFi handshake and direct commands),
   whose motors and sensor are the simulated pusher's physics (:mod:`adapters.ev3.physics`,
   :mod:`adapters.ev3.vm`, :mod:`adapters.ev3.bytecodes`), and one that answers from a trace;
-  :mod:`adapters.ev3.synthetic` records the trace shipped with the package from it.
+  :mod:`sensorimotor.adapters.ev3.synthetic` records the trace shipped with the package from it.
 
 The adapter's modules never import the simulator; only the fake brick does.
 

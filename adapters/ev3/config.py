@@ -154,7 +154,7 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class ClassifierConfig:
-    """``[classifier]``: footnote 1's thresholds (see :mod:`adapters.profile`)."""
+    """``[classifier]``: footnote 1's thresholds (see :mod:`sensorimotor.adapters.profile`)."""
 
     variance_threshold: float = 0.2
     """cm²: a profile whose variance is larger is an uneven surface."""

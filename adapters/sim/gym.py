@@ -126,7 +126,7 @@ class SimEnv(gymnasium.Env[np.int64, np.int64]):
 
 
 class PusherEnv(SimEnv):
-    """The pusher robot of section III-B (:class:`~adapters.sim.pusher.PusherWorld`);
+    """The pusher robot of section III-B (:class:`~sensorimotor.adapters.sim.pusher.PusherWorld`);
     keyword arguments other than ``render_mode`` go to the world."""
 
     def __init__(self, render_mode: str | None = None, **world: Any) -> None:

@@ -2,13 +2,13 @@
 
 A top-down 2-D pymunk space in centimetres: the robot runs along the x axis (a line in front of
 the table), facing +y; its right is +x. It has two arms that can be raised or lowered beside the
-object, and an ultrasound sensor on its axis looking ahead (:mod:`adapters.sim.sonar`).
+object, and an ultrasound sensor on its axis looking ahead (:mod:`sensorimotor.adapters.sim.sonar`).
 
 * 8 actions, in the paper's order: little/hard left, little/hard right (locomotion), left arm
   up/down, right arm up/down. 4 arm states: both up, left down, right down, both down. Raising
   an arm that is up or lowering one that is down is impossible: ``info["action_mask"]`` marks
   it, and ``step`` treats it as a no-op (the robot stands still, no feedback). The task
-  (actions, arm states, mask, the observer's rules) is :mod:`adapters.pusher_task`.
+  (actions, arm states, mask, the observer's rules) is :mod:`sensorimotor.adapters.pusher_task`.
 * During every action the sensor samples a distance profile (``SonarConfig.n_samples`` ray casts
   against the object's real outline, spread over the action's physics steps; the robot stands
   still during arm actions), classified by :func:`adapters.profile.classify_profile` into the
@@ -20,7 +20,7 @@ object, and an ultrasound sensor on its axis looking ahead (:mod:`adapters.sim.s
   arm onto the object is blocked (the arm stays up) and penalized. An object pushed
   ``push_distance_cm`` away from where it was put down is taken away and the simulated
   experimenter puts a new one, of a random class, in front of the robot.
-* The simulated observer (:mod:`adapters.pusher_task`) gives the feedback (III-B-3): it
+* The simulated observer (:mod:`sensorimotor.adapters.pusher_task`) gives the feedback (III-B-3): it
   rewards lowering the correct arm and moving the correct way with it lowered while the object
   is in sight (the robot is "exploring" it), from the robot's state and action alone, as the
   paper's control program did. The observer's module docstring says why a reward for measured
@@ -84,7 +84,7 @@ class PusherWorld:
     """The pusher of section III-B: 8 actions, 5 profile classes, objects pushed by contact.
 
     Parameters: ``classes`` (object classes the experimenter draws from, labels of
-    :data:`adapters.sim.objects.OBJECT_CATALOGUE`; default the paper's can and box),
+    :data:`sensorimotor.adapters.sim.objects.OBJECT_CATALOGUE`; default the paper's can and box),
     ``observer`` (:class:`PusherObserver`, the reward rules), ``slip`` (:class:`SlipConfig`),
     ``sonar`` (:class:`SonarConfig`), ``geometry`` (:class:`PusherGeometry`), ``objects``
     (:class:`~adapters.sim.objects.ObjectSpec` by label, replacing the catalogue's entry of

@@ -4,7 +4,7 @@ Modules: :mod:`cli.monitor.state` (the pure :class:`MonitorState`), :mod:`cli.mo
 (rich renderables from it, laid out for the terminal's size), :mod:`cli.monitor.lines` (lines
 built to a width, parts folded into a height), :mod:`cli.monitor.live` (the zenoh side),
 :mod:`cli.monitor.replay` (``--log DB``), :mod:`cli.monitor.labels` (the paper's words for
-actions and sensor values), :mod:`cli.monitor.keys` (single keys from a terminal).
+actions and sensor values), :mod:`sensorimotor.cli.monitor.keys` (single keys from a terminal).
 docs/monitor.md describes the panels.
 """
 

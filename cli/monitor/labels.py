@@ -1,7 +1,7 @@
 """The paper's words for actions and sensor values, from the world named in the run event.
 
 A run event names its world (``pusher``, ``arena``, ...).  The simulated worlds carry their
-labels (:data:`adapters.sim.pusher.PUSHER_ACTIONS` with footnote 1's
+labels (:data:`sensorimotor.adapters.sim.pusher.PUSHER_ACTIONS` with footnote 1's
 :data:`adapters.profile.PROFILE_LABELS`; the arena's turns and distance bins).  A run whose
 ``config`` has ``action_labels`` / ``sensor_labels`` lists (a log brought in from another
 robot) uses those.  Anything else, or labels whose number does not match ``n_actions`` /

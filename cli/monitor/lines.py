@@ -1,6 +1,6 @@
 """Lines of text built to a width, and how parts of a panel fold into a height.
 
-The pieces the dashboard (:mod:`cli.monitor.render`) is made of: every line here is a
+The pieces the dashboard (:mod:`sensorimotor.cli.monitor.render`) is made of: every line here is a
 :class:`rich.text.Text` of at most the width it is built for (cut with an ellipsis, never
 wrapped), tables drop or narrow their columns to fit, and :func:`fit` folds the parts of a
 panel into the rows there are, the least needed first.  No state, no I/O.

@@ -1,4 +1,4 @@
-"""Rich renderables of a :class:`~cli.monitor.state.MonitorState`: no I/O, no clock.
+"""Rich renderables of a :class:`~sensorimotor.cli.monitor.state.MonitorState`: no I/O, no clock.
 
 :func:`dashboard` is the whole screen: a header, the health panel (services, adapters,
 observers and monitors by their liveliness tokens; the service's log size and counters; the

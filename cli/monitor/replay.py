@@ -4,7 +4,7 @@ Like ``ros2 bag play``: the events are played in ``seq`` order at the pace they 
 (each event carries the wall-clock time of its commit, the log's ``at`` column), ``rate``
 times as fast (``--rate 10``: ten times, ``0.5``: half), from ``start_offset`` recorded seconds
 after the first event, optionally in a ``loop``, and only the events of one run, agent or
-kinds (:class:`~cli.eventfilter.EventFilter`).  They are fed to a
+kinds (:class:`~sensorimotor.cli.eventfilter.EventFilter`).  They are fed to a
 :class:`~cli.monitor.state.MonitorState` as if they came off the bus, and folded into a fresh
 :class:`~sct_model.fold.Fold` (the service's default settings) whose summaries stand in for
 the service's state replies, about once a second.  The kind filter chooses what the screen
