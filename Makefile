@@ -34,7 +34,7 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 unit: $(STAMP)
-	$(PY) -m pytest -q -n auto
+	$(PY) -m pytest -q -n auto --durations=15
 
 test: lint typecheck unit
 
@@ -58,7 +58,7 @@ test-latest:
 	.venv-latest/bin/ruff check $(SOURCES)
 	.venv-latest/bin/ruff format --check $(SOURCES)
 	.venv-latest/bin/mypy
-	.venv-latest/bin/python -m pytest -q
+	.venv-latest/bin/python -m pytest -q -n auto
 
 # make test on each supported Python, one venv each: pyenv's newest 3.X where pyenv is there
 # (its shims refuse a version that is not selected), else python3.X from PATH.
