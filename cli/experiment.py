@@ -330,13 +330,13 @@ def register_top(
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from sensorimotor.experiments import NAMES, experiment
+    from sensorimotor.cli.names import EXPERIMENTS
 
     p = register_top(sub)
     names = p.add_subparsers(dest="experiment_name", metavar="NAME", required=True)
-    for name in NAMES:
-        exp = experiment(name)
-        q = names.add_parser(name, help=exp.summary, description=_doc(exp))
+    chosen = _chosen(sys.argv[1:])
+    for name, summary in EXPERIMENTS.items():
+        q = names.add_parser(name, help=summary)
         q.add_argument("--out", required=True, metavar="DIR", help="folder for the log, JSON, PNGs")
         q.add_argument("--quick", action="store_true", help="start from the small preset")
         q.add_argument("--replot", action="store_true", help="only redraw the figures of DIR")
@@ -346,8 +346,31 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             action="store_true",
             help="replace the log, JSON and figures of an earlier run in DIR",
         )
-        _add_settings(q, exp.settings)
+        if chosen in (name, None):
+            # the settings flags (they import the experiment, the model): only for the one
+            # the command line names, or all where it names none that parsing can see
+            from sensorimotor.experiments import experiment
+
+            exp = experiment(name)
+            q.description = _doc(exp)
+            _add_settings(q, exp.settings)
         q.set_defaults(func=_run_with_argv(q))
+
+
+def _chosen(argv: list[str]) -> str | None:
+    """The experiment a command line names (``sct experiment NAME ...``, or a completion's
+    line), "" where it names none (``sct experiment --help``: no settings needed), None where
+    it is not ``sct experiment`` at all (a caller building the whole parser)."""
+    import os
+
+    line = os.environ.get("COMP_LINE")
+    words = line.split()[1:] if line is not None and "_ARGCOMPLETE" in os.environ else argv
+    if "experiment" not in words:
+        return None
+    after = words[words.index("experiment") + 1 :]
+    from sensorimotor.cli.names import EXPERIMENTS
+
+    return next((w for w in after if w in EXPERIMENTS), "")
 
 
 def _doc(exp: Any) -> str | None:

@@ -22,3 +22,20 @@ STRATEGY_NAMES = (
 """The action-selection strategies, sorted."""
 SIM_WORLD_NAMES = ("arena", "pusher")
 """The simulated worlds, sorted."""
+EXPERIMENTS = {
+    "fig3": "the arena: SMC panels, object-specific SMCs, following",
+    "fig4": "the pusher: p_o^1 panels of can and box by arm state",
+    "fig5": "recognition: belief per object after swaps",
+    "fig6": "operant conditioning: consecutive pushes, exploration",
+    "beyond": "beyond the paper: accuracy, robustness, scaling",
+    "baselines": "behaviour baselines: random, Q-learning, SARSA, UCB against the schema and count",
+    "recognition": (
+        "recognition baselines: the reading alone, p(s'|a), SMCs per h, the mixture over h"
+    ),
+    "twins": "a world where only the contingencies name the object",
+    "nullmodel": "a null model for Fig. 3c: block-permuted labels",
+    "prediction": "held-out log-loss per h and a mixture",
+    "sensitivity": "Fig. 6's can/box ratio under other exploitation criteria and world parameters",
+}
+"""Each experiment's one-line summary (``experiments.NAMES`` in order and each ``EXPERIMENT``'s
+``summary``), for ``sct experiment --help`` without the experiments' settings."""

@@ -88,9 +88,12 @@ def test_the_names_help_offers_are_the_registries() -> None:
     from sct_model.selection import STRATEGIES
     from sensorimotor.adapters.sim import SIM_WORLDS
     from sensorimotor.cli import names, runargs, serve
+    from sensorimotor.experiments import NAMES, experiment
     from sensorimotor.services import link, ownership, service
 
     assert names.EVENT_KINDS == KINDS
+    assert tuple(names.EXPERIMENTS) == NAMES
+    assert all(names.EXPERIMENTS[n] == experiment(n).summary for n in NAMES)
     assert tuple(sorted(STRATEGIES)) == names.STRATEGY_NAMES
     assert tuple(sorted(SIM_WORLDS)) == names.SIM_WORLD_NAMES
     assert serve.SPIN_S == service.SPIN_S
