@@ -12,9 +12,9 @@ recorded during one movement is classified into one of 5 values (the paper's 1..
 ====  =================  ====================================================================
 
 Units. The variance threshold is in the square of the profile's unit. The simulated pusher
-(:mod:`adapters.sim.pusher`) reports **centimetres** (as the LEGO ultrasound sensors do; an
-EV3 adapter should pass centimetres too), so the default threshold is 0.2 cm²: a flat face seen
-square-on reads even; a profile that ramps evenly over ten samples reads uneven once its range
+(:mod:`sensorimotor.adapters.sim.pusher`) reports **centimetres** (as the LEGO ultrasound sensors
+do; an EV3 adapter should pass centimetres too), so the default threshold is 0.2 cm²: a flat face
+seen square-on reads even; a profile that ramps evenly over ten samples reads uneven once its range
 is more than about 1.4 cm (the variance of such a ramp is about range² / 10).
 
 Missing samples. ``None``, ``math.inf`` and NaN all mean "no echo". The rules, in order:

@@ -1,12 +1,13 @@
 """The pusher task (Maye & Engel, ICRA 2011, III-B), shared by the simulator and the EV3 robot.
 
 What the task is, apart from any physics (no pymunk here): the 8 actions in the paper's order
-(:data:`PUSHER_ACTIONS`: 4 locomotion, 4 arm actions), the 4 arm states (:data:`ARM_STATES`),
-the action mask (:func:`action_mask`: raising an arm that is up or lowering one that is down is
+(:data:`PUSHER_ACTIONS`: 4 locomotion, 4 arm actions), the 4 arm states (:data:`ARM_STATES`), the
+action mask (:func:`action_mask`: raising an arm that is up or lowering one that is down is
 impossible), which actions move the robot and how far (:func:`locomotion`), which move an arm
 (:func:`arm_action`), and the observer's reward rules (:class:`PusherObserver`). Both
-:class:`adapters.sim.pusher.PusherWorld` and :class:`adapters.ev3.robot.EV3PusherWorld` use it,
-so the simulated and the real pusher cannot drift apart.
+:class:`sensorimotor.adapters.sim.pusher.PusherWorld` and
+:class:`sensorimotor.adapters.ev3.robot.EV3PusherWorld` use it, so the simulated and the real pusher
+cannot drift apart.
 
 The simulated observer (sections II-B and III-B-3).
 

@@ -44,11 +44,11 @@ from sensorimotor.store.snapshots import save_snapshot
 
 
 def recognition(fold: Fold, run: str, agent: str, seed: int) -> float:
-    """Fig. 5's recognition test (:func:`~experiments.fig5.recognition_test`, the one the
-    experiments run), on a copy of the learned agent: 20 presentations of a random object,
-    10 steps each, unlabelled, the agent deciding as it learned to (``Fold.act``); the share
-    in which the belief at the longest history length names the presented object at the end.
-    Its events stay in memory: the demo's log holds the run only."""
+    """Fig. 5's recognition test (:func:`~sensorimotor.experiments.fig5.recognition_test`, the one
+    the experiments run), on a copy of the learned agent: 20 presentations of a random object, 10
+    steps each, unlabelled, the agent deciding as it learned to (``Fold.act``); the share in which
+    the belief at the longest history length names the presented object at the end. Its events stay
+    in memory: the demo's log holds the run only."""
     copy = InProcessBrain.resume(EventLog().add, fold.copy(), run, agent)
     world = PusherWorld()
     try:

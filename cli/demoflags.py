@@ -1,5 +1,5 @@
-"""``sct demo``'s flags, apart from the demo (:mod:`cli.demo` imports zenoh, the service, the
-world and the monitor; ``sct demo --help`` and shell completion do not)."""
+"""``sct demo``'s flags, apart from the demo (:mod:`sensorimotor.cli.demo` imports zenoh, the
+service, the world and the monitor; ``sct demo --help`` and shell completion do not)."""
 
 from __future__ import annotations
 

@@ -1,13 +1,13 @@
 """``sct ev3 init|check|run|replay``: the pusher on a LEGO Mindstorms EV3 robot.
 
-``sct ev3 init`` writes a commented robot file for a transport; ``sct ev3 check`` walks through
-a first contact (ports, battery, sonar, each motor, each arm's blocked stop) and says what to
-fix; ``sct ev3 run --robot robot.toml`` speaks the same wire protocol as ``sct sim`` (the
-bus brain of :mod:`services.bridge` over an :class:`~services.link.AgentLink`), and ``--trace
-FILE`` records every frame and reply; ``sct ev3 replay FILE`` replays such a trace without a
-brick. ``--fake`` starts a fake brick in this process (the simulated pusher's physics behind
-the real protocol): a demo without a robot. Ctrl-C stops the motors at the next sample, ends
-the step and the run, and closes the brick.
+``sct ev3 init`` writes a commented robot file for a transport; ``sct ev3 check`` walks through a
+first contact (ports, battery, sonar, each motor, each arm's blocked stop) and says what to fix;
+``sct ev3 run --robot robot.toml`` speaks the same wire protocol as ``sct sim`` (the bus brain of
+:mod:`sensorimotor.services.bridge` over an :class:`~sensorimotor.services.link.AgentLink`), and
+``--trace FILE`` records every frame and reply; ``sct ev3 replay FILE`` replays such a trace without
+a brick. ``--fake`` starts a fake brick in this process (the simulated pusher's physics behind the
+real protocol): a demo without a robot. Ctrl-C stops the motors at the next sample, ends the step
+and the run, and closes the brick.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """Entry point of the ``sct`` command.
 
-Each subcommand lives in its own module of this package with a ``register(subparsers)``
-function that adds its parser and sets ``func`` (called with the parsed namespace, returning an
-exit code).  User mistakes raise :class:`cli.errors.UsageError` (or ``ValueError`` from the model
-and the store) and are printed as one line on stderr with exit status 2, never a traceback;
-so is every mistake argparse finds, and a bare ``sct`` (its help goes to stderr).  Options are
-never abbreviated (``--step`` is not ``--steps``), and Ctrl-C ends any command quietly with
-status 130.  With the ``completion`` extra installed (argcomplete), ``sct completion bash``
-prints a script that completes the commands and options in the shell.
+Each subcommand lives in its own module of this package with a ``register(subparsers)`` function
+that adds its parser and sets ``func`` (called with the parsed namespace, returning an exit code).
+User mistakes raise :class:`sensorimotor.cli.errors.UsageError` (or ``ValueError`` from the model
+and the store) and are printed as one line on stderr with exit status 2, never a traceback; so is
+every mistake argparse finds, and a bare ``sct`` (its help goes to stderr).  Options are never
+abbreviated (``--step`` is not ``--steps``), and Ctrl-C ends any command quietly with status 130.
+With the ``completion`` extra installed (argcomplete), ``sct completion bash`` prints a script that
+completes the commands and options in the shell.
 """
 
 # PYTHON_ARGCOMPLETE_OK

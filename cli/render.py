@@ -1,8 +1,8 @@
 """``sct render pusher|arena``: film a simulated world as it runs, to an animated GIF.
 
 In process (the default) the SMC model learns in the world as in ``sct experiment`` and
-:func:`experiments.training.train_pusher` (the same seeding: the same seed gives the same run);
-with ``--live`` the world is an adapter on the bus, driven by the actions of a running
+:func:`sensorimotor.experiments.training.train_pusher` (the same seeding: the same seed gives the
+same run); with ``--live`` the world is an adapter on the bus, driven by the actions of a running
 ``sct serve``, like ``sct sim``. Either way the steps in the ``--window`` ranges (every
 ``--every``-th of them) are drawn (:mod:`sensorimotor.adapters.sim.draw`) and written as one GIF.
 """

@@ -1,7 +1,8 @@
 """``sct serve``: run the SMC service daemon (see services/daemon.py).
 
-Its flags are parsed here, every number checked (:mod:`cli.numbers`); the service itself
-(zenoh, the store, the model) is imported only when it runs, so ``sct serve --help`` is quick.
+Its flags are parsed here, every number checked (:mod:`sensorimotor.cli.numbers`); the service
+itself (zenoh, the store, the model) is imported only when it runs, so ``sct serve --help`` is
+quick.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Behaviour baselines (issue 16, item 1): does the SMC method sort better than plain learners?
 
-Every strategy decides through the fold (:meth:`sct_model.Fold.act`) on the same pusher, the
-same contexts c^h(t) of the same model (histories 1-3), the same reward rules (the paper's can
-right and box left; with 4 classes :mod:`experiments.pusher`'s alternating sides), seeded by
+Every strategy decides through the fold (:meth:`sct_model.Fold.act`) on the same pusher, the same
+contexts c^h(t) of the same model (histories 1-3), the same reward rules (the paper's can right and
+box left; with 4 classes :mod:`sensorimotor.experiments.pusher`'s alternating sides), seeded by
 ``DecisionRNG(seed)``. The strategies:
 
 * ``random``: uniform among the possible actions;

@@ -1,11 +1,11 @@
 """What every experiment shares: the event log, seeds, progress and summary statistics.
 
-**The agent.** Every experiment runs its worlds with :func:`services.driver.drive` and an
-:class:`~services.inprocess.InProcessBrain` (:func:`make_agent`), whose model is the fold of its own
-events, handed to the experiment's :class:`EventLog`, which passes them in batches to a sink
-(``sct experiment`` gives :meth:`store.log.SqlLog.append`, tests and the training harness keep
-them in memory; this package never imports the store). ``sct replay`` folds the log into the
-very model the experiment measured, and ``--verify`` recomputes its decisions.
+**The agent.** Every experiment runs its worlds with :func:`sensorimotor.services.driver.drive` and
+an :class:`~sensorimotor.services.inprocess.InProcessBrain` (:func:`make_agent`), whose model is the
+fold of its own events, handed to the experiment's :class:`EventLog`, which passes them in batches
+to a sink (``sct experiment`` gives :meth:`sensorimotor.store.log.SqlLog.append`, tests and the
+training harness keep them in memory; this package never imports the store). ``sct replay`` folds
+the log into the very model the experiment measured, and ``--verify`` recomputes its decisions.
 
 **Seeds.** A run of seed ``seed`` resets its world with ``seed`` and decides with
 ``DecisionRNG(seed)``; anything else an experiment draws (a heading, the order of

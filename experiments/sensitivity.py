@@ -1,10 +1,10 @@
 """What moves Fig. 6's can/box ratio (issue 16, item 6): the exploitation criterion and the world.
 
-The paper: exploration lasts about 3,000 iterations with the box and 11,000 with the can
-before "the maximum number of consecutive rewards increases drastically" (III-B-3), a ratio
-of about 3.7; :mod:`experiments.fig6` measures 10,700 and 13,900 steps with the object in front
-(ratio 1.3) by one criterion. This study asks how much of that gap is the criterion and how
-much the simulated world.
+The paper: exploration lasts about 3,000 iterations with the box and 11,000 with the can before "the
+maximum number of consecutive rewards increases drastically" (III-B-3), a ratio of about 3.7;
+:mod:`sensorimotor.experiments.fig6` measures 10,700 and 13,900 steps with the object in front
+(ratio 1.3) by one criterion. This study asks how much of that gap is the criterion and how much the
+simulated world.
 
 **Criteria** (all evaluated on the same runs, per class; steps are counted, as in Fig. 6, as
 the steps with that class in front until the criterion is first met):
@@ -23,13 +23,13 @@ the steps with that class in front until the criterion is first met):
 **Cells** (``cells``): ``default`` is the world of Fig. 6; any other cell names world
 parameters that differ from it, ``name=value`` (several joined by ``+``), one at a time:
 
-* ``slip_scale`` (x the default slip, :mod:`experiments.pusher`), ``jitter_cm`` (placement
-  noise), ``variance_threshold`` (cm², footnote 1's 0.2 between "even" and "uneven");
-* the sonar (:class:`~adapters.sim.sonar.SonarConfig`): ``noise_cm``, ``oblique_noise_cm``
-  (the noise that grows with the angle of incidence: what makes a curved face read uneven),
-  ``max_incidence_deg``;
-* the objects (:mod:`adapters.sim.objects`): ``can_radius_cm``, ``box_width_cm`` (the face
-  towards the robot; its depth stays 5 cm), ``box_tilt_deg`` (the largest angle at which the
+* ``slip_scale`` (x the default slip, :mod:`sensorimotor.experiments.pusher`), ``jitter_cm``
+  (placement noise), ``variance_threshold`` (cm², footnote 1's 0.2 between "even" and "uneven");
+* the sonar (:class:`~sensorimotor.adapters.sim.sonar.SonarConfig`): ``noise_cm``,
+  ``oblique_noise_cm`` (the noise that grows with the angle of incidence: what makes a curved face
+  read uneven), ``max_incidence_deg``;
+* the objects (:mod:`sensorimotor.adapters.sim.objects`): ``can_radius_cm``, ``box_width_cm`` (the
+  face towards the robot; its depth stays 5 cm), ``box_tilt_deg`` (the largest angle at which the
   experimenter puts the box down); the table: ``friction_decel`` (cm/s², table friction),
   ``push_distance_cm``.
 

@@ -1,11 +1,10 @@
 """Operant conditioning of the simulated pusher, in process (Maye & Engel, ICRA 2011, III-B-3).
 
-:func:`train_pusher` runs :class:`~adapters.sim.pusher.PusherWorld` with an in-process agent
-(the fold of its own events, deciding by the decision schema of Fig. 2 or another strategy, as
-the service does) and returns the figures of the
-experiment: objects pushed per class and side, the share pushed to the correct side over time
-windows, when the exploitation phase starts for each class, and the SMC counts.
-:func:`train_pusher_seeds` repeats it over seeds and summarises.
+:func:`train_pusher` runs :class:`~sensorimotor.adapters.sim.pusher.PusherWorld` with an in-process
+agent (the fold of its own events, deciding by the decision schema of Fig. 2 or another strategy, as
+the service does) and returns the figures of the experiment: objects pushed per class and side, the
+share pushed to the correct side over time windows, when the exploitation phase starts for each
+class, and the SMC counts. :func:`train_pusher_seeds` repeats it over seeds and summarises.
 
 Figures, all plain values (JSON-friendly but for the int keys of ``smcs``):
 
@@ -224,16 +223,15 @@ def train_pusher(
 ) -> Figures:
     """Train the pusher for ``steps`` steps from ``seed``; return the figures (module docstring).
 
-    ``world``: the pusher to train in (default: ``PusherWorld()``, the paper's can and box);
-    it is reset with ``seed``. ``histories`` and ``strategy`` (default: the decision schema
-    of Fig. 2) make the default agent. ``window``: steps
-    per entry of ``windows``; ``progress`` is called with each entry as it is completed.
-    ``exploit_window`` and ``exploit_share`` define the start of exploitation.
-    ``agent``: who decides and learns (default: an :class:`InProcessBrain` of run
-    ``train-s<seed>`` whose events stay in memory; when given, ``histories`` and ``strategy``
-    are unused). ``on_step`` is called with every step; ``hooks`` go to the driver
-    (:func:`services.driver.drive`) before the training's own. ``stop``, asked after every
-    step (after ``on_step``), ends the run early when it says True: the figures are then those
+    ``world``: the pusher to train in (default: ``PusherWorld()``, the paper's can and box); it is
+    reset with ``seed``. ``histories`` and ``strategy`` (default: the decision schema of Fig. 2)
+    make the default agent. ``window``: steps per entry of ``windows``; ``progress`` is called with
+    each entry as it is completed. ``exploit_window`` and ``exploit_share`` define the start of
+    exploitation. ``agent``: who decides and learns (default: an :class:`InProcessBrain` of run
+    ``train-s<seed>`` whose events stay in memory; when given, ``histories`` and ``strategy`` are
+    unused). ``on_step`` is called with every step; ``hooks`` go to the driver
+    (:func:`sensorimotor.services.driver.drive`) before the training's own. ``stop``, asked after
+    every step (after ``on_step``), ends the run early when it says True: the figures are then those
     of the steps run (``steps`` in them says how many).
     """
     if steps < 0 or window < 1 or exploit_window < 1:

@@ -1,7 +1,7 @@
 """A world where contingencies must matter (issue 16, item 3): recognition in the twins world.
 
-The world (:mod:`adapters.sim.twins`): four objects on a turntable, in two pairs that look
-alike, whose readings occur in the same proportions under random actions and which differ only
+The world (:mod:`sensorimotor.adapters.sim.twins`): four objects on a turntable, in two pairs that
+look alike, whose readings occur in the same proportions under random actions and which differ only
 in how they turn when pushed (the mirror block the other way, the heavy ball resisting).
 
 Protocol per seed: ``learn_steps`` steps of random actions (strategy ``random``), the object
@@ -19,11 +19,11 @@ sum is named, a tie counts as wrong), from the same learning steps:
 * ``smc1``..``smc3``: the SMC belief of the model at h = 1, 2, 3 (``model.belief_values``);
 * ``belief_mix``: the model's own belief over the history lengths mixed
   (``BeliefConfig(mixture=True, prior=prior)``, :mod:`sct_model.belief`: the shrinkage of
-  ``SMCModel.p_mixture`` from the uniform ``1/S`` up through h = 1, 2, 3), integrated by the
-  model itself. A copy of the learnt model with the agent's belief setting and the mixture on
-  (:func:`~experiments.common.with_belief`) takes the test steps beside the agent; the object
-  named is the one its ``belief_values("mix")`` puts highest. The copy's single-h beliefs name
-  what ``smc1``..``smc3`` name (``check``: the share of scored steps on which they agree).
+  ``SMCModel.p_mixture`` from the uniform ``1/S`` up through h = 1, 2, 3), integrated by the model
+  itself. A copy of the learnt model with the agent's belief setting and the mixture on
+  (:func:`~sensorimotor.experiments.common.with_belief`) takes the test steps beside the agent; the
+  object named is the one its ``belief_values("mix")`` puts highest. The copy's single-h beliefs
+  name what ``smc1``..``smc3`` name (``check``: the share of scored steps on which they agree).
 
 Measured: the share of presentations whose object is named at step ``score_step`` and at the
 last step, among all four objects (chance 25 %) and within the presented object's pair (its

@@ -1,13 +1,13 @@
-"""The bus brain: a :class:`~services.driver.Brain` that is an SMC service on the far side of
-zenoh, so a ``reset/step`` world runs on the bus and never knows about it.
+"""The bus brain: a :class:`~sensorimotor.services.driver.Brain` that is an SMC service on the far
+side of zenoh, so a ``reset/step`` world runs on the bus and never knows about it.
 
 :class:`BusBrain` publishes the run, then each observation with its object label and the world's
-action mask (so the service decides among the possible actions only), returns the action the
-service sends, and publishes the feedback of each step as a reward event naming it, and an
-object the experimenter newly places as an ``object`` event. :func:`run_world` drives a world
-with it (:func:`~services.driver.drive`) for ``steps`` steps, or until ``stop`` is set (SIGINT),
-and ends the run; it ends it too when it gives up waiting for the service (``LinkError``) or
-fails otherwise.
+action mask (so the service decides among the possible actions only), returns the action the service
+sends, and publishes the feedback of each step as a reward event naming it, and an object the
+experimenter newly places as an ``object`` event. :func:`run_world` drives a world with it
+(:func:`~sensorimotor.services.driver.drive`) for ``steps`` steps, or until ``stop`` is set
+(SIGINT), and ends the run; it ends it too when it gives up waiting for the service (``LinkError``)
+or fails otherwise.
 
 Restarting with the same ``run`` id continues that run.  The rule: the brain asks the
 service where the run stands; a run the service does not know starts; a run it knows with the

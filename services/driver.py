@@ -1,13 +1,14 @@
 """The one world loop: decide, step, observe, with the brain passed in.
 
-:func:`drive` runs one episode of a ``reset/step`` world (:class:`adapters.world.World`) with a
-:class:`Brain`: it resets the world, hands the brain obs(0), and then, step by step, asks the
-brain for a(t), executes it, and hands over reward(t), obs(t+1) and, where the experimenter
-put an object down, object(t+1), in the order the service logs them. The brain is the agent
-in this process (:class:`~services.inprocess.InProcessBrain`) or an SMC service over the bus
-(:class:`~services.bridge.BusBrain`); the loop is the same. What an experiment adds (object
-swaps, phases, readings of the ground truth) is a :class:`Hook`. The :class:`RunReport` counts
-what the steps gave: rewards, penalties, modes, pushes.
+:func:`drive` runs one episode of a ``reset/step`` world
+(:class:`sensorimotor.adapters.world.World`) with a :class:`Brain`: it resets the world, hands the
+brain obs(0), and then, step by step, asks the brain for a(t), executes it, and hands over
+reward(t), obs(t+1) and, where the experimenter put an object down, object(t+1), in the order the
+service logs them. The brain is the agent in this process
+(:class:`~sensorimotor.services.inprocess.InProcessBrain`) or an SMC service over the bus
+(:class:`~sensorimotor.services.bridge.BusBrain`); the loop is the same. What an experiment adds
+(object swaps, phases, readings of the ground truth) is a :class:`Hook`. The :class:`RunReport`
+counts what the steps gave: rewards, penalties, modes, pushes.
 
 :func:`run_event` is the one place a run event is made from a world. The driver imports no
 world and no bus: a world is anything with the shape of :class:`DrivenWorld`.

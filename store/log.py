@@ -134,11 +134,11 @@ class SqlLog:
     ) -> SqlLog:
         """Open the log at ``db`` (path or URL; None: ``$SCT_DB`` or ``sct.db``).
 
-        ``create``: make a new log where there is none (else :class:`LogError`).  A file that
-        is not an sct log, is corrupt or has a newer layout is refused and left untouched.
-        ``readonly``: an existing SQLite file is read through read-only connections that
-        make no files beside it (:func:`~store.engine.readonly_uri`; ``follow``: a reader
-        that waits for another writer's rows)."""
+        ``create``: make a new log where there is none (else :class:`LogError`).  A file that is not
+        an sct log, is corrupt or has a newer layout is refused and left untouched. ``readonly``: an
+        existing SQLite file is read through read-only connections that make no files beside it
+        (:func:`~sensorimotor.store.engine.readonly_uri`; ``follow``: a reader that waits for
+        another writer's rows)."""
         url = db if isinstance(db, URL) else resolve_url(db)
         where = display_url(url)
         path = sqlite_path(url)

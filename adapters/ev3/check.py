@@ -10,8 +10,8 @@ The steps (the hardware checklist of docs/ev3.md, in the same order):
 5. **motors**: each motor turned a little (the drive forward, an arm towards down) and back,
    its tacho read back each time;
 6. **arms**: each arm lowered and raised as a learning run does it (the stall watch of
-   :class:`~adapters.ev3.robot.EV3PusherWorld`): it must reach down, or, for the arm named by
-   ``blocked``, stop short on what is under it and be raised again (the paper's penalty).
+   :class:`~sensorimotor.adapters.ev3.robot.EV3PusherWorld`): it must reach down, or, for the arm
+   named by ``blocked``, stop short on what is under it and be raised again (the paper's penalty).
 
 Every line is printed once as it is found; a problem is marked and followed by one ``fix:``
 line. Nothing is learned and nothing goes on the bus.

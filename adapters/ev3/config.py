@@ -168,8 +168,8 @@ class ObserverConfig:
 
     rewards: str = "rules"
     """``rules``: the PC gives them from the arm state and the action (the paper's simulated
-    observer, :class:`adapters.pusher_task.PusherObserver`); ``person``: a person does, over
-    the bus. The blocked-arm penalty is the robot's own (proprioceptive) and always on."""
+    observer, :class:`sensorimotor.adapters.pusher_task.PusherObserver`); ``person``: a person does,
+    over the bus. The blocked-arm penalty is the robot's own (proprioceptive) and always on."""
     object: str | None = None
     """The object the experimenter put in front (e.g. ``can``); the rules need it."""
 

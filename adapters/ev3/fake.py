@@ -1,13 +1,13 @@
 """A fake EV3 brick on 127.0.0.1, for tests and demos without a robot.
 
 :class:`FakeBrick` speaks the brick's WiFi side exactly as ``ev3-dc`` expects it (see
-``shared/notes/ev3.md``): it sends the UDP beacon ``Serial-Number: ...\\r\\nPort: NNNN\\r\\n
-Name: ...\\r\\nProtocol: EV3\\r\\n`` to 127.0.0.1:3015 while no client is connected, takes the
-client's UDP nudge on its own port, accepts a TCP connection there, checks the unlock message
-``GET /target?sn=<serial with colons>VMTP1.0\\nProtocol: EV3`` and answers
-``Accept:EV340\\r\\n\\r\\n``; then it executes direct commands (:mod:`adapters.ev3.vm`) against a
-:class:`~adapters.ev3.physics.FakePusherBrick` and answers ``[len][counter][0x02 | 0x04]
-[global memory]``. The TCP transport of the robot file reaches it without the beacon.
+``shared/notes/ev3.md``): it sends the UDP beacon ``Serial-Number: ...\\r\\nPort: NNNN\\r\\n Name:
+...\\r\\nProtocol: EV3\\r\\n`` to 127.0.0.1:3015 while no client is connected, takes the client's
+UDP nudge on its own port, accepts a TCP connection there, checks the unlock message ``GET
+/target?sn=<serial with colons>VMTP1.0\\nProtocol: EV3`` and answers ``Accept:EV340\\r\\n\\r\\n``;
+then it executes direct commands (:mod:`sensorimotor.adapters.ev3.vm`) against a
+:class:`~sensorimotor.adapters.ev3.physics.FakePusherBrick` and answers ``[len][counter][0x02 |
+0x04] [global memory]``. The TCP transport of the robot file reaches it without the beacon.
 
 Everything binds 127.0.0.1 only; the TCP port has four digits, because ``ev3-dc`` reads exactly
 four from the beacon. The brick's clock runs ``time_scale`` times faster than the wall clock
@@ -371,7 +371,8 @@ class FakeBrick:
 
 
 class ReplayBrick(FakeBrick):
-    """A fake brick that answers from a trace (:mod:`adapters.ev3.trace`), not its physics.
+    """A fake brick that answers from a trace (:mod:`sensorimotor.adapters.ev3.trace`), not its
+    physics.
 
     It speaks the same WiFi handshake and TCP as :class:`FakeBrick`, so ``ev3-dc``'s own client
     or the adapter can talk to it; each frame must be the next recorded one (else the brick's

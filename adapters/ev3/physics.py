@@ -1,13 +1,14 @@
 """The fake brick's body: motors and an ultrasonic sensor backed by the pusher's physics.
 
 :class:`FakePusherBrick` owns a pymunk space built from the simulated pusher's parts
-(:mod:`adapters.sim`: its geometry, objects, sonar and gear slip) and maps motors onto it:
+(:mod:`sensorimotor.adapters.sim`: its geometry, objects, sonar and gear slip) and maps motors onto
+it:
 
 * drive motor degrees -> the robot's x along its line (``[drive]`` wheel geometry and
   polarity of the robot file), with the sim's gear slip on each move;
-* arm motor degrees -> the arm's angle from up (``[arms]`` polarity); past
-  ``contact_fraction * down_deg`` the arm is down on the table and pushes objects, as a lowered
-  arm does in :mod:`adapters.sim.pusher`. An arm lowered onto an object stops short there: its
+* arm motor degrees -> the arm's angle from up (``[arms]`` polarity); past ``contact_fraction *
+  down_deg`` the arm is down on the table and pushes objects, as a lowered arm does in
+  :mod:`sensorimotor.adapters.sim.pusher`. An arm lowered onto an object stops short there: its
   tacho stops changing while the motor stays busy (it keeps pushing) until it is stopped;
 * the ultrasonic reads the sim's sonar (cm, 255 = no echo, 0.1 cm steps).
 

@@ -1,12 +1,13 @@
 """The synthetic brick trace shipped with sct: the EV3 adapter on the fake brick, recorded.
 
 ``python -m sensorimotor.adapters.ev3.synthetic [PATH]`` runs an
-:class:`~adapters.ev3.robot.EV3PusherWorld` on a :class:`~adapters.ev3.fake.FakeBrick` (the
-simulated pusher's physics, 40 times faster than a robot) for a fixed, seeded sequence of
-possible actions and records every frame, reply, reset and step (:mod:`adapters.ev3.trace`);
-by default into ``adapters/ev3/traces/synthetic.jsonl``, the package data that the replay test
-and ``sct ev3 replay`` use without a robot. A trace recorded from a real brick has the same
-form and replays the same way.
+:class:`~sensorimotor.adapters.ev3.robot.EV3PusherWorld` on a
+:class:`~sensorimotor.adapters.ev3.fake.FakeBrick` (the simulated pusher's physics, 40 times faster
+than a robot) for a fixed, seeded sequence of possible actions and records every frame, reply, reset
+and step (:mod:`sensorimotor.adapters.ev3.trace`); by default into
+``adapters/ev3/traces/synthetic.jsonl``, the package data that the replay test and ``sct ev3
+replay`` use without a robot. A trace recorded from a real brick has the same form and replays the
+same way.
 """
 
 from __future__ import annotations

@@ -1,17 +1,17 @@
 """The fake brick's direct-command interpreter: a small EV3 virtual machine.
 
-:func:`execute` runs the operations of one frame the way the stock firmware's VM does (LEGO's
-EV3 firmware and communication developer kits: the opcode tables, parameter encodings and
-memory rules), against a :class:`~adapters.ev3.physics.FakePusherBrick`, and returns the
-frame's global memory (the reply). Written from those documents, independently of ``ev3_dc``,
-so that frames built by ``ev3-dc``'s own classes (``EV3``, ``Motor``, ``Ultrasonic``) and by the
-adapter are checked, not mirrored.
+:func:`execute` runs the operations of one frame the way the stock firmware's VM does (LEGO's EV3
+firmware and communication developer kits: the opcode tables, parameter encodings and memory rules),
+against a :class:`~sensorimotor.adapters.ev3.physics.FakePusherBrick`, and returns the frame's
+global memory (the reply). Written from those documents, independently of ``ev3_dc``, so that frames
+built by ``ev3-dc``'s own classes (``EV3``, ``Motor``, ``Ultrasonic``) and by the adapter are
+checked, not mirrored.
 
-What a frame has: a local memory (``local_mem`` bytes, up to 63) and a global memory
-(``global_mem`` bytes, up to 1019, sent back in the reply); a parameter is a constant, a local
-or global variable (a byte offset into that memory) or a string (:mod:`adapters.ev3.bytecodes`).
-Every parameter has the data type of its place in the opcode (DATA8, DATA16, DATA32, DATAF or a
-string); a variable is read and written with that type's width, little endian.
+What a frame has: a local memory (``local_mem`` bytes, up to 63) and a global memory (``global_mem``
+bytes, up to 1019, sent back in the reply); a parameter is a constant, a local or global variable (a
+byte offset into that memory) or a string (:mod:`sensorimotor.adapters.ev3.bytecodes`). Every
+parameter has the data type of its place in the opcode (DATA8, DATA16, DATA32, DATAF or a string); a
+variable is read and written with that type's width, little endian.
 
 Modelled (each checked against its documented parameter list):
 

@@ -1,7 +1,9 @@
 """Simulated worlds in pymunk (Maye & Engel, ICRA 2011, section III).
 
-* :class:`~adapters.sim.arena.ArenaWorld`: the agent in the arena with a pole and a wall (III-A).
-* :class:`~adapters.sim.pusher.PusherWorld`: the LEGO pusher robot and its objects (III-B).
+* :class:`~sensorimotor.adapters.sim.arena.ArenaWorld`: the agent in the arena with a pole and a
+  wall (III-A).
+* :class:`~sensorimotor.adapters.sim.pusher.PusherWorld`: the LEGO pusher robot and its objects
+  (III-B).
 """
 
 from __future__ import annotations

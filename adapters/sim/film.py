@@ -1,9 +1,9 @@
 """Frames of a running world, saved as an animated GIF (Pillow).
 
-A :class:`Film` collects pictures (:mod:`adapters.sim.draw`) as a world runs and writes them
-as one looping GIF, under a temporary name renamed when complete, so a stopped run never
-leaves half a file. Frames are reduced to one shared palette of the drawing's flat colours,
-which keeps a GIF of a few hundred frames well under a megabyte or two.
+A :class:`Film` collects pictures (:mod:`sensorimotor.adapters.sim.draw`) as a world runs and writes
+them as one looping GIF, under a temporary name renamed when complete, so a stopped run never leaves
+half a file. Frames are reduced to one shared palette of the drawing's flat colours, which keeps a
+GIF of a few hundred frames well under a megabyte or two.
 """
 
 from __future__ import annotations

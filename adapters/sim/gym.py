@@ -13,24 +13,24 @@
 
 (``gymnasium.make("sensorimotor.adapters.sim.gym:sensorimotor/Pusher-v0")`` imports it for you.)
 
-Each environment wraps one ``reset/step`` world of :mod:`adapters.sim` and changes nothing in
-it: the action space is ``Discrete(n_actions)`` and the observation space
-``Discrete(n_sensors)``, in the paper's order (:attr:`action_labels`, :attr:`sensor_labels`);
-the reward is the simulated observer's feedback (+1 reward, -1 penalty, 0 none). The worlds
-never end by themselves (``terminated`` is always False); the registered ids cut an episode
-after 1000 steps (``truncated``; ``max_episode_steps=`` changes it).
+Each environment wraps one ``reset/step`` world of :mod:`sensorimotor.adapters.sim` and changes
+nothing in it: the action space is ``Discrete(n_actions)`` and the observation space
+``Discrete(n_sensors)``, in the paper's order (:attr:`action_labels`, :attr:`sensor_labels`); the
+reward is the simulated observer's feedback (+1 reward, -1 penalty, 0 none). The worlds never end by
+themselves (``terminated`` is always False); the registered ids cut an episode after 1000 steps
+(``truncated``; ``max_episode_steps=`` changes it).
 
 ``info`` is the world's info dict (``object``, ``raw`` and the world's own keys, see
-:class:`~adapters.sim.pusher.PusherWorld`) with ``action_mask`` as an ``int8`` array, 1 = the
-action is possible now: ``env.action_space.sample(info["action_mask"])`` draws a possible one.
+:class:`~sensorimotor.adapters.sim.pusher.PusherWorld`) with ``action_mask`` as an ``int8`` array, 1
+= the action is possible now: ``env.action_space.sample(info["action_mask"])`` draws a possible one.
 
 Seeding: ``reset(seed=s)`` resets the world with the same seed ``s``, so the environment and
 the plain world give the same run for the same seed and actions; ``reset()`` without a seed
 draws the world's seed from the environment's ``np_random`` (Gymnasium's discipline: one seed
 fixes every later episode).
 
-``render_mode="rgb_array"``: :meth:`render` returns the picture of :mod:`adapters.sim.draw` as
-a ``(240, 320, 3)`` uint8 array.
+``render_mode="rgb_array"``: :meth:`render` returns the picture of
+:mod:`sensorimotor.adapters.sim.draw` as a ``(240, 320, 3)`` uint8 array.
 """
 
 from __future__ import annotations
@@ -68,7 +68,8 @@ Frame = npt.NDArray[np.uint8]
 
 
 class SimEnv(gymnasium.Env[np.int64, np.int64]):
-    """A :class:`~adapters.world.World` as a :class:`gymnasium.Env` (module docstring)."""
+    """A :class:`~sensorimotor.adapters.world.World` as a :class:`gymnasium.Env` (module
+    docstring)."""
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 
@@ -134,8 +135,9 @@ class PusherEnv(SimEnv):
 
 
 class ArenaEnv(SimEnv):
-    """The agent in the arena of section III-A (:class:`~adapters.sim.arena.ArenaWorld`);
-    keyword arguments other than ``render_mode`` go to the world."""
+    """The agent in the arena of section III-A
+    (:class:`~sensorimotor.adapters.sim.arena.ArenaWorld`); keyword arguments other than
+    ``render_mode`` go to the world."""
 
     def __init__(self, render_mode: str | None = None, **world: Any) -> None:
         super().__init__(ArenaWorld(**world), render_mode)

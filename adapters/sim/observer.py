@@ -1,4 +1,5 @@
-"""The simulated observer of the pusher: see :mod:`adapters.pusher_task`, where it lives.
+"""The simulated observer of the pusher: see :mod:`sensorimotor.adapters.pusher_task`, where it
+lives.
 
 Kept so that ``from sensorimotor.adapters.sim.observer import PusherObserver`` goes on working;
 the rules belong to the task (shared with the EV3 robot), not to the simulator.

@@ -10,26 +10,26 @@ object, and an ultrasound sensor on its axis looking ahead (:mod:`sensorimotor.a
   it, and ``step`` treats it as a no-op (the robot stands still, no feedback). The task
   (actions, arm states, mask, the observer's rules) is :mod:`sensorimotor.adapters.pusher_task`.
 * During every action the sensor samples a distance profile (``SonarConfig.n_samples`` ray casts
-  against the object's real outline, spread over the action's physics steps; the robot stands
-  still during arm actions), classified by :func:`adapters.profile.classify_profile` into the
+  against the object's real outline, spread over the action's physics steps; the robot stands still
+  during arm actions), classified by :func:`sensorimotor.adapters.profile.classify_profile` into the
   5 values of footnote 1.
-* Gear slip (:mod:`adapters.sim.slip`): the distance moved varies, more after a change of
-  direction.
-* The object is a dynamic body with table friction (:mod:`adapters.sim.objects`). A lowered
-  arm is a kinematic segment on the robot's body and pushes the object by contact. Lowering an
-  arm onto the object is blocked (the arm stays up) and penalized. An object pushed
-  ``push_distance_cm`` away from where it was put down is taken away and the simulated
-  experimenter puts a new one, of a random class, in front of the robot.
+* Gear slip (:mod:`sensorimotor.adapters.sim.slip`): the distance moved varies, more after a change
+  of direction.
+* The object is a dynamic body with table friction (:mod:`sensorimotor.adapters.sim.objects`). A
+  lowered arm is a kinematic segment on the robot's body and pushes the object by contact. Lowering
+  an arm onto the object is blocked (the arm stays up) and penalized. An object pushed
+  ``push_distance_cm`` away from where it was put down is taken away and the simulated experimenter
+  puts a new one, of a random class, in front of the robot.
 * The simulated observer (:mod:`sensorimotor.adapters.pusher_task`) gives the feedback (III-B-3): it
   rewards lowering the correct arm and moving the correct way with it lowered while the object
   is in sight (the robot is "exploring" it), from the robot's state and action alone, as the
   paper's control program did. The observer's module docstring says why a reward for measured
   pushes only (the earlier rule) left the agent sorting at chance.
-* Experimenter option ``raise_arms``: with it, both arms are lifted whenever a new object is
-  put down, so every object starts in the same arm state; without it (the default) the arms
-  stay as they were and the new object is put down between or beside them. Both sort well with
-  the observer's default rule (:mod:`experiments.training`); the default keeps the paper's
-  silence on what the experimenter did with the arms.
+* Experimenter option ``raise_arms``: with it, both arms are lifted whenever a new object is put
+  down, so every object starts in the same arm state; without it (the default) the arms stay as they
+  were and the new object is put down between or beside them. Both sort well with the observer's
+  default rule (:mod:`sensorimotor.experiments.training`); the default keeps the paper's silence on
+  what the experimenter did with the arms.
 
 The physics time step is fixed (``PusherGeometry.dt_s``); a move of nominal length d runs for
 ``d / speed_cm_s`` seconds whatever the slip, and the slip lowers the speed.
@@ -87,11 +87,11 @@ class PusherWorld:
     :data:`sensorimotor.adapters.sim.objects.OBJECT_CATALOGUE`; default the paper's can and box),
     ``observer`` (:class:`PusherObserver`, the reward rules), ``slip`` (:class:`SlipConfig`),
     ``sonar`` (:class:`SonarConfig`), ``geometry`` (:class:`PusherGeometry`), ``objects``
-    (:class:`~adapters.sim.objects.ObjectSpec` by label, replacing the catalogue's entry of
-    that label or adding one: a can of another radius, a box put down square),
+    (:class:`~sensorimotor.adapters.sim.objects.ObjectSpec` by label, replacing the catalogue's
+    entry of that label or adding one: a can of another radius, a box put down square),
     ``variance_threshold`` (cm², footnote 1's 0.2), ``lost_steps`` (steps with nothing in sight
-    before the experimenter puts a new object in front) and ``raise_arms`` (the experimenter
-    raises both arms whenever they put a new object down; off by default).
+    before the experimenter puts a new object in front) and ``raise_arms`` (the experimenter raises
+    both arms whenever they put a new object down; off by default).
 
     ``reset`` options: ``"object"`` (a label to start with, or None for an empty table; by
     default a random class) and ``"robot_x"`` (cm, default 0).
@@ -203,11 +203,11 @@ class PusherWorld:
     def place_object(self, label: str | None = None) -> str:
         """Put an object in front of the robot (a random class of ``classes`` by default).
 
-        Any object already there is taken away first. The object is put down at a random
-        offset and angle, clear of lowered arms (after 20 tries that all touch an arm, square
-        in the middle, which the default geometry always leaves clear). Any label of
-        :data:`~adapters.sim.objects.OBJECT_CATALOGUE` may be shown, not only ``classes``.
-        Returns the label placed.
+        Any object already there is taken away first. The object is put down at a random offset and
+        angle, clear of lowered arms (after 20 tries that all touch an arm, square in the middle,
+        which the default geometry always leaves clear). Any label of
+        :data:`~sensorimotor.adapters.sim.objects.OBJECT_CATALOGUE` may be shown, not only
+        ``classes``. Returns the label placed.
         """
         rng = self._require_open()
         if label is None:

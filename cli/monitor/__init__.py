@@ -1,11 +1,12 @@
 """``sct monitor``: a live terminal dashboard of the agents over zenoh, or a recorded log replayed.
 
-Modules: :mod:`cli.monitor.state` (the pure :class:`MonitorState`), :mod:`cli.monitor.render`
-(rich renderables from it, laid out for the terminal's size), :mod:`cli.monitor.lines` (lines
-built to a width, parts folded into a height), :mod:`cli.monitor.live` (the zenoh side),
-:mod:`cli.monitor.replay` (``--log DB``), :mod:`cli.monitor.labels` (the paper's words for
-actions and sensor values), :mod:`sensorimotor.cli.monitor.keys` (single keys from a terminal).
-docs/monitor.md describes the panels.
+Modules: :mod:`sensorimotor.cli.monitor.state` (the pure :class:`MonitorState`),
+:mod:`sensorimotor.cli.monitor.render` (rich renderables from it, laid out for the terminal's size),
+:mod:`sensorimotor.cli.monitor.lines` (lines built to a width, parts folded into a height),
+:mod:`sensorimotor.cli.monitor.live` (the zenoh side), :mod:`sensorimotor.cli.monitor.replay`
+(``--log DB``), :mod:`sensorimotor.cli.monitor.labels` (the paper's words for actions and sensor
+values), :mod:`sensorimotor.cli.monitor.keys` (single keys from a terminal). docs/monitor.md
+describes the panels.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """``sct monitor --foxglove [PORT]``: the live bus in Foxglove, through the foxglove-sdk
 WebSocket server.
 
-The channels are those of an MCAP export (:mod:`store.mcap`), with the same names and JSON
-schemas, so one Foxglove layout (docs/foxglove-layout.json) serves a live run and a recorded
+The channels are those of an MCAP export (:mod:`sensorimotor.store.mcap`), with the same names and
+JSON schemas, so one Foxglove layout (docs/foxglove-layout.json) serves a live run and a recorded
 one:
 
 * ``/sct/events/<kind>``: every event on the bus (run, obs, action, reward, object, end), its

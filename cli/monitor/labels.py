@@ -1,9 +1,9 @@
 """The paper's words for actions and sensor values, from the world named in the run event.
 
-A run event names its world (``pusher``, ``arena``, ...).  The simulated worlds carry their
-labels (:data:`sensorimotor.adapters.sim.pusher.PUSHER_ACTIONS` with footnote 1's
-:data:`adapters.profile.PROFILE_LABELS`; the arena's turns and distance bins).  A run whose
-``config`` has ``action_labels`` / ``sensor_labels`` lists (a log brought in from another
+A run event names its world (``pusher``, ``arena``, ...).  The simulated worlds carry their labels
+(:data:`sensorimotor.adapters.sim.pusher.PUSHER_ACTIONS` with footnote 1's
+:data:`sensorimotor.adapters.profile.PROFILE_LABELS`; the arena's turns and distance bins).  A run
+whose ``config`` has ``action_labels`` / ``sensor_labels`` lists (a log brought in from another
 robot) uses those.  Anything else, or labels whose number does not match ``n_actions`` /
 ``n_sensors``, falls back to the numbers themselves.
 """

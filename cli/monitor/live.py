@@ -9,20 +9,20 @@
 * and, every ``query_every`` seconds, a ``get`` of ``sct/*/state`` (no consolidation: every
   service answers).
 
-Zenoh's callbacks only append to buffers: samples to a bounded deque (when the render loop
-falls far behind, the oldest are dropped and counted, so a flood never blocks zenoh's receive
-thread), liveliness changes and state replies to a queue.  :meth:`LiveFeed.pump`, called by
-the render loop, drains them into a :class:`~cli.monitor.state.MonitorState` within a time
-budget.  :func:`run` redraws at a steady rate however fast events arrive, and stops on ``q``
-(stdin in cbreak mode when it is a terminal), Ctrl-C, or after ``duration`` seconds.  Nothing
-here fails when the service goes away: its token's DELETE marks it gone, state queries go
-unanswered, and when it comes back (the session reconnects to its endpoints) all resumes.
+Zenoh's callbacks only append to buffers: samples to a bounded deque (when the render loop falls far
+behind, the oldest are dropped and counted, so a flood never blocks zenoh's receive thread),
+liveliness changes and state replies to a queue.  :meth:`LiveFeed.pump`, called by the render loop,
+drains them into a :class:`~sensorimotor.cli.monitor.state.MonitorState` within a time budget.
+:func:`run` redraws at a steady rate however fast events arrive, and stops on ``q`` (stdin in cbreak
+mode when it is a terminal), Ctrl-C, or after ``duration`` seconds.  Nothing here fails when the
+service goes away: its token's DELETE marks it gone, state queries go unanswered, and when it comes
+back (the session reconnects to its endpoints) all resumes.
 
 ``sct monitor`` is a zenoh *client* of ``sct serve`` by default (see
-:func:`cli.monitor.monitor_settings`): a peer forwards what other peers (the adapters) send it to
-its clients but not to other peers, so a peer monitor would see only the service's own
-publications.  Zenoh refuses to open a client session while nothing listens, so
-:func:`open_bus` retries once a second until the service is up.
+:func:`sensorimotor.cli.monitor.monitor_settings`): a peer forwards what other peers (the adapters)
+send it to its clients but not to other peers, so a peer monitor would see only the service's own
+publications.  Zenoh refuses to open a client session while nothing listens, so :func:`open_bus`
+retries once a second until the service is up.
 """
 
 from __future__ import annotations

@@ -1,31 +1,31 @@
 """``sct monitor --log DB``: play a recorded log into the same screen as the live monitor.
 
-Like ``ros2 bag play``: the events are played in ``seq`` order at the pace they were recorded
-(each event carries the wall-clock time of its commit, the log's ``at`` column), ``rate``
-times as fast (``--rate 10``: ten times, ``0.5``: half), from ``start_offset`` recorded seconds
-after the first event, optionally in a ``loop``, and only the events of one run, agent or
-kinds (:class:`~sensorimotor.cli.eventfilter.EventFilter`).  They are fed to a
-:class:`~cli.monitor.state.MonitorState` as if they came off the bus, and folded into a fresh
-:class:`~sct_model.fold.Fold` (the service's default settings) whose summaries stand in for
-the service's state replies, about once a second.  The kind filter chooses what the screen
-shows; the fold always takes every event of the runs played, so its figures are the log's.
-A log written at once (an import, an experiment) has no time between its events: it plays as
-if they were a millisecond apart.  A pause of more than :data:`GAP_S` recorded seconds (the
-log idle between two runs) is skipped over.
+Like ``ros2 bag play``: the events are played in ``seq`` order at the pace they were recorded (each
+event carries the wall-clock time of its commit, the log's ``at`` column), ``rate`` times as fast
+(``--rate 10``: ten times, ``0.5``: half), from ``start_offset`` recorded seconds after the first
+event, optionally in a ``loop``, and only the events of one run, agent or kinds
+(:class:`~sensorimotor.cli.eventfilter.EventFilter`).  They are fed to a
+:class:`~sensorimotor.cli.monitor.state.MonitorState` as if they came off the bus, and folded into a
+fresh :class:`~sct_model.fold.Fold` (the service's default settings) whose summaries stand in for
+the service's state replies, about once a second.  The kind filter chooses what the screen shows;
+the fold always takes every event of the runs played, so its figures are the log's. A log written at
+once (an import, an experiment) has no time between its events: it plays as if they were a
+millisecond apart.  A pause of more than :data:`GAP_S` recorded seconds (the log idle between two
+runs) is skipped over.
 
-Keys on a terminal: space pauses and resumes, ``→`` / ``←`` (or ``]`` / ``[``) seek 10 s
-forward and back, ``}`` / ``{`` 60 s, ``0`` to the start, ``e`` to the end; ``+`` / ``-``
-(or ``↑`` / ``↓``) double or halve the rate; ``n`` plays one event, ``s`` one step (up to the
-next observation); ``l`` turns looping on and off; ``q`` quits.  A seek that passes more than
-:data:`JUMP_EVENTS` events (back, or far forward) folds the log up to there at once with the
-fast replay of :mod:`store.replay` and shows the last :data:`TAIL_EVENTS` of them, so it takes
-well under a second on a log of a million events.  A rate the fold cannot keep up with skips
-frames in the same way, never slowing the recorded time; the status line says which rate
-the playback reaches where it falls short.  At the end of the log the playback ends and the
-final screen is printed (as ``ros2 bag play`` exits), unless it loops (``--loop``, ``l``) or
-is paused.  With ``once`` (or when stdin or stdout is not
-a terminal) the whole log is read at once, folded with the fast replay of :mod:`store.replay`,
-and the final screen is printed; ``svg`` also saves it as an SVG image.
+Keys on a terminal: space pauses and resumes, ``→`` / ``←`` (or ``]`` / ``[``) seek 10 s forward and
+back, ``}`` / ``{`` 60 s, ``0`` to the start, ``e`` to the end; ``+`` / ``-`` (or ``↑`` / ``↓``)
+double or halve the rate; ``n`` plays one event, ``s`` one step (up to the next observation); ``l``
+turns looping on and off; ``q`` quits.  A seek that passes more than :data:`JUMP_EVENTS` events
+(back, or far forward) folds the log up to there at once with the fast replay of
+:mod:`sensorimotor.store.replay` and shows the last :data:`TAIL_EVENTS` of them, so it takes well
+under a second on a log of a million events.  A rate the fold cannot keep up with skips frames in
+the same way, never slowing the recorded time; the status line says which rate the playback reaches
+where it falls short.  At the end of the log the playback ends and the final screen is printed (as
+``ros2 bag play`` exits), unless it loops (``--loop``, ``l``) or is paused.  With ``once`` (or when
+stdin or stdout is not a terminal) the whole log is read at once, folded with the fast replay of
+:mod:`sensorimotor.store.replay`, and the final screen is printed; ``svg`` also saves it as an SVG
+image.
 """
 
 from __future__ import annotations
