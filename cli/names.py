@@ -2,7 +2,8 @@
 the model (numpy), the worlds (pymunk) or the store (SQLAlchemy).
 
 Each is the registry's own list written out: tests/cli/test_startup.py keeps them equal to
-``sct_model.events.KINDS``, ``sct_model.selection.STRATEGIES`` and ``adapters.sim.SIM_WORLDS``.
+``sct_model.events.KINDS``, ``sct_model.selection.STRATEGIES`` and
+``sensorimotor.adapters.sim.SIM_WORLDS``.
 """
 
 from __future__ import annotations

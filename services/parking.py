@@ -1,10 +1,10 @@
 """Where idle agents wait out of memory: a snapshot of the one agent, and the log.
 
 The service parks an agent that sent nothing for ``Limits.idle_after_s``: its state is
-written as a snapshot of that agent's scope (``store.snapshots``, at the log's last seq) and
-leaves memory.  Its next message brings it back: a replay of that run and agent starts from
-the snapshot and folds what the log holds after it, so the state is exactly what it was (the
-log stays the truth; a lost snapshot only makes the return slower).
+written as a snapshot of that agent's scope (:mod:`sensorimotor.store.snapshots`, at the log's
+last seq) and leaves memory.  Its next message brings it back: a replay of that run and agent
+starts from the snapshot and folds what the log holds after it, so the state is exactly what it
+was (the log stays the truth; a lost snapshot only makes the return slower).
 """
 
 from __future__ import annotations

@@ -63,7 +63,7 @@ _HOME = {
     "WriterClosed": "writer",
 }
 """Where each name of the package lives: imported on first use (PEP 562), so that a module
-of the package (``store.names``, for ``sct --help``) is imported without SQLAlchemy."""
+of the package (``sensorimotor.store.names``, for ``sct --help``) is imported without SQLAlchemy."""
 
 
 def __getattr__(name: str) -> Any:

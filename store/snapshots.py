@@ -85,7 +85,7 @@ def save_snapshot(
     """Store ``fold`` as covering the events of ``scope`` with seq <= ``seq``; its id.
 
     ``positions``: the position of each stream of ``fold`` (the seq of the last event of it
-    folded), from a writer that knows what it folded (``store.discipline.FoldWriter``);
+    folded), from a writer that knows what it folded (``sensorimotor.store.discipline.FoldWriter``);
     None: each stream of ``fold`` counts as folded up to ``seq`` (true of a fold that has
     read the log up to ``seq``).  Streams of the log that ``fold`` lacks are not covered."""
     covered = _covered(log, fold, seq, positions)
