@@ -73,3 +73,14 @@ def integer_in(what: str, lo: int = 0, hi: int | None = None) -> Callable[[str],
 def finite(unit: str) -> Callable[[str], float]:
     """An argparse type: any finite number (of ``unit``)."""
     return number_in(unit)
+
+
+def add_duration_argument(parser: argparse.ArgumentParser) -> None:
+    """``--duration S``: a live command stops after S seconds (a positive number)."""
+    parser.add_argument(
+        "--duration",
+        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
+        default=None,
+        metavar="S",
+        help="stop after S seconds",
+    )

@@ -27,7 +27,7 @@ from sensorimotor.cli.busargs import add_bus_arguments
 from sensorimotor.cli.dbarg import add_db_argument
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import EventFilter, add_filter_arguments, filter_from_args
-from sensorimotor.cli.numbers import integer_in, number_in
+from sensorimotor.cli.numbers import add_duration_argument, integer_in
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings
 
 if TYPE_CHECKING:  # the model and the wire protocol are imported when events flow
@@ -205,13 +205,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="N",
         help="stop after N events",
     )
-    p.add_argument(
-        "--duration",
-        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
-        default=None,
-        metavar="S",
-        help="stop after S seconds",
-    )
+    add_duration_argument(p)
     log = p.add_argument_group("follow a log instead of the bus")
     add_db_argument(log)  # type: ignore[arg-type]
     log.add_argument(

@@ -18,7 +18,7 @@ from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.eventfilter import filter_from_args
 from sensorimotor.cli.names import EVENT_KINDS as KINDS
-from sensorimotor.cli.numbers import number_in
+from sensorimotor.cli.numbers import add_duration_argument, number_in
 from sensorimotor.cli.paths import output_file
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, load_toml
 
@@ -132,13 +132,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="HZ",
         help="redraws per second (4)",
     )
-    p.add_argument(
-        "--duration",
-        type=number_in("seconds", 0.0, symbol="s", lo_open=True),
-        default=None,
-        metavar="S",
-        help="stop after S seconds",
-    )
+    add_duration_argument(p)
     p.add_argument(
         "--inline", action="store_true", help="draw in place, not on the alternate screen"
     )
