@@ -12,6 +12,7 @@ import pytest
 from sensorimotor.adapters.ev3.fake import FakeBrick
 from sensorimotor.adapters.ev3.robot import EV3PusherWorld
 from sensorimotor.adapters.world import REQUIRED_INFO_KEYS
+from tests.waiting import wait_until
 
 ARM_OFFSET_CM = 6.5
 """Where the sim's geometry puts each arm, right and left of the sensor axis."""
@@ -102,24 +103,34 @@ def test_with_a_person_giving_rewards_only_the_penalty_comes_from_the_robot(
 
 
 def test_request_stop_stops_the_motors_at_once(fake: FakeBrick) -> None:
-    """What Ctrl-C does: a flag; the sampling loop stops every motor at its next sample."""
+    """What Ctrl-C does: a flag; the sampling loop stops every motor at its next sample.
+
+    The stop is requested once the brick reports the drive motor turning (a signal, not a
+    timer), and the move is long (about 20 brick seconds), so a busy machine cannot let the move
+    end first; "at once" is read off the motor: stopped well before the move's end."""
     config = fake.robot_config()
-    slow = replace(config, drive=replace(config.drive, speed=2, timeout_s=5.0))
+    slow = replace(config, drive=replace(config.drive, speed=1, timeout_s=30.0))
+
+    def stop_when_turning() -> None:
+        def turning() -> bool:
+            with fake.state() as body:
+                return "B" in body.running()
+
+        wait_until(turning, what="the drive motor turning")
+        world.request_stop()
+
     with EV3PusherWorld(slow) as world:
         world.reset(seed=0)
-        timer = threading.Timer(0.01, world.request_stop)
-        timer.start()
-        try:
-            _, feedback, info = world.step(3)  # hard right at 2 %: 5 brick s, 0.12 s here
-        finally:
-            timer.cancel()
+        stopper = threading.Thread(target=stop_when_turning, daemon=True)
+        stopper.start()
+        _, feedback, info = world.step(3)  # hard right at 1 %: a long move
+        stopper.join()
         assert info["interrupted"] and feedback == 0
-        assert info["duration_s"] < 0.1
         with fake.state() as body:
             assert not body.running()
             drive = body.motors["B"]
             assert drive.history[-1][1] == "stop"
-            assert 0 < drive.tacho < 95  # stopped before the end of the move (102 degrees)
+            assert 0 <= drive.tacho < 95  # stopped before the end of the move (102 degrees)
 
 
 def test_close_stops_every_motor_and_reset_reconnects(
