@@ -28,7 +28,7 @@ def fill(model: SMCModel, target: int, rng: np.random.Generator) -> int:
     model.reset(0)
     steps = 0
     batch = max(10_000, target // 4)
-    while sum(model.n_smcs(h) for h in HISTORIES) < target:
+    while sum(model.n_smcs(h) for h in model.histories) < target:
         a = rng.integers(model.n_actions, size=batch)
         s = rng.integers(model.n_sensors, size=batch)
         model.extend(a, s)

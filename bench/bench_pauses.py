@@ -1,6 +1,7 @@
 """Pauses in handling one observation: garbage collection with a large model in memory.
 
     .venv/bin/python -m bench.bench_pauses [--counts 1000000 10000000] [--steps 100000]
+        [--history 1 2 3 12 16 20 --sensors 5]
 
 For each size, a model is filled with random steps to that many stored SMC counts; then each
 timed step does what the service does for one observation besides the log: decode the
@@ -74,15 +75,21 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--counts", type=int, nargs="+", default=[1_000_000])
     ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--history", type=int, nargs="+", default=list(HISTORIES))
+    ap.add_argument("--sensors", type=int, default=16, help="readings (16; the pusher has 5)")
     ap.add_argument("--out", type=Path, default=Path("bench/results/pauses.json"))
     args = ap.parse_args()
     rows: list[dict[str, Any]] = []
     default = gc.get_threshold()
     for target in args.counts:
         rng = np.random.default_rng(0)
-        model = SMCModel(8, 16, HISTORIES)
+        model = SMCModel(8, args.sensors, tuple(args.history))
         fill(model, target, rng)
-        row: dict[str, Any] = {"smc_counts": sum(model.n_smcs(h) for h in HISTORIES)}
+        row: dict[str, Any] = {
+            "history": args.history,
+            "sensors": args.sensors,
+            "smc_counts": sum(model.n_smcs(h) for h in model.histories),
+        }
         row["gc_objects"] = len(gc.get_objects())
         row["full_collect_ms"] = full_collect_ms()
         row["default"] = handle_steps(model, args.steps, rng)

@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from sct_model.slicedmerge import SlicedMerge
+
 IntArray = npt.NDArray[np.int64]
 
 M64 = (1 << 64) - 1
@@ -30,7 +32,20 @@ GOLDEN = 0x9E3779B97F4A7C15
 MIX1 = 0xBF58476D1CE4E5B9
 MIX2 = 0x94D049BB133111EB
 RECENT = 1 << 12
-"""Contexts counted one step at a time wait in a dict until there are max(RECENT, n/8)."""
+"""Contexts counted one step at a time wait in a dict until there are max(RECENT, n/8); then
+they are merged into the sorted arrays a slice per later step (no step copies the arrays)."""
+SLICES = 64
+"""The merge of a full dict into the arrays is spread over at most this many steps: fewer
+than the RECENT steps before the next one is due, so merges never overlap."""
+
+
+def _merge_distinct(
+    keys: IntArray, vals: IntArray, new_keys: IntArray, new_vals: IntArray
+) -> tuple[IntArray, IntArray]:
+    """Two sorted runs of distinct ids (and their rows of words) as one sorted run."""
+    ids = np.concatenate((keys, new_keys))
+    order = np.argsort(ids, kind="stable")
+    return ids[order], np.concatenate((vals, new_vals))[order]
 
 
 def _digits_per_word(radix: int) -> int:
@@ -46,7 +61,19 @@ def _digits_per_word(radix: int) -> int:
 class HashedContexts:
     """The context ids of one history length ``h`` (see the module)."""
 
-    __slots__ = ("_recent", "h", "ids", "ka", "ks", "n_actions", "n_sensors", "slots", "words")
+    __slots__ = (
+        "_merge",
+        "_merging",
+        "_recent",
+        "h",
+        "ids",
+        "ka",
+        "ks",
+        "n_actions",
+        "n_sensors",
+        "slots",
+        "words",
+    )
 
     def __init__(self, h: int, n_actions: int, n_sensors: int, slots: int) -> None:
         self.h = h
@@ -61,13 +88,16 @@ class HashedContexts:
         self.words = np.empty((0, width), dtype=np.int64)
         self._recent: dict[int, tuple[int, ...]] = {}
         """Ids given one step at a time, not yet in the arrays."""
+        self._merging: dict[int, tuple[int, ...]] = {}
+        """Ids being merged into the arrays a slice at a time (read here until it is done)."""
+        self._merge: SlicedMerge | None = None
 
     @property
     def width(self) -> int:
         return int(self.words.shape[1])
 
     def __len__(self) -> int:
-        return len(self.ids) + len(self._recent)
+        return len(self.ids) + len(self._merging) + len(self._recent)
 
     # -- words and hash -------------------------------------------------------------------
     def code_words(self, code: int) -> tuple[int, ...]:
@@ -133,6 +163,8 @@ class HashedContexts:
     def _kept(self, i: int) -> tuple[int, ...] | None:
         """The words kept for id ``i``, None if it is free."""
         got = self._recent.get(i)
+        if got is None:
+            got = self._merging.get(i)
         if got is not None:
             return got
         ids = self.ids
@@ -160,21 +192,48 @@ class HashedContexts:
             kept = self._kept(i)
             if kept is None:
                 self._recent[i] = words
+                self._advance()
                 if len(self._recent) > max(RECENT, len(self.ids) // 8):
-                    self._flush()
+                    self._start_merge()
                 return i
             if kept == words:
                 return i
             i = (i + 1) % self.slots
         raise ValueError(f"all {self.slots} context ids of history length {self.h} are taken")
 
+    def _rows(self, kept: dict[int, tuple[int, ...]]) -> tuple[IntArray, IntArray]:
+        """The ids of ``kept`` sorted, with their rows of words."""
+        ids = np.fromiter(kept, dtype=np.int64, count=len(kept))
+        words = np.array(list(kept.values()), dtype=np.int64).reshape(len(ids), self.width)
+        order = np.argsort(ids)
+        return ids[order], words[order]
+
+    def _start_merge(self) -> None:
+        """Move the dict of recent ids into a merge done a slice per step."""
+        self._finish_merge()
+        self._merging, self._recent = self._recent, {}
+        quota = -(-len(self.ids) // SLICES)
+        self._merge = SlicedMerge(
+            (self.ids, self.words), self._rows(self._merging), quota, _merge_distinct
+        )
+
+    def _advance(self) -> None:
+        """One slice of the merge under way, if any; the arrays swapped in once it is done."""
+        if self._merge is not None and self._merge.advance():
+            self._finish_merge()
+
+    def _finish_merge(self) -> None:
+        if self._merge is not None:
+            self.ids, self.words = self._merge.finish()
+            self._merge, self._merging = None, {}
+
     def _flush(self) -> None:
-        if not self._recent:
-            return
-        ids = np.fromiter(self._recent, dtype=np.int64, count=len(self._recent))
-        words = np.array(list(self._recent.values()), dtype=np.int64).reshape(len(ids), -1)
-        self._recent = {}
-        self._insert(ids, words)
+        """Every id into the arrays now (the batch fold's and a snapshot's way)."""
+        self._finish_merge()
+        if self._recent:
+            ids, words = self._rows(self._recent)
+            self._recent = {}
+            self._insert(ids, words)
 
     def _insert(self, ids: IntArray, words: IntArray) -> None:
         """Free ids (distinct) with their contexts' words into the arrays."""
@@ -245,4 +304,4 @@ class HashedContexts:
     def load(self, ids: IntArray, words: IntArray) -> None:
         self.ids = np.ascontiguousarray(ids, dtype=np.int64)
         self.words = np.ascontiguousarray(words, dtype=np.int64).reshape(len(self.ids), -1)
-        self._recent = {}
+        self._recent, self._merging, self._merge = {}, {}, None

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sct_model import Fold, SMCModel
+from sct_model import Fold, SMCModel, hashed
 from sct_model.context import KeySpace, KeyWidthError
 from sct_model.hashed import HashedContexts
 from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
@@ -116,6 +116,31 @@ def test_assign_many_equals_assign_one_by_one() -> None:
         want = [one.assign(tuple(row)) for row in words.tolist()]
         assert got.tolist() == want, batch
     assert all(np.array_equal(x, y) for x, y in zip(one.state(), many.state(), strict=True))
+
+
+def test_merges_done_a_slice_per_step_give_the_same_ids(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With a merge due every 16 new contexts and spread over 4 steps, lookups during a merge
+    read its inputs; the ids, and every count, equal those of a fold that merges at once."""
+    sensors, actions = walk(6, 3000)
+    at_once = SMCModel(8, 5, LONG, belief=None)
+    at_once.reset(sensors[0])
+    at_once.extend(actions, sensors[1:])
+    monkeypatch.setattr(hashed, "RECENT", 16)
+    monkeypatch.setattr(hashed, "SLICES", 4)
+    sliced = SMCModel(8, 5, LONG, belief=None)
+    sliced.reset(sensors[0])
+    merging = 0
+    for a, s in zip(actions, sensors[1:], strict=True):
+        sliced.step(a, s)
+        merging += any(c is not None and c._merge is not None for c in sliced.contexts)
+    assert merging > 100  # many steps fell within a merge
+    for h in LONG:
+        assert decoded(sliced, h) == decoded(at_once, h)
+    for mine, theirs in zip(sliced.contexts, at_once.contexts, strict=True):
+        if mine is not None and theirs is not None:
+            assert all(
+                np.array_equal(x, y) for x, y in zip(mine.state(), theirs.state(), strict=True)
+            )
 
 
 def test_a_state_dict_keeps_the_context_ids() -> None:
