@@ -8,11 +8,18 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from sensorimotor.cli.command import add_command
 from sensorimotor.cli.dbarg import add_db_argument, db_value
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.numbers import integer_in, number_in
 from sensorimotor.cli.runargs import parse_histories
 
+SUMMARY = "fold a log into a fresh model (any history lengths, belief; determinism check)"
+DESCRIPTION = (
+    "Replay the event log in seq order into a fresh model. Any history lengths and belief "
+    "settings may be given; --verify recomputes every recorded decision from the state before "
+    "it and reports the share that matches."
+)
 HISTORY_ALLOWED = (
     "allowed: distinct integers >= 1 separated by commas, e.g. 1,2,3, or run (each run's "
     "own), either followed by ,mix for the belief over them mixed (e.g. 1,2,3,mix or mix)"
@@ -221,15 +228,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "replay",
-        help="fold a log into a fresh model (any history lengths, belief; determinism check)",
-        description=(
-            "Replay the event log in seq order into a fresh model. Any history lengths and "
-            "belief settings may be given; --verify recomputes every recorded decision from "
-            "the state before it and reports the share that matches."
-        ),
-    )
+    p = add_command(sub, "replay", summary=SUMMARY, description=DESCRIPTION, run=_run)
     add_db_argument(p)
     p.add_argument(
         "--history",
@@ -295,4 +294,3 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--snapshot", action="store_true", help="store a snapshot of the result in the log"
     )
-    p.set_defaults(func=_run)

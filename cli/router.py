@@ -27,12 +27,20 @@ from pathlib import Path
 from types import FrameType
 
 from sensorimotor.cli.busargs import add_bus_arguments, settings_from_args
+from sensorimotor.cli.command import add_command
 from sensorimotor.cli.errors import UsageError
 from sensorimotor.cli.serve import LOG_LEVELS, setup_logging
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, open_session
 
 log = logging.getLogger("sct.router")
 
+SUMMARY = "run a zenoh router for a fleet: services, adapters and monitors connect to it"
+DESCRIPTION = (
+    "A zenoh router: the zenoh binding's router mode, or the zenohd binary (--engine). Start "
+    "one per site; run the services, adapters and monitors with --mode client --connect "
+    "ENDPOINT to it, and connect the routers of several sites to each other with --connect. "
+    "docs/deploy.md shows whole fleets."
+)
 ENGINES = ("binding", "zenohd", "auto")
 RUST_LOG = {"debug": "debug", "info": "info", "warning": "warn", "error": "error"}
 
@@ -133,17 +141,7 @@ def _run_zenohd(zenohd: str, bus: BusSettings, level: str, stop: threading.Event
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "router",
-        help="run a zenoh router for a fleet: services, adapters and monitors connect to it",
-        description=(
-            "A zenoh router: the zenoh binding's router mode, or the zenohd binary "
-            "(--engine). Start one per site; run the "
-            "services, adapters and monitors with --mode client --connect ENDPOINT to it, "
-            "and connect the routers of several sites to each other with --connect. "
-            "docs/deploy.md shows whole fleets."
-        ),
-    )
+    p = add_command(sub, "router", summary=SUMMARY, description=DESCRIPTION, run=run)
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="default: info")
     p.add_argument(
         "--engine",
@@ -162,4 +160,3 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     add_bus_arguments(p)
     p.epilog = f"Without endpoints or a zenoh config the router listens on {DEFAULT_ENDPOINT}."
-    p.set_defaults(func=run)
