@@ -30,6 +30,7 @@ from typing import Any
 
 from sct_model import Strategy
 from sct_model.exploration import CountBasedExploration
+from sensorimotor.experiments import pusher
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
@@ -42,16 +43,6 @@ from sensorimotor.experiments.common import (
     wilson,
 )
 from sensorimotor.experiments.fig5 import recognition_test, score_presentations
-from sensorimotor.experiments.pusher import (
-    CLASS_ORDER,
-    PusherSetup,
-    PushTally,
-    accuracy,
-    counted,
-    logged_pusher,
-    make_world,
-    mastery_step,
-)
 from sensorimotor.experiments.training import correct_sides, train_pusher
 
 __all__ = ["BeyondSettings", "Condition", "run_beyond"]
@@ -76,8 +67,8 @@ class Condition:
         hs = f"{min(self.histories)}-{max(self.histories)}"
         return f"{self.strategy}-k{self.classes}-h{hs}-j{self.jitter:g}-s{self.slip:g}"
 
-    def setup(self) -> PusherSetup:
-        return PusherSetup(CLASS_ORDER[: self.classes], self.jitter, self.slip)
+    def setup(self) -> pusher.PusherSetup:
+        return pusher.PusherSetup(pusher.CLASS_ORDER[: self.classes], self.jitter, self.slip)
 
 
 @dataclass(frozen=True)
@@ -178,8 +169,8 @@ def _one_run(
     log: EventLog, settings: BeyondSettings, cond: Condition, seed: int, progress: Progress
 ) -> dict[str, Any]:
     setup = cond.setup()
-    world = make_world(setup)
-    agent = logged_pusher(
+    world = pusher.make_world(setup)
+    agent = pusher.logged_pusher(
         log,
         world,
         run=f"{NAME}-{cond.key}-s{seed}",
@@ -188,12 +179,12 @@ def _one_run(
         strategy=_strategy(cond.strategy, settings),
         config={"experiment": NAME, "condition": cond.key, "classes": list(setup.classes)},
     )
-    tally = PushTally(correct_sides(world))
-    step = counted(tally, progress)
+    tally = pusher.PushTally(correct_sides(world))
+    step = pusher.counted(tally, progress)
     figures = train_pusher(settings.steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
     since = settings.steps - settings.eval_steps
-    acc = accuracy(tally.pushes, since)
+    acc = pusher.accuracy(tally.pushes, since)
     test = recognition_test(
         agent,
         world,
@@ -213,7 +204,9 @@ def _one_run(
         "correct": acc["correct"],
         "per_class": acc["per_class"],
         "pushes_per_1000": 1000 * acc["pushes"] / settings.eval_steps,
-        "mastery_step": mastery_step(tally.pushes, settings.mastery_window, settings.mastery_share),
+        "mastery_step": pusher.mastery_step(
+            tally.pushes, settings.mastery_window, settings.mastery_share
+        ),
         "exploitation_start": figures["exploitation_start"],
         "recognition": {h: s["accuracy"] for h, s in scores.items()},
         "smcs": {str(h): agent.model.n_smcs(h) for h in agent.model.histories},

@@ -65,7 +65,7 @@ from sensorimotor.experiments.common import (
 from sensorimotor.services.driver import Hook, Step, drive
 from sensorimotor.services.inprocess import InProcessBrain
 
-__all__ = ["Fig3Settings", "run_fig3"]
+__all__ = ["Fig3Settings", "object_in_view", "run_fig3"]
 
 NAME = "fig3"
 OBJECTS = ("pole", "wall")
@@ -108,7 +108,7 @@ class Fig3Settings:
         return len(self.seeds) * per
 
 
-def _label(before: Info | None, after: Info) -> str | None:
+def object_in_view(before: Info | None, after: Info) -> str | None:
     """The object of a step: in view at its end, else at its start (module docstring)."""
     obj = after.get("object")
     if obj is None and before is not None:
@@ -291,7 +291,7 @@ def _follow(
         [following],
         seed=sub_seed(seed, stream),
         options={"heading": heading},
-        label=_label,
+        label=object_in_view,
         raw=False,
     )
     progress(settings.search_steps + settings.follow_steps)
@@ -341,7 +341,7 @@ def _one_seed(
 
     switch = _Once(settings.explore_steps, learn)
     steps = settings.explore_steps + settings.learn_steps
-    drive(world, agent, steps, [switch], seed=seed, label=_label, raw=False)
+    drive(world, agent, steps, [switch], seed=seed, label=object_in_view, raw=False)
     switch.now()  # where there are no learning steps
     progress(settings.learn_steps)
     explored_upto, explored_model = explored["upto"], explored["model"]

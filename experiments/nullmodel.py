@@ -27,19 +27,9 @@ import numpy.typing as npt
 
 from sensorimotor.adapters.sim.arena import ArenaGeometry, ArenaWorld
 from sensorimotor.adapters.world import Info
-from sensorimotor.experiments.common import (
-    NO_PROGRESS,
-    EventLog,
-    Experiment,
-    Progress,
-    Results,
-    fmt,
-    make_agent,
-    settings_dict,
-    spread,
-    stream_rng,
-)
-from sensorimotor.experiments.fig3 import _label, specificity
+from sensorimotor.experiments import common
+from sensorimotor.experiments.common import NO_PROGRESS, EventLog, Experiment, Progress, Results
+from sensorimotor.experiments.fig3 import object_in_view, specificity
 from sensorimotor.services.driver import Hook, Step, drive
 
 __all__ = ["NullSettings", "run_null", "shares"]
@@ -111,7 +101,7 @@ class _Steps(Hook):
         self.sensors.append(s)
 
     def observed(self, step: Step) -> None:
-        label = _label(step.info_before, step.info)
+        label = object_in_view(step.info_before, step.info)
         self.sensors.append(step.s)
         self.actions.append(step.decision.action)
         self.labels.append(-1 if label is None else self.CODES[label])
@@ -119,7 +109,7 @@ class _Steps(Hook):
 
 def _one_seed(log: EventLog, settings: NullSettings, seed: int, progress: Progress) -> Any:
     world = ArenaWorld(geometry=ArenaGeometry(), rewarded=None)
-    agent = make_agent(
+    agent = common.make_agent(
         log,
         world,
         run=f"{NAME}-s{seed}",
@@ -129,13 +119,13 @@ def _one_seed(log: EventLog, settings: NullSettings, seed: int, progress: Progre
         belief=None,
     )
     steps = _Steps()
-    drive(world, agent, settings.explore_steps, [steps], seed=seed, label=_label, raw=False)
+    drive(world, agent, settings.explore_steps, [steps], seed=seed, label=object_in_view, raw=False)
     agent.end()
     progress(settings.explore_steps)
     S, A, L = (np.array(x, dtype=np.int64) for x in (steps.sensors, steps.actions, steps.labels))
     nS, nA = world.n_sensors, world.n_actions
     model = agent.model
-    rng = stream_rng(seed, NULL_STREAM)
+    rng = common.stream_rng(seed, NULL_STREAM)
     nulls = [_block_shuffle(L, settings.block, rng) for _ in range(settings.permutations)]
     out = {}
     for h in settings.histories:
@@ -154,7 +144,7 @@ def run_null(settings: NullSettings, log: EventLog, progress: Progress = NO_PROG
     runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
     summary = {
         str(h): {
-            key: spread([r["shares"][str(h)][key] for r in runs])
+            key: common.spread([r["shares"][str(h)][key] for r in runs])
             for key in ("real", "null", "excess")
         }
         for h in settings.histories
@@ -164,7 +154,7 @@ def run_null(settings: NullSettings, log: EventLog, progress: Progress = NO_PROG
     }
     return {
         "experiment": NAME,
-        "settings": settings_dict(settings),
+        "settings": common.settings_dict(settings),
         "summary": {"shares": summary, "excess_interval_above_0": excludes},
         "runs": runs,
         "figure": {"shares": summary},
@@ -177,8 +167,9 @@ def headline(res: Results) -> list[tuple[str, str]]:
         rows.append(
             (
                 f"h={h}: true / null / excess",
-                f"{fmt(v['real'], scale=100, unit=' %')} / {fmt(v['null'], scale=100, unit=' %')}"
-                f" / {fmt(v['excess'], scale=100, unit=' %')}",
+                " / ".join(
+                    common.fmt(v[key], scale=100, unit=" %") for key in ("real", "null", "excess")
+                ),
             )
         )
     return rows
