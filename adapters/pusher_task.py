@@ -29,19 +29,11 @@ with the right arm down is on its way to pushing it. A robot that has left the o
 earns nothing for moving on.
 
 Moves are rewarded as the paper says, from the robot's state and action alone, not from how far
-the object actually moved. An earlier version rewarded a move only if it shifted the object at
-least ``min_push_cm`` the right way (``moving_needs_push=True``, kept as a setting). With that
-rule the agent sorted at chance: in steps 50,000-60,000 of five seeds, 48-65 % of the pushes
-went to the correct side, the robot holding both arms down in 95-100 % of the steps and moving
-hard left in 68-100 %. The reason: with both arms down the object sits between them, with a gap
-of about 4 cm (box) or 5.4 cm (can) to the trailing arm, and after pushing it the wrong way the
-first move back only closes that gap. Under the push-only rule that move was never rewarded for
-a can (0 of 200 trials) and for a box 41 % of the time, so the one-step reward probabilities of
-the decision schema (II-C) never favour turning round, while a tilted box pushed left reads
-"uneven" like a can often enough (in runs) to keep a positive reward probability on pushing on
-in the can's contexts. Rewarding the move itself makes turning round rewarded (200 of 200 for
-the can, 99 % for the box), and the agent sorts: 98.4 % of the pushes in the exploitation phase
-go to the correct side (ten seeds, 60,000 steps; see :mod:`sensorimotor.experiments.training`).
+the object moved. The earlier rule, a move rewarded only if it shifted the object at least
+``min_push_cm`` the right way (``moving_needs_push=True``, kept as a setting), sorted at about
+chance when it was measured (it was not rerun since): after a push the wrong way, the first move
+back only closes the gap between the object and the trailing arm, so for a can it is never
+rewarded (the pusher's tests check it) and the schema (II-C) never learnt to turn round.
 """
 
 from __future__ import annotations

@@ -1,47 +1,29 @@
 """Recognition baselines on the pusher (issue 16, item 2): does recognition need the SMCs?
 
-Per seed: the learning phase of Fig. 5 (operant conditioning with the decision schema,
-``learn_steps`` steps, labelled, so each object gets its own SMC set p_o^h), then a test
-episode with the labels withheld (phase events ``present:<label>`` hold the truth):
-``presentations`` presentations of ``presentation_steps`` steps (30: long enough to see when
-recognition happens, where Fig. 5's 10 steps cut it off), each of the other object, the robot
-choosing by the schema as before.
+Per seed: Fig. 5's learning phase (the decision schema, ``learn_steps`` steps, labelled, so each
+object gets its own SMC set p_o^h), then a test episode with the labels withheld (phase events
+``present:<label>`` hold the truth): ``presentations`` presentations of ``presentation_steps``
+steps, each of the other object. docs/results.md (Recognition baselines) gives the protocol in
+full and its numbers.
 
-**Evidence** of a test step (a(t), s(t+1)) for object o, each from the same learning steps:
+**Evidence** of a test step (a(t), s(t+1)) for object o, from the same learning steps:
+``sensor`` p_o(s(t+1)); ``action`` p_o(s(t+1) | a(t)); ``smc1``..``smc3`` the model's
+p_o^h(s(t+1) | a(t), c^h(t)) (eq. 1), read before the step is counted; ``mix`` a shrinkage
+mixture over h from ``action`` up, ``q^h = (N_o(s', a, c^h) + k q^{h-1}) / (N_o(a, c^h) + k)``
+with ``k`` = ``prior``; ``belief_mix`` the model's own mixture belief
+(``BeliefConfig(mixture=True)``), from a copy of the learnt model per integration that takes the
+test steps beside the agent (``check``: the share of scored steps on which the copies' single-h
+beliefs name what ``smc1``..``smc3`` name).
 
-* ``sensor``: p_o(s(t+1)), the reading alone (no action, no context);
-* ``action``: p_o(s(t+1) | a(t)), the action but no context;
-* ``smc1``..``smc3``: the model's p_o^h(s(t+1) | a(t), c^h(t)) (eq. 1), read before the step
-  is counted (as :mod:`sct_model.belief` does);
-* ``mix``: a shrinkage mixture over history lengths, from ``action`` up:
-  ``q^h = (N_o(s', a, c^h) + k q^{h-1}) / (N_o(a, c^h) + k)`` with ``q^0`` the ``action``
-  estimate and ``k`` = ``prior`` (the same hierarchical shrinkage the count strategy applies
-  to rewards: a context seen often speaks for itself, a rare one borrows from shorter ones).
-  It is computed here from the model's counts.
-* ``belief_mix``: the model's own belief over the history lengths mixed
-  (``BeliefConfig(mixture=True)``, :mod:`sct_model.belief`): the same shrinkage from the
-  uniform ``1/S`` up (as ``SMCModel.p_mixture``, which beats every single h at predicting),
-  integrated by the model itself, step by step. Per integration a copy of the learnt model
-  with that belief setting (``w5``: ``BeliefConfig(window=5, mixture=True)``, ...) takes the
-  test steps beside the agent; the object named is the one its ``belief_values("mix")``
-  puts highest. The same copies' single-h beliefs name what ``smc1``..``smc3`` name
-  (``check``: the share of scored steps on which they agree).
+**Integration**, the same for every evidence: ``w5``, ``w10``, ``w20`` (the sum of
+``log(epsilon + p)`` over the last 5, 10 or 20 steps), ``leaky``
+(``b = decay * b + (1 - decay) * p``); the largest value names the object (a tie is wrong).
 
-**Integration** over time, the same for every kind of evidence: ``w5``, ``w10``, ``w20``, the
-sum of ``log(epsilon + p)`` over the last 5, 10 or 20 steps (the model's window belief);
-``leaky``, ``b = decay * b + (1 - decay) * p``. The object with the largest value is named
-(a tie counts as wrong).
-
-**Measured** per seed, then the 95 % t interval over seeds: the share of presentations whose
-object is named 10 steps after the swap (``at10``) and at the last step (``at_end``); the
-latency, the first step of a presentation from which its object stays named to the end, as a
-survival curve (the share of presentations not yet recognised k steps after the swap, misses
-never leaving it), its median and 90th percentile (None where more than half, or more than
-10 %, are never recognised) and the share never recognised (``misses``). The first
-presentation of a seed follows the episode's start and is left out. ``paired``: per
-integration, ``belief_mix`` less each ``smc`` h, seed by seed (``at10``, ``at_end``,
-``misses``), and less the best single h on each measure (``best``: the h with the best mean,
-chosen after the fact), the 95 % t interval over seeds.
+**Measured** per seed, with the 95 % t interval over seeds: ``at10`` and ``at_end`` (the share
+of presentations named 10 steps after the swap and at the last step), the latency's survival
+curve with its median and 90th percentile, and ``misses``; a seed's first presentation is left
+out. ``paired``: per integration, ``belief_mix`` less each ``smc`` h and less the ``best``
+single h (chosen after the fact), seed by seed.
 """
 
 from __future__ import annotations

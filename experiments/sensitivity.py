@@ -1,46 +1,26 @@
 """What moves Fig. 6's can/box ratio (issue 16, item 6): the exploitation criterion and the world.
 
-The paper: exploration lasts about 3,000 iterations with the box and 11,000 with the can before "the
-maximum number of consecutive rewards increases drastically" (III-B-3), a ratio of about 3.7;
-:mod:`sensorimotor.experiments.fig6` measures 10,700 and 13,900 steps with the object in front
-(ratio 1.3) by one criterion. This study asks how much of that gap is the criterion and how much the
-simulated world.
+The paper's exploration lasts about 3,000 iterations with the box and 11,000 with the can (III-B-3);
+this study asks how much of the gap to Fig. 6's measured ratio is the criterion and how much the
+simulated world (the numbers: docs/results.md, "What moves the can/box ratio").
 
-**Criteria** (all evaluated on the same runs, per class; steps are counted, as in Fig. 6, as
-the steps with that class in front until the criterion is first met):
+**Criteria**, evaluated on the same runs, per class, in steps with that class in front until first
+met: ``mode<share>@<n>`` (every ``shares`` x ``windows``): at least ``share`` of the last ``n``
+decisions with the class in front made for reward (``mode0.5@1000`` is Fig. 6's);
+``runs<r>@<m>`` (every ``run_lengths`` x ``run_medians``): the median over the last ``m`` windows
+of ``window`` steps of the most rewards in a row with the class in front is at least ``r`` (about
+5 while exploring, so ``r`` = 10 is "doubled").
 
-* ``mode<share>@<n>``, for every ``shares`` x ``windows``: at least ``share`` of the last ``n``
-  decisions taken with the class in front were made for reward (mode ``"reward"`` of the
-  schema, II-C). ``mode0.5@1000`` is Fig. 6's criterion.
-* ``runs<r>@<m>``, for every ``run_lengths`` x ``run_medians``: the paper's own words made
-  operational. Per window of ``window`` steps of the run (Fig. 6's windows) the most rewards
-  in a row with the class in front (a run broken by any unrewarded step or a change of class);
-  the criterion is met at the end of the first window at which the median of the last ``m``
-  windows' longest runs is at least ``r``. While exploring that median is about 5 (Fig. 6), so
-  ``r`` = 10 is "doubled" and 15 "tripled", sustained over ``m`` windows; a single long run is
-  no criterion (runs of 20-58 happen while exploring).
+**Cells** (``cells``): ``default`` is Fig. 6's world; any other names the parameters that differ,
+``name=value`` joined by ``+``: ``slip_scale``, ``jitter_cm``, ``variance_threshold`` (cm²); the
+sonar's ``noise_cm``, ``oblique_noise_cm``, ``max_incidence_deg``; the objects' ``can_radius_cm``,
+``box_width_cm``, ``box_tilt_deg``; the table's ``friction_decel`` (cm/s²), ``push_distance_cm``.
 
-**Cells** (``cells``): ``default`` is the world of Fig. 6; any other cell names world
-parameters that differ from it, ``name=value`` (several joined by ``+``), one at a time:
-
-* ``slip_scale`` (x the default slip, :mod:`sensorimotor.experiments.pusher`), ``jitter_cm``
-  (placement noise), ``variance_threshold`` (cm², footnote 1's 0.2 between "even" and "uneven");
-* the sonar (:class:`~sensorimotor.adapters.sim.sonar.SonarConfig`): ``noise_cm``,
-  ``oblique_noise_cm`` (the noise that grows with the angle of incidence: what makes a curved face
-  read uneven), ``max_incidence_deg``;
-* the objects (:mod:`sensorimotor.adapters.sim.objects`): ``can_radius_cm``, ``box_width_cm`` (the
-  face towards the robot; its depth stays 5 cm), ``box_tilt_deg`` (the largest angle at which the
-  experimenter puts the box down); the table: ``friction_decel`` (cm/s², table friction),
-  ``push_distance_cm``.
-
-Each run (cell, seed) is the operant conditioning of Fig. 6 (the decision schema, histories
-1-3), logged (run id ``sensitivity-<cell>-s<seed>``, the cell's parameters in the run event's
-config), for at most ``max_steps`` steps; with ``stop_early`` it ends once every criterion has
-been met for both classes (the numbers are the same as in a longer run: a criterion is met
-once, from what came before). A criterion not met within ``max_steps`` is counted missing.
-
-**Numbers** per cell and criterion: the steps of the box and of the can, and the can/box
-ratio per seed (the seed is the unit), each a mean with its 95 % t interval over seeds.
+Each run (cell, seed) is Fig. 6's conditioning, logged as ``sensitivity-<cell>-s<seed>`` (the
+cell's parameters in the run event's config), for at most ``max_steps`` steps (``stop_early``:
+until every criterion is met for both classes; a criterion not met is counted missing). Per cell
+and criterion: the box's and the can's steps and the can/box ratio per seed, each a mean with its
+95 % t interval over seeds.
 """
 
 from __future__ import annotations

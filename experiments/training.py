@@ -37,30 +37,7 @@ The loop is :func:`sensorimotor.services.driver.drive`; the agent an
 (nothing kept); the experiments of :mod:`experiments` pass one that writes its events to their
 log. ``on_step`` sees every step (:class:`StepRecord`) for figures of one's own.
 
-Measured (60,000 steps, decision schema, histories 1-3; mean ± sd over seeds, population sd;
-164 s on this 2-core machine)::
-
-    from sensorimotor.experiments.training import train_pusher_seeds
-    train_pusher_seeds(60_000, range(10), workers=2)["summary"]
-
-* Default world, seeds 0-9: 98.5 ± 0.2 % of the pushes in the exploitation phase to the
-  correct side (98.2-99.0 %), 117 ± 11 pushes per 1000 steps; exploitation starts at step
-  22,800 ± 1,800 for the box and 26,100 ± 1,100 for the can, after 10,700 ± 600 steps with a
-  box and 13,900 ± 900 with a can in front (the paper: about 3,000 and 11,000; the can later
-  than the box there too).
-
-The figures below were measured with the harness's earlier seeding (an own generator of
-``[seed, 1]`` instead of the service's ``DecisionRNG(seed).at(episode, t)``) and were not rerun
-since: the same settings give other draws now, so take them as what they were, not as exact.
-
-* Stable: seeds 10-13 run to 150,000 steps sort 99.2 ± 0.1 % in their last 10,000 steps.
-* The earlier push-only reward (``PusherObserver(moving_needs_push=True, needs_sight=False)``),
-  seeds 0-4: 72 ± 13 % in the exploitation phase, 68 ± 12 % in steps 50,000-60,000; seeds 0
-  and 1 run on sort 48 % and 61 % in steps 110,000-120,000, pushing nearly everything left
-  (:mod:`sensorimotor.adapters.sim.observer` says why).
-* ``PusherWorld(raise_arms=True)``, seeds 0-4: 97.0 ± 0.5 %, 61 ± 2 pushes per 1000 steps.
-* ``PusherGeometry(push_distance_cm=20.0)``, seeds 0-4: 99.5 ± 0.1 %, 72 ± 13 pushes per 1000
-  steps (a longer push leaves more time to notice a wrong start after a new object).
+What it measures over seeds is in docs/results.md (Fig. 6, ``sct experiment fig6``).
 """
 
 from __future__ import annotations

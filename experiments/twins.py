@@ -1,38 +1,25 @@
 """A world where contingencies must matter (issue 16, item 3): recognition in the twins world.
 
-The world (:mod:`sensorimotor.adapters.sim.twins`): four objects on a turntable, in two pairs that
-look alike, whose readings occur in the same proportions under random actions and which differ only
-in how they turn when pushed (the mirror block the other way, the heavy ball resisting).
+The world (:mod:`sensorimotor.adapters.sim.twins`): four objects on a turntable in two pairs that
+look alike and differ only in how they turn when pushed. Per seed: ``learn_steps`` random steps,
+the object changed every ``block`` steps, labelled; then a test episode with the labels withheld
+(phase events ``present:<label>`` hold the truth): ``presentations`` presentations of
+``presentation_steps`` random steps, each of another object than the last. The numbers:
+docs/results.md ("A world where contingencies must matter").
 
-Protocol per seed: ``learn_steps`` steps of random actions (strategy ``random``), the object
-changed every ``block`` steps (a random other one, from the seed's own stream), labelled, so
-each object gets its own SMC set p_o^h (h = 1, 2, 3); then a test episode with the labels
-withheld (phase events ``present:<label>`` hold the truth): ``presentations`` presentations of
-``presentation_steps`` steps each, each of another object than the last, random actions again.
+Classifiers, each integrating over the last ``window`` steps as the model's belief does
+(``sum log(epsilon + p)``; a tie counts as wrong): ``sensor`` p_o(s(t+1)); ``action``
+p_o(s(t+1) | a(t)); ``smc1``..``smc3`` the model's belief at h = 1, 2, 3; ``belief_mix`` the
+model's own mixture belief (``BeliefConfig(mixture=True, prior=prior)``) from a copy of the
+learnt model (:func:`~sensorimotor.experiments.common.with_belief`) that takes the test steps
+beside the agent (``check``: the share of steps on which its single-h beliefs name what
+``smc1``..``smc3`` name).
 
-Classifiers, all integrating the same way over the last ``window`` steps as the model's own
-belief does (``sum log(epsilon + p)``, :mod:`sct_model.belief`; the object with the largest
-sum is named, a tie counts as wrong), from the same learning steps:
-
-* ``sensor``: the sensor reading alone, p_o(s(t+1)) (no action, no context);
-* ``action``: p_o(s(t+1) | a(t)) (the action, no context);
-* ``smc1``..``smc3``: the SMC belief of the model at h = 1, 2, 3 (``model.belief_values``);
-* ``belief_mix``: the model's own belief over the history lengths mixed
-  (``BeliefConfig(mixture=True, prior=prior)``, :mod:`sct_model.belief`: the shrinkage of
-  ``SMCModel.p_mixture`` from the uniform ``1/S`` up through h = 1, 2, 3), integrated by the model
-  itself. A copy of the learnt model with the agent's belief setting and the mixture on
-  (:func:`~sensorimotor.experiments.common.with_belief`) takes the test steps beside the agent; the
-  object named is the one its ``belief_values("mix")`` puts highest. The copy's single-h beliefs
-  name what ``smc1``..``smc3`` name (``check``: the share of scored steps on which they agree).
-
-Measured: the share of presentations whose object is named at step ``score_step`` and at the
-last step, among all four objects (chance 25 %) and within the presented object's pair (its
-twin the only other candidate; chance 50 %). The first presentation follows the episode's
-start and is left out. Per seed, then a t interval over seeds. ``paired``: ``belief_mix`` less
-each ``smc`` h, seed by seed, per measure (mark, among all or within the pair), and less the
-best single h on that measure (``best``: the h with the best mean, chosen after the fact,
-which favours the single h; ``against`` names it), the 95 % t interval over seeds
-(:func:`~sensorimotor.experiments.common.paired_differences`).
+Measured per seed, then a t interval over seeds: the share of presentations named at step
+``score_step`` and at the last step, among all four objects (chance 25 %) and within the pair
+(chance 50 %), a seed's first presentation left out; ``paired``: ``belief_mix`` less each ``smc``
+h and less the ``best`` single h (``against`` names it),
+:func:`~sensorimotor.experiments.common.paired_differences`.
 """
 
 from __future__ import annotations

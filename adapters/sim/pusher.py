@@ -27,9 +27,9 @@ object, and an ultrasound sensor on its axis looking ahead (:mod:`sensorimotor.a
   pushes only (the earlier rule) left the agent sorting at chance.
 * Experimenter option ``raise_arms``: with it, both arms are lifted whenever a new object is put
   down, so every object starts in the same arm state; without it (the default) the arms stay as they
-  were and the new object is put down between or beside them. Both sort well with the observer's
-  default rule (:mod:`sensorimotor.experiments.training`); the default keeps the paper's silence on
-  what the experimenter did with the arms.
+  were and the new object is put down between or beside them. Both sorted well with the
+  observer's default rule when measured (with an earlier seeding, not rerun); the default keeps
+  the paper's silence on what the experimenter did with the arms.
 
 The physics time step is fixed (``PusherGeometry.dt_s``); a move of nominal length d runs for
 ``d / speed_cm_s`` seconds whatever the slip, and the slip lowers the speed.
