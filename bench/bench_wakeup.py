@@ -4,10 +4,12 @@ back to back and with a pause before each, the pause slept, napped or spun.
     .venv/bin/python bench/bench_wakeup.py [--steps 3000] [--out bench/results/wakeup.json]
 
 One process, one zenoh session without endpoints, the SQLite log in a temporary folder;
-``SMCService.handle`` is called directly (nothing is published).  The figures are the median
-wall and CPU time of one handling.  On a VM whose idle vCPU halts, a slept pause makes the
-next handling slower; a yielding busy wait (what the service's worker and the adapter's link
-do between messages) keeps it close to back to back.
+``SMCService.handle`` is called directly (the service not started: each observation is stored
+at once, and its action published on that session, where no one receives it).  The figures are
+the median wall and CPU time of one handling; every observation must be logged and answered.
+On a VM whose idle vCPU halts, a slept pause makes the next handling slower; a yielding busy
+wait (what the service's worker and the adapter's link do between messages) keeps it close to
+back to back.
 """
 
 from __future__ import annotations
@@ -24,20 +26,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from sct_model.events import ActionEvent, ObsEvent, RunEvent
+from sct_model.events import ObsEvent, RunEvent
 from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 
 PAUSE_S = 0.0005
-
-
-class Unpublished(SMCService):
-    """The service with its publishing left out (no one listens here)."""
-
-    def _publish(self, action: ActionEvent) -> None:
-        pass
 
 
 def pause_kinds() -> dict[str, Callable[[], None] | None]:
@@ -67,7 +62,7 @@ def measure(pause: Callable[[], None] | None, steps: int) -> dict[str, float]:
         SqlLog.open(str(Path(folder) / "log.db")) as log,
         open_session(BusSettings()) as session,
     ):
-        service = Unpublished(session, log)  # not started: handle() is called directly
+        service = SMCService(session, log)  # not started: handle() is called directly
         run = RunEvent(
             run="r", agent="bench", world="trivial", n_actions=4, n_sensors=5,
             histories=(1, 2, 3), seed=1,
@@ -87,6 +82,8 @@ def measure(pause: Callable[[], None] | None, steps: int) -> dict[str, float]:
             service.handle(key, payload)
             wall.append(time.perf_counter() - t0)
             cpu.append(time.thread_time() - c0)
+        if service.stats.actions != steps or service.stats.logged != 1 + 2 * steps:
+            raise SystemExit(f"not every observation was logged and answered: {service.stats}")
     return {
         "median_us": statistics.median(wall) * 1e6,
         "median_cpu_us": statistics.median(cpu) * 1e6,
