@@ -101,6 +101,33 @@ def _sample(weights: list[float], candidates: Sequence[int], rng: np.random.Gene
     return positive[-1]  # rounding at the top end
 
 
+def _explore_first(
+    stats: ContextStats, allowed: Sequence[int], rng: np.random.Generator
+) -> Decision | None:
+    """The schema's first steps (Fig. 2): uniform where no history length has a context yet
+    and among the untried actions while there are any (mode ``"explore"``); uniform where no
+    context has feedback yet (r(a) = 0 and w(a) = 1 for every a: mode ``"penalty"``).  None
+    past them."""
+    if not stats.histories:
+        return Decision(_uniform(allowed, rng), "explore")
+    untried = _untried(stats.n, allowed)
+    if untried:
+        return Decision(_uniform(untried, rng), "explore")
+    if not stats.feedback:
+        return Decision(_uniform(allowed, rng), "penalty")
+    return None
+
+
+def _least_penalty(
+    weights: list[float], allowed: Sequence[int], rng: np.random.Generator
+) -> Decision:
+    """The schema's last step: sample by the weights w(a) = 1 - p(penalty); uniform where
+    every allowed weight is 0 (mode ``"penalty"`` either way)."""
+    if max(weights[a] for a in allowed) <= 0:
+        return Decision(_uniform(allowed, rng), "penalty")
+    return Decision(_sample(weights, allowed, rng), "penalty")
+
+
 def _allowed(stats: ContextStats) -> tuple[int, ...]:
     """The allowed actions, in order."""
     return _candidates(tuple(stats.allowed))
@@ -147,13 +174,8 @@ class DecisionSchema:
 
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
         allowed = _allowed(stats)
-        if not stats.histories:
-            return Decision(_uniform(allowed, rng), "explore")
-        untried = _untried(stats.n, allowed)
-        if untried:
-            return Decision(_uniform(untried, rng), "explore")
-        if not stats.feedback:  # r(a) = 0 and w(a) = 1 - 0 for every a
-            return Decision(_uniform(allowed, rng), "penalty")
+        if (first := _explore_first(stats, allowed, rng)) is not None:
+            return first
         if any(map(any, stats.reward)):  # else r(a) = 0 for every a
             reward = [max(col) for col in zip(*stats.p_reward(), strict=True)]
             if max(reward[a] for a in allowed) > 0:
@@ -162,9 +184,7 @@ class DecisionSchema:
             # every weight 1 - 0: sampling by weight is the uniform choice, draw for draw
             return Decision(_uniform(allowed, rng), "penalty")
         weights = [1.0 - min(col) for col in zip(*stats.p_penalty(), strict=True)]
-        if max(weights[a] for a in allowed) <= 0:
-            return Decision(_uniform(allowed, rng), "penalty")
-        return Decision(_sample(weights, allowed, rng), "penalty")
+        return _least_penalty(weights, allowed, rng)
 
 
 class HierarchicalReward:
@@ -247,20 +267,12 @@ class MixtureSchema:
 
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
         allowed = _allowed(stats)
-        if not stats.histories:
-            return Decision(_uniform(allowed, rng), "explore")
-        untried = _untried(stats.n, allowed)
-        if untried:
-            return Decision(_uniform(untried, rng), "explore")
-        if not stats.feedback:  # r(a) = 0 and w(a) = 1 for every a
-            return Decision(_uniform(allowed, rng), "penalty")
+        if (first := _explore_first(stats, allowed, rng)) is not None:
+            return first
         reward, penalty = self.estimates(stats)
         if max(reward[a] for a in allowed) > 0:
             return Decision(_best(reward, allowed, rng), "reward")
-        weights = [1.0 - p for p in penalty]
-        if max(weights[a] for a in allowed) <= 0:
-            return Decision(_uniform(allowed, rng), "penalty")
-        return Decision(_sample(weights, allowed, rng), "penalty")
+        return _least_penalty([1.0 - p for p in penalty], allowed, rng)
 
 
 STRATEGIES: dict[str, Callable[..., Strategy]] = {
