@@ -236,25 +236,9 @@ class _ProgressBar:
     def __enter__(self) -> Callable[[int], None]:
         if not self.show:
             return lambda _n: None
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+        from sensorimotor.cli.progress import count_bar
 
-        self._progress = Progress(
-            TextColumn(f"[bold]{self.name}[/]"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("steps"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
-        )
+        self._progress = count_bar(self.name, "steps")
         self._progress.start()
         self._task = self._progress.add_task(self.name, total=self.total)
         progress, task = self._progress, self._task

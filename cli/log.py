@@ -270,26 +270,9 @@ class _ExportProgress:
     def __enter__(self) -> Callable[[Iterable[Any]], Iterator[Any]]:
         if not self.show:
             return iter
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+        from sensorimotor.cli.progress import count_bar
 
-        self._progress = Progress(
-            TextColumn("[bold]export[/]"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("seqs"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
-            transient=True,
-        )
+        self._progress = count_bar("export", "seqs", transient=True)
         self._progress.start()
         task = self._progress.add_task("export", total=self.total)
         progress, first = self._progress, self.first

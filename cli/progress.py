@@ -1,4 +1,5 @@
-"""A rich progress bar for the stages of a replay (reading, folding), or nothing."""
+"""Rich progress bars: one over a count (the steps of an experiment, the seqs of an export) and
+one for the stages of a replay (reading, folding), or nothing."""
 
 from __future__ import annotations
 
@@ -6,6 +7,31 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
+
+
+def count_bar(name: str, unit: str, *, transient: bool = False) -> Any:
+    """A rich progress bar on stderr over a count of ``unit`` (steps, seqs): its name, the
+    bar, done of total, the time elapsed and the time left; not started yet."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn(f"[bold]{name}[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn(unit),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=transient,
+    )
 
 
 class ReplayBar:

@@ -29,7 +29,7 @@ if (
 ):  # the worlds, the drawing, the film and the driver are imported when a film is made
     from sensorimotor.adapters.sim.film import Film
     from sensorimotor.adapters.world import World
-    from sensorimotor.services.driver import Hook, Step
+    from sensorimotor.services.driver import Hook, RunReport, Step
 
 __all__ = ["Filming", "main", "parse_window", "register"]
 
@@ -75,6 +75,20 @@ def _filming(world: World, film: Film, filming: Filming, *, modes: bool) -> Hook
             film.add(draw_world(world, step.info, caption))
 
     return OnStep(film_step)
+
+
+def _saved(film: Film, out: str | Path, world: str, report: RunReport) -> dict[str, Any]:
+    """Save ``film`` to ``out``; what was filmed and written."""
+    path = film.save(out)
+    return {
+        "world": world,
+        "steps": report.steps,
+        "frames": len(film),
+        "rewards": report.rewards,
+        "penalties": report.penalties,
+        "out": str(path),
+        "bytes": path.stat().st_size,
+    }
 
 
 def main(
@@ -127,16 +141,7 @@ def main(
         )
     finally:
         world.close()
-    path = film.save(out)
-    return {
-        "world": world_name,
-        "steps": report.steps,
-        "frames": len(film),
-        "rewards": report.rewards,
-        "penalties": report.penalties,
-        "out": str(path),
-        "bytes": path.stat().st_size,
-    }
+    return _saved(film, out, world_name, report)
 
 
 def live(
@@ -172,16 +177,7 @@ def live(
         raise UsageError(str(exc)) from None
     finally:
         world.close()
-    path = film.save(args.out)
-    return {
-        "world": args.world,
-        "steps": report.steps,
-        "frames": len(film),
-        "rewards": report.rewards,
-        "penalties": report.penalties,
-        "out": str(path),
-        "bytes": path.stat().st_size,
-    }
+    return _saved(film, args.out, args.world, report)
 
 
 def run(args: argparse.Namespace) -> int:
