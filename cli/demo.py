@@ -1,12 +1,6 @@
-"""``sct demo``: the main job in one process.
-
-In-process zenoh (one session, no sockets), the SMC service with its SQLite log in the working
-folder, and the simulated pusher robot of section III-B as the adapter: the agent explores,
-learns from the simulated observer's rewards to push cans right and boxes left, and the demo
-ends with a summary (steps, SMCs per history length, rewards, penalties, sorting and
-recognition figures) and the path of the log, which ``sct replay`` reads.  On a terminal the
-monitor's dashboard shows the run as it learns; otherwise a plain progress line.
-"""
+"""``sct demo``: the main job in one process, the in-process zenoh, the service, the simulated
+pusher and the monitor (what it does: :data:`sensorimotor.cli.demoflags.DESCRIPTION`, the text of
+``sct demo --help``; the flags live there, so ``--help`` imports none of this)."""
 
 from __future__ import annotations
 

@@ -1,34 +1,19 @@
 """Prediction (issue 16, item 4): held-out log-loss per history length and for a mixture.
 
-Per strategy (``schema``: the decision schema, Fig. 6's conditioning; ``random``: random
-actions, the same rewards) and seed: the pusher (histories 1-3) for ``learn_steps`` steps,
-then ``test_steps`` held-out steps of the same run, each predicted
-before it is counted (prequential: the prediction of a step never sees it). Predictors of
-s(t+1) given a(t) and the context:
+Per strategy (``schema``: Fig. 6's conditioning; ``random``: random actions, the same rewards)
+and seed: the pusher (histories 1-3) for ``learn_steps`` steps, then ``test_steps`` held-out
+steps of the same run, each predicted before it is counted (prequential). Predictors of s(t+1)
+given a(t) and the context: ``h1``..``h3``, eq. 1 with the Krichevsky-Trofimov estimate
+``(N(s', a, c^h) + 1/2) / (N(a, c^h) + S/2)`` (an unseen context costs log2 S bits);
+``action``, p(s(t+1) | a(t)) without context (KT too); ``mixture``,
+:meth:`sct_model.SMCModel.p_mixture` (shrinkage from the uniform through h = 1, 2, 3, ``prior``
+k). ``seen_share``: the held-out steps whose (c^h, a(t)) was met before.
 
-* ``h1``..``h3``: p^h(s(t+1) | a(t), c^h(t)) of eq. 1, with the Krichevsky-Trofimov estimate
-  ``(N(s', a, c^h) + 1/2) / (N(a, c^h) + S/2)`` so an unseen context costs log2 S bits, not
-  infinity;
-* ``action``: p(s(t+1) | a(t)) without context (KT too), counted over the same steps;
-* ``mixture``: :meth:`sct_model.SMCModel.p_mixture`, hierarchical shrinkage from the uniform
-  through h = 1, 2, 3 (``prior`` k). Chosen over context-tree weighting and PPM's escapes
-  because it needs only the counts the model already keeps (CTW needs a weight per context
-  node, updated every step), has one setting, and is the form the count strategy already uses
-  for rewards.
-
-While the schema explores, it takes an action untried in its current context at *some* h,
-so early in a run its h = 3 predictions are almost all of unseen (c^3, a) (``seen_share``:
-the held-out steps whose (c^h, a(t)) was met before; about 0 after 1,500 steps, 0.43 after
-20,000, as for random actions).
-
-Measured per seed: the mean log-loss in bits per step over the held-out steps; then the
-spread over seeds, and per seed the mixture's loss minus the best single h's (the mixture
-beats every single h if the interval of that difference lies below 0).
-
-**Observed SMCs against steps** (issue 16, item 6): every ``share_every`` steps of a run (the
-held-out steps too, which are counted after they are predicted), the share of the possible
-(c^h, a, s') of each h that have been observed, ``n_smcs(h) / possible_smcs(h)``; the mean
-over seeds per checkpoint in ``summary[strategy]["smc_share"]``.
+Measured per seed: the mean log-loss in bits per step over the held-out steps, its spread over
+seeds, and per seed the mixture's loss less the best single h's. **Observed SMCs against
+steps** (issue 16, item 6): every ``share_every`` steps, ``n_smcs(h) / possible_smcs(h)`` per h,
+the mean over seeds per checkpoint in ``summary[strategy]["smc_share"]``. Why shrinkage, and
+the numbers: docs/results.md ("Prediction: held-out log-loss, and a mixture over h").
 """
 
 from __future__ import annotations
