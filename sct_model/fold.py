@@ -78,43 +78,6 @@ class StepColumns:
     def __len__(self) -> int:
         return len(self.kind)
 
-    @classmethod
-    def from_events(cls, events: Iterable[Event]) -> StepColumns:
-        kinds: list[int] = []
-        ts: list[int] = []
-        values: list[int] = []
-        objs: list[int] = []
-        labels: dict[str, int] = {}
-        for e in events:
-            if isinstance(e, ObsEvent):
-                kinds.append(Kind.OBS)
-                values.append(e.s)
-                objs.append(-1 if e.object is None else labels.setdefault(e.object, len(labels)))
-            elif isinstance(e, ActionEvent):
-                kinds.append(Kind.ACTION)
-                values.append(e.a)
-                objs.append(-1)
-            elif isinstance(e, RewardEvent):
-                kinds.append(Kind.REWARD)
-                values.append(e.value)
-                objs.append(-1)
-            elif isinstance(e, ObjectEvent):
-                kinds.append(Kind.OBJECT)
-                values.append(0)
-                objs.append(-1 if e.label is None else labels.setdefault(e.label, len(labels)))
-            else:
-                raise FoldError(
-                    f"{e.kind} event in step columns; only obs, action, reward and object"
-                )
-            ts.append(e.t)
-        return cls(
-            np.array(kinds, dtype=np.int8),
-            np.array(ts, dtype=np.int64),
-            np.array(values, dtype=np.int64),
-            np.array(objs, dtype=np.int32),
-            tuple(labels),
-        )
-
 
 def same_obs(a: ObsEvent | None, b: ObsEvent) -> bool:
     """Whether two observations say the same (everything but the schema version)."""

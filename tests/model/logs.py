@@ -1,13 +1,16 @@
-"""Event streams for fold tests: a seeded agent in a random world, with late rewards."""
+"""Event streams for fold tests: a seeded agent in a random world, with late rewards; and
+such a stream as the columns the store's scan gives the fold."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from sct_model import FoldError, StepColumns
 from sct_model.events import (
     ActionEvent,
     EndEvent,
     Event,
+    Kind,
     ObjectEvent,
     ObsEvent,
     PhaseEvent,
@@ -61,3 +64,40 @@ def random_log(
                 out.append(RewardEvent(run=run, agent=agent, t=t - 3, value=1))
     out.append(EndEvent(run=run, agent=agent))
     return out
+
+
+def step_columns(events: list[Event]) -> StepColumns:
+    """``events`` (obs, action, reward and object events of one agent) as a
+    :class:`~sct_model.fold.StepColumns` stretch, built event by event."""
+    kinds: list[int] = []
+    ts: list[int] = []
+    values: list[int] = []
+    objs: list[int] = []
+    labels: dict[str, int] = {}
+    for e in events:
+        if isinstance(e, ObsEvent):
+            kinds.append(Kind.OBS)
+            values.append(e.s)
+            objs.append(-1 if e.object is None else labels.setdefault(e.object, len(labels)))
+        elif isinstance(e, ActionEvent):
+            kinds.append(Kind.ACTION)
+            values.append(e.a)
+            objs.append(-1)
+        elif isinstance(e, RewardEvent):
+            kinds.append(Kind.REWARD)
+            values.append(e.value)
+            objs.append(-1)
+        elif isinstance(e, ObjectEvent):
+            kinds.append(Kind.OBJECT)
+            values.append(0)
+            objs.append(-1 if e.label is None else labels.setdefault(e.label, len(labels)))
+        else:
+            raise FoldError(f"{e.kind} event in step columns; only obs, action, reward and object")
+        ts.append(e.t)
+    return StepColumns(
+        np.array(kinds, dtype=np.int8),
+        np.array(ts, dtype=np.int64),
+        np.array(values, dtype=np.int64),
+        np.array(objs, dtype=np.int32),
+        tuple(labels),
+    )

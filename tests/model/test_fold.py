@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sct_model import BeliefConfig, Fold, FoldError, StepColumns
+from sct_model import BeliefConfig, Fold, FoldError
 from sct_model.events import ActionEvent, Event, ObjectEvent, ObsEvent, RewardEvent, RunEvent
-from tests.model.logs import random_log
+from tests.model.logs import random_log, step_columns
 
 STEP_KINDS = (ObsEvent, ActionEvent, RewardEvent, ObjectEvent)
 
@@ -22,7 +22,7 @@ def fold_columns(
     def flush() -> None:
         for i in range(0, len(buf), chunk):
             part = buf[i : i + chunk]
-            fold.apply_columns(part[0].run, part[0].agent, StepColumns.from_events(part))
+            fold.apply_columns(part[0].run, part[0].agent, step_columns(part))
         buf.clear()
 
     for e in log:
@@ -134,7 +134,7 @@ def test_out_of_order_events_are_fold_errors() -> None:
     assert f.apply(ActionEvent(run="r", agent="a", t=0, a=1)) is False  # the same again
     with pytest.raises(FoldError, match="already decided"):
         f.apply(ActionEvent(run="r", agent="a", t=0, a=0))
-    cols = StepColumns.from_events([ObsEvent(run="r", agent="a", t=3, s=0)])
+    cols = step_columns([ObsEvent(run="r", agent="a", t=3, s=0)])
     with pytest.raises(FoldError, match="does not follow"):
         f.apply_columns("r", "a", cols)
 
