@@ -28,7 +28,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from types import TracebackType
 from typing import Any
 
 from sensorimotor.adapters.ev3 import bytecodes as bc
@@ -168,12 +167,7 @@ class FakeBrick:
     def __enter__(self) -> FakeBrick:
         return self.start()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *_exc: object) -> None:
         self.close()
 
     # -- for tests and demos ------------------------------------------------------------

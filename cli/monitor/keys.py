@@ -12,7 +12,6 @@ import os
 import select
 import sys
 import time
-from types import TracebackType
 from typing import IO, Any
 
 try:
@@ -58,12 +57,7 @@ class KeyReader:
             tty.setcbreak(self.fd, termios.TCSANOW)  # keys typed before now are kept
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *_exc: object) -> None:
         self.close()
 
     def close(self) -> None:
