@@ -688,29 +688,34 @@ class SMCModel:
         """The code of the current context c^h(t), or None while it does not exist."""
         return self._ctx[self._index(h)]
 
-    def p(self, h: int, a: int, s_next: int, obj: str | None = None) -> float:
-        """p^h(s_next | a, c^h(t)) in the current context (eq. 1); 0.0 if never seen."""
+    def _pair(self, h: int, a: int, obj: str | None) -> tuple[SMCCounts, int] | None:
+        """The counts of ``obj`` (None: of every object) and the index of (a, c^h(t)) in them;
+        None while there is no context c^h(t) or no counts of ``obj``.  ``h`` and ``a`` are
+        checked."""
         i = self._index(h)
         a = _check_int("action", a, 0, self.n_actions - 1)
-        s_next = _check_int("sensor value", s_next, 0, self.n_sensors - 1)
-        ctx = self._ctx[i]
         table = self._table(obj)
-        if ctx is None or table is None:
+        if self._ctx[i] is None or table is None:
+            return None
+        return table, self._bases[i] + a
+
+    def p(self, h: int, a: int, s_next: int, obj: str | None = None) -> float:
+        """p^h(s_next | a, c^h(t)) in the current context (eq. 1); 0.0 if never seen."""
+        found = self._pair(h, a, obj)
+        s_next = _check_int("sensor value", s_next, 0, self.n_sensors - 1)
+        if found is None:
             return 0.0
-        pair = self._bases[i] + a
+        table, pair = found
         n_pair = table.pair(pair)[0]
         if n_pair == 0:
             return 0.0
         return table.smc.get(pair * self.n_sensors + s_next)[0] / n_pair
 
     def _pair_ratio(self, h: int, a: int, column: int, obj: str | None) -> float:
-        i = self._index(h)
-        a = _check_int("action", a, 0, self.n_actions - 1)
-        ctx = self._ctx[i]
-        table = self._table(obj)
-        if ctx is None or table is None:
+        found = self._pair(h, a, obj)
+        if found is None:
             return 0.0
-        n, r, p = table.pair(self._bases[i] + a)
+        n, r, p = found[0].pair(found[1])
         if n == 0:
             return 0.0
         return (r if column == 1 else p) / n
@@ -725,15 +730,12 @@ class SMCModel:
 
     def count(self, h: int, a: int, s_next: int | None = None, obj: str | None = None) -> int:
         """N(s_next, a, c^h(t)), or N(a, c^h(t)) when ``s_next`` is None."""
-        i = self._index(h)
-        a = _check_int("action", a, 0, self.n_actions - 1)
+        found = self._pair(h, a, obj)
         if s_next is not None:
             s_next = _check_int("sensor value", s_next, 0, self.n_sensors - 1)
-        ctx = self._ctx[i]
-        table = self._table(obj)
-        if ctx is None or table is None:
+        if found is None:
             return 0
-        pair = self._bases[i] + a
+        table, pair = found
         if s_next is None:
             return table.pair(pair)[0]
         return table.smc.get(pair * self.n_sensors + s_next)[0]
