@@ -30,19 +30,18 @@ def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, An
     """Import a JSON Lines file into the log at ``db`` (created if absent).  Every line is
     checked before the log is opened: a bad file creates or changes nothing."""
     from sensorimotor.store.engine import Synchronous
-    from sensorimotor.store.jsonl import import_jsonl, read_jsonl
+    from sensorimotor.store.jsonl import import_numbered, read_lines
     from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.recorder import InMemoryRecorder
 
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such file")
-    from sensorimotor.store.recorder import InMemoryRecorder
-
-    events = read_jsonl(path)  # every line valid, and
-    import_jsonl(InMemoryRecorder(), path)  # in an order the fold takes, before the log is opened
+    numbered, lines = read_lines(path)  # every line valid (read once), and in an order the
+    import_numbered(InMemoryRecorder(), numbered, path, lines, check_only=True)  # fold takes
     sync: Synchronous = "FULL" if synchronous.upper() == "FULL" else "NORMAL"
     with _not_served(db), SqlLog.open(db, create=True, synchronous=sync) as log:
-        _refuse_served_agents(log, sorted({e.agent for e in events}))
-        report = import_jsonl(log, path)  # checked by the fold, then one transaction
+        _refuse_served_agents(log, sorted({event.agent for _line, event in numbered}))
+        report = import_numbered(log, numbered, path, lines)  # checked after the log's
         return {
             "log": log.where,
             "file": path,

@@ -25,8 +25,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import replace
+from typing import Any
 
-from sct_model.events import ActionEvent, Event, RunEvent
+import numpy as np
+import numpy.typing as npt
+
+from sct_model.events import ActionEvent, Event, Kind, ObjectEvent, ObsEvent, RewardEvent, RunEvent
 from sct_model.fold import FoldError, Gate, Position
 from sensorimotor.store.errors import ConcurrencyConflict, LogError
 from sensorimotor.store.recorder import NO_STREAM, Receipt, Recorder, StoredEvent, Stream
@@ -108,10 +112,20 @@ class CheckedLog:
 
     def admit(self, events: Sequence[Event]) -> list[Event]:
         """The new events of ``events`` (the gate moves on past them), or :class:`Refused`
-        (nothing moves).  Call :meth:`undo` if they could not be stored after all."""
+        (nothing moves).  Call :meth:`undo` if they could not be stored after all.
+
+        Each stream's events are taken in order: its run, phase and end events one by one,
+        each stretch of obs, action, reward and object events at once where it follows its
+        position regularly (:func:`admit_stretch`), else one by one; the first refused event
+        of the batch (of all streams) is the one :class:`Refused` names."""
         streams: dict[Stream, list[int]] = {}
         for index, event in enumerate(events):
-            streams.setdefault((event.run, event.agent), []).append(index)
+            stream = (event.run, event.agent)
+            found = streams.get(stream)
+            if found is None:
+                streams[stream] = [index]
+            else:
+                found.append(index)
         known: set[int] = set()  # indexes of events the log has already
         for stream, indexes in streams.items():
             self._load(stream)
@@ -125,17 +139,48 @@ class CheckedLog:
                         break
                     known.add(index)
         self._undo = {s: _copy(self.gate.positions.get(s)) for s in streams}
-        fresh: list[Event] = []
-        for index, event in enumerate(events):
-            if index in known:
-                continue
-            try:
-                if self.gate.admit(event):
-                    fresh.append(event)
-            except FoldError as exc:
-                self.undo()
-                raise Refused(index, event, str(exc)) from None
-        return fresh
+        new = bytearray(len(events))
+        first: tuple[int, str] | None = None
+        for stream, indexes in streams.items():
+            todo = [i for i in indexes if i not in known] if known else indexes
+            refused = self._admit_stream(stream, todo, events, new)
+            if refused is not None and (first is None or refused[0] < first[0]):
+                first = refused
+        if first is not None:
+            self.undo()
+            index, reason = first
+            raise Refused(index, events[index], reason)
+        return [event for event, fresh in zip(events, new, strict=True) if fresh]
+
+    def _admit_stream(
+        self, stream: Stream, indexes: list[int], events: Sequence[Event], new: bytearray
+    ) -> tuple[int, str] | None:
+        """Take the events ``indexes`` of ``stream`` in order, marking the new ones in
+        ``new``; (index, why) of the first refused one (the position stops before it)."""
+        gate = self.gate
+        k, n = 0, len(indexes)
+        while k < n:
+            position = gate.positions.get(stream)
+            if position is not None and type(events[indexes[k]]) in STRETCH_TYPES:
+                end = k + 1
+                while end < n and type(events[indexes[end]]) in STRETCH_TYPES:
+                    end += 1
+                part = indexes[k:end]
+                if end - k >= MIN_STRETCH and admit_stretch(position, [events[i] for i in part]):
+                    for i in part:
+                        new[i] = 1
+                    k = end
+                    continue
+            else:
+                end = k + 1
+            for i in indexes[k:end]:
+                try:
+                    if gate.admit(events[i]):
+                        new[i] = 1
+                except FoldError as exc:
+                    return i, str(exc)
+            k = end
+        return None
 
     def undo(self) -> None:
         """Put the positions back where they were before the last :meth:`admit`."""
@@ -209,3 +254,154 @@ class CheckedLog:
 
 def _copy(position: Position | None) -> Position | None:
     return None if position is None else position.copy()
+
+
+STRETCH_TYPES = frozenset({ObsEvent, ActionEvent, RewardEvent, ObjectEvent})
+"""The kinds :func:`admit_stretch` takes (those a replay folds as columns)."""
+MIN_STRETCH = 16
+"""Fewest events worth checking as columns (shorter stretches go one by one)."""
+
+_OBS, _ACTION, _REWARD, _OBJECT = (
+    int(Kind.OBS),
+    int(Kind.ACTION),
+    int(Kind.REWARD),
+    int(Kind.OBJECT),
+)
+
+
+def admit_stretch(position: Position, events: Sequence[Event]) -> bool:
+    """Take obs, action, reward and object events of one stream at once, as columns: True
+    where every one is new and follows (``position`` moves on past them as
+    :meth:`~sct_model.fold.Position.admit` of each would move it); False, with nothing
+    moved, where the stretch is not that regular (a duplicate, an event out of order or out
+    of range, a mask, an episode named that is not the current one, a run that ended): then
+    the caller takes the events one by one, which says what each one is.
+
+    Regular means what a writer writes: observations and actions alternate, obs(t), a(t),
+    obs(t+1), ..., an obs(0) (a new episode) after an action or an obs t >= 1; values in
+    the run's range; every reward (t, value) and object mark (t, label) once per episode."""
+    if position.ended or position.mask is not None:
+        return False
+    run = position.run
+    n = len(events)
+    kinds = bytearray(n)
+    ts: list[int] = [0] * n
+    values: list[int] = [0] * n
+    named: list[int] = [0] * n  # the episode an action names (0: none)
+    labels: dict[str | None, int] = {}
+    for i, event in enumerate(events):
+        cls = type(event)
+        if cls is ObsEvent:
+            if event.mask is not None:  # type: ignore[attr-defined]
+                return False
+            kinds[i] = _OBS
+            values[i] = event.s  # type: ignore[attr-defined]
+        elif cls is ActionEvent:
+            kinds[i] = _ACTION
+            values[i] = event.a  # type: ignore[attr-defined]
+            named[i] = event.episode or 0  # type: ignore[attr-defined]
+        elif cls is RewardEvent:
+            kinds[i] = _REWARD
+            values[i] = event.value  # type: ignore[attr-defined]
+        else:
+            kinds[i] = _OBJECT
+            label = event.label  # type: ignore[attr-defined]
+            code = labels.get(label)
+            if code is None:
+                code = labels[label] = len(labels)
+            values[i] = code
+        ts[i] = event.t  # type: ignore[attr-defined]
+    kind = np.frombuffer(bytes(kinds), dtype=np.uint8)
+    t = np.array(ts, dtype=np.int64)
+    value = np.array(values, dtype=np.int64)
+    is_obs, is_act = kind == _OBS, kind == _ACTION
+    if np.any(value[is_obs] >= run.n_sensors) or np.any(value[is_act] >= run.n_actions):
+        return False
+    # the episode of each event: one more after each obs(0)
+    opens = is_obs & (t == 0)
+    episode = position.episode + np.cumsum(opens)
+    # steps: obs(t) a(t) obs(t+1) ...; an obs(0) after an action or an obs t >= 1
+    steps = np.flatnonzero(is_obs | is_act)
+    if len(steps):
+        sk, st = kind[steps], t[steps]
+        prev_kind = np.empty(len(steps), dtype=np.int64)
+        prev_t = np.empty(len(steps), dtype=np.int64)
+        prev_kind[1:], prev_t[1:] = sk[:-1], st[:-1]
+        if position.decided:
+            prev_kind[0], prev_t[0] = _ACTION, position.t
+        elif position.t >= 0:
+            prev_kind[0], prev_t[0] = _OBS, position.t
+        else:  # no observation in this episode yet: only an obs(0) follows
+            prev_kind[0], prev_t[0] = 0, -1
+        obs_step = sk == _OBS
+        after_act = prev_kind == _ACTION
+        # (an obs(0) after a(0) or obs(0) may be that episode's obs(0) again: one by one)
+        opening = (st == 0) & ((prev_t > 0) | (prev_kind == 0))
+        ok_obs = obs_step & (opening | (after_act & (st == prev_t + 1)))
+        ok_act = ~obs_step & (prev_kind == _OBS) & (st == prev_t)
+        if not bool(np.all(ok_obs | ok_act)):
+            return False
+    if np.any(is_act):
+        names = np.array(named, dtype=np.int64)[is_act]
+        if np.any((names != 0) & (names != episode[is_act])):
+            return False
+    feedback = _marks(kind == _REWARD, episode, t, value, position.episode, position.feedback)
+    if feedback is None:
+        return False
+    label_of = {code: label for label, code in labels.items()}
+    taken = {(m[1], labels[m[2]]) for m in position.marks if m[0] == "object" and m[2] in labels}
+    placed = _marks(kind == _OBJECT, episode, t, value, position.episode, taken)
+    if placed is None:
+        return False
+    new_marks: set[tuple[Any, ...]] = {("object", tt, label_of[code]) for tt, code in placed}
+    last_ep = int(episode[-1])
+    # every event is new: move the position on as admit of each would
+    obs_at = np.flatnonzero(is_obs)
+    if last_ep != position.episode:  # the last episode began in this stretch
+        position.episode = last_ep
+        position.feedback = feedback
+        position.marks = new_marks
+        position.last_action = None
+    else:
+        position.feedback |= feedback
+        position.marks |= new_marks
+    acts_at = np.flatnonzero(is_act)
+    if len(acts_at):
+        a = int(acts_at[-1])
+        if int(episode[a]) == last_ep:
+            position.last_action = (ts[a], values[a])
+    if len(obs_at):
+        last = events[int(obs_at[-1])]
+        position.t = ts[int(obs_at[-1])]
+        position.last_obs = last  # type: ignore[assignment]
+        position.opening = last if position.t == 0 else None  # type: ignore[assignment]
+        position.mask = None
+    return True
+
+
+def _marks(
+    which: npt.NDArray[np.bool_],
+    episode: npt.NDArray[np.int64],
+    t: npt.NDArray[np.int64],
+    value: npt.NDArray[np.int64],
+    current: int,
+    taken: set[tuple[int, int]],
+) -> set[tuple[int, int]] | None:
+    """The (t, value) of the events ``which`` in the last episode of the stretch, where
+    every (episode, t, value) is there once and none of the current episode's is in
+    ``taken``; None otherwise."""
+    if not np.any(which):
+        return set()
+    ep, tt, vv = episode[which], t[which], value[which]
+    keys = np.stack((ep, tt, vv), axis=1)
+    if len(np.unique(keys, axis=0)) != len(keys):
+        return None
+    here = ep == current
+    if (
+        taken
+        and np.any(here)
+        and not taken.isdisjoint(zip(tt[here].tolist(), vv[here].tolist(), strict=True))
+    ):
+        return None
+    last = ep == episode[-1]
+    return set(zip(tt[last].tolist(), vv[last].tolist(), strict=True))

@@ -14,13 +14,17 @@ only adds what is new.
 
 from __future__ import annotations
 
+import io
 import json
-from collections.abc import Callable, Iterable, Iterator
+import re
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, TextIO, cast
 
-from sct_model.events import Event, EventError, event_from_dict
+import msgspec
+
+from sct_model.events import SCHEMA_VERSION, Event, EventError, event_from_dict
 from sensorimotor.store.checked import CheckedLog, Refused
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.eventjson import encode_event
@@ -43,30 +47,67 @@ class ImportReport:
     last_seq: int
 
 
-def numbered_events(lines: Iterable[str], source: str = "<input>") -> Iterator[tuple[int, Event]]:
+def numbered_events(
+    lines: Iterable[str], source: str = "<input>", *, wide: bool = True
+) -> Iterator[tuple[int, Event]]:
     """(line number, event) of JSON Lines text, blank lines skipped; :class:`LogError`
-    names ``source:line`` of a bad line."""
+    names ``source:line`` of a bad line.  ``wide=False``: the text holds no run of 19 digits,
+    so no integer in it can be out of the 64-bit range (its check is skipped)."""
+    decode = _DECODER.decode
+    shapes: dict[tuple[str, ...], type[Event]] = {}
+    current = SCHEMA_VERSION
     for number, line in enumerate(lines, start=1):
-        text = line.strip()
-        if not text:
-            continue
+        try:  # msgspec parses what json does, faster; what it refuses json says why
+            data = decode(line)
+        except (msgspec.DecodeError, UnicodeEncodeError):
+            text = line.strip()
+            if not text:
+                continue
+            try:
+                data = json.loads(text)
+            except ValueError as exc:
+                raise LogError(f"{source}:{number}: not JSON ({exc})") from None
+        if wide:
+            big = _out_of_range(data)
+            if big is not None:
+                raise LogError(
+                    f"{source}:{number}: the integer {big} is out of range; allowed: "
+                    f"{INT64_MIN}..{INT64_MAX} (the log stores 64-bit integers)"
+                )
+        if type(data) is not dict:
+            raise LogError(f"{source}:{number}: {_not_an_event(data)}")
+        for name in POSITION_FIELDS:  # an export's position fields are not the event's
+            data.pop(name, None)
+        # the fast way for a line of the fields (and kind, and version) of one that
+        # event_from_dict took: its class takes the fields and checks their values
+        v = data.get("v", current)
+        shape = (str(data.get("kind")), *data)
+        cls = shapes.get(shape) if type(v) is int and v == current else None
         try:
-            data = json.loads(text)
-        except ValueError as exc:
-            raise LogError(f"{source}:{number}: not JSON ({exc})") from None
-        big = _out_of_range(data)
-        if big is not None:
-            raise LogError(
-                f"{source}:{number}: the integer {big} is out of range; allowed: "
-                f"{INT64_MIN}..{INT64_MAX} (the log stores 64-bit integers)"
-            )
-        if isinstance(data, dict):  # an export's position fields are not the event's
-            for name in POSITION_FIELDS:
-                data.pop(name, None)
-        try:
-            yield number, event_from_dict(data)
+            if cls is not None:
+                del data["kind"]
+                yield number, cls(**data)
+                continue
+            event = event_from_dict(data)
         except EventError as exc:
             raise LogError(f"{source}:{number}: {exc}") from None
+        if type(v) is int and v == current:
+            shapes[shape] = type(event)
+        yield number, event
+
+
+def _not_an_event(data: object) -> str:
+    """What event_from_dict says of a JSON value that is not an object."""
+    try:
+        event_from_dict(data)  # type: ignore[arg-type]
+    except EventError as exc:
+        return str(exc)
+    raise AssertionError("an event from a value that is not an object")  # pragma: no cover
+
+
+_WIDE = re.compile(r"[0-9]{19}")
+"""19 digits in a row: the least an integer outside the 64-bit range needs."""
+_DECODER = msgspec.json.Decoder()
 
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
@@ -74,13 +115,24 @@ INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 def _out_of_range(value: object) -> int | None:
     """The first integer in ``value`` (a JSON value) that does not fit 64 bits, else None."""
-    if isinstance(value, int) and not isinstance(value, bool):
-        return value if not INT64_MIN <= value <= INT64_MAX else None
-    items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
+    kind = type(value)
+    if kind is int:
+        number = cast("int", value)
+        return number if not INT64_MIN <= number <= INT64_MAX else None
+    if kind is dict:
+        items: Iterable[object] = value.values()  # type: ignore[attr-defined]
+    elif kind is list:
+        items = value  # type: ignore[assignment]
+    else:
+        return None
     for item in items:
-        found = _out_of_range(item)
-        if found is not None:
-            return found
+        if type(item) is int:
+            if not INT64_MIN <= item <= INT64_MAX:
+                return item
+        elif type(item) is dict or type(item) is list:
+            found = _out_of_range(item)
+            if found is not None:
+                return found
     return None
 
 
@@ -91,15 +143,21 @@ def read_jsonl(path: str | Path) -> list[Event]:
 
 def read_numbered(path: str | Path) -> list[tuple[int, Event]]:
     """(line number, event) of every event of a JSON Lines file (validated)."""
+    return read_lines(path)[0]
+
+
+def read_lines(path: str | Path) -> tuple[list[tuple[int, Event]], int]:
+    """(line number, event) of every event of a JSON Lines file (validated), and the
+    number of lines it has."""
     p = Path(path)
     try:
-        with p.open(encoding="utf-8") as fh:
-            return list(numbered_events(fh, str(p)))
+        data = p.read_bytes()
     except FileNotFoundError:
         raise LogError(f"{p}: no such file") from None
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        with p.open("rb") as fh:
-            head = fh.read(8)
+        head = data[:8]
         if head.startswith(MCAP_MAGIC) or head.startswith(SQLITE_MAGIC[:8]):
             what = "an MCAP file" if head.startswith(MCAP_MAGIC) else "a SQLite database"
             raise LogError(
@@ -107,6 +165,11 @@ def read_numbered(path: str | Path) -> list[tuple[int, Event]]:
                 "jsonl` writes (a log is opened with --db)"
             ) from None
         raise LogError(f"{p}: not UTF-8 text ({exc})") from None
+    del data
+    wide = _WIDE.search(text) is not None
+    lines = io.StringIO(text, newline=None).readlines()  # the lines a text file reads as
+    del text
+    return list(numbered_events(lines, str(p), wide=wide)), len(lines)
 
 
 MCAP_MAGIC = b"\x89MCAP"
@@ -117,18 +180,33 @@ def import_jsonl(recorder: Recorder, path: str | Path) -> ImportReport:
     """Validate every line of ``path``, check every event with the fold after the log's
     streams, then append the new ones in one transaction (module docstring).  A bad line or
     a refused event raises :class:`LogError` naming ``path:line`` and stores nothing."""
-    p = Path(path)
-    numbered = read_numbered(p)
-    with p.open(encoding="utf-8") as fh:
-        lines = sum(1 for _ in fh)
+    numbered, lines = read_lines(path)
+    return import_numbered(recorder, numbered, path, lines)
+
+
+def import_numbered(
+    recorder: Recorder,
+    numbered: Sequence[tuple[int, Event]],
+    path: str | Path,
+    lines: int,
+    *,
+    check_only: bool = False,
+) -> ImportReport:
+    """:func:`import_jsonl` of the events ``numbered`` (:func:`read_lines` of ``path``, which
+    has ``lines`` lines).  ``check_only``: check them after the recorder's streams, store
+    nothing (the report counts none stored)."""
     events = [event for _line, event in numbered]
     checked = recorder if isinstance(recorder, CheckedLog) else CheckedLog(recorder)
     try:
+        if check_only:
+            fresh = checked.admit(events)
+            checked.undo()
+            return ImportReport(lines, len(events), 0, len(events) - len(fresh), 0)
         receipt = checked.append(events)
     except Refused as exc:
         line = numbered[exc.index][0]
         raise LogError(
-            f"{p}:{line}: {exc.event.kind} event refused: {exc.reason}; nothing imported "
+            f"{path}:{line}: {exc.event.kind} event refused: {exc.reason}; nothing imported "
             "(the events of a stream must come in the order the fold takes them)"
         ) from None
     return ImportReport(lines, len(events), receipt.stored, receipt.duplicates, receipt.last_seq)
