@@ -199,10 +199,11 @@ def _replace_file(target: Path, write: Callable[[Any], int], fmt: str) -> int:
 def _export_jsonl(
     log: SqlLog, out: TextIO, part: LogSlice, seen: Callable[[Iterable[Any]], Iterator[Any]]
 ) -> int:
-    from sensorimotor.store.jsonl import write_jsonl
-    from sensorimotor.store.logslice import read_slice
+    from sensorimotor.store.jsonl import write_pages
+    from sensorimotor.store.logslice import read_pages
 
-    return write_jsonl(seen(read_slice(log, part)), out)
+    at = getattr(seen, "at_seq", None)  # the progress bar, told the seq after each page
+    return write_pages(read_pages(log, part), out, at_seq=at)
 
 
 def _export_mcap(
@@ -300,6 +301,10 @@ class _ExportProgress:
                 yield item
             progress.update(task, completed=self.total)
 
+        def at_seq(seq: int) -> None:
+            progress.update(task, completed=min(seq - first, self.total))
+
+        seen.at_seq = at_seq  # type: ignore[attr-defined]
         return seen
 
     def __exit__(self, *_exc: object) -> None:

@@ -27,11 +27,11 @@ import msgspec
 from sct_model.events import SCHEMA_VERSION, Event, EventError, event_from_dict
 from sensorimotor.store.checked import CheckedLog, Refused
 from sensorimotor.store.errors import LogError
-from sensorimotor.store.eventjson import encode_event
+from sensorimotor.store.eventjson import RowLines, encode_event
 from sensorimotor.store.recorder import Recorder, StoredEvent
 
 if TYPE_CHECKING:
-    from sensorimotor.store.logslice import LogSlice, TimedEvent
+    from sensorimotor.store.logslice import LogSlice, Page, TimedEvent
 
 POSITION_FIELDS = ("seq", "at_ms")
 """Fields an export puts before an event's own: where it is in the log and when it was
@@ -272,12 +272,12 @@ def export_jsonl(
     written.  From an SQL log each line has ``seq`` and ``at_ms``; from another recorder ``seq``
     only.  ``progress``: as for :func:`write_jsonl`."""
     from sensorimotor.store.log import SqlLog
-    from sensorimotor.store.logslice import LogSlice, read_slice
+    from sensorimotor.store.logslice import LogSlice, read_pages
 
     if part is None:
         part = LogSlice(run=run, agent=agent, last_seq=upto)
     if isinstance(recorder, SqlLog):
-        return write_jsonl(read_slice(recorder, part), out, progress=progress)
+        return write_pages(read_pages(recorder, part), out, progress=progress)
     if part.since_ms is not None or part.until_ms is not None:
         raise LogError("time filters need an SQL log (this recorder keeps no commit times)")
     since = max((part.first_seq or 1) - 1, 0)
@@ -286,3 +286,26 @@ def export_jsonl(
     return write_jsonl(
         (s for s in stored if kinds is None or s.event.kind in kinds), out, progress=progress
     )
+
+
+def write_pages(
+    pages: Iterable[Page],
+    out: TextIO,
+    *,
+    progress: Progress | None = None,
+    at_seq: Callable[[int], None] | None = None,
+) -> int:
+    """Write the rows of ``pages`` (:func:`~sensorimotor.store.logslice.read_pages`) as JSON
+    Lines, each line what :func:`write_jsonl` writes for its event (from the row's columns
+    where it can: :class:`~sensorimotor.store.eventjson.RowLines`); the number written.
+    ``progress`` as for :func:`write_jsonl`; ``at_seq`` is told the seq of the last row
+    written after each page."""
+    rows = RowLines()
+    n = 0
+    for page in pages:
+        lines = rows.lines(page.rows, page.streams, page.labels)
+        for start in range(0, len(lines), BATCH):
+            n += _flush(lines[start : start + BATCH], out, progress)
+        if at_seq is not None and page.rows:
+            at_seq(int(page.rows[-1][0]))
+    return n

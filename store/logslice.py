@@ -11,7 +11,7 @@ pages, with every filter in the query.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,6 +97,25 @@ def parse_kinds(text_value: str) -> frozenset[str]:
 
 def read_slice(log: SqlLog, part: LogSlice | None = None) -> Iterator[TimedEvent]:
     """The events of ``part`` (default: the whole log) in seq order, with seq and time."""
+    for page in read_pages(log, part):
+        names, labels = page.streams, page.labels
+        for row in page.rows:
+            stored = stored_from_row(row[:9], names, labels)
+            yield TimedEvent(stored.seq, int(row[9]), stored.event)
+
+
+@dataclass(frozen=True, slots=True)
+class Page:
+    """Rows ``(seq, stream, kind, v, t, x, label, payload, ep, at)`` of ``sct_events`` in seq
+    order, with the names of their streams and labels as read with them."""
+
+    rows: Sequence[Sequence[Any]]
+    streams: Mapping[int, tuple[str, str]]
+    labels: Mapping[int, str]
+
+
+def read_pages(log: SqlLog, part: LogSlice | None = None) -> Iterator[Page]:
+    """The rows of :func:`read_slice`, a page at a time, not yet made events."""
     part = part if part is not None else LogSlice()
     with log.read_tx() as conn:
         wanted = log.select_streams(conn, part.run, part.agent)
@@ -136,7 +155,5 @@ def read_slice(log: SqlLog, part: LogSlice | None = None) -> Iterator[TimedEvent
                 return
             names = log.stream_names(conn)
             labels = log.label_names(conn)
-        for row in page:
-            stored = stored_from_row(row[:9], names, labels)
-            yield TimedEvent(stored.seq, int(row[9]), stored.event)
+        yield Page(page, names, labels)
         position = int(page[-1][0])

@@ -1,0 +1,86 @@
+"""The JSON Lines export from stored rows (``RowLines``) writes, byte for byte, what the
+export of the events the rows make writes, and raises where a row makes no event."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from sct_model.events import ActionEvent, Event, ObsEvent
+from sensorimotor.store.errors import LogError
+from sensorimotor.store.jsonl import write_jsonl, write_pages
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.logslice import LogSlice, read_pages, read_slice
+from tests.synthetic import walk_events
+
+
+def mixed(steps: int, agent: str, label_obs: bool) -> list[Event]:
+    """A stream with every kind, objects, masks and raw values, and version-1 actions."""
+    out: list[Event] = []
+    for event in walk_events(steps, agent=agent, episode=7, label_obs=label_obs, seed=3):
+        if isinstance(event, ActionEvent) and event.t % 3 == 0:  # stored as version 1
+            event = ActionEvent(run=event.run, agent=event.agent, t=event.t, a=event.a)
+        elif isinstance(event, ObsEvent) and event.t % 5 == 4:
+            raw = (0.5, None) if event.t % 2 else None
+            mask = (True,) * 7 + (False,) if not raw else None
+            event = ObsEvent(
+                run=event.run,
+                agent=event.agent,
+                t=event.t,
+                s=event.s,
+                object=event.object,
+                raw=raw,
+                mask=mask,
+            )
+        out.append(event)
+    return out
+
+
+def both(log: SqlLog, part: LogSlice | None = None) -> tuple[str, str]:
+    by_rows, by_events = io.StringIO(), io.StringIO()
+    n = write_pages(read_pages(log, part), by_rows)
+    m = write_jsonl(read_slice(log, part), by_events)
+    assert n == m
+    return by_rows.getvalue(), by_events.getvalue()
+
+
+@pytest.mark.parametrize("dialect", ["sqlite", "postgresql"])
+def test_rows_write_what_events_write(
+    dialect: str, tmp_path: Path, request: pytest.FixtureRequest
+) -> None:
+    url = str(tmp_path / "log.db") if dialect == "sqlite" else request.getfixturevalue("pg_url")
+    with SqlLog.open(url) as log:
+        log.append(mixed(120, "agent1", label_obs=False))
+        log.append(mixed(80, "agent 2".replace(" ", "_"), label_obs=True))
+        rows, events = both(log)
+        assert rows == events and rows.count("\n") == log.last_seq()
+        cut = LogSlice(agent="agent1", kinds=frozenset({"obs", "action"}), first_seq=9)
+        rows, events = both(log, cut)
+        assert rows == events and rows
+
+
+@pytest.mark.parametrize(
+    "columns",
+    [
+        "stream, ep, kind, v, -1, x, label, dig, at, payload",  # t < 0
+        "stream, ep, kind, v, t, -3, label, dig, at, payload",  # s < 0
+        "stream, ep, kind, 9, t + 1, x, label, dig, at, payload",  # a newer version
+        "stream + 40, ep, kind, v, t, x, label, dig, at, payload",  # no such stream
+    ],
+)
+def test_a_row_that_makes_no_event_raises_as_the_read_does(tmp_path: Path, columns: str) -> None:
+    with SqlLog.open(str(tmp_path / "log.db")) as log:
+        log.append(mixed(30, "agent1", label_obs=False))
+        with log.write_tx() as conn:
+            conn.exec_driver_sql(
+                "INSERT INTO sct_events (stream, ep, kind, v, t, x, label, dig, at, payload) "
+                f"SELECT {columns} FROM sct_events WHERE kind = 1 ORDER BY seq DESC LIMIT 1"
+            )
+        bad = log.last_seq()
+        with pytest.raises(LogError) as by_events:
+            write_jsonl(read_slice(log), io.StringIO())
+        with pytest.raises(LogError) as by_rows:
+            write_pages(read_pages(log), io.StringIO())
+        assert str(by_rows.value) == str(by_events.value) and f"seq {bad}" in str(by_rows.value)
