@@ -84,3 +84,30 @@ def test_a_row_that_makes_no_event_raises_as_the_read_does(tmp_path: Path, colum
         with pytest.raises(LogError) as by_rows:
             write_pages(read_pages(log), io.StringIO())
         assert str(by_rows.value) == str(by_events.value) and f"seq {bad}" in str(by_rows.value)
+
+
+def test_a_jsonl_export_from_a_terminal_shows_its_progress(tmp_path: Path) -> None:
+    """The bar follows the pages of rows (the JSON Lines export reads no events)."""
+    from tests.cli.terminal import terminal
+
+    db = tmp_path / "g.db"
+    with SqlLog.open(str(db)) as log:
+        log.append(mixed(30_000, "agent1", label_obs=False))
+        n = log.last_seq()
+    out = tmp_path / "g.jsonl"
+    argv = ["log", "export", "--db", str(db), "--out", str(out)]
+    with terminal(argv, str(tmp_path), cols=100) as term:
+        code = term.finish(120)
+    assert code == 0, term.text
+    assert "export" in term.text and "seqs" in term.text
+    assert f"exported {n} events" in term.text
+    assert out.read_text().count("\n") == n
+    assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
