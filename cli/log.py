@@ -215,17 +215,18 @@ def _export_mcap(
     seen: Callable[[Iterable[Any]], Iterator[Any]],
 ) -> int:
     from sensorimotor.cli.main import version
-    from sensorimotor.store.logslice import read_slice
-    from sensorimotor.store.mcap import write_mcap
+    from sensorimotor.store.logslice import read_pages
+    from sensorimotor.store.mcap import write_mcap_pages
 
-    source = read_slice(log, part.streams_only() if derived else part)
-    report = write_mcap(
-        seen(source),
+    source = read_pages(log, part.streams_only() if derived else part)
+    report = write_mcap_pages(
+        source,
         out if out.seekable() else cast("BinaryIO", _Counted(out)),
         part=part,
         derived=derived,
         derive_every=derive_every,
         metadata={"log": log.where, "sct": version()},
+        at_seq=getattr(seen, "at_seq", None),  # the progress bar, told the seq of each page
     )
     return report.events
 

@@ -30,19 +30,20 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
 import msgspec
 
-from sct_model.events import EVENT_TYPES, ObsEvent
+from sct_model.events import EVENT_TYPES, Event, ObsEvent
 from sct_model.fold import Fold, FoldError
 from sct_model.model import SMCModel
 from sensorimotor.store.errors import LogError
-from sensorimotor.store.eventjson import encode_event
-from sensorimotor.store.logslice import LogSlice, TimedEvent
+from sensorimotor.store.eventjson import EVENT_KIND_NAMES, RowLines, encode_event
+from sensorimotor.store.logslice import LogSlice, Page, TimedEvent
 from sensorimotor.store.mcapwriter import ChunkWriter
+from sensorimotor.store.recorder import stored_from_row
 
 __all__ = [
     "DERIVED_NAME",
@@ -56,6 +57,7 @@ __all__ = [
     "smcs_topic",
     "topic_part",
     "write_mcap",
+    "write_mcap_pages",
 ]
 
 PROFILE = "sct"
@@ -210,11 +212,87 @@ def write_mcap(
     ``smcs_every``: SMC counts after every n-th one.  ``progress`` is called with the number
     of events read since its last call (every few thousand, and at the end).
     """
+    part = part if part is not None else LogSlice()
+    keeps_all = part == LogSlice()
+
+    def items() -> Iterator[_Item]:
+        for item in events:
+            keep = keeps_all or part.keeps(item)
+            yield item.seq, item.at_ms, item.event, item.event.kind if keep else None, None
+
+    return _write(items(), out, derived, derive_every, smcs_every, metadata, progress)
+
+
+def write_mcap_pages(
+    pages: Iterable[Page],
+    out: BinaryIO,
+    *,
+    part: LogSlice | None = None,
+    derived: bool = True,
+    derive_every: int = 1,
+    smcs_every: int = 100,
+    metadata: Mapping[str, str] | None = None,
+    progress: Progress | None = None,
+    at_seq: Callable[[int], None] | None = None,
+) -> McapReport:
+    """:func:`write_mcap` of the rows of ``pages`` (:func:`~sensorimotor.store.logslice.read_pages`
+    of the streams of ``part``, or of ``part`` itself without ``derived``): the same file.
+    The event messages are written from the rows' columns where they can be
+    (:class:`~sensorimotor.store.eventjson.RowLines`); events are made of the rows only for
+    the fold of the derived channels.  ``at_seq`` is told the seq of the last row after each
+    page."""
+    part = part if part is not None else LogSlice()
+    keeps_all = part == LogSlice()
+    kinds = part.kinds
+    lines = RowLines()
+
+    def items() -> Iterator[_Item]:
+        for page in pages:
+            rows, names, labels = page.rows, page.streams, page.labels
+            messages = lines.lines(rows, names, labels)
+            for row, message in zip(rows, messages, strict=True):
+                seq, kind, at = int(row[0]), int(row[2]), int(row[9])
+                name = EVENT_KIND_NAMES.get(kind)
+                if not keeps_all and not _row_kept(part, kinds, seq, name, at):
+                    name = None
+                event = stored_from_row(row[:9], names, labels).event if derived else None
+                yield seq, at, event, name, message
+            if at_seq is not None and rows:
+                at_seq(int(rows[-1][0]))
+
+    return _write(items(), out, derived, derive_every, smcs_every, metadata, progress)
+
+
+def _row_kept(
+    part: LogSlice, kinds: frozenset[str] | None, seq: int, kind: str | None, at: int
+) -> bool:
+    """Whether a row of a stream ``part`` names is in ``part`` (its kind, seq and time)."""
+    return (
+        (kinds is None or kind in kinds)
+        and (part.first_seq is None or seq >= part.first_seq)
+        and (part.last_seq is None or seq <= part.last_seq)
+        and (part.since_ms is None or at >= part.since_ms)
+        and (part.until_ms is None or at <= part.until_ms)
+    )
+
+
+_Item = tuple[int, int, Event | None, str | None, bytes | None]
+"""(seq, at_ms, the event (None: not needed), its kind where it is written to its channel
+(None: not written), its message where it is known already)."""
+
+
+def _write(
+    items: Iterable[_Item],
+    out: BinaryIO,
+    derived: bool,
+    derive_every: int,
+    smcs_every: int,
+    metadata: Mapping[str, str] | None,
+    progress: Progress | None,
+) -> McapReport:
     for name, every in (("derive_every", derive_every), ("smcs_every", smcs_every)):
         if every < 1:
             raise LogError(f"{name} {every}; allowed: an integer >= 1")
-    part = part if part is not None else LogSlice()
-    keeps_all = part == LogSlice()
     report = McapReport()
     writer = ChunkWriter(out)
     writer.start(profile=PROFILE, library=LIBRARY)
@@ -225,30 +303,30 @@ def write_mcap(
     agents: dict[tuple[str, str], _Agent] = {}
     kind_channel: dict[str, int] = {}
     read = 0
-    for item in events:
+    for seq, at_ms, event, kind, message in items:
         read += 1
         if progress is not None and read >= PROGRESS_EVERY:
             progress(read)
             read = 0
-        event = item.event
-        if fold is not None:
+        if fold is not None and event is not None:
             try:
                 fold.apply(event)
             except FoldError as exc:
                 raise LogError(
-                    f"seq {item.seq}: the fold refuses this event ({exc}); export without "
+                    f"seq {seq}: the fold refuses this event ({exc}); export without "
                     "derived channels (--no-derived) or with the whole of its streams"
                 ) from None
-        if not keeps_all and not part.keeps(item):
+        if kind is None:
             continue
-        kind = event.kind
         channel = kind_channel.get(kind)
         if channel is None:
             channel = channels.channel(event_topic(kind), f"sct.{kind}", event_schema(kind))
             kind_channel[kind] = channel
-        seq, at_ms = item.seq, item.at_ms
         ns = at_ms * 1_000_000
-        add(channel, ns, seq & 0xFFFFFFFF, encode_event(event, seq, at_ms))
+        if message is None:
+            assert event is not None
+            message = encode_event(event, seq, at_ms)
+        add(channel, ns, seq & 0xFFFFFFFF, message)
         counts[channel - 1] += 1
         report.events += 1
         if fold is not None and type(event) is ObsEvent:

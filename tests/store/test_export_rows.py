@@ -24,7 +24,7 @@ def mixed(steps: int, agent: str, label_obs: bool) -> list[Event]:
             event = ActionEvent(run=event.run, agent=event.agent, t=event.t, a=event.a)
         elif isinstance(event, ObsEvent) and event.t % 5 == 4:
             raw = (0.5, None) if event.t % 2 else None
-            mask = (True,) * 7 + (False,) if not raw else None
+            mask = (True,) * 8 if not raw else None
             event = ObsEvent(
                 run=event.run,
                 agent=event.agent,
@@ -111,3 +111,21 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+@pytest.mark.parametrize("derived", [True, False])
+def test_mcap_from_rows_is_the_file_from_events(tmp_path: Path, derived: bool) -> None:
+    """The same bytes, whole log or a slice, with and without the derived channels."""
+    from sensorimotor.store.mcap import write_mcap, write_mcap_pages
+
+    with SqlLog.open(str(tmp_path / "log.db")) as log:
+        log.append(mixed(400, "agent1", label_obs=False))
+        log.append(mixed(300, "agent2", label_obs=True))
+        cut = LogSlice(agent="agent2", kinds=frozenset({"obs", "reward", "object"}), first_seq=50)
+        for part in (LogSlice(), cut):
+            source = part.streams_only() if derived else part
+            by_events, by_rows = io.BytesIO(), io.BytesIO()
+            a = write_mcap(read_slice(log, source), by_events, part=part, derived=derived)
+            b = write_mcap_pages(read_pages(log, source), by_rows, part=part, derived=derived)
+            assert a == b and a.events
+            assert by_rows.getvalue() == by_events.getvalue()
