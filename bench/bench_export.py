@@ -4,12 +4,13 @@ of a log of the simulated pusher, and ``sct render``'s drawing.
     .venv/bin/python bench/bench_export.py [--steps 20000]
 
 Records ``--steps`` steps of the pusher (the experiments' logged agent: every event appended
-to an SQLite log), then times a plain read of the log's events (``read_slice``, what every
-export reads first: the floor under an export's time, and a gauge of the machine's load) and
-each export of the whole log, once each; then, in the same run, the exports as they were
-before the chunked MCAP writer (bench/export_baseline.py) and as they are now, taking turns
-twice (``before_and_now``: the faster of each, and the speedup). Writes JSON to stdout and to
-bench/results/export.json (``--out``).
+to an SQLite log), then times a plain read of the log's events (``read_slice``: every row made
+an event, what a tool reads the log as; a gauge of the machine's load), a read of its rows
+alone (``read_pages``: the floor under an export that needs no events), and each export of the
+whole log as ``sct log export`` writes it, once each (wall clock and CPU time); then, in the
+same run, the exports as they were before the chunked MCAP writer (bench/export_baseline.py)
+and as they are now, taking turns twice (``before_and_now``: the faster of each, and the
+speedup). Writes JSON to stdout and to bench/results/export.json (``--out``).
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ from sensorimotor.experiments.pusher import logged_pusher  # noqa: E402
 from sensorimotor.experiments.training import train_pusher  # noqa: E402
 from sensorimotor.store.jsonl import export_jsonl  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
-from sensorimotor.store.logslice import read_slice  # noqa: E402
-from sensorimotor.store.mcap import write_mcap  # noqa: E402
+from sensorimotor.store.logslice import read_pages, read_slice  # noqa: E402
+from sensorimotor.store.mcap import write_mcap_pages  # noqa: E402
 
 
 def record(db: str, steps: int) -> int:
@@ -50,13 +51,18 @@ def record(db: str, steps: int) -> int:
 
 
 def timed_mcap(log: SqlLog, derived: bool) -> dict[str, Any]:
+    """``sct log export --format mcap``'s writer (pages of rows, events made only for the
+    fold of the derived channels)."""
     out = io.BytesIO()
-    t0 = time.perf_counter()
-    report = write_mcap(read_slice(log), out, derived=derived)
+    t0, c0 = time.perf_counter(), time.process_time()
+    report = write_mcap_pages(read_pages(log), out, derived=derived)
     seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     return {
         "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu, 3),
         "events_per_s": round(report.events / seconds),
+        "events_per_cpu_s": round(report.events / cpu),
         "derived_messages": report.derived,
         "bytes": len(out.getvalue()),
     }
@@ -79,11 +85,11 @@ def compare(log: SqlLog, events: int) -> dict[str, Any]:
         ),
         "mcap": (
             lambda: write_mcap_before(read_slice(log), io.BytesIO()),
-            lambda: write_mcap(read_slice(log), io.BytesIO()),
+            lambda: write_mcap_pages(read_pages(log), io.BytesIO()),
         ),
         "mcap_no_derived": (
             lambda: write_mcap_before(read_slice(log), io.BytesIO(), derived=False),
-            lambda: write_mcap(read_slice(log), io.BytesIO(), derived=False),
+            lambda: write_mcap_pages(read_pages(log), io.BytesIO(), derived=False),
         ),
     }
     for _ in range(2):
@@ -107,13 +113,16 @@ def main(steps: int, baseline: bool = True) -> dict[str, Any]:
         db = str(Path(tmp) / "bench.db")
         events = record(db, steps)
         with SqlLog.open(db, create=False) as log:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             read = sum(1 for _ in read_slice(log))
-            read_s = time.perf_counter() - t0
+            read_s, read_cpu = time.perf_counter() - t0, time.process_time() - c0
+            t0, c0 = time.perf_counter(), time.process_time()
+            rows = sum(len(page.rows) for page in read_pages(log))
+            rows_s, rows_cpu = time.perf_counter() - t0, time.process_time() - c0
             text = io.StringIO()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             export_jsonl(log, text)
-            jsonl_s = time.perf_counter() - t0
+            jsonl_s, jsonl_cpu = time.perf_counter() - t0, time.process_time() - c0
             mcap = timed_mcap(log, derived=True)
             plain = timed_mcap(log, derived=False)
             same_run = compare(log, events) if baseline else None
@@ -129,10 +138,23 @@ def main(steps: int, baseline: bool = True) -> dict[str, Any]:
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "steps": steps,
         "events": events,
-        "read": {"seconds": round(read_s, 3), "events_per_s": round(read / read_s)},
+        "read": {
+            "seconds": round(read_s, 3),
+            "cpu_seconds": round(read_cpu, 3),
+            "events_per_s": round(read / read_s),
+            "events_per_cpu_s": round(read / read_cpu),
+        },
+        "read_rows": {
+            "seconds": round(rows_s, 3),
+            "cpu_seconds": round(rows_cpu, 3),
+            "events_per_s": round(rows / rows_s),
+            "events_per_cpu_s": round(rows / rows_cpu),
+        },
         "jsonl": {
             "seconds": round(jsonl_s, 3),
+            "cpu_seconds": round(jsonl_cpu, 3),
             "events_per_s": round(events / jsonl_s),
+            "events_per_cpu_s": round(events / jsonl_cpu),
             "bytes": len(text.getvalue().encode()),
         },
         "mcap": mcap,
