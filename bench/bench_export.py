@@ -7,7 +7,9 @@ Records ``--steps`` steps of the pusher (the experiments' logged agent: every ev
 to an SQLite log), then times a plain read of the log's events (``read_slice``: every row made
 an event, what a tool reads the log as; a gauge of the machine's load), a read of its rows
 alone (``read_pages``: the floor under an export that needs no events), and each export of the
-whole log as ``sct log export`` writes it, once each (wall clock and CPU time); then, in the
+whole log as ``sct log export`` writes it, once each (wall clock and CPU time), and the same
+exports through events (``through_events``: ``write_jsonl``/``write_mcap`` of ``read_slice``,
+what ``sct log export`` ran before it read rows); then, in the
 same run, the exports as they were before the chunked MCAP writer (bench/export_baseline.py)
 and as they are now, taking turns twice (``before_and_now``: the faster of each, and the
 speedup). Writes JSON to stdout and to bench/results/export.json (``--out``).
@@ -34,10 +36,10 @@ from sensorimotor.adapters.sim.draw import Caption, draw_world  # noqa: E402
 from sensorimotor.experiments.common import EventLog  # noqa: E402
 from sensorimotor.experiments.pusher import logged_pusher  # noqa: E402
 from sensorimotor.experiments.training import train_pusher  # noqa: E402
-from sensorimotor.store.jsonl import export_jsonl  # noqa: E402
+from sensorimotor.store.jsonl import export_jsonl, write_jsonl  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
 from sensorimotor.store.logslice import read_pages, read_slice  # noqa: E402
-from sensorimotor.store.mcap import write_mcap_pages  # noqa: E402
+from sensorimotor.store.mcap import write_mcap, write_mcap_pages  # noqa: E402
 
 
 def record(db: str, steps: int) -> int:
@@ -65,6 +67,19 @@ def timed_mcap(log: SqlLog, derived: bool) -> dict[str, Any]:
         "events_per_cpu_s": round(report.events / cpu),
         "derived_messages": report.derived,
         "bytes": len(out.getvalue()),
+    }
+
+
+def timed_cpu(fn: Any, events: int) -> dict[str, Any]:
+    """Wall clock and CPU time of ``fn()``, and events/s of each."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {
+        "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu, 3),
+        "events_per_s": round(events / seconds),
+        "events_per_cpu_s": round(events / cpu),
     }
 
 
@@ -125,6 +140,13 @@ def main(steps: int, baseline: bool = True) -> dict[str, Any]:
             jsonl_s, jsonl_cpu = time.perf_counter() - t0, time.process_time() - c0
             mcap = timed_mcap(log, derived=True)
             plain = timed_mcap(log, derived=False)
+            through_events = {
+                "jsonl": timed_cpu(lambda: write_jsonl(read_slice(log), io.StringIO()), events),
+                "mcap": timed_cpu(lambda: write_mcap(read_slice(log), io.BytesIO()), events),
+                "mcap_no_derived": timed_cpu(
+                    lambda: write_mcap(read_slice(log), io.BytesIO(), derived=False), events
+                ),
+            }
             same_run = compare(log, events) if baseline else None
     world = PusherWorld()
     _, info = world.reset(seed=0)
@@ -159,6 +181,7 @@ def main(steps: int, baseline: bool = True) -> dict[str, Any]:
         },
         "mcap": mcap,
         "mcap_no_derived": plain,
+        "through_events": through_events,
         "before_and_now": same_run,
         "draw_pusher_frames_per_s": round(frames / draw_s),
     }
