@@ -30,19 +30,18 @@ def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, An
     """Import a JSON Lines file into the log at ``db`` (created if absent).  Every line is
     checked before the log is opened: a bad file creates or changes nothing."""
     from sensorimotor.store.engine import Synchronous
-    from sensorimotor.store.jsonl import import_jsonl, read_jsonl
+    from sensorimotor.store.jsonl import import_numbered, read_lines
     from sensorimotor.store.log import SqlLog
+    from sensorimotor.store.recorder import InMemoryRecorder
 
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such file")
-    from sensorimotor.store.recorder import InMemoryRecorder
-
-    events = read_jsonl(path)  # every line valid, and
-    import_jsonl(InMemoryRecorder(), path)  # in an order the fold takes, before the log is opened
+    numbered, lines = read_lines(path)  # every line valid (read once), and in an order the
+    import_numbered(InMemoryRecorder(), numbered, path, lines, check_only=True)  # fold takes
     sync: Synchronous = "FULL" if synchronous.upper() == "FULL" else "NORMAL"
     with _not_served(db), SqlLog.open(db, create=True, synchronous=sync) as log:
-        _refuse_served_agents(log, sorted({e.agent for e in events}))
-        report = import_jsonl(log, path)  # checked by the fold, then one transaction
+        _refuse_served_agents(log, sorted({event.agent for _line, event in numbered}))
+        report = import_numbered(log, numbered, path, lines)  # checked after the log's
         return {
             "log": log.where,
             "file": path,
@@ -200,10 +199,11 @@ def _replace_file(target: Path, write: Callable[[Any], int], fmt: str) -> int:
 def _export_jsonl(
     log: SqlLog, out: TextIO, part: LogSlice, seen: Callable[[Iterable[Any]], Iterator[Any]]
 ) -> int:
-    from sensorimotor.store.jsonl import write_jsonl
-    from sensorimotor.store.logslice import read_slice
+    from sensorimotor.store.jsonl import write_pages
+    from sensorimotor.store.logslice import read_pages
 
-    return write_jsonl(seen(read_slice(log, part)), out)
+    at = getattr(seen, "at_seq", None)  # the progress bar, told the seq after each page
+    return write_pages(read_pages(log, part), out, at_seq=at)
 
 
 def _export_mcap(
@@ -215,17 +215,18 @@ def _export_mcap(
     seen: Callable[[Iterable[Any]], Iterator[Any]],
 ) -> int:
     from sensorimotor.cli.main import version
-    from sensorimotor.store.logslice import read_slice
-    from sensorimotor.store.mcap import write_mcap
+    from sensorimotor.store.logslice import read_pages
+    from sensorimotor.store.mcap import write_mcap_pages
 
-    source = read_slice(log, part.streams_only() if derived else part)
-    report = write_mcap(
-        seen(source),
+    source = read_pages(log, part.streams_only() if derived else part)
+    report = write_mcap_pages(
+        source,
         out if out.seekable() else cast("BinaryIO", _Counted(out)),
         part=part,
         derived=derived,
         derive_every=derive_every,
         metadata={"log": log.where, "sct": version()},
+        at_seq=getattr(seen, "at_seq", None),  # the progress bar, told the seq of each page
     )
     return report.events
 
@@ -284,6 +285,10 @@ class _ExportProgress:
                 yield item
             progress.update(task, completed=self.total)
 
+        def at_seq(seq: int) -> None:
+            progress.update(task, completed=min(seq - first, self.total))
+
+        seen.at_seq = at_seq  # type: ignore[attr-defined]
         return seen
 
     def __exit__(self, *_exc: object) -> None:
