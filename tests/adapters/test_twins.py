@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sensorimotor.adapters.sim.twins import TWINS, TwinsWorld
+from sensorimotor.adapters.sim.twins import CONTINGENT, TWINS, VARIANTS, TwinsWorld
 from sensorimotor.adapters.world import check_world
 
 
@@ -59,3 +59,53 @@ def test_bad_settings_are_refused_with_what_is_allowed() -> None:
     world.reset(seed=0)
     with pytest.raises(ValueError, match="allowed"):
         world.place_object("cup")
+
+
+def _reading_chain(world: TwinsWorld, label: str) -> np.ndarray:
+    """p(pose' | pose) with ``label`` in front under uniformly random actions."""
+    return sum(world.pose_transition(label, a) for a in range(world.n_actions)) / world.n_actions
+
+
+def test_in_the_contingent_variant_every_object_has_the_same_chain_of_poses() -> None:
+    world = TwinsWorld(variant="contingent")
+    assert world.objects == tuple(CONTINGENT)
+    chains = [_reading_chain(world, o) for o in world.objects]
+    # under random actions the poses (so the readings, pose // 2 with the same noise) follow one
+    # Markov chain for every object: reading-only models cannot tell them apart
+    assert all(np.array_equal(chains[0], c) for c in chains[1:])
+    # while each action turns every object differently (the contingencies)
+    for a in range(world.n_actions):
+        moves = [tuple(world.pose_transition(o, a)[0]) for o in world.objects]
+        assert len(set(moves)) == len(moves), a
+    # the twins are not like that: the heavy ball's chain stays put more often than the ball's
+    twins = TwinsWorld()
+    assert not np.array_equal(_reading_chain(twins, "ball"), _reading_chain(twins, "heavy ball"))
+    assert np.array_equal(_reading_chain(twins, "block"), _reading_chain(twins, "mirror block"))
+
+
+def test_the_pose_transitions_are_what_the_world_does() -> None:
+    for variant in VARIANTS:
+        world = TwinsWorld(noise=0.0, variant=variant)
+        rng = np.random.default_rng(1)
+        for label in world.objects:
+            _, info = world.reset(seed=2, options={"object": label})
+            seen = np.zeros((world.poses, world.poses))
+            pose = int(info["raw"][0])
+            for _ in range(4_000):
+                a = int(rng.integers(4))
+                _, _, info = world.step(a)
+                nxt = int(info["raw"][0])
+                seen[pose, nxt] += 1
+                pose = nxt
+            expected = _reading_chain(world, label)
+            share = seen / seen.sum(axis=1, keepdims=True)
+            assert share == pytest.approx(expected, abs=0.08), (variant, label)
+
+
+def test_a_variant_refuses_the_objects_of_another_and_an_unknown_variant() -> None:
+    world = TwinsWorld(variant="contingent")
+    with pytest.raises(ValueError, match="allowed: block, mirror block, gear, mirror gear"):
+        TwinsWorld(("ball",), variant="contingent")
+    with pytest.raises(ValueError, match="allowed: twins, contingent"):
+        TwinsWorld(variant="triplets")
+    assert world.variant == "contingent"
