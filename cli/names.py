@@ -31,9 +31,10 @@ EXPERIMENTS = {
     "beyond": "beyond the paper: accuracy, robustness, scaling",
     "baselines": "behaviour baselines: random, Q-learning, SARSA, UCB against the schema and count",
     "recognition": (
-        "recognition baselines: the reading alone, p(s'|a), SMCs per h, the mixture over h"
+        "recognition baselines: the reading alone, n-gram and HMM readers, p(s'|a), SMCs per h, "
+        "the mixture over h"
     ),
-    "twins": "a world where only the contingencies name the object",
+    "twins": "look-alike objects: the SMC belief against reading-only readers (variant contingent)",
     "nullmodel": "a null model for Fig. 3c: block-permuted labels",
     "prediction": "held-out log-loss per h and a mixture",
     "sensitivity": "Fig. 6's can/box ratio under other exploitation criteria and world parameters",

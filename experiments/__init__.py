@@ -4,14 +4,14 @@
 one experiment (``EXPERIMENT``: settings, run, headline): :mod:`.fig3` (the arena, section III-A),
 :mod:`.fig4`, :mod:`.fig5`, :mod:`.fig6` (the pusher, III-B), :mod:`.beyond` (IV-B); and issue 16's
 studies: :mod:`.baselines` (plain learners on the same task), :mod:`.recognition` (recognition
-without contingencies), :mod:`.twins` (a world where only the contingencies name the object),
-:mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.prediction` (log-loss per h and a mixture
-over h), :mod:`.sensitivity` (what moves Fig. 6's can/box ratio: the exploitation criterion and the
-world's parameters). :mod:`.common` has the event log, the agent, seeds and statistics,
-:mod:`.pusher` the pusher's worlds and tallies, :mod:`.plots` the figures (the only matplotlib
-importer). These are experiment harnesses: they run a world and the model in one loop
-(:func:`sensorimotor.services.driver.drive`, the agent in this process) and never touch the bus or
-the store (the caller passes a sink for the events).
+without contingencies), :mod:`.twins` (look-alike objects, and a variant where only the
+contingencies work), :mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.prediction` (log-loss
+per h and a mixture over h), :mod:`.sensitivity` (what moves Fig. 6's can/box ratio: the
+exploitation criterion and the world's parameters). :mod:`.common` has the event log, the agent,
+seeds and statistics, :mod:`.pusher` the pusher's worlds and tallies, :mod:`.plots` the figures
+(the only matplotlib importer). These are experiment harnesses: they run a world and the model in
+one loop (:func:`sensorimotor.services.driver.drive`, the agent in this process) and never touch the
+bus or the store (the caller passes a sink for the events).
 """
 
 from __future__ import annotations

@@ -11,6 +11,10 @@ choosing by the schema as before.
 
 * ``sensor``: p_o(s(t+1)), the reading alone (no action, no context);
 * ``action``: p_o(s(t+1) | a(t)), the action but no context;
+* ``ngram1``..``ngram3``, ``hmm``: reading-only readers, no actions
+  (:class:`sct_model.readers.ObjectReaders`): the k-th order chain over the readings,
+  k = 1, 2, 3, shrunk with ``prior`` towards shorter contexts, and a ``hmm_states``-state HMM
+  fitted by Baum-Welch to each object's runs of readings;
 * ``smc1``..``smc3``: the model's p_o^h(s(t+1) | a(t), c^h(t)) (eq. 1), read before the step
   is counted (as :mod:`sct_model.belief` does);
 * ``mix``: a shrinkage mixture over history lengths, from ``action`` up:
@@ -37,7 +41,10 @@ object is named 10 steps after the swap (``at10``) and at the last step (``at_en
 latency, the first step of a presentation from which its object stays named to the end, as a
 survival curve (the share of presentations not yet recognised k steps after the swap, misses
 never leaving it), its median and 90th percentile (None where more than half, or more than
-10 %, are never recognised) and the share never recognised (``misses``). The first
+10 %, are never recognised) and the share never recognised (``misses``); ``km``: the
+Kaplan-Meier fit of the pooled latencies, a miss censored at the last step
+(:mod:`~sensorimotor.experiments.survival`: its median with a 95 % interval, the censored count,
+the restricted mean), and for window 10 the restricted mean per seed. The first
 presentation of a seed follows the episode's start and is left out. ``paired``: per
 integration, ``belief_mix`` less each ``smc`` h, seed by seed (``at10``, ``at_end``,
 ``misses``), and less the best single h on each measure (``best``: the h with the best mean,
@@ -54,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from sct_model import BeliefConfig, SMCModel
+from sct_model.readers import ObjectReaders
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
@@ -68,9 +76,11 @@ from sensorimotor.experiments.common import (
     paired_differences,
     settings_dict,
     spread,
+    stream_rng,
     with_belief,
 )
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
+from sensorimotor.experiments.survival import Durations, kaplan_meier
 from sensorimotor.experiments.training import StepRecord, train_pusher
 from sensorimotor.services.driver import Hook, Step
 from sensorimotor.services.inprocess import InProcessBrain
@@ -78,8 +88,10 @@ from sensorimotor.services.inprocess import InProcessBrain
 __all__ = ["RecognitionSettings", "run_recognition"]
 
 NAME = "recognition"
-TEST_STREAM = 41
-EVIDENCE = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
+TEST_STREAM, HMM_STREAM = 41, 42
+READERS = ("ngram1", "ngram2", "ngram3", "hmm")
+"""The reading-only readers (:class:`sct_model.readers.ObjectReaders`): no actions."""
+EVIDENCE = ("sensor", "action", *READERS, "smc1", "smc2", "smc3", "mix")
 """Evidence the study computes from the counts and integrates itself."""
 BELIEFS = ("belief_mix",)
 """The model's own beliefs (integrated by the model, a copy per integration)."""
@@ -97,6 +109,8 @@ class RecognitionSettings:
     decay: float = 0.8
     epsilon: float = 0.01
     prior: float = 2.0
+    hmm_states: int = 6
+    hmm_iterations: int = 100
 
     @classmethod
     def quick(cls) -> RecognitionSettings:
@@ -112,6 +126,8 @@ class RecognitionSettings:
             raise ValueError("windows must be >= 1, decay in [0, 1)")
         if not 0 < self.epsilon <= 1 or self.prior <= 0:
             raise ValueError("epsilon must be in (0, 1], prior > 0")
+        if self.hmm_states < 1 or self.hmm_iterations < 1:
+            raise ValueError("hmm_states and hmm_iterations must be >= 1")
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
 
 
@@ -164,18 +180,26 @@ def _one_seed(
         config={"experiment": NAME},
     )  # fmt: skip
     tally = Frequencies(world.n_actions, world.n_sensors)
+    readers = ObjectReaders(
+        world.n_sensors,
+        hmm_states=settings.hmm_states,
+        prior=settings.prior,
+        iterations=settings.hmm_iterations,
+    )
 
     def learn(record: StepRecord) -> None:
         label = record.info["object"]
+        readers.learn(label, record.s)
         if label is not None:
             tally.add(label, record.decision.action, record.s)
 
     step = counted(learn, progress)
     train_pusher(settings.learn_steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
+    readers.fit(stream_rng(seed, HMM_STREAM))
     classes = setup.classes
     phase = TestPhase(agent, seed, TEST_STREAM, classes)
-    test = _Test(agent, world, tally, settings, phase.label, classes, progress)
+    test = _Test(agent, world, tally, readers, settings, phase.label, classes, progress)
     phase.drive(world, settings.presentations * settings.presentation_steps, test)
     agent.end()
     out: dict[str, Any] = {}
@@ -201,12 +225,14 @@ class _Test(Hook):
         agent: InProcessBrain,
         world: PusherWorld,
         tally: Frequencies,
+        readers: ObjectReaders,
         settings: RecognitionSettings,
         label: str,
         classes: tuple[str, ...],
         progress: Progress,
     ) -> None:
         self.agent, self.world, self.tally, self.settings = agent, world, tally, settings
+        self.readers = readers
         self.label, self.classes, self.progress = label, classes, progress
         model = agent.model
         self.methods = [f"{e}:{i}" for e in (*EVIDENCE, *BELIEFS) for i in settings.integrations()]
@@ -227,6 +253,7 @@ class _Test(Hook):
         self.copies = _copies(self.agent.model, self.settings)
         for copy in self.copies.values():
             copy.reset(s)
+        self.readers.start(s)
 
     def deciding(self, t: int) -> None:
         if t % self.settings.presentation_steps:
@@ -243,6 +270,7 @@ class _Test(Hook):
         model, k_prior = self.agent.model, self.settings.prior
         a, s = step.decision.action, step.s
         p: dict[str, dict[str, float]] = {e: {} for e in EVIDENCE}
+        p.update(self.readers.evidence(s, self.classes))
         for o in self.classes:
             p["sensor"][o] = self.tally.p_sensor(o, s)
             q = p["action"][o] = self.tally.p_action(o, a, s)
@@ -288,6 +316,11 @@ class _Test(Hook):
                     self.hits[m].append(mine[m])
 
 
+def _durations(latencies: list[int | None], steps: int) -> Durations:
+    """Latencies as survival data: a miss is censored at the presentation's last step."""
+    return Durations.of([(steps, False) if x is None else (x, True) for x in latencies])
+
+
 def _survival(latencies: list[int | None], steps: int) -> list[float]:
     """Share of presentations not yet recognised k = 1..steps steps after the swap."""
     n = len(latencies)
@@ -311,6 +344,19 @@ def run_recognition(
         summary[m]["pooled_median"] = _quantile(pooled, 0.5)
         summary[m]["pooled_p90"] = _quantile(pooled, 0.9)
         summary[m]["presentations"] = len(pooled)
+        steps = settings.presentation_steps
+        km = kaplan_meier(_durations(pooled, steps), horizon=steps).as_dict()
+        km.pop("curve")
+        summary[m]["km"] = km  # censored: the misses, at the presentation's last step
+        if m.endswith(":w10"):  # per seed, for the window of the tables (a fit is slow)
+            summary[m]["restricted_mean"] = spread(
+                [
+                    kaplan_meier(
+                        _durations(r["methods"][m]["latencies"], steps), horizon=steps
+                    ).restricted_mean
+                    for r in runs
+                ]
+            )
     for r in runs:
         for v in r["methods"].values():
             v.pop("latencies")
@@ -376,5 +422,6 @@ EXPERIMENT = Experiment(
     RecognitionSettings,
     run_recognition,
     headline,
-    "recognition baselines: the reading alone, p(s'|a), SMCs per h, the mixture over h",
+    "recognition baselines: the reading alone, n-gram and HMM readers, p(s'|a), SMCs per h, "
+    "the mixture over h",
 )

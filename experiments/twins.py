@@ -1,8 +1,10 @@
-"""A world where contingencies must matter (issue 16, item 3): recognition in the twins world.
+"""Recognition in the twins world (issue 16, item 3) and in its contingency-only variant (issue 25).
 
 The world (:mod:`sensorimotor.adapters.sim.twins`): four objects on a turntable, in two pairs that
-look alike, whose readings occur in the same proportions under random actions and which differ only
-in how they turn when pushed (the mirror block the other way, the heavy ball resisting).
+look alike, whose readings occur in the same proportions under random actions and which differ
+in how they turn when pushed (the mirror block the other way, the heavy ball resisting: so the
+heavy ball's readings repeat more often, which a reader of the reading sequence sees). With
+``variant="contingent"`` every object's readings follow the same chain under random actions.
 
 Protocol per seed: ``learn_steps`` steps of random actions (strategy ``random``), the object
 changed every ``block`` steps (a random other one, from the seed's own stream), labelled, so
@@ -16,6 +18,10 @@ sum is named, a tie counts as wrong), from the same learning steps:
 
 * ``sensor``: the sensor reading alone, p_o(s(t+1)) (no action, no context);
 * ``action``: p_o(s(t+1) | a(t)) (the action, no context);
+* ``ngram1``..``ngram3``, ``hmm``: reading-only readers, no actions
+  (:class:`sct_model.readers.ObjectReaders`): p_o(s(t+1) | s(t-k+1..t)) of order k = 1, 2, 3,
+  shrunk towards shorter contexts with ``prior``, and a ``hmm_states``-state HMM fitted by
+  Baum-Welch (at most ``hmm_iterations`` steps, the best of 3 starts from the seed's stream);
 * ``smc1``..``smc3``: the SMC belief of the model at h = 1, 2, 3 (``model.belief_values``);
 * ``belief_mix``: the model's own belief over the history lengths mixed
   (``BeliefConfig(mixture=True, prior=prior)``, :mod:`sct_model.belief`: the shrinkage of
@@ -28,11 +34,16 @@ sum is named, a tie counts as wrong), from the same learning steps:
 Measured: the share of presentations whose object is named at step ``score_step`` and at the
 last step, among all four objects (chance 25 %) and within the presented object's pair (its
 twin the only other candidate; chance 50 %). The first presentation follows the episode's
-start and is left out. Per seed, then a t interval over seeds. ``paired``: ``belief_mix`` less
-each ``smc`` h, seed by seed, per measure (mark, among all or within the pair), and less the
-best single h on that measure (``best``: the h with the best mean, chosen after the fact,
-which favours the single h; ``against`` names it), the 95 % t interval over seeds
-(:func:`~sensorimotor.experiments.common.paired_differences`).
+start and is left out. Per seed, then a t interval over seeds; pooled, a Wilson interval.
+Latency: the first step from which the object stays named to the presentation's end, as a
+Kaplan-Meier curve pooled over seeds (a presentation not named at its last step is censored
+there; :mod:`~sensorimotor.experiments.survival`), and its restricted mean per seed.
+``by_pair``: named against the twin, per pair. ``paired_readers``: ``belief_mix`` less each
+reading-only classifier, seed by seed.
+``paired``: ``belief_mix`` less each ``smc`` h, seed by seed, per measure (mark, among all or
+within the pair), and less the best single h on that measure (``best``: the h with the best
+mean, chosen after the fact, which favours the single h; ``against`` names it), the 95 % t
+interval over seeds (:func:`~sensorimotor.experiments.common.paired_differences`).
 """
 
 from __future__ import annotations
@@ -45,7 +56,8 @@ from typing import Any
 import numpy as np
 
 from sct_model import BeliefConfig
-from sensorimotor.adapters.sim.twins import TWINS, TwinsWorld
+from sct_model.readers import ObjectReaders
+from sensorimotor.adapters.sim.twins import VARIANTS, TwinsWorld
 from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
@@ -61,18 +73,27 @@ from sensorimotor.experiments.common import (
     settings_dict,
     spread,
     stream_rng,
+    wilson,
     with_belief,
 )
+from sensorimotor.experiments.survival import Durations, kaplan_meier
 from sensorimotor.services.driver import Hook, Step, drive
 from sensorimotor.services.inprocess import InProcessBrain
 
 __all__ = ["TwinsSettings", "run_twins"]
 
 NAME = "twins"
-PAIRS = {"block": "mirror block", "mirror block": "block", "ball": "heavy ball",
-         "heavy ball": "ball"}  # fmt: skip
-ORDER_STREAM, TEST_STREAM = 31, 32
+PAIRS = {
+    "twins": {"block": "mirror block", "mirror block": "block", "ball": "heavy ball",
+              "heavy ball": "ball"},
+    "contingent": {"block": "mirror block", "mirror block": "block", "gear": "mirror gear",
+                   "mirror gear": "gear"},
+}  # fmt: skip
+"""Per variant, each object's look-alike (its twin)."""
+ORDER_STREAM, TEST_STREAM, HMM_STREAM = 31, 32, 33
 MARKS, AMONG = ("score", "last"), ("all", "pair")
+READERS = ("ngram1", "ngram2", "ngram3", "hmm")
+"""The reading-only readers (:class:`sct_model.readers.ObjectReaders`): no actions."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +111,9 @@ class TwinsSettings:
     noise: float = 0.1
     resist: float = 0.6
     prior: float = 2.0
+    variant: str = "twins"
+    hmm_states: int = 6
+    hmm_iterations: int = 100
 
     @classmethod
     def quick(cls) -> TwinsSettings:
@@ -100,8 +124,10 @@ class TwinsSettings:
             raise ValueError("learn_steps and block must be >= 1, presentations >= 2")
         if not 1 <= self.score_step <= self.presentation_steps or self.window < 1:
             raise ValueError("score_step must be in 1..presentation_steps, window >= 1")
-        TwinsWorld(noise=self.noise, resist=self.resist)  # refuses bad values
+        TwinsWorld(noise=self.noise, resist=self.resist, variant=self.variant)  # refuses bad values
         BeliefConfig(mixture=True, prior=self.prior)  # likewise
+        if self.hmm_states < 1 or self.hmm_iterations < 1:
+            raise ValueError("hmm_states and hmm_iterations must be >= 1")
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
 
 
@@ -110,45 +136,76 @@ def _named(scores: dict[str, float], label: str, among: tuple[str, ...]) -> bool
     return all(mine > scores[o] for o in among if o != label)
 
 
+def _latency(hits: list[bool]) -> int | None:
+    """The first step (1-based) from which every step is a hit; None if the last is not."""
+    if not hits[-1]:
+        return None
+    k = len(hits)
+    while k > 0 and hits[k - 1]:
+        k -= 1
+    return k + 1
+
+
+def _durations(latencies: list[int | None], steps: int) -> Durations:
+    """Latencies as survival data: a miss is censored at the presentation's last step."""
+    return Durations.of([(steps, False) if x is None else (x, True) for x in latencies])
+
+
 class _Swaps(Hook):
     """The learning phase's experimenter: counts each step's (a, s) for its object, and swaps
     the object after every ``block`` steps (a random other one)."""
 
-    def __init__(self, world: TwinsWorld, freq: Frequencies, block: int, seed: int) -> None:
-        self.world, self.freq, self.block = world, freq, block
+    def __init__(
+        self, world: TwinsWorld, freq: Frequencies, readers: ObjectReaders, block: int, seed: int
+    ) -> None:
+        self.world, self.freq, self.readers, self.block = world, freq, readers, block
         self.order = stream_rng(seed, ORDER_STREAM)
+
+    def started(self, s: int, info: Info) -> None:
+        self.readers.learn(info["object"], s)
 
     def stepped(self, step: Step) -> None:
         self.freq.add(step.info["object"], step.decision.action, step.s)
+        self.readers.learn(step.info["object"], step.s)
         if step.t % self.block == 0:  # the experimenter swaps the object after this step
             others = [o for o in self.world.objects if o != step.info["object"]]
             self.world.place_object(others[int(self.order.integers(len(others)))])
 
 
 class _Test(Hook):
-    """The test: the presentations, and each classifier's verdict at the marks."""
+    """The test: the presentations, and each classifier's verdict after every step."""
 
     def __init__(
         self,
         agent: InProcessBrain,
         world: TwinsWorld,
         freq: Frequencies,
+        readers: ObjectReaders,
         settings: TwinsSettings,
         rng: np.random.Generator,
         label: str,
         progress: Progress,
     ) -> None:
         self.agent, self.world, self.freq, self.settings = agent, world, freq, settings
-        self.rng, self.label, self.progress = rng, label, progress
+        self.readers, self.rng, self.label, self.progress = readers, rng, label, progress
+        self.pairs = PAIRS[settings.variant]
         model = agent.model
         self.mixed = model  # the copy with the mixture belief, made once obs(0) is in
-        self.methods = ("sensor", "action", *(f"smc{h}" for h in model.histories), "belief_mix")
+        self.methods = (
+            "sensor", "action", *READERS, *(f"smc{h}" for h in model.histories), "belief_mix",
+        )  # fmt: skip
         self.agree = dict.fromkeys(model.histories, 0)
         self.checked = 0
         self.marks = {"score": settings.score_step - 1, "last": settings.presentation_steps - 1}
         self.hits: dict[str, dict[str, dict[str, list[bool]]]] = {
             m: {k: {"all": [], "pair": []} for k in self.marks} for m in self.methods
         }
+        self.steps: dict[str, list[list[bool]]] = {m: [] for m in self.methods}
+        self.by_pair: dict[str, dict[str, dict[str, list[bool]]]] = {
+            m: {min(o, t): {k: [] for k in self.marks} for o, t in self.pairs.items()}
+            for m in self.methods
+        }  # within the pair, per pair (named by its first name in sorted order)
+        self.mine: dict[str, list[bool]] = {}
         self.k = -1
         self.recent: deque[dict[str, float]] = deque(maxlen=settings.window)
 
@@ -159,6 +216,7 @@ class _Test(Hook):
             model, replace(model.belief_config, mixture=True, prior=self.settings.prior)
         )
         self.mixed.reset(s)
+        self.readers.start(s)
 
     def deciding(self, t: int) -> None:
         if t % self.settings.presentation_steps:
@@ -170,44 +228,55 @@ class _Test(Hook):
             self.world.place_object(self.label)
         self.agent.phase(f"present:{self.label}")
         self.recent = deque(maxlen=self.settings.window)
+        self.mine = {m: [] for m in self.methods}
 
     def observed(self, step: Step) -> None:
         objects, label, model, mixed = self.world.objects, self.label, self.agent.model, self.mixed
         eps, a, s = self.settings.epsilon, step.decision.action, step.s
         at = (step.t - 1) % self.settings.presentation_steps
         mixed.step(a, s)  # unlabelled, as the agent's: read before counted
+        read = self.readers.evidence(s, objects)
         self.recent.append(
             {
                 **{f"sensor:{o}": math.log(eps + self.freq.p_sensor(o, s)) for o in objects},
                 **{f"action:{o}": math.log(eps + self.freq.p_action(o, a, s)) for o in objects},
+                **{f"{r}:{o}": math.log(eps + read[r][o]) for r in READERS for o in objects},
             }
         )
-        if at == self.settings.presentation_steps - 1:
-            self.progress(self.settings.presentation_steps)
-        if self.k == 0 or at not in self.marks.values():
-            return
         scored: dict[str, dict[str, float]] = {
             m: {o: sum(r[f"{m}:{o}"] for r in self.recent) for o in objects}
-            for m in ("sensor", "action")
+            for m in ("sensor", "action", *READERS)
         }
         for h in model.histories:
             scored[f"smc{h}"] = {o: model.belief_values(h).get(o, 0.0) for o in objects}
+        scored["belief_mix"] = {o: mixed.belief_values("mix").get(o, 0.0) for o in objects}
+        for m in self.methods:
+            self.mine[m].append(_named(scored[m], label, objects))
+        if at == self.settings.presentation_steps - 1:
+            self.progress(self.settings.presentation_steps)
+            if self.k > 0:
+                for m in self.methods:
+                    self.steps[m].append(self.mine[m])
+        if self.k == 0 or at not in self.marks.values():
+            return
+        for h in model.histories:
             own = {o: mixed.belief_values(h).get(o, 0.0) for o in objects}
             self.agree[h] += _named(own, label, objects) == _named(
                 scored[f"smc{h}"], label, objects
             )
-        scored["belief_mix"] = {o: mixed.belief_values("mix").get(o, 0.0) for o in objects}
         self.checked += 1
+        twin = (label, self.pairs[label])
         for mark, mark_at in self.marks.items():
             if at != mark_at:
                 continue
             for m in self.methods:
                 self.hits[m][mark]["all"].append(_named(scored[m], label, objects))
-                self.hits[m][mark]["pair"].append(_named(scored[m], label, (label, PAIRS[label])))
+                self.hits[m][mark]["pair"].append(_named(scored[m], label, twin))
+                self.by_pair[m][min(twin)][mark].append(_named(scored[m], label, twin))
 
 
 def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progress) -> Any:
-    world = TwinsWorld(noise=settings.noise, resist=settings.resist)
+    world = TwinsWorld(noise=settings.noise, resist=settings.resist, variant=settings.variant)
     objects = world.objects
     agent = make_agent(
         log,
@@ -218,11 +287,18 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
         config={"strategy": "random", "phase": "learn", "experiment": NAME},
     )
     freq = Frequencies(world.n_actions, world.n_sensors)
-    swaps = _Swaps(world, freq, settings.block, seed)
+    readers = ObjectReaders(
+        world.n_sensors,
+        hmm_states=settings.hmm_states,
+        prior=settings.prior,
+        iterations=settings.hmm_iterations,
+    )
+    swaps = _Swaps(world, freq, readers, settings.block, seed)
     drive(world, agent, settings.learn_steps, [swaps], seed=seed, raw=False)
+    readers.fit(stream_rng(seed, HMM_STREAM))
     progress(settings.learn_steps)
     phase = TestPhase(agent, seed, TEST_STREAM, objects)
-    test = _Test(agent, world, freq, settings, phase.rng, phase.label, progress)
+    test = _Test(agent, world, freq, readers, settings, phase.rng, phase.label, progress)
     phase.drive(world, settings.presentations * settings.presentation_steps, test)
     agent.end()
     model = agent.model
@@ -233,12 +309,25 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
             m: {mark: {w: float(np.mean(v)) for w, v in by.items()} for mark, by in per.items()}
             for m, per in test.hits.items()
         },
+        "named": {
+            m: {mark: {w: int(np.sum(v)) for w, v in by.items()} for mark, by in per.items()}
+            for m, per in test.hits.items()
+        },
+        "latencies": {m: [_latency(h) for h in hits] for m, hits in test.steps.items()},
+        "by_pair": {
+            m: {
+                pair: {k: float(np.mean(v)) if v else None for k, v in by.items()}
+                for pair, by in per.items()
+            }
+            for m, per in test.by_pair.items()
+        },
         "presentations": settings.presentations - 1,
         "sensor_share": {
             o: (freq.counts[o].sum(axis=0) / freq.counts[o].sum()).round(4).tolist()
             for o in objects
             if o in freq.counts
         },
+        "hmm_fit": {o: [round(v, 3) for v in h] for o, h in readers.fit_history.items()},
         "smcs": {str(h): {o: model.n_smcs(h, o) for o in objects} for h in model.histories},
         "check": {f"smc{h}": test.agree[h] / test.checked for h in model.histories},
     }
@@ -248,22 +337,92 @@ def run_twins(settings: TwinsSettings, log: EventLog, progress: Progress = NO_PR
     """Every seed (module docstring)."""
     runs = [_one_run(log, settings, seed, progress) for seed in settings.seeds]
     methods = list(runs[0]["accuracy"])
+    n_objects = len(VARIANTS[settings.variant])
+    chance = {"all": 1 / n_objects, "pair": 0.5}
     summary = {
         m: {
-            mark: {w: spread([r["accuracy"][m][mark][w] for r in runs]) for w in ("all", "pair")}
-            for mark in ("score", "last")
+            mark: {w: spread([r["accuracy"][m][mark][w] for r in runs]) for w in AMONG}
+            for mark in MARKS
         }
         for m in methods
     }
+    steps = settings.presentation_steps
+    latency, restricted = {}, {}
+    for m in methods:
+        per_seed = {r["seed"]: _durations(r["latencies"][m], steps) for r in runs}
+        pooled = kaplan_meier(sum(per_seed.values(), Durations((), ())), horizon=steps)
+        restricted[m] = [kaplan_meier(d, horizon=steps).restricted_mean for d in per_seed.values()]
+        latency[m] = {
+            **{k: v for k, v in pooled.as_dict().items() if k != "curve"},
+            "restricted_mean_per_seed": spread(restricted[m]),
+        }
+    paired_latency = {  # as survival.paired_restricted_mean, from the fits above
+        f"belief_mix-{m}": spread(
+            [a - b for a, b in zip(restricted["belief_mix"], restricted[m], strict=True)]
+        )
+        for m in methods
+        if m != "belief_mix"
+    }
+    pooled_named = {
+        m: {
+            mark: {
+                w: wilson(sum(r["named"][m][mark][w] for r in runs), len(runs) * (
+                    settings.presentations - 1))
+                for w in AMONG
+            }
+            for mark in MARKS
+        }
+        for m in methods
+    }  # fmt: skip
+    for r in runs:
+        r.pop("latencies")
     return {
         "experiment": NAME,
         "settings": settings_dict(settings),
-        "summary": {"accuracy": summary, "chance": {"all": 1 / len(TWINS), "pair": 0.5}},
+        "summary": {
+            "accuracy": summary,
+            "chance": chance,
+            "latency": latency,
+            "by_pair": {
+                m: {
+                    pair: {k: spread([r["by_pair"][m][pair][k] for r in runs]) for k in MARKS}
+                    for pair in runs[0]["by_pair"][m]
+                }
+                for m in methods
+            },
+            "pooled_wilson": pooled_named,
+            "above_chance": {
+                m: {
+                    mark: {
+                        w: spread([r["accuracy"][m][mark][w] - chance[w] for r in runs])
+                        for w in AMONG
+                    }
+                    for mark in MARKS
+                }
+                for m in methods
+            },
+        },
         "runs": runs,
         "figure": {"accuracy": summary},
         "paired": _paired(runs),
+        "paired_readers": _paired_readers(runs),
+        "paired_latency": paired_latency,
         "check": {m: spread([r["check"][m] for r in runs]) for m in runs[0]["check"]},
     }
+
+
+def _paired_readers(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The model's mixture belief less each reading-only classifier, per measure, seed by
+    seed."""
+    others = ["sensor", "action", *READERS]
+    out: dict[str, Any] = {f"belief_mix-{o}": {mark: {} for mark in MARKS} for o in others}
+    for mark in MARKS:
+        for w in AMONG:
+            values = {m: [r["accuracy"][m][mark][w] for r in runs] for m in (*others, "belief_mix")}
+            diffs, _ = paired_differences(values, "belief_mix", others)
+            for o in others:
+                out[f"belief_mix-{o}"][mark][w] = diffs[o]
+    return out
 
 
 def _paired(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -308,5 +467,9 @@ def headline(res: Results) -> list[tuple[str, str]]:
 
 
 EXPERIMENT = Experiment(
-    NAME, TwinsSettings, run_twins, headline, "a world where only the contingencies name the object"
+    NAME,
+    TwinsSettings,
+    run_twins,
+    headline,
+    "look-alike objects: the SMC belief against reading-only readers (variant contingent)",
 )

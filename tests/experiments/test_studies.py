@@ -54,7 +54,7 @@ def test_the_twins_study_scores_the_models_mixture_belief_paired_by_seed(quick: 
     res = quick("twins")
     acc = res["summary"]["accuracy"]
     hs = ("smc1", "smc2", "smc3")
-    assert list(acc) == ["sensor", "action", *hs, "belief_mix"]
+    assert list(acc) == ["sensor", "action", "ngram1", "ngram2", "ngram3", "hmm", *hs, "belief_mix"]
     marks = [(mark, w) for mark in ("score", "last") for w in ("all", "pair")]
     for mark, w in marks:
         v = acc["belief_mix"][mark][w]
@@ -122,9 +122,16 @@ def test_with_belief_copies_the_counts_and_changes_only_the_belief() -> None:
 def test_recognition_baselines_score_every_evidence_and_integration(quick: Run) -> None:
     res = quick("recognition")
     summary = res["summary"]
-    evidence = ("sensor", "action", "smc1", "smc2", "smc3", "mix", "belief_mix")
+    readers = ("ngram1", "ngram2", "ngram3", "hmm")
+    evidence = ("sensor", "action", *readers, "smc1", "smc2", "smc3", "mix", "belief_mix")
     integrations = ("w5", "w10", "w20", "leaky")
     assert set(summary) == {f"{e}:{i}" for e in evidence for i in integrations}
+    # latency as survival: the misses are the censored, the Kaplan-Meier median the pooled one
+    for m, v in summary.items():
+        km = v["km"]
+        assert km["n"] == 10 and km["censored"] == round(10 * v["misses"]["mean"]), m
+        assert km["median"] == v["pooled_median"], m  # censoring only at the last step
+        assert ("restricted_mean" in v) == m.endswith(":w10")
     curve = res["figure"]["survival"]["smc1:w10"]
     assert len(curve) == 30 and all(a >= b for a, b in itertools.pairwise(curve))
     assert summary["sensor:w10"]["presentations"] == 10  # 2 seeds x (6 - the first)
