@@ -15,15 +15,20 @@ with ``k`` = ``prior``; ``belief_mix`` the model's own mixture belief
 test steps beside the agent (``check``: the share of scored steps on which the copies' single-h
 beliefs name what ``smc1``..``smc3`` name).
 
+Reading-only readers beside them, no actions: ``ngram1``..``ngram3`` (the k-th order chain over
+the readings, shrunk with ``prior`` towards shorter contexts) and ``hmm`` (a ``hmm_states``-state
+HMM fitted by Baum-Welch), :class:`sct_model.readers.ObjectReaders`.
+
 **Integration**, the same for every evidence: ``w5``, ``w10``, ``w20`` (the sum of
 ``log(epsilon + p)`` over the last 5, 10 or 20 steps), ``leaky``
 (``b = decay * b + (1 - decay) * p``); the largest value names the object (a tie is wrong).
 
 **Measured** per seed, with the 95 % t interval over seeds: ``at10`` and ``at_end`` (the share
 of presentations named 10 steps after the swap and at the last step), the latency's survival
-curve with its median and 90th percentile, and ``misses``; a seed's first presentation is left
-out. ``paired``: per integration, ``belief_mix`` less each ``smc`` h and less the ``best``
-single h (chosen after the fact), seed by seed.
+curve with its median and 90th percentile, and ``misses``; ``km``: the Kaplan-Meier fit of the
+pooled latencies, a miss censored at the last step (:mod:`~sensorimotor.experiments.survival`);
+a seed's first presentation is left out. ``paired``: per integration, ``belief_mix`` less each
+``smc`` h and less the ``best`` single h (chosen after the fact), seed by seed.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from sct_model import BeliefConfig, SMCModel
+from sct_model.readers import ObjectReaders
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.adapters.world import Info
 from sensorimotor.experiments.common import (
@@ -50,9 +56,11 @@ from sensorimotor.experiments.common import (
     paired_differences,
     settings_dict,
     spread,
+    stream_rng,
     with_belief,
 )
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
+from sensorimotor.experiments.survival import Durations, kaplan_meier
 from sensorimotor.experiments.training import StepRecord, train_pusher
 from sensorimotor.services.driver import Hook, Step
 from sensorimotor.services.inprocess import InProcessBrain
@@ -60,8 +68,10 @@ from sensorimotor.services.inprocess import InProcessBrain
 __all__ = ["RecognitionSettings", "run_recognition"]
 
 NAME = "recognition"
-TEST_STREAM = 41
-EVIDENCE = ("sensor", "action", "smc1", "smc2", "smc3", "mix")
+TEST_STREAM, HMM_STREAM = 41, 42
+READERS = ("ngram1", "ngram2", "ngram3", "hmm")
+"""The reading-only readers (:class:`sct_model.readers.ObjectReaders`): no actions."""
+EVIDENCE = ("sensor", "action", *READERS, "smc1", "smc2", "smc3", "mix")
 """Evidence the study computes from the counts and integrates itself."""
 BELIEFS = ("belief_mix",)
 """The model's own beliefs (integrated by the model, a copy per integration)."""
@@ -79,6 +89,8 @@ class RecognitionSettings:
     decay: float = 0.8
     epsilon: float = 0.01
     prior: float = 2.0
+    hmm_states: int = 6
+    hmm_iterations: int = 100
 
     @classmethod
     def quick(cls) -> RecognitionSettings:
@@ -94,6 +106,8 @@ class RecognitionSettings:
             raise ValueError("windows must be >= 1, decay in [0, 1)")
         if not 0 < self.epsilon <= 1 or self.prior <= 0:
             raise ValueError("epsilon must be in (0, 1], prior > 0")
+        if self.hmm_states < 1 or self.hmm_iterations < 1:
+            raise ValueError("hmm_states and hmm_iterations must be >= 1")
         return len(self.seeds) * (self.learn_steps + self.presentations * self.presentation_steps)
 
 
@@ -146,18 +160,26 @@ def _one_seed(
         config={"experiment": NAME},
     )  # fmt: skip
     tally = Frequencies(world.n_actions, world.n_sensors)
+    readers = ObjectReaders(
+        world.n_sensors,
+        hmm_states=settings.hmm_states,
+        prior=settings.prior,
+        iterations=settings.hmm_iterations,
+    )
 
     def learn(record: StepRecord) -> None:
         label = record.info["object"]
+        readers.learn(label, record.s)
         if label is not None:
             tally.add(label, record.decision.action, record.s)
 
     step = counted(learn, progress)
     train_pusher(settings.learn_steps, seed, world=world, agent=agent, on_step=step)
     step.finish()
+    readers.fit(stream_rng(seed, HMM_STREAM))
     classes = setup.classes
     phase = TestPhase(agent, seed, TEST_STREAM, classes)
-    test = _Test(agent, world, tally, settings, phase.label, classes, progress)
+    test = _Test(agent, world, tally, readers, settings, phase.label, classes, progress)
     phase.drive(world, settings.presentations * settings.presentation_steps, test)
     agent.end()
     out: dict[str, Any] = {}
@@ -183,12 +205,14 @@ class _Test(Hook):
         agent: InProcessBrain,
         world: PusherWorld,
         tally: Frequencies,
+        readers: ObjectReaders,
         settings: RecognitionSettings,
         label: str,
         classes: tuple[str, ...],
         progress: Progress,
     ) -> None:
         self.agent, self.world, self.tally, self.settings = agent, world, tally, settings
+        self.readers = readers
         self.label, self.classes, self.progress = label, classes, progress
         model = agent.model
         self.methods = [f"{e}:{i}" for e in (*EVIDENCE, *BELIEFS) for i in settings.integrations()]
@@ -209,6 +233,7 @@ class _Test(Hook):
         self.copies = _copies(self.agent.model, self.settings)
         for copy in self.copies.values():
             copy.reset(s)
+        self.readers.start(s)
 
     def deciding(self, t: int) -> None:
         if t % self.settings.presentation_steps:
@@ -225,6 +250,7 @@ class _Test(Hook):
         model, k_prior = self.agent.model, self.settings.prior
         a, s = step.decision.action, step.s
         p: dict[str, dict[str, float]] = {e: {} for e in EVIDENCE}
+        p.update(self.readers.evidence(s, self.classes))
         for o in self.classes:
             p["sensor"][o] = self.tally.p_sensor(o, s)
             q = p["action"][o] = self.tally.p_action(o, a, s)
@@ -270,6 +296,11 @@ class _Test(Hook):
                     self.hits[m].append(mine[m])
 
 
+def _durations(latencies: list[int | None], steps: int) -> Durations:
+    """Latencies as survival data: a miss is censored at the presentation's last step."""
+    return Durations.of([(steps, False) if x is None else (x, True) for x in latencies])
+
+
 def _survival(latencies: list[int | None], steps: int) -> list[float]:
     """Share of presentations not yet recognised k = 1..steps steps after the swap."""
     n = len(latencies)
@@ -293,6 +324,19 @@ def run_recognition(
         summary[m]["pooled_median"] = _quantile(pooled, 0.5)
         summary[m]["pooled_p90"] = _quantile(pooled, 0.9)
         summary[m]["presentations"] = len(pooled)
+        steps = settings.presentation_steps
+        km = kaplan_meier(_durations(pooled, steps), horizon=steps).as_dict()
+        km.pop("curve")
+        summary[m]["km"] = km  # censored: the misses, at the presentation's last step
+        if m.endswith(":w10"):  # per seed, for the window of the tables (a fit is slow)
+            summary[m]["restricted_mean"] = spread(
+                [
+                    kaplan_meier(
+                        _durations(r["methods"][m]["latencies"], steps), horizon=steps
+                    ).restricted_mean
+                    for r in runs
+                ]
+            )
     for r in runs:
         for v in r["methods"].values():
             v.pop("latencies")
@@ -358,5 +402,6 @@ EXPERIMENT = Experiment(
     RecognitionSettings,
     run_recognition,
     headline,
-    "recognition baselines: the reading alone, p(s'|a), SMCs per h, the mixture over h",
+    "recognition baselines: the reading alone, n-gram and HMM readers, p(s'|a), SMCs per h, "
+    "the mixture over h",
 )
