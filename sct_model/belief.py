@@ -15,6 +15,19 @@ integrations, normalised across objects for every h:
     A leaky integrator of the probabilities,
     ``b_o^h(t) = decay * b_o^h(t-1) + (1 - decay) * p_o^h(t)``, and
     ``belief_o^h = b_o^h / sum_o b_o^h`` (uniform while every b is 0).
+``bayes``
+    A Bayes filter over the object in front, which the experimenter may swap for another at
+    any step with probability ``hazard`` (issue 25):
+    ``b_t(o) ∝ (epsilon + p_o^h(t)) * [(1 - H) b_{t-1}(o) + H / (K - 1) sum_{o' != o} b_{t-1}(o')]``
+    over the K objects (:func:`bayes_step`; with one object its belief is 1).  It starts
+    uniform with each episode.  With ``hazard`` 0 it is the plain product of the
+    likelihoods since the episode began, normalised (to within rounding: a belief that
+    underflows to 0 stays 0); with a hazard no object's belief falls below about
+    ``H / (K - 1)`` times the others' before a step, so the filter turns to a new object
+    within a few informative steps, however long the old one was in front.  An object met
+    in the middle of an episode joins each history length's filter at that filter's next
+    step with belief 0 before the step's swap: a swap to it is its only way in, as the
+    hazard model has it (with hazard 0 it never gains belief in that episode).
 
 A history length whose context does not exist yet at a step adds no evidence for that step.
 
@@ -31,6 +44,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +52,7 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
-METHODS = ("window", "leaky")
+METHODS = ("window", "leaky", "bayes")
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +65,7 @@ class BeliefConfig:
     epsilon: float = 0.01
     mixture: bool = False
     prior: float = 2.0
+    hazard: float = 0.1
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -65,12 +80,46 @@ class BeliefConfig:
             raise ValueError(f"belief mixture {self.mixture!r}; allowed: True or False")
         if not 0.0 < self.prior < math.inf:
             raise ValueError(f"belief prior {self.prior!r}; allowed: a finite number > 0")
+        check_hazard(self.hazard)
 
     def tag(self) -> str:
         mix = f":mix:{self.prior!r}" if self.mixture else ""
         if self.method == "window":
             return f"window:{self.window}:{self.epsilon!r}{mix}"
+        if self.method == "bayes":
+            return f"bayes:{self.hazard!r}:{self.epsilon!r}{mix}"
         return f"leaky:{self.decay!r}{mix}"
+
+
+def check_hazard(hazard: object) -> float:
+    """A swap hazard rate: a probability per step, 0 <= hazard <= 1; ValueError otherwise."""
+    if (
+        isinstance(hazard, bool)
+        or not isinstance(hazard, int | float)
+        or not 0.0 <= float(hazard) <= 1.0
+    ):
+        raise ValueError(f"belief hazard {hazard!r}; allowed: a probability, 0 <= hazard <= 1")
+    return float(hazard)
+
+
+def bayes_step(belief: list[float], likelihoods: list[float], hazard: float) -> list[float]:
+    """One step of the swap filter: the belief over K objects before a step and each
+    object's likelihood of the step (> 0 somewhere), the belief after it, normalised.
+
+    ``prior(o) = (1 - H) b(o) + H / (K - 1) (sum b - b(o))`` (the object may have been swapped
+    for any other, uniformly), then ``b'(o) ∝ likelihood(o) prior(o)``."""
+    k = len(belief)
+    if k > 1 and hazard:
+        total = math.fsum(belief)
+        share = hazard / (k - 1)
+        prior = [(1.0 - hazard) * b + share * (total - b) for b in belief]
+    else:
+        prior = belief
+    post = [p * x for p, x in zip(prior, likelihoods, strict=True)]
+    z = math.fsum(post)
+    if not z > 0:  # every object with belief predicted nothing (the floor keeps z > 0)
+        return [1.0 / k] * k
+    return [x / z for x in post]
 
 
 class Belief:
@@ -84,6 +133,7 @@ class Belief:
         self.objects: list[str] = []
         self._score: list[list[float]] = []  # [object][row: history index, then the mixture]
         self._recent: list[list[deque[float]]] = []
+        self._joined: list[list[bool]] = []  # bayes: [object][row], in that row's filter
         self.steps = [0] * self.rows
         """Steps integrated since the last reset, per row."""
 
@@ -102,6 +152,7 @@ class Belief:
         self._score.append(
             [math.fsum(d) for d in recent] if self.config.method == "window" else [0.0] * self.rows
         )
+        self._joined.append([False] * self.rows)  # bayes: joins at each row's next step
 
     def reset(self) -> None:
         """Forget the evidence (a new episode); the known objects stay."""
@@ -109,12 +160,16 @@ class Belief:
             self._score[o] = [0.0] * self.rows
             for d in self._recent[o]:
                 d.clear()
+            self._joined[o] = [True] * self.rows
         self.steps = [0] * self.rows
 
     def observe(self, index: int, likelihoods: list[float]) -> None:
         """Integrate one step at row ``index`` (``histories[index]``, or the mixture's):
         p_o^h of the step for each object."""
         cfg = self.config
+        if cfg.method == "bayes":
+            self._bayes(index, [cfg.epsilon + p for p in likelihoods])
+            return
         self.steps[index] += 1
         if cfg.method == "window":
             eps = cfg.epsilon
@@ -137,6 +192,21 @@ class Belief:
         if steps == 0:
             return
         cfg = self.config
+        if cfg.method == "bayes":
+            # step by step (a recursion); an object with fewer likelihoods joins where its
+            # first one is, as it does in a step-by-step fold
+            firsts = [steps - len(lik) for lik in likelihoods]
+            values = [lik.tolist() for lik in likelihoods]
+            eps = cfg.epsilon
+            for j in range(steps):
+                self._bayes(
+                    index,
+                    [
+                        eps + v[j - f] if f <= j else None
+                        for v, f in zip(values, firsts, strict=True)
+                    ],
+                )
+            return
         self.steps[index] += steps
         for o, lik in enumerate(likelihoods):
             if cfg.method == "window":
@@ -153,6 +223,27 @@ class Belief:
                 weights = d ** np.arange(n - 1, -1, -1, dtype=np.float64) * (1.0 - d)
                 self._score[o][index] = self._score[o][index] * d**n + float(weights @ lik)
 
+    def _bayes(self, index: int, likelihoods: Sequence[float | None]) -> None:
+        """One step of the swap filter at row ``index``: objects with a likelihood that are
+        not in the row's filter yet join it (belief 0; uniform at the row's first step),
+        then :func:`bayes_step` over the objects in it."""
+        members = []
+        for o, lik in enumerate(likelihoods):
+            if lik is None:
+                continue
+            if not self._joined[o][index]:
+                self._joined[o][index] = True
+                self._score[o][index] = 0.0
+            members.append(o)
+        if self.steps[index] == 0:
+            for o in members:
+                self._score[o][index] = 1.0 / len(members)
+        self.steps[index] += 1
+        before = [self._score[o][index] for o in members]
+        after = bayes_step(before, [likelihoods[o] or 0.0 for o in members], self.config.hazard)
+        for o, b in zip(members, after, strict=True):
+            self._score[o][index] = b
+
     def values(self, index: int) -> dict[str, float]:
         """Normalised belief per object at ``histories[index]`` (uniform without evidence)."""
         k = len(self.objects)
@@ -164,6 +255,10 @@ class Belief:
                 return dict.fromkeys(self.objects, 1.0 / k)
             top = max(scores)
             w = [math.exp(s - top) for s in scores]
+        elif self.config.method == "bayes":
+            if self.steps[index] == 0:
+                return dict.fromkeys(self.objects, 1.0 / k)
+            w = [s if self._joined[o][index] else 0.0 for o, s in enumerate(scores)]
         else:
             w = scores
         total = sum(w)
@@ -177,6 +272,7 @@ class Belief:
             "score": [list(row) for row in self._score],
             "recent": [[list(d) for d in row] for row in self._recent],
             "steps": list(self.steps),
+            "joined": [list(row) for row in self._joined],
         }
 
     def load_state(self, state: dict[str, object]) -> None:
@@ -196,3 +292,8 @@ class Belief:
             for i, values in enumerate(row):
                 self._recent[o][i].extend(float(x) for x in values)
         self.steps = [int(x) for x in steps]
+        joined = state.get("joined")
+        if isinstance(joined, list):  # (a state saved before the bayes filter: all in)
+            self._joined = [[bool(x) for x in row] for row in joined]
+        else:
+            self._joined = [[True] * self.rows for _ in self.objects]

@@ -929,6 +929,7 @@ class Fold:
                 self.belief.epsilon,
                 self.belief.mixture,
                 self.belief.prior,
+                self.belief.hazard,
             ],
             "events": self.events,
             "agents": agents,

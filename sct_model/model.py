@@ -755,6 +755,54 @@ class SMCModel:
             q = (self.count(h, a, s_next, obj) + prior * q) / (n + prior)
         return q
 
+    def last_step(self) -> tuple[int, int] | None:
+        """(a(t-1), s(t)) of the latest step of the episode; None before its first step."""
+        if not self._actions:
+            return None
+        return self._actions[-1], self._sensors[-1]
+
+    def object_predictions(
+        self, h: int, after: tuple[int, int] | None = None
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_]] | None:
+        """Every object's SMC prediction at history length ``h``: ``p[o, a, s']`` =
+        p_o^h(s' | a, c^h) and ``seen[o, a]`` = N_o(a, c^h) > 0 (p is 0 where not), objects in
+        the order of :attr:`object_labels`; for the current context c^h(t), or, with
+        ``after`` = (a, s'), for the context c^h(t+1) that a(t) = a and s(t+1) = s' would give
+        (read only: a context never counted has no counts).  None while c^h(t) does not exist.
+        """
+        i = self._index(h)
+        ctx = self._ctx[i]
+        if ctx is None:
+            return None
+        A, S = self.n_actions, self.n_sensors
+        if after is None:
+            base: int | None = self._bases[i]
+            if i in self._unkeyed:
+                base = None
+        else:
+            a, s_next = after
+            s_mod, a_mod, s_high, _ = self._radix[i]
+            nxt = s_next + S * (ctx % s_high % s_mod) + s_high * (a + A * (ctx // s_high % a_mod))
+            contexts = self.contexts[i]
+            if contexts is None:
+                base = self.keys.pair_base(i, nxt)
+            else:
+                found = contexts.find(contexts.code_words(nxt))
+                base = None if found is None else self.keys.pair_base(i, found)
+        tables = list(self.object_counts.values())
+        p = np.zeros((len(tables), A, S), dtype=np.float64)
+        seen = np.zeros((len(tables), A), dtype=np.bool_)
+        if base is None or base < 0:
+            return p, seen
+        pairs = np.arange(base, base + A, dtype=np.int64)
+        keys = (pairs[:, None] * S + np.arange(S, dtype=np.int64)).reshape(-1)
+        for o, tab in enumerate(tables):
+            n_pair = tab.pair_n_many(pairs)
+            n_key = tab.smc.get_many(keys)[:, 0].reshape(A, S)
+            seen[o] = n_pair > 0
+            np.divide(n_key, n_pair[:, None], out=p[o], where=seen[o][:, None])
+        return p, seen
+
     def stats(self, allowed: Sequence[bool] | None = None) -> ContextStats:
         """Counts of the current context for every h that has one, for the strategies."""
         if allowed is not None:
@@ -943,6 +991,7 @@ class SMCModel:
                 "epsilon": self.belief_config.epsilon,
                 "mixture": self.belief_config.mixture,
                 "prior": self.belief_config.prior,
+                "hazard": self.belief_config.hazard,
             },
             "tables": tables,
             "contexts": {
