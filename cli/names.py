@@ -11,6 +11,7 @@ from __future__ import annotations
 EVENT_KINDS = ("run", "obs", "action", "reward", "object", "phase", "end")
 """The event kinds (the events contract, design.md)."""
 STRATEGY_NAMES = (
+    "active",
     "count",
     "hierarchical",
     "mixture",
@@ -37,6 +38,7 @@ EXPERIMENTS = {
     "nullmodel": "a null model for Fig. 3c: block-permuted labels",
     "prediction": "held-out log-loss per h and a mixture",
     "sensitivity": "Fig. 6's can/box ratio under other exploitation criteria and world parameters",
+    "active": "active perception: expected-entropy actions and the swap filter",
 }
 """Each experiment's one-line summary (``experiments.NAMES`` in order and each ``EXPERIMENT``'s
 ``summary``), for ``sct experiment --help`` without the experiments' settings."""

@@ -4,6 +4,7 @@ Standard library and numpy only.  See :class:`SMCModel` for the model (section I
 paper), :mod:`sct_model.events` for the event types and :class:`Fold` for the fold of a log.
 """
 
+from sct_model import active as active  # registers active
 from sct_model import baselines as baselines  # registers qlearning, sarsa, ucb
 from sct_model.belief import Belief, BeliefConfig
 from sct_model.events import (
