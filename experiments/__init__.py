@@ -33,6 +33,7 @@ NAMES: tuple[str, ...] = (
     "nullmodel",
     "prediction",
     "sensitivity",
+    "active",
 )
 """The experiments, in the paper's order."""
 

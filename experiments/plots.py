@@ -553,6 +553,24 @@ def sensitivity(res: Results, out: Path) -> list[Path]:
     return [_save(fig, out / "sensitivity.png")]
 
 
+def active(res: Results, out: Path) -> list[Path]:
+    """Kaplan-Meier curves of recognition after a swap per strategy + belief, per world."""
+    plt = _pyplot()
+    curves = res["figure"]
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
+    for ax, (world, arms) in zip(axes[0], curves.items(), strict=True):
+        for j, (arm, curve) in enumerate(arms.items()):
+            xs = [p[0] for p in curve]
+            ys = [p[1] for p in curve]
+            ax.step(xs, ys, where="post", label=arm, color=CLASS_COLOURS[j % len(CLASS_COLOURS)])
+        ax.axhline(0.5, color="k", ls=":", lw=0.8)
+        ax.set_title(f"{world}: not yet recognised after a swap")
+        ax.set_xlabel("steps after the swap")
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("Kaplan-Meier S(t), all seeds")
+    return [_save(fig, out / "active.png")]
+
+
 DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "fig3": fig3,
     "fig4": fig4,
@@ -565,6 +583,7 @@ DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "nullmodel": nullmodel,
     "prediction": prediction,
     "sensitivity": sensitivity,
+    "active": active,
 }
 
 
