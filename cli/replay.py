@@ -51,6 +51,7 @@ def main(
     window: int = 10,
     decay: float = 0.8,
     mixture: bool = False,
+    hazard: float = 0.1,
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
@@ -77,7 +78,7 @@ def main(
     config = (
         None
         if belief == "none"
-        else BeliefConfig(belief, window=window, decay=decay, mixture=mixture)
+        else BeliefConfig(belief, window=window, decay=decay, mixture=mixture, hazard=hazard)
     )
     if upto is not None and upto < 0:
         raise UsageError(f"--upto {upto}: give a seq >= 0")
@@ -196,6 +197,7 @@ def _run(args: argparse.Namespace) -> int:
         belief=args.belief,
         window=args.window,
         decay=args.decay,
+        hazard=args.hazard,
         mixture=replay_mixture(args.history),
         upto=args.upto,
         run=args.run,
@@ -266,7 +268,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
     p.add_argument(
         "--belief",
-        choices=("window", "leaky", "none"),
+        choices=("window", "leaky", "bayes", "none"),
         default="window",
         help="belief integration (default: window)",
     )
@@ -281,6 +283,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=number_in("decay", 0.0, 1.0),
         default=0.8,
         help="leaky belief: decay, 0 to 1 (default 0.8)",
+    )
+    p.add_argument(
+        "--hazard",
+        type=number_in("hazard", 0.0, 1.0),
+        default=0.1,
+        help="bayes belief: the chance per step that the object is swapped, 0 to 1 (0.1)",
     )
     p.add_argument(
         "--timeline",

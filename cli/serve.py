@@ -54,6 +54,7 @@ def setup_logging(level: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sct_model.belief import BeliefConfig
     from sensorimotor.cli.busargs import settings_from_args
     from sensorimotor.services.daemon import ServeSettings, main
 
@@ -69,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         spin_s=args.spin_ms / 1000.0,
         strict=args.strict,
         owner_timeout_s=args.owner_timeout,
+        belief=BeliefConfig(args.belief, hazard=args.hazard),
         limits=replace(
             DEFAULT_LIMITS,
             max_live_agents=args.max_agents,
@@ -299,6 +301,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         metavar="PORT",
         help="serve Prometheus metrics on http://127.0.0.1:PORT/metrics (docs/deploy.md)",
+    )
+    p.add_argument(
+        "--belief",
+        choices=("window", "bayes"),
+        default="window",
+        help="the belief over objects: window (Fig. 5, default) or bayes (the swap filter)",
+    )
+    p.add_argument(
+        "--hazard",
+        type=number_in("hazard", 0.0, 1.0),
+        default=0.1,
+        help="bayes belief: the chance per step that the object is swapped, 0 to 1 (0.1)",
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="default: info")

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import FrameType
 
+from sct_model.belief import BeliefConfig
 from sct_model.fold import Fold
 from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, one_line, open_session
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
@@ -53,6 +54,8 @@ class ServeSettings:
     owner_timeout_s: float = OWNER_TIMEOUT_S
     """PostgreSQL: seconds without a sign of life after which the database frees this
     service's agents (services/ownership.py)."""
+    belief: BeliefConfig = DEFAULT_BELIEF
+    """The models' belief (the window belief of Fig. 5 by default; ``bayes``: the swap filter)."""
 
 
 def main(
@@ -74,12 +77,14 @@ def main(
             shards = None
             if sql_log.dialect == "postgresql":  # one shard of many: agents as it takes them
                 shards = AdvisoryLocks(sql_log, service_id, settings.owner_timeout_s)
-                result = ReplayResult(Fold(None, DEFAULT_BELIEF), 0, 0, None, True, 0.0)
+                result = ReplayResult(Fold(None, settings.belief), 0, 0, None, True, 0.0)
             else:
                 path = sqlite_path(resolve_url(settings.db))
                 if path is not None:  # one service per file
                     held.enter_context(FileLock(path, service_id))
-                result = replay(sql_log, progress=False, strict=settings.strict)
+                result = replay(
+                    sql_log, belief=settings.belief, progress=False, strict=settings.strict
+                )
             if not settings.strict:  # rows raw SQL made: skipped as the replay skipped them
                 sql_log.on_broken = lambda seq, why: None
             if result.skipped:  # a log written before the write-time rule, or by hand
