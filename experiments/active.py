@@ -22,7 +22,10 @@ episodes before it, and the drawn order spreads that over the strategies.
 
 **Beliefs.** The agent's own belief is the swap filter (``BeliefConfig(method="bayes")``) with
 ``hazard = hazard_scale / presentation_steps`` (the experimenter's swap rate, known from the
-protocol: 0.1 in the pusher, 1/30 in the twins; not tuned). During the schema's episode a copy of
+protocol: 0.1 in the pusher, 1/30 in the twins; not tuned) and the floor ``epsilon`` = 0.1 for
+it and for the active strategies (chosen on the twins' seeds 0-2 against 0.01, the window's:
+with 0.01 one step no object predicted outweighs ten that one did, and the filter, unlike a
+window, never forgets it). During the schema's episode a copy of
 the learnt model with the paper's window belief (``window``, 10 steps,
 :func:`~sensorimotor.experiments.common.with_belief`) takes the steps beside the agent, so
 ``schema + window`` (the paper) and ``schema + bayes`` are scored on the very same steps. Scored
@@ -109,6 +112,7 @@ class ActiveSettings:
     twins_presentation_steps: int = 30
     h: int = 1
     hazard_scale: float = 1.0
+    epsilon: float = 0.1
     sure: float = 0.95
     window: int = 10
     verify: bool = False
@@ -143,7 +147,7 @@ class ActiveSettings:
                 raise ValueError(f"world {w!r}; allowed: {', '.join(WORLDS)}")
             if self.presentations(w) < 2 or self.presentation_steps(w) < 1:
                 raise ValueError("presentations must be >= 2 and presentation steps >= 1")
-            ActivePerception(hazard=self.hazard(w), h=self.h, sure=self.sure)  # refuses bad ones
+            ActivePerception(hazard=self.hazard(w), epsilon=self.epsilon, h=self.h, sure=self.sure)
         if self.twins_block < 1 or self.h not in (1, 2, 3):
             raise ValueError("twins_block must be >= 1 and h one of 1, 2, 3")
         BeliefConfig(window=self.window)
@@ -160,6 +164,7 @@ def strategy_name(strategy: str, settings: ActiveSettings, world: str) -> str:
         return ActivePerception(
             depth=2 if strategy == "active2" else 1,
             hazard=settings.hazard(world),
+            epsilon=settings.epsilon,
             h=settings.h,
             sure=settings.sure,
         ).name
@@ -243,7 +248,7 @@ def _learn(
     log: EventLog, settings: ActiveSettings, world_name: str, seed: int, progress: Progress
 ) -> tuple[InProcessBrain, Any, tuple[str, ...]]:
     """The run's agent after its learning phase, its world and the objects."""
-    belief = BeliefConfig("bayes", hazard=settings.hazard(world_name))
+    belief = BeliefConfig("bayes", hazard=settings.hazard(world_name), epsilon=settings.epsilon)
     run = f"{NAME}-{world_name}-s{seed}"
     config = {"experiment": NAME, "phase": "learn"}
     if world_name == "pusher":
