@@ -7,7 +7,8 @@ studies: :mod:`.baselines` (plain learners on the same task), :mod:`.recognition
 without contingencies), :mod:`.twins` (a world where only the contingencies name the object),
 :mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.prediction` (log-loss per h and a mixture
 over h), :mod:`.sensitivity` (what moves Fig. 6's can/box ratio: the exploitation criterion and the
-world's parameters). :mod:`.common` has the event log, the agent, seeds and statistics,
+world's parameters); and issue 25's :mod:`.active` (active perception and the swap filter).
+:mod:`.common` has the event log, the agent, seeds and statistics,
 :mod:`.pusher` the pusher's worlds and tallies, :mod:`.plots` the figures (the only matplotlib
 importer). These are experiment harnesses: they run a world and the model in one loop
 (:func:`sensorimotor.services.driver.drive`, the agent in this process) and never touch the bus or

@@ -320,8 +320,9 @@ def _durations(run: dict[str, Any], arm: str) -> Durations:
 
 def summarize(runs: Sequence[dict[str, Any]], steps: int) -> dict[str, Any]:
     """Per arm the pooled Kaplan-Meier fit and the miss rate per seed; against the paper's
-    schema + window (and against schema + bayes) the paired median ratio, restricted-mean
-    difference and miss-rate difference (module docstring)."""
+    schema + window (and against schema + bayes; the active ones against random + bayes, and
+    depth 2 against depth 1) the paired median ratio, restricted-mean difference and miss-rate
+    difference (module docstring)."""
     per_seed = {arm: {r["seed"]: _durations(r, arm) for r in runs} for arm in ARMS}
     misses = {
         arm: [1.0 - float(np.mean(per_seed[arm][r["seed"]].observed)) for r in runs] for arm in ARMS
@@ -340,20 +341,19 @@ def summarize(runs: Sequence[dict[str, Any]], steps: int) -> dict[str, Any]:
             ),
         }
     paired: dict[str, Any] = {}
-    for against in (BASELINE, "schema+bayes"):
-        for arm in ARMS:
-            if arm == against or (against == "schema+bayes" and arm == BASELINE):
-                continue
-            diffs, _ = paired_differences(misses, arm, [against], lower_is_better=True)
-            paired[f"{arm} vs {against}"] = {
-                "median_ratio": paired_median_ratio(
-                    per_seed[arm], per_seed[against], horizon=steps
-                ),
-                "restricted_mean_difference": paired_restricted_mean(
-                    per_seed[arm], per_seed[against], horizon=steps
-                ),
-                "miss_rate_difference": diffs[against],
-            }
+    pairs = [(arm, against) for against in (BASELINE, "schema+bayes") for arm in ARMS]
+    pairs = [(a, b) for a, b in pairs if a != b and not (b == "schema+bayes" and a == BASELINE)]
+    pairs += [("active+bayes", "random+bayes"), ("active2+bayes", "random+bayes")]
+    pairs += [("active2+bayes", "active+bayes")]
+    for arm, against in pairs:
+        diffs, _ = paired_differences(misses, arm, [against], lower_is_better=True)
+        paired[f"{arm} vs {against}"] = {
+            "median_ratio": paired_median_ratio(per_seed[arm], per_seed[against], horizon=steps),
+            "restricted_mean_difference": paired_restricted_mean(
+                per_seed[arm], per_seed[against], horizon=steps
+            ),
+            "miss_rate_difference": diffs[against],
+        }
     return {"arms": arms, "paired": paired}
 
 
