@@ -25,8 +25,13 @@ advantage the baselines get here through their grid).
 **Measured** per run, over ``seeds``: ``accuracy``, the share of the pushes in the last
 ``eval_steps`` steps that went to the correct side (chance: 50 %); ``mastery_step``, the first
 step at which ``mastery_share`` of the last ``mastery_window`` pushes were correct (None:
-not within ``steps``); pushes per 1,000 steps in the evaluation window. Every run, the
-tuning runs too, is in the log, and ``sct replay --verify`` recomputes its decisions.
+not within ``steps``); pushes per 1,000 steps in the evaluation window. Per condition
+``mastery`` is the Kaplan-Meier summary of the steps to mastery over seeds, a run that never
+got there censored at ``steps`` (counted, not dropped: :mod:`sensorimotor.experiments.survival`);
+``paired`` compares each strategy with the schema seed by seed (the seeds are shared): the
+difference in accuracy and the ratio and difference of the steps to mastery (a censored run
+counts as ``steps``, which favours it). Every run, the tuning runs too, is in the log, and
+``sct replay --verify`` recomputes its decisions.
 """
 
 from __future__ import annotations
@@ -58,9 +63,10 @@ from sensorimotor.experiments.pusher import (
     make_world,
     mastery_step,
 )
+from sensorimotor.experiments.survival import describe, paired_event_times, time_to_event
 from sensorimotor.experiments.training import correct_sides, train_pusher
 
-__all__ = ["BaselineSettings", "run_baselines"]
+__all__ = ["BaselineSettings", "paired_line", "paired_with", "run_baselines"]
 
 NAME = "baselines"
 FIXED = ("random", "schema", "count")
@@ -205,15 +211,57 @@ def _short(name: str) -> str:
     return name.replace(":", "-").replace(",", "-").replace("=", "")
 
 
-def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def _summary(rows: list[dict[str, Any]], steps: int) -> dict[str, Any]:
     pushes = sum(r["pushes"] for r in rows)
     correct = sum(r["correct"] for r in rows)
     return {
         "accuracy": spread([r["accuracy"] for r in rows]),
         "pooled": {"pushes": pushes, "correct": correct, "wilson95": wilson(correct, pushes)},
         "mastery_step": spread([r["mastery_step"] for r in rows]),
+        "mastery": time_to_event(
+            [r["mastery_step"] for r in rows], float(steps), horizon=float(steps)
+        ),
         "pushes_per_1000": spread([r["pushes_per_1000"] for r in rows]),
     }
+
+
+def paired_with(
+    mine: list[dict[str, Any]], other: list[dict[str, Any]], steps: int
+) -> dict[str, Any]:
+    """``mine`` against ``other`` over the seeds both ran: the per-seed difference in accuracy
+    (a :func:`spread`, its t interval paired) and the steps to mastery compared seed by seed
+    (:func:`~sensorimotor.experiments.survival.paired_event_times`, censored at ``steps``)."""
+    a = {r["seed"]: r for r in mine}
+    b = {r["seed"]: r for r in other}
+    seeds = sorted(set(a) & set(b))
+    diffs = [
+        None
+        if a[s]["accuracy"] is None or b[s]["accuracy"] is None
+        else a[s]["accuracy"] - b[s]["accuracy"]
+        for s in seeds
+    ]
+    return {
+        "seeds": seeds,
+        "accuracy": spread(diffs),
+        "mastery": paired_event_times(
+            {s: a[s]["mastery_step"] for s in seeds},
+            {s: b[s]["mastery_step"] for s in seeds},
+            limit=float(steps),
+        ),
+    }
+
+
+def paired_line(p: dict[str, Any]) -> str:
+    """One line of :func:`paired_with`: the accuracy difference and the mastery ratio."""
+    m = p["mastery"]
+    ci = m["ratio_ci95"]
+    return (
+        f"accuracy {fmt(p['accuracy'], scale=100, unit=' points')}; steps to mastery "
+        f"x{m['ratio']:.3g}"
+        + (f" [{ci[0]:.3g}, {ci[1]:.3g}]" if ci else "")
+        + f" (never mastered: {m['censored']['mine']} and {m['censored']['other']} of "
+        f"{len(m['seeds'])})"
+    )
 
 
 def run_baselines(
@@ -245,7 +293,7 @@ def run_baselines(
         table = []
         for name in grid:
             mine = [r for r in rows if r["strategy"] == name]
-            table.append({"strategy": name, **_summary(mine)})
+            table.append({"strategy": name, **_summary(mine, settings.tune_steps)})
         tuning[s] = table
         best = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)  # first on a tie
         chosen[s] = best["strategy"]
@@ -279,13 +327,19 @@ def run_baselines(
                     "strategy": s,
                     "setting": chosen[s],
                     "classes": k,
-                    **_summary(runs[key]),
+                    **_summary(runs[key], settings.steps),
                 }
             )
+    paired = {
+        f"{s}-k{k}": paired_with(runs[f"{s}-k{k}"], runs[f"schema-k{k}"], settings.steps)
+        for s in settings.strategies
+        if s != "schema" and "schema" in settings.strategies
+        for k in settings.classes
+    }
     return {
         "experiment": NAME,
         "settings": settings_dict(settings),
-        "summary": {"conditions": table, "chosen": chosen, "tuning": tuning},
+        "summary": {"conditions": table, "paired": paired, "chosen": chosen, "tuning": tuning},
         "runs": runs,
         "figure": {"conditions": table},
     }
@@ -298,9 +352,13 @@ def headline(res: Results) -> list[tuple[str, str]]:
             (
                 f"{c['strategy']}, {c['classes']} classes",
                 f"sorted {fmt(c['accuracy'], scale=100, unit=' %')}; mastery "
-                f"{fmt(c['mastery_step'], digits=0)}",
+                f"{describe(c['mastery'], 'never mastered')}",
             )
         )
+    rows += [
+        (f"{key} against the schema (paired)", paired_line(p))
+        for key, p in res["summary"].get("paired", {}).items()
+    ]
     for s, name in res["summary"]["chosen"].items():
         if s in TUNED:
             rows.append((f"{s}: chosen on the grid", name))

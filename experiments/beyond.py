@@ -19,7 +19,11 @@ went to the correct side (a pooled Wilson interval and the spread over seeds, a 
 are given per condition); ``mastery_step``, the first step at which ``mastery_share`` of the
 last ``mastery_window`` pushes were correct (None: never within ``steps``); pushes per 1,000
 steps in the evaluation window; recognition accuracy per h at the end of a presentation (chance
-is 1/k).
+is 1/k). Per condition ``mastery`` is the Kaplan-Meier summary of the steps to mastery over the
+seeds, a run that never got there censored at ``steps`` (counted, not dropped:
+:mod:`sensorimotor.experiments.survival`); ``summary.paired`` compares every condition with the
+schema's condition of the same classes, histories, jitter and slip, seed by seed (the seeds are
+shared): the difference in accuracy and the ratio and difference of the steps to mastery.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from typing import Any
 
 from sct_model import Strategy
 from sct_model.exploration import CountBasedExploration
+from sensorimotor.experiments.baselines import paired_line, paired_with
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
@@ -52,6 +57,7 @@ from sensorimotor.experiments.pusher import (
     make_world,
     mastery_step,
 )
+from sensorimotor.experiments.survival import describe, time_to_event
 from sensorimotor.experiments.training import correct_sides, train_pusher
 
 __all__ = ["BeyondSettings", "Condition", "run_beyond"]
@@ -220,7 +226,7 @@ def _one_run(
     }
 
 
-def _condition_summary(cond: Condition, runs: list[dict[str, Any]]) -> dict[str, Any]:
+def _condition_summary(cond: Condition, runs: list[dict[str, Any]], steps: int) -> dict[str, Any]:
     pushes = sum(r["pushes"] for r in runs)
     correct = sum(r["correct"] for r in runs)
     hs = [str(h) for h in cond.histories]
@@ -241,6 +247,9 @@ def _condition_summary(cond: Condition, runs: list[dict[str, Any]]) -> dict[str,
         },
         "pushes_per_1000": spread([r["pushes_per_1000"] for r in runs]),
         "mastery_step": spread([r["mastery_step"] for r in runs]),
+        "mastery": time_to_event(
+            [r["mastery_step"] for r in runs], float(steps), horizon=float(steps)
+        ),
         "recognition": {h: spread([r["recognition"][h] for r in runs]) for h in hs},
         "chance": 1.0 / cond.classes,
     }
@@ -255,12 +264,21 @@ def run_beyond(
     runs: dict[str, list[dict[str, Any]]] = {}
     for cond in conditions:
         runs[cond.key] = [_one_run(log, settings, cond, s, progress) for s in settings.seeds]
-        table.append(_condition_summary(cond, runs[cond.key]))
+        table.append(_condition_summary(cond, runs[cond.key], settings.steps))
     studies = settings.study_keys()
+    by_key = {c.key: c for c in conditions}
+    paired = {}
+    for cond in conditions:
+        base = Condition(cond.study, "schema", cond.classes, cond.histories, cond.jitter, cond.slip)
+        if cond.strategy != "schema" and base.key in by_key:
+            paired[cond.key] = {
+                "against": base.key,
+                **paired_with(runs[cond.key], runs[base.key], settings.steps),
+            }
     return {
         "experiment": NAME,
         "settings": settings_dict(settings),
-        "summary": {"conditions": table, "studies": studies},
+        "summary": {"conditions": table, "studies": studies, "paired": paired},
         "runs": runs,
         "figure": {"conditions": table, "studies": studies},
     }
@@ -274,10 +292,14 @@ def headline(res: Results) -> list[tuple[str, str]]:
             (
                 c["key"],
                 f"sorted {fmt(c['accuracy'], scale=100, unit=' %')}; mastery "
-                f"{fmt(c['mastery_step'], digits=0)}; recognised (h={best}) "
+                f"{describe(c['mastery'], 'never mastered')}; recognised (h={best}) "
                 f"{fmt(c['recognition'][best], scale=100, unit=' %', digits=0)}",
             )
         )
+    rows += [
+        (f"{key} against {p['against']} (paired)", paired_line(p))
+        for key, p in res["summary"].get("paired", {}).items()
+    ]
     return rows
 
 

@@ -19,9 +19,13 @@ experimenter with one of the presented class.
 **Numbers**, per h, over all presentations of all seeds: ``accuracy``, the share of
 presentations whose presented object has the strictly largest belief at their last step;
 ``accuracy_by_step[k]``, the same k steps after the swap; ``belief_by_step[k]``, the mean
-belief in the presented object k steps after the swap; ``steps_to_recognition``, the first
-step of a presentation from which the presented object keeps the largest belief to its end
-(presentations not recognised at their end are left out and counted as ``missing``);
+belief in the presented object k steps after the swap; ``latency``, the steps to recognition
+as survival (:mod:`sensorimotor.experiments.survival`): a presentation is recognised at the
+first step from which the presented object keeps the largest belief to its end, and one not
+recognised at its end is censored at its length (counted under ``censored``, never dropped);
+the Kaplan-Meier median with its 95 % interval and the restricted mean up to the presentation's
+length, per seed and pooled, and ``paired``, each h against h = 1 over the seeds (the ratio of
+the medians and the difference of the restricted means, seed by seed);
 ``decisive_share``, the share of steps at which one object has a belief of at least 0.95, and
 ``decisive_correct_share``, the share of the steps with the presented object ahead at which its
 belief is at least 0.95 (how *sustained* a correct belief is: the paper's reading of Fig. 5).
@@ -51,6 +55,13 @@ from sensorimotor.experiments.common import (
     spread,
 )
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
+from sensorimotor.experiments.survival import (
+    Durations,
+    describe,
+    kaplan_meier,
+    paired_median_ratio,
+    paired_restricted_mean,
+)
 from sensorimotor.experiments.training import StepRecord, train_pusher
 from sensorimotor.services.driver import Hook, Step
 from sensorimotor.services.inprocess import InProcessBrain
@@ -158,20 +169,20 @@ def score_presentations(
         key = str(h)
         hits = [[_recognised(b, p["label"]) for b in p["belief"][key]] for p in chosen]
         if not hits:
-            out[key] = {"accuracy": None, "accuracy_by_step": [], "steps_to_recognition": None}
+            out[key] = {"accuracy": None, "accuracy_by_step": [], "durations": []}
             continue
         by_step = np.mean(np.array(hits, dtype=np.float64), axis=0)
         mine = np.array([[b.get(p["label"], 0.0) for b in p["belief"][key]] for p in chosen])
         top = np.array([[max(b.values()) for b in p["belief"][key]] for p in chosen])
-        steps: list[int | None] = []
+        durations: list[tuple[int, bool]] = []  # (steps, recognised); else censored there
         for row in hits:
             if not row[-1]:
-                steps.append(None)
+                durations.append((len(row), False))
                 continue
             k = len(row)
             while k > 0 and row[k - 1]:
                 k -= 1
-            steps.append(k + 1)
+            durations.append((k + 1, True))
         out[key] = {
             "presentations": len(hits),
             "accuracy": float(by_step[-1]),
@@ -181,13 +192,8 @@ def score_presentations(
             "decisive_correct_share": float(
                 ((mine >= 0.95) & np.array(hits, dtype=bool)).sum() / max(1, np.sum(hits))
             ),
-            "steps_to_recognition": spread(steps),
-            "steps_to_recognition_median": (
-                float(np.median([x for x in steps if x is not None]))
-                if any(x is not None for x in steps)
-                else None
-            ),
-            "steps_list": steps,
+            "not_recognised": sum(not seen for _, seen in durations),
+            "durations": durations,
         }
     return out
 
@@ -237,24 +243,58 @@ def _one_seed(
     }
 
 
+def _durations(score: dict[str, Any]) -> Durations:
+    return Durations.of(score["durations"])
+
+
 def summarize_recognition(
-    runs: Sequence[dict[str, Any]], histories: Sequence[int]
+    runs: Sequence[dict[str, Any]], histories: Sequence[int], presentation_steps: int
 ) -> dict[str, Any]:
-    """Pooled over the runs' presentations, and the spread of the per-seed accuracies."""
+    """Pooled over the runs' presentations, the spread of the per-seed accuracies, the latency
+    per seed and pooled (Kaplan-Meier, the never-recognised censored), and each h against the
+    first, paired by seed."""
     pooled = score_presentations(
         [p for r in runs for p in r["presentations"][1:]], histories, skip_first=False
     )
+    horizon = float(presentation_steps)
     for h in histories:
         key = str(h)
         pooled[key]["accuracy_per_seed"] = spread([r["scores"][key]["accuracy"] for r in runs])
-        pooled[key].pop("steps_list", None)
+        for r in runs:
+            fit = kaplan_meier(_durations(r["scores"][key]), horizon=horizon)
+            r["scores"][key]["latency"] = {k: v for k, v in fit.as_dict().items() if k != "curve"}
+        pooled[key]["latency"] = kaplan_meier(_durations(pooled[key]), horizon=horizon).as_dict()
+        pooled[key]["latency_per_seed"] = {
+            "median": spread([r["scores"][key]["latency"]["median"] for r in runs]),
+            "restricted_mean": spread(
+                [r["scores"][key]["latency"]["restricted_mean"] for r in runs]
+            ),
+            "censored_share": spread(
+                [r["scores"][key]["not_recognised"] / r["scores"][key]["presentations"]
+                 for r in runs]
+            ),
+        }  # fmt: skip
+        pooled[key].pop("durations", None)
+    first = str(histories[0])
+    by_seed = {
+        key: {r["seed"]: _durations(r["scores"][key]) for r in runs} for key in map(str, histories)
+    }
+    pooled["paired"] = {
+        f"{key}-{first}": {
+            "median_ratio": paired_median_ratio(by_seed[key], by_seed[first], horizon=horizon),
+            "restricted_mean_difference": paired_restricted_mean(
+                by_seed[key], by_seed[first], horizon=horizon
+            ),
+        }
+        for key in map(str, histories[1:])
+    }
     return pooled
 
 
 def run_fig5(settings: Fig5Settings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
     """Run the recognition experiment for every seed; the numbers and the figure data."""
     runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
-    summary = summarize_recognition(runs, settings.histories)
+    summary = summarize_recognition(runs, settings.histories, settings.presentation_steps)
     shown = settings.figure_seed if settings.figure_seed is not None else settings.seeds[0]
     fig = next(r for r in runs if r["seed"] == shown)
     n_fig = settings.figure_presentations
@@ -270,7 +310,7 @@ def run_fig5(settings: Fig5Settings, log: EventLog, progress: Progress = NO_PROG
     for r in runs:
         r.pop("presentations")
         for score in r["scores"].values():
-            score.pop("steps_list", None)
+            score.pop("durations", None)
     summary["verify_share"] = spread([r["verify_share"] for r in runs])
     return {
         "experiment": NAME,
@@ -291,7 +331,10 @@ def headline(res: Results) -> list[tuple[str, str]]:
                 f"h={h}: recognised after 10 steps",
                 fmt(v["accuracy_per_seed"], scale=100, unit=" %"),
             ),
-            (f"h={h}: steps to recognition", fmt(v["steps_to_recognition"])),
+            (
+                f"h={h}: steps to recognition (Kaplan-Meier)",
+                describe(v["latency"], "never recognised"),
+            ),
             (
                 f"h={h}: correct and sure (belief >= 0.95)",
                 f"{100 * v['decisive_correct_share']:.1f} % of the steps it is ahead",

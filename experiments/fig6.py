@@ -20,10 +20,18 @@ One run per seed (the paper's can and box, the decision schema of Fig. 2, histor
   possible h=3 contexts c^3 = s(t..t-3), a(t-1..t-3)) and the model's 5^5 x 8^4 (=
   12,800,000, contexts times a(t) times s(t+1)); and the distinct h=3 contexts over 5^4 x 8^3.
   The paper: about 0.05 %.
+* **Times as survival** (``summary.survival``, ``summary.mastery``): the same times with the
+  runs that never got there censored at their end (Kaplan-Meier,
+  :mod:`sensorimotor.experiments.survival`), not left out; ``mastery`` is the first step at
+  which 90 % of the last 50 pushes were correct.
+* **The can/box ratio** (``summary.can_box_ratio``): per seed the can's steps until exploiting
+  over the box's, the mean over ``held_out`` seeds (those not in ``tuned_on``, the seeds on
+  which a setting of the run was chosen) apart from the mean over the ``tuning`` seeds.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,9 +57,10 @@ from sensorimotor.experiments.pusher import (
     make_world,
     mastery_step,
 )
+from sensorimotor.experiments.survival import describe, time_to_event
 from sensorimotor.experiments.training import correct_sides, train_pusher
 
-__all__ = ["Fig6Settings", "run_fig6"]
+__all__ = ["Fig6Settings", "held_out", "run_fig6"]
 
 NAME = "fig6"
 PAPER_POSSIBLE = 5**4 * 8**3
@@ -68,6 +77,8 @@ class Fig6Settings:
     histories: tuple[int, ...] = (1, 2, 3)
     verify: bool = True
     """Refold each run with decision checking (``sct replay --verify`` in process)."""
+    tuned_on: tuple[int, ...] = ()
+    """Seeds on which a setting of the run was chosen: reported apart from the held-out ones."""
 
     @classmethod
     def quick(cls) -> Fig6Settings:
@@ -128,6 +139,8 @@ def _one_seed(
         "run": agent.run_id,
         "exploitation_start": starts,
         "class_steps_to_exploitation": figures["class_steps_to_exploitation"],
+        "class_steps": figures["class_steps"],
+        "steps": figures["steps"],
         "exploitation": figures["exploitation"],
         "reward_runs": {
             label: _phase_runs(figures["windows"], series[label], starts.get(label))
@@ -159,6 +172,23 @@ def _one_seed(
     }
 
 
+def held_out(values: dict[int, float | None], tuned_on: Sequence[int]) -> dict[str, Any]:
+    """The :func:`spread` of per-seed ``values`` over the ``held_out`` seeds (not in
+    ``tuned_on``) and over the ``tuning`` seeds apart, each with its seeds; ``all`` over both."""
+    tuned = set(tuned_on)
+    out: dict[str, Any] = {"all": {"seeds": sorted(values), **spread(list(values.values()))}}
+    for part, keep in (("held_out", False), ("tuning", True)):
+        seeds = sorted(s for s in values if (s in tuned) == keep)
+        out[part] = {"seeds": seeds, **spread([values[s] for s in seeds])}
+    return out
+
+
+def _ratio(run: dict[str, Any]) -> float | None:
+    steps = run["class_steps_to_exploitation"]
+    can, box = steps.get("can"), steps.get("box")
+    return None if can is None or box is None or box == 0 else can / box
+
+
 def run_fig6(settings: Fig6Settings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
     """Run the operant conditioning for every seed; the numbers and the figure data."""
     runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
@@ -167,8 +197,19 @@ def run_fig6(settings: Fig6Settings, log: EventLog, progress: Progress = NO_PROG
     def per_class(key: str) -> dict[str, Any]:
         return {label: spread([r[key].get(label) for r in runs]) for label in labels}
 
+    ends = [float(r["steps"]) for r in runs]
     summary = {
         "class_steps_to_exploitation": per_class("class_steps_to_exploitation"),
+        "survival": {
+            label: time_to_event(
+                [r["class_steps_to_exploitation"].get(label) for r in runs],
+                [float(r["class_steps"].get(label, 0)) for r in runs],
+                horizon=max(1.0, min(float(r["class_steps"].get(label, 0)) for r in runs)),
+            )
+            for label in labels
+        },
+        "mastery": time_to_event([r["mastery_step"] for r in runs], ends, horizon=min(ends)),
+        "can_box_ratio": held_out({r["seed"]: _ratio(r) for r in runs}, settings.tuned_on),
         "exploitation_start": per_class("exploitation_start"),
         "exploitation_share": spread([r["exploitation"]["share"] for r in runs]),
         "accuracy_last_10000": spread([r["accuracy_last_10000"]["share"] for r in runs]),
@@ -227,9 +268,21 @@ def headline(res: Results) -> list[tuple[str, str]]:
         return fmt(values, digits=digits)
 
     rows = [
-        (f"{label}: steps with it in front until exploiting", phase(v, digits=0))
+        (
+            f"{label}: steps with it in front until exploiting",
+            describe(s["survival"][label], "never exploiting")
+            if "survival" in s
+            else phase(v, digits=0),
+        )
         for label, v in s["class_steps_to_exploitation"].items()
     ]
+    ratio = s.get("can_box_ratio")
+    if ratio is not None:
+        rows.append(("can/box, held-out seeds", fmt(ratio["held_out"], digits=2)))
+        if ratio["tuning"]["seeds"]:
+            rows.append(("can/box, tuning seeds", fmt(ratio["tuning"], digits=2)))
+    if "mastery" in s:
+        rows.append(("steps to mastery", describe(s["mastery"], "never mastered")))
     rows += [
         (
             f"{label}: most rewards in a row, before / after",

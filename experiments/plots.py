@@ -233,7 +233,32 @@ def fig5(res: Results, out: Path) -> list[Path]:
     n = res["summary"][hs[0]]["presentations"] if hs else 0
     ax.set_title(f"Recognition after a swap ({n} presentations)")
     paths.append(_save(fig, out / "fig5_accuracy.png"))
+    paths.append(_fig5_survival(res, out))
     return paths
+
+
+def _fig5_survival(res: Results, out: Path) -> Path:
+    """Kaplan-Meier curves of "not yet recognised" per h, pooled over the seeds; the
+    never-recognised are censored at the presentation's end (their count in the legend)."""
+    plt = _pyplot()
+    s = res["summary"]
+    hs = sorted((k for k in s if k.isdigit()), key=int)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for h in hs:
+        fit = s[h]["latency"]
+        ts = [p[0] for p in fit["curve"]] + [fit["horizon"]]
+        ys = [p[1] for p in fit["curve"]]
+        ys.append(ys[-1])
+        median = "not reached" if fit["median"] is None else f"{fit['median']:g}"
+        label = f"h={h}: median {median}, {fit['censored']} of {fit['n']} censored"
+        ax.step(ts, ys, where="post", label=label)
+    ax.axhline(0.5, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("steps since the swap")
+    ax.set_ylabel("not yet recognised (Kaplan-Meier)")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7)
+    ax.set_title("Latency after a swap (never recognised: censored)")
+    return _save(fig, out / "fig5_survival.png")
 
 
 # -- fig6 -----------------------------------------------------------------------------------

@@ -40,7 +40,9 @@ been met for both classes (the numbers are the same as in a longer run: a criter
 once, from what came before). A criterion not met within ``max_steps`` is counted missing.
 
 **Numbers** per cell and criterion: the steps of the box and of the can, and the can/box
-ratio per seed (the seed is the unit), each a mean with its 95 % t interval over seeds.
+ratio per seed (the seed is the unit), each a mean with its 95 % t interval over seeds; the
+same over the ``held_out`` seeds apart from the ``tuning`` ones (``tuned_on``: the seeds the
+cells and criteria were chosen on, seed 0 for the defaults; docs/results.md says which).
 """
 
 from __future__ import annotations
@@ -254,6 +256,8 @@ class SensitivitySettings:
         "oblique_noise_cm=2",
     )
     """The cells that moved the ratio most in a look at seed 0 (docs/results.md has more)."""
+    tuned_on: tuple[int, ...] = (0,)
+    """The seeds the cells and the criteria were chosen on: reported apart from the others."""
     max_steps: int = 40_000
     windows: tuple[int, ...] = (500, 1000, 2000)
     shares: tuple[float, ...] = (0.3, 0.5, 0.7)
@@ -336,21 +340,33 @@ def _ratio(run: dict[str, Any], key: str) -> float | None:
     return None if can is None or box is None else can[0] / box[0]
 
 
-def _cell_summary(cell: str, runs: list[dict[str, Any]], keys: list[str]) -> dict[str, Any]:
+def _steps(runs: list[dict[str, Any]], key: str, label: str) -> list[float | None]:
+    return [None if r["met"][key][label] is None else r["met"][key][label][0] for r in runs]
+
+
+def _criterion(runs: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    ratios = [_ratio(r, key) for r in runs]
+    return {
+        "box": spread(_steps(runs, key, "box")),
+        "can": spread(_steps(runs, key, "can")),
+        "ratio": spread(ratios),
+        "log_ratio": spread([None if x is None else math.log(x) for x in ratios]),
+    }
+
+
+def _cell_summary(
+    cell: str, runs: list[dict[str, Any]], keys: list[str], tuned_on: Sequence[int] = ()
+) -> dict[str, Any]:
+    tuned = set(tuned_on)
+    parts = {
+        "held_out": [r for r in runs if r["seed"] not in tuned],
+        "tuning": [r for r in runs if r["seed"] in tuned],
+    }
     criteria = {}
     for key in keys:
-
-        def steps(label: str, key: str = key) -> list[float | None]:
-            return [None if r["met"][key][label] is None else r["met"][key][label][0] for r in runs]
-
-        ratios = [_ratio(r, key) for r in runs]
-        logs = [None if x is None else math.log(x) for x in ratios]
-        criteria[key] = {
-            "box": spread(steps("box")),
-            "can": spread(steps("can")),
-            "ratio": spread(ratios),
-            "log_ratio": spread(logs),
-        }
+        criteria[key] = _criterion(runs, key)
+        for part, mine in parts.items():
+            criteria[key][part] = {"seeds": [r["seed"] for r in mine], **_criterion(mine, key)}
     return {
         "cell": cell,
         "parameters": parse_cell(cell),
@@ -374,7 +390,7 @@ def run_sensitivity(
     for cell in settings.cells:
         runs[cell] = [_one_run(log, settings, cell, s, progress) for s in settings.seeds]
         keys = list(runs[cell][0]["met"]) if runs[cell] else keys
-        table.append(_cell_summary(cell, runs[cell], keys))
+        table.append(_cell_summary(cell, runs[cell], keys, settings.tuned_on))
     return {
         "experiment": NAME,
         "settings": settings_dict(settings),
@@ -404,10 +420,14 @@ def _row(values: dict[str, Any]) -> str:
         missing = f" ({v['missing']} not met)" if v.get("missing") else ""
         return f"{v['mean']:,.0f}{missing}"
 
-    return (
+    text = (
         f"box {mean(values['box'])}, can {mean(values['can'])}; "
         f"can/box {fmt(values['ratio'], digits=2)}"
     )
+    held = values.get("held_out")
+    if held and values.get("tuning", {}).get("seeds"):
+        text += f"; held-out seeds only {fmt(held['ratio'], digits=2)}"
+    return text
 
 
 def headline(res: Results) -> list[tuple[str, str]]:

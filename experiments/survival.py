@@ -17,7 +17,17 @@ from typing import Any
 
 from sensorimotor.experiments.common import spread
 
-__all__ = ["Durations", "Survival", "kaplan_meier", "paired_median_ratio", "paired_restricted_mean"]
+__all__ = [
+    "Durations",
+    "Survival",
+    "describe",
+    "event_times",
+    "kaplan_meier",
+    "paired_event_times",
+    "paired_median_ratio",
+    "paired_restricted_mean",
+    "time_to_event",
+]
 
 INSTALL = "survival curves need lifelines: pip install 'sensorimotor[survival]'"
 
@@ -160,3 +170,68 @@ def paired_restricted_mean(
         for s in seeds
     ]
     return {"seeds": seeds, **spread(diffs)}
+
+
+def event_times(values: Sequence[float | None], limits: float | Sequence[float]) -> Durations:
+    """One duration per run: the step of the event where ``values`` has one, else (None: not
+    within the run) censored at the run's ``limits`` (one for all, or one per run)."""
+    ends = [float(limits)] * len(values) if isinstance(limits, int | float) else list(limits)
+    if len(ends) != len(values):
+        raise ValueError(f"{len(values)} values but {len(ends)} limits")
+    return Durations(
+        tuple(end if v is None else float(v) for v, end in zip(values, ends, strict=True)),
+        tuple(v is not None for v in values),
+    )
+
+
+def time_to_event(
+    values: Sequence[float | None], limits: float | Sequence[float], *, horizon: float
+) -> dict[str, Any]:
+    """The Kaplan-Meier summary of one time per run (steps to mastery, say), the runs without
+    the event censored at their end (:func:`event_times`), not dropped: ``n``, ``events``,
+    ``censored``, ``median`` (None: half or more never got there), ``median_ci95``,
+    ``restricted_mean`` up to ``horizon`` and the ``curve``."""
+    if not values:
+        return {"n": 0, "events": 0, "censored": 0, "median": None, "median_ci95": [None, None],
+                "restricted_mean": None, "horizon": horizon, "curve": []}  # fmt: skip
+    return kaplan_meier(event_times(values, limits), horizon=horizon).as_dict()
+
+
+def paired_event_times(
+    mine: Mapping[int, float | None],
+    other: Mapping[int, float | None],
+    *,
+    limit: float,
+) -> dict[str, Any]:
+    """Two methods that share seeds, one time per run (None: censored at ``limit``, the run's
+    length): the per-seed ratio ``mine`` / ``other`` (:func:`paired_median_ratio`: a censored
+    run counts as ``limit``, which favours it, and is counted under ``unreached``) and the
+    per-seed difference of the times capped at ``limit`` (:func:`paired_restricted_mean`)."""
+    a = {s: event_times([v], limit) for s, v in mine.items()}
+    b = {s: event_times([v], limit) for s, v in other.items()}
+    ratio = paired_median_ratio(a, b, horizon=limit)
+    diff = paired_restricted_mean(a, b, horizon=limit)
+    return {
+        "seeds": ratio["seeds"],
+        "ratio": ratio["ratio"],
+        "ratio_ci95": ratio["ci95"],
+        "censored": ratio["unreached"],
+        "difference": {k: v for k, v in diff.items() if k != "seeds"},
+    }
+
+
+def describe(fit: Mapping[str, Any], what: str = "never got there") -> str:
+    """One line of a fit (:meth:`Survival.as_dict`): the median with its interval, the
+    restricted mean and how many were censored."""
+
+    def at(x: float | None) -> str:
+        return "not reached" if x is None else f"{x:,.4g}" if x < 1000 else f"{x:,.0f}"
+
+    if not fit.get("n"):
+        return "no runs"
+    lo, hi = fit["median_ci95"]
+    return (
+        f"median {at(fit['median'])} [{at(lo)}, {at(hi)}], restricted mean "
+        f"{at(fit['restricted_mean'])} of {at(fit['horizon'])}; {fit['censored']} of "
+        f"{fit['n']} {what} (censored)"
+    )

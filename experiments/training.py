@@ -21,7 +21,9 @@ Figures, all plain values (JSON-friendly but for the int keys of ``smcs``):
   ``exploit_window`` decisions taken with that class in front were made for reward (mode
   ``"reward"`` of the schema: the switch from exploration to exploitation, II-C), or None;
   ``class_steps_to_exploitation``: the same moment counted in steps with that class in front
-  (the paper's "3.000 epochs with the cardboard box and 11.000 iterations with the can").
+  (the paper's "3.000 epochs with the cardboard box and 11.000 iterations with the can");
+  ``class_steps``: the steps with each class in front in the whole run (where a class never
+  got there, its time is censored at this count).
 * ``exploitation``: ``start`` (the later of the classes' starts, None until all have started),
   ``steps``, ``pushes``, ``correct``, ``share`` and ``pushes_per_1000`` from then on.
 * ``rewards``, ``penalties``: totals; ``smcs``: ``{h: number of distinct SMCs}``;
@@ -75,6 +77,7 @@ import numpy as np
 from sct_model import SMCModel, Strategy
 from sensorimotor.adapters.sim.pusher import PusherWorld
 from sensorimotor.experiments.common import AGENT, EventLog
+from sensorimotor.experiments.survival import time_to_event
 from sensorimotor.services.driver import Hook, RunReport, Step, drive, run_event
 from sensorimotor.services.inprocess import InProcessBrain
 
@@ -294,6 +297,7 @@ def _figures(
         "class_steps_to_exploitation": {
             label: exploit.start_class_steps.get(label) for label in labels
         },
+        "class_steps": {label: exploit.class_steps.get(label, 0) for label in labels},
         "exploitation": {
             "start": start,
             "steps": phase_steps,
@@ -333,10 +337,15 @@ def summarize(runs: Sequence[Figures]) -> Figures:
 
     ``exploitation_share`` (correct share in the exploitation phase), ``pushes_per_1000``
     (in that phase), ``exploitation_start`` and ``class_steps_to_exploitation`` per class;
-    ``missing`` counts runs that never got there.
+    ``missing`` counts runs that never got there. The means leave those runs out; ``survival``
+    does not: per class the Kaplan-Meier summary of both times
+    (:func:`sensorimotor.experiments.survival.time_to_event`), a run that never got there
+    censored at its end (its steps, or its steps with the class in front), with ``censored``
+    counting them and the restricted mean up to the shortest run.
     """
     labels = sorted({label for run in runs for label in run["exploitation_start"]})
     return {
+        "survival": {label: _survival(runs, label) for label in labels},
         "seeds": [run["seed"] for run in runs],
         "steps": sorted({run["steps"] for run in runs}),
         "exploitation_share": _mean_sd([run["exploitation"]["share"] for run in runs]),
@@ -349,6 +358,22 @@ def summarize(runs: Sequence[Figures]) -> Figures:
             label: _mean_sd([run["class_steps_to_exploitation"].get(label) for run in runs])
             for label in labels
         },
+    }
+
+
+def _survival(runs: Sequence[Figures], label: str) -> Figures:
+    """Both times to exploitation of ``label`` as survival, the runs without it censored."""
+    ends = [float(run["steps"]) for run in runs]
+    front = [float(run.get("class_steps", {}).get(label, run["steps"])) for run in runs]
+    return {
+        "exploitation_start": time_to_event(
+            [run["exploitation_start"].get(label) for run in runs], ends, horizon=min(ends)
+        ),
+        "class_steps_to_exploitation": time_to_event(
+            [run["class_steps_to_exploitation"].get(label) for run in runs],
+            front,
+            horizon=max(1.0, min(front)),
+        ),
     }
 
 

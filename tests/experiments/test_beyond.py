@@ -22,6 +22,28 @@ def test_sorting_beats_chance_by_a_clear_margin(quick: Run) -> None:
     assert count["pushes_per_1000"]["mean"] > 20
 
 
+def test_mastery_counts_the_never_mastered_and_pairs_by_seed(quick: Run) -> None:
+    res = quick("beyond", studies=("sorting",))
+    steps = res["settings"]["steps"]
+    for c in res["summary"]["conditions"]:
+        runs = res["runs"][c["key"]]
+        never = sum(r["mastery_step"] is None for r in runs)
+        fit = c["mastery"]
+        assert (fit["n"], fit["censored"], fit["events"]) == (len(runs), never, len(runs) - never)
+        assert fit["horizon"] == steps and 0 < fit["restricted_mean"] <= steps
+        if never == 0:  # with one seed the curve falls at its mastery step
+            assert fit["median"] == runs[0]["mastery_step"]
+        else:
+            assert fit["median"] is None
+    (paired,) = res["summary"]["paired"].values()
+    assert paired["against"] == "schema-k2-h1-3-j1.5-s1" and paired["seeds"] == [0]
+    count, schema = (res["runs"][k][0] for k in ("count-k2-h1-3-j1.5-s1", paired["against"]))
+    capped = [steps if r["mastery_step"] is None else r["mastery_step"] for r in (count, schema)]
+    assert paired["mastery"]["difference"]["mean"] == pytest.approx(capped[0] - capped[1])
+    assert paired["mastery"]["ratio"] == pytest.approx(max(capped[0], 1) / max(capped[1], 1))
+    assert paired["accuracy"]["mean"] == pytest.approx(count["accuracy"] - schema["accuracy"])
+
+
 def test_the_log_names_the_strategy_that_decided(quick: Run) -> None:
     res = quick("beyond", studies=("sorting",))
     with SqlLog.open(res["log"], create=False) as log:
@@ -88,3 +110,28 @@ def test_count_strategy_avoids_penalties_and_explores_rarely_tried_actions() -> 
     assert decision.action == 2 and decision.mode == "explore"  # the bonus beat a reward
     with pytest.raises(ValueError):
         CountBasedExploration(prior=0)
+
+
+def test_baselines_mastery_is_censored_and_paired_with_the_schema(quick: Run) -> None:
+    res = quick("baselines")
+    steps = res["settings"]["steps"]
+    s = res["summary"]
+    for c in s["conditions"]:
+        runs = res["runs"][c["key"]]
+        never = sum(r["mastery_step"] is None for r in runs)
+        assert c["mastery"]["censored"] == never and c["mastery"]["n"] == len(runs)
+        assert c["mastery"]["horizon"] == steps
+    assert sorted(s["paired"]) == sorted(
+        f"{name}-k2" for name in res["settings"]["strategies"] if name != "schema"
+    )
+    for key, p in s["paired"].items():
+        mine, schema = res["runs"][key], res["runs"]["schema-k2"]
+        assert p["seeds"] == [r["seed"] for r in schema] == [r["seed"] for r in mine]
+        never = [sum(r["mastery_step"] is None for r in rs) for rs in (mine, schema)]
+        assert [p["mastery"]["censored"][k] for k in ("mine", "other")] == never
+        capped = [
+            [steps if r["mastery_step"] is None else r["mastery_step"] for r in rs]
+            for rs in (mine, schema)
+        ]
+        diffs = [a - b for a, b in zip(*capped, strict=True)]
+        assert p["mastery"]["difference"]["mean"] == pytest.approx(sum(diffs) / len(diffs))

@@ -86,4 +86,10 @@ def test_the_quick_study_gives_a_ratio_per_seed(quick: Run, tmp_path: Path) -> N
             for hit in met.values():
                 assert hit is None or (hit[0] <= hit[1] <= r["steps"])
     assert all(c["verify_share"]["min"] == 1.0 for c in s["cells"])
+    # the seed the cells were chosen on (seed 0) is reported apart from the held-out one
+    assert res["settings"]["tuned_on"] == [0]
+    held, tuning = default["held_out"], default["tuning"]
+    assert held["seeds"] == [1] and tuning["seeds"] == [0]
+    assert held["ratio"]["mean"] == pytest.approx(ratios[1])
+    assert tuning["ratio"]["mean"] == pytest.approx(ratios[0])
     assert [p.name for p in draw(res, tmp_path)] == ["sensitivity.png"]
