@@ -230,8 +230,9 @@ def describe(fit: Mapping[str, Any], what: str = "never got there") -> str:
     if not fit.get("n"):
         return "no runs"
     lo, hi = fit["median_ci95"]
+    interval = "" if fit["median"] is None else f" [{at(lo)}, {at(hi)}]"
     return (
-        f"median {at(fit['median'])} [{at(lo)}, {at(hi)}], restricted mean "
+        f"median {at(fit['median'])}{interval}, restricted mean "
         f"{at(fit['restricted_mean'])} of {at(fit['horizon'])}; {fit['censored']} of "
         f"{fit['n']} {what} (censored)"
     )
