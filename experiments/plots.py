@@ -233,7 +233,8 @@ def fig5(res: Results, out: Path) -> list[Path]:
     n = res["summary"][hs[0]]["presentations"] if hs else 0
     ax.set_title(f"Recognition after a swap ({n} presentations)")
     paths.append(_save(fig, out / "fig5_accuracy.png"))
-    paths.append(_fig5_survival(res, out))
+    if all("latency" in res["summary"][h] for h in hs):  # results written before it: none
+        paths.append(_fig5_survival(res, out))
     return paths
 
 
