@@ -277,10 +277,9 @@ def headline(res: Results) -> list[tuple[str, str]]:
         for label, v in s["class_steps_to_exploitation"].items()
     ]
     ratio = s.get("can_box_ratio")
-    if ratio is not None:
-        rows.append(("can/box, held-out seeds", fmt(ratio["held_out"], digits=2)))
-        if ratio["tuning"]["seeds"]:
-            rows.append(("can/box, tuning seeds", fmt(ratio["tuning"], digits=2)))
+    for part in ("held_out", "tuning") if ratio is not None else ():
+        if ratio[part]["seeds"]:
+            rows.append((f"can/box, {part.replace('_', '-')} seeds", phase(ratio[part], 2)))
     if "mastery" in s:
         rows.append(("steps to mastery", describe(s["mastery"], "never mastered")))
     rows += [
