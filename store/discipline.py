@@ -29,7 +29,7 @@ follow, deliberately left: ``follows``); the positions of the streams it wrote o
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 
 from sct_model.events import Event
 from sct_model.fold import Fold
@@ -83,6 +83,8 @@ class FoldWriter:
         handed over."""
         self.others_seen = 0
         """Rows of other writers handed over by :meth:`others` (a statistic)."""
+        self._unstored: list[Event] = []
+        """The batch of the latest append refused with a conflict (the fold took it)."""
 
     # -- the positions ------------------------------------------------------------------
     def expected(self, streams: Iterable[Stream]) -> dict[Stream, int]:
@@ -109,7 +111,9 @@ class FoldWriter:
         except ConcurrencyConflict as conflict:
             self._behind = True
             self._last = max(self._last, conflict.last_seq)
+            self._unstored = list(events)
             raise
+        self._unstored = []
         self._positions.update(receipt.positions)
         if receipt.preceding > self._last:
             self._behind = True  # others stored rows since this writer last looked
@@ -169,33 +173,68 @@ class FoldWriter:
         shard took an agent and loaded it from the log): their positions from there."""
         self._positions.update(positions_of(self.recorder, upto, streams))
 
-    def reload(self, fold: Fold, streams: Iterable[Stream]) -> None:
+    def reload(
+        self, fold: Fold, streams: Iterable[Stream], unstored: Sequence[Event] | None = None
+    ) -> None:
         """Put ``streams`` in ``fold`` back as the log has them now (after a
         :class:`ConcurrencyConflict`: the fold took events the log then refused), by a
         replay of each; :meth:`others` then hands over the other writers' rows of the other
-        streams."""
+        streams.
+
+        ``fold.events`` (the count of events the fold took) follows: each stream's count as
+        the fold had it (the log's rows up to this writer's position of it, and the events
+        of ``unstored`` of it: what the fold took and the log refused, by default the batch
+        of the append that the conflict refused) is replaced by its count as the log has it
+        now.  That holds where the fold took nothing else of those streams since."""
         from sensorimotor.store.replay import replay
 
+        refused = self._unstored if unstored is None else list(unstored)
         upto = self.recorder.last_seq()
         for stream in streams:
-            run, agent = stream
-            result = replay(
-                self.recorder,
-                histories=fold.histories,
-                belief=fold.belief,
-                run=run,
-                agent=agent,
-                upto=upto,
-                progress=False,
-            )
-            state = result.fold.agents.get(stream)
+            before = self.expected([stream])[stream]
+
+            def folded(upto_seq: int, stream: Stream = stream) -> Fold:
+                return replay(
+                    self.recorder,
+                    histories=fold.histories,
+                    belief=fold.belief,
+                    run=stream[0],
+                    agent=stream[1],
+                    upto=upto_seq,
+                    progress=False,
+                ).fold
+
+            had = folded(before).events if before != NO_STREAM else 0
+            had += sum(1 for e in refused if (e.run, e.agent) == stream)
+            now = folded(upto)
+            state = now.agents.get(stream)
             if state is None:
                 fold.agents.pop(stream, None)
             else:
                 fold.agents[stream] = state
+            fold.events += now.events - had
             self._positions[stream] = positions_of(self.recorder, upto, [stream])[stream]
+        self._unstored = [e for e in refused if (e.run, e.agent) not in set(streams)]
         self._behind = True
         self._last = max(self._last, upto)
+
+    # -- for a writer whose fold runs ahead of its appends (a service's log thread) ------
+    def writes(self) -> frozenset[Stream]:
+        """The streams this writer has a position of (it appended to them, folded them or
+        was told of them): another writer's row there moves a stream this writer's fold
+        holds."""
+        return frozenset(self._positions)
+
+    def moved_to(self, positions: Mapping[Stream, int]) -> None:
+        """Expect ``positions`` of those streams from now on (a writer that has them
+        folded afresh from the log, as far as that at least: a row past it conflicts)."""
+        self._positions.update(positions)
+
+    def forget(self, streams: Iterable[Stream]) -> None:
+        """Drop the positions of ``streams`` (their fold left this writer; :meth:`adopt`
+        them again before appending to them)."""
+        for stream in streams:
+            self._positions.pop(stream, None)
 
 
 def _every(_stream: Stream) -> bool:

@@ -462,3 +462,34 @@ def test_a_shard_adopts_the_streams_it_loads(pg_url: str) -> None:
         CheckedLog(other).append([start("q", "b")])  # another shard's agent: not followed
         assert writer.append(steps("r", 5, 6)[1:]).stored == 2 and writer.behind()
         assert list(writer.others()) == []
+
+
+def test_a_reload_keeps_the_folds_event_count_as_a_replay_has_it(backend: Backend) -> None:
+    """``FoldWriter.reload`` replaces the refused streams by the log's, and the fold's count
+    of events with them: the fold then says what a replay of the log says, count included."""
+    rec = backend.recorder()
+    other = backend.recorder() if backend.shared else rec
+    fold = Fold()
+    writer = FoldWriter(rec)
+    mine = [start("r"), *steps("r", 0, 4), start("q", "b"), *steps("q", 0, 2, agent="b")]
+    fold.apply_all(mine)
+    writer.append(mine)
+    CheckedLog(other).append([start("r"), *steps("r", 4, 6, s=2)[1:]])  # moves r, 4 events
+    refused = steps("r", 4, 7, s=3)[1:]  # 6 events the log refuses
+    fold.apply_all(refused)
+    with pytest.raises(ConcurrencyConflict) as caught:
+        writer.append(refused)
+    writer.reload(fold, caught.value.conflicts)
+    assert list(writer.others()) == []  # the reload brought r back as the log has it
+    replayed = replay(rec, use_snapshots=False, progress=False).fold
+    assert fold.events == replayed.events == len(mine) + 4
+    assert fold.summary() == replayed.summary()
+    # and a burst: only the moved stream's events leave the count
+    CheckedLog(other).append([start("q", "b"), EndEvent(run="q", agent="b")])
+    burst = [*steps("r", 6, 7)[1:], *steps("q", 2, 3, agent="b")[1:]]
+    fold.apply_all(burst)
+    receipt, moved = writer.append_folded(fold, burst)
+    assert moved == {("q", "b")} and receipt.stored == 2
+    replayed = replay(rec, use_snapshots=False, progress=False).fold
+    assert fold.events == replayed.events
+    assert fold.summary() == replayed.summary()
