@@ -1,5 +1,7 @@
 """How a shard takes agents: claims paced on the log's connection, then the agent's runs
-loaded from the shared log (the claim itself is services/ownership.py's)."""
+loaded from the shared log (the claim itself is services/ownership.py's).  The shard's
+appends name the positions of the streams it loaded as of the seq the load read up to
+(``FoldWriter.adopt``), and forget them when it lets the agent go."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import time
 from sct_model.fold import AgentState, Fold
 from sensorimotor.services.commit import StorageFailure
 from sensorimotor.services.ownership import Ownership
+from sensorimotor.store.discipline import FoldWriter
 
 SPARSE_S = 1.0
 """An agent of another service silent this long is claimed even while a commit is in flight."""
@@ -22,9 +25,12 @@ class Claims:
     """A shard's claims, on the connection the log is appended with (``connection`` is held
     while the log thread commits)."""
 
-    def __init__(self, ownership: Ownership, connection: threading.Lock) -> None:
+    def __init__(
+        self, ownership: Ownership, connection: threading.Lock, writer: FoldWriter | None = None
+    ) -> None:
         self.ownership = ownership
         self.connection = connection
+        self.writer = writer
         self._refused: dict[str, float] = {}
         """Agents another service owns -> when this one last did not take it."""
         self._scan_at = 0.0
@@ -49,7 +55,12 @@ class Claims:
                     self._refused.clear()
                 self._refused[agent] = now
                 return None
-            states = self.ownership.load(fold, agent)
+            if self.writer is None:
+                states = self.ownership.load(fold, agent)
+            else:
+                upto = self.writer.recorder.last_seq()
+                states = self.ownership.load(fold, agent, upto=upto)
+                self.writer.adopt(states, upto)
         except Exception as exc:  # holding a lock on an agent it cannot serve: stop
             raise StorageFailure(f"could not take agent {agent!r} from the log: {exc}") from exc
         finally:
@@ -64,6 +75,9 @@ class Claims:
             with self.connection:
                 for agent in agents:
                     self.ownership.release(agent)
+                if self.writer is not None:
+                    gone = set(agents)
+                    self.writer.forget(s for s in self.writer.writes() if s[1] in gone)
         except Exception as exc:
             raise StorageFailure(f"could not let go of agent(s) {agents[:3]}: {exc}") from exc
 

@@ -21,6 +21,19 @@ too, since they were decided after it; the agent is then folded afresh from the 
 (:attr:`Committer.poisoned`).  Any other error means the store itself is gone (a full disk,
 a lost connection): the service stops, since what it acknowledges must be stored; a restart
 resumes from the log.
+
+**Other writers** (the write discipline, docs/store.md).  Every append names the position the
+service expects of each of its streams (``sensorimotor.store.discipline.FoldWriter``): where
+another writer (``sct demo --db``, an experiment, the recorder API) appended to one of them
+meanwhile, the log refuses the message (``ConcurrencyConflict``, nothing stored), it is refused
+here too, loudly, and its agent is folded afresh from the log as if poisoned, so that the
+other writer's rows are folded and nothing decided without them is stored.  The rows other
+writers stored between two of the service's appends (each receipt says where they lie) are
+handed to the worker (:meth:`Committer.cure`): a row of a stream the service's fold holds makes
+its agent folded afresh from the log; a row of a stream it lacks is folded into it.  A row the
+fold refuses is stored and cannot be folded: it is said so, loudly (``sct log info --check``
+lists it).  A shard (``follow_others`` False) folds only the agents it owns, whose other
+writers are refused by their claim, and meets the rest by the conflict alone.
 """
 
 from __future__ import annotations
@@ -32,12 +45,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from sct_model.events import ActionEvent, Event
-from sensorimotor.store.recorder import Recorder
+from sct_model.fold import Fold, FoldError
+from sensorimotor.store.discipline import FoldWriter
+from sensorimotor.store.errors import ConcurrencyConflict
+from sensorimotor.store.recorder import Recorder, Stream
 
 log = logging.getLogger("sct.service")
 
 MAX_QUEUED = 2048
 """Messages handed to the log thread and not yet committed, at most."""
+MAX_GAPS = 4096
+"""Stretches of other writers' rows kept for the worker at most (then merged into one)."""
 
 
 class StorageFailure(RuntimeError):
@@ -76,8 +94,23 @@ class Committer:
         stored: Callable[[int, int], None],
         *,
         pipeline: bool,
+        seen: int | None = None,
+        follow_others: bool = True,
     ) -> None:
         self.recorder = recorder
+        self.writer = FoldWriter(recorder, recorder.last_seq() if seen is None else seen)
+        """Names the expected positions of each append (``seen``: the log is folded up to
+        there, by default its last seq now)."""
+        self.follow_others = follow_others
+        self._last = self.writer.seen
+        """The last seq of this service's latest append (or ``seen``)."""
+        self._gaps: list[tuple[int, int]] = []
+        """(after, upto]: stretches of rows other writers stored, for :meth:`cure`."""
+        self.conflicts = 0
+        """Messages refused because another writer had moved their stream."""
+        self.others_folded = 0
+        self.others_refused = 0
+        """Rows of other writers folded, and refused by the fold (stored all the same)."""
         self._put = put
         self._refused = refused
         self._stored = stored
@@ -169,9 +202,22 @@ class Committer:
         with self._handed:
             self._handed.wait_for(lambda: not (self._queue or self._committing))
 
-    def cure(self) -> tuple[set[str], list[Event]]:
+    @property
+    def needs_care(self) -> bool:
+        """Whether :meth:`cure` has something to do: poisoned agents, or rows of other
+        writers to fold."""
+        return bool(self.poisoned or self._gaps)
+
+    def cure(
+        self, fold: Fold | None = None, hosts: Callable[[str], bool] | None = None
+    ) -> tuple[set[str], list[Event]]:
         """The poisoned agents and the unstorable events, taken (the caller folds those
-        agents afresh, after a :meth:`flush`, and refuses those events from now on)."""
+        agents afresh, after a :meth:`flush`, and refuses those events from now on).  With
+        ``fold`` (the worker's, lock held, after a :meth:`flush`), first the rows other
+        writers stored: folded into ``fold``, but where their agent runs here (``hosts``)
+        or the fold refuses one, that agent is among the poisoned (folded afresh)."""
+        if fold is not None:
+            self._fold_others(fold, hosts or (lambda _agent: False))
         with self._handed:
             agents, self.poisoned = self.poisoned, set()
             events, self.unstorable = self.unstorable, []
@@ -184,6 +230,52 @@ class Committer:
             self.failed = exc
             self._handed.notify_all()
 
+    def positions_for(self, fold: Fold) -> dict[Stream, int]:
+        """(``connection`` held; after a :meth:`flush` and a :meth:`cure`.) The position of
+        each stream of ``fold`` as far as it is folded, for a snapshot: the rows of other
+        writers it has not folded lie past them, so the snapshot never hides them."""
+        return self.writer.positions_for(fold)
+
+    def _fold_others(self, fold: Fold, hosts: Callable[[str], bool]) -> None:
+        """(After a flush: nothing of this service is in flight.)  The fold holds every
+        stream up to this writer's position of it, and the rows of the gaps are all the rows
+        other writers stored since; so each row folds onto the stream as the fold has it."""
+        with self.connection:
+            gaps, self._gaps = self._gaps, []
+            rows = [stored for lo, hi in gaps for stored in self.recorder.read(lo, hi)]
+            poisoned: set[str] = set()
+            for stored in rows:
+                e = stored.event
+                stream = (e.run, e.agent)
+                self.writer.moved_to({stream: stored.seq})
+                if e.agent in poisoned or hosts(e.agent):
+                    poisoned.add(e.agent)  # its slot follows the log too: folded afresh
+                    continue
+                try:
+                    fold.apply(e)
+                except FoldError as exc:
+                    self.others_refused += 1
+                    poisoned.add(e.agent)  # as a replay folds it (skipping what it refuses)
+                    log.error(
+                        "the log holds a row of another writer that the fold refuses (seq %d, "
+                        "run %s, agent %s: %s); it stays in the log, unfolded: `sct log info "
+                        "--check` lists it, `sct replay --strict` refuses the log",
+                        *(stored.seq, e.run, e.agent, exc),
+                    )
+                    continue
+                self.others_folded += 1
+            if gaps:  # every row up to the latest append is folded, or its agent poisoned
+                self.writer.caught_up(self._last)
+        if poisoned:
+            log.warning(
+                "another writer appended to the runs of %d agent(s) running here (%s): they "
+                "are folded afresh from the log",
+                len(poisoned),
+                ", ".join(sorted(poisoned)[:3]),
+            )
+            with self._handed:
+                self.poisoned |= poisoned
+
     def _store(self, entries: list[Entry]) -> None:
         """(With :attr:`connection` held.) Commit ``entries`` in one transaction, then publish
         their actions; where that fails, each alone (see the module docstring)."""
@@ -192,6 +284,8 @@ class Committer:
             try:
                 if events:
                     self._append(events)
+            except ConcurrencyConflict:
+                pass  # another writer moved a stream of the burst: each message alone
             except StorageFailure as exc:
                 if len(entries) == 1 and not refuses_the_event(exc.__cause__ or exc):
                     raise
@@ -207,6 +301,9 @@ class Committer:
             try:
                 if entry.events:
                     self._append(entry.events)
+            except ConcurrencyConflict as exc:
+                self._moved(entry, exc)
+                continue
             except StorageFailure as exc:
                 if not refuses_the_event(exc.__cause__ or exc):
                     raise
@@ -218,10 +315,25 @@ class Committer:
             for action in entry.actions:
                 self._put(action)
 
+    def _moved(self, entry: Entry, conflict: ConcurrencyConflict) -> None:
+        """Another writer moved the stream(s) of ``entry``: refused, and its agent folded
+        afresh from the log (every later message of it in flight is refused too)."""
+        self.conflicts += 1
+        log.warning(
+            "agent %s: %s; its %s message is refused and the agent is folded afresh from the log",
+            *(entry.agent, conflict, entry.events[0].kind),
+        )
+        self.writer.moved_to({s: have for s, (_want, have) in conflict.conflicts.items()})
+        with self._handed:
+            self.poisoned.add(entry.agent)
+        self._refused(entry, conflict)
+
     def _append(self, events: list[Event]) -> None:
         began = time.perf_counter()
         try:
-            receipt = self.recorder.append(events)
+            receipt = self.writer.append(events)
+        except ConcurrencyConflict:
+            raise
         except Exception as exc:  # nothing of it is stored
             raise StorageFailure(
                 f"the log cannot store events ({len(events)} {events[0].kind} event(s) and "
@@ -229,6 +341,12 @@ class Committer:
             ) from exc
         if self.on_commit is not None:
             self.on_commit(time.perf_counter() - began)
+        if self.follow_others and receipt.preceding > self._last:  # rows of other writers
+            if len(self._gaps) >= MAX_GAPS:
+                self._gaps[-1:] = [(self._gaps[-1][0], receipt.preceding)]
+            else:
+                self._gaps.append((self._last, receipt.preceding))
+        self._last = max(self._last, receipt.last_seq)
         self._stored(receipt.stored, receipt.duplicates)
 
     def _log_bursts(self) -> None:

@@ -108,10 +108,11 @@ def main(
                 )
 
             def snapshot(fold: Fold, seq: int) -> None:
+                positions = service.committer.positions_for(fold)  # never hide another's rows
                 if shards is not None:  # a shard's fold is not all of the log
-                    shards.save(fold, seq)
+                    shards.save(fold, seq, positions)
                     return
-                save_snapshot(sql_log, fold, seq)
+                save_snapshot(sql_log, fold, seq, positions=positions)
                 prune_snapshots(sql_log, keep=2)
 
             service = SMCService(
@@ -125,6 +126,7 @@ def main(
                 limits=settings.limits,
                 parking=LogParking(sql_log),
                 ownership=shards,
+                seen=result.last_seq,  # the fold holds the log up to there
             )
             # what was loaded at start stays for the service's life: out of the collector's
             # scans, a full collection takes 0.05 ms instead of 7 (bench/bench_pauses.py)

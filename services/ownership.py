@@ -55,6 +55,7 @@ import hashlib
 import logging
 import os
 import time
+from collections.abc import Mapping
 from datetime import timedelta
 from pathlib import Path
 from typing import IO, Any, Protocol
@@ -91,8 +92,11 @@ class Ownership(Protocol):
     def owned(self) -> frozenset[str]:
         """The agents this service owns."""
 
-    def load(self, fold: Fold, agent: str) -> dict[tuple[str, str], AgentState]:
-        """Every run of ``agent`` as the log holds it, for ``fold``'s settings."""
+    def load(
+        self, fold: Fold, agent: str, upto: int | None = None
+    ) -> dict[tuple[str, str], AgentState]:
+        """Every run of ``agent`` as the log holds it (up to seq ``upto``; None: all), for
+        ``fold``'s settings."""
 
     @property
     def heartbeat_s(self) -> float:
@@ -244,11 +248,18 @@ class AdvisoryLocks:
     def owned(self) -> frozenset[str]:
         return frozenset(self._mine)
 
-    def load(self, fold: Fold, agent: str) -> dict[tuple[str, str], AgentState]:
-        """Every run of ``agent`` as the shared log holds it (from the agent's snapshot and
-        the events after it), folded with ``fold``'s settings."""
+    def load(
+        self, fold: Fold, agent: str, upto: int | None = None
+    ) -> dict[tuple[str, str], AgentState]:
+        """Every run of ``agent`` as the shared log holds it up to seq ``upto`` (None: all;
+        from the agent's snapshot and the events after it), folded with ``fold``'s settings."""
         result = replay(
-            self.log, histories=fold.histories, belief=fold.belief, agent=agent, progress=False
+            self.log,
+            histories=fold.histories,
+            belief=fold.belief,
+            agent=agent,
+            upto=upto,
+            progress=False,
         )
         return dict(result.fold.agents)
 
@@ -273,14 +284,17 @@ class AdvisoryLocks:
             if at is not None and float(at) <= cutoff and agent not in self._mine
         ]
 
-    def save(self, fold: Fold, seq: int) -> None:
+    def save(
+        self, fold: Fold, seq: int, positions: Mapping[tuple[str, str], int] | None = None
+    ) -> None:
         """A snapshot of each owned agent alone (scope: the agent), covering the log up to
-        ``seq``: a shard's fold is not all of the log, so it never saves one of everything."""
+        ``seq``: a shard's fold is not all of the log, so it never saves one of everything.
+        ``positions``: how far each stream is folded (``Committer.positions_for``)."""
         for agent in sorted(self._mine):
             one = Fold(fold.histories, fold.belief)
             one.agents.update({k: st for k, st in fold.agents.items() if k[1] == agent})
             if one.agents:
-                save_snapshot(self.log, one, seq, scope=scope_of(None, agent))
+                save_snapshot(self.log, one, seq, scope=scope_of(None, agent), positions=positions)
         prune_snapshots(self.log, keep=2)
 
 

@@ -41,6 +41,7 @@ from sensorimotor.services.rejections import Rejections
 from sensorimotor.services.stats import ServiceStats
 from sensorimotor.services.supply import TAIL, States, Supply
 from sensorimotor.services.worker import Worker
+from sensorimotor.store.errors import ConcurrencyConflict
 from sensorimotor.store.recorder import Recorder
 
 __all__ = ["MAX_BURST", "PIPELINE", "SPIN_S", "SMCService", "ServiceStats", "StorageFailure"]
@@ -73,6 +74,7 @@ class SMCService:
         parking: Parking | None = None,
         ownership: Ownership | None = None,
         pipeline: bool | None = None,
+        seen: int | None = None,
     ) -> None:
         self.session, self.recorder, self.limits, self.spin_s = session, recorder, limits, spin_s
         self.id = service_id or uuid.uuid4().hex[:8]
@@ -84,10 +86,20 @@ class SMCService:
         if pipeline is None:
             pipeline = getattr(recorder, "dialect", None) == "postgresql"
         self.committer = Committer(
-            recorder, self._publishers.put, self._unstorable, self._stored, pipeline=pipeline
+            recorder,
+            self._publishers.put,
+            self._unstorable,
+            self._stored,
+            pipeline=pipeline,
+            seen=seen,  # the fold holds the log up to there (services/commit.py)
+            follow_others=ownership is None,
         )
         self.pipeline = pipeline
-        self._claims = None if ownership is None else Claims(ownership, self.committer.connection)
+        self._claims = (
+            None
+            if ownership is None
+            else Claims(ownership, self.committer.connection, self.committer.writer)
+        )
         self.supply = Supply(recorder, self.committer, self.rejections, self._claims, parking)
         self.host = AgentHost(
             fold,
@@ -167,6 +179,8 @@ class SMCService:
         if self._snapshot is None or self.failed is not None or self.host.away:
             return  # with agents parked the fold is not all of the log: the next one will be
         self.committer.flush()
+        if self.committer.needs_care:  # other writers' rows first (services/commit.py)
+            self._reload_poisoned()
         with self.committer.connection:
             seq = self.recorder.last_seq()
             if seq == 0:
@@ -181,7 +195,7 @@ class SMCService:
         it is stored at once).  Raises :class:`StorageFailure` where the store is gone."""
         self.stats.received += 1
         with self._lock:
-            if self.committer.poisoned:
+            if self.committer.needs_care:  # a refused event, or another writer's rows
                 self._reload_poisoned()
             try:
                 message = decode(key_expr, payload, self.limits)
@@ -243,13 +257,14 @@ class SMCService:
         key = protocol.key(entry.agent, protocol.KIND_TOPIC[kind])
         self.stats.rejected += 1
         why_text = f"the log refused it: {why}" if why else "an earlier event of it was refused"
-        self.rejections.add("unstorable", key, f"{kind} event(s) not stored ({why_text})")
+        reason = "conflict" if isinstance(why, ConcurrencyConflict) else "unstorable"
+        self.rejections.add(reason, key, f"{kind} event(s) not stored ({why_text})")
 
     def _reload_poisoned(self) -> None:
         """(Lock held.) Agents with a message the store refused: folded afresh from the log,
         once everything decided after it is refused too."""
         self.committer.flush()
-        agents, events = self.committer.cure()
+        agents, events = self.committer.cure(self.fold, self.host.running)
         self.host.unstorable(events)
         for agent in sorted(agents):
             states, tail = self.supply.refold(agent, self.fold)

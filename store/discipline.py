@@ -226,9 +226,18 @@ class FoldWriter:
         return frozenset(self._positions)
 
     def moved_to(self, positions: Mapping[Stream, int]) -> None:
-        """Expect ``positions`` of those streams from now on (a writer that has them
-        folded afresh from the log, as far as that at least: a row past it conflicts)."""
-        self._positions.update(positions)
+        """Expect at least ``positions`` of those streams from now on (a writer that has
+        them folded afresh from the log, as far as that at least: a row past it conflicts);
+        a position never moves back."""
+        for stream, at in positions.items():
+            self._positions[stream] = max(self._positions.get(stream, NO_STREAM), at)
+
+    def caught_up(self, upto: int) -> None:
+        """Every row up to ``upto`` is folded now (or its stream is put back by a reload):
+        ``seen`` moves there."""
+        self.seen = max(self.seen, upto)
+        self._last = max(self._last, upto)
+        self._behind = False
 
     def forget(self, streams: Iterable[Stream]) -> None:
         """Drop the positions of ``streams`` (their fold left this writer; :meth:`adopt`

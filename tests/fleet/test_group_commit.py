@@ -3,7 +3,7 @@ transaction, and each action is published only after the commit that stored it."
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import zenoh
@@ -13,7 +13,7 @@ from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.recorder import Receipt
+from sensorimotor.store.recorder import Receipt, Stream
 from sensorimotor.store.replay import replay
 from tests.waiting import CEILING_S, wait_until
 
@@ -25,9 +25,11 @@ class CountingLog(SqlLog):
 
     sizes: list[int]
 
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
         self.sizes.append(len(events))
-        return super().append(events)
+        return super().append(events, expected=expected)
 
 
 def test_one_burst_of_many_agents_is_one_transaction(tmp_path: Path) -> None:

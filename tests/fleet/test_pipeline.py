@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import pytest
@@ -16,7 +16,7 @@ from sensorimotor.services import protocol
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.recorder import Receipt
+from sensorimotor.store.recorder import Receipt, Stream
 from sensorimotor.store.replay import replay
 from tests.waiting import CEILING_S, wait_until
 
@@ -33,13 +33,15 @@ class SlowLog(SqlLog):
     appends = 0
     threads: set[str]
 
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
         self.appends += 1
         self.threads.add(threading.current_thread().name)
         if self.fail_from is not None and self.appends >= self.fail_from:
             raise OSError("disk full")
         time.sleep(self.delay)
-        return super().append(events)
+        return super().append(events, expected=expected)
 
 
 def _run(agent: str, seed: int) -> bytes:

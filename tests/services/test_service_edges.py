@@ -3,7 +3,7 @@ restarts, retries across episodes, snapshots, failures and bad input."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import pytest
@@ -11,7 +11,7 @@ import pytest
 from sct_model.events import Event, ObsEvent, RewardEvent, RunEvent
 from sensorimotor.services import protocol
 from sensorimotor.services.service import SMCService, StorageFailure
-from sensorimotor.store.recorder import InMemoryRecorder, Receipt
+from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Stream
 from sensorimotor.store.replay import replay
 from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
 
@@ -106,11 +106,13 @@ def test_a_snapshot_covers_exactly_the_log_up_to_its_seq() -> None:
 class Flaky(InMemoryRecorder):
     fail = False
 
-    def append(self, events: Sequence[Event]) -> Receipt:
+    def append(
+        self, events: Sequence[Event], *, expected: Mapping[Stream, int] | None = None
+    ) -> Receipt:
         if self.fail:
             self.fail = False
             raise OSError("database is locked")
-        return super().append(events)
+        return super().append(events, expected=expected)
 
 
 def test_no_snapshot_after_the_log_failed() -> None:
