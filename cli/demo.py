@@ -94,7 +94,8 @@ def _main(
     started: float,
 ) -> dict[str, Any]:
     with SqlLog.open(db) as log:
-        resumed = replay(log, progress=False).fold
+        result = replay(log, progress=False)
+        resumed = result.fold
         earlier = sorted({run for run, _agent in resumed.agents})
         if earlier:  # a demo run before: say what this one does with the log
             shown = ", ".join(earlier[:3]) + (", ..." if len(earlier) > 3 else "")
@@ -107,7 +108,11 @@ def _main(
             open_session(BusSettings()) as session,
             # one session, one process: hand messages over without polling (polling pays
             # across processes, docs/performance.md; here it would contend for the GIL)
-            SMCService(session, log, resumed, service_id="demo", spin_s=0) as service,
+            # seen: the fold holds the log up to there; a serve or another demo beside this
+            # one is a second writer, under the write discipline (services/commit.py)
+            SMCService(
+                session, log, resumed, service_id="demo", spin_s=0, seen=result.last_seq
+            ) as service,
             AgentLink(session, "pusher", spin_s=0) as link,
         ):
             world = PusherWorld()
@@ -137,7 +142,8 @@ def _main(
             service.wait_idle(30)
         fold = service.fold
         st = fold.state(run_id, "pusher")
-        save_snapshot(log, fold, log.last_seq())
+        # it covers each stream as far as this demo folded it: no other writer's row hidden
+        save_snapshot(log, fold, log.last_seq(), positions=service.committer.positions_for(fold))
         where = log.where
     seconds = time.perf_counter() - started
     model = st.model

@@ -175,6 +175,7 @@ def main(
     """
     from sensorimotor.experiments import experiment
     from sensorimotor.experiments.common import EventLog
+    from sensorimotor.store.discipline import FoldWriter
     from sensorimotor.store.log import SqlLog
 
     exp = experiment(name)
@@ -188,7 +189,7 @@ def main(
     _remove_log(db)
     started = time.perf_counter()
     with SqlLog.open(str(db)) as log:
-        events = EventLog(log.append)
+        events = EventLog(FoldWriter(log).append)  # the write discipline (docs/store.md)
         try:
             with _ProgressBar(progress, settings.total_steps(), name) as advance:
                 results = exp.run(settings, events, advance)

@@ -234,7 +234,9 @@ class Committer:
         """(``connection`` held; after a :meth:`flush` and a :meth:`cure`.) The position of
         each stream of ``fold`` as far as it is folded, for a snapshot: the rows of other
         writers it has not folded lie past them, so the snapshot never hides them."""
-        return self.writer.positions_for(fold)
+        with self._handed:
+            behind = set(self.poisoned)  # their fold lags the log: left uncovered
+        return {s: at for s, at in self.writer.positions_for(fold).items() if s[1] not in behind}
 
     def _fold_others(self, fold: Fold, hosts: Callable[[str], bool]) -> None:
         """(After a flush: nothing of this service is in flight.)  The fold holds every

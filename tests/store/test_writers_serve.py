@@ -11,6 +11,7 @@ replay from the serve's snapshots is the strict replay from the start."""
 from __future__ import annotations
 
 import contextlib
+import io
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -191,3 +192,35 @@ def check(db: str) -> None:
 
 def by_stream(fold: Fold) -> dict[tuple[str, str], dict[str, Any]]:
     return {(a["run"], a["agent"]): a for a in fold.summary()["agents"]}
+
+
+def test_sct_demo_db_beside_a_serve_is_folded_by_it(tmp_path: Path) -> None:
+    """Measured case 3's other writer: `sct demo --db` on the file a serve writes.  Both
+    append under the discipline; the serve folds the demo's run at its next append, the
+    demo's snapshot covers only what it folded, and the log folds strictly."""
+    from rich.console import Console
+
+    from sensorimotor.cli.demo import main as demo
+
+    db = str(tmp_path / "log.db")
+    with serving(db) as (svc, endpoint):
+        with (
+            open_session(BusSettings(connect=(endpoint,))) as session,
+            AgentLink(session, ROBOT, give_up_after=CEILING_S) as link,
+        ):
+            link.wait_for_service(CEILING_S)
+            run_world(ToyWorld(), link, steps=20, seed=4, run="first")
+            summary = demo(steps=150, seed=2, db=db, console=Console(file=io.StringIO()))
+            run_world(ToyWorld(), link, steps=20, seed=4, run="second")
+            assert svc.wait_idle(CEILING_S)
+        run = str(summary["run"])
+        assert svc.fold.position(run, "pusher").t == 150  # the serve folded the demo's run
+        assert svc.committer.conflicts == 0
+        svc.stop()
+    with SqlLog.open(db) as log:
+        strict = replay(log, strict=True, use_snapshots=False, progress=False).fold
+        snapped = replay(log, progress=False)
+        assert snapped.snapshot_seq
+        assert by_stream(snapped.fold) == by_stream(strict)
+        assert strict.position(run, "pusher").t == 150
+    assert info_main(db, check=True)["refused"] == []
