@@ -60,7 +60,8 @@ class Claims:
             else:
                 upto = self.writer.recorder.last_seq()
                 states = self.ownership.load(fold, agent, upto=upto)
-                self.writer.adopt(states, upto)
+                if states:
+                    self.writer.adopt(states, upto)
         except Exception as exc:  # holding a lock on an agent it cannot serve: stop
             raise StorageFailure(f"could not take agent {agent!r} from the log: {exc}") from exc
         finally:

@@ -1,16 +1,31 @@
 """A flood of garbage keys leaves a shard up, answering its real robot, and its advisory
 locks in PostgreSQL's lock table at its bound (counted in pg_locks): a shard claims an agent
 only for a message that decodes and is admitted, lets go of agents it only looked at, and
-holds at most ``max_live_agents``.  (20,000 keys here, fewer than the inbound channel holds:
-100,000 put from the service's own session fill its channel, and the put then waits on the
-session the service publishes with, which a test in one process cannot untangle.)"""
+holds at most ``max_live_agents``.
+
+20,000 keys here, put from the service's own session; 100,000 (issue 24's flood) come from
+another process over TCP, as a flood would (opt-in: ``SCT_FLOOD_100K=1``, about a minute;
+bench/bench_flood.py gives the figures, docs/performance.md).  Why not 100,000 from the
+service's own session (it hung, about one run in two; py-spy showed every thread waiting):
+the put blocks in the session while the service's inbound channel is full; the service's
+log thread, publishing an action on that same session, waits behind it; the worker, letting
+go of a claim, waits for the log thread to have stored what it was given (so the next owner
+loads it); and nothing drains the channel.  Over the network the flood's put blocks only the
+transport it comes on."""
 
 from __future__ import annotations
 
+import json
+import os
 import random
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
+
+import pytest
 
 from sct_model import Fold
 from sct_model.events import ObsEvent, RunEvent, event_to_dict
@@ -117,3 +132,30 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
     result = replay(pg_url, verify=True, use_snapshots=False, progress=False).fold
     assert result.verify_stats()["share"] == 1.0
     assert result.agents[(reports[0].run, "real")].model.total_steps == 400
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.skipif(
+    os.environ.get("SCT_FLOOD_100K") != "1", reason="opt-in (about a minute): SCT_FLOOD_100K=1"
+)
+def test_a_flood_of_100000_keys_from_another_process(pg_url: str, tmp_path: Path) -> None:
+    """Issue 24, item 3: 100,000 garbage keys from another process over TCP leave the shard
+    up, its locks at the bound all through (sampled from pg_locks), its robot answered."""
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "flood.json"
+    command = ["bench/bench_flood.py", "--keys", "100000", "--steps", "400", "--out", str(out)]
+    done = subprocess.run(
+        [sys.executable, *command],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["failed"] is None
+    assert result["received"] >= 100_000
+    assert result["peak_locks"] <= result["bound"] and result["locks_after"] <= result["bound"]
+    assert result["robot_steps"] == 400 and result["robot_ended"]
+    assert result["rejected"]["bad-text"] == 100_000 // 40
