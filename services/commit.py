@@ -131,6 +131,7 @@ class Committer:
         self._queue: list[list[Entry]] = []
         self._queued = 0
         self._committing = False
+        self._in_commit: list[list[Entry]] = []
         self._closing = False
         self._thread: threading.Thread | None = None
 
@@ -182,10 +183,18 @@ class Committer:
                 self._handed.notify_all()
             return
         try:
-            with self.connection:
-                self._store(burst)
+            self._store_then_publish(burst)
         except StorageFailure as exc:
             self.fail(exc)
+
+    def holds(self, agents: list[str]) -> bool:
+        """Whether anything of ``agents`` is handed over and not stored yet (a claim of an
+        agent with nothing in flight is let go at once: the worker does not wait for the
+        log thread, which may itself wait on the bus the worker is to drain)."""
+        wanted = set(agents)
+        with self._handed:
+            waiting = [self._burst, *self._queue, *self._in_commit]
+            return any(entry.agent in wanted for burst in waiting for entry in burst)
 
     def flush(self) -> None:
         """Commit the burst and wait for everything handed over; :class:`StorageFailure`
@@ -278,9 +287,13 @@ class Committer:
             with self._handed:
                 self.poisoned |= poisoned
 
-    def _store(self, entries: list[Entry]) -> None:
-        """(With :attr:`connection` held.) Commit ``entries`` in one transaction, then publish
-        their actions; where that fails, each alone (see the module docstring)."""
+    def _store(self, entries: list[Entry], answers: list[ActionEvent]) -> None:
+        """(With :attr:`connection` held.) Commit ``entries`` in one transaction, then add
+        their actions to ``answers``; where that fails, each alone (see the module
+        docstring).  The caller publishes ``answers`` once it has let the connection go
+        (even where a later entry failed: they are stored), so that the bus never waits
+        with the connection held: a claim waits for the connection, and while a put from
+        the service's own session waits on its full channel, a publish waits on that put."""
         if not self.poisoned:
             events = [e for entry in entries for e in entry.events]
             try:
@@ -293,8 +306,7 @@ class Committer:
                     raise
             else:
                 for entry in entries:
-                    for action in entry.actions:
-                        self._put(action)
+                    answers += entry.actions
                 return
         for entry in entries:
             if entry.agent in self.poisoned:
@@ -314,7 +326,15 @@ class Committer:
                     self.unstorable += [e for e in entry.events if e.kind != "action"]
                 self._refused(entry, exc.__cause__)
                 continue
-            for action in entry.actions:
+            answers += entry.actions
+
+    def _store_then_publish(self, entries: list[Entry]) -> None:
+        answers: list[ActionEvent] = []
+        try:
+            with self.connection:
+                self._store(entries, answers)
+        finally:  # what is stored is answered, the connection let go
+            for action in answers:
                 self._put(action)
 
     def _moved(self, entry: Entry, conflict: ConcurrencyConflict) -> None:
@@ -361,14 +381,15 @@ class Committer:
                     return
                 bursts, self._queue = self._queue, []
                 self._committing = True
+                self._in_commit = bursts
             try:
                 if self.failed is None:
-                    with self.connection:
-                        self._store([entry for burst in bursts for entry in burst])
+                    self._store_then_publish([entry for burst in bursts for entry in burst])
             except Exception as exc:  # the log or the bus failed: stop (a restart resumes)
                 self.fail(exc)
             finally:
                 with self._handed:
                     self._committing = False
+                    self._in_commit = []
                     self._queued -= sum(len(b) for b in bursts)
                     self._handed.notify_all()

@@ -65,7 +65,7 @@ class Supply:
         """Let go of ``agents``' claims (a shard), once what was logged of them is stored;
         ``flush`` False where a burst is committed by the worker alone (not its thread)."""
         if self.claims is not None and agents:
-            if flush:
+            if flush and self.committer.holds(agents):  # what was logged of them: stored
                 self.committer.flush()
             self.claims.release(agents)
 
