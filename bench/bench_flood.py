@@ -48,6 +48,9 @@ from tests.ports import free_port  # noqa: E402
 from tests.services.toy import ToyWorld  # noqa: E402
 from tests.store.conftest import PG_URL, pg_unavailable  # noqa: E402
 
+SID = f"flood-{uuid.uuid4().hex[:8]}"
+"""The shard's id: the lock table is the server's, so its locks are counted by it."""
+
 
 def flood(endpoint: str, keys: int) -> None:
     """(The child.) Put ``keys`` garbage messages on the shard's endpoint, then wait until
@@ -86,9 +89,9 @@ def main(keys: int, bound: int, steps: int) -> dict[str, Any]:
                 session,
                 log,
                 Fold(),
-                service_id="flood",
+                service_id=SID,
                 limits=limits,
-                ownership=AdvisoryLocks(log, "flood"),
+                ownership=AdvisoryLocks(log, SID),
             ).start()
             try:
                 out.update(_run(svc, session, reader, endpoint, keys, steps))
@@ -129,7 +132,7 @@ def _run(
 
     def sample() -> None:
         while not sampling.wait(0.2):
-            peak[0] = max(peak[0], held_locks(reader, "flood"))
+            peak[0] = max(peak[0], held_locks(reader, SID))
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -166,7 +169,7 @@ def _run(
         **put,
         "failed": None if svc.failed is None else str(svc.failed),
         "peak_locks": peak[0],
-        "locks_after": held_locks(reader, "flood"),
+        "locks_after": held_locks(reader, SID),
         "rejected": rejected,
         "robot_steps": None if report is None else report.steps,
         "robot_ended": None if report is None else report.ended,

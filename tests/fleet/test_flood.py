@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import replace
 from pathlib import Path
 
@@ -81,6 +82,7 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
     pg_url: str,
 ) -> None:
     limits = replace(DEFAULT_LIMITS, max_live_agents=BOUND)
+    sid = f"flood-{uuid.uuid4().hex[:8]}"  # the lock table is the server's: count this one's
     with (
         open_session(BusSettings()) as session,
         SqlLog.open(pg_url) as log,
@@ -90,9 +92,9 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
             session,
             log,
             Fold(),
-            service_id="flood",
+            service_id=sid,
             limits=limits,
-            ownership=AdvisoryLocks(log, "flood"),
+            ownership=AdvisoryLocks(log, sid),
         ).start()
         try:
             reports: list[BridgeReport] = []
@@ -119,14 +121,14 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
                 time.sleep(0.05)
             assert svc.wait_idle(60)
             assert svc.failed is None
-            assert held_locks(reader, "flood") == BOUND  # the robot and 39 flood runs
+            assert held_locks(reader, sid) == BOUND  # the robot and 39 flood runs
             stepping.join(120)
             assert reports and reports[0].steps == 400 and reports[0].ended
             rejected = svc.state()["rejected"]
             assert rejected["too-many-agents"]["count"] >= KEYS // 40 - BOUND
             assert rejected["bad-text"]["count"] == KEYS // 40
             assert rejected["no-run"]["count"] >= 1  # looked at, and let go
-            assert held_locks(reader, "flood") <= BOUND
+            assert held_locks(reader, sid) <= BOUND
         finally:
             svc.stop()
     result = replay(pg_url, verify=True, use_snapshots=False, progress=False).fold
