@@ -3,15 +3,15 @@ locks in PostgreSQL's lock table at its bound (counted in pg_locks): a shard cla
 only for a message that decodes and is admitted, lets go of agents it only looked at, and
 holds at most ``max_live_agents``.
 
-20,000 keys here, put from the service's own session; 100,000 (issue 24's flood) come from
-another process over TCP, as a flood would (opt-in: ``SCT_FLOOD_100K=1``, about a minute;
-bench/bench_flood.py gives the figures, docs/performance.md).  Why not 100,000 from the
-service's own session (it hung, about one run in two; py-spy showed every thread waiting):
-the put blocks in the session while the service's inbound channel is full; the service's
-log thread, publishing an action on that same session, waits behind it; the worker, letting
-go of a claim, waits for the log thread to have stored what it was given (so the next owner
-loads it); and nothing drains the channel.  Over the network the flood's put blocks only the
-transport it comes on."""
+20,000 keys here, put from the service's own session (for time); 100,000 (issue 24's flood)
+come from another process over TCP, as a flood would (opt-in: ``SCT_FLOOD_100K=1``, about a
+minute; bench/bench_flood.py gives the figures).  100,000 from the service's own session hung
+about one run in two before (py-spy showed every thread waiting): the put blocked in the
+session while the inbound channel was full; the log thread, publishing an action on that
+session with the log's connection held, waited behind it; and the worker, which drains the
+channel, waited for the connection (to claim an agent) or for the log thread (to let one
+go).  Now the log thread publishes with the connection let go and a claim of an agent with
+nothing in flight is let go at once (services/commit.py)."""
 
 from __future__ import annotations
 
