@@ -1,16 +1,32 @@
 """A flood of garbage keys leaves a shard up, answering its real robot, and its advisory
 locks in PostgreSQL's lock table at its bound (counted in pg_locks): a shard claims an agent
 only for a message that decodes and is admitted, lets go of agents it only looked at, and
-holds at most ``max_live_agents``.  (20,000 keys here, fewer than the inbound channel holds:
-100,000 put from the service's own session fill its channel, and the put then waits on the
-session the service publishes with, which a test in one process cannot untangle.)"""
+holds at most ``max_live_agents``.
+
+20,000 keys here, put from the service's own session (for time); 100,000 (issue 24's flood)
+come from another process over TCP, as a flood would (opt-in: ``SCT_FLOOD_100K=1``, about a
+minute; bench/bench_flood.py gives the figures).  100,000 from the service's own session hung
+about one run in two before (py-spy showed every thread waiting): the put blocked in the
+session while the inbound channel was full; the log thread, publishing an action on that
+session with the log's connection held, waited behind it; and the worker, which drains the
+channel, waited for the connection (to claim an agent) or for the log thread (to let one
+go).  Now the log thread publishes with the connection let go and a claim of an agent with
+nothing in flight is let go at once (services/commit.py)."""
 
 from __future__ import annotations
 
+import json
+import os
 import random
+import subprocess
+import sys
 import threading
 import time
+import uuid
 from dataclasses import replace
+from pathlib import Path
+
+import pytest
 
 from sct_model import Fold
 from sct_model.events import ObsEvent, RunEvent, event_to_dict
@@ -66,6 +82,7 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
     pg_url: str,
 ) -> None:
     limits = replace(DEFAULT_LIMITS, max_live_agents=BOUND)
+    sid = f"flood-{uuid.uuid4().hex[:8]}"  # the lock table is the server's: count this one's
     with (
         open_session(BusSettings()) as session,
         SqlLog.open(pg_url) as log,
@@ -75,9 +92,9 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
             session,
             log,
             Fold(),
-            service_id="flood",
+            service_id=sid,
             limits=limits,
-            ownership=AdvisoryLocks(log, "flood"),
+            ownership=AdvisoryLocks(log, sid),
         ).start()
         try:
             reports: list[BridgeReport] = []
@@ -104,16 +121,43 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
                 time.sleep(0.05)
             assert svc.wait_idle(60)
             assert svc.failed is None
-            assert held_locks(reader, "flood") == BOUND  # the robot and 39 flood runs
+            assert held_locks(reader, sid) == BOUND  # the robot and 39 flood runs
             stepping.join(120)
             assert reports and reports[0].steps == 400 and reports[0].ended
             rejected = svc.state()["rejected"]
             assert rejected["too-many-agents"]["count"] >= KEYS // 40 - BOUND
             assert rejected["bad-text"]["count"] == KEYS // 40
             assert rejected["no-run"]["count"] >= 1  # looked at, and let go
-            assert held_locks(reader, "flood") <= BOUND
+            assert held_locks(reader, sid) <= BOUND
         finally:
             svc.stop()
     result = replay(pg_url, verify=True, use_snapshots=False, progress=False).fold
     assert result.verify_stats()["share"] == 1.0
     assert result.agents[(reports[0].run, "real")].model.total_steps == 400
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.skipif(
+    os.environ.get("SCT_FLOOD_100K") != "1", reason="opt-in (about a minute): SCT_FLOOD_100K=1"
+)
+def test_a_flood_of_100000_keys_from_another_process(pg_url: str, tmp_path: Path) -> None:
+    """Issue 24, item 3: 100,000 garbage keys from another process over TCP leave the shard
+    up, its locks at the bound all through (sampled from pg_locks), its robot answered."""
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "flood.json"
+    command = ["bench/bench_flood.py", "--keys", "100000", "--steps", "400", "--out", str(out)]
+    done = subprocess.run(
+        [sys.executable, *command],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["failed"] is None
+    assert result["received"] >= 100_000
+    assert result["peak_locks"] <= result["bound"] and result["locks_after"] <= result["bound"]
+    assert result["robot_steps"] == 400 and result["robot_ended"]
+    assert result["rejected"]["bad-text"] == 100_000 // 40
