@@ -104,17 +104,24 @@ class ActiveSettings:
     seeds: tuple[int, ...] = tuple(range(10, 20))
     worlds: tuple[str, ...] = WORLDS
     pusher_learn_steps: int = 20_000
+    """Fig. 5's operant conditioning, shortened from 40,000 steps to fit the study's time."""
     pusher_presentations: int = 60
     pusher_presentation_steps: int = 10
     twins_learn_steps: int = 20_000
+    """Random actions, the object changed every ``twins_block`` steps (the twins study's)."""
     twins_block: int = 100
     twins_presentations: int = 30
     twins_presentation_steps: int = 30
     h: int = 1
+    """The history length scored, and the one the active strategies predict at."""
     hazard_scale: float = 1.0
+    """The swap filter's hazard is this over the presentation's length (the swap rate)."""
     epsilon: float = 0.1
+    """The floor of a step's probability, in the filter and the active strategies."""
     sure: float = 0.95
+    """Belief at which the active strategies hand the choice to the schema."""
     window: int = 10
+    """The paper's window belief (scored beside the schema), in steps."""
     verify: bool = False
 
     @classmethod
