@@ -14,6 +14,7 @@ STRATEGY_NAMES = (
     "count",
     "hierarchical",
     "mixture",
+    "planner",
     "qlearning",
     "random",
     "sarsa",
@@ -37,6 +38,11 @@ EXPERIMENTS = {
     "nullmodel": "a null model for Fig. 3c: block-permuted labels",
     "prediction": "held-out log-loss per h and a mixture",
     "sensitivity": "Fig. 6's can/box ratio under other exploitation criteria and world parameters",
+    "planning": (
+        "planning on the contingencies: a planner on the SMC counts against Q-learning with arm "
+        "state"
+    ),
+    "history": "how much history pays: recognition and held-out log-loss per h and training length",
 }
 """Each experiment's one-line summary (``experiments.NAMES`` in order and each ``EXPERIMENT``'s
 ``summary``), for ``sct experiment --help`` without the experiments' settings."""

@@ -5,6 +5,7 @@ paper), :mod:`sct_model.events` for the event types and :class:`Fold` for the fo
 """
 
 from sct_model import baselines as baselines  # registers qlearning, sarsa, ucb
+from sct_model import planning as planning  # registers planner
 from sct_model.belief import Belief, BeliefConfig
 from sct_model.events import (
     SCHEMA_VERSION,

@@ -14,9 +14,11 @@ any other and ``sct replay --verify`` recomputes their decisions from the log:
   same events (the live agent, ``sct replay --verify``) learns the same table. Epsilon-greedy
   (ties at random); Q-learning's target is ``r + gamma * max_a Q(c', a)`` over the actions
   allowed now, SARSA's ``r + gamma * Q(c', a')`` with the action just chosen. A new episode
-  starts without a previous step. Their table and the step in progress are part of a fold's
-  snapshot (:meth:`_TabularTD.state` / :meth:`_TabularTD.load_state`), so a service restored
-  from one decides as a fold of the whole log does.
+  starts without a previous step. With ``arm=1`` their states are (c^h, the action mask of
+  the observation), which in the pusher is the arm state the context lacks. Their table and
+  the step in progress are part of a fold's snapshot (:meth:`_TabularTD.state` /
+  :meth:`_TabularTD.load_state`), so a service restored from one decides as a fold of the
+  whole log does.
 
 Names carry the settings (``qlearning:alpha=0.2,epsilon=0.1,gamma=0.9,h=2``), so the name
 in a run event rebuilds the very strategy: :func:`sct_model.selection.strategy` parses them.
@@ -95,15 +97,24 @@ class _TabularTD:
     kind = ""
 
     def __init__(
-        self, alpha: float = 0.2, epsilon: float = 0.1, gamma: float = 0.9, h: float = 2
+        self,
+        alpha: float = 0.2,
+        epsilon: float = 0.1,
+        gamma: float = 0.9,
+        h: float = 2,
+        arm: float = 0,
     ) -> None:
         self.alpha = _check("alpha", alpha, 0.0, 1.0)
         self.epsilon = _check("epsilon", epsilon, 0.0, 1.0)
         self.gamma = _check("gamma", gamma, 0.0, 1.0)
         self.h = _check_h(h)
+        if arm not in (0, 1):
+            raise ValueError(f"arm {arm!r}; allowed: 0 or 1")
+        self.arm = bool(arm)
+        """The table's states are (c^h, the action mask): in the pusher the arm state."""
         self.name = (
             f"{self.kind}:alpha={self.alpha:g},epsilon={self.epsilon:g},"
-            f"gamma={self.gamma:g},h={self.h}"
+            f"gamma={self.gamma:g},h={self.h}" + (",arm=1" if self.arm else "")
         )
         self.q: dict[int, list[float]] = {}
         self._prev: tuple[int, int] | None = None  # (context, action) of the last decision
@@ -157,6 +168,8 @@ class _TabularTD:
         if ctx is None:
             self._prev = None
             return Decision(_uniform(allowed, rng), "explore")
+        if self.arm:  # the mask's bits below the context code: one state per arm state
+            ctx = ctx << stats.n_actions | sum(1 << a for a in allowed)
         row = self._values(ctx, stats.n_actions)
         if float(rng.random()) < self.epsilon:
             action, mode = _uniform(allowed, rng), "explore"
