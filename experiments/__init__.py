@@ -33,6 +33,8 @@ NAMES: tuple[str, ...] = (
     "nullmodel",
     "prediction",
     "sensitivity",
+    "planning",
+    "history",
 )
 """The experiments, in the paper's order."""
 

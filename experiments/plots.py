@@ -553,6 +553,64 @@ def sensitivity(res: Results, out: Path) -> list[Path]:
     return [_save(fig, out / "sensitivity.png")]
 
 
+def planning(res: Results, out: Path) -> list[Path]:
+    """Accuracy per strategy (95 % t interval) and the Kaplan-Meier curves of mastery."""
+    plt = _pyplot()
+    rows = res["summary"]["conditions"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    names = [r["strategy"] for r in rows]
+    means = [100 * (r["accuracy"]["mean"] or 0.0) for r in rows]
+    cis = [r["accuracy"]["ci95"] or [r["accuracy"]["mean"]] * 2 for r in rows]
+    err = [[m - 100 * c[0] for m, c in zip(means, cis, strict=True)],
+           [100 * c[1] - m for m, c in zip(means, cis, strict=True)]]  # fmt: skip
+    axes[0].bar(np.arange(len(names)), means, yerr=err, capsize=3, color=CLASS_COLOURS[0])
+    axes[0].set_xticks(np.arange(len(names)), names, rotation=15)
+    axes[0].axhline(50, color="k", ls=":", lw=0.8)
+    axes[0].set_ylim(0, 105)
+    axes[0].set_ylabel("pushes to the correct side (%), last steps")
+    for j, r in enumerate(rows):
+        curve = r["mastery"]["curve"]
+        axes[1].step([p[0] for p in curve], [p[1] for p in curve], where="post",
+                     label=f"{r['strategy']} ({r['mastery']['censored']} censored)",
+                     color=_colour(r["strategy"], j))  # fmt: skip
+    axes[1].set_xlabel("steps")
+    axes[1].set_ylabel("share of seeds not yet mastered")
+    axes[1].set_title("Steps to mastery (Kaplan-Meier over seeds)")
+    axes[1].legend(fontsize=8)
+    return [_save(fig, out / "planning.png")]
+
+
+def history(res: Results, out: Path) -> list[Path]:
+    """Log-loss of the mixture and the best of each smoothing, and recognition per h, against
+    the training length."""
+    plt = _pyplot()
+    rows = res["summary"]["checkpoints"]
+    steps = [r["steps"] for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    hs = res["settings"]["histories"]
+    for j, fam in enumerate(("kt", "add01_", "chain")):
+        for h in hs:
+            key = f"{fam}{h}"
+            axes[0].plot(steps, [r["bits"][key]["mean"] for r in rows], marker=".", lw=0.8,
+                         color=CLASS_COLOURS[j % len(CLASS_COLOURS)], alpha=0.3 + 0.7 * h / max(hs),
+                         label=key if h in (hs[0], hs[-1]) else None)  # fmt: skip
+    axes[0].plot(steps, [r["bits"]["mixture"]["mean"] for r in rows], "k-o", label="mixture")
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("training steps")
+    axes[0].set_ylabel("held-out log-loss (bits per step)")
+    axes[0].legend(fontsize=7, ncol=2)
+    keys = list(rows[-1]["recognition"])
+    for j, key in enumerate(keys):
+        axes[1].plot(steps, [100 * r["recognition"][key]["mean"] if key in r["recognition"]
+                             else np.nan for r in rows], marker="o", label=key,
+                     color=_colour(key, j))  # fmt: skip
+    axes[1].set_xscale("log")
+    axes[1].set_xlabel("training steps")
+    axes[1].set_ylabel("object named, window 10 (%)")
+    axes[1].legend(fontsize=7)
+    return [_save(fig, out / "history.png")]
+
+
 DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "fig3": fig3,
     "fig4": fig4,
@@ -565,6 +623,8 @@ DRAWERS: dict[str, Callable[[Results, Path], list[Path]]] = {
     "nullmodel": nullmodel,
     "prediction": prediction,
     "sensitivity": sensitivity,
+    "planning": planning,
+    "history": history,
 }
 
 
