@@ -10,6 +10,10 @@ s(t+1) given a(t) and the context:
   ``(N(s', a, c^h) + 1/2) / (N(a, c^h) + S/2)`` so an unseen context costs log2 S bits, not
   infinity;
 * ``action``: p(s(t+1) | a(t)) without context (KT too), counted over the same steps;
+* ``add01_1``..``add01_3``: eq. 1 with add-0.1 smoothing, ``(N + 0.1) / (N(a, c^h) + 0.1 S)``;
+* ``chain1``..``chain3``: the shrinkage chain p(s' | a) -> h = 1 -> ... -> h (issue 25's
+  Measured item 3): ``q^0 = (N(s', a) + k/S) / (N(a) + k)``, then
+  ``q^j = (N(s', a, c^j) + k q^{j-1}) / (N(a, c^j) + k)``, k = ``prior``;
 * ``mixture``: :meth:`sct_model.SMCModel.p_mixture`, hierarchical shrinkage from the uniform
   through h = 1, 2, 3 (``prior`` k). Chosen over context-tree weighting and PPM's escapes
   because it needs only the counts the model already keeps (CTW needs a weight per context
@@ -23,7 +27,9 @@ the held-out steps whose (c^h, a(t)) was met before; about 0 after 1,500 steps, 
 
 Measured per seed: the mean log-loss in bits per step over the held-out steps; then the
 spread over seeds, and per seed the mixture's loss minus the best single h's (the mixture
-beats every single h if the interval of that difference lies below 0).
+beats every single h if the interval of that difference lies below 0); ``mixture_minus``: the
+same paired difference against the best h of each smoothing (add-1/2, add-0.1, the chain),
+each chosen after the fact on the same seeds.
 
 **Observed SMCs against steps** (issue 16, item 6): every ``share_every`` steps of a run (the
 held-out steps too, which are counted after they are predicted), the share of the possible
@@ -47,6 +53,7 @@ from sensorimotor.experiments.common import (
     Progress,
     Results,
     fmt,
+    paired_differences,
     settings_dict,
     spread,
 )
@@ -96,7 +103,11 @@ def _one_seed(
     model = agent.model
     S = world.n_sensors
     action_counts = np.zeros((world.n_actions, S), dtype=np.int64)
-    loss = {k: 0.0 for k in ("h1", "h2", "h3", "action", "mixture")}
+    hs = model.histories
+    keys = (*(f"h{h}" for h in hs), "action", "mixture")
+    keys += (*(f"add01_{h}" for h in hs), *(f"chain{h}" for h in hs))
+    loss = dict.fromkeys(keys, 0.0)
+    k_chain = settings.prior
     seen = dict.fromkeys(model.histories, 0)  # held-out steps whose (c^h, a) was met before
     tested = 0
     shares: dict[str, list[float]] = {str(h): [] for h in model.histories}
@@ -109,12 +120,16 @@ def _one_seed(
             a, s = step.decision.action, step.s
             if model.total_steps >= settings.learn_steps:
                 tested += 1
+                row = action_counts[a]
+                q = (row[s] + k_chain / S) / (row.sum() + k_chain)  # the chain's p(s' | a)
                 for h in model.histories:
                     n = model.count(h, a, None) if model.context(h) is not None else 0
                     k = model.count(h, a, s) if n else 0
                     seen[h] += n > 0
                     loss[f"h{h}"] -= math.log2((k + 0.5) / (n + S / 2))
-                row = action_counts[a]
+                    loss[f"add01_{h}"] -= math.log2((k + 0.1) / (n + 0.1 * S))
+                    q = (k + k_chain * q) / (n + k_chain)
+                    loss[f"chain{h}"] -= math.log2(q)
                 loss["action"] -= math.log2((row[s] + 0.5) / (row.sum() + S / 2))
                 loss["mixture"] -= math.log2(model.p_mixture(a, s, prior=settings.prior))
             action_counts[a, s] += 1
@@ -137,10 +152,31 @@ def _one_seed(
         "run": agent.run_id,
         "bits": bits,
         "mixture_minus_best_h": bits["mixture"] - best,
+        "mixture_minus_best_smoothed": {
+            fam: bits["mixture"] - min(bits[f"{fam}{h}"] for h in model.histories)
+            for fam in ("add01_", "chain")
+        },
         "tested": tested,
         "seen_share": {str(h): n / tested for h, n in seen.items()},
         "smc_share": {"steps": checkpoints, **shares},
     }
+
+
+def model_hs(runs: list[dict[str, Any]]) -> list[int]:
+    """The history lengths of the runs' single-h predictors."""
+    return sorted(int(k[1:]) for k in runs[0]["bits"] if k[0] == "h" and k[1:].isdigit())
+
+
+def _paired_best(runs: list[dict[str, Any]], hs: list[int]) -> dict[str, Any]:
+    """The mixture less the best h of each smoothing (add-1/2, add-0.1, the chain), paired
+    by seed; each best chosen after the fact on these seeds, which favours it."""
+    bits = {k: [r["bits"][k] for r in runs] for k in runs[0]["bits"]}
+    out = {}
+    for fam in ("h", "add01_", "chain"):
+        best = min((f"{fam}{h}" for h in hs), key=lambda k: float(np.mean(bits[k])))
+        diffs, _ = paired_differences(bits, "mixture", [best], lower_is_better=True)
+        out[fam] = {"against": best, **diffs[best]}
+    return out
 
 
 def run_prediction(
@@ -155,6 +191,7 @@ def run_prediction(
         one: dict[str, Any] = {
             "bits": {k: spread([r["bits"][k] for r in mine]) for k in keys},
             "mixture_minus_best_h": spread([r["mixture_minus_best_h"] for r in mine]),
+            "mixture_minus": _paired_best(mine, model_hs(mine)),
             "seen_share": {
                 h: spread([r["seen_share"][h] for r in mine]) for h in mine[0]["seen_share"]
             },
@@ -186,6 +223,8 @@ def headline(res: Results) -> list[tuple[str, str]]:
     for name, s in res["summary"].items():
         rows += [(f"{name}, {k}: bits per step", fmt(v, digits=3)) for k, v in s["bits"].items()]
         rows.append((f"{name}, mixture - best h", fmt(s["mixture_minus_best_h"], digits=3)))
+        for d in s.get("mixture_minus", {}).values():
+            rows.append((f"{name}, mixture - {d['against']} (paired)", fmt(d, digits=3)))
         share = s["smc_share"]
         if share["steps"]:
             rows.append(
