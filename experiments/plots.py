@@ -603,7 +603,7 @@ def history(res: Results, out: Path) -> list[Path]:
     for j, key in enumerate(keys):
         axes[1].plot(steps, [100 * r["recognition"][key]["mean"] if key in r["recognition"]
                              else np.nan for r in rows], marker="o", label=key,
-                     color=_colour(key, j))  # fmt: skip
+                     color=f"C{j}")  # fmt: skip
     axes[1].set_xscale("log")
     axes[1].set_xlabel("training steps")
     axes[1].set_ylabel("object named, window 10 (%)")
