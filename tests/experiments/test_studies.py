@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -177,8 +178,12 @@ def test_prediction_scores_every_h_and_the_mixture_never_infinite(quick: Run) ->
     res = quick("prediction")
     for name in ("schema", "random"):
         bits = res["summary"][name]["bits"]
-        assert set(bits) == {"h1", "h2", "h3", "action", "mixture"}
-        assert all(0 < v["mean"] <= 2.33 for v in bits.values())  # log2(5) at most (KT)
+        kt = {"h1", "h2", "h3", "action", "mixture"}
+        assert set(bits) == kt | {f"{fam}{h}" for fam in ("add01_", "chain") for h in (1, 2, 3)}
+        assert all(0 < bits[k]["mean"] <= 2.33 for k in kt)  # log2(5) at most (KT)
+        # the shrinkage chain backs off to p(s' | a): never worse than an unseen context
+        assert all(0 < bits[f"chain{h}"]["mean"] < 2.33 for h in (1, 2, 3))
+        assert all(math.isfinite(bits[f"add01_{h}"]["mean"]) for h in (1, 2, 3))
         # early on the schema takes actions untried in their h = 3 context: unseen ones
         assert res["summary"]["schema"]["seen_share"]["3"]["mean"] < 0.05
     # the share of possible SMCs observed, every 500 steps: it grows, and is smallest at h = 3

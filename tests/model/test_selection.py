@@ -120,7 +120,9 @@ def test_random_strategy_and_registry() -> None:
     st = stats([[9, 9, 9, 9], [9, 9, 9, 9]], [[9, 0, 0, 0]] * 2, [[0] * 4] * 2)
     assert {a for a, _ in choices(st, 400, RandomExploration())} == {0, 1, 2, 3}
     assert strategy("schema").name == "schema"
-    allowed = "allowed: count, hierarchical, mixture, qlearning, random, sarsa, schema, ucb"
+    allowed = (
+        "allowed: count, hierarchical, mixture, planner, qlearning, random, sarsa, schema, ucb"
+    )
     with pytest.raises(ValueError, match=allowed):
         strategy("greedy")
 
