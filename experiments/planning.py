@@ -16,9 +16,9 @@ strategies (``strategies``):
   contingency counts of (c^h, arm state) with the value system's rewards, tuned on
   ``planner_grid`` (gamma/optimism pairs: its discount and the value v0 of the untried, which
   drives its exploration; prior 1, ``sweeps`` backups a step);
-* ``planner_deep`` (only when named; ``deep_gamma``, untuned): the same planner with a long
-  horizon, to show what planning several steps ahead does on these counts on the reported seeds,
-  whatever the tuning chose.
+* ``planner_deep`` (only when named; ``deep_gamma``, ``deep_optimism``, untuned): the same
+  planner with a long horizon, to show what planning several steps ahead does on these counts
+  on the reported seeds, whatever the tuning chose.
 
 **Tuning.** The tuned strategies run every setting of their grid on ``tune_seeds`` (disjoint from
 ``seeds``), ``tune_steps`` steps; the best mean accuracy over the last ``eval_share`` of the steps
@@ -83,6 +83,7 @@ class PlanningSettings:
     gamma: float = 0.9
     planner_grid: tuple[str, ...] = ("0/0", "0.5/0", "0.9/0", "0.9/1", "0.9/10")
     deep_gamma: float = 0.9
+    deep_optimism: float = 0.0
     sweeps: int = 10
     mastery_window: int = 50
     mastery_share: float = 0.9
@@ -115,7 +116,8 @@ class PlanningSettings:
                 out.append(strategy(f"{spec},h={self.h},arm=1").name)
             return out
         if name in ("planner", "planner_deep"):
-            pairs = self.planner_grid if name == "planner" else (f"{self.deep_gamma:g}/0",)
+            deep = f"{self.deep_gamma:g}/{self.deep_optimism:g}"
+            pairs = self.planner_grid if name == "planner" else (deep,)
             out = []
             for pair in pairs:
                 gamma, _, optimism = pair.partition("/")

@@ -35,6 +35,8 @@ def test_the_planner_schema_and_q_learning_share_seeds_and_mastery_is_censored(
 
 
 def test_planning_settings_refuse_a_bad_grid() -> None:
+    deep = PlanningSettings(deep_gamma=0.5, deep_optimism=10).grid("planner_deep")
+    assert deep == ["planner:arm=1,epsilon=0,gamma=0.5,h=2,optimism=10,prior=1,sweeps=10"]
     with pytest.raises(ValueError, match="allowed"):
         PlanningSettings(planner_grid=("2/0",)).total_steps()
     with pytest.raises(ValueError, match="allowed"):
