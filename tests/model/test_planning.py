@@ -213,3 +213,11 @@ def test_q_learning_with_arm_state_keeps_one_row_per_mask() -> None:
         q._current = 5  # the same context c^1, another arm state
         q.choose(ContextStats((1,), *rows, mask), rng)
     assert sorted(q.q) == [5 << 3 | 0b011, 5 << 3 | 0b110]
+
+
+def test_without_optimism_a_lookahead_can_settle_in_a_loop_that_pays_less() -> None:
+    # gamma 0.9, v0 = 0: once turning twice and pressing pays, pressing in the other contexts
+    # is never tried (it is worth 0, the loop more); v0 = 10 tries it and presses every step
+    locked = _play(Fold(), 400, "planner:gamma=0.9,epsilon=0.05,optimism=0")
+    free = _play(Fold(), 400, "planner:gamma=0.9,epsilon=0.05,optimism=10")
+    assert sum(locked[-100:]) < 50 < 85 < sum(free[-100:])
