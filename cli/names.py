@@ -15,6 +15,7 @@ STRATEGY_NAMES = (
     "count",
     "hierarchical",
     "mixture",
+    "planner",
     "qlearning",
     "random",
     "sarsa",
@@ -40,6 +41,11 @@ EXPERIMENTS = {
     "prediction": "held-out log-loss per h and a mixture",
     "sensitivity": "Fig. 6's can/box ratio under other exploitation criteria and world parameters",
     "active": "active perception: expected-entropy actions and the swap filter",
+    "planning": (
+        "planning on the contingencies: a planner on the SMC counts against Q-learning with arm "
+        "state"
+    ),
+    "history": "how much history pays: recognition and held-out log-loss per h and training length",
 }
 """Each experiment's one-line summary (``experiments.NAMES`` in order and each ``EXPERIMENT``'s
 ``summary``), for ``sct experiment --help`` without the experiments' settings."""

@@ -35,6 +35,8 @@ NAMES: tuple[str, ...] = (
     "prediction",
     "sensitivity",
     "active",
+    "planning",
+    "history",
 )
 """The experiments, in the paper's order."""
 
