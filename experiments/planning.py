@@ -176,7 +176,10 @@ def run_planning(
             for seed in s.tune_seeds
         ]
         rows = _run_jobs(jobs, log, progress, s.workers)
-        table = [{"strategy": g, **_summary([r for r in rows if r["strategy"] == g])} for g in grid]
+        table = [
+            {"strategy": g, **_summary([r for r in rows if r["strategy"] == g], s.tune_steps)}
+            for g in grid
+        ]
         tuning[name] = table
         chosen[name] = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)["strategy"]
     jobs = [
@@ -196,7 +199,7 @@ def run_planning(
             {
                 "strategy": name,
                 "setting": chosen[name],
-                **_summary(runs[name]),
+                **_summary(runs[name], s.steps),
                 "mastery": fit.as_dict(),
             }
         )
