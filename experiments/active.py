@@ -281,9 +281,9 @@ def _learn(
     return agent, world, objects
 
 
-def _latencies(presentations: list[dict[str, Any]], h: int, steps: int) -> Durations:
-    scored = score_presentations(presentations, [h])[str(h)]["steps_list"]
-    return Durations.of([(steps, False) if k is None else (k, True) for k in scored])
+def _latencies(presentations: list[dict[str, Any]], h: int) -> Durations:
+    """Fig. 5's steps to recognition, a miss censored at its presentation's length."""
+    return Durations.of(score_presentations(presentations, [h])[str(h)].get("durations", []))
 
 
 def _one_run(
@@ -301,9 +301,9 @@ def _one_run(
         window = BeliefConfig(window=settings.window) if strategy == "schema" else None
         hook = _Presentations(agent, world, phase, objects, steps, settings.h, window, progress)
         phase.drive(world, settings.presentations(world_name) * steps, hook)
-        durations[f"{strategy}+bayes"] = _latencies(hook.out["bayes"], settings.h, steps)
+        durations[f"{strategy}+bayes"] = _latencies(hook.out["bayes"], settings.h)
         if window is not None:
-            durations["schema+window"] = _latencies(hook.out["window"], settings.h, steps)
+            durations["schema+window"] = _latencies(hook.out["window"], settings.h)
         if strategy.startswith("active"):
             check[strategy] = hook.agreed / hook.checked if hook.checked else None
     agent.end()
