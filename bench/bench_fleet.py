@@ -25,8 +25,8 @@ schema, dropped afterwards).  Commit modes, all in the same run: ``pipelined`` (
 service: group commit, the burst's transaction committed by the service's log thread while
 the worker goes on with the next burst), ``grouped`` (group commit with the worker waiting for
 each commit: the service before pipelining), ``baseline`` (one transaction per message,
-``MAX_BURST = 1``, as before issue 15).  ``--synchronous-commit-off`` adds PostgreSQL rows
-with ``synchronous_commit = off`` (see docs/performance.md for what that risks).
+``ServeSettings(max_burst=1)``, as before issue 15).  ``--synchronous-commit-off`` adds
+PostgreSQL rows with ``synchronous_commit = off`` (see docs/performance.md for what that risks).
 """
 
 from __future__ import annotations
@@ -75,10 +75,11 @@ def free_port() -> int:
 
 
 def shard(db: str, router: str, sid: str, burst: int, pipeline: bool) -> None:
-    service.MAX_BURST = burst
-    service.PIPELINE = pipeline
     bus = BusSettings(mode="client", connect=(router,))
-    raise SystemExit(serve(ServeSettings(db=db, bus=bus, service_id=sid, snapshot_every=0)))
+    settings = ServeSettings(
+        db=db, bus=bus, service_id=sid, snapshot_every=0, max_burst=burst, pipeline=pipeline
+    )
+    raise SystemExit(serve(settings))
 
 
 class _Action(msgspec.Struct):

@@ -135,7 +135,7 @@ def _main(
                 raise
             world.close()
             service.wait_idle(30)
-        fold = service.fold
+        fold = replay(log, progress=False).fold  # (the ended run left the service's memory)
         st = fold.state(run_id, "pusher")
         save_snapshot(log, fold, log.last_seq())
         where = log.where

@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import logging
 import os
+import re
 import signal
 import sys
 import threading
@@ -45,6 +46,28 @@ idle_minutes = number_in("minutes", 0.0, A_YEAR_MIN, symbol="min")
 """The ``--abandon-after`` and ``--park-after`` type: 0 (never) up to a year."""
 
 
+_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+MIN_MEMORY = 64 << 20
+
+
+def memory_size(text: str) -> int:
+    """An argparse type: a memory size (``512M``, ``2G``, ``1.5GiB``, bytes), at least
+    :data:`MIN_MEMORY` (a service holds about 50 MiB before its first run)."""
+    match = re.fullmatch(r"\s*([0-9]+(?:\.[0-9]*)?)\s*([kKmMgGtT]?)(?:i?[bB])?\s*", text)
+    if match is None:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a memory size; allowed: a number of bytes, or with K, M, G or T "
+            "(as 512M, 2G)"
+        )
+    value = int(float(match.group(1)) * _UNITS[match.group(2).lower()])
+    if value < MIN_MEMORY:
+        raise argparse.ArgumentTypeError(f"{text} is too small; allowed: at least 64M")
+    return value
+
+
+memory_size.__name__ = "memory size"
+
+
 def setup_logging(level: str) -> None:
     logging.basicConfig(
         stream=sys.stderr,
@@ -74,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
             max_live_agents=args.max_agents,
             abandon_after_s=args.abandon_after * 60.0,
             idle_after_s=args.park_after * 60.0,
+            max_memory=args.max_memory or 0,
+            runs_per_key_s=args.runs_per_key,
         ),
     )
     interrupted = threading.Event()
@@ -280,6 +305,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help=(
             "an agent idle for MIN minutes leaves memory (a snapshot of it is kept) and comes "
             f"back on its next message (0: never; default {DEFAULT_LIMITS.idle_after_s / 60.0:g})"
+        ),
+    )
+    p.add_argument(
+        "--max-memory",
+        type=memory_size,
+        default=None,
+        metavar="SIZE",
+        help=(
+            "a memory budget (as 2G): while the process holds more, new runs are refused "
+            "(counted as 'memory', logged once); running runs go on (default: none)"
+        ),
+    )
+    p.add_argument(
+        "--runs-per-key",
+        type=number_in("runs a second", 0.0, 1e6, symbol="/s"),
+        default=DEFAULT_LIMITS.runs_per_key_s,
+        metavar="RATE",
+        help=(
+            "new runs one agent key may start a second, on average, after a burst of "
+            f"{DEFAULT_LIMITS.runs_burst} (0: no limit; default {DEFAULT_LIMITS.runs_per_key_s:g})"
         ),
     )
     p.add_argument(

@@ -48,7 +48,8 @@ from sct_model.events import (
 from sct_model.fold import AgentState, Fold, FoldError, check_run
 from sct_model.selection import STRATEGIES
 from sensorimotor.services import protocol
-from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
+from sensorimotor.services.gone import UNKNOWN, GoneRuns, digest
+from sensorimotor.services.limits import DEFAULT_LIMITS, Buckets, Limits
 from sensorimotor.services.outcome import Need, Outcome
 from sensorimotor.services.slots import AgentSlot
 from sensorimotor.services.stats import HostStats
@@ -79,7 +80,9 @@ class AgentHost:
     """Folds, admits and decides for any number of agents (see the module docstring).
 
     ``parks``: idle agents leave memory (``Outcome.parked``, kept by the caller); ``shard``:
-    the host holds only the agents it claimed (``Outcome.needs`` asks for a claim)."""
+    the host holds only the agents it claimed (``Outcome.needs`` asks for a claim);
+    ``forgets``: a run that ends or that a new run of its agent replaces leaves the fold
+    (services/gone.py keeps a few bytes of it; its state is the log's)."""
 
     def __init__(
         self,
@@ -89,12 +92,14 @@ class AgentHost:
         now: float = 0.0,
         parks: bool = False,
         shard: bool = False,
+        forgets: bool = False,
         stats: HostStats | None = None,
     ) -> None:
         self.fold = fold if fold is not None else Fold()
         self.limits = limits
         self.parks = parks and limits.idle_after_s > 0
         self.shard = shard
+        self.forgets = forgets
         self.stats = stats if stats is not None else HostStats()
         self.slots: dict[str, AgentSlot] = {}
         """The running run of each agent in memory."""
@@ -102,14 +107,27 @@ class AgentHost:
         """(Not on a shard.) Parked agents: agent -> (run, when last seen)."""
         self.held: OrderedDict[str, float] = OrderedDict()
         """(Shard.) Agents this shard holds -> when last heard of, least recent first."""
+        self._peer: str | None = None
         self.refused_by_store: OrderedDict[str, None] = OrderedDict()
         """Events the store refused (as their repr), refused when they come again (the
         latest :data:`MAX_UNSTORABLE`)."""
-        self.ended_away: set[tuple[str, str]] = set()
-        """(Not on a shard.) Runs ended while parked: the fold no longer knows them."""
+        self.run_rate = Buckets(limits.runs_per_key_s, limits.runs_burst)
+        """New runs per agent key."""
+        self.peer_rate = Buckets(limits.runs_per_peer_s, limits.peer_runs_burst)
+        """New runs per bus peer (where the caller names the peer)."""
+        self.memory_full = False
+        """Set by the caller while the process holds more than ``limits.max_memory``: new
+        runs are refused (reason ``memory``); running ones go on."""
+        self.gone = GoneRuns()
+        """Runs that left the fold: ended or replaced (``forgets``), or ended while parked."""
         for (run, agent), pos in self.fold.positions():  # a restart continues every run
             if not pos.ended:
                 self.slots[agent] = AgentSlot(run, agent, seen=now)
+        if forgets:  # what no slot holds is in the log only
+            for (run, agent), pos in list(self.fold.positions()):
+                slot = self.slots.get(agent)
+                if slot is None or slot.run != run:
+                    self._forget(run, agent, ended=pos.ended)
 
     # -- messages -------------------------------------------------------------------------
     def receive(self, key_expr: str, payload: bytes, now: float) -> Outcome:
@@ -121,10 +139,12 @@ class AgentHost:
             return Outcome().refuse(exc.reason, str(exc))
         return self.take(message, now)
 
-    def take(self, message: Message, now: float) -> Outcome:
-        """Take one message: see :class:`~sensorimotor.services.outcome.Outcome`."""
+    def take(self, message: Message, now: float, peer: str | None = None) -> Outcome:
+        """Take one message (from ``peer``, where the bus names it): see
+        :class:`~sensorimotor.services.outcome.Outcome`."""
         out = Outcome()
         try:
+            self._peer = peer
             self._take(message, now, out)
         except Refused as exc:
             out.refuse(exc.reason, str(exc))
@@ -142,11 +162,12 @@ class AgentHost:
         states: Mapping[tuple[str, str], AgentState],
         message: Message,
         now: float,
+        peer: str | None = None,
     ) -> Outcome:
         """Hand over what ``need`` asked for (:meth:`adopt`) and take ``message`` again; on a
         shard, an agent claimed only to look at it is let go unless it runs here now."""
         self.adopt(need, states, now)
-        out = self.take(message, now)
+        out = self.take(message, now, peer)
         if need.room is not None and need.room in self.held and need.room not in self.slots:
             out.released.append(need.room)
             self.let_go(need.room)
@@ -220,10 +241,19 @@ class AgentHost:
         return idle
 
     def _run(self, event: RunEvent, now: float, out: Outcome) -> None:
-        if (event.run, event.agent) in self.ended_away:
-            raise FoldError(f"run {event.run!r} of agent {event.agent!r} has ended")
+        gone = self.gone.get(event.run, event.agent)
+        if gone is not None:  # as the fold would: the same announcement again, or refused
+            if gone.digest not in (UNKNOWN, digest(event)):
+                raise FoldError(
+                    f"run {event.run!r} of agent {event.agent!r} has already started "
+                    "(with other settings)"
+                )
+            self.stats.duplicates += 1
+            return
         if not self.fold.knows(event.run, event.agent):
-            self.away.pop(event.agent, None)  # a new run: a parked one stays in the log
+            parked = self.away.pop(event.agent, None)  # a new run: a parked one stays in the log
+            if parked is not None and self.forgets:
+                self.gone.add(parked[0], event.agent, UNKNOWN, ended=False)
             if event.agent not in self.slots and len(self.slots) >= self.limits.max_live_agents:
                 raise Refused(
                     "too-many-agents",
@@ -231,24 +261,59 @@ class AgentHost:
                     f"{len(self.slots)} agents; allowed: at most {self.limits.max_live_agents} "
                     "(end a run, or start another service)",
                 )
+            self._admit_new_run(event, now)
         # the fold refuses a run whose strategy or model cannot be, or another run event for
         # a stream that has one; the same one again is a retried announcement
+        replaced = self.slots.get(event.agent)
         if not self.fold.apply(event):
             self.stats.duplicates += 1
             return
         out.events.append(event)
+        if self.forgets and replaced is not None and replaced.run != event.run:
+            self._forget(replaced.run, replaced.agent, ended=False)
         self.slots[event.agent] = AgentSlot(event.run, event.agent, seen=now)
+
+    def _admit_new_run(self, event: RunEvent, now: float) -> None:
+        """The service's budget for new runs: memory, and the rates per key and per peer."""
+        who = f"run {event.run!r} of agent {event.agent!r}"
+        if self.memory_full:
+            raise Refused(
+                "memory",
+                f"{who}: the service holds its memory budget of {self.limits.max_memory} bytes "
+                "(running runs go on; a new one is taken once runs end or agents leave memory)",
+            )
+        if not self.run_rate.take(event.agent, now):
+            raise Refused(
+                "run-rate",
+                f"{who}: agent {event.agent!r} starts runs faster than allowed: "
+                f"{self.limits.runs_per_key_s:g} a second (bursts of {self.limits.runs_burst})",
+            )
+        if self._peer is not None and not self.peer_rate.take(self._peer, now):
+            raise Refused(
+                "run-rate",
+                f"{who}: this peer starts runs faster than allowed: "
+                f"{self.limits.runs_per_peer_s:g} a second "
+                f"(bursts of {self.limits.peer_runs_burst})",
+            )
+
+    def _forget(self, run: str, agent: str, *, ended: bool) -> None:
+        """(``forgets``.)  The run leaves the fold; a few bytes of it stay (services/gone.py)."""
+        code = UNKNOWN
+        if self.fold.knows(run, agent):
+            self.gone.remember(run, agent, self.fold.summary_of(run, agent))
+            code = digest(self.fold.detach(run, agent).run)
+        self.gone.add(run, agent, code, ended=ended)
 
     def _event(self, event: Event, now: float, out: Outcome) -> None:
         slot = self.slots.get(event.agent)
-        if (
-            isinstance(event, EndEvent)
-            and (slot is None or slot.run != event.run)
-            and self.fold.knows(event.run, event.agent)
-            and self.fold.position(event.run, event.agent).ended
-        ):
-            self.stats.duplicates += 1  # a repeated end of a run that has ended
-            return
+        if isinstance(event, EndEvent) and (slot is None or slot.run != event.run):
+            gone = self.gone.get(event.run, event.agent)
+            if (gone is not None and gone.ended) or (
+                self.fold.knows(event.run, event.agent)
+                and self.fold.position(event.run, event.agent).ended
+            ):
+                self.stats.duplicates += 1  # a repeated end of a run that has ended
+                return
         if slot is None or slot.run != event.run:
             raise Refused(
                 "no-run",
@@ -269,6 +334,8 @@ class AgentHost:
                 self.stats.duplicates += 1
             if isinstance(event, EndEvent):
                 del self.slots[event.agent]
+                if self.forgets:
+                    self._forget(event.run, event.agent, ended=True)
         else:
             raise FoldError(f"{event.kind} events are the service's own; not accepted")
 
@@ -340,6 +407,8 @@ class AgentHost:
             self.away.pop(agent, None)
             st = states.get((need.run, agent))
             if st is None or st.ended:
+                if st is not None and self.forgets:
+                    self.gone.add(need.run, agent, digest(st.run), ended=True)
                 return
             self.fold.attach(st)
             slot = self.slots[agent] = AgentSlot(need.run, agent, seen=now)
@@ -354,10 +423,14 @@ class AgentHost:
         run (the latest not ended) in a fresh slot."""
         for key in [k for k, _ in self.fold.positions() if k[1] == agent]:
             self.fold.detach(*key)
-        for st in states.values():
-            self.fold.attach(st)
+        self.gone.forget_agent(agent)
         self.slots.pop(agent, None)
         running = [run for (run, _a), st in states.items() if not st.ended]
+        for (run, _a), st in states.items():
+            if not self.forgets or (running and run == running[-1]):
+                self.fold.attach(st)
+            else:
+                self.gone.add(run, agent, digest(st.run), ended=st.ended)
         if running:
             slot = self.slots[agent] = AgentSlot(running[-1], agent, seen=now)
             self._recall_from_fold(slot)
@@ -367,6 +440,7 @@ class AgentHost:
         self.held.pop(agent, None)
         self.slots.pop(agent, None)
         self.away.pop(agent, None)
+        self.gone.forget_agent(agent)
         for key in [k for k, _ in self.fold.positions() if k[1] == agent]:
             self.fold.detach(*key)
 
@@ -456,7 +530,7 @@ class AgentHost:
                 if now - seen >= abandon:
                     out.events.append(EndEvent(run=run, agent=agent))
                     del self.away[agent]
-                    self.ended_away.add((run, agent))
+                    self.gone.add(run, agent, UNKNOWN, ended=True)
                     self._abandoned(run, agent, now - seen, out)
         idle = self.limits.idle_after_s
         if self.parks:
@@ -486,6 +560,12 @@ class AgentHost:
             slot.seen = now - silent  # silent since its last step
         elif self.fold.knows(run, agent):
             self._end(run, agent, silent, out)
+        else:
+            gone = self.gone.get(run, agent)
+            if gone is not None and not gone.ended:  # a replaced run: the log's alone
+                out.events.append(EndEvent(run=run, agent=agent))
+                self.gone.add(run, agent, gone.digest, ended=True)
+                self._abandoned(run, agent, silent, out)
         return out
 
     def _end(self, run: str, agent: str, silent: float, out: Outcome) -> None:
@@ -496,6 +576,8 @@ class AgentHost:
         if self.fold.apply(end):  # the fold first: the log holds only what it takes
             out.events.append(end)
             self._abandoned(run, agent, silent, out)
+            if self.forgets:
+                self._forget(run, agent, ended=True)
 
     def _abandoned(self, run: str, agent: str, silent: float, out: Outcome) -> None:
         self.stats.abandoned += 1

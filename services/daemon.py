@@ -1,6 +1,6 @@
 """``sct serve``: the SMC service as a long-running daemon.
 
-On start it opens the log, loads the latest valid snapshot and folds the log's tail, so a
+On start it opens the log and folds the runs that go on (lazily, services/start.py), so a
 killed and restarted service continues every run exactly where it was.  On SQLite it serves
 the file alone (a second service is refused); on PostgreSQL it is one shard among any number:
 it starts with no agent and owns each agent it takes (services/ownership.py), loading the
@@ -26,10 +26,11 @@ from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, one_line, o
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
 from sensorimotor.services.ownership import OWNER_TIMEOUT_S, AdvisoryLocks, FileLock
 from sensorimotor.services.parking import LogParking
-from sensorimotor.services.service import SPIN_S, SMCService
+from sensorimotor.services.service import MAX_BURST, SPIN_S, SMCService
+from sensorimotor.services.start import start
 from sensorimotor.store.engine import resolve_url, sqlite_path
 from sensorimotor.store.log import SqlLog
-from sensorimotor.store.replay import DEFAULT_BELIEF, ReplayResult, replay
+from sensorimotor.store.replay import DEFAULT_BELIEF, ReplayResult
 from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
 
 log = logging.getLogger("sct.service")
@@ -53,6 +54,10 @@ class ServeSettings:
     owner_timeout_s: float = OWNER_TIMEOUT_S
     """PostgreSQL: seconds without a sign of life after which the database frees this
     service's agents (services/ownership.py)."""
+    max_burst: int = MAX_BURST
+    """Messages handled at most before they are committed (group commit; 1: each alone)."""
+    pipeline: bool | None = None
+    """Commit in the log thread (True, False; None: on PostgreSQL), services/commit.py."""
 
 
 def main(
@@ -75,11 +80,13 @@ def main(
             if sql_log.dialect == "postgresql":  # one shard of many: agents as it takes them
                 shards = AdvisoryLocks(sql_log, service_id, settings.owner_timeout_s)
                 result = ReplayResult(Fold(None, DEFAULT_BELIEF), 0, 0, None, True, 0.0)
+                gone = []
             else:
                 path = sqlite_path(resolve_url(settings.db))
                 if path is not None:  # one service per file
                     held.enter_context(FileLock(path, service_id))
-                result = replay(sql_log, progress=False, strict=settings.strict)
+                begun = start(sql_log, strict=settings.strict)  # lazily: services/start.py
+                result, gone = begun.result, begun.gone
             if not settings.strict:  # rows raw SQL made: skipped as the replay skipped them
                 sql_log.on_broken = lambda seq, why: None
             if result.skipped:  # a log written before the write-time rule, or by hand
@@ -100,11 +107,14 @@ def main(
                 )
             else:
                 log.info(
-                    "log %s: %d events, resumed from %s in %.2f s",
+                    "log %s: %d events, resumed from %s in %.2f s (%d run(s) go on; %d in the "
+                    "log only, folded when asked for)",
                     sql_log.where,
                     result.last_seq,
                     "a snapshot" if result.snapshot_seq else "the start",
                     result.seconds,
+                    len(result.fold.agents),
+                    len(gone),
                 )
 
             def snapshot(fold: Fold, seq: int) -> None:
@@ -125,7 +135,11 @@ def main(
                 limits=settings.limits,
                 parking=LogParking(sql_log),
                 ownership=shards,
+                pipeline=settings.pipeline,
+                max_burst=settings.max_burst,
             )
+            for run, agent, code, ended in gone:
+                service.host.gone.add(run, agent, code, ended=ended)
             # what was loaded at start stays for the service's life: out of the collector's
             # scans, a full collection takes 0.05 ms instead of 7 (bench/bench_pauses.py)
             gc.freeze()

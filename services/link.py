@@ -283,7 +283,7 @@ class AgentLink:
     def run_state(self, run: str) -> dict[str, Any] | None:
         """The service's summary of ``run`` of this agent, None where it has none (or no
         service answers within half a second)."""
-        for state in self._states():
+        for state in self._states(run):
             for agent in state.get("agents", []):
                 if isinstance(agent, dict) and agent.get("run") == run:
                     return agent
@@ -319,9 +319,11 @@ class AgentLink:
         state = self.run_state(self.run)
         return bool(state is not None and state.get("ended"))
 
-    def _states(self) -> list[dict[str, Any]]:
+    def _states(self, run: str) -> list[dict[str, Any]]:
+        asked = protocol.encode({"run": run})  # that run alone (services/state.py)
         try:
-            replies = list(self.session.get(protocol.key(self.agent, "state"), timeout=0.5))
+            key = protocol.key(self.agent, "state")
+            replies = list(self.session.get(key, payload=asked, timeout=0.5))
         except Exception:
             return []
         states = []

@@ -9,10 +9,12 @@ and a refused message is counted by reason (services/rejections.py), never store
 
 Messages arrive in one zenoh FIFO channel; one worker thread takes them in arrival order, so
 an agent's events are folded in the order they are logged.  The worker handles every message
-that is waiting (a burst, up to :data:`MAX_BURST`) before the burst is committed.  After each
+that is waiting (a burst, up to ``max_burst``) before the burst is committed.  After each
 message it polls the channel for ``spin_s`` (yielding the CPU) before it blocks: in a closed
 loop the next observation comes well within that (docs/performance.md).  The service stops
-only when the store itself is gone (``failed``); a restart resumes from the log.
+only when the store itself is gone (``failed``); a restart resumes from the log.  Runs that
+end or are replaced leave memory (services/gone.py); state queries are answered a bounded
+page at a time off the worker's thread (services/state.py).
 """
 
 from __future__ import annotations
@@ -38,12 +40,13 @@ from sensorimotor.services.ownership import Ownership
 from sensorimotor.services.parking import Parking
 from sensorimotor.services.publish import Publishers
 from sensorimotor.services.rejections import Rejections
-from sensorimotor.services.stats import ServiceStats
+from sensorimotor.services.state import StateDesk, parse_ask
+from sensorimotor.services.stats import ServiceStats, memory_full
 from sensorimotor.services.supply import TAIL, States, Supply
 from sensorimotor.services.worker import Worker
 from sensorimotor.store.recorder import Recorder
 
-__all__ = ["MAX_BURST", "PIPELINE", "SPIN_S", "SMCService", "ServiceStats", "StorageFailure"]
+__all__ = ["MAX_BURST", "SPIN_S", "SMCService", "ServiceStats", "StorageFailure"]
 
 log = logging.getLogger("sct.service")
 
@@ -51,9 +54,8 @@ SPIN_S = 0.002
 """How long the worker polls for the next message before it blocks (see the docstring)."""
 MAX_BURST = 512
 """Messages the worker handles at most before it commits what they logged (group commit)."""
-PIPELINE: bool | None = None
-"""Commit in the log thread (services/commit.py): True, False, or None for where the commit
-waits on a server (PostgreSQL)."""
+MEMORY_EVERY_S = 1.0
+"""How often the service looks at its memory, where it has a budget (``limits.max_memory``)."""
 
 
 class SMCService:
@@ -73,20 +75,23 @@ class SMCService:
         parking: Parking | None = None,
         ownership: Ownership | None = None,
         pipeline: bool | None = None,
+        max_burst: int = MAX_BURST,
     ) -> None:
+        """``pipeline``: commit in the log thread (services/commit.py), None: where the commit
+        waits on a server (PostgreSQL); ``max_burst``: messages handled at most before they
+        are committed (group commit; 1: each alone)."""
         self.session, self.recorder, self.limits, self.spin_s = session, recorder, limits, spin_s
+        self.max_burst = max_burst
         self.id = service_id or uuid.uuid4().hex[:8]
         self.stats = ServiceStats()
         self.rejections = Rejections(log)
         self.snapshot_every, self._snapshot, self._since_snapshot = snapshot_every, snapshot, 0
         self._publishers = Publishers(session)
-        pipeline = PIPELINE if pipeline is None else pipeline
         if pipeline is None:
             pipeline = getattr(recorder, "dialect", None) == "postgresql"
         self.committer = Committer(
             recorder, self._publishers.put, self._unstorable, self._stored, pipeline=pipeline
         )
-        self.pipeline = pipeline
         self._claims = None if ownership is None else Claims(ownership, self.committer.connection)
         self.supply = Supply(recorder, self.committer, self.rejections, self._claims, parking)
         self.host = AgentHost(
@@ -95,13 +100,15 @@ class SMCService:
             now=time.monotonic(),
             parks=parking is not None,
             shard=ownership is not None,
+            forgets=True,
             stats=self.stats,
         )
-        self._lock = threading.Lock()
+        self.lock = threading.Lock()
         """The one lock: whoever asks the host (the worker; a state query) holds it."""
         self._worker = Worker(session, self.handle, self._sweep, self.committer)
+        self.desk = StateDesk(self)
         self._declared: list[Any] = []
-        self._closing = False  # set by stop(): a query still in flight gets no answer
+        self.closing = False  # set by stop(): a query still in flight gets no answer
         if self.host.slots:  # a restart: what each running agent was last answered
             since = max(0, recorder.last_seq() - TAIL)
             self.host.recall(s.event for s in recorder.read(since))
@@ -121,23 +128,27 @@ class SMCService:
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> SMCService:
-        self._closing = False
+        self.closing = False
         s = self.session
         self.committer.start()
-        self._declared.append(self._worker.start(self.spin_s, MAX_BURST))
-        self._declared.append(s.declare_queryable(protocol.key("*", "state"), self._answer))
+        self._declared.append(self._worker.start(self.spin_s, self.max_burst))
+        self._declared.append(s.declare_queryable(protocol.key("*", "state"), self.desk.answer))
         self._declared.append(s.liveliness().declare_token(protocol.live_key("service", self.id)))
         periods = [t / 10 for t in (self.limits.abandon_after_s, self.limits.idle_after_s) if t > 0]
         if self._claims is not None and self._claims.ownership.heartbeat_s > 0:
             periods.append(self._claims.ownership.heartbeat_s)  # an owner's sign of life
-        if periods and (self.limits.abandon_after_s > 0 or self.host.parks or self._claims):
+        budget = self.limits.max_memory > 0  # its look at memory
+        if budget:
+            periods.append(MEMORY_EVERY_S)
+        swept = budget or self.limits.abandon_after_s > 0 or self.host.parks or self._claims
+        if periods and swept:
             self._worker.sweep_every(min(60.0, max(0.05, min(periods))))
         log.info("service %s up: %d agent(s) continue", self.id, len(self.host.slots))
         return self
 
     def stop(self) -> None:
         """Finish what is queued, snapshot, undeclare everything; safe to call twice."""
-        self._closing = True
+        self.closing = True
         if self._worker.stop():
             self.committer.stop()
             if self.failed is None:  # after a failure the fold may be ahead of the log
@@ -159,13 +170,14 @@ class SMCService:
         return self._worker.wait_idle(timeout)
 
     def take_snapshot(self) -> None:
-        with self._lock:
+        with self.lock:
             self._snapshot_now()
 
     def _snapshot_now(self) -> None:
         """(Lock held.) A snapshot covering the log up to its last seq, where one is wanted."""
-        if self._snapshot is None or self.failed is not None or self.host.away:
-            return  # with agents parked the fold is not all of the log: the next one will be
+        partial = self.host.away or (self.host.gone and self._claims is None)
+        if self._snapshot is None or self.failed is not None or partial:
+            return  # with agents parked or runs gone the fold is not all of the log
         self.committer.flush()
         with self.committer.connection:
             seq = self.recorder.last_seq()
@@ -176,32 +188,32 @@ class SMCService:
         self._since_snapshot = 0
 
     # -- receiving ------------------------------------------------------------------------
-    def handle(self, key_expr: str, payload: bytes) -> None:
+    def handle(self, key_expr: str, payload: bytes, peer: str | None = None) -> None:
         """Handle one message (the worker calls this; tests may call it directly, and then
         it is stored at once).  Raises :class:`StorageFailure` where the store is gone."""
         self.stats.received += 1
-        with self._lock:
-            if self.committer.poisoned:
-                self._reload_poisoned()
+        with self.lock:
+            if self.committer.poisoned:  # agents the store refused a message of: afresh
+                self.supply.cure(self.host, time.monotonic())
             try:
                 message = decode(key_expr, payload, self.limits)
             except protocol.ProtocolError as exc:
                 self.stats.rejected += 1
                 return self.rejections.add(exc.reason, key_expr, str(exc))
             now = time.monotonic()
-            out = self.host.take(message, now)
+            out = self.host.take(message, now, peer)
             if out.needs is not None:
-                states = self._fetch(out.needs, message, key_expr)
+                states = self.fetch(out.needs, message, key_expr)
                 if states is None:
                     return
-                out = self.host.take_with(out.needs, states, message, now)
+                out = self.host.take_with(out.needs, states, message, now, peer)
             self._settle(out, key_expr)
             if not self._worker.in_burst:
                 self.committer.flush()
             if self.snapshot_every and self._since_snapshot >= self.snapshot_every:
                 self._snapshot_now()
 
-    def _fetch(self, need: Need, message: Message | None, key: str) -> States | None:
+    def fetch(self, need: Need, message: Message | None, key: str) -> States | None:
         urgent = message is None or isinstance(message, RunEvent)  # see services/claims.py
         states = self.supply.fetch(need, self.fold, urgent=urgent, key=key)
         if states is None and message is not None:
@@ -245,23 +257,13 @@ class SMCService:
         why_text = f"the log refused it: {why}" if why else "an earlier event of it was refused"
         self.rejections.add("unstorable", key, f"{kind} event(s) not stored ({why_text})")
 
-    def _reload_poisoned(self) -> None:
-        """(Lock held.) Agents with a message the store refused: folded afresh from the log,
-        once everything decided after it is refused too."""
-        self.committer.flush()
-        agents, events = self.committer.cure()
-        self.host.unstorable(events)
-        for agent in sorted(agents):
-            states, tail = self.supply.refold(agent, self.fold)
-            self.host.reload(agent, states, time.monotonic())
-            self.host.recall(tail)
-
     # -- time -----------------------------------------------------------------------------
     def _sweep(self) -> None:
         """(Worker.) Keep ownership, end silent runs, park idle agents, end orphan runs."""
         if self.failed is not None:
             return
-        with self._lock:
+        self.host.memory_full = memory_full(self.limits.max_memory, self.host.memory_full)
+        with self.lock:
             if self._claims is not None:
                 self._claims.keepalive()
             self.committer.flush()  # a parked agent's snapshot covers all of its events
@@ -269,16 +271,16 @@ class SMCService:
         if self._claims is None:
             return
         for run, agent, silent in self._claims.orphans(self.limits.abandon_after_s):
-            with self._lock:  # a run nobody would end: take it, and end it as abandoned
+            with self.lock:  # a run nobody would end: take it, and end it as abandoned
                 if agent in self.host.held:
                     continue
-                states = self._fetch(Need(agent), None, protocol.key(agent, "run"))
+                states = self.fetch(Need(agent), None, protocol.key(agent, "run"))
                 if states is None:
                     continue
                 now = time.monotonic()
                 self.host.adopt(Need(agent), states, now)
                 self._settle(self.host.orphan(run, agent, silent, now), protocol.key(agent, "run"))
-        with self._lock:
+        with self.lock:
             self._settle_sweep(self.host.sweep(time.monotonic()))
 
     def _settle_sweep(self, out: Outcome) -> None:
@@ -288,54 +290,12 @@ class SMCService:
             self.host.keep(st, time.monotonic())
 
     # -- state ----------------------------------------------------------------------------
-    def state(self, agent: str | None = None) -> dict[str, Any]:
-        """The model state of one agent (or all), as the queryable answers it; a parked
-        agent asked for by name comes back for it (all: only those in memory)."""
-        with self._lock:
-            return self._state(agent)
-
-    def _state(self, agent: str | None) -> dict[str, Any]:
-        need = None if agent is None or self._claims else self.host.need_for(agent)
-        if need is not None:
-            states = self._fetch(need, None, protocol.key(agent or "*", "state"))
-            if states is not None:
-                self.host.adopt(need, states, time.monotonic())
-        agents = [{**a, "owner": self.id} for a in self.host.summaries(agent)]
-        with self.committer.connection:
-            last_seq = self.recorder.last_seq()
-        return {
-            "service": self.id,
-            "stats": self.stats.as_dict(),
-            "rejected": self.rejections.as_dict(),
-            "last_seq": last_seq,
-            "agents": agents,
-        }
+    def state(self, agent: str | None = None, **ask: Any) -> dict[str, Any]:
+        """The state reply for ``agent`` (None: every running agent), as a query gets it:
+        ``run``, ``after`` and ``limit`` as in services/state.py."""
+        asked = protocol.encode(ask) if ask else None
+        return self.desk.page(parse_ask(agent or "*", asked)) or {"agents": []}
 
     def answers(self, agent: str) -> bool:
         """Whether this service answers ``agent`` (a shard: it holds it)."""
         return self.host.answers(agent)
-
-    def _answer(self, query: zenoh.Query) -> None:
-        if self._closing:  # stopping: the log may be closed already; the asker retries
-            return
-        try:
-            agent, _ = protocol.split_key(str(query.key_expr))
-            with self._lock:
-                if agent != "*" and not self.answers(agent):  # its owner answers
-                    need = Need(agent)
-                    states = self._fetch(need, None, str(query.key_expr))
-                    if states is None:
-                        return
-                    self.host.adopt(need, states, time.monotonic())
-                    reply = self._state(agent)
-                    if not self.host.running(agent):  # claimed only to answer: let go
-                        self.host.let_go(agent)
-                        self.supply.release([agent], flush=False)
-                    else:
-                        self.stats.taken += 1
-                else:
-                    reply = self._state(None if agent == "*" else agent)
-            query.reply(query.key_expr, protocol.encode(reply))
-        except Exception as exc:  # a bad query must not take the service down
-            # counted by reason, logged once per key (bounded), as any rejected message
-            self.rejections.add("bad-query", str(query.key_expr), f"state query failed: {exc}")

@@ -12,6 +12,7 @@ import logging
 from typing import Any
 
 from sct_model.fold import AgentState, Fold
+from sensorimotor.services.agent import AgentHost
 from sensorimotor.services.claims import Claims
 from sensorimotor.services.commit import Committer
 from sensorimotor.services.outcome import Need
@@ -69,6 +70,17 @@ class Supply:
                 self.committer.flush()
             self.claims.release(agents)
 
+    def cure(self, host: AgentHost, now: float) -> None:
+        """Agents with a message the store refused: folded afresh from the log, once
+        everything decided after it is refused too (services/commit.py)."""
+        self.committer.flush()
+        agents, events = self.committer.cure()
+        host.unstorable(events)
+        for agent in sorted(agents):
+            states, tail = self.refold(agent, host.fold)
+            host.reload(agent, states, now)
+            host.recall(tail)
+
     def refold(self, agent: str, fold: Fold) -> tuple[States, list[Any]]:
         """Every run of ``agent`` folded afresh from the log, and its latest events."""
         with self.committer.connection:
@@ -83,6 +95,24 @@ class Supply:
             since = max(0, self.recorder.last_seq() - TAIL)
             tail = [s.event for s in self.recorder.read(since) if s.event.agent == agent]
         return dict(result.fold.agents), tail
+
+    def fold_runs(self, agent: str, runs: list[str], fold: Fold) -> dict[str, dict[str, Any]]:
+        """The summary of each of ``runs`` of ``agent`` (runs that left memory), each folded
+        from the log on its own (the log's connection is let go in between)."""
+        out = {}
+        for run in runs:
+            with self.committer.connection:
+                result = replay(
+                    self.recorder,
+                    histories=fold.histories,
+                    belief=fold.belief,
+                    run=run,
+                    agent=agent,
+                    progress=False,
+                )
+            if result.fold.knows(run, agent):
+                out[run] = result.fold.summary_of(run, agent)
+        return out
 
     def park(self, fold: Fold, parked: list[AgentState]) -> list[AgentState]:
         """Keep ``parked`` states where parked agents wait (as of the log's last seq); those

@@ -31,13 +31,13 @@ _INBOUND = frozenset(protocol.INBOUND)
 
 
 class Worker:
-    """Calls ``handle(key_expr, payload)`` for each inbound message and ``sweep()`` when asked
+    """Calls ``handle(key_expr, payload, peer)`` for each inbound message and ``sweep()`` when asked
     to; has ``committer`` commit each burst once nothing more is waiting."""
 
     def __init__(
         self,
         session: zenoh.Session,
-        handle: Callable[[str, bytes], None],
+        handle: Callable[[str, bytes, str | None], None],
         sweep: Callable[[], None],
         committer: Committer,
     ) -> None:
@@ -139,7 +139,9 @@ class Worker:
             try:
                 self.in_burst = True
                 burst += 1
-                self._handle(key_expr, sample.payload.to_bytes())
+                source = sample.source_info  # the sending peer, where the bus names it
+                peer = None if source is None else str(source.source_id.zid)
+                self._handle(key_expr, sample.payload.to_bytes(), peer)
             except Exception as exc:  # the store or the bus failed: the fold may be ahead
                 committer.fail(exc)
 

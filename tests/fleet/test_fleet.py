@@ -51,7 +51,7 @@ def single_service_models() -> dict[tuple[str, str], dict[str, object]]:
             with AgentLink(session, procs.robot_name(i), spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=STEPS, seed=i, run=procs.run_name(i))
         assert svc.wait_idle(CEILING_S)
-        return models(svc.fold)
+        return models(replay(svc.recorder, progress=False).fold)  # (ended runs: the log's)
 
 
 def wait_for_services(router: str, count: int) -> None:

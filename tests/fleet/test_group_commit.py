@@ -53,7 +53,7 @@ def test_one_burst_of_many_agents_is_one_transaction(tmp_path: Path) -> None:
         sub = session.declare_subscriber("sct/*/action", on_action)
         try:
             with SMCService(session, log, service_id="g") as svc:
-                svc._lock.acquire()  # hold the worker while all the messages queue up
+                svc.lock.acquire()  # hold the worker while all the messages queue up
                 try:
                     for i in range(AGENTS):
                         run = RunEvent(
@@ -69,7 +69,7 @@ def test_one_burst_of_many_agents_is_one_transaction(tmp_path: Path) -> None:
                         obs = ObsEvent(run="g", agent=f"a{i}", t=0, s=i % 4)
                         session.put(f"sct/a{i}/obs", protocol.encode_event(obs))
                 finally:
-                    svc._lock.release()
+                    svc.lock.release()
                 assert svc.wait_idle(CEILING_S)
                 wait_until(lambda: len(published) >= AGENTS, f"{AGENTS} actions published")
         finally:

@@ -117,7 +117,7 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
             with AgentLink(session, agent, spin_s=0) as link:
                 run_world(ToyWorld(), link, steps=steps, seed=seed, run="own")
         assert svc.wait_idle(CEILING_S)
-        alone = {m["agent"]: m for m in models(svc.fold)}
+        alone = {m["agent"]: m for m in models(replay(svc.recorder, progress=False).fold)}
     assert shared == alone
 
 

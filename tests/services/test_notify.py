@@ -124,7 +124,7 @@ def test_sct_serve_notifies_systemd_and_serves_metrics(
                 if line and not line.startswith("#")
             }
             assert values["sct_steps_total"] >= 25
-            assert values["sct_agents"] == 1
+            assert values["sct_agents"] == 0  # the run ended: it left memory
             assert values["sct_log_bytes"] > 0
             assert values["process_resident_memory_bytes"] > 0
             assert values["sct_commit_seconds_count"] >= 1  # every step was committed, and timed

@@ -75,7 +75,7 @@ def test_a_restarted_adapter_continues_its_run_and_an_ended_one_is_refused(
         with AgentLink(session, "c", spin_s=0) as again:
             report = run_world(ToyWorld(), again, steps=20, run="same")
         assert report.continued_from == 1 and report.ended
-        assert service.fold.agents[("same", "c")].model.episodes == 2
+        assert service.state("c", run="same")["agents"][0]["episodes"] == 2
         with AgentLink(session, "c", spin_s=0) as late, pytest.raises(RunRefused, match="ended"):
             run_world(ToyWorld(), late, steps=5, run="same")
         with AgentLink(session, "c", spin_s=0) as other, pytest.raises(RunRefused, match="new"):
@@ -101,7 +101,8 @@ def test_a_silent_run_is_abandoned(session: zenoh.Session, tmp_path: Path) -> No
             link.observe(ObsEvent(run="q", agent="quiet", t=0, s=0))
             wait_until(lambda: svc.stats.abandoned > 0, "the quiet agent abandoned", every=0.05)
         assert svc.stats.abandoned == 1
-        assert svc.fold.agents[("q", "quiet")].ended
+        assert ("q", "quiet") not in svc.fold.agents  # it ended: it left memory
+        assert svc.state("quiet", run="q")["agents"][0]["ended"]  # folded from the log
         assert [s.event.kind for s in log.read()][-1] == "end"
 
 

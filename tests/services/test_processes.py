@@ -63,14 +63,16 @@ def test_service_and_adapter_in_two_processes(tmp_path: Path, endpoint: str) -> 
 def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint: str) -> None:
     steps, seed = 400, 9
     # the uninterrupted run, in one process
+    uninterrupted = InMemoryRecorder()
     with (
         open_session(BusSettings()) as session,
-        SMCService(session, InMemoryRecorder()) as svc,
+        SMCService(session, uninterrupted) as svc,
         AgentLink(session, "k") as link,
     ):
         run_world(ToyWorld(), link, steps=steps, seed=seed, run="kill")
         assert svc.wait_idle(CEILING_S)
-        expected = summary_of(svc.fold)
+    # (the ended run left the service's memory: its log is folded)
+    expected = summary_of(replay(uninterrupted, progress=False).fold)
     # the same run against a service that is SIGKILLed twice and restarted
     db = str(tmp_path / "log.db")
     cmd = [

@@ -73,7 +73,10 @@ def test_learn_then_exploit_over_the_bus(session: zenoh.Session, service: SMCSer
     st = fold.state("r-learn", "toy1")
     assert st.strategy.name == "hierarchical" and st.ended
     assert st.rewards == report.rewards
-    assert fold.summary() == service.fold.summary()
+    assert ("r-learn", "toy1") not in service.fold.agents  # it ended: it left memory
+    asked = service.state("toy1", run="r-learn")["agents"]  # folded from the log again
+    mine = [{k: v for k, v in a.items() if k not in ("paused", "running", "owner")} for a in asked]
+    assert mine == [fold.summary_of("r-learn", "toy1")]
     # exploitation pays: after the switch, in reading 3 the agent takes the rewarded action
     events = [s.event for s in service.recorder.read()]
     seen = {e.t: e.s for e in events if isinstance(e, ObsEvent)}
@@ -207,7 +210,8 @@ def test_the_simulated_worlds_run_against_the_service(
         report = run_world(world, link, steps=150, seed=3, run=f"sim-{name}")
     world.close()
     assert report.steps == 150 and report.ended
-    st = service.fold.state(f"sim-{name}", name)
+    # the run ended and left the service's memory: its log is folded
+    st = replayed(service.recorder).state(f"sim-{name}", name)  # type: ignore[arg-type]
     assert st.model.total_steps == 150 and st.rewards == report.rewards
     assert st.model.n_smcs(1) > 10
     assert set(st.model.object_labels) <= {"pole", "wall", "can", "box"}

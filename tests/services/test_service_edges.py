@@ -154,11 +154,21 @@ def test_bad_run_sizes_and_control_values_are_rejected_not_logged() -> None:
     assert kinds(rec) == [("run", None)]
 
 
+class Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
 class Query:
     """A state query as zenoh hands it to the queryable."""
 
-    def __init__(self, key: str) -> None:
+    def __init__(self, key: str, payload: bytes | None = None) -> None:
         self.key_expr = key
+        self.payload = None if payload is None else Payload(payload)
+        self.source_info = None
         self.replies: list[Any] = []
 
     def reply(self, key: str, payload: bytes) -> None:
@@ -169,12 +179,12 @@ def test_a_state_query_that_fails_is_counted_and_one_while_stopping_is_not_answe
     svc = SMCService(Session(), InMemoryRecorder())  # type: ignore[arg-type]
     start(svc)
     good = Query("sct/ag/state")
-    svc._answer(good)  # type: ignore[arg-type]
+    svc.desk.answer(good)  # type: ignore[arg-type]
     assert good.replies and good.replies[0]["agents"][0]["agent"] == "ag"
     for _ in range(3):  # a key the protocol does not know, asked again and again
-        svc._answer(Query("sct/**"))  # type: ignore[arg-type]
+        svc.desk.answer(Query("sct/**"))  # type: ignore[arg-type]
     assert svc.state()["rejected"]["bad-query"]["count"] == 3
-    svc._closing = True  # stop() sets it first: the log may be closed under a late query
+    svc.closing = True  # stop() sets it first: the log may be closed under a late query
     late = Query("sct/ag/state")
-    svc._answer(late)  # type: ignore[arg-type]
+    svc.desk.answer(late)  # type: ignore[arg-type]
     assert late.replies == []
