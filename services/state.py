@@ -1,11 +1,12 @@
 """The state reply: what the service says of its agents, a bounded page at a time.
 
-A query on ``sct/<agent>/state`` (or ``sct/*/state``, every running agent) may carry a
-MessagePack map as its payload: ``run`` (one run of the agent), ``after`` (the cursor: the
-last agent, or run, of the page before) and ``limit`` (at most :data:`PAGE` agents, or
-:data:`RUN_PAGE` runs of one agent).  The reply names the next page's cursor in ``next``
-(None: the last page).  A run that left memory (ended or replaced, services/gone.py) is
-folded from the log for the page that lists it, outside the service's lock.
+A query on ``sct/<agent>/state`` (or ``sct/*/state``: every running agent, and those whose
+run left memory lately, services/gone.py) may carry a MessagePack map as its payload:
+``run`` (one run of the agent), ``after`` (the cursor: the last agent, or run, of the page
+before) and ``limit`` (at most :data:`PAGE` agents, or :data:`RUN_PAGE` runs of one agent).
+The reply names the next page's cursor in ``next`` (None: the last page).  A run that left
+memory (ended or replaced) is folded from the log for the page that lists it, outside the
+service's lock (the latest few are answered as they left).
 
 Queries come on zenoh's threads, not on the worker's; the service's lock is held only to copy
 the page's summaries (a bounded number), so the step path waits for at most one page.  Each
@@ -137,13 +138,16 @@ class StateDesk:
         }
 
     def _all(self, ask: Ask) -> tuple[list[dict[str, Any]], str | None]:
-        svc = self.service
-        with svc.lock:
-            names = list(svc.host.slots)
-        names = sorted(a for a in names if ask.after is None or a > ask.after)
+        svc, host = self.service, self.service.host
+        with svc.lock:  # the running agents, and those whose run left memory lately
+            known = {*host.slots, *(a for _r, a in host.gone.recent)}
+        names = sorted(a for a in known if ask.after is None or a > ask.after)
         chosen = names[: ask.limit]
         with svc.lock:
-            entries = [e for a in chosen for e in svc.host.summaries(a) if e["running"]]
+            entries = [e for a in chosen for e in host.summaries(a) if e["running"]]
+            lately = [(a, s) for (_r, a), s in host.gone.recent.items() if a in set(chosen)]
+        entries += [{**s, "paused": False, "running": False} for a, s in lately if host.answers(a)]
+        entries.sort(key=lambda e: str(e["agent"]))
         return entries, chosen[-1] if len(names) > ask.limit else None
 
     def _one(self, ask: Ask, key: str | None) -> tuple[list[dict[str, Any]] | None, str | None]:

@@ -55,9 +55,11 @@ def test_service_and_adapter_in_two_processes(tmp_path: Path, endpoint: str) -> 
     st = result.fold.state("two-procs", "spawned")
     assert st.rewards == rewards and st.model.total_steps == 300 and st.ended
     with SqlLog.open(db, create=False) as log:
-        from sensorimotor.store.snapshots import list_snapshots
+        from sensorimotor.store.snapshots import list_snapshots, scope_of
 
-        assert list_snapshots(log), "the graceful stop wrote a snapshot"
+        # the run ended and left memory: the fold is not all of the log, so the graceful stop
+        # writes no full snapshot (a restart folds lazily, services/start.py)
+        assert not [s for s in list_snapshots(log) if s.scope == scope_of()]
 
 
 def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint: str) -> None:
