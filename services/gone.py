@@ -5,8 +5,9 @@ A run that ended, or that a new run of its agent replaced, leaves the fold (serv
 there (services/state.py).  The host keeps only what it needs to take the next message
 right: that the run exists (a retried announcement is a duplicate, another one with the same
 id is refused), whether it ended (a repeated ``end`` is a duplicate), and a digest of its run
-event.  About 0.2 KiB a run (docs/security.md), against ~74 KiB for a run of the largest
-allowed shape in the fold.
+event: a few hundred bytes a run, against ~74 KiB for a run of the largest allowed shape in
+the fold (the whole service grows by 1.4 KiB a run, the log's caches of each stream included:
+docs/security.md).
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ class Limits:
     """New runs a second one bus peer may start, over all keys (0: no limit)."""
     peer_runs_burst: int = 1000
     """New runs a peer may start at once (a fleet's start), before its rate holds."""
-    state_per_peer_s: float = 20.0
+    state_per_peer_s: float = 5.0
     """State queries a second one bus peer may ask (0: no limit); more are not answered."""
     max_memory: int = 0
     """Bytes the service process may hold (resident); beyond them new runs are refused

@@ -11,8 +11,8 @@ service's lock (the latest few are answered as they left).
 Queries come on zenoh's threads, not on the worker's; the service's lock is held only to copy
 the page's summaries (a bounded number), so the step path waits for at most one page.  Each
 peer (where the bus names it; all unnamed peers share one) may ask for the list of agents
-``limits.state_per_peer_s`` times a second, and as often for each one agent; more are
-counted (``state-rate``) and not answered.
+``limits.state_per_peer_s`` times a second (and all peers together :data:`LISTS_PER_S`
+times), and as often for each one agent; more are counted (``state-rate``) and not answered.
 """
 
 from __future__ import annotations
@@ -56,6 +56,9 @@ PAGE = 100
 """Agents a page of ``sct/*/state`` lists at most."""
 RUN_PAGE = 16
 """Runs of one agent a page lists at most (those out of memory are folded from the log)."""
+LISTS_PER_S = 10.0
+"""Lists of agents (``sct/*/state``) answered a second, over all peers (a page costs the
+worker's lock about a millisecond per ten agents)."""
 MAX_ASK = 1024
 """Bytes of a query's payload."""
 
@@ -94,6 +97,7 @@ class StateDesk:
         self.service = service
         rate = service.limits.state_per_peer_s
         self._rate = Buckets(rate, max(1.0, 2 * rate))
+        self._lists = Buckets(LISTS_PER_S, LISTS_PER_S)  # lists of agents, of all peers
         self._rate_lock = threading.Lock()  # (the buckets' own: queries come on many threads)
 
     def answer(self, query: zenoh.Query) -> None:
@@ -108,7 +112,10 @@ class StateDesk:
             peer = "?" if source is None else str(source.source_id.zid)
             bucket = peer if agent == "*" else f"{peer} {agent}"  # (one agent: as often each)
             with self._rate_lock:
-                allowed = self._rate.take(bucket, time.monotonic())
+                at = time.monotonic()
+                allowed = self._rate.take(bucket, at) and (
+                    agent != "*" or self._lists.take("*", at)
+                )
             if not allowed:
                 svc.rejections.add("state-rate", key, "state queries faster than allowed")
                 return
