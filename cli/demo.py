@@ -134,7 +134,7 @@ def _main(
                 raise
             world.close()
             service.wait_idle(30)
-        fold = service.fold
+        fold = replay(log, progress=False).fold  # (the ended run left the service's memory)
         st = fold.state(run_id, "pusher")
         # it covers each stream as far as this demo folded it: no other writer's row hidden
         save_snapshot(log, fold, log.last_seq(), positions=service.committer.positions_for(fold))

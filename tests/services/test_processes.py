@@ -55,22 +55,26 @@ def test_service_and_adapter_in_two_processes(tmp_path: Path, endpoint: str) -> 
     st = result.fold.state("two-procs", "spawned")
     assert st.rewards == rewards and st.model.total_steps == 300 and st.ended
     with SqlLog.open(db, create=False) as log:
-        from sensorimotor.store.snapshots import list_snapshots
+        from sensorimotor.store.snapshots import list_snapshots, scope_of
 
-        assert list_snapshots(log), "the graceful stop wrote a snapshot"
+        # the run ended and left memory: the fold is not all of the log, so the graceful stop
+        # writes no full snapshot (a restart folds lazily, services/start.py)
+        assert not [s for s in list_snapshots(log) if s.scope == scope_of()]
 
 
 def test_killed_and_restarted_service_continues_exactly(tmp_path: Path, endpoint: str) -> None:
     steps, seed = 400, 9
     # the uninterrupted run, in one process
+    uninterrupted = InMemoryRecorder()
     with (
         open_session(BusSettings()) as session,
-        SMCService(session, InMemoryRecorder()) as svc,
+        SMCService(session, uninterrupted) as svc,
         AgentLink(session, "k") as link,
     ):
         run_world(ToyWorld(), link, steps=steps, seed=seed, run="kill")
         assert svc.wait_idle(CEILING_S)
-        expected = summary_of(svc.fold)
+    # (the ended run left the service's memory: its log is folded)
+    expected = summary_of(replay(uninterrupted, progress=False).fold)
     # the same run against a service that is SIGKILLed twice and restarted
     db = str(tmp_path / "log.db")
     cmd = [
