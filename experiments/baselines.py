@@ -66,7 +66,16 @@ from sensorimotor.experiments.pusher import (
 from sensorimotor.experiments.survival import describe, paired_event_times, time_to_event
 from sensorimotor.experiments.training import correct_sides, train_pusher
 
-__all__ = ["BaselineSettings", "paired_line", "paired_with", "run_baselines"]
+__all__ = [
+    "BaselineSettings",
+    "SortingJob",
+    "paired_line",
+    "paired_with",
+    "run_baselines",
+    "run_part",
+    "run_sorting_jobs",
+    "sorting_summary",
+]
 
 NAME = "baselines"
 FIXED = ("random", "schema", "count")
@@ -144,7 +153,9 @@ class BaselineSettings:
 
 
 @dataclass(frozen=True)
-class _Job:
+class SortingJob:
+    """One sorting run of the behaviour baselines' protocol (also the planning study's)."""
+
     run: str
     name: str
     classes: int
@@ -153,9 +164,11 @@ class _Job:
     eval_steps: int
     mastery_window: int
     mastery_share: float
+    experiment: str = NAME
+    """The experiment named in the run event's config."""
 
 
-def _one(job: _Job) -> tuple[dict[str, Any], list[Event]]:
+def _one(job: SortingJob) -> tuple[dict[str, Any], list[Event]]:
     """One run, its events kept (so runs in worker processes log the same events)."""
     log = EventLog(keep=True)
     setup = PusherSetup(CLASS_ORDER[: job.classes])
@@ -168,7 +181,7 @@ def _one(job: _Job) -> tuple[dict[str, Any], list[Event]]:
         seed=job.seed,
         histories=(1, 2, 3),
         strategy=chosen,
-        config={"experiment": NAME, "classes": list(setup.classes)},
+        config={"experiment": job.experiment, "classes": list(setup.classes)},
     )
     tally = PushTally(correct_sides(world))
     train_pusher(job.steps, job.seed, world=world, agent=agent, on_step=tally)
@@ -186,8 +199,8 @@ def _one(job: _Job) -> tuple[dict[str, Any], list[Event]]:
     }, log.events
 
 
-def _run_jobs(
-    jobs: list[_Job], log: EventLog, progress: Progress, workers: int
+def run_sorting_jobs(
+    jobs: list[SortingJob], log: EventLog, progress: Progress, workers: int
 ) -> list[dict[str, Any]]:
     """Every job, in order; their events go to ``log`` in job order (whatever ``workers``)."""
 
@@ -206,12 +219,13 @@ def _run_jobs(
     return done(_one(job) for job in jobs)
 
 
-def _short(name: str) -> str:
+def run_part(name: str) -> str:
     """A run-id part for a strategy name (``qlearning:alpha=0.1,...`` -> ``qlearning-a0.1...``)."""
     return name.replace(":", "-").replace(",", "-").replace("=", "")
 
 
-def _summary(rows: list[dict[str, Any]], steps: int) -> dict[str, Any]:
+def sorting_summary(rows: list[dict[str, Any]], steps: int) -> dict[str, Any]:
+    """Accuracy, pooled pushes, mastery (censored at ``steps``) and pushes per 1,000 steps."""
     pushes = sum(r["pushes"] for r in rows)
     correct = sum(r["correct"] for r in rows)
     return {
@@ -276,8 +290,8 @@ def run_baselines(
             chosen[s] = grid[0]
             continue
         jobs = [
-            _Job(
-                f"{NAME}-tune-{_short(name)}-s{seed}",
+            SortingJob(
+                f"{NAME}-tune-{run_part(name)}-s{seed}",
                 name,
                 2,
                 seed,
@@ -289,16 +303,16 @@ def run_baselines(
             for name in grid
             for seed in settings.tune_seeds
         ]
-        rows = _run_jobs(jobs, log, progress, settings.workers)
+        rows = run_sorting_jobs(jobs, log, progress, settings.workers)
         table = []
         for name in grid:
             mine = [r for r in rows if r["strategy"] == name]
-            table.append({"strategy": name, **_summary(mine, settings.tune_steps)})
+            table.append({"strategy": name, **sorting_summary(mine, settings.tune_steps)})
         tuning[s] = table
         best = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)  # first on a tie
         chosen[s] = best["strategy"]
     jobs = [
-        _Job(
+        SortingJob(
             f"{NAME}-{s}-k{k}-s{seed}",
             chosen[s],
             k,
@@ -312,7 +326,7 @@ def run_baselines(
         for k in settings.classes
         for seed in settings.seeds
     ]
-    rows = _run_jobs(jobs, log, progress, settings.workers)
+    rows = run_sorting_jobs(jobs, log, progress, settings.workers)
     runs: dict[str, list[dict[str, Any]]] = {}
     table = []
     for s in settings.strategies:
@@ -327,7 +341,7 @@ def run_baselines(
                     "strategy": s,
                     "setting": chosen[s],
                     "classes": k,
-                    **_summary(runs[key], settings.steps),
+                    **sorting_summary(runs[key], settings.steps),
                 }
             )
     paired = {

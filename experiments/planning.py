@@ -38,7 +38,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from sct_model import strategy
-from sensorimotor.experiments.baselines import _Job, _run_jobs, _short, _summary
+from sensorimotor.experiments.baselines import (
+    SortingJob,
+    run_part,
+    run_sorting_jobs,
+    sorting_summary,
+)
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
@@ -144,8 +149,12 @@ class PlanningSettings:
         )
 
 
-def _job(run: str, name: str, classes: int, seed: int, steps: int, evals: int, s: Any) -> _Job:
-    return _Job(run, name, classes, seed, steps, evals, s.mastery_window, s.mastery_share)
+def _job(
+    run: str, name: str, classes: int, seed: int, steps: int, evals: int, s: Any
+) -> SortingJob:
+    return SortingJob(
+        run, name, classes, seed, steps, evals, s.mastery_window, s.mastery_share, NAME
+    )
 
 
 def _durations(rows: list[dict[str, Any]], steps: int) -> dict[int, Durations]:
@@ -171,13 +180,16 @@ def run_planning(
             continue
         evals = max(1, round(s.eval_share * s.tune_steps))
         jobs = [
-            _job(f"{NAME}-tune-{_short(g)}-s{seed}", g, s.classes, seed, s.tune_steps, evals, s)
+            _job(f"{NAME}-tune-{run_part(g)}-s{seed}", g, s.classes, seed, s.tune_steps, evals, s)
             for g in grid
             for seed in s.tune_seeds
         ]
-        rows = _run_jobs(jobs, log, progress, s.workers)
+        rows = run_sorting_jobs(jobs, log, progress, s.workers)
         table = [
-            {"strategy": g, **_summary([r for r in rows if r["strategy"] == g], s.tune_steps)}
+            {
+                "strategy": g,
+                **sorting_summary([r for r in rows if r["strategy"] == g], s.tune_steps),
+            }
             for g in grid
         ]
         tuning[name] = table
@@ -187,7 +199,7 @@ def run_planning(
         for name in s.strategies
         for seed in s.seeds
     ]
-    rows = _run_jobs(jobs, log, progress, s.workers)
+    rows = run_sorting_jobs(jobs, log, progress, s.workers)
     runs = {
         name: [r for r, j in zip(rows, jobs, strict=True) if j.run.startswith(f"{NAME}-{name}-s")]
         for name in s.strategies
@@ -199,7 +211,7 @@ def run_planning(
             {
                 "strategy": name,
                 "setting": chosen[name],
-                **_summary(runs[name], s.steps),
+                **sorting_summary(runs[name], s.steps),
                 "mastery": fit.as_dict(),
             }
         )
