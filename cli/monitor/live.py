@@ -7,7 +7,10 @@
 * a liveliness subscriber on ``sct/live/**`` with history (the processes already up are
   reported at once), and the monitor's own token ``sct/live/monitor/<id>``,
 * and, every ``query_every`` seconds, a ``get`` of ``sct/*/state`` (no consolidation: every
-  service answers).
+  service answers), or of ``sct/<agent>/state`` when the monitor follows one agent. A reply is
+  one page of a service's agents (services/state.py); while a reply names a ``next`` page, the
+  pages after the smallest cursor named are asked for, at most :data:`PAGES_PER_S` a second
+  (below the service's limit per peer), before the next round begins.
 
 Zenoh's callbacks only append to buffers: samples to a bounded deque (when the render loop falls far
 behind, the oldest are dropped and counted, so a flood never blocks zenoh's receive thread),
@@ -53,6 +56,11 @@ KEEP = 2_000
 INTERRUPTED = 130
 
 
+PAGES_PER_S = 4.0
+"""Follow-up pages of the state reply asked for at most this often (the service answers a peer
+five lists a second)."""
+
+
 class LiveFeed(Declarations):
     """The monitor's subscriptions on ``session`` (see the module docstring)."""
 
@@ -73,6 +81,9 @@ class LiveFeed(Declarations):
         self._other: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()
         super().__init__()
         self._next_query = 0.0
+        self._after: str | None = None
+        """The cursor of the next page to ask for (None: no paging under way)."""
+        self._round_cursors: list[str] = []
         self.dropped = 0
 
     def _open(self) -> None:
@@ -102,24 +113,38 @@ class LiveFeed(Declarations):
             self._other.put(("state", str(ok.key_expr), ok.payload.to_bytes()))
 
     # -- the render loop's side ------------------------------------------------------------
-    def query(self, state: MonitorState, now: float) -> None:
-        """Ask every service for its state; the replies arrive on zenoh's thread."""
-        state.query_sent(now)
+    def query(self, state: MonitorState, now: float, after: str | None = None) -> None:
+        """Ask every service for its state (the page after ``after``; only the followed agent
+        where there is one); the replies arrive on zenoh's thread."""
+        if after is None:
+            state.query_sent(now)
         self.session.get(
-            protocol.key("*", "state"),
+            protocol.key(state.focus or "*", "state"),
             self._on_reply,
+            payload=None if after is None else protocol.encode({"after": after}),
             consolidation=zenoh.ConsolidationMode.NONE,
             timeout=self.query_timeout,
         )
+
+    def _ask(self, state: MonitorState, now: float) -> None:
+        """The next page where one is wanted, else a new round when it is due."""
+        if self._round_cursors and now >= self._next_query - self.query_every + 1 / PAGES_PER_S:
+            self._after = min(self._round_cursors)
+            self._round_cursors = []
+            self._next_query = now + self.query_every
+            self.query(state, now, after=self._after)
+        elif now >= self._next_query:
+            self._after = None
+            self._round_cursors = []
+            self._next_query = now + self.query_every
+            self.query(state, now)
 
     def pump(self, state: MonitorState, now: float, budget_s: float = 0.1) -> int:
         """Send the state query when it is due, then move what arrived into ``state``:
         samples for at most ``budget_s`` seconds, then every liveliness change and reply (a
         reply after the samples that came before it, so the totals merge right).  Returns the
         number of items handled."""
-        if now >= self._next_query:
-            self._next_query = now + self.query_every
-            self.query(state, now)
+        self._ask(state, now)
         handled = 0
         deadline = time.monotonic() + budget_s
         samples = self._samples
@@ -150,6 +175,9 @@ class LiveFeed(Declarations):
                     state.last_error = f"{key_expr} reply: {exc}"
                     continue
                 state.ingest_state(reply, now)
+                after = reply.get("next")
+                if isinstance(after, str) and state.focus is None:
+                    self._round_cursors.append(after)
         state.dropped_here = self.dropped
         return handled
 

@@ -163,3 +163,31 @@ def test_a_backlog_is_skipped_to_show_the_latest(session: zenoh.Session) -> None
     assert view.t == steps  # the newest step, not one from the backlog
     assert view.steps_seen < steps  # the old ones were passed over
     assert state.lag_note(10.0) == ""  # and the note goes once it keeps up
+
+
+def test_the_feed_follows_the_state_pages_to_every_agent(session: zenoh.Session) -> None:
+    """A service with more agents than one state page holds: the monitor asks for the pages
+    after the first, slower than the service's limit per peer, until it has seen them all;
+    following one agent, it asks for that agent alone."""
+    from dataclasses import replace
+
+    from sct_model.events import RunEvent
+    from sensorimotor.services.limits import DEFAULT_LIMITS
+    from sensorimotor.services.state import PAGE
+
+    limits = replace(DEFAULT_LIMITS, runs_per_key_s=0.0, runs_per_peer_s=0.0)
+    agents = [f"ag{i:03d}" for i in range(2 * PAGE + 50)]
+    with SMCService(session, InMemoryRecorder(), service_id="many", limits=limits) as service:
+        for agent in agents:
+            event = RunEvent(
+                run="r", agent=agent, world="w", n_actions=2, n_sensors=2, histories=(1,), seed=1
+            )
+            service.handle(protocol.key(agent, "run"), protocol.encode_event(event))
+        state = MonitorState(own_id="mon")
+        with LiveFeed(session, query_every=0.3, monitor_id="mon") as feed:
+            pump_until(feed, state, lambda: set(agents) <= set(state.agents))
+            assert service.rejections.as_dict().get("state-rate", 0) == 0
+        one = MonitorState(agent="ag007", own_id="mon2")
+        with LiveFeed(session, query_every=0.3, monitor_id="mon2") as feed:
+            pump_until(feed, one, lambda: "ag007" in one.agents and "many" in one.services)
+            assert set(one.agents) == {"ag007"}
