@@ -117,8 +117,13 @@ def test_through_the_service(stream: list[Event]) -> None:
             topic = protocol.KIND_TOPIC[event.kind]
             svc.handle(f"sct/{event.agent}/{topic}", protocol.encode_event(event))
         folds_strictly(log)
-        live = svc.fold.summary()
-        assert replay(log, strict=True, use_snapshots=False).fold.summary() == live
+        # the live fold holds the runs that go on; the others left memory (services/gone.py)
+        live = svc.fold.summary()["agents"]
+        full = replay(log, strict=True, use_snapshots=False).fold.summary()["agents"]
+        assert [a for a in full if a in live] == live
+        for a in full:
+            if a not in live:
+                assert svc.host.gone.get(a["run"], a["agent"]) is not None, a
         assert svc.stats.rejected + svc.stats.logged + svc.stats.retries > 0
 
 

@@ -79,7 +79,8 @@ def served(db: str) -> Iterator[tuple[SMCService, str]]:
 
 def agents_of(summary: dict[str, Any], agent: str) -> list[dict[str, Any]]:
     keep = ("run", "agent", "t", "steps", "episodes", "rewards", "penalties", "ended")
-    return [{k: a[k] for k in keep} for a in summary["agents"] if a["agent"] == agent]
+    runs = [{k: a[k] for k in keep} for a in summary["agents"] if a["agent"] == agent]
+    return sorted(runs, key=lambda a: a["run"])  # a state reply lists the running run first
 
 
 def demo_writer(db: str, events: list[Event]) -> None:
@@ -128,10 +129,14 @@ def test_a_serve_folds_or_refuses_what_a_second_writer_stores(
         assert svc.wait_idle(CEILING_S)
         # the agent is folded afresh from the log at the next message (or snapshot)
         link.publish(obs)
-        wait_until(
-            lambda: svc.fold.knows("live", ROBOT) and svc.fold.position("live", ROBOT).ended,
-            "the serve folds the other writer's end",
-        )
+
+        def folded_end() -> bool:  # an ended run leaves memory (services/gone.py)
+            if svc.fold.knows("live", ROBOT):
+                return svc.fold.position("live", ROBOT).ended
+            gone = svc.host.gone.get("live", ROBOT)
+            return gone is not None and gone.ended
+
+        wait_until(folded_end, "the serve folds the other writer's end")
         reply = svc.state(ROBOT)
     with SqlLog.open(db) as log:
         strict = replay(log, strict=True, use_snapshots=False, progress=False).fold
