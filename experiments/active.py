@@ -107,11 +107,11 @@ class ActiveSettings:
     """Fig. 5's operant conditioning, shortened from 40,000 steps to fit the study's time."""
     pusher_presentations: int = 60
     pusher_presentation_steps: int = 10
-    twins_learn_steps: int = 20_000
+    twins_learn_steps: int = TwinsSettings.learn_steps
     """Random actions, the object changed every ``twins_block`` steps (the twins study's)."""
-    twins_block: int = 100
+    twins_block: int = TwinsSettings.block
     twins_presentations: int = 30
-    twins_presentation_steps: int = 30
+    twins_presentation_steps: int = TwinsSettings.presentation_steps
     h: int = 1
     """The history length scored, and the one the active strategies predict at."""
     hazard_scale: float = 1.0

@@ -53,6 +53,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sct_model.belief import Belief, BeliefConfig, check_hazard
+from sct_model.checks import history_length, setting
 from sct_model.selection import STRATEGIES, ContextStats, Decision, DecisionSchema
 
 __all__ = ["ActivePerception", "expected_entropy", "information_gain", "swap_prior"]
@@ -95,14 +96,6 @@ def expected_entropy(
     return np.sum(q * _entropy(post), axis=1), q, post
 
 
-def _check_number(name: str, value: float, lo: float, hi: float, *, low_open: bool) -> float:
-    ok = (lo < value if low_open else lo <= value) and value <= hi
-    if isinstance(value, bool) or not ok:
-        bound = "(" if low_open else "["
-        raise ValueError(f"{name} {value!r}; allowed: a number in {bound}{lo:g}, {hi:g}]")
-    return float(value)
-
-
 class ActivePerception:
     """The action whose next reading most reduces the belief's expected entropy (module
     docstring); the decision schema where the belief is sure or nothing can be predicted."""
@@ -119,13 +112,11 @@ class ActivePerception:
     ) -> None:
         if depth not in (1, 2):
             raise ValueError(f"depth {depth!r}; allowed: 1 or 2 (steps looked ahead)")
-        if h != int(h) or h < 1:
-            raise ValueError(f"h {h!r}; allowed: a history length >= 1")
         self.depth = int(depth)
         self.hazard = check_hazard(hazard)
-        self.epsilon = _check_number("epsilon", epsilon, 0.0, 1.0, low_open=True)
-        self.h = int(h)
-        self.sure = _check_number("sure", sure, 0.0, 1.0, low_open=True)
+        self.epsilon = setting("epsilon", epsilon, 0.0, 1.0, low_open=True)
+        self.h = history_length(h)
+        self.sure = setting("sure", sure, 0.0, 1.0, low_open=True)
         self.name = (
             f"{self.kind}:depth={self.depth},epsilon={self.epsilon!r},h={self.h},"
             f"hazard={self.hazard!r},sure={self.sure!r}"

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from sct_model.checks import history_length, setting
 from sct_model.selection import STRATEGIES, ContextStats, Decision
 
 __all__ = ["SARSA", "QLearning", "UCBBandit"]
@@ -50,24 +51,12 @@ def _row(stats: ContextStats, h: int) -> int | None:
         return None
 
 
-def _check(name: str, value: float, lo: float, hi: float) -> float:
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} {value!r}; allowed: a number in [{lo:g}, {hi:g}]")
-    return float(value)
-
-
-def _check_h(h: float) -> int:
-    if h != int(h) or h < 1:
-        raise ValueError(f"h {h!r}; allowed: a history length >= 1")
-    return int(h)
-
-
 class UCBBandit:
     """UCB1 per context c^h (module docstring); uniform where c^h does not exist yet."""
 
     def __init__(self, c: float = 0.5, h: float = 2) -> None:
-        self.c = _check("c", c, 0.0, 100.0)
-        self.h = _check_h(h)
+        self.c = setting("c", c, 0.0, 100.0)
+        self.h = history_length(h)
         self.name = f"ucb:c={self.c:g},h={self.h}"
 
     def choose(self, stats: ContextStats, rng: np.random.Generator) -> Decision:
@@ -104,10 +93,10 @@ class _TabularTD:
         h: float = 2,
         arm: float = 0,
     ) -> None:
-        self.alpha = _check("alpha", alpha, 0.0, 1.0)
-        self.epsilon = _check("epsilon", epsilon, 0.0, 1.0)
-        self.gamma = _check("gamma", gamma, 0.0, 1.0)
-        self.h = _check_h(h)
+        self.alpha = setting("alpha", alpha, 0.0, 1.0)
+        self.epsilon = setting("epsilon", epsilon, 0.0, 1.0)
+        self.gamma = setting("gamma", gamma, 0.0, 1.0)
+        self.h = history_length(h)
         if arm not in (0, 1):
             raise ValueError(f"arm {arm!r}; allowed: 0 or 1")
         self.arm = bool(arm)

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from sct_model.checks import history_length, setting
 from sct_model.selection import STRATEGIES, ContextStats, Decision
 
 __all__ = ["ContingencyMDP", "ContingencyPlanner"]
@@ -210,12 +211,6 @@ class ContingencyMDP:
         self._seq = int(state["seq"])
 
 
-def _setting(name: str, value: float, lo: float, hi: float) -> float:
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} {value!r}; allowed: a number in [{lo:g}, {hi:g}]")
-    return float(value)
-
-
 class ContingencyPlanner:
     """Prioritised sweeping on the contingency counts of c^h (and the mask); module docstring.
 
@@ -235,16 +230,14 @@ class ContingencyPlanner:
     ) -> None:
         if arm not in (0, 1):
             raise ValueError(f"arm {arm!r}; allowed: 0 or 1")
-        if h != int(h) or h < 1:
-            raise ValueError(f"h {h!r}; allowed: a history length >= 1")
         if sweeps != int(sweeps) or not 0 <= sweeps <= 100_000:
             raise ValueError(f"sweeps {sweeps!r}; allowed: an integer in [0, 100000]")
         self.arm = bool(arm)
-        self.epsilon = _setting("epsilon", epsilon, 0.0, 1.0)
-        self.gamma = _setting("gamma", gamma, 0.0, 0.999)
-        self.h = int(h)
-        self.optimism = _setting("optimism", optimism, -100.0, 100.0)
-        self.prior = _setting("prior", prior, 0.0, 1000.0)
+        self.epsilon = setting("epsilon", epsilon, 0.0, 1.0)
+        self.gamma = setting("gamma", gamma, 0.0, 0.999)
+        self.h = history_length(h)
+        self.optimism = setting("optimism", optimism, -100.0, 100.0)
+        self.prior = setting("prior", prior, 0.0, 1000.0)
         self.sweeps = int(sweeps)
         self.name = (
             f"planner:arm={int(self.arm)},epsilon={self.epsilon:g},gamma={self.gamma:g},"
