@@ -61,7 +61,9 @@ def test_the_ev3_adapter_learns_on_a_fake_brick_over_the_bus(
     for stored in recorder.read():
         fold.apply(stored.event)
     assert fold.verify_stats()["share"] == 1.0  # the log replays to the same decisions
-    assert fold.summary() == service.fold.summary()
+    live = service.fold.summary()["agents"]  # ended runs left memory (services/gone.py)
+    for run in fold.summary()["agents"]:
+        assert run in live or service.host.gone.get(run["run"], run["agent"]) is not None
     print(
         f"EV3 adapter on the fake brick: {report.steps / elapsed:.0f} steps/s over the bus; "
         f"SMCs (h=1) after 400 steps: {smcs[400]} (the simulated pusher: {sim_smcs})"
