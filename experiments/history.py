@@ -44,18 +44,7 @@ import numpy as np
 
 from sct_model import strategy
 from sct_model.events import Event
-from sensorimotor.experiments.common import (
-    NO_PROGRESS,
-    EventLog,
-    Experiment,
-    Frequencies,
-    Progress,
-    Results,
-    fmt,
-    paired_differences,
-    settings_dict,
-    spread,
-)
+from sensorimotor.experiments import common
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
 from sensorimotor.experiments.training import train_pusher
 from sensorimotor.services.driver import Hook, Step
@@ -102,7 +91,7 @@ class _Scores(Hook):
         self.s, self.model = settings, agent.model
         self.S = n_sensors
         self.action = np.zeros((n_actions, n_sensors), dtype=np.int64)
-        self.freq = Frequencies(n_actions, n_sensors)
+        self.freq = common.Frequencies(n_actions, n_sensors)
         hs = self.model.histories
         self.loss_keys = (
             *(f"kt{h}" for h in hs),
@@ -181,7 +170,7 @@ class _Scores(Hook):
 
 def _one_seed(args: tuple[HistorySettings, int]) -> tuple[dict[str, Any], list[Event]]:
     settings, seed = args
-    log = EventLog(keep=True)
+    log = common.EventLog(keep=True)
     world = make_world(PusherSetup())
     agent = logged_pusher(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=settings.histories,
@@ -213,8 +202,8 @@ def _family_best(values: dict[str, list[float]], prefix: str, hs: tuple[int, ...
 
 
 def run_history(
-    settings: HistorySettings, log: EventLog, progress: Progress = NO_PROGRESS
-) -> Results:
+    settings: HistorySettings, log: common.EventLog, progress: common.Progress = common.NO_PROGRESS
+) -> common.Results:
     """Every seed (module docstring); the events go to ``log`` in seed order."""
     jobs = [(settings, seed) for seed in settings.seeds]
     per_seed = settings.checkpoints[-1] + settings.test_steps
@@ -242,30 +231,32 @@ def run_history(
             for k in (rec_runs[0]["recognition"][c] if rec_runs else {})
         }
         best = {fam: _family_best(bits, fam, hs) for fam in ("kt", "add01_", "chain")}
-        paired, _ = paired_differences(bits, "mixture", list(best.values()), lower_is_better=True)
+        paired, _ = common.paired_differences(
+            bits, "mixture", list(best.values()), lower_is_better=True
+        )
         smcs = [f"smc{h}" for h in hs]
         best_rec = max(smcs, key=lambda k: float(np.mean(rec[k]))) if rec else None
         table.append(
             {
                 "steps": int(c),
-                "bits": {k: spread(v) for k, v in bits.items()},
+                "bits": {k: common.spread(v) for k, v in bits.items()},
                 "best": best,
                 "mixture_minus": {best[f]: paired[best[f]] for f in best},
-                "recognition": {k: spread(v) for k, v in rec.items()},
+                "recognition": {k: common.spread(v) for k, v in rec.items()},
                 "best_recognition": best_rec,
-                "scored": spread([r["scored"][c] for r in runs]),
+                "scored": common.spread([r["scored"][c] for r in runs]),
             }
         )
     return {
         "experiment": NAME,
-        "settings": settings_dict(settings),
+        "settings": common.settings_dict(settings),
         "summary": {"checkpoints": table},
         "runs": runs,
         "figure": {"checkpoints": table},
     }
 
 
-def headline(res: Results) -> list[tuple[str, str]]:
+def headline(res: common.Results) -> list[tuple[str, str]]:
     rows = []
     for row in res["summary"]["checkpoints"]:
         c = f"{row['steps']:,} steps"
@@ -281,7 +272,10 @@ def headline(res: Results) -> list[tuple[str, str]]:
             )
         )
         rows.append(
-            (f"{c}: mixture - {best['chain']}", fmt(row["mixture_minus"][best["chain"]], digits=3))
+            (
+                f"{c}: mixture - {best['chain']}",
+                common.fmt(row["mixture_minus"][best["chain"]], digits=3),
+            )
         )
         if row["best_recognition"]:
             r = row["recognition"]
@@ -294,7 +288,7 @@ def headline(res: Results) -> list[tuple[str, str]]:
     return rows
 
 
-EXPERIMENT = Experiment(
+EXPERIMENT = common.Experiment(
     NAME,
     HistorySettings,
     run_history,

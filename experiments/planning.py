@@ -94,19 +94,6 @@ class PlanningSettings:
     mastery_share: float = 0.9
     workers: int = 1
 
-    @classmethod
-    def quick(cls) -> PlanningSettings:
-        return cls(
-            seeds=(0, 1),
-            steps=1_500,
-            eval_steps=600,
-            tune_seeds=(100,),
-            tune_steps=400,
-            td_grid=("0.3/0.02",),
-            planner_grid=("0/0", "0.9/1"),
-            mastery_window=20,
-        )
-
     def grid(self, name: str) -> list[str]:
         """The strategy names of the grid of ``name`` (one for an untuned one)."""
         if name == "schema":
@@ -130,6 +117,19 @@ class PlanningSettings:
                 out.append(strategy(f"{spec},sweeps={self.sweeps}").name)
             return out
         raise ValueError(f"strategy {name!r}; allowed: {', '.join(STRATEGIES)}")
+
+    @classmethod
+    def quick(cls) -> PlanningSettings:
+        return cls(
+            seeds=(0, 1),
+            steps=1_500,
+            eval_steps=600,
+            tune_seeds=(100,),
+            tune_steps=400,
+            td_grid=("0.3/0.02",),
+            planner_grid=("0/0", "0.9/1"),
+            mastery_window=20,
+        )
 
     def total_steps(self) -> int:
         if self.steps < 1 or not 0 < self.eval_steps <= self.steps:
