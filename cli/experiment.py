@@ -46,7 +46,12 @@ def parse_values(text: str, kind: type) -> tuple[Any, ...]:
         if span:
             out.extend(range(int(span[1]), int(span[2]) + 1))
         else:
-            value = kind(part)
+            try:
+                value = kind(part)
+            except ValueError:
+                allowed = "integers or ranges (0,2,5-9)" if kind is int else f"{kind.__name__}s"
+                where = repr(part) if part == text.strip() else f"{text!r} holds {part!r}"
+                raise ValueError(f"{where}; allowed: {allowed}") from None
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"{text!r} holds {part!r}; allowed: finite numbers")
             out.append(value)
@@ -66,7 +71,7 @@ def _converter(default: Any, name: str) -> tuple[Callable[[str], Any], str]:
             try:
                 return parse_values(text, kind)
             except ValueError as exc:
-                raise argparse.ArgumentTypeError(f"--{name}: {exc}") from None
+                raise argparse.ArgumentTypeError(str(exc)) from None
 
         return convert, "A,B,..." if kind is not int else "N,M-K,..."
     if isinstance(default, float):
