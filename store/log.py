@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any, NoReturn
 
@@ -584,15 +584,23 @@ class SqlLog:
         return dict(self._label_names)
 
     def select_streams(
-        self, conn: Connection, run: str | None, agent: str | None
+        self,
+        conn: Connection,
+        run: str | None,
+        agent: str | None,
+        streams: Collection[tuple[str, str]] | None = None,
     ) -> list[int] | None:
-        """Ids of the streams of ``run`` / ``agent`` (None: no filter, all streams)."""
-        if run is None and agent is None:
+        """Ids of the streams of ``run`` / ``agent`` and, where ``streams`` is given, among
+        those (run, agent) pairs (None: no filter, all streams)."""
+        if run is None and agent is None and streams is None:
             return None
+        among = None if streams is None else set(streams)
         return sorted(
             sid
             for sid, (r, a) in self.stream_names(conn).items()
-            if (run is None or r == run) and (agent is None or a == agent)
+            if (run is None or r == run)
+            and (agent is None or a == agent)
+            and (among is None or (r, a) in among)
         )
 
     def read(
@@ -602,15 +610,17 @@ class SqlLog:
         *,
         run: str | None = None,
         agent: str | None = None,
+        streams: Collection[tuple[str, str]] | None = None,
         on_broken: Callable[[int, str], None] | None = None,
     ) -> Iterator[StoredEvent]:
         """Events with ``since < seq <= upto`` in seq order (upcast to the current schema
-        version), optionally of one run and/or agent; read in pages of ``READ_PAGE``.  A row
+        version), optionally of one run and/or agent and/or among the (run, agent) pairs
+        ``streams``; read in pages of ``READ_PAGE``.  A row
         that makes no event raises :class:`BrokenEvent`, unless ``on_broken`` (or the log's
         :attr:`on_broken`) is given: it gets (seq, why) and the row is skipped."""
         skip = on_broken or self.on_broken
         with self.read_tx() as conn:
-            wanted = self.select_streams(conn, run, agent)
+            wanted = self.select_streams(conn, run, agent, streams)
             last = self._max_seq(conn)
             names = self.stream_names(conn)
             labels = self.label_names(conn)

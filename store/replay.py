@@ -1,5 +1,5 @@
-"""Replay: fold a log (all of it, a prefix up to seq N, one run, one agent) into a fresh
-:class:`~sct_model.fold.Fold` with any history lengths and belief settings.
+"""Replay: fold a log (all of it, a prefix up to seq N, one run, one agent, a set of streams)
+into a fresh :class:`~sct_model.fold.Fold` with any history lengths and belief settings.
 
 The fast path reads the log as numpy columns (:mod:`sensorimotor.store.scan`) and folds each
 stretch of obs/action/reward events of one agent with ``Fold.apply_columns``; every other event
@@ -17,7 +17,7 @@ service from starting; ``strict=True`` raises :class:`LogError` naming it instea
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -107,6 +107,7 @@ def replay(
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
+    streams: Collection[tuple[str, str]] | None = None,
     verify: bool = False,
     use_snapshots: bool = True,
     save: bool = False,
@@ -117,7 +118,10 @@ def replay(
     overlap: bool = True,
 ) -> ReplayResult:
     """Fold the events of ``source`` (a log, a recorder, or a ``--db`` value) with
-    ``upto``/``run``/``agent`` as filters into ``Fold(histories, belief, verify)``.
+    ``upto``/``run``/``agent`` as filters into ``Fold(histories, belief, verify)``;
+    ``streams``, a collection of (run, agent) pairs, keeps only those streams (resolved to
+    stream ids once; one read of their rows folds them all).  A replay of ``streams`` uses
+    no snapshot and saves none: a snapshot's scope is one run / agent or all.
 
     ``use_snapshots``: start from the latest valid snapshot (never with ``verify``, which
     must see every decision); ``save``: store a snapshot of the result.  ``progress``: told
@@ -142,6 +146,7 @@ def replay(
                 upto=upto,
                 run=run,
                 agent=agent,
+                streams=streams,
                 verify=verify,
                 use_snapshots=use_snapshots,
                 save=save,
@@ -154,6 +159,10 @@ def replay(
     started = time.perf_counter()
     bar: ReplayProgress = progress or _NoProgress()
     if strict:  # a snapshot may cover events a replay skipped: look at every event
+        use_snapshots = False
+    if streams is not None:  # no snapshot scope names a set of streams
+        if save:
+            raise ValueError("replay: save=True takes no streams= (a snapshot has no such scope)")
         use_snapshots = False
     scope = scope_of(run, agent)
     result: ReplayResult | None = None
@@ -172,19 +181,21 @@ def replay(
             if overlap:
                 try:
                     result = _replay_stream(
-                        source, fold, since, upto, run, agent, bar, timeline_points
+                        source, fold, since, upto, run, agent, streams, bar, timeline_points
                     )
                 except NotPacked:  # fold it again, from its start, the ordinary way
                     since, fold = start()
             if result is None:
                 result = _replay_columns(
-                    source, fold, since, upto, run, agent, bar, timeline_points
+                    source, fold, since, upto, run, agent, streams, bar, timeline_points
                 )
         except (FoldError, BrokenEvent):
             result = None  # find the failing event (and its seq) the slow way
     if result is None:
         fold = Fold(histories, belief, verify)
-        result = _replay_events(source, fold, upto, run, agent, bar, timeline_points, strict)
+        result = _replay_events(
+            source, fold, upto, run, agent, streams, bar, timeline_points, strict
+        )
     result.seconds = time.perf_counter() - started
     if save and isinstance(source, SqlLog) and not verify and result.folded:
         save_snapshot(source, result.fold, result.last_seq, scope=scope)
@@ -250,6 +261,7 @@ def _replay_events(
     upto: int | None,
     run: str | None,
     agent: str | None,
+    streams: Collection[tuple[str, str]] | None,
     bar: ReplayProgress,
     timeline_points: int,
     strict: bool = False,
@@ -261,10 +273,20 @@ def _replay_events(
     skipped: list[tuple[int, str]] = []
     if isinstance(source, SqlLog) and not strict:  # a row raw SQL made: skipped alike
         events = source.read(
-            0, upto, run=run, agent=agent, on_broken=lambda seq, why: skipped.append((seq, why))
+            0,
+            upto,
+            run=run,
+            agent=agent,
+            streams=streams,
+            on_broken=lambda seq, why: skipped.append((seq, why)),
         )
+    elif isinstance(source, SqlLog):
+        events = source.read(0, upto, run=run, agent=agent, streams=streams)
     else:
         events = source.read(0, upto, run=run, agent=agent)
+        if streams is not None:
+            among = set(streams)
+            events = (e for e in events if (e.event.run, e.event.agent) in among)
     bar.start("folding", max(end, 0))
     folded = _fold_pieces(fold, events, bar, timeline, skipped, strict, sample_events=True)
     points = timeline.finish(folded)
@@ -278,6 +300,7 @@ def _replay_columns(
     upto: int | None,
     run: str | None,
     agent: str | None,
+    streams: Collection[tuple[str, str]] | None,
     bar: ReplayProgress,
     timeline_points: int,
 ) -> ReplayResult:
@@ -285,7 +308,9 @@ def _replay_columns(
     step rows in stretches cut by its decoded rows."""
     total = max(0, (log.last_seq() if upto is None else upto) - since)
     bar.start("reading", total)
-    scan = scan_log(log, since=since, upto=upto, run=run, agent=agent, progress=bar.advance)
+    scan = scan_log(
+        log, since=since, upto=upto, run=run, agent=agent, streams=streams, progress=bar.advance
+    )
     bar.start("folding", len(scan))
     timeline = _Timeline(fold, timeline_points, len(scan))
     done = _fold_pieces(fold, _scan_pieces(scan, timeline.every), bar, timeline)
@@ -321,13 +346,14 @@ def _replay_stream(
     upto: int | None,
     run: str | None,
     agent: str | None,
+    streams: Collection[tuple[str, str]] | None,
     bar: ReplayProgress,
     timeline_points: int,
 ) -> ReplayResult | None:
     """:func:`_replay_columns` for one stream, folding the rows read so far while a thread
     reads the next (None where that does not apply): the same cuts, so the same fold and
     timeline."""
-    scan = stream_scan(log, since=since, upto=upto, run=run, agent=agent)
+    scan = stream_scan(log, since=since, upto=upto, run=run, agent=agent, streams=streams)
     if scan is None:
         return None
     try:

@@ -22,7 +22,7 @@ import os
 import sqlite3
 import threading
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -135,26 +135,28 @@ def scan_log(
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
+    streams: Collection[tuple[str, str]] | None = None,
     progress: Progress | None = None,
     allow_packed: bool = True,
     parallel: bool = True,
 ) -> Scan:
-    """Read the rows of ``log`` with ``since < seq <= upto`` (optionally of one run / agent),
-    all in one read transaction.  ``parallel``: a SQLite file is read by two connections at
-    once, each half of the windows (on a machine with more than one CPU)."""
+    """Read the rows of ``log`` with ``since < seq <= upto`` (optionally of one run / agent,
+    of the (run, agent) pairs ``streams``), all in one read transaction.  ``parallel``: a
+    SQLite file is read by two connections at once, each half of the windows (on a machine
+    with more than one CPU)."""
     helper = _second_connection(log) if parallel else None
     with log.read_tx() as conn:
         cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
         try:
             last = _scalar(cur, "SELECT max(seq) FROM sct_events")
             last = last if upto is None else max(min(upto, last), since)
-            streams = log.stream_names(conn)
+            names = log.stream_names(conn)
             labels = log.label_names(conn)
-            wanted = log.select_streams(conn, run, agent)
+            wanted = log.select_streams(conn, run, agent, streams)
             stream_filter = ""
             if wanted is not None:
                 stream_filter = " AND stream IN (" + (",".join(map(str, wanted)) or "NULL") + ")"
-            layout = _Layout.for_log(max(streams, default=0), max(labels, default=0))
+            layout = _Layout.for_log(max(names, default=0), max(labels, default=0))
             read = _READERS[log.dialect]
             columns = None
             if allow_packed and layout is not None:
@@ -174,7 +176,7 @@ def scan_log(
                 known = ", ".join(map(str, versions))
                 condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v NOT IN ({known}))"
             where = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter} AND {condition}"
-            events = _read_decoded(cur, where, streams, labels)
+            events = _read_decoded(cur, where, names, labels)
         finally:
             cur.close()
     if len(events) != int(decoded.sum()):  # pragma: no cover - one snapshot, cannot differ
@@ -187,7 +189,7 @@ def scan_log(
         label=label.astype(np.int32),
         decoded=decoded,
         events=events,
-        streams=streams,
+        streams=names,
         labels=labels,
         since=since,
         last_seq=last,
@@ -497,10 +499,12 @@ def stream_scan(
     upto: int | None = None,
     run: str | None = None,
     agent: str | None = None,
+    streams: Collection[tuple[str, str]] | None = None,
 ) -> StreamScan | None:
     """A :class:`StreamScan` of the rows ``since < seq <= upto`` where there is exactly one
-    stream in them to fold (one in the log, or one that ``run``/``agent`` selects) and the
-    log is a SQLite file or PostgreSQL; None otherwise (read it with :func:`scan_log`)."""
+    stream in them to fold (one in the log, or one that ``run``/``agent``/``streams``
+    selects) and the log is a SQLite file or PostgreSQL; None otherwise (read it with
+    :func:`scan_log`)."""
     if log.dialect == "sqlite" and sqlite_path(log.engine.url) is None:
         return None  # in memory: one connection, not to be shared with a thread
     if log.dialect not in _READERS or (os.cpu_count() or 1) < 2:
@@ -508,11 +512,11 @@ def stream_scan(
     with log.read_tx() as conn:
         cur = conn.connection.driver_connection.cursor()  # type: ignore[union-attr]
         try:
-            streams = log.stream_names(conn)
+            names = log.stream_names(conn)
             labels = log.label_names(conn)
-            wanted = log.select_streams(conn, run, agent)
-            selected = sorted(streams) if wanted is None else wanted
-            layout = _Layout.for_log(max(streams, default=0), max(labels, default=0))
+            wanted = log.select_streams(conn, run, agent, streams)
+            selected = sorted(names) if wanted is None else wanted
+            layout = _Layout.for_log(max(names, default=0), max(labels, default=0))
             if len(selected) != 1 or layout is None:
                 return None
             last = _scalar(cur, "SELECT max(seq) FROM sct_events")
@@ -520,14 +524,14 @@ def stream_scan(
             stream_filter = "" if wanted is None else f" AND stream = {selected[0]}"
             span = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter}"
             condition = f"kind >= {STEP_KINDS_MAX + 1}"
-            events = _read_decoded(cur, f"{span} AND {condition}", streams, labels)
+            events = _read_decoded(cur, f"{span} AND {condition}", names, labels)
         finally:
             cur.close()
     scan = StreamScan(
         log,
         since=since,
         last=last,
-        stream=streams[selected[0]],
+        stream=names[selected[0]],
         stream_filter=stream_filter,
         layout=layout,
         events=events,

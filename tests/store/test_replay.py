@@ -370,3 +370,52 @@ def test_a_snapshot_encodes_the_fold_and_refuses_what_is_not_one() -> None:
     assert back.summary() == fold.summary()
     with pytest.raises(ValueError, match="not an sct snapshot"):
         decode_snapshot(b"garbage")
+
+
+def five_streams() -> list[Event]:
+    """Five streams, interleaved: two runs of one agent, three of others, one shape apart."""
+    parts = [
+        list(walk_events(500, run=f"run{i}", agent=f"ag{i % 3}", episode=90 + 20 * i, seed=i))
+        for i in range(5)
+    ]
+    mixed: list[Event] = []
+    for i in range(max(map(len, parts))):
+        mixed.extend(x[i] for x in parts if i < len(x))
+    return mixed
+
+
+def restricted(fold: Fold, keys: list[tuple[str, str]]) -> Fold:
+    """``fold`` with only the agents ``keys``, in ``fold``'s order."""
+    out = Fold(None, fold.belief)
+    for key, state in fold.agents.items():
+        if key in keys:
+            out.attach(state)
+    return out
+
+
+def test_a_set_of_streams_equals_a_full_replay_restricted_to_them(sql_db: str) -> None:
+    with SqlLog.open(sql_db) as log:
+        log.append(five_streams())
+        full = replay(log, use_snapshots=False).fold
+        assert len(full.agents) == 5
+        memory = InMemoryRecorder()
+        memory.append([s.event for s in log.read()])
+        for keys in (
+            [("run3", "ag0"), ("run1", "ag1")],  # not in the log's order
+            [("run4", "ag1")],  # one stream: read while it is folded, where that applies
+            [("run0", "ag0"), ("run2", "ag2"), ("nope", "ag0")],  # a stream not in the log
+        ):
+            wanted = restricted(full, keys)
+            rows = sum((s.event.run, s.event.agent) in keys for s in log.read())
+            for kw in ({}, {"overlap": False}, {"vectorized": False}):
+                got = replay(log, streams=keys, **kw)
+                assert list(got.fold.agents) == list(wanted.agents), (keys, kw)
+                assert got.folded == rows  # only those streams' rows were read
+                same_model(got.fold, wanted)
+            same_model(replay(memory, streams=keys).fold, wanted)
+        # with run / agent: the streams among both; none: an empty fold
+        both = replay(log, streams=[("run0", "ag0"), ("run2", "ag2")], agent="ag0")
+        same_model(both.fold, restricted(full, [("run0", "ag0")]))
+        assert replay(log, streams=[]).fold.agents == {}
+        with pytest.raises(ValueError, match="streams"):
+            replay(log, streams=[("run0", "ag0")], save=True)
