@@ -2,13 +2,16 @@
 
 A run goes on where it is its agent's latest run and has no ``end``; every other run is in
 the log only (services/gone.py), folded on demand by a query that needs it.  The log's
-streams, in the order they started, name each agent's latest run; each is replayed on its own
-and kept where it has not ended: a restart after 20,000 ended runs of four agents takes
-0.5 CPU s (tests/services/test_lazy_start.py), where folding them all took 13.5.
+streams, in the order they started, name each agent's latest run; those runs are replayed in
+one pass (``replay(streams=...)``: one look at the stream names, one read of their rows) and
+kept where they have not ended, whatever the number of agents: a restart after 20,000 ended
+runs of 50 agents takes 0.23 CPU s, where folding them all takes 10.3
+(bench/bench_lazy_start.py, docs/performance.md).  A latest run with a snapshot of its own
+(an agent parked while it went on, services/parking.py) is replayed on its own, from that
+snapshot.
 
-Where the log has many agents (more than :data:`LAZY_MAX`), or with ``strict`` (which must
-look at every event), the whole log is folded as before and the service lets go of the runs
-that do not go on.
+With ``strict`` (which must look at every event) the whole log is folded as before and the
+service lets go of the runs that do not go on.
 """
 
 from __future__ import annotations
@@ -22,12 +25,9 @@ from sct_model.fold import Fold
 from sensorimotor.services.gone import UNKNOWN
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import DEFAULT_BELIEF, ReplayResult, replay
+from sensorimotor.store.snapshots import list_snapshots, scope_of
 
 log = logging.getLogger("sct.service")
-
-LAZY_MAX = 8
-"""Agents a lazy start replays the latest run of, one by one, at most (more: one replay of
-the whole log; each replay of one run costs a look at every stream's name)."""
 
 
 @dataclass
@@ -51,18 +51,23 @@ def start(sql_log: SqlLog, *, belief: BeliefConfig = DEFAULT_BELIEF, strict: boo
     streams = [name for _sid, name in sorted(sql_log.stream_names().items())]
     for run, agent in streams:  # in the order they started: the latest of each agent wins
         latest[agent] = (run, agent)
-    if len(latest) > LAZY_MAX:
-        return Start(replay(sql_log, belief=belief, progress=False))
+    scopes = {info.scope for info in list_snapshots(sql_log)}
+    parked = [key for key in latest.values() if scope_of(*key) in scopes]
+    rest = [key for key in latest.values() if scope_of(*key) not in scopes]
+    parts = [
+        replay(sql_log, upto=last_seq, run=r, agent=a, belief=belief, progress=False)
+        for r, a in parked
+    ]
+    if rest:
+        parts.append(replay(sql_log, upto=last_seq, streams=rest, belief=belief, progress=False))
+    states = {key: st for one in parts for key, st in one.fold.agents.items()}
     fold = Fold(None, belief)
-    skipped: list[tuple[int, str]] = []
-    folded = 0
-    for run, agent in latest.values():
-        one = replay(sql_log, upto=last_seq, run=run, agent=agent, belief=belief, progress=False)
-        skipped += one.skipped
-        folded += one.folded
-        st = one.fold.agents.get((run, agent))
+    for key in latest.values():  # agent by agent, in the order they started
+        st = states.get(key)
         if st is not None and not st.ended:
             fold.attach(st)
+    skipped = sorted(seq_why for one in parts for seq_why in one.skipped)
+    folded = sum(one.folded for one in parts)
     # (the others: a replaced run counts as ended here, so a stray end of it is a duplicate)
     gone = [(r, a, UNKNOWN, True) for r, a in streams if (r, a) not in fold.agents]
     seconds = time.perf_counter() - began

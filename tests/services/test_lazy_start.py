@@ -12,6 +12,7 @@ from sct_model.events import EndEvent, Event, ObsEvent, RunEvent
 from sensorimotor.services import protocol
 from sensorimotor.services.agent import AgentHost
 from sensorimotor.services.limits import DEFAULT_LIMITS
+from sensorimotor.services.parking import LogParking
 from sensorimotor.services.service import SMCService
 from sensorimotor.services.start import start
 from sensorimotor.store.log import SqlLog
@@ -24,9 +25,10 @@ UNLIMITED = replace(DEFAULT_LIMITS, runs_per_key_s=0.0, runs_per_peer_s=0.0)
 UP_IN_S = 3.0
 
 
-def runs_of(n: int) -> list[Event]:
-    """``n`` short runs of four agents, each stepped once and ended, but the last one of
-    agent a0 (it goes on) and one of a1 replaced by a later run; as a service decides them."""
+def runs_of(n: int, agents: int = 4, going: int = 1, steps: int = 1) -> list[Event]:
+    """``n`` short runs of ``agents`` agents in turn, each stepped ``steps`` times and
+    ended, but the last one of each of the first ``going`` agents (a0, ...: it goes on) and
+    one of a1 replaced by a later run; as a service decides them."""
     host = AgentHost(limits=UNLIMITED, forgets=True)
     events: list[Event] = []
 
@@ -36,10 +38,12 @@ def runs_of(n: int) -> list[Event]:
         events.extend(out.events)
 
     for i in range(n):
-        agent, run = f"a{i % 4}", f"r{i:06d}"
+        agent, run = f"a{i % agents}", f"r{i:06d}"
         take(RunEvent(run=run, agent=agent, world="w", n_actions=3, n_sensors=2, **SHAPE, seed=i))
-        take(ObsEvent(run=run, agent=agent, t=0, s=i % 2))
-        if i != n - 4 and i != 1:  # r000001 (a1) is replaced, never ended
+        for t in range(steps):
+            take(ObsEvent(run=run, agent=agent, t=t, s=(i + t * t) % 2))
+        last = i >= n - agents
+        if not (last and i % agents < going) and i != 1:  # r000001 (a1): replaced, never ended
             take(EndEvent(run=run, agent=agent))
     return events
 
@@ -78,3 +82,30 @@ def test_a_restart_after_20000_runs_is_up_in_seconds(tmp_path: Path) -> None:
         lazy = start(log).result.fold
         key = (going, "a0")
         assert lazy.summary_of(*key) == full.summary_of(*key)
+
+
+def test_a_restart_of_many_agents_folds_their_running_runs_in_one_pass(tmp_path: Path) -> None:
+    """50 agents, 40 runs each, the last run of ten of them going on: up in seconds (where
+    one replay per agent, or of the whole log, was not), with those runs as a full replay
+    folds them; one of them parked (a snapshot of its own) comes back from it alike."""
+    agents, going = 50, 10
+    with SqlLog.open(str(tmp_path / "log.db")) as log:
+        events = runs_of(agents * 40, agents, going=going, steps=3)
+        for i in range(0, len(events), 8192):
+            log.append(events[i : i + 8192])
+        cpu = time.process_time()
+        begun = start(log)
+        up = time.process_time() - cpu
+        assert begun.lazy and up < UP_IN_S, f"up in {up:.2f} CPU s"
+        full = replay(log, progress=False).fold
+        live = [key for key, st in full.agents.items() if not st.ended and key[0] != "r000001"]
+        assert len(live) == going and list(begun.result.fold.agents) == live
+        assert len(begun.gone) == agents * 40 - going
+        for key in live:
+            assert begun.result.fold.summary_of(*key) == full.summary_of(*key)
+        parked = live[3]
+        LogParking(log).park(full, full.agents[parked], log.last_seq())
+        again = start(log).result.fold
+        assert list(again.agents) == live
+        for key in live:
+            assert again.summary_of(*key) == full.summary_of(*key)
