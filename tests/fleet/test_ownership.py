@@ -4,6 +4,7 @@ when the owner goes; on SQLite a second service on one file is refused."""
 from __future__ import annotations
 
 import subprocess
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -72,22 +73,36 @@ def test_one_owner_answers_and_another_takes_over(pg_url: str) -> None:
                 # a non-owner does not answer a state query of the agent
                 assert not b.answers("r1")
                 assert all(s["service"] == "a" for s in _states(session, "r1"))
-                # mid-run, r3's owner goes (its connection ends: PostgreSQL lets the lock go)
+                # mid-run, r3's owner goes: it stops answering at once, and its connection
+                # ends (PostgreSQL lets the lock go) only once the robot has retried the step
+                # it did not answer, as a dying process's connection ends a moment later.
+                # (Closing it at once left the retry to timing: a survivor that heard the
+                # next observation after the lock was free answered it in time.)
                 logs = {"a": log_a, "b": log_b}
                 gone: list[str] = []
+                ends: list[threading.Thread] = []
+
+                def connection_ends(victim: str, link: AgentLink) -> None:
+                    try:  # while the gone owner holds r3's lock nobody answers r3
+                        wait_until(lambda: link.resent >= 1, "the robot retried a step")
+                    finally:
+                        logs[victim].close()
 
                 def owner_goes(t: int, _info: object) -> None:
                     if t == 40:
                         victim = owners(reader, ["r3"])["r3"]
                         assert victim in logs
                         (a if victim == "a" else b).stop()
-                        logs[victim].close()
                         gone.append(victim)
+                        ends.append(threading.Thread(target=connection_ends, args=(victim, link)))
+                        ends[-1].start()
 
                 with AgentLink(session, "r3", timeout=0.3, spin_s=0) as link:
                     report = run_world(
                         ToyWorld(), link, steps=90, seed=5, run="own", on_step=owner_goes
                     )
+                for end in ends:
+                    end.join(CEILING_S)
                 assert report.steps == 90 and report.ended and gone
                 assert report.retries >= 1  # the step the owner did not answer, retried
                 survivor = b if gone[0] == "a" else a
