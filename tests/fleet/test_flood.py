@@ -21,7 +21,6 @@ import random
 import subprocess
 import sys
 import threading
-import time
 import uuid
 from dataclasses import replace
 from pathlib import Path
@@ -40,6 +39,7 @@ from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
 
 KEYS = 20_000
 BOUND = 40
@@ -116,12 +116,16 @@ def test_a_flood_of_garbage_keys_leaves_the_shard_up_and_its_locks_at_its_bound(
             before = svc.stats.received
             for i in range(KEYS):
                 session.put(*garbage(i, rng))
-            deadline = time.monotonic() + 120
-            while svc.stats.received < before + KEYS and time.monotonic() < deadline:
-                time.sleep(0.05)
-            assert svc.wait_idle(60)
+            # drained (a signal with the one ceiling, not a deadline passed in silence;
+            # the robot's messages count too, and wait_idle covers what is left)
+            wait_until(
+                lambda: svc.stats.received >= before + KEYS,
+                lambda: f"the shard handled the flood ({svc.stats.received - before} handled)",
+            )
+            assert svc.wait_idle(CEILING_S)
             assert svc.failed is None
-            assert held_locks(reader, sid) == BOUND  # the robot and 39 flood runs
+            locks = held_locks(reader, sid)  # the robot and 39 flood runs
+            assert locks == BOUND, f"{locks} locks; the shard holds {len(svc.host.held)} agents"
             stepping.join(120)
             assert reports and reports[0].steps == 400 and reports[0].ended
             rejected = svc.state()["rejected"]
