@@ -48,6 +48,7 @@ from sct_model.events import (
 from sct_model.model import LabelCodes, SMCModel, Steps
 from sct_model.rng import DecisionRNG
 from sct_model.selection import Decision, Strategy, strategy
+from sct_model.trajectory import Trajectory
 
 MODEL_VERSION = 1
 """Bumped whenever a change makes old snapshots describe a different model."""
@@ -622,6 +623,49 @@ class Fold:
         st.model.fold_episodes([s for s in stretches if s is not None])
         self.events += n - self._duplicates
         self._duplicates = 0
+
+    def apply_columns_traced(
+        self, run: str, agent: str, cols: StepColumns, smcs: Sequence[int] | None = None
+    ) -> Trajectory | None:
+        """:meth:`apply_columns`, and the belief and distinct SMCs after each observation of
+        ``cols`` (:meth:`SMCModel.fold_traced`: the trajectory's points are the observations,
+        in order), equal to what ``apply`` of each event would give after it.  ``smcs``:
+        ``n_smcs(h)`` of every h now, where the caller keeps them.
+
+        None, and nothing applied, where the stretch would not fold exactly as its events do
+        one by one (not regular, verifying decisions, an obs(0) that may repeat its episode's
+        opening) or the model keeps no trajectory (:attr:`SMCModel.traceable`)."""
+        st = self.state(run, agent)
+        if (
+            self.verify
+            or not st.model.traceable
+            or not self._columns_regular(st, cols)
+            or self._may_repeat_opening(st, cols)
+        ):
+            return None
+        kind, t = cols.kind, cols.t
+        n = len(cols)
+        obs_pos = np.flatnonzero(kind == Kind.OBS)
+        bounds = [0, *obs_pos[t[obs_pos] == 0].tolist(), n]
+        stretches = [
+            self._segment(st, cols, lo, hi) for lo, hi in itertools.pairwise(bounds) if hi > lo
+        ]
+        trajectory = st.model.fold_traced([s for s in stretches if s is not None], smcs)
+        self.events += n - self._duplicates
+        self._duplicates = 0
+        return trajectory
+
+    @staticmethod
+    def _may_repeat_opening(st: AgentState, cols: StepColumns) -> bool:
+        """Whether an obs(0) of ``cols`` follows its episode's obs(0) with no action between
+        (a retry, which ``apply`` may take as a duplicate)."""
+        steps = (cols.kind == Kind.OBS) | (cols.kind == Kind.ACTION)
+        opening = (cols.kind[steps] == Kind.OBS) & (cols.t[steps] == 0)
+        if not opening.any():
+            return False
+        if opening[0] and st.t == 0 and not st.decided:
+            return True
+        return bool((opening[1:] & opening[:-1]).any())
 
     def _columns_regular(self, st: AgentState, cols: StepColumns) -> bool:
         """True if obs and actions alternate as a well-formed log has them."""

@@ -9,6 +9,7 @@ Counts persist across ``reset``; the belief starts afresh with each episode.
 
 from __future__ import annotations
 
+import math
 from array import array
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -23,6 +24,14 @@ from sct_model.counts import SMCCounts
 from sct_model.hashed import HashedContexts
 from sct_model.rows import LOW, SHIFT
 from sct_model.selection import ContextStats, Decision, DecisionSchema, Strategy
+from sct_model.trajectory import (
+    RowEvidence,
+    Trajectory,
+    log_evidence,
+    new_keys,
+    point_values,
+    window_belief,
+)
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -421,6 +430,184 @@ class SMCModel:
         if s0 is not None:
             self.reset(s0)
         self._extend_checked(a_arr, s_arr, r_arr, p_arr, labels)
+
+    @property
+    def traceable(self) -> bool:
+        """Whether :meth:`fold_traced` can give this model's trajectory: a window belief
+        without the mixture, no hashed history length."""
+        cfg = self.belief_config
+        return (
+            self.belief is not None
+            and cfg is not None
+            and cfg.method == "window"
+            and not cfg.mixture
+            and not self._any_hashed
+        )
+
+    def fold_traced(
+        self, segments: Sequence[Steps], smcs: Sequence[int] | None = None
+    ) -> Trajectory:
+        """:meth:`fold_episodes` of ``segments``, and the belief and distinct SMCs after each
+        point (each segment's s0, then each step), equal to what ``belief_values(h)`` and
+        ``n_smcs(h)`` give after the same ``reset``/``step`` calls (:mod:`sct_model.trajectory`).
+        ``smcs``: ``n_smcs(h)`` of every h now, where the caller keeps them.  Needs
+        :attr:`traceable`."""
+        if not self.traceable:
+            raise ValueError("a trajectory needs a window belief, no mixture, no hashed lengths")
+        assert self.belief is not None and self.belief_config is not None
+        checked = [self._check_steps(k, seg) for k, seg in enumerate(segments)]
+        belief, histories = self.belief, self.histories
+        before = [self.n_smcs(h) for h in histories] if smcs is None else list(smcs)
+        continues = bool(checked) and checked[0][0] is None
+        prefix: list[list[list[float]]] = []  # [row][object] the window's evidence now
+        steps_now = [0] * len(histories)
+        tail = (np.empty(0, np.int64), np.empty(0, np.int64), 0)
+        if continues:
+            self._require_episode()
+            self._settle_belief()
+            prefix = [[list(recent[i]) for recent in belief._recent] for i in range(len(histories))]
+            steps_now = list(belief.steps[: len(histories)])
+            tail = (self._episode_tail(), self._action_tail(), len(self._actions))
+        known_before = len(self.object_counts)
+        self.fold_episodes(segments)
+        objects = self.object_labels
+        ids = self._object_ids
+        # the points, the steps and their object codes, over all segments in order
+        codes_parts: list[IntArray] = []
+        point_at: list[int] = []  # per point, the number of steps before it
+        point_segment: list[int] = []
+        first_steps: list[int] = []  # per segment, its first step
+        g = 0
+        for e, (s0, a_arr, _s, _r, _p, labels) in enumerate(checked):
+            if isinstance(labels, LabelCodes):
+                mapping = np.array([*(ids.get(x, -1) for x in labels.labels), -1], dtype=np.int64)
+                codes_parts.append(mapping[np.asarray(labels.codes, dtype=np.int64)])
+            else:
+                codes_parts.append(
+                    np.array([-1 if x is None else ids[x] for x in labels], dtype=np.int64)
+                )
+            first_steps.append(g)
+            n = len(a_arr)
+            point_at.extend(range(g if s0 is not None else g + 1, g + n + 1))
+            point_segment.extend([e] * (n + (s0 is not None)))
+            g += n
+        codes = np.concatenate(codes_parts) if codes_parts else np.empty(0, np.int64)
+        at = np.asarray(point_at, dtype=np.int64)
+        points = (at, np.asarray(point_segment, dtype=np.int64))
+        starts = np.asarray(first_steps, dtype=np.int64)
+        # objects known after k steps: those before, and each met in order of its first step
+        known_after = np.maximum(
+            np.concatenate(([0], np.maximum.accumulate(codes + 1))), known_before
+        )
+        known = known_after[at]
+        cfg = self.belief_config
+        rows: list[FloatArray] = []
+        counts: list[IntArray] = []
+        for i in range(len(histories)):
+            keys, steps = self._trace_keys(i, checked, starts, tail)
+            fresh = new_keys(keys, self.counts.smc.get_many(keys)[:, 0] - _occurrences(keys))
+            per_step = np.zeros(g, dtype=np.int64)
+            per_step[steps] = fresh
+            counts.append(point_values(per_step, at, before[i]))
+            on = known_after[steps + 1] > 0  # the belief integrates where an object is known
+            keys, steps = keys[on], steps[on]
+            lik = self._trace_likelihoods(keys, codes[steps], len(objects))
+            evidence = self._trace_evidence(
+                log_evidence(lik, cfg.epsilon),
+                steps,
+                points,
+                starts,
+                prefix[i] if continues else [],
+                steps_now[i],
+                math.log(cfg.epsilon),
+            )
+            rows.append(window_belief(evidence, known, cfg.window))
+        smcs_out = np.stack(counts, axis=1) if counts else np.zeros((len(at), 0), np.int64)
+        return Trajectory(objects, known, tuple(rows), smcs_out)
+
+    def _trace_keys(
+        self,
+        i: int,
+        checked: Sequence[tuple[int | None, IntArray, IntArray, IntArray, IntArray, Objects]],
+        starts: IntArray,
+        tail: tuple[IntArray, IntArray, int],
+    ) -> tuple[IntArray, IntArray]:
+        """The SMC keys of ``histories[i]`` of the steps of all segments that have its
+        context, and the index of each step (counted over all segments)."""
+        keys_parts: list[IntArray] = []
+        step_parts: list[IntArray] = []
+        h = self.histories[i]
+        for k, (s0, a_arr, s_arr, _r, _p, _labels) in enumerate(checked):
+            if s0 is None:
+                sens, acts, t0 = tail
+            else:
+                sens, acts, t0 = np.array([s0], dtype=np.int64), np.empty(0, np.int64), 0
+            start = max(0, len(acts) - h)
+            keys = self.keys.smc_keys(
+                i,
+                np.concatenate((sens, s_arr))[start:],
+                np.concatenate((acts, a_arr))[start:],
+            )
+            first = max(t0, h) - t0
+            keys_parts.append(keys)
+            step_parts.append(int(starts[k]) + first + np.arange(len(keys), dtype=np.int64))
+        if not keys_parts:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        return np.concatenate(keys_parts), np.concatenate(step_parts)
+
+    def _trace_likelihoods(self, keys: IntArray, codes: IntArray, n_objects: int) -> FloatArray:
+        """p_o^h of each step (shape (steps, objects)), from the counts before it: the counts
+        now less those of the step and the later ones of the batch."""
+        S = self.n_sensors
+        pairs = keys // S
+        order_k = np.argsort(keys, kind="stable")
+        order_p = np.argsort(pairs, kind="stable")
+        lik = np.zeros((len(keys), n_objects), dtype=np.float64)
+        for o, tab in enumerate(self.object_counts.values()):
+            is_o = (codes == o).astype(np.int64)
+            if not len(keys):
+                break
+            n_key = tab.smc.get_many(keys)[:, 0] - _from_here(keys, is_o, order_k)
+            n_pair = tab.pair_n_many(pairs) - _from_here(pairs, is_o, order_p)
+            np.divide(n_key, n_pair, out=lik[:, o], where=n_pair > 0)
+        return lik
+
+    def _trace_evidence(
+        self,
+        values: FloatArray,
+        steps: IntArray,
+        points: tuple[IntArray, IntArray],
+        starts: IntArray,
+        prefix: list[list[float]],
+        steps_now: int,
+        floor: float,
+    ) -> RowEvidence:
+        """:class:`RowEvidence` of one row: the window now (an object met since counts the
+        floor), then the evidence of the integrated ``steps`` (indices over the batch);
+        ``points``: per point, the steps before it and its segment."""
+        at, point_segment = points
+        d = len(prefix[0]) if prefix else 0
+        head = np.full((d, values.shape[1]), floor, dtype=np.float64)
+        for o, recent in enumerate(prefix):
+            head[:, o] = recent
+        segment = np.searchsorted(starts, steps, side="right") - 1
+        n = len(steps)
+        if n:
+            first = np.concatenate(([True], segment[1:] != segment[:-1]))
+            begin = np.maximum.accumulate(np.where(first, np.arange(n), 0)) + d
+            if d:
+                begin[segment == 0] = 0  # the first segment continues the prefix's episode
+        else:
+            begin = np.empty(0, np.int64)
+        done = np.searchsorted(steps, at, side="left")  # integrated steps before each point
+        in_segment = done - np.searchsorted(steps, starts[point_segment], side="left")
+        episode = in_segment + np.where(point_segment == 0, steps_now, 0)
+        return RowEvidence(
+            values=np.concatenate((head, values)),
+            episode_start=np.concatenate((np.zeros(d, np.int64), begin)),
+            integrated=done + d,
+            steps=episode,
+        )
 
     def _check_steps(
         self, k: int, seg: Steps
@@ -1050,6 +1237,15 @@ class SMCModel:
         if model._sensors:
             model._update_contexts()
         return model
+
+
+def _occurrences(keys: IntArray) -> IntArray:
+    """Per position, how often its key occurs in ``keys``."""
+    if not len(keys):
+        return np.zeros(0, dtype=np.int64)
+    _, inverse, n = np.unique(keys, return_inverse=True, return_counts=True)
+    out: IntArray = n[inverse.reshape(-1)]
+    return out
 
 
 def _from_here(keys: IntArray, flags: IntArray, order: IntArray) -> IntArray:

@@ -86,8 +86,9 @@ class RowLines:
     """JSON Lines lines straight from stored rows (``seq, stream, kind, v, t, x, label,
     payload, ep, at``), the bytes :func:`encode_event` writes for the event each row makes.
 
-    An obs, action or reward row without a payload is written from its columns.  The first
-    row of each shape (kind, version, stream, label) is also made an event, which checks
+    An obs, action or reward row without a payload, and an obs row whose payload (its raw
+    values or mask) an earlier row had, is written from its columns.  The first row of each
+    shape (kind, version, stream, label, an obs's payload) is also made an event, which checks
     its run, agent and label and that the bytes from the columns are the event's own (where
     they are not, every row of that shape is made an event); a later row of the shape is
     written from its columns where its numbers are ones the event takes (t >= 0, s and a >=
@@ -95,7 +96,7 @@ class RowLines:
     no event can be made of raises as :func:`~sensorimotor.store.logslice.read_slice` does."""
 
     def __init__(self) -> None:
-        self._shapes: dict[tuple[int, int, int, int], Callable[..., bytes] | None] = {}
+        self._shapes: dict[tuple[int, int, int, int, str | None], Callable[..., bytes] | None] = {}
 
     def lines(
         self,
@@ -108,10 +109,13 @@ class RowLines:
         for row in rows:
             seq, sid, kind, v, t, x, lid, payload, ep, at = row
             write = None
-            if payload is None and t >= 0:
-                shape = (kind, v, sid, lid or 0)
+            if (payload is None or kind == _OBS) and t >= 0:
+                shape = (kind, v, sid, lid or 0, payload)
                 write = shapes.get(shape, _UNSEEN)
                 if write is _UNSEEN:
+                    if payload is not None and len(shapes) >= MOST_SHAPES:
+                        out.append(_event_line(row, streams, labels))
+                        continue
                     write = shapes[shape] = self._learn(row, streams, labels)
                     out.append(_event_line(row, streams, labels))
                     continue
@@ -141,7 +145,12 @@ class RowLines:
         head += ',"agent":' + _ENCODER.encode(agent).decode() + f',"v":{SCHEMA_VERSION},"t":'
         write: Callable[..., bytes]
         if kind == _OBS:
-            tail = "}" if label is None else ',"object":' + _ENCODER.encode(label).decode() + "}"
+            # what follows s: the object, and the raw values and mask of the payload, as the
+            # event writes them (the same for every row of the shape)
+            start = f'{{"seq":{seq},"at_ms":{at},{head}{t},"s":{x}'.encode()
+            if not want.startswith(start):
+                return None
+            tail = want[len(start) :].decode()
 
             def write(seq: int, at: int, t: int, x: int, _ep: int) -> bytes:
                 return f'{{"seq":{seq},"at_ms":{at},{head}{t},"s":{x}{tail}'.encode()
@@ -170,6 +179,9 @@ class RowLines:
 
 
 _UNSEEN: Any = object()
+MOST_SHAPES = 4096
+"""Shapes learnt at most: observations with payloads (raw values, a mask) each make a shape
+of their own, and those with raw values seldom repeat."""
 _OBS, _ACTION, _REWARD = int(Kind.OBS), int(Kind.ACTION), int(Kind.REWARD)
 EVENT_KIND_NAMES = {int(kind): kind.label for kind in Kind}
 

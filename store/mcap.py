@@ -30,20 +30,30 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
 
-from sct_model.events import EVENT_TYPES, Event, ObsEvent
+from sct_model.events import EVENT_TYPES, Event, Kind, ObsEvent
 from sct_model.fold import Fold, FoldError
 from sct_model.model import SMCModel
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.eventjson import EVENT_KIND_NAMES, RowLines, encode_event
 from sensorimotor.store.logslice import LogSlice, Page, TimedEvent
+from sensorimotor.store.mcapfold import DerivedFold, PageDerived, Refused
+from sensorimotor.store.mcaptopics import (
+    DERIVED_NAME,
+    DERIVED_SCHEMA,
+    DerivedMessages,
+    belief_topic,
+    smcs_topic,
+    topic_part,
+)
 from sensorimotor.store.mcapwriter import ChunkWriter
-from sensorimotor.store.recorder import stored_from_row
 
 __all__ = [
     "DERIVED_NAME",
@@ -62,29 +72,6 @@ __all__ = [
 
 PROFILE = "sct"
 LIBRARY = "sensorimotor (sct) mcap export"
-
-_ENCODER = msgspec.json.Encoder()
-DERIVED_NAME = "sct.derived"
-"""The schema name of the derived channels."""
-DERIVED_SCHEMA: dict[str, Any] = {
-    "title": "sct derived value",
-    "description": "A value the fold of the log computes after an observation.",
-    "type": "object",
-    "properties": {
-        "run": {"type": "string"},
-        "t": {"type": "integer", "description": "t of the observation s(t)"},
-        "seq": {"type": "integer", "description": "seq of the observation in the log"},
-        "object": {"type": "string", "description": "the object (belief channels only)"},
-        "value": {"type": "number"},
-    },
-    "required": ["run", "t", "seq", "value"],
-}
-
-
-def topic_part(name: str) -> str:
-    """``name`` as one part of a topic: spaces and slashes become ``_`` ("small can" is
-    ``small_can``), so that Foxglove's message paths need no quoting."""
-    return "".join("_" if c.isspace() or c == "/" else c for c in name)
 
 
 def event_topic(kind: str) -> str:
@@ -156,43 +143,6 @@ class _Channels:
         report.channels = {t: n for t, n in zip(self.topics, self.counts, strict=True) if n}
 
 
-class DerivedMessages:
-    """The derived messages of one agent after an observation (module docstring): channel
-    names, schema and JSON bytes, shared by the export and the live Foxglove server."""
-
-    def __init__(self, run: str, agent: str) -> None:
-        self.run = run
-        self.agent = agent
-        self._head = '{"run":' + _ENCODER.encode(run).decode()
-        self._agent_part = topic_part(agent)
-        self._labels: dict[str, str] = {}
-
-    def belief_topic(self, h: int, label: str) -> str:
-        return belief_topic(self.agent, h, label)
-
-    def smcs_topic(self, h: int) -> str:
-        return smcs_topic(self.agent, h)
-
-    def belief(self, t: int, seq: int, label: str, value: float) -> bytes:
-        lab = self._labels.get(label)
-        if lab is None:
-            lab = self._labels[label] = _ENCODER.encode(label).decode()
-        return f'{self._head},"t":{t},"seq":{seq},"object":{lab},"value":{value!r}}}'.encode()
-
-    def smcs(self, t: int, seq: int, value: int) -> bytes:
-        return f'{self._head},"t":{t},"seq":{seq},"value":{value}}}'.encode()
-
-
-def belief_topic(agent: str, h: int, label: str) -> str:
-    """The channel of the belief in object ``label`` at history length ``h``."""
-    return f"/sct/{topic_part(agent)}/belief/h{h}/{topic_part(label)}"
-
-
-def smcs_topic(agent: str, h: int) -> str:
-    """The channel of the number of SMCs at history length ``h``."""
-    return f"/sct/{topic_part(agent)}/smcs/h{h}"
-
-
 def write_mcap(
     events: Iterable[TimedEvent],
     out: BinaryIO,
@@ -245,6 +195,8 @@ def write_mcap_pages(
     keeps_all = part == LogSlice()
     kinds = part.kinds
     lines = RowLines()
+    if derived:
+        return _write_pages(pages, out, part, derive_every, smcs_every, metadata, progress, at_seq)
 
     def items() -> Iterator[_Item]:
         for page in pages:
@@ -255,12 +207,166 @@ def write_mcap_pages(
                 name = EVENT_KIND_NAMES.get(kind)
                 if not keeps_all and not _row_kept(part, kinds, seq, name, at):
                     name = None
-                event = stored_from_row(row[:9], names, labels).event if derived else None
-                yield seq, at, event, name, message
+                yield seq, at, None, name, message
             if at_seq is not None and rows:
                 at_seq(int(rows[-1][0]))
 
-    return _write(items(), out, derived, derive_every, smcs_every, metadata, progress)
+    return _write(items(), out, False, derive_every, smcs_every, metadata, progress)
+
+
+def _write_pages(
+    pages: Iterable[Page],
+    out: BinaryIO,
+    part: LogSlice,
+    derive_every: int,
+    smcs_every: int,
+    metadata: Mapping[str, str] | None,
+    progress: Progress | None,
+    at_seq: Callable[[int], None] | None,
+) -> McapReport:
+    """:func:`write_mcap_pages` with the derived channels: a page at a time, the fold by
+    columns where it can (:class:`~sensorimotor.store.mcapfold.DerivedFold`), each page's
+    messages put in seq order with numpy and added in one call (:class:`_PageWriter`)."""
+    _check_every(derive_every, smcs_every)
+    keeps_all = part == LogSlice()
+    kinds = part.kinds
+    lines = RowLines()
+    report = McapReport()
+    writer = ChunkWriter(out)
+    writer.start(profile=PROFILE, library=LIBRARY)
+    channels = _Channels(writer)
+    derive = DerivedFold(derive_every, smcs_every)
+    page_writer = _PageWriter(writer, channels)
+    for page in pages:
+        rows, names, labels = page.rows, page.streams, page.labels
+        messages = lines.lines(rows, names, labels)
+        kinds_of = [EVENT_KIND_NAMES.get(int(row[2])) for row in rows]
+        if keeps_all:
+            kept = [kind is not None for kind in kinds_of]
+        else:
+            kept = [
+                _row_kept(part, kinds, int(row[0]), kind, int(row[9]))
+                for row, kind in zip(rows, kinds_of, strict=True)
+            ]
+        try:
+            derived = derive.page(rows, names, labels, kept)
+        except Refused as refused:
+            raise _refused(refused.seq, refused.error) from None
+        page_writer.write(rows, messages, kinds_of, kept, derived)
+        for k in range(0, len(rows), PROGRESS_EVERY):
+            if progress is not None:
+                progress(min(PROGRESS_EVERY, len(rows) - k))
+        if at_seq is not None and rows:
+            at_seq(int(rows[-1][0]))
+    report.events = page_writer.events
+    report.derived = page_writer.derived
+    if metadata:
+        writer.add_metadata(name="sct", data=dict(metadata))
+    writer.finish()
+    channels.report(report)
+    return report
+
+
+class _PageWriter:
+    """The messages of a page in seq order (each event's, then those derived after it),
+    added with :meth:`ChunkWriter.add_many`; a channel is registered just before its first
+    message, as :func:`_write` registers it."""
+
+    def __init__(self, writer: ChunkWriter, channels: _Channels) -> None:
+        self.writer = writer
+        self.channels = channels
+        self.events = 0
+        self.derived = 0
+
+    def write(
+        self,
+        rows: Sequence[Sequence[Any]],
+        messages: list[bytes],
+        kinds: list[str | None],
+        kept: list[bool],
+        derived: PageDerived,
+    ) -> None:
+        n = len(rows)
+        if n == 0:
+            return
+        keep = np.asarray(kept, dtype=bool)
+        after = np.zeros(n, dtype=np.int64)  # derived messages after each row
+        start = np.zeros(n, dtype=np.int64)  # where they begin in derived.data
+        if derived.rows:
+            at = np.asarray(derived.rows, dtype=np.int64)
+            counts = np.asarray(derived.counts, dtype=np.int64)
+            after[at] = counts
+            start[at] = np.cumsum(counts) - counts
+        events = [m for m, k in zip(messages, kept, strict=True) if k]
+        topics = [event_topic(k) for k, on in zip(kinds, kept, strict=True) if on and k]
+        n_events = len(events)
+        per_row = keep + after
+        base = np.cumsum(per_row) - per_row  # the position of each row's first message
+        total = int(per_row.sum())
+        source = np.empty(total, dtype=np.int64)  # index into events + derived messages
+        source[base[keep]] = np.arange(n_events)
+        if derived.rows:
+            with_after = np.flatnonzero(after)
+            c = after[with_after]
+            within = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+            source[np.repeat(base[with_after] + 1, c) + within] = (
+                n_events + np.repeat(start[with_after], c) + within
+            )
+        row_of = np.repeat(np.arange(n), per_row)
+        seq = np.fromiter((row[0] for row in rows), dtype=np.int64, count=n)[row_of]
+        at_ms = np.fromiter((row[9] for row in rows), dtype=np.int64, count=n)[row_of]
+        everything = events + derived.data
+        all_topics = topics + derived.topics
+        order = source.tolist()
+        self._add(
+            [all_topics[i] for i in order],
+            (at_ms * 1_000_000).astype(np.uint64),
+            (seq & 0xFFFFFFFF).astype(np.uint32),
+            [everything[i] for i in order],
+        )
+        self.events += n_events
+        self.derived += len(derived.data)
+
+    def _add(
+        self,
+        topics: list[str],
+        times: npt.NDArray[Any],
+        sequences: npt.NDArray[Any],
+        data: list[bytes],
+    ) -> None:
+        """Add messages in order, registering each new channel just before its first one."""
+        ids = self.channels.ids
+        channel = [ids.get(topic, 0) for topic in topics]
+        pos = 0
+        while True:
+            try:
+                new = channel.index(0, pos)
+            except ValueError:
+                new = len(channel)
+            self.writer.add_many(
+                channel[pos:new], times[pos:new], sequences[pos:new], data[pos:new]
+            )
+            if new == len(channel):
+                break
+            topic = topics[new]
+            kind = _EVENT_TOPICS.get(topic)
+            if kind is None:
+                made = self.channels.channel(topic, DERIVED_NAME, DERIVED_SCHEMA)
+            else:
+                made = self.channels.channel(topic, f"sct.{kind}", event_schema(kind))
+            channel[new:] = [
+                made if c == 0 and t == topic else c
+                for c, t in zip(channel[new:], topics[new:], strict=True)
+            ]
+            pos = new
+        counts = self.channels.counts
+        for c, m in enumerate(np.bincount(channel).tolist()):
+            if m:
+                counts[c - 1] += m
+
+
+_EVENT_TOPICS = {event_topic(kind.label): kind.label for kind in Kind}
+"""The event kind of each event channel."""
 
 
 def _row_kept(
@@ -290,9 +396,7 @@ def _write(
     metadata: Mapping[str, str] | None,
     progress: Progress | None,
 ) -> McapReport:
-    for name, every in (("derive_every", derive_every), ("smcs_every", smcs_every)):
-        if every < 1:
-            raise LogError(f"{name} {every}; allowed: an integer >= 1")
+    _check_every(derive_every, smcs_every)
     report = McapReport()
     writer = ChunkWriter(out)
     writer.start(profile=PROFILE, library=LIBRARY)
@@ -312,10 +416,7 @@ def _write(
             try:
                 fold.apply(event)
             except FoldError as exc:
-                raise LogError(
-                    f"seq {seq}: the fold refuses this event ({exc}); export without "
-                    "derived channels (--no-derived) or with the whole of its streams"
-                ) from None
+                raise _refused(seq, exc) from None
         if kind is None:
             continue
         channel = kind_channel.get(kind)
@@ -347,6 +448,19 @@ def _write(
     writer.finish()
     channels.report(report)
     return report
+
+
+def _check_every(derive_every: int, smcs_every: int) -> None:
+    for name, every in (("derive_every", derive_every), ("smcs_every", smcs_every)):
+        if every < 1:
+            raise LogError(f"{name} {every}; allowed: an integer >= 1")
+
+
+def _refused(seq: int, exc: FoldError) -> LogError:
+    return LogError(
+        f"seq {seq}: the fold refuses this event ({exc}); export without "
+        "derived channels (--no-derived) or with the whole of its streams"
+    )
 
 
 class _Agent:

@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from itertools import chain
 from typing import Any, BinaryIO
 
+import numpy as np
+import numpy.typing as npt
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -54,6 +57,17 @@ _HEAD_LEN = _HEAD.size
 _MESSAGE = int(Opcode.MESSAGE)
 _FIXED = 2 + 4 + 8 + 8
 """Bytes of a message record after its length field, before its data."""
+_HEADS = np.dtype(
+    [
+        ("op", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log", "<u8"),
+        ("publish", "<u8"),
+    ]
+)
+""":data:`_HEAD` as a numpy record (packed, as ``struct`` packs it)."""
 
 
 class ChunkWriter:
@@ -136,6 +150,66 @@ class ChunkWriter:
             self._chunk_end = time_ns
         if self._size >= self._chunk_size:
             self._finish_chunk()
+
+    def add_many(
+        self,
+        channels: Sequence[int] | npt.NDArray[Any],
+        times_ns: Sequence[int] | npt.NDArray[Any],
+        sequences: Sequence[int] | npt.NDArray[Any],
+        data: Sequence[bytes],
+    ) -> None:
+        """:meth:`add` of each message in turn (the same bytes, the same chunks), the heads
+        and indexes of a chunk's share built with numpy."""
+        n = len(data)
+        if n == 0:
+            return
+        channel = np.asarray(channels, dtype=np.uint16)
+        times = np.asarray(times_ns, dtype=np.uint64)
+        sequence = np.asarray(sequences, dtype=np.uint32)
+        lengths = np.fromiter(map(len, data), dtype=np.int64, count=n)
+        ends = np.cumsum(lengths + _HEAD_LEN)  # bytes of messages 0..j
+        pos = 0
+        while pos < n:
+            done = int(ends[pos - 1]) if pos else 0
+            # the chunk ends with the first message that brings it to chunk_size
+            last = int(np.searchsorted(ends, self._chunk_size - self._size + done, side="left"))
+            stop = min(last + 1, n)
+            offsets = self._size + np.concatenate(([0], ends[pos : stop - 1] - done))
+            heads = np.empty(stop - pos, dtype=_HEADS)
+            heads["op"] = _MESSAGE
+            heads["length"] = lengths[pos:stop] + _FIXED
+            heads["channel"] = channel[pos:stop]
+            heads["sequence"] = sequence[pos:stop]
+            heads["log"] = heads["publish"] = times[pos:stop]
+            packed = heads.tobytes()
+            cut = [packed[k : k + _HEAD_LEN] for k in range(0, len(packed), _HEAD_LEN)]
+            self._parts.append(b"".join(chain.from_iterable(zip(cut, data[pos:stop], strict=True))))
+            self._size += int(ends[stop - 1]) - done
+            self._index_many(channel[pos:stop], times[pos:stop], offsets)
+            low, high = int(times[pos:stop].min()), int(times[pos:stop].max())
+            if self._chunk_start is None or low < self._chunk_start:
+                self._chunk_start = low
+            if high > self._chunk_end:
+                self._chunk_end = high
+            if self._size >= self._chunk_size:
+                self._finish_chunk()
+            pos = stop
+
+    def _index_many(
+        self, channel: npt.NDArray[Any], times: npt.NDArray[Any], offsets: npt.NDArray[Any]
+    ) -> None:
+        """The message index entries of messages of one chunk, channels in the order of
+        their first message (as :meth:`add` makes them)."""
+        present, first = np.unique(channel, return_index=True)
+        for c in present[np.argsort(first)].tolist():
+            at = channel == c
+            pairs = np.empty((int(np.count_nonzero(at)), 2), dtype=np.uint64)
+            pairs[:, 0] = times[at]
+            pairs[:, 1] = offsets[at]
+            index = self._index.get(c)
+            if index is None:
+                index = self._index[c] = []
+            index.extend(pairs.ravel().tolist())
 
     def _finish_chunk(self) -> None:
         if not self._parts:
