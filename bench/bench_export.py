@@ -12,7 +12,11 @@ exports through events (``through_events``: ``write_jsonl``/``write_mcap`` of ``
 what ``sct log export`` ran before it read rows); then, in the
 same run, the exports as they were before the chunked MCAP writer (bench/export_baseline.py)
 and as they are now, taking turns twice (``before_and_now``: the faster of each, and the
-speedup). Writes JSON to stdout and to bench/results/export.json (``--out``).
+speedup). With ``--before DIR`` (a source tree of an earlier sct, e.g. ``git archive 3e94b0a |
+tar -x -C DIR``), the same run also times ``sct log export``'s writers of that tree and of this
+one on the same log, each in a process of its own, taking turns twice (``against_before``:
+events per second and per CPU second, the best of each). Writes JSON to stdout and to
+bench/results/export.json (``--out``).
 """
 
 from __future__ import annotations
@@ -20,14 +24,18 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent.parent
+ROOT = Path(os.environ.get("SCT_BENCH_TREE") or HERE)
+"""The source tree whose exporters are timed (``--before``'s child processes name another)."""
 sys.path.insert(0, str(ROOT))
 
 from bench.export_baseline import write_jsonl_before, write_mcap_before  # noqa: E402
@@ -123,7 +131,58 @@ def compare(log: SqlLog, events: int) -> dict[str, Any]:
     return out
 
 
-def main(steps: int, baseline: bool = True) -> dict[str, Any]:
+def exporters(db: str) -> dict[str, Any]:
+    """CPU and wall clock of ``sct log export``'s writers of :data:`ROOT` on the log ``db``."""
+    with SqlLog.open(db, create=False) as log:
+        events = log.last_seq()
+        return {
+            "tree": str(ROOT),
+            "jsonl": timed_cpu(lambda: export_jsonl(log, io.StringIO()), events),
+            "mcap": timed_cpu(lambda: write_mcap_pages(read_pages(log), io.BytesIO()), events),
+            "mcap_no_derived": timed_cpu(
+                lambda: write_mcap_pages(read_pages(log), io.BytesIO(), derived=False), events
+            ),
+        }
+
+
+def against(before: Path, db: str) -> dict[str, Any]:
+    """:func:`exporters` of the tree ``before`` and of this one, each run in a child process,
+    taking turns twice; the best of each and now / before (per CPU second and wall clock)."""
+    runs: dict[str, list[dict[str, Any]]] = {"before": [], "now": []}
+    for _ in range(2):
+        for name, tree in (("before", before), ("now", HERE)):
+            env = {**os.environ, "SCT_BENCH_TREE": str(tree), "PYTHONPATH": str(tree)}
+            child = subprocess.run(
+                [sys.executable, str(Path(__file__).resolve()), "--time-exporters", db],
+                env=env,
+                cwd=tree,
+                check=True,
+                capture_output=True,
+                text=True,
+            )
+            runs[name].append(json.loads(child.stdout))
+    out: dict[str, Any] = {"before_tree": str(before)}
+    for case in ("jsonl", "mcap", "mcap_no_derived"):
+        best = {
+            name: {
+                "events_per_s": max(r[case]["events_per_s"] for r in results),
+                "events_per_cpu_s": max(r[case]["events_per_cpu_s"] for r in results),
+            }
+            for name, results in runs.items()
+        }
+        out[case] = {
+            **best,
+            "now_over_before_cpu": round(
+                best["now"]["events_per_cpu_s"] / best["before"]["events_per_cpu_s"], 2
+            ),
+            "now_over_before_wall": round(
+                best["now"]["events_per_s"] / best["before"]["events_per_s"], 2
+            ),
+        }
+    return out
+
+
+def main(steps: int, baseline: bool = True, before: Path | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         db = str(Path(tmp) / "bench.db")
         events = record(db, steps)
@@ -148,6 +207,7 @@ def main(steps: int, baseline: bool = True) -> dict[str, Any]:
                 ),
             }
             same_run = compare(log, events) if baseline else None
+        against_before = against(before, db) if before is not None else None
     world = PusherWorld()
     _, info = world.reset(seed=0)
     frames = 200
@@ -183,6 +243,8 @@ def main(steps: int, baseline: bool = True) -> dict[str, Any]:
         "mcap_no_derived": plain,
         "through_events": through_events,
         "before_and_now": same_run,
+        "against_before": against_before,
+        "load_average": list(os.getloadavg()),
         "draw_pusher_frames_per_s": round(frames / draw_s),
     }
 
@@ -196,8 +258,19 @@ if __name__ == "__main__":
         action="store_true",
         help="skip timing the exports before the chunked writer (bench/export_baseline.py)",
     )
+    parser.add_argument(
+        "--before",
+        type=Path,
+        help="a source tree of an earlier sct whose exporters to time in the same run",
+    )
+    parser.add_argument("--time-exporters", metavar="DB", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    result = main(args.steps, baseline=not args.no_baseline)
+    if args.time_exporters:  # a child of --before: this tree's exporters on the log DB
+        print(json.dumps(exporters(args.time_exporters)))
+        sys.exit(0)
+    if args.before is not None and not (args.before / "store" / "mcap.py").is_file():
+        parser.error(f"--before {args.before}: not a source tree of sct (no store/mcap.py)")
+    result = main(args.steps, baseline=not args.no_baseline, before=args.before)
     text = json.dumps(result, indent=2)
     print(text)
     args.out.write_text(text + "\n")

@@ -337,27 +337,26 @@ class _PageWriter:
         """Add messages in order, registering each new channel just before its first one."""
         ids = self.channels.ids
         channel = [ids.get(topic, 0) for topic in topics]
+        first: dict[str, int] = {}  # the topics without a channel, and their first message
+        if 0 in channel:
+            for j, (c, topic) in enumerate(zip(channel, topics, strict=True)):
+                if c == 0 and topic not in first:
+                    first[topic] = j
         pos = 0
-        while True:
-            try:
-                new = channel.index(0, pos)
-            except ValueError:
-                new = len(channel)
+        for k, (topic, new) in enumerate([*first.items(), ("", len(channel))]):
+            if k:  # messages whose channel was registered since they were listed
+                channel[pos:new] = [
+                    c or ids[t] for c, t in zip(channel[pos:new], topics[pos:new], strict=True)
+                ]
             self.writer.add_many(
                 channel[pos:new], times[pos:new], sequences[pos:new], data[pos:new]
             )
-            if new == len(channel):
-                break
-            topic = topics[new]
-            kind = _EVENT_TOPICS.get(topic)
-            if kind is None:
-                made = self.channels.channel(topic, DERIVED_NAME, DERIVED_SCHEMA)
-            else:
-                made = self.channels.channel(topic, f"sct.{kind}", event_schema(kind))
-            channel[new:] = [
-                made if c == 0 and t == topic else c
-                for c, t in zip(channel[new:], topics[new:], strict=True)
-            ]
+            if topic:
+                kind = _EVENT_TOPICS.get(topic)
+                if kind is None:
+                    self.channels.channel(topic, DERIVED_NAME, DERIVED_SCHEMA)
+                else:
+                    self.channels.channel(topic, f"sct.{kind}", event_schema(kind))
             pos = new
         counts = self.channels.counts
         for c, m in enumerate(np.bincount(channel).tolist()):

@@ -117,14 +117,15 @@ class DerivedFold:
         kind = np.fromiter(kind_c, dtype=np.int64, count=n)
         v = np.fromiter(v_c, dtype=np.int64, count=n)
         columnar = np.isin(kind, _STEP_KINDS) & np.isin(v, column_versions())
-        masks: dict[int, tuple[bool, ...]] = {}
+        mask_id = np.full(n, -1, dtype=np.int64)
+        distinct: dict[tuple[bool, ...], int] = {}
         for i, p in enumerate(payload_c):
             if p is not None and kind_c[i] == Kind.OBS and "mask" in p:
                 mask = self._mask(p)
                 if mask is None:
                     columnar[i] = False
                 else:
-                    masks[i] = mask
+                    mask_id[i] = distinct.setdefault(mask, len(distinct))
         cols = _PageColumns(
             seq=np.fromiter(seq_c, dtype=np.int64, count=n),
             kind=kind,
@@ -134,7 +135,8 @@ class DerivedFold:
             label=np.fromiter((lid or 0 for lid in lid_c), dtype=np.int64, count=n),
             ep=np.fromiter(ep_c, dtype=np.int64, count=n),
             kept=np.asarray(kept, dtype=bool),
-            masks=masks,
+            mask_id=mask_id,
+            masks=list(distinct),
         )
         errors: list[tuple[int, FoldError]] = []
         order = np.argsort(sid, kind="stable")
@@ -220,19 +222,29 @@ class DerivedFold:
     def _allowed(position: Position, part: IntArray, kind: IntArray, cols: _PageColumns) -> bool:
         """Whether each action of a stretch is one the mask in force allows (that of the
         latest observation before it), and each mask has one entry per action."""
-        masks = cols.masks
         n_actions = position.run.n_actions
+        ids = cols.mask_id[part]
+        is_obs = kind == Kind.OBS
+        used = np.unique(ids[is_obs & (ids >= 0)]).tolist()
+        if any(len(cols.masks[u]) != n_actions for u in used):
+            return False
+        acts = np.flatnonzero(kind == Kind.ACTION)
+        if not len(acts):
+            return True
+        a = cols.x[part[acts]]
+        if (a < 0).any() or (a >= n_actions).any():
+            return False
+        # the mask in force at each action: that of the latest observation before it
+        latest = np.maximum.accumulate(np.where(is_obs, np.arange(len(part)), -1))[acts]
+        early = latest < 0
         mask = position.mask
-        for i, k in zip(part.tolist(), kind.tolist(), strict=True):
-            if k == Kind.OBS:
-                mask = masks.get(i)
-                if mask is not None and len(mask) != n_actions:
-                    return False
-            elif k == Kind.ACTION and mask is not None:
-                a = int(cols.x[i])
-                if not 0 <= a < n_actions or not mask[a]:
-                    return False
-        return True
+        if early.any() and mask is not None and not all(mask[x] for x in a[early].tolist()):
+            return False
+        table = np.ones((len(cols.masks) + 1, n_actions), dtype=bool)  # the last: no mask
+        for u in used:
+            table[u] = cols.masks[u]
+        later = ~early
+        return bool(table[ids[latest[later]], a[later]].all())
 
     def _trajectory(
         self,
@@ -345,8 +357,9 @@ class _PageColumns:
     label: IntArray
     ep: IntArray
     kept: npt.NDArray[np.bool_]
-    masks: dict[int, tuple[bool, ...]]
-    """The masks of the observation rows that carry one (by row index)."""
+    mask_id: IntArray
+    """Per row, the index in :attr:`masks` of an observation's mask (-1: none)."""
+    masks: list[tuple[bool, ...]]
 
 
 def _no_run(stream: tuple[str, str]) -> str:

@@ -7,6 +7,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
+
+IntArray = npt.NDArray[np.int64]
 
 __all__ = [
     "DERIVED_NAME",
@@ -100,23 +104,32 @@ class DerivedMessages:
         ``ts[j]``, seq ``seqs[j]``, knows the first ``known[j]`` of ``labels``; its belief
         in object o at the i-th history length is ``belief[i][o][j]`` (where ``belief_at[j]``),
         its SMC counts ``smcs[j]`` (where ``smcs_at[j]``)."""
-        out: list[bytes] = []
-        add = out.append
-        labs = [self._label(label) for label in labels]
-        rows = range(len(belief))
-        for j, (t, seq, k, b, s) in enumerate(
-            zip(ts, seqs, known, belief_at, smcs_at, strict=True)
-        ):
-            head = f'{self._head},"t":{t},"seq":{seq},'
-            counts = smcs[j]
-            for i in rows:
-                if b:
-                    values = belief[i]
-                    for o in range(k):
-                        add(f'{head}"object":{labs[o]},"value":{values[o][j]!r}}}'.encode())
-                if s:
-                    add(f'{head}"value":{counts[i]}}}'.encode())
-        return out
+        n = len(ts)
+        rows = len(belief)
+        heads = [f'{self._head},"t":{t},"seq":{seq},' for t, seq in zip(ts, seqs, strict=True)]
+        k = np.asarray(known, dtype=np.int64) * np.asarray(belief_at, dtype=bool)
+        s = np.asarray(smcs_at, dtype=np.int64)
+        per_row = k + s  # messages per history length of each observation
+        first = np.cumsum(per_row * rows) - per_row * rows  # its first message
+        made: list[bytes] = []
+        where: list[IntArray] = []
+        for i in range(rows):
+            for o, label in enumerate(labels):
+                at = np.flatnonzero(k > o)
+                if not len(at):
+                    break
+                mid = f'"object":{self._label(label)},"value":'
+                values = belief[i][o]
+                made.extend([f"{heads[j]}{mid}{values[j]!r}}}".encode() for j in at.tolist()])
+                where.append(first[at] + i * per_row[at] + o)
+            at = np.flatnonzero(s)
+            made.extend([f'{heads[j]}"value":{smcs[j][i]}}}'.encode() for j in at.tolist()])
+            where.append(first[at] + i * per_row[at] + k[at])
+        if not made:
+            return []
+        order = np.empty(len(made), dtype=np.int64)
+        order[np.concatenate(where)] = np.arange(len(made))
+        return [made[m] for m in order.tolist()]
 
     def _label(self, label: str) -> str:
         lab = self._labels.get(label)
