@@ -104,7 +104,6 @@ class DerivedMessages:
         ``ts[j]``, seq ``seqs[j]``, knows the first ``known[j]`` of ``labels``; its belief
         in object o at the i-th history length is ``belief[i][o][j]`` (where ``belief_at[j]``),
         its SMC counts ``smcs[j]`` (where ``smcs_at[j]``)."""
-        n = len(ts)
         rows = len(belief)
         heads = [f'{self._head},"t":{t},"seq":{seq},' for t, seq in zip(ts, seqs, strict=True)]
         k = np.asarray(known, dtype=np.int64) * np.asarray(belief_at, dtype=bool)

@@ -10,8 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sct_model import BeliefConfig, SMCModel
+from sct_model.events import Event, Kind, ObsEvent
+from sct_model.fold import Fold, StepColumns
 from sct_model.model import LabelCodes, Steps
 from sct_model.trajectory import window_sums
+from tests.synthetic import walk_events
 
 LABELS = ("can", "box", "small can")
 
@@ -127,3 +130,49 @@ def test_window_sums_are_fsum() -> None:
             b = max(j - window + 1, int(starts[j]))
             for c in range(3):
                 assert sums[j, c] == math.fsum(values[b : j + 1, c].tolist())
+
+
+def _columns(events: list[Event], labels: tuple[str, ...]) -> StepColumns:
+    """Step columns of obs, action, reward and object events."""
+    value = {"obs": "s", "action": "a", "reward": "value"}
+
+    def code(e: Event) -> int:
+        label = e.object if isinstance(e, ObsEvent) else getattr(e, "label", None)
+        return -1 if label is None else labels.index(label)
+
+    return StepColumns(
+        kind=np.array([Kind.named(e.kind) for e in events], dtype=np.int8),
+        t=np.array([e.t for e in events], dtype=np.int64),
+        value=np.array([getattr(e, value.get(e.kind, "t")) for e in events], dtype=np.int64),
+        obj=np.array([code(e) for e in events], dtype=np.int32),
+        labels=labels,
+    )
+
+
+def test_fold_columns_traced_is_apply_event_by_event() -> None:
+    """Per observation of a stretch, the belief and SMC counts ``apply`` leaves after it; a
+    stretch whose obs(0) may repeat its episode's opening is left to ``apply``."""
+    events = list(walk_events(400, episode=90, label_obs=True, seed=3, end=False))
+    head, body = events[:2], events[2:]  # the run and phase events, then steps and objects
+    by_events, by_columns = Fold(), Fold()
+    for e in head:
+        by_events.apply(e)
+        by_columns.apply(e)
+    want = []
+    for e in body:
+        by_events.apply(e)
+        if isinstance(e, ObsEvent):
+            m = by_events.state("run1", "agent1").model
+            want.append(
+                ([m.belief_values(h) for h in m.histories], [m.n_smcs(h) for h in m.histories])
+            )
+    got = by_columns.apply_columns_traced("run1", "agent1", _columns(body, ("ball", "cup")))
+    assert got is not None and len(got.known) == len(want)
+    for p, (belief, smcs) in enumerate(want):
+        k = int(got.known[p])
+        for i, values in enumerate(belief):
+            assert dict(zip(got.objects[:k], got.belief[i][p, :k].tolist(), strict=True)) == values
+        assert got.smcs[p].tolist() == smcs
+    # an obs(0) again at once: apply may take it as a retry; the columns leave it to apply
+    again = [ObsEvent(run="run1", agent="agent1", t=0, s=1)] * 2
+    assert by_columns.apply_columns_traced("run1", "agent1", _columns(again, ())) is None

@@ -129,3 +129,17 @@ def test_mcap_from_rows_is_the_file_from_events(tmp_path: Path, derived: bool) -
             b = write_mcap_pages(read_pages(log, source), by_rows, part=part, derived=derived)
             assert a == b and a.events
             assert by_rows.getvalue() == by_events.getvalue()
+
+
+def test_observations_with_payloads_past_the_shapes_learnt(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Observations whose masks are new after the most shapes are learnt are
+    written as events: the same lines."""
+    import sensorimotor.store.eventjson as eventjson
+
+    monkeypatch.setattr(eventjson, "MOST_SHAPES", 3)
+    with SqlLog.open(str(tmp_path / "log.db")) as log:
+        log.append(mixed(200, "agent1", label_obs=True))
+        rows, events = both(log)
+        assert rows == events and rows.count('"mask"') > 3

@@ -56,3 +56,49 @@ def test_an_empty_file_is_valid() -> None:
     writer.finish()
     reader = SeekingReader(io.BytesIO(out.getvalue()), validate_crcs=True)
     assert list(reader.iter_messages()) == []
+
+
+def test_add_many_writes_what_add_writes() -> None:
+    """The same file, message by message or in batches of any size, chunks cut mid-batch, a
+    channel registered between batches (where ``add`` would have met its first message)."""
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    sizes = rng.integers(1, 300, size=3000)
+    messages = [
+        (int(rng.integers(1, 4)), 1_000_000 * (k // 3 + 7), k, b"x" * int(n))
+        for k, n in enumerate(sizes)
+    ]
+    late = 1700  # channel 4 from here
+    messages[late:] = [(4 if k % 5 == 0 else c, t, k, d) for c, t, k, d in messages[late:]]
+
+    def write(batches: list[int] | None) -> bytes:
+        out = io.BytesIO()
+        writer = ChunkWriter(out, chunk_size=2048)
+        writer.start(profile="sct", library="test")
+        schema = writer.register_schema("s", "jsonschema", b"{}")
+        for i in range(3):
+            writer.register_channel(f"/t{i}", "json", schema)
+        if batches is None:
+            for k, (c, t, s, d) in enumerate(messages):
+                if k == late:
+                    writer.register_channel("/late", "json", schema)
+                writer.add(c, t, s, d)
+        else:
+            pos = 0
+            for cut in [*batches, len(messages)]:
+                part = messages[pos:cut]
+                writer.add_many(
+                    [m[0] for m in part], [m[1] for m in part], [m[2] for m in part],
+                    [m[3] for m in part],
+                )  # fmt: skip
+                if cut == late:
+                    writer.register_channel("/late", "json", schema)
+                pos = cut
+        writer.finish()
+        return out.getvalue()
+
+    one_by_one = write(None)
+    assert write([late]) == one_by_one
+    assert write([5, 6, 900, late, late + 1, 2999]) == one_by_one
+    assert SeekingReader(io.BytesIO(one_by_one), validate_crcs=True).get_summary() is not None
