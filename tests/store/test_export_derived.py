@@ -79,12 +79,20 @@ def test_a_pusher_log_and_streams_of_episodes(tmp_path: Path, traced: list[int])
         same_file(log, LogSlice(agent="walker", first_seq=1500), smcs_every=1)
 
 
-def test_many_pages(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, traced: list[int]) -> None:
+@pytest.mark.parametrize("dialect", ["sqlite", "postgresql"])
+def test_many_pages(
+    dialect: str,
+    tmp_path: Path,
+    request: pytest.FixtureRequest,
+    monkeypatch: pytest.MonkeyPatch,
+    traced: list[int],
+) -> None:
     """Stretches cut by pages of a few rows, and two streams' rows interleaved."""
     import sensorimotor.store.logslice as logslice
 
     monkeypatch.setattr(logslice, "READ_PAGE", 37)
-    with SqlLog.open(str(tmp_path / "log.db")) as log:
+    url = str(tmp_path / "log.db") if dialect == "sqlite" else request.getfixturevalue("pg_url")
+    with SqlLog.open(url) as log:
         walkers = [list(walk_events(250, agent=f"w{k}", episode=60, seed=k)) for k in (1, 2)]
         for k in range(0, 800, 40):
             log.append(walkers[0][k : k + 40] + walkers[1][k : k + 40])
