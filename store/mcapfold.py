@@ -6,9 +6,9 @@ does not fold so, is made an event and goes through ``Fold.apply``, the model re
 observation, as the export by events does.
 
 A stretch folds from its columns where its rows are of a column version
-(:func:`~sensorimotor.store.codec.column_versions`), no observation carries a mask (the column
-fold does not check actions against it), an action that names its episode names the one the
-stream is in, and the first step of the stretch is not an action after a masked observation.
+(:func:`~sensorimotor.store.codec.column_versions`), every action is one the mask of the
+observation before it allows (the column fold reads no masks), an action that names its
+episode names the one the stream is in, and ``Fold.apply_columns_traced`` takes it.
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ from sensorimotor.store.recorder import stored_from_row
 IntArray = npt.NDArray[np.int64]
 
 _STEP_KINDS = (int(Kind.OBS), int(Kind.ACTION), int(Kind.REWARD), int(Kind.OBJECT))
+MOST_MASKS = 4096
+"""Payloads whose masks are kept (an observation's raw values make most payloads new)."""
 
 
 @dataclass
@@ -87,16 +89,21 @@ class DerivedFold:
         event's own checks name)."""
         if payload in self._masks:
             return self._masks[payload]
+        found = self._parse_mask(payload)
+        if len(self._masks) < MOST_MASKS:
+            self._masks[payload] = found
+        return found
+
+    @staticmethod
+    def _parse_mask(payload: str) -> tuple[bool, ...] | None:
         try:
             fields = msgspec.json.decode(payload)
         except msgspec.DecodeError:
             fields = None
         mask = fields.get("mask") if isinstance(fields, dict) else None
-        found = (
-            tuple(mask) if isinstance(mask, list) and all(type(b) is bool for b in mask) else None
-        )
-        self._masks[payload] = found
-        return found
+        if isinstance(mask, list) and all(type(b) is bool for b in mask):
+            return tuple(mask)
+        return None
 
     def page(
         self,
@@ -147,11 +154,11 @@ class DerivedFold:
                 continue
             try:
                 self._stream(stream, at, columnar[at], cols, rows, names, labels, out)
-            except _Refused as refused:
+            except Refused as refused:
                 errors.append((refused.seq, refused.error))
         if errors:
             seq, error = min(errors, key=lambda e: e[0])
-            raise _Refused(seq, error)
+            raise Refused(seq, error)
         return out
 
     def _stream(
@@ -192,9 +199,10 @@ class DerivedFold:
     ) -> bool:
         """Fold a stretch of column rows at once, if it folds so (False: nothing done)."""
         fold = self.fold
-        if not fold.knows(*stream):
-            raise _Refused(int(cols.seq[part[0]]), FoldError(_no_run(stream)))
-        position = fold.position(*stream)
+        try:
+            position = fold.position(*stream)
+        except FoldError as exc:  # no run event before
+            raise Refused(int(cols.seq[part[0]]), exc) from None
         kind, t = cols.kind[part], cols.t[part]
         is_obs = kind == Kind.OBS
         if not self._allowed(position, part, kind, cols):
@@ -310,7 +318,7 @@ class DerivedFold:
         try:
             self.fold.apply(event)
         except FoldError as exc:
-            raise _Refused(int(row[0]), exc) from None
+            raise Refused(int(row[0]), exc) from None
         if not kept or type(event) is not ObsEvent:
             return
         n = state.seen
@@ -335,16 +343,13 @@ class DerivedFold:
         out.data.extend(data)
 
 
-class _Refused(Exception):
+class Refused(Exception):
     """A row the fold refuses: its seq and the fold's error."""
 
     def __init__(self, seq: int, error: FoldError) -> None:
         super().__init__(seq, error)
         self.seq = seq
         self.error = error
-
-
-Refused = _Refused
 
 
 @dataclass(frozen=True, slots=True)
@@ -360,10 +365,6 @@ class _PageColumns:
     mask_id: IntArray
     """Per row, the index in :attr:`masks` of an observation's mask (-1: none)."""
     masks: list[tuple[bool, ...]]
-
-
-def _no_run(stream: tuple[str, str]) -> str:
-    return f"no run event for run {stream[0]!r}, agent {stream[1]!r} before this"
 
 
 def _step_columns(
