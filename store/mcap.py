@@ -29,6 +29,7 @@ written by :class:`~sensorimotor.store.mcapwriter.ChunkWriter` (docs/performance
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -245,7 +246,7 @@ def _write_pages(
             kept = [kind is not None for kind in kinds_of]
         else:
             kept = [
-                _row_kept(part, kinds, int(row[0]), kind, int(row[9]))
+                kind is not None and _row_kept(part, kinds, int(row[0]), kind, int(row[9]))
                 for row, kind in zip(rows, kinds_of, strict=True)
             ]
         try:
@@ -298,7 +299,7 @@ class _PageWriter:
             after[at] = counts
             start[at] = np.cumsum(counts) - counts
         events = [m for m, k in zip(messages, kept, strict=True) if k]
-        topics = [event_topic(k) for k, on in zip(kinds, kept, strict=True) if on and k]
+        topics = [_TOPIC_OF[k] for k, on in zip(kinds, kept, strict=True) if on and k]
         n_events = len(events)
         per_row = keep + after
         base = np.cumsum(per_row) - per_row  # the position of each row's first message
@@ -319,10 +320,10 @@ class _PageWriter:
         all_topics = topics + derived.topics
         order = source.tolist()
         self._add(
-            [all_topics[i] for i in order],
+            list(map(all_topics.__getitem__, order)),
             (at_ms * 1_000_000).astype(np.uint64),
             (seq & 0xFFFFFFFF).astype(np.uint32),
-            [everything[i] for i in order],
+            list(map(everything.__getitem__, order)),
         )
         self.events += n_events
         self.derived += len(derived.data)
@@ -336,7 +337,7 @@ class _PageWriter:
     ) -> None:
         """Add messages in order, registering each new channel just before its first one."""
         ids = self.channels.ids
-        channel = [ids.get(topic, 0) for topic in topics]
+        channel = list(map(ids.get, topics, itertools.repeat(0)))
         first: dict[str, int] = {}  # the topics without a channel, and their first message
         if 0 in channel:
             for j, (c, topic) in enumerate(zip(channel, topics, strict=True)):
@@ -366,6 +367,7 @@ class _PageWriter:
 
 _EVENT_TOPICS = {event_topic(kind.label): kind.label for kind in Kind}
 """The event kind of each event channel."""
+_TOPIC_OF = {kind: topic for topic, kind in _EVENT_TOPICS.items()}
 
 
 def _row_kept(
