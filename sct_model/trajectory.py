@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from sct_model.counts import distinct
+
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
@@ -112,7 +114,7 @@ def window_belief(evidence: RowEvidence, known: IntArray, window: int) -> FloatA
     if points == 0 or k_all == 0:
         return out
     sums = window_sums(evidence.values, evidence.episode_start, window)
-    for k in np.unique(known).tolist():
+    for k in distinct(np.sort(known)).tolist():
         if k == 0:
             continue
         at = known == k

@@ -22,6 +22,7 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from sct_model.counts import distinct
 from sct_model.events import Kind, ObsEvent
 from sct_model.fold import Fold, FoldError, Position, StepColumns
 from sct_model.trajectory import Trajectory
@@ -233,7 +234,7 @@ class DerivedFold:
         n_actions = position.run.n_actions
         ids = cols.mask_id[part]
         is_obs = kind == Kind.OBS
-        used = np.unique(ids[is_obs & (ids >= 0)]).tolist()
+        used = distinct(np.sort(ids[is_obs & (ids >= 0)])).tolist()
         if any(len(cols.masks[u]) != n_actions for u in used):
             return False
         acts = np.flatnonzero(kind == Kind.ACTION)
@@ -376,7 +377,7 @@ def _step_columns(
     names: tuple[str, ...] = ()
     if named.any():
         ids = label[named]
-        unique = np.unique(ids)
+        unique = distinct(np.sort(ids))
         obj[named] = np.searchsorted(unique, ids).astype(np.int32)
         names = tuple(labels[int(i)] for i in unique.tolist())
     return StepColumns(kind=kind.astype(np.int8), t=t, value=x, obj=obj, labels=names)
