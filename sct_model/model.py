@@ -563,10 +563,10 @@ class SMCModel:
         order_k = np.argsort(keys, kind="stable")
         order_p = np.argsort(pairs, kind="stable")
         lik = np.zeros((len(keys), n_objects), dtype=np.float64)
+        if not len(keys):
+            return lik
         for o, tab in enumerate(self.object_counts.values()):
             is_o = (codes == o).astype(np.int64)
-            if not len(keys):
-                break
             n_key = tab.smc.get_many(keys)[:, 0] - _from_here(keys, is_o, order_k)
             n_pair = tab.pair_n_many(pairs) - _from_here(pairs, is_o, order_p)
             np.divide(n_key, n_pair, out=lik[:, o], where=n_pair > 0)

@@ -189,9 +189,10 @@ def write_mcap_pages(
     """:func:`write_mcap` of the rows of ``pages`` (:func:`~sensorimotor.store.logslice.read_pages`
     of the streams of ``part``, or of ``part`` itself without ``derived``): the same file.
     The event messages are written from the rows' columns where they can be
-    (:class:`~sensorimotor.store.eventjson.RowLines`); events are made of the rows only for
-    the fold of the derived channels.  ``at_seq`` is told the seq of the last row after each
-    page."""
+    (:class:`~sensorimotor.store.eventjson.RowLines`); the derived channels come from the
+    fold of the rows by columns where a stretch folds so, else of the events the rows make
+    (:mod:`sensorimotor.store.mcapfold`).  ``at_seq`` is told the seq of the last row after
+    each page."""
     part = part if part is not None else LogSlice()
     keeps_all = part == LogSlice()
     kinds = part.kinds
