@@ -85,13 +85,20 @@ def assert_same(traced: SMCModel, segments: list[Steps], reference: SMCModel) ->
     st.integers(2, 5),
     st.sets(st.integers(1, 6), min_size=1, max_size=3),
     st.sampled_from([1, 3, 10, 20]),
+    st.sampled_from([0.01, 1e-9, 0.5, 1.0]),
     st.lists(st.integers(-40, 40), min_size=1, max_size=5),
 )
 def test_the_trajectory_is_the_step_by_step_one(
-    seed: int, n_a: int, n_s: int, hs: set[int], window: int, shape: list[int]
+    seed: int,
+    n_a: int,
+    n_s: int,
+    hs: set[int],
+    window: int,
+    epsilon: float,
+    shape: list[int],
 ) -> None:
     rng = np.random.default_rng(seed)
-    belief = BeliefConfig(window=window)
+    belief = BeliefConfig(window=window, epsilon=epsilon)
     traced = SMCModel(n_a, n_s, tuple(hs), belief=belief)
     reference = SMCModel(n_a, n_s, tuple(hs), belief=belief)
     for m in (traced, reference):
