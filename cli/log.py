@@ -1,4 +1,4 @@
-"""``sct log``: import, export, describe and upgrade an event log."""
+"""``sct log``: import, export, describe, archive and upgrade an event log."""
 
 from __future__ import annotations
 
@@ -88,6 +88,78 @@ def _refuse_served_agents(log: SqlLog, agents: list[str]) -> None:
         raise LogError(
             f"the log {log.where}: agents of the file are being served ({shown}); stop those "
             "services, or wait until they let the agents go, before importing them"
+        )
+
+
+def archive_main(
+    db: str,
+    *,
+    before: int | None = None,
+    keep_days: float | None = None,
+    keep_events: int | None = None,
+    archive_dir: str | None = None,
+) -> dict[str, Any]:
+    """Move the sealed events of the log at ``db`` that the retention lets go into archive
+    segments (:mod:`sensorimotor.store.archiving`); refused while a service writes the log."""
+    from sensorimotor.store.archiving import Retention, archive
+    from sensorimotor.store.errors import LogError
+    from sensorimotor.store.log import SqlLog
+
+    try:
+        keep = Retention(before=before, keep_days=keep_days, keep_events=keep_events)
+    except LogError as exc:
+        raise UsageError(str(exc)) from None
+    with (
+        _not_served_by(db, "of `sct log archive`", "archiving"),
+        SqlLog.open(db, create=False) as log,
+    ):
+        _refuse_shards(log)
+        report = archive(log, keep, folder=archive_dir)
+        return {
+            "log": log.where,
+            "archived_through": report.boundary,
+            "moved": report.moved,
+            "segments": report.segments,
+            "folder": report.folder,
+            "snapshot_seq": report.snapshot_seq,
+            "live_events": report.live_events,
+        }
+
+
+def _not_served_by(db: str, who: str, doing: str) -> contextlib.AbstractContextManager[object]:
+    """:func:`_not_served` for another writer than the import: ``who`` holds the lock,
+    ``doing`` is named in the refusal."""
+    from sensorimotor.services.ownership import FileLock
+    from sensorimotor.store.engine import resolve_url, sqlite_path
+    from sensorimotor.store.errors import LogError
+
+    path = sqlite_path(resolve_url(db))
+    if path is None or not path.parent.is_dir():
+        return contextlib.nullcontext()
+    try:
+        return FileLock(path, who)
+    except OSError:
+        return contextlib.nullcontext()
+    except LogError as exc:
+        holder = str(exc).split(" is already served by ", 1)[-1].split("; one service", 1)[0]
+        raise LogError(
+            f"the log {path} is being written by {holder}: stop it before {doing} its log, "
+            "or let the service archive it (sct serve --retain-days N)"
+        ) from None
+
+
+def _refuse_shards(log: SqlLog) -> None:
+    """PostgreSQL: refuse to archive while a running shard owns an agent of the log."""
+    from sensorimotor.services.ownership import owners
+    from sensorimotor.store.errors import LogError
+
+    agents = sorted({agent for _run, agent in log.stream_names().values()})
+    served = {agent: who for agent, who in owners(log, agents).items() if who is not None}
+    if served:
+        shown = ", ".join(f"{agent!r} by service {who}" for agent, who in sorted(served.items()))
+        raise LogError(
+            f"the log {log.where}: agents are being served ({shown}); stop those services "
+            "before archiving, or let a service archive (sct serve --retain-days N)"
         )
 
 
@@ -343,6 +415,7 @@ def info_main(db: str, check: bool = False) -> dict[str, Any]:
     """The description of the log at ``db`` (with ``check``: SQLite's integrity check, and
     every event the fold refuses)."""
     from sensorimotor.services.ownership import owners
+    from sensorimotor.store.archive import verify_archive
     from sensorimotor.store.info import fold_check, integrity_check, log_info
     from sensorimotor.store.log import SqlLog
 
@@ -354,8 +427,21 @@ def info_main(db: str, check: bool = False) -> dict[str, Any]:
                 a["owner"] = owner[a["agent"]]
         if check:
             info["integrity_check"] = integrity_check(log)
-            info["refused"] = fold_check(log)
+            info["archive_check"] = verify_archive(log)
+            if not info["archive_check"]:  # a damaged archive: the fold check cannot read it
+                info["refused"] = fold_check(log)
         return info
+
+
+def _days(value: str) -> float:
+    """``--keep-days``: a number of days >= 0."""
+    try:
+        days = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r}; allowed: a number of days >= 0") from None
+    if not days >= 0 or days == float("inf"):
+        raise argparse.ArgumentTypeError(f"{value}; allowed: a number of days >= 0")
+    return days
 
 
 def _when(ms: int | None) -> str:
@@ -428,8 +514,18 @@ def print_info(info: dict[str, Any]) -> None:
         console.print(
             f"{len(info['snapshots'])} snapshot(s), latest at seq {latest['seq']} ({latest['tag']})"
         )
+    archived = info.get("archive", {})
+    if archived.get("segments"):
+        console.print(
+            f"archive: {archived['events']:,} events up to seq {archived['through_seq']} in "
+            f"{archived['segments']} segment(s), {archived['bytes']:,} bytes, {archived['folder']}"
+        )
     if "integrity_check" in info:
         console.print(f"integrity check: {info['integrity_check']}")
+    for problem in info.get("archive_check", []):
+        console.print(f"archive check: {problem['why']}")
+    if info.get("archive_check"):
+        console.print("fold check: not run (the archive is damaged: it cannot be read)")
     if "refused" in info:
         refused = info["refused"]
         console.print(
@@ -496,6 +592,25 @@ def _run_upgrade(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_archive(args: argparse.Namespace) -> int:
+    result = archive_main(
+        db_value(args),
+        before=args.before,
+        keep_days=args.keep_days,
+        keep_events=args.keep_events,
+        archive_dir=args.archive_dir,
+    )
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"archived {result['moved']:,} events of {result['log']} into "
+            f"{len(result['segments'])} segment(s) in {result['folder']}; every event up to seq "
+            f"{result['archived_through']} is archived, {result['live_events']:,} live"
+        )
+    return 0
+
+
 def _run_import(args: argparse.Namespace) -> int:
     result = import_main(db_value(args), args.file, args.synchronous)
     if args.json:
@@ -534,7 +649,7 @@ def _run_info(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
     else:
         print_info(info)
-    sound = info.get("integrity_check", "ok") in ("ok", "n/a")
+    sound = info.get("integrity_check", "ok") in ("ok", "n/a") and not info.get("archive_check")
     return 0 if sound and not info.get("refused") else 1
 
 
@@ -613,11 +728,56 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--check",
         action="store_true",
         help=(
-            "also run SQLite's integrity check and name every event the fold refuses "
-            "(reads it all; exit 1 if either finds something)"
+            "also run SQLite's integrity check, check every archive segment (present, size, "
+            "SHA-256, count) and name every event the fold refuses (reads it all; exit 1 "
+            "if any finds something)"
         ),
     )
     inf.set_defaults(func=_run_info)
+
+    arc = commands.add_parser(
+        "archive",
+        help="move sealed events into compressed segment files beside the log",
+        description=(
+            "Move the events older than the boundary into zstd-compressed MCAP segment files "
+            "(beside a SQLite log, in LOG.archive/; a PostgreSQL log names its folder with "
+            "--archive-dir once), recorded with their seq range, count and SHA-256 in the "
+            "log. Replay, export and info read archive and database as one log. The tail "
+            "of every run that goes on stays in the database. Refused while a service "
+            "writes the log (let it archive: sct serve --retain-days N)."
+        ),
+    )
+    add_db_argument(arc)
+    keep = arc.add_mutually_exclusive_group(required=True)
+    keep.add_argument(
+        "--before",
+        type=integer_in("seq", 1),
+        metavar="SEQ",
+        default=None,
+        help="archive the events with seq < SEQ",
+    )
+    keep.add_argument(
+        "--keep-days",
+        type=_days,
+        metavar="N",
+        default=None,
+        help="keep the events of the last N days live (N may be a fraction)",
+    )
+    keep.add_argument(
+        "--keep-events",
+        type=integer_in("events", 0),
+        metavar="N",
+        default=None,
+        help="keep the latest N events live",
+    )
+    arc.add_argument(
+        "--archive-dir",
+        metavar="DIR",
+        default=None,
+        help="PostgreSQL: the folder of the segment files (recorded at the first archive)",
+    )
+    arc.add_argument("--json", action="store_true", help="print the result as JSON")
+    arc.set_defaults(func=_run_archive)
 
     upg = commands.add_parser(
         "upgrade",

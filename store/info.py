@@ -7,6 +7,7 @@ from typing import Any
 from sqlalchemy import text
 
 from sct_model.fold import FoldError, Gate
+from sensorimotor.store.archive import archive_folder, segments
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.schema import KIND_NAMES, LAYOUT_VERSION, check_layout
 from sensorimotor.store.snapshots import list_snapshots
@@ -18,10 +19,13 @@ _PER_KIND = text(
 
 
 def log_info(log: SqlLog) -> dict[str, Any]:
-    """A JSON-ready description of the log (one scan of the events table)."""
+    """A JSON-ready description of the log (one scan of the events table; the archived
+    events counted from their segments' summaries)."""
     with log.read_tx() as conn:
         layout = check_layout(conn, log.where)
-        rows = conn.execute(_PER_KIND).all()
+        found = segments(conn)
+        folder = archive_folder(log, conn)
+        rows = [tuple(r) for s in found for r in s.summary] + list(conn.execute(_PER_KIND).all())
         names = log.stream_names(conn)
         n_labels = len(log.label_names(conn))
     streams: dict[int, dict[str, Any]] = {}
@@ -93,6 +97,13 @@ def log_info(log: SqlLog) -> dict[str, Any]:
         "first_at_ms": min((e["first_at_ms"] for e in agents), default=None),
         "last_at_ms": max((e["last_at_ms"] for e in agents), default=None),
         "labels": n_labels,
+        "archive": {
+            "folder": None if folder is None else str(folder),
+            "segments": len(found),
+            "events": sum(seg.events for seg in found),
+            "bytes": sum(seg.bytes for seg in found),
+            "through_seq": max((seg.last_seq for seg in found), default=0),
+        },
         "snapshots": [
             {"id": s.id, "seq": s.seq, "tag": s.tag, "scope": s.scope, "bytes": s.size}
             for s in snaps

@@ -25,6 +25,7 @@ from sqlalchemy.exc import DatabaseError, IntegrityError
 
 from sct_model.events import Event
 from sensorimotor.store import schema
+from sensorimotor.store.archive import archived_through, read_archived
 from sensorimotor.store.codec import OBS, RUN, EpisodeCounter, encode
 from sensorimotor.store.engine import (
     WRITE_FLAG,
@@ -642,7 +643,13 @@ class SqlLog:
             if wanted is not None:
                 params["streams"] = wanted
             with self.read_tx() as conn:
-                page = conn.execute(stmt, params).all()
+                archived = archived_through(conn)  # the rows up to it are in the archive
+                page = conn.execute(stmt, params).all() if archived <= position else []
+            if archived > position:
+                position = yield from read_archived(
+                    self, position, min(archived, limit), wanted, skip
+                )
+                continue
                 if any(int(row[1]) not in names for row in page):
                     names = self.stream_names(conn)
                 if any(int(row[6]) and int(row[6]) not in labels for row in page):

@@ -6,7 +6,8 @@ column: when the event was committed, unix milliseconds; not part of the event).
 filter is checked when the slice is made, with a one-line error naming what is allowed.
 
 :func:`read_slice` reads a slice of an :class:`~sensorimotor.store.log.SqlLog` in seq order, in
-pages, with every filter in the query.
+pages, with every filter in the query; the archived events (:mod:`sensorimotor.store.archive`)
+come first, read from their segments.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 from sqlalchemy import bindparam, text
 
 from sct_model.events import Event
+from sensorimotor.store.archive import archived_rows, archived_through
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import READ_PAGE, SqlLog
 from sensorimotor.store.recorder import stored_from_row
@@ -150,10 +152,42 @@ def read_pages(log: SqlLog, part: LogSlice | None = None) -> Iterator[Page]:
     position = max((part.first_seq or 1) - 1, 0)
     while position < hi:
         with log.read_tx() as conn:
-            page = conn.execute(stmt, {**params, "lo": position}).all()
-            if not page:
-                return
+            archived = archived_through(conn)  # the rows up to it are in the archive
+            page = (
+                conn.execute(stmt, {**params, "lo": position}).all() if archived <= position else []
+            )
             names = log.stream_names(conn)
             labels = log.label_names(conn)
+        if archived > position:
+            upto = min(archived, hi)
+            yield from _archived_pages(log, part, wanted, position, upto, names, labels)
+            position = upto
+            continue
+        if not page:
+            return
         yield Page(page, names, labels)
         position = int(page[-1][0])
+
+
+def _archived_pages(
+    log: SqlLog,
+    part: LogSlice,
+    wanted: list[int] | None,
+    lo: int,
+    hi: int,
+    names: Mapping[int, tuple[str, str]],
+    labels: Mapping[int, str],
+) -> Iterator[Page]:
+    """The pages of the archived rows ``lo < seq <= hi`` of ``part``, a page a segment."""
+    kinds = None if part.kinds is None else [KIND_CODES[k] for k in part.kinds]
+    for rows in archived_rows(
+        log,
+        lo,
+        hi,
+        streams=wanted,
+        kinds=kinds,
+        since_ms=part.since_ms,
+        until_ms=part.until_ms,
+    ):
+        if len(rows):
+            yield Page(list(rows.tuples()), names, labels)

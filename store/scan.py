@@ -13,7 +13,8 @@ the log; ``x + 1`` gets 16 bits and ``t`` what is left.  A value that does not f
 to a sentinel, and then (as for any old-version row) the scan falls back to reading plain
 columns, so nothing is misread.  The other rows (run, object, phase, end, and in the fallback
 also rows of the other versions, which must be upcast) are "decoded" rows:
-read in full by a second query in the same seq order and turned into events.
+read in full by a second query in the same seq order and turned into events.  Archived rows
+(:mod:`sensorimotor.store.archive`) come first, from their segments' columns.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sensorimotor.store.archive import archived_columns, archived_through, covering
 from sensorimotor.store.codec import column_versions
 from sensorimotor.store.engine import sqlite_path
 from sensorimotor.store.errors import LogError
@@ -153,6 +155,14 @@ def scan_log(
             names = log.stream_names(conn)
             labels = log.label_names(conn)
             wanted = log.select_streams(conn, run, agent, streams)
+            through = min(archived_through(conn), last)
+            archived = None
+            if since < through:  # the rows up to ``through`` are in the archive
+                found = covering(log, conn, since, through)
+                archived = archived_columns(log, since, through, wanted, names, labels, found)
+                if progress is not None:
+                    progress(through - since)
+            begin = max(since, through)
             stream_filter = ""
             if wanted is not None:
                 stream_filter = " AND stream IN (" + (",".join(map(str, wanted)) or "NULL") + ")"
@@ -161,7 +171,7 @@ def scan_log(
             columns = None
             if allow_packed and layout is not None:
                 columns = _read_packed(
-                    read, cur, since, last, stream_filter, layout, progress, helper
+                    read, cur, begin, last, stream_filter, layout, progress, helper
                 )
             if columns is not None:
                 kind, stream, t, x, label = columns
@@ -169,18 +179,26 @@ def scan_log(
                 condition = f"kind >= {STEP_KINDS_MAX + 1}"
             else:
                 kind, stream, t, x, label, v = _read_plain(
-                    read, cur, since, last, stream_filter, progress, helper
+                    read, cur, begin, last, stream_filter, progress, helper
                 )
                 versions = column_versions()
                 decoded = (kind > STEP_KINDS_MAX) | ~np.isin(v, versions)
                 known = ", ".join(map(str, versions))
                 condition = f"(kind >= {STEP_KINDS_MAX + 1} OR v NOT IN ({known}))"
-            where = f"seq > {int(since)} AND seq <= {int(last)}{stream_filter} AND {condition}"
+            where = f"seq > {int(begin)} AND seq <= {int(last)}{stream_filter} AND {condition}"
             events = _read_decoded(cur, where, names, labels)
         finally:
             cur.close()
     if len(events) != int(decoded.sum()):  # pragma: no cover - one snapshot, cannot differ
         raise LogError(f"{log.where}: the log changed while it was being read")
+    if archived is not None:  # the archived rows come first
+        kind = np.concatenate([archived.kind, kind])
+        stream = np.concatenate([archived.stream, stream])
+        t = np.concatenate([archived.t, t])
+        x = np.concatenate([archived.x, x])
+        label = np.concatenate([archived.label, label])
+        decoded = np.concatenate([archived.decoded, decoded])
+        events = archived.events + events
     return Scan(
         kind=kind.astype(np.int8),
         stream=stream.astype(np.int32),
@@ -517,8 +535,8 @@ def stream_scan(
             wanted = log.select_streams(conn, run, agent, streams)
             selected = sorted(names) if wanted is None else wanted
             layout = _Layout.for_log(max(names, default=0), max(labels, default=0))
-            if len(selected) != 1 or layout is None:
-                return None
+            if len(selected) != 1 or layout is None or archived_through(conn) > since:
+                return None  # (archived rows: read by scan_log)
             last = _scalar(cur, "SELECT max(seq) FROM sct_events")
             last = last if upto is None else max(min(upto, last), since)
             stream_filter = "" if wanted is None else f" AND stream = {selected[0]}"

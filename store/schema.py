@@ -17,7 +17,8 @@ needs are plain integers; the rest of an event is compact JSON in ``payload``:
 
 A unique index on (stream, ep, t, kind, x, label, dig) is the idempotency key; see
 docs/store.md.  ``sct_meta`` holds ``layout_version``: a log written by a newer layout is
-refused, not misread.
+refused, not misread.  ``sct_segments`` lists the archive's segment files (layout 2: a log
+with archived events, see :mod:`sensorimotor.store.archive`).
 """
 
 from __future__ import annotations
@@ -43,8 +44,13 @@ from sqlalchemy import (
 from sct_model.events import STEP_KINDS, Kind
 from sensorimotor.store.errors import LogError
 
-LAYOUT_VERSION = 1
-"""Version of the table layout this code writes; a log with a newer one is refused."""
+LAYOUT_VERSION = 2
+"""The newest table layout this code reads; a log with a newer one is refused."""
+BASE_LAYOUT = 1
+"""The layout a new log gets: every event in ``sct_events``."""
+ARCHIVED_LAYOUT = 2
+"""The layout of a log some of whose events are in segment files (``sct_segments``): an sct
+that does not know the archive refuses it rather than read part of the log as all of it."""
 
 KIND_CODES: dict[str, int] = {kind.label: int(kind) for kind in Kind}
 """The stored kind code of each event kind: :class:`sct_model.events.Kind`'s numbers."""
@@ -137,6 +143,24 @@ snapshot_positions = Table(
 """The position of each stream a snapshot covers (JSON); a snapshot without a row here was
 written before snapshots recorded them (and is not used)."""
 
+segments = Table(
+    "sct_segments",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("first_seq", BigInteger, nullable=False),
+    Column("last_seq", BigInteger, nullable=False, unique=True),
+    Column("events", BigInteger, nullable=False),
+    Column("file", String(500), nullable=False),
+    Column("sha256", String(64), nullable=False),
+    Column("bytes", BigInteger, nullable=False),
+    Column("created", Float, nullable=False),
+    Column("summary", Text, nullable=False),
+)
+"""One row per archive segment: the events with ``first_seq <= seq <= last_seq`` are in
+``file`` (relative to the archive folder), ``events`` of them, its SHA-256 and size; ``summary``
+(JSON) holds per stream and kind what ``sct log info`` shows (counts, seq, episode, t and
+time spans)."""
+
 PROTECTED = ("sct_events", "sct_streams", "sct_labels")
 """Tables whose rows are never updated or deleted (the database refuses it)."""
 
@@ -189,7 +213,7 @@ def create_log(conn: Connection) -> None:
     conn.execute(
         meta.insert(),
         [
-            {"key": "layout_version", "value": str(LAYOUT_VERSION)},
+            {"key": "layout_version", "value": str(BASE_LAYOUT)},
             {"key": "created_by", "value": "sct"},
         ],
     )
@@ -222,3 +246,62 @@ def check_layout(conn: Connection, where: str) -> int:
             f"understands ({LAYOUT_VERSION}); upgrade sct to read it"
         )
     return version
+
+
+_SQLITE_ARCHIVED_DELETE = """
+CREATE TRIGGER sct_events_no_delete BEFORE DELETE ON sct_events
+WHEN OLD.seq > (SELECT coalesce(max(last_seq), 0) FROM sct_segments)
+BEGIN
+    SELECT RAISE(ABORT, 'sct event log is append-only: DELETE of sct_events refused');
+END
+"""
+
+_PG_ARCHIVED_FUNCTION = """
+CREATE OR REPLACE FUNCTION sct_archived_only() RETURNS trigger LANGUAGE plpgsql AS $$
+BEGIN
+    IF OLD.seq <= (SELECT coalesce(max(last_seq), 0) FROM sct_segments) THEN
+        RETURN OLD;
+    END IF;
+    RAISE EXCEPTION USING
+        MESSAGE = 'sct event log is append-only: DELETE of sct_events refused',
+        ERRCODE = 'integrity_constraint_violation';
+END
+$$
+"""
+
+_PG_ARCHIVED_TRIGGERS = (
+    "DROP TRIGGER IF EXISTS sct_events_append_only ON sct_events",
+    "DROP TRIGGER IF EXISTS sct_events_no_update ON sct_events",
+    "DROP TRIGGER IF EXISTS sct_events_no_delete ON sct_events",
+    "CREATE TRIGGER sct_events_no_update BEFORE UPDATE ON sct_events "
+    "FOR EACH ROW EXECUTE FUNCTION sct_append_only()",
+    "CREATE TRIGGER sct_events_no_delete BEFORE DELETE ON sct_events "
+    "FOR EACH ROW EXECUTE FUNCTION sct_archived_only()",
+)
+
+
+def layout_of(conn: Connection) -> int:
+    """The layout version the log records (its ``sct_meta`` row)."""
+    row = conn.execute(text("SELECT value FROM sct_meta WHERE key = 'layout_version'")).first()
+    return int(row[0]) if row is not None else BASE_LAYOUT
+
+
+def enable_archive(conn: Connection) -> None:
+    """Migrate a log to :data:`ARCHIVED_LAYOUT` (inside the caller's write transaction; once):
+    the segments table, and a delete trigger that lets only rows a committed segment covers
+    go.  Updates, truncation and every other delete stay refused by the database."""
+    if layout_of(conn) >= ARCHIVED_LAYOUT:
+        return
+    segments.create(conn, checkfirst=True)
+    if conn.dialect.name == "sqlite":
+        conn.exec_driver_sql("DROP TRIGGER IF EXISTS sct_events_no_delete")
+        conn.exec_driver_sql(_SQLITE_ARCHIVED_DELETE)
+    elif conn.dialect.name == "postgresql":
+        conn.exec_driver_sql(_PG_FUNCTION)
+        conn.exec_driver_sql(_PG_ARCHIVED_FUNCTION)
+        for statement in _PG_ARCHIVED_TRIGGERS:
+            conn.exec_driver_sql(statement)
+    conn.execute(
+        text("UPDATE sct_meta SET value = :v WHERE key = 'layout_version'"),
+        {"v": str(ARCHIVED_LAYOUT)},
+    )

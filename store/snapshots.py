@@ -12,7 +12,8 @@ A snapshot also records the position of each stream it covers (the seq of the la
 the stream folded into it, ``sct_snapshot_positions``), so that it never hides a row: rows
 at or before its seq that it does not cover (another writer's, stored while the fold did not
 look) are folded when it is loaded, stream by stream.  A snapshot written before snapshots
-recorded positions is ignored, with a warning.
+recorded positions is ignored, with a warning.  Positions count archived rows too
+(:func:`positions_upto`); a snapshot whose seq falls inside an archive segment is not used.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from sqlalchemy import Connection, delete, func, insert, inspect, select
 
 from sct_model.fold import Fold, FoldError
 from sensorimotor.store import schema
+from sensorimotor.store.archive import segments
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Stream
 
@@ -118,7 +120,8 @@ def _covered(
     """The position of each stream of ``fold`` as the snapshot records it."""
     mine = list(fold.agents)
     if positions is None:
-        return log.positions(upto=seq, streams=mine)
+        found = positions_upto(log, seq, mine)
+        return {} if found is None else found  # (None: inside a segment; never loaded)
     return {s: min(int(positions[s]), int(seq)) for s in mine if positions.get(s)}
 
 
@@ -205,7 +208,9 @@ def _fold_uncovered(
     that the log does not have)."""
     wanted = json.loads(scope or scope_of())
     run, agent = wanted.get("run"), wanted.get("agent")
-    heads = log.positions(upto=seq)
+    heads = positions_upto(log, seq)
+    if heads is None:  # its seq is inside an archive segment: not checked, so not used
+        return False
     for stream, head in heads.items():
         if (run is not None and stream[0] != run) or (agent is not None and stream[1] != agent):
             continue
@@ -220,6 +225,33 @@ def _fold_uncovered(
             except FoldError:  # refused (a log written before the write-time rule): skipped
                 continue  # as a replay skips it
     return True
+
+
+def positions_upto(
+    log: SqlLog, seq: int, streams: list[Stream] | None = None
+) -> dict[Stream, int] | None:
+    """:meth:`SqlLog.positions` as of ``seq`` over archive and live rows: the archived
+    streams' positions from the segments' summaries; None where ``seq`` falls inside a
+    segment (its positions there are not recorded)."""
+    live = log.positions(upto=seq, streams=streams)
+    with log.read_tx() as conn:
+        found = segments(conn)
+        names = log.stream_names(conn) if found else {}
+    if any(s.first_seq <= seq < s.last_seq for s in found):
+        return None
+    out: dict[Stream, int] = {}
+    for segment in found:
+        if segment.last_seq > seq:
+            continue
+        for sid, _kind, _n, _lo, hi, *_rest in segment.summary:
+            name = names.get(int(sid))
+            if name is not None:
+                out[name] = max(out.get(name, 0), int(hi))
+    if streams is not None:
+        wanted = set(streams)
+        out = {name: at for name, at in out.items() if name in wanted}
+    out.update(live)  # live rows come after every archived one
+    return out
 
 
 def list_snapshots(log: SqlLog) -> list[SnapshotInfo]:
