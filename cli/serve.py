@@ -102,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
             max_memory=args.max_memory or 0,
             runs_per_key_s=args.runs_per_key,
         ),
+        retain_days=args.retain_days,
+        retain_events=args.retain_events,
+        retain_every_s=args.retain_every * 60.0,
+        archive_dir=args.archive_dir,
     )
     interrupted = threading.Event()
     held = contextlib.ExitStack()
@@ -358,6 +362,37 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=number_in("hazard", 0.0, 1.0),
         default=0.1,
         help="bayes belief: the chance per step that the object is swapped, 0 to 1 (0.1)",
+    )
+    keep = p.add_mutually_exclusive_group()
+    keep.add_argument(
+        "--retain-days",
+        type=number_in("days", 0.0, 1e6),
+        default=None,
+        metavar="N",
+        help=(
+            "archive the sealed events older than N days into segment files beside the log "
+            "(`sct log archive`), now and then, from a thread of its own (default: keep all)"
+        ),
+    )
+    keep.add_argument(
+        "--retain-events",
+        type=integer_in("events", 0),
+        default=None,
+        metavar="N",
+        help="archive all but the latest N events (as --retain-days does)",
+    )
+    p.add_argument(
+        "--retain-every",
+        type=number_in("minutes", 0.01, 1e6),
+        default=60.0,
+        metavar="MIN",
+        help="minutes between two archive passes of the retention (default 60)",
+    )
+    p.add_argument(
+        "--archive-dir",
+        default=None,
+        metavar="DIR",
+        help="PostgreSQL: the folder of the archive's segments (recorded at the first archive)",
     )
     p.add_argument("--id", default=None, help="service id in its liveliness token")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info", help="default: info")

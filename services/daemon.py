@@ -27,8 +27,10 @@ from sensorimotor.services.bus import DEFAULT_ENDPOINT, BusSettings, one_line, o
 from sensorimotor.services.limits import DEFAULT_LIMITS, Limits
 from sensorimotor.services.ownership import OWNER_TIMEOUT_S, AdvisoryLocks, FileLock
 from sensorimotor.services.parking import LogParking
+from sensorimotor.services.retention import Retainer
 from sensorimotor.services.service import MAX_BURST, SPIN_S, SMCService
 from sensorimotor.services.start import start
+from sensorimotor.store.archiving import Retention
 from sensorimotor.store.engine import resolve_url, sqlite_path
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import DEFAULT_BELIEF, ReplayResult
@@ -61,6 +63,21 @@ class ServeSettings:
     """Messages handled at most before they are committed (group commit; 1: each alone)."""
     pipeline: bool | None = None
     """Commit in the log thread (True, False; None: on PostgreSQL), services/commit.py."""
+    retain_days: float | None = None
+    """Archive the sealed events older than this many days (services/retention.py; None:
+    keep every event in the database)."""
+    retain_events: int | None = None
+    """Archive all but the latest this many events (None: as ``retain_days`` says)."""
+    retain_every_s: float = 3600.0
+    """Seconds between two archive passes of the retention."""
+    archive_dir: str | None = None
+    """PostgreSQL: the archive's folder (a SQLite log keeps it beside its file)."""
+
+    def retention(self) -> Retention | None:
+        """What the retention keeps live (None: no retention)."""
+        if self.retain_days is None and self.retain_events is None:
+            return None
+        return Retention(keep_days=self.retain_days, keep_events=self.retain_events)
 
 
 def main(
@@ -148,7 +165,7 @@ def main(
             # what was loaded at start stays for the service's life: out of the collector's
             # scans, a full collection takes 0.05 ms instead of 7 (bench/bench_pauses.py)
             gc.freeze()
-            with service:
+            with service, _retention(settings):
                 if ready is not None:
                     ready(service)
                 while not stop.wait(0.1):
@@ -177,6 +194,14 @@ def main(
         return 0
     finally:
         restore()
+
+
+def _retention(settings: ServeSettings) -> contextlib.AbstractContextManager[object]:
+    """The retention's archiving thread while the service runs (nothing without one)."""
+    keep = settings.retention()
+    if keep is None:
+        return contextlib.nullcontext()
+    return Retainer(settings.db, keep, every_s=settings.retain_every_s, folder=settings.archive_dir)
 
 
 def _install_signals(stop: threading.Event) -> Callable[[], None]:

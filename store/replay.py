@@ -120,8 +120,9 @@ def replay(
     """Fold the events of ``source`` (a log, a recorder, or a ``--db`` value) with
     ``upto``/``run``/``agent`` as filters into ``Fold(histories, belief, verify)``;
     ``streams``, a collection of (run, agent) pairs, keeps only those streams (resolved to
-    stream ids once; one read of their rows folds them all).  A replay of ``streams`` uses
-    no snapshot and saves none: a snapshot's scope is one run / agent or all.
+    stream ids once; one read of their rows folds them all).  A replay of ``streams`` starts
+    from a snapshot of all streams (those streams taken from it) and saves none: a
+    snapshot's scope is one run / agent or all.
 
     ``use_snapshots``: start from the latest valid snapshot (never with ``verify``, which
     must see every decision); ``save``: store a snapshot of the result.  ``progress``: told
@@ -160,18 +161,23 @@ def replay(
     bar: ReplayProgress = progress or _NoProgress()
     if strict:  # a snapshot may cover events a replay skipped: look at every event
         use_snapshots = False
-    if streams is not None:  # no snapshot scope names a set of streams
+    wanted: list[tuple[str, str]] | None = None
+    if streams is not None:  # no snapshot scope names a set of streams: one of all serves
         if save:
             raise ValueError("replay: save=True takes no streams= (a snapshot has no such scope)")
-        use_snapshots = False
-    scope = scope_of(run, agent)
+        wanted = [
+            s for s in streams if (run is None or s[0] == run) and (agent is None or s[1] == agent)
+        ]
+    scope = scope_of(run, agent) if streams is None else scope_of()
     result: ReplayResult | None = None
     if isinstance(source, SqlLog) and vectorized and not verify:
 
         def start() -> tuple[int, Fold]:
             fresh = Fold(histories, belief, verify)
             if use_snapshots:
-                found = load_snapshot(source, fresh.version_tag, scope=scope, upto=upto)
+                found = load_snapshot(
+                    source, fresh.version_tag, scope=scope, upto=upto, streams=wanted
+                )
                 if found is not None:
                     return found
             return 0, fresh

@@ -30,7 +30,7 @@ from sqlalchemy import Connection, delete, func, insert, inspect, select
 
 from sct_model.fold import Fold, FoldError
 from sensorimotor.store import schema
-from sensorimotor.store.archive import segments
+from sensorimotor.store.archive import archived_through, segments
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Stream
 
@@ -145,12 +145,14 @@ def load_snapshot(
     scope: str | None = None,
     upto: int | None = None,
     verify: bool = False,
+    streams: list[Stream] | None = None,
 ) -> tuple[int, Fold] | None:
     """(seq, fold) of the latest valid snapshot with ``tag`` and ``scope`` at or before
     ``upto``; None if there is none.  Snapshots that do not restore, or restore to another
     version tag, are skipped; so are snapshots that record no stream positions (with a
     warning).  The rows at or before ``seq`` of the streams in ``scope`` that the snapshot
-    does not cover are folded into it (module docstring)."""
+    does not cover are folded into it (module docstring).  ``streams``: only those streams
+    are wanted (the fold keeps just them; only their uncovered rows are folded)."""
     table = schema.snapshots
     query = (
         select(table.c.id, table.c.seq)
@@ -181,7 +183,13 @@ def load_snapshot(
             fold = decode_snapshot(bytes(blob), verify=verify)
         except ValueError:
             continue  # not a snapshot of this code: ignore it
-        if fold.version_tag == tag and _fold_uncovered(log, fold, seq, covered, scope):
+        if fold.version_tag != tag:
+            continue
+        if streams is not None:
+            keep = set(streams)
+            for key in [k for k in fold.agents if k not in keep]:
+                fold.detach(*key)
+        if _fold_uncovered(log, fold, seq, covered, scope, streams):
             return seq, fold
     return None
 
@@ -201,14 +209,19 @@ def _recorded_positions(conn: Connection, ids: list[int]) -> dict[int, dict[Stre
 
 
 def _fold_uncovered(
-    log: SqlLog, fold: Fold, seq: int, covered: Mapping[Stream, int], scope: str | None
+    log: SqlLog,
+    fold: Fold,
+    seq: int,
+    covered: Mapping[Stream, int],
+    scope: str | None,
+    streams: list[Stream] | None = None,
 ) -> bool:
     """Fold into ``fold`` the rows at or before ``seq`` of the streams in ``scope`` that the
     snapshot does not cover; False where the snapshot is not of this log (it covers rows
     that the log does not have)."""
     wanted = json.loads(scope or scope_of())
     run, agent = wanted.get("run"), wanted.get("agent")
-    heads = positions_upto(log, seq)
+    heads = positions_upto(log, seq, streams)
     if heads is None:  # its seq is inside an archive segment: not checked, so not used
         return False
     for stream, head in heads.items():
@@ -272,12 +285,19 @@ def list_snapshots(log: SqlLog) -> list[SnapshotInfo]:
 
 
 def prune_snapshots(log: SqlLog, keep: int = 2) -> int:
-    """Delete all but the ``keep`` latest snapshots of each (tag, scope); how many went."""
+    """Delete all but the ``keep`` latest snapshots of each (tag, scope), and the latest at
+    or before the archive's boundary (the next archive folds on from it); how many went."""
+    with log.read_tx() as conn:
+        through = archived_through(conn)
     gone: list[int] = []
     seen: dict[tuple[str, str], int] = {}
+    boundary: set[tuple[str, str]] = set()
     for info in sorted(list_snapshots(log), key=lambda s: (s.seq, s.id), reverse=True):
         key = (info.tag, info.scope)
         seen[key] = seen.get(key, 0) + 1
+        if through and info.seq <= through and key not in boundary:
+            boundary.add(key)
+            continue
         if seen[key] > keep:
             gone.append(info.id)
     if gone:

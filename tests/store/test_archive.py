@@ -22,6 +22,7 @@ from sct_model.events import EndEvent, Event, ObsEvent
 from sensorimotor.cli.log import archive_main, info_main
 from sensorimotor.cli.main import main
 from sensorimotor.services.ownership import FileLock
+from sensorimotor.services.start import start
 from sensorimotor.store.archive import segments, verify_archive
 from sensorimotor.store.archiving import Retention, archive
 from sensorimotor.store.discipline import FoldWriter
@@ -319,3 +320,17 @@ def test_obs_payloads_and_labels_round_trip(tmp_path: Path) -> None:
         archive(log, Retention(keep_events=0))
         assert [s.event for s in log.read()] == before
         assert os.path.isdir(tmp_path / "log.db.archive")
+
+
+def test_a_service_starts_an_archived_run_that_goes_on_from_its_snapshot(tmp_path: Path) -> None:
+    """The serve's start folds the latest run of each agent: from the latest snapshot, not
+    from the archive's first event."""
+    db = str(tmp_path / "log.db")
+    events = decided_events(2000, run="long", agent="robot", episode=500)
+    with SqlLog.open(db) as log:
+        log.append(events[:-200])
+        archive(log, Retention(keep_events=100))  # its snapshot is at the boundary
+        log.append(events[-200:])
+        begun = start(log)
+        assert begun.result.folded <= 100 + 200
+        assert begun.result.fold.summary()["agents"] == _fold_of(events).summary()["agents"]

@@ -1,0 +1,96 @@
+"""The retention of a real ``sct serve`` (``retain_events``): the service archives its own log
+from a thread of its own while robots run, the live rows stay bounded, and the log (archive
+and database) folds to what the service holds."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from sensorimotor.services.bridge import run_world
+from sensorimotor.services.bus import BusSettings, open_session
+from sensorimotor.services.daemon import ServeSettings
+from sensorimotor.services.daemon import main as serve
+from sensorimotor.services.link import AgentLink
+from sensorimotor.services.service import SMCService
+from sensorimotor.store.archive import verify_archive
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.replay import replay
+from tests.ports import free_endpoint
+from tests.services.toy import ToyWorld
+from tests.waiting import CEILING_S, wait_until
+
+KEEP = 40
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    if request.param == "sqlite":
+        return str(tmp_path / "log.db")
+    return str(request.getfixturevalue("pg_url"))
+
+
+@contextlib.contextmanager
+def serving(settings: ServeSettings) -> Iterator[tuple[SMCService, str]]:
+    endpoint = settings.bus.listen[0]
+    up, stop = threading.Event(), threading.Event()
+    held: list[SMCService] = []
+    outcome: list[int] = []
+
+    def ready(service: SMCService) -> None:
+        held.append(service)
+        up.set()
+
+    runner = threading.Thread(target=lambda: outcome.append(serve(settings, stop, ready)))
+    runner.start()
+    try:
+        assert up.wait(CEILING_S), outcome
+        yield held[0], endpoint
+    finally:
+        stop.set()
+        runner.join(CEILING_S)
+    assert outcome == [0]
+
+
+def live_rows(db: str) -> int:
+    with SqlLog.open(db, create=False) as log, log.read_tx() as conn:
+        return int(conn.exec_driver_sql("SELECT count(*) FROM sct_events").scalar() or 0)
+
+
+def test_a_serve_with_retention_keeps_its_live_rows_bounded(db: str, tmp_path: Path) -> None:
+    settings = ServeSettings(
+        db=db,
+        bus=BusSettings(listen=(free_endpoint(),)),
+        snapshot_every=50,
+        retain_events=KEEP,
+        retain_every_s=0.05,
+        archive_dir=None if "://" not in db else str(tmp_path / "archive"),
+    )
+    with (
+        serving(settings) as (svc, endpoint),
+        open_session(BusSettings(connect=(endpoint,))) as session,
+        AgentLink(session, "robot", give_up_after=CEILING_S) as link,
+    ):
+        link.wait_for_service(CEILING_S)
+        for n in range(3):
+            assert run_world(ToyWorld(), link, steps=40, seed=n, run=f"r{n}").steps == 40
+        assert svc.wait_idle(CEILING_S)
+        # the retention's next pass leaves the latest KEEP events live
+        wait_until(lambda: live_rows(db) <= KEEP, lambda: f"{live_rows(db)} live rows")
+        served = svc.state("robot")
+    with SqlLog.open(db, create=False) as log:
+        assert verify_archive(log) == []
+        whole = replay(log, use_snapshots=False, progress=False)
+        assert log.last_seq() > 3 * 80  # most of it is archived
+        mine = [a for a in served["agents"] if a["agent"] == "robot"]
+        theirs = {a["run"]: a for a in whole.fold.summary()["agents"]}
+        for agent in mine:
+            assert theirs[agent["run"]]["steps"] == agent["steps"]
+        strict = replay(log, strict=True, use_snapshots=False, progress=False)
+        assert strict.fold.summary() == whole.fold.summary()
+        verified = replay(log, verify=True, progress=False).fold.verify_stats()
+        assert verified["decisions"] >= 120 and verified["matches"] == verified["decisions"]
