@@ -51,7 +51,7 @@ from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import now_ms
 from sensorimotor.store.replay import replay
-from sensorimotor.store.snapshots import save_snapshot
+from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
 
 log_ = logging.getLogger("sct.store")
 
@@ -316,7 +316,19 @@ def archive(
             written.append(name)
             moved += len(rows)
             lo = hi
+    if written:
+        prune_snapshots(log, keep=2)  # the boundary's snapshot stays
+        _checkpoint(log)
     with log.read_tx() as conn:
         live = int(conn.exec_driver_sql("SELECT count(*) FROM sct_events").scalar() or 0)
         final = archived_through(conn)
     return ArchiveReport(final, moved, written, snapshot_seq, str(where), live)
+
+
+def _checkpoint(log: SqlLog) -> None:
+    """SQLite: copy the write-ahead log into the file and truncate it (the deletes made it
+    grow by the pages they freed); where a reader keeps it busy, it stays for later."""
+    if log.dialect != "sqlite" or log.readonly_uri is not None:
+        return
+    dbapi = log.conn.connection.driver_connection  # outside any transaction: autocommit
+    dbapi.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()  # type: ignore[union-attr]
