@@ -50,6 +50,7 @@ from sensorimotor.cli.eventfilter import EventFilter, require_streams
 from sensorimotor.cli.monitor.keys import KeyReader
 from sensorimotor.cli.monitor.render import dashboard
 from sensorimotor.cli.monitor.state import MonitorState, ReplayInfo
+from sensorimotor.store.archive import archived_rows, archived_through, covering
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import StoredEvent
 from sensorimotor.store.replay import replay
@@ -136,21 +137,28 @@ def load_times(log: SqlLog, run: str | None, agent: str | None) -> tuple[array[i
     """The seq and the commit time (unix ms) of every event of the chosen streams."""
     seqs: array[int] = array("q")
     ats: array[int] = array("q")
+    live: list[Any] = []
     with log.read_tx() as conn:
         streams = log.select_streams(conn, run, agent)
         if streams == []:
             return seqs, ats
-        sql = "SELECT seq, at FROM sct_events"
+        through = archived_through(conn)  # the events up to it are in the archive
+        found = covering(log, conn, 0, through)
+        sql = "SELECT seq, at FROM sct_events WHERE seq > :through"
         if streams is not None:
-            sql += " WHERE stream IN :streams"
+            sql += " AND stream IN :streams"
         stmt = text(sql + " ORDER BY seq")
-        params: dict[str, Any] = {}
+        params: dict[str, Any] = {"through": through}
         if streams is not None:
             stmt = stmt.bindparams(bindparam("streams", expanding=True))
             params["streams"] = streams
-        for seq, at in conn.execute(stmt, params):
-            seqs.append(int(seq))
-            ats.append(int(at))
+        live = list(conn.execute(stmt, params))
+    for rows in archived_rows(log, 0, through, streams=streams, found=found):
+        seqs.extend(rows["seq"].tolist())
+        ats.extend(rows["at"].tolist())
+    for seq, at in live:
+        seqs.append(int(seq))
+        ats.append(int(at))
     return seqs, ats
 
 

@@ -334,3 +334,25 @@ def test_a_service_starts_an_archived_run_that_goes_on_from_its_snapshot(tmp_pat
         begun = start(log)
         assert begun.result.folded <= 100 + 200
         assert begun.result.fold.summary()["agents"] == _fold_of(events).summary()["agents"]
+
+
+def test_the_monitor_plays_archive_and_live_as_one_log(tmp_path: Path) -> None:
+    from sensorimotor.cli.monitor.replay import final_state, load_times
+
+    db = str(tmp_path / "log.db")
+    written(db)
+    with SqlLog.open(db) as log:
+        times = load_times(log, None, "b")
+        state = final_state(log, "b")
+        archive(log, Retention(keep_events=100))
+        assert load_times(log, None, "b") == times
+        again = final_state(log, "b")
+        assert again.replay is not None and state.replay is not None
+        assert again.replay.seq == state.replay.seq
+        view, before = again.agents["b"], state.agents["b"]
+        assert (view.events, view.steps_seen, view.rewards_seen, view.t) == (
+            before.events,
+            before.steps_seen,
+            before.rewards_seen,
+            before.t,
+        )
