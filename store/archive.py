@@ -11,10 +11,13 @@ A segment file is an MCAP file (zstd chunks): one channel ``/sct/archive`` whose
 blocks of up to :data:`BLOCK_ROWS` rows, each row's stored columns (``sct_events``'
 ``seq, stream, ep, kind, v, t, x, label, at, payload``; ``dig`` is the payload's digest) as
 one little-endian array per column, ``seq``, ``t`` and ``at`` as differences from the row
-before, each in the narrowest integer type its values fit; a metadata record ``sct`` names
-the streams and labels the ids stand for.  Every read checks the file against its row
-(present, size, SHA-256, the number of events and the seq range) and names the file and
-what is wrong in a :class:`LogError`: nothing archived is ever silently skipped.
+before, each in the narrowest integer type its values fit; the payloads as templates whose
+floats (an observation's ``raw`` profile) are taken out into one float64 array stored byte
+plane by byte plane (where the template gives the text back exactly, else the text itself);
+a metadata record ``sct`` names the streams and labels the ids stand for.  Every read checks
+the file against its row (present, size, SHA-256, the number of events and the seq range)
+and names the file and what is wrong in a :class:`LogError`: nothing archived is ever
+silently skipped.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import struct
 import weakref
 from collections.abc import Collection, Generator, Iterator, Mapping, Sequence
@@ -228,14 +232,64 @@ def encode_block(rows: Rows, lo: int, hi: int) -> bytes:
         head["columns"].append([name, narrow.dtype.str.lstrip("<|="), len(data)])
         parts.append(data)
     texts = rows.payload[lo:hi]
-    encoded = [b"" if p is None else p.encode() for p in texts]
-    lengths = np.array([-1 if p is None else len(e) for p, e in zip(texts, encoded, strict=True)])
-    narrow = _narrow(lengths.astype(np.int64))
-    head["lengths"] = [narrow.dtype.str.lstrip("<|="), narrow.nbytes]
-    parts.append(narrow.astype(narrow.dtype.newbyteorder("<")).tobytes())
-    parts.append(b"".join(encoded))
+    floats: list[float] = []
+    counts: list[int] = []
+    templates: list[bytes] = []
+    for value in texts:
+        template, taken = ("", 0) if value is None else _template(value, floats)
+        counts.append(taken)
+        templates.append(template.encode())
+    lengths = np.array([-1 if p is None else len(e) for p, e in zip(texts, templates, strict=True)])
+    for name, values in (("lengths", lengths), ("floats_per_row", np.array(counts))):
+        narrow = _narrow(values.astype(np.int64))
+        head[name] = [narrow.dtype.str.lstrip("<|="), narrow.nbytes]
+        parts.append(narrow.astype(narrow.dtype.newbyteorder("<")).tobytes())
+    planes = np.array(floats, dtype="<f8").view(np.uint8).reshape(-1, 8).T  # byte planes
+    head["floats"] = len(floats)
+    parts.append(np.ascontiguousarray(planes).tobytes())
+    parts.append(b"".join(templates))
     header = json.dumps(head, separators=(",", ":")).encode()
     return _HEAD.pack(len(header)) + header + b"".join(parts)
+
+
+_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?')
+"""A JSON string (left as it is) or a JSON number."""
+_HOLE = "\x00"
+"""Where a payload's template had a float (JSON text never holds a raw NUL)."""
+
+
+def _template(text: str, floats: list[float]) -> tuple[str, int]:
+    """``text`` with each float that prints back as it is written replaced by a hole (the
+    float appended to ``floats``), and how many; the text itself where that would not give
+    it back exactly."""
+    found: list[float] = []
+
+    def hole(match: re.Match[str]) -> str:
+        token = match.group(0)
+        if token[0] != '"' and ("." in token or "e" in token or "E" in token):
+            value = float(token)
+            if repr(value) == token:
+                found.append(value)
+                return _HOLE
+        return token
+
+    if _HOLE in text:
+        return text, 0
+    template = _TOKEN.sub(hole, text)
+    if not found or _fill(template, [repr(v) for v in found]) != text:
+        return text, 0
+    floats.extend(found)
+    return template, len(found)
+
+
+def _fill(template: str, values: list[str]) -> str:
+    """``template`` with its holes filled by ``values``, in order."""
+    pieces = template.split(_HOLE)
+    out = [pieces[0]]
+    for value, piece in zip(values, pieces[1:], strict=True):
+        out.append(value)
+        out.append(piece)
+    return "".join(out)
 
 
 def decode_block(data: bytes) -> Rows:
@@ -254,17 +308,32 @@ def decode_block(data: bytes) -> Rows:
         columns[str(name)] = column
     if set(columns) != set(COLUMNS):
         raise ValueError(f"block columns {sorted(columns)}, not {sorted(COLUMNS)}")
-    dtype, nbytes = head["lengths"]
-    lengths = np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<"), count=n, offset=at)
-    at += int(nbytes)
+    arrays = []
+    for name in ("lengths", "floats_per_row"):
+        dtype, nbytes = head[name]
+        arrays.append(
+            np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<"), count=n, offset=at)
+        )
+        at += int(nbytes)
+    lengths, counts = arrays
+    n_floats = int(head["floats"])
+    planes = np.frombuffer(data, dtype=np.uint8, count=8 * n_floats, offset=at)
+    at += 8 * n_floats
+    floats = np.ascontiguousarray(planes.reshape(8, n_floats).T).view("<f8").ravel()
+    printed = [repr(v) for v in floats.tolist()]
+    taken = 0
     payload: list[str | None] = []
-    for length in lengths.tolist():
+    for length, count in zip(lengths.tolist(), counts.tolist(), strict=True):
         if length < 0:
             payload.append(None)
-        else:
-            payload.append(data[at : at + length].decode())
-            at += length
-    if at != len(data):
+            continue
+        text = data[at : at + length].decode()
+        at += length
+        if count:
+            text = _fill(text, printed[taken : taken + count])
+            taken += count
+        payload.append(text)
+    if at != len(data) or taken != n_floats:
         raise ValueError(f"block of {len(data)} bytes holds {at}")
     return Rows(columns, payload)
 

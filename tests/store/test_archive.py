@@ -18,7 +18,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import DBAPIError
 
 from sct_model.belief import BeliefConfig
-from sct_model.events import EndEvent, Event, ObsEvent
+from sct_model.events import ActionEvent, EndEvent, Event, ObsEvent
 from sensorimotor.cli.log import archive_main, info_main
 from sensorimotor.cli.main import main
 from sensorimotor.services.ownership import FileLock
@@ -310,15 +310,21 @@ def test_keep_days_finds_the_boundary_by_commit_time(tmp_path: Path) -> None:
 
 def test_obs_payloads_and_labels_round_trip(tmp_path: Path) -> None:
     db = str(tmp_path / "log.db")
+    raws = [(1.5, 2.25), (1e-07, -0.0, 123456789.125, None, 14.18862458350125), (3.0,)]
     obs = [
-        ObsEvent(run="p", agent="p", t=0, s=1, object="can", raw=(1.5, 2.25), mask=(True, False))
+        ObsEvent(run="p", agent="p", t=t, s=1, object="can 1.5", raw=raw, mask=(True, False))
+        for t, raw in enumerate(raws)
     ]
     with SqlLog.open(db) as log:
-        log.append([*walk_events(3, run="p", agent="p", end=False)][:2] + obs)
+        log.append([*walk_events(3, run="p", agent="p", end=False)][:2] + obs[:1])
+        log.append([ActionEvent(run="p", agent="p", t=0, a=1, episode=1), *obs[1:2]])
+        log.append([ActionEvent(run="p", agent="p", t=1, a=1, episode=1), *obs[2:]])
         log.append([_end("p", "p")])
         before = [s.event for s in log.read()]
+        texts = [tuple(row) for page in read_pages(log) for row in page.rows]
         archive(log, Retention(keep_events=0))
         assert [s.event for s in log.read()] == before
+        assert [tuple(row) for page in read_pages(log) for row in page.rows] == texts
         assert os.path.isdir(tmp_path / "log.db.archive")
 
 
