@@ -2,20 +2,18 @@
 events older than that are archived (:mod:`sensorimotor.store.archiving`) now and then, by a
 thread of its own on a connection of its own, off the step path.
 
-The archive is one more writer of the log the service writes, and it is the service's own: on
-SQLite the service holds the file's one-service lock, on PostgreSQL one archive at a time runs
-under an advisory lock.  It deletes only rows a committed segment holds and never the tail of
-a run that goes on, so the service's positions and episode counts, read from those tails,
+The archive is one more writer of the log the service writes, and it is the service's own:
+on SQLite the service holds the file's one-service lock, on PostgreSQL one archive at a time
+runs (the archive's advisory lock).  It deletes only rows a committed segment holds and never
+the tail of a run that goes on, so the service's positions and episode counts, read from those tails,
 stay as they are; the commits of the service wait for its transactions (one per segment) as
 they wait for any other writer's.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 from sensorimotor.store.archiving import ArchiveReport, Retention, archive
@@ -23,9 +21,6 @@ from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 
 log = logging.getLogger("sct.service")
-
-ARCHIVE_LOCK = 727467
-"""PostgreSQL advisory lock key held while a service archives (one archive at a time)."""
 
 
 class Retainer:
@@ -67,8 +62,7 @@ class Retainer:
 
     def _pass(self, sql_log: SqlLog) -> None:
         try:
-            with _one_archive(sql_log):
-                report = archive(sql_log, self.keep, folder=self.folder)
+            report = archive(sql_log, self.keep, folder=self.folder)
         except (LogError, OSError) as exc:
             self.error = str(exc)
             log.error("retention: the archive failed, the log is as it was: %s", exc)
@@ -98,18 +92,3 @@ class Retainer:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
-
-
-@contextlib.contextmanager
-def _one_archive(sql_log: SqlLog) -> Iterator[None]:
-    """On PostgreSQL, the advisory lock that lets one service's archive run at a time."""
-    if sql_log.dialect != "postgresql":
-        yield
-        return
-    with sql_log.read_tx() as conn:
-        conn.exec_driver_sql(f"SELECT pg_advisory_lock({ARCHIVE_LOCK})")
-    try:
-        yield
-    finally:
-        with sql_log.read_tx() as conn:
-            conn.exec_driver_sql(f"SELECT pg_advisory_unlock({ARCHIVE_LOCK})")

@@ -27,10 +27,11 @@ owns; ``sct serve --retain-days`` archives from a thread of its own.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -250,6 +251,38 @@ def archive(
     """Archive the sealed events ``keep`` lets go (module docstring); the caller holds the
     log's write ownership.  ``before_commit``: called with each segment file after it is
     written and before its transaction commits (a test's crash)."""
+    with _one_archive(log):
+        return _archive(log, keep, folder, now, snapshot, before_commit)
+
+
+ARCHIVE_LOCK = 727467
+"""PostgreSQL advisory lock key held while one archives (one archive at a time)."""
+
+
+@contextlib.contextmanager
+def _one_archive(log: SqlLog) -> Iterator[None]:
+    """On PostgreSQL, the advisory lock that lets one archive run at a time (on SQLite the
+    caller holds the file's lock)."""
+    if log.dialect != "postgresql":
+        yield
+        return
+    with log.read_tx() as conn:
+        conn.exec_driver_sql(f"SELECT pg_advisory_lock({ARCHIVE_LOCK})")
+    try:
+        yield
+    finally:
+        with log.read_tx() as conn:
+            conn.exec_driver_sql(f"SELECT pg_advisory_unlock({ARCHIVE_LOCK})")
+
+
+def _archive(
+    log: SqlLog,
+    keep: Retention,
+    folder: str | Path | None,
+    now: int | None,
+    snapshot: bool,
+    before_commit: Callable[[Path], None] | None,
+) -> ArchiveReport:
     with log.write_tx() as conn:
         schema.enable_archive(conn)
         where = _folder(log, conn, folder)
