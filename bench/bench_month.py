@@ -134,9 +134,9 @@ def bench(folder: Path, days: float, hz: float, batch: int) -> dict[str, Any]:
     db = folder / "month.db"
     clock = Clock()
     log_module.now_ms = clock  # type: ignore[attr-defined]  # the writer's commit time
-    per_day = int(round(86_400 * hz))
+    per_day = round(86_400 * hz)
     step_ms = 1000.0 / hz
-    total_steps = int(round(days * per_day))
+    total_steps = round(days * per_day)
     out: dict[str, Any] = {
         "days": days,
         "hz": hz,

@@ -5,9 +5,9 @@ thread of its own on a connection of its own, off the step path.
 The archive is one more writer of the log the service writes, and it is the service's own:
 on SQLite the service holds the file's one-service lock, on PostgreSQL one archive at a time
 runs (the archive's advisory lock).  It deletes only rows a committed segment holds and never
-the tail of a run that goes on, so the service's positions and episode counts, read from those tails,
-stay as they are; the commits of the service wait for its transactions (one per segment) as
-they wait for any other writer's.
+the tail of a run that goes on, so the service's positions and episode counts, read from
+those tails, stay as they are; the commits of the service wait for its transactions (one per
+segment) as they wait for any other writer's.
 """
 
 from __future__ import annotations
