@@ -21,7 +21,8 @@ After the last day it measures, wall clock and CPU seconds each:
   history (no snapshot: every segment and the live rows);
 * the serve's start (``services.start.start``, what ``sct serve`` folds before it listens)
   after the serve's periodic snapshot, written here 20,000 events before the end: a killed
-  serve's worst case with ``--snapshot-every 20000``.
+  serve's worst case with ``--snapshot-every 20000``; and ``sct serve`` itself as a process,
+  from its start to its "up" line (imports, the log's quick check, that fold, zenoh).
 
 Writes JSON to stdout and to ``--out``.  The full month (26M steps, 57M events) is one command:
 ``bench/bench_month.py --days 30`` (hours on a loaded 2-core machine, ~3 GB of disk at peak).
@@ -33,6 +34,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import sys
 import tempfile
 import time
@@ -230,7 +232,48 @@ def bench(folder: Path, days: float, hz: float, batch: int) -> dict[str, Any]:
         "snapshot_events_before_end": last - snap_seq,
     }
     assert begun.result.fold.summary()["agents"] == whole.fold.summary()["agents"]
+    out["serve_process_start"] = serve_process(db)
     return out
+
+
+def serve_process(db: Path) -> dict[str, Any]:
+    """``sct serve --db DB`` as a process: seconds from its start to the line that says it is
+    up (imports, the log's quick check, the fold of the running runs, the zenoh session), and
+    the seconds its own start line reports for the fold."""
+    import socket
+    import subprocess
+
+    with socket.socket() as probe:  # a free loopback port for its zenoh listener
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    command = [
+        sys.executable,
+        "-m",
+        "sensorimotor",
+        "serve",
+        "--db",
+        str(db),
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--snapshot-every",
+        "0",
+    ]
+    w0 = time.perf_counter()
+    with subprocess.Popen(command, stderr=subprocess.PIPE, text=True) as proc:
+        assert proc.stderr is not None
+        fold_s = None
+        lines = []
+        for line in proc.stderr:  # (a bench that fails here leaves the serve to its SIGTERM)
+            lines.append(line.rstrip())
+            found = re.search(r"resumed from .*? in ([0-9.]+) s", line)
+            if found:
+                fold_s = float(found.group(1))
+            if " up: zenoh " in line:
+                break
+        up = time.perf_counter() - w0
+        proc.terminate()
+        proc.wait(60)
+    return {"s_to_up": round(up, 2), "fold_s": fold_s, "lines": lines[-3:]}
 
 
 def main() -> None:

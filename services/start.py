@@ -71,5 +71,6 @@ def start(sql_log: SqlLog, *, belief: BeliefConfig = DEFAULT_BELIEF, strict: boo
     # (the others: a replaced run counts as ended here, so a stray end of it is a duplicate)
     gone = [(r, a, UNKNOWN, True) for r, a in streams if (r, a) not in fold.agents]
     seconds = time.perf_counter() - began
-    result = ReplayResult(fold, last_seq, folded, None, True, seconds, skipped=skipped)
+    snapshot = max((one.snapshot_seq for one in parts if one.snapshot_seq), default=None)
+    result = ReplayResult(fold, last_seq, folded, snapshot, True, seconds, skipped=skipped)
     return Start(result, gone, lazy=True)
