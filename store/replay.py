@@ -16,6 +16,7 @@ service from starting; ``strict=True`` raises :class:`LogError` naming it instea
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ import numpy.typing as npt
 from sct_model.belief import BeliefConfig
 from sct_model.events import Kind, ObjectEvent
 from sct_model.fold import Fold, FoldError, StepColumns
+from sensorimotor.store.archive import segments
 from sensorimotor.store.codec import column_versions
 from sensorimotor.store.errors import BrokenEvent, LogError
 from sensorimotor.store.log import SqlLog
@@ -229,13 +231,14 @@ def _fold_pieces(
     skipped: list[tuple[int, str]] | None = None,
     strict: bool = False,
     sample_events: bool = False,
+    done: int = 0,
 ) -> int:
     """**The replay's one fold**: every piece in order, stretches by ``apply_columns`` and
     events by ``apply``; the number of events (rows) folded.  A belief sample follows each
     stretch (and, with ``sample_events``, every ``timeline.every``-th event).  An event the
     fold refuses raises FoldError, unless ``skipped`` is given: then it is listed there
-    (``strict``: :class:`LogError` naming its seq)."""
-    done = 0
+    (``strict``: :class:`LogError` naming its seq).  ``done``: events folded before these
+    (the count goes on from it)."""
     for piece in pieces:
         if isinstance(piece, _Stretch):
             n = len(piece.columns)
@@ -311,8 +314,17 @@ def _replay_columns(
     timeline_points: int,
 ) -> ReplayResult:
     """By columns, from one scan of the whole selection (:func:`scan_log`): per stream, its
-    step rows in stretches cut by its decoded rows."""
-    total = max(0, (log.last_seq() if upto is None else upto) - since)
+    step rows in stretches cut by its decoded rows.  Archived rows are read and folded a
+    segment at a time (a stretch cut at a segment's end folds as one), then the live rows,
+    so that memory holds one segment's columns, not the whole history's."""
+    last = log.last_seq() if upto is None else upto
+    with log.read_tx() as conn:
+        cuts = [s.last_seq for s in segments(conn) if since < s.last_seq < last]
+    if cuts:
+        return _replay_segments(
+            log, fold, [since, *cuts, last], run, agent, streams, bar, timeline_points
+        )
+    total = max(0, last - since)
     bar.start("reading", total)
     scan = scan_log(
         log, since=since, upto=upto, run=run, agent=agent, streams=streams, progress=bar.advance
@@ -322,6 +334,30 @@ def _replay_columns(
     done = _fold_pieces(fold, _scan_pieces(scan, timeline.every), bar, timeline)
     points = timeline.finish(done)
     return ReplayResult(fold, scan.last_seq, done, since or None, True, 0.0, points)
+
+
+def _replay_segments(
+    log: SqlLog,
+    fold: Fold,
+    bounds: list[int],
+    run: str | None,
+    agent: str | None,
+    streams: Collection[tuple[str, str]] | None,
+    bar: ReplayProgress,
+    timeline_points: int,
+) -> ReplayResult:
+    """:func:`_replay_columns` window by window: ``(bounds[i], bounds[i + 1]]``."""
+    since = bounds[0]
+    bar.start("folding", max(0, bounds[-1] - since))
+    timeline = _Timeline(fold, timeline_points, max(0, bounds[-1] - since))
+    done = 0
+    last = since
+    for lo, hi in itertools.pairwise(bounds):
+        scan = scan_log(log, since=lo, upto=hi, run=run, agent=agent, streams=streams)
+        done = _fold_pieces(fold, _scan_pieces(scan, timeline.every), bar, timeline, done=done)
+        last = scan.last_seq
+    points = timeline.finish(done)
+    return ReplayResult(fold, last, done, since or None, True, 0.0, points)
 
 
 def _scan_pieces(scan: Scan, every: int) -> Iterator[_Piece]:

@@ -23,6 +23,7 @@ from sensorimotor.cli.log import archive_main, info_main
 from sensorimotor.cli.main import main
 from sensorimotor.services.ownership import FileLock
 from sensorimotor.services.start import start
+from sensorimotor.store import archiving
 from sensorimotor.store.archive import segments, verify_archive
 from sensorimotor.store.archiving import Retention, archive
 from sensorimotor.store.discipline import FoldWriter
@@ -107,13 +108,16 @@ def exports(log: SqlLog) -> tuple[str, bytes]:
     return lines.getvalue(), mcap.getvalue()
 
 
-def test_archive_then_replay_and_export_equal_before(db: str, tmp_path: Path) -> None:
+def test_archive_then_replay_and_export_equal_before(
+    db: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(archiving, "SEGMENT_EVENTS", 700)  # a few segments, read one by one
     written(db)
     with SqlLog.open(db) as log:
         before, exported = replays(log), exports(log)
         last = log.last_seq()
         report = archive(log, Retention(keep_events=150), folder=_folder(db, tmp_path))
-        assert report.moved > 0 and report.boundary < last
+        assert report.moved > 0 and report.boundary < last and len(report.segments) >= 3
         with log.read_tx() as conn:
             assert conn.exec_driver_sql("SELECT min(seq) FROM sct_events").scalar() == (
                 report.boundary + 1
