@@ -271,9 +271,19 @@ def serve_process(db: Path) -> dict[str, Any]:
             if " up: zenoh " in line:
                 break
         up = time.perf_counter() - w0
+        cpu = _cpu_of(proc.pid)
         proc.terminate()
         proc.wait(60)
-    return {"s_to_up": round(up, 2), "fold_s": fold_s, "lines": lines[-3:]}
+    return {"s_to_up": round(up, 2), "cpu_s_to_up": cpu, "fold_s": fold_s, "lines": lines[-3:]}
+
+
+def _cpu_of(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` so far (Linux; None elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return round((int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), 2)
 
 
 def main() -> None:
