@@ -212,7 +212,7 @@ def _folder(log: SqlLog, conn: Connection, folder: str | Path | None) -> Path:
     if known is not None:
         if folder is not None and Path(folder).resolve() != known.resolve():
             raise LogError(
-                f"--archive-dir {folder}: the log's archive is in {known} (it records it)"
+                f"--archive-dir {folder}: the log's archive is in {known} (the log records it)"
             )
         return known
     if folder is None:

@@ -366,3 +366,17 @@ def test_the_monitor_plays_archive_and_live_as_one_log(tmp_path: Path) -> None:
             before.rewards_seen,
             before.t,
         )
+
+
+def test_a_postgresql_log_names_its_archive_folder_once(pg_url: str, tmp_path: Path) -> None:
+    written(pg_url)
+    with SqlLog.open(pg_url) as log:
+        with pytest.raises(LogError, match="--archive-dir"):
+            archive(log, Retention(keep_events=500))
+        with log.read_tx() as conn:  # refused before anything changed
+            assert conn.exec_driver_sql("SELECT count(*) FROM sct_events").scalar() == len(mixed())
+        archive(log, Retention(keep_events=500), folder=tmp_path / "a")
+        report = archive(log, Retention(keep_events=100))  # recorded: found again
+        assert report.folder == str((tmp_path / "a").resolve()) and report.moved > 0
+        with pytest.raises(LogError, match="the log records it"):
+            archive(log, Retention(keep_events=50), folder=tmp_path / "b")
