@@ -16,6 +16,8 @@ import logging
 import threading
 from pathlib import Path
 
+from sqlalchemy.exc import SQLAlchemyError
+
 from sensorimotor.store.archiving import ArchiveReport, Retention, archive
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
@@ -63,7 +65,7 @@ class Retainer:
     def _pass(self, sql_log: SqlLog) -> None:
         try:
             report = archive(sql_log, self.keep, folder=self.folder)
-        except (LogError, OSError) as exc:
+        except (LogError, OSError, SQLAlchemyError) as exc:  # the next pass tries again
             self.error = str(exc)
             log.error("retention: the archive failed, the log is as it was: %s", exc)
         else:

@@ -94,3 +94,19 @@ def test_a_serve_with_retention_keeps_its_live_rows_bounded(db: str, tmp_path: P
         assert strict.fold.summary() == whole.fold.summary()
         verified = replay(log, verify=True, progress=False).fold.verify_stats()
         assert verified["decisions"] >= 120 and verified["matches"] == verified["decisions"]
+
+
+def test_a_failing_retention_says_why_and_leaves_the_log_as_it_was(pg_url: str) -> None:
+    """A PostgreSQL serve with retention but no archive folder: each pass fails with the
+    reason (logged), the service is not stopped, the log keeps every event."""
+    from sensorimotor.services.retention import Retainer
+    from sensorimotor.store.archiving import Retention
+    from tests.synthetic import walk_events
+
+    with SqlLog.open(pg_url) as log:
+        log.append(list(walk_events(50)))
+        n = log.last_seq()
+    with Retainer(pg_url, Retention(keep_events=10), every_s=3600) as retainer:
+        wait_until(lambda: retainer.passes >= 1, "the first retention pass")
+        assert retainer.error is not None and "--archive-dir" in retainer.error
+    assert live_rows(pg_url) == n
