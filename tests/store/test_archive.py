@@ -23,7 +23,8 @@ from sensorimotor.cli.log import archive_main, info_main
 from sensorimotor.cli.main import main
 from sensorimotor.services.ownership import FileLock
 from sensorimotor.services.start import start
-from sensorimotor.store import archiving
+from sensorimotor.store import archiving, logslice
+from sensorimotor.store import log as log_module
 from sensorimotor.store.archive import segments, verify_archive
 from sensorimotor.store.archiving import Retention, archive
 from sensorimotor.store.discipline import FoldWriter
@@ -380,3 +381,24 @@ def test_a_postgresql_log_names_its_archive_folder_once(pg_url: str, tmp_path: P
         assert report.folder == str((tmp_path / "a").resolve()) and report.moved > 0
         with pytest.raises(LogError, match="the log records it"):
             archive(log, Retention(keep_events=50), folder=tmp_path / "b")
+
+
+def test_a_reader_under_way_while_an_archive_commits_misses_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A read in pages (SqlLog.read, read_pages) goes on from where it was: rows it has not
+    read yet and that an archive moved meanwhile come from their segment, once."""
+    monkeypatch.setattr(log_module, "READ_PAGE", 100)
+    monkeypatch.setattr(logslice, "READ_PAGE", 100)
+    db = str(tmp_path / "log.db")
+    written(db)
+    with SqlLog.open(db) as log, SqlLog.open(db) as other:
+        whole = [s.seq for s in log.read()]
+        reading = log.read()
+        pages = read_pages(log)
+        head = [next(reading).seq for _ in range(150)]
+        first = next(pages)
+        archive(other, Retention(keep_events=100))
+        assert head + [s.seq for s in reading] == whole
+        rows = [row[0] for row in first.rows] + [row[0] for p in pages for row in p.rows]
+        assert rows == whole
