@@ -498,7 +498,10 @@ def archived_rows(
         with log.read_tx() as conn:
             found = covering(log, conn, lo, hi)
     folder, chosen = found
+    wanted = None if streams is None else {int(s) for s in streams}
     for segment in chosen:
+        if wanted is not None and not wanted & {int(row[0]) for row in segment.summary}:
+            continue  # none of the streams asked for (its summary says): not read
         rows = read_segment(folder, segment)
         seq = rows["seq"]
         keep = (seq > lo) & (seq <= hi)

@@ -402,3 +402,20 @@ def test_a_reader_under_way_while_an_archive_commits_misses_nothing(
         assert head + [s.seq for s in reading] == whole
         rows = [row[0] for row in first.rows] + [row[0] for p in pages for row in p.rows]
         assert rows == whole
+
+
+def test_a_read_of_some_streams_opens_only_the_segments_that_hold_them(tmp_path: Path) -> None:
+    db = str(tmp_path / "log.db")
+    first = decided_events(200, run="first", agent="a")
+    second = decided_events(200, run="second", agent="b")
+    with SqlLog.open(db) as log:
+        log.append([*first, _end("first", "a")])
+        archive(log, Retention(before=log.last_seq() + 1))  # "first" but its end (the last)
+        log.append(second)
+        archive(log, Retention(keep_events=10))
+        with log.read_tx() as conn:
+            one, _two = segments(conn)
+        (tmp_path / "log.db.archive" / one.file).unlink()
+        assert [s.event for s in log.read(run="second")] == second  # not in the lost file
+        with pytest.raises(LogError, match=f"{one.file}.*is missing"):
+            list(log.read(run="first"))
