@@ -12,7 +12,8 @@ A snapshot also records the position of each stream it covers (the seq of the la
 the stream folded into it, ``sct_snapshot_positions``), so that it never hides a row: rows
 at or before its seq that it does not cover (another writer's, stored while the fold did not
 look) are folded when it is loaded, stream by stream.  A snapshot written before snapshots
-recorded positions is ignored, with a warning.
+recorded positions is ignored, with a warning.  Positions count archived rows too
+(:func:`positions_upto`); a snapshot whose seq falls inside an archive segment is not used.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from sqlalchemy import Connection, delete, func, insert, inspect, select
 
 from sct_model.fold import Fold, FoldError
 from sensorimotor.store import schema
+from sensorimotor.store.archive import archived_through, segments
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import Stream
 
@@ -118,7 +120,8 @@ def _covered(
     """The position of each stream of ``fold`` as the snapshot records it."""
     mine = list(fold.agents)
     if positions is None:
-        return log.positions(upto=seq, streams=mine)
+        found = positions_upto(log, seq, mine)
+        return {} if found is None else found  # (None: inside a segment; never loaded)
     return {s: min(int(positions[s]), int(seq)) for s in mine if positions.get(s)}
 
 
@@ -142,12 +145,14 @@ def load_snapshot(
     scope: str | None = None,
     upto: int | None = None,
     verify: bool = False,
+    streams: list[Stream] | None = None,
 ) -> tuple[int, Fold] | None:
     """(seq, fold) of the latest valid snapshot with ``tag`` and ``scope`` at or before
     ``upto``; None if there is none.  Snapshots that do not restore, or restore to another
     version tag, are skipped; so are snapshots that record no stream positions (with a
     warning).  The rows at or before ``seq`` of the streams in ``scope`` that the snapshot
-    does not cover are folded into it (module docstring)."""
+    does not cover are folded into it (module docstring).  ``streams``: only those streams
+    are wanted (the fold keeps just them; only their uncovered rows are folded)."""
     table = schema.snapshots
     query = (
         select(table.c.id, table.c.seq)
@@ -178,7 +183,13 @@ def load_snapshot(
             fold = decode_snapshot(bytes(blob), verify=verify)
         except ValueError:
             continue  # not a snapshot of this code: ignore it
-        if fold.version_tag == tag and _fold_uncovered(log, fold, seq, covered, scope):
+        if fold.version_tag != tag:
+            continue
+        if streams is not None:
+            keep = set(streams)
+            for key in [k for k in fold.agents if k not in keep]:
+                fold.detach(*key)
+        if _fold_uncovered(log, fold, seq, covered, scope, streams):
             return seq, fold
     return None
 
@@ -198,14 +209,21 @@ def _recorded_positions(conn: Connection, ids: list[int]) -> dict[int, dict[Stre
 
 
 def _fold_uncovered(
-    log: SqlLog, fold: Fold, seq: int, covered: Mapping[Stream, int], scope: str | None
+    log: SqlLog,
+    fold: Fold,
+    seq: int,
+    covered: Mapping[Stream, int],
+    scope: str | None,
+    streams: list[Stream] | None = None,
 ) -> bool:
     """Fold into ``fold`` the rows at or before ``seq`` of the streams in ``scope`` that the
     snapshot does not cover; False where the snapshot is not of this log (it covers rows
     that the log does not have)."""
     wanted = json.loads(scope or scope_of())
     run, agent = wanted.get("run"), wanted.get("agent")
-    heads = log.positions(upto=seq)
+    heads = positions_upto(log, seq, streams)
+    if heads is None:  # its seq is inside an archive segment: not checked, so not used
+        return False
     for stream, head in heads.items():
         if (run is not None and stream[0] != run) or (agent is not None and stream[1] != agent):
             continue
@@ -220,6 +238,33 @@ def _fold_uncovered(
             except FoldError:  # refused (a log written before the write-time rule): skipped
                 continue  # as a replay skips it
     return True
+
+
+def positions_upto(
+    log: SqlLog, seq: int, streams: list[Stream] | None = None
+) -> dict[Stream, int] | None:
+    """:meth:`SqlLog.positions` as of ``seq`` over archive and live rows: the archived
+    streams' positions from the segments' summaries; None where ``seq`` falls inside a
+    segment (its positions there are not recorded)."""
+    live = log.positions(upto=seq, streams=streams)
+    with log.read_tx() as conn:
+        found = segments(conn)
+        names = log.stream_names(conn) if found else {}
+    if any(s.first_seq <= seq < s.last_seq for s in found):
+        return None
+    out: dict[Stream, int] = {}
+    for segment in found:
+        if segment.last_seq > seq:
+            continue
+        for sid, _kind, _n, _lo, hi, *_rest in segment.summary:
+            name = names.get(int(sid))
+            if name is not None:
+                out[name] = max(out.get(name, 0), int(hi))
+    if streams is not None:
+        wanted = set(streams)
+        out = {name: at for name, at in out.items() if name in wanted}
+    out.update(live)  # live rows come after every archived one
+    return out
 
 
 def list_snapshots(log: SqlLog) -> list[SnapshotInfo]:
@@ -240,12 +285,19 @@ def list_snapshots(log: SqlLog) -> list[SnapshotInfo]:
 
 
 def prune_snapshots(log: SqlLog, keep: int = 2) -> int:
-    """Delete all but the ``keep`` latest snapshots of each (tag, scope); how many went."""
+    """Delete all but the ``keep`` latest snapshots of each (tag, scope), and the latest at
+    or before the archive's boundary (the next archive folds on from it); how many went."""
+    with log.read_tx() as conn:
+        through = archived_through(conn)
     gone: list[int] = []
     seen: dict[tuple[str, str], int] = {}
+    boundary: set[tuple[str, str]] = set()
     for info in sorted(list_snapshots(log), key=lambda s: (s.seq, s.id), reverse=True):
         key = (info.tag, info.scope)
         seen[key] = seen.get(key, 0) + 1
+        if through and info.seq <= through and key not in boundary:
+            boundary.add(key)
+            continue
         if seen[key] > keep:
             gone.append(info.id)
     if gone:
