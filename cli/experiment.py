@@ -12,6 +12,11 @@ writes, into ``DIR``:
 Every field of the experiment's settings is an option (``--seeds 0-9``, ``--steps 60000``,
 ``--pole-speed-deg 2`` ...); ``--quick`` starts from a small preset (what the tests run),
 options given override it. ``--replot`` redraws the figures from ``NAME.json`` alone.
+
+``--workers N`` runs the experiment's runs (its seeds, of every condition) in N processes on
+this machine, ``--ray ADDRESS`` as tasks on a Ray cluster
+(:mod:`sensorimotor.experiments.parallel`); the log, the JSON and the figures are those of a
+serial run (neither option is in the JSON's ``command``: they change nothing in the results).
 """
 
 from __future__ import annotations
@@ -25,12 +30,16 @@ import shlex
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sensorimotor.cli.errors import UsageError
-from sensorimotor.cli.numbers import finite
+from sensorimotor.cli.numbers import finite, integer_in
 from sensorimotor.cli.paths import output_folder
+
+if TYPE_CHECKING:
+    from sensorimotor.experiments.parallel import Runner
 
 __all__ = ["main", "parse_values", "register"]
 
@@ -171,38 +180,40 @@ def main(
     progress: bool | None = None,
     command: str | None = None,
     overwrite: bool = False,
+    runner: Runner | None = None,
 ) -> dict[str, Any]:
     """Run experiment ``name`` with ``settings``; write DIR/NAME.db, .json and PNGs there.
 
     Returns the results (the JSON written) with ``log``, ``json``, ``figures``, ``seconds``.
-    ``progress``: a rich progress bar (None: when stderr is a terminal).  An earlier run's
-    log in ``out`` is refused (:class:`UsageError`) unless ``overwrite``.
+    ``progress``: a rich progress bar (None: when stderr is a terminal, else a line per run
+    done).  An earlier run's log in ``out`` is refused (:class:`UsageError`) unless
+    ``overwrite``.  ``runner`` (entered) runs the experiment's runs (default: one after
+    another in this process).
     """
     from sensorimotor.experiments import experiment
     from sensorimotor.experiments.common import EventLog
+    from sensorimotor.experiments.parallel import Serial
     from sensorimotor.store.discipline import FoldWriter
     from sensorimotor.store.log import SqlLog
 
     exp = experiment(name)
+    runner = runner if runner is not None else Serial()
     out.mkdir(parents=True, exist_ok=True)
-    db = out / f"{name}.db"
-    if db.exists() and not overwrite:
-        raise UsageError(
-            f"{db} exists (the log of an earlier run); give --overwrite to replace it, "
-            "or another --out"
-        )
+    db = _log_path(out, name, overwrite)
     _remove_log(db)
     started = time.perf_counter()
     with SqlLog.open(str(db)) as log:
         events = EventLog(FoldWriter(log).append)  # the write discipline (docs/store.md)
         try:
-            with _ProgressBar(progress, settings.total_steps(), name) as advance:
-                results = exp.run(settings, events, advance)
+            with _ProgressBar(progress, settings.total_steps(), name) as bar:
+                runner.on_run = bar.runs
+                results = exp.run(settings, events, bar.advance, runner)
         except KeyboardInterrupt:
             print(
                 f"sct experiment {name}: stopped by Ctrl-C; no results written; the log so far "
-                f"is {db} (give --overwrite to run again there)",
+                f"is {db}{_kept(runner, db)} (give --overwrite to run again there)",
                 file=sys.stderr,
+                flush=True,
             )
             raise
         events.flush()
@@ -220,6 +231,32 @@ def main(
     return results
 
 
+def _log_path(out: Path, name: str, overwrite: bool) -> Path:
+    """DIR/NAME.db, refused where an earlier run's log is there (unless ``overwrite``)."""
+    db = out / f"{name}.db"
+    if db.exists() and not overwrite:
+        raise UsageError(
+            f"{db} exists (the log of an earlier run); give --overwrite to replace it, "
+            "or another --out"
+        )
+    return db
+
+
+def _kept(runner: Runner, db: Path) -> str:
+    """What the log holds after Ctrl-C: the runs kept whole, the one cut short, the rest."""
+    parts = []
+    if runner.kept:
+        parts.append(
+            f"{len(runner.kept)} run(s) whole ({', '.join(runner.kept)}; `sct replay --db "
+            f"{shlex.quote(str(db))} --verify` checks them)"
+        )
+    if runner.cut:
+        parts.append(f"cut short, its steps so far: {', '.join(runner.cut)}")
+    if runner.lost:
+        parts.append(f"not in it: {', '.join(runner.lost)}")
+    return f": {'; '.join(parts)}" if parts else ""
+
+
 def _draw(results: dict[str, Any], out: Path) -> list[str]:
     from sensorimotor.experiments.plots import FiguresUnavailable, draw
 
@@ -231,24 +268,53 @@ def _draw(results: dict[str, Any], out: Path) -> list[str]:
 
 
 class _ProgressBar:
-    """A rich progress bar over world steps, or nothing."""
+    """A rich progress bar over world steps with the runs done beside it; or, where none is
+    shown off a terminal (``show`` None), a line on stderr per run done; or nothing."""
 
     def __init__(self, show: bool | None, total: int, name: str) -> None:
+        self.lines = show is None and not sys.stderr.isatty()
         self.show = sys.stderr.isatty() if show is None else show
         self.total, self.name = total, name
         self._progress: Any = None
         self._task: Any = None
 
-    def __enter__(self) -> Callable[[int], None]:
+    def __enter__(self) -> _ProgressBar:
         if not self.show:
-            return lambda _n: None
-        from sensorimotor.cli.progress import count_bar
+            return self
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
-        self._progress = count_bar(self.name, "steps")
+        self._progress = Progress(
+            TextColumn(f"[bold]{self.name}[/]"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("steps, {task.fields[runs]} runs done"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+        )
         self._progress.start()
-        self._task = self._progress.add_task(self.name, total=self.total)
-        progress, task = self._progress, self._task
-        return lambda n: progress.advance(task, n)
+        self._task = self._progress.add_task(self.name, total=self.total, runs="0/?")
+        return self
+
+    def advance(self, n: int) -> None:
+        if self._progress is not None:
+            self._progress.advance(self._task, n)
+
+    def runs(self, done: int, started: int) -> None:
+        """``done`` of the ``started`` runs are done."""
+        if self._progress is not None:
+            self._progress.update(self._task, runs=f"{done}/{started}")
+        elif self.lines:
+            print(f"sct experiment {self.name}: {done} of {started} runs done", file=sys.stderr)
+            sys.stderr.flush()
 
     def __exit__(self, *_exc: object) -> None:
         if self._progress is not None:
@@ -293,16 +359,47 @@ def _run(args: argparse.Namespace) -> int:
     settings = _settings(experiment(name), args)
     output_folder("--out", out)
     command = shlex.join(["sct", "experiment", name, *args.argv])
-    results = main(
-        name,
-        out,
-        settings,
-        figures=not args.no_figures,
-        command=command,
-        overwrite=args.overwrite,
-    )
+    _log_path(out, name, args.overwrite)  # before a cluster is joined
+    with ExitStack() as stack:
+        runner = stack.enter_context(_runner(args))
+        results = main(
+            name,
+            out,
+            settings,
+            figures=not args.no_figures,
+            command=command,
+            overwrite=args.overwrite,
+            runner=runner,
+        )
     print_headline(name, results)
     return 0
+
+
+class _runner:
+    """The runner that ``--workers`` or ``--ray`` name, entered (a usage error where it cannot
+    run: no Ray, a cluster out of reach)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        from sensorimotor.experiments.parallel import RayCluster, Serial, Workers
+
+        self.runner: Runner
+        if args.ray is not None:
+            self.runner = RayCluster(address=args.ray)
+        elif args.workers is not None and args.workers > 1:
+            self.runner = Workers(workers=args.workers)
+        else:
+            self.runner = Serial()
+
+    def __enter__(self) -> Runner:
+        from sensorimotor.experiments.parallel import RunnerError
+
+        try:
+            return self.runner.__enter__()
+        except RunnerError as exc:
+            raise UsageError(str(exc)) from None
+
+    def __exit__(self, *exc: Any) -> None:
+        self.runner.__exit__(*exc)
 
 
 def register_top(
@@ -335,6 +432,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "--overwrite",
             action="store_true",
             help="replace the log, JSON and figures of an earlier run in DIR",
+        )
+        where = q.add_mutually_exclusive_group()
+        where.add_argument(
+            "--workers",
+            type=integer_in("worker processes", 1),
+            metavar="N",
+            help="run the runs (seeds) in N processes on this machine (default 1: serially); "
+            "the same results",
+        )
+        where.add_argument(
+            "--ray",
+            metavar="ADDRESS",
+            help="run the runs as tasks on the Ray cluster at ADDRESS (auto, HOST:PORT, "
+            "ray://HOST:PORT; local: one started here); the same results "
+            "(pip install 'sensorimotor[ray]')",
         )
         if chosen in (name, None):
             # the settings flags (they import the experiment, the model): only for the one
@@ -382,7 +494,7 @@ def _run_with_argv(parser: argparse.ArgumentParser) -> Callable[[argparse.Namesp
 def _options_given(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[str]:
     out: list[str] = []
     for action in parser._actions:
-        if not action.option_strings or action.dest in ("help", "overwrite"):
+        if not action.option_strings or action.dest in ("help", "overwrite", "workers", "ray"):
             continue
         value = getattr(args, action.dest, None)
         if isinstance(action, argparse.BooleanOptionalAction) and value is not None:

@@ -74,6 +74,7 @@ from sensorimotor.experiments.common import (
     with_belief,
 )
 from sensorimotor.experiments.fig5 import score_presentations
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import PusherSetup, make_world
 from sensorimotor.experiments.survival import (
     Durations,
@@ -365,14 +366,23 @@ def summarize(runs: Sequence[dict[str, Any]], steps: int) -> dict[str, Any]:
 
 
 def run_active(
-    settings: ActiveSettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: ActiveSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Every world and seed (module docstring)."""
     settings.total_steps()  # refuses bad settings before any run
     summary: dict[str, Any] = {}
     runs: dict[str, list[dict[str, Any]]] = {}
+    jobs = [
+        Job(f"{NAME}-{world}-s{seed}", _one_run, (settings, world, seed))
+        for world in settings.worlds
+        for seed in settings.seeds
+    ]
+    done = iter(serial(runner).values(jobs, log, progress))
     for world in settings.worlds:
-        runs[world] = [_one_run(log, settings, world, seed, progress) for seed in settings.seeds]
+        runs[world] = [next(done) for _ in settings.seeds]
         summary[world] = summarize(runs[world], settings.presentation_steps(world))
         summary[world]["hazard"] = settings.hazard(world)
         summary[world]["check"] = {

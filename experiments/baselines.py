@@ -36,13 +36,10 @@ counts as ``steps``, which favours it). Every run, the tuning runs too, is in th
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 from sct_model import Strategy, strategy
-from sct_model.events import Event
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
     EventLog,
@@ -54,6 +51,7 @@ from sensorimotor.experiments.common import (
     spread,
     wilson,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import (
     CLASS_ORDER,
     PusherSetup,
@@ -102,7 +100,6 @@ class BaselineSettings:
     h: int = 2
     mastery_window: int = 50
     mastery_share: float = 0.9
-    workers: int = 1
 
     @classmethod
     def quick(cls) -> BaselineSettings:
@@ -137,8 +134,8 @@ class BaselineSettings:
     def total_steps(self) -> int:
         if self.steps < 1 or not 0 < self.eval_steps <= self.steps:
             raise ValueError("steps must be >= 1 and eval_steps in 1..steps")
-        if not 0 < self.eval_share <= 1 or self.workers < 1:
-            raise ValueError("eval_share must be in (0, 1], workers >= 1")
+        if not 0 < self.eval_share <= 1:
+            raise ValueError("eval_share must be in (0, 1]")
         for k in self.classes:
             if not 2 <= k <= len(CLASS_ORDER):
                 raise ValueError(f"classes {k}; allowed: 2..{len(CLASS_ORDER)}")
@@ -168,9 +165,8 @@ class SortingJob:
     """The experiment named in the run event's config."""
 
 
-def _one(job: SortingJob) -> tuple[dict[str, Any], list[Event]]:
-    """One run, its events kept (so runs in worker processes log the same events)."""
-    log = EventLog(keep=True)
+def _sorting_run(log: EventLog, job: SortingJob, progress: Progress) -> dict[str, Any]:
+    """One run of ``job``, its events to ``log``."""
     setup = PusherSetup(CLASS_ORDER[: job.classes])
     world = make_world(setup)
     chosen: Strategy = strategy(job.name)
@@ -186,6 +182,7 @@ def _one(job: SortingJob) -> tuple[dict[str, Any], list[Event]]:
     tally = PushTally(correct_sides(world))
     train_pusher(job.steps, job.seed, world=world, agent=agent, on_step=tally)
     agent.end()
+    progress(job.steps)
     acc = accuracy(tally.pushes, job.steps - job.eval_steps)
     return {
         "seed": job.seed,
@@ -196,27 +193,14 @@ def _one(job: SortingJob) -> tuple[dict[str, Any], list[Event]]:
         "correct": acc["correct"],
         "pushes_per_1000": 1000 * acc["pushes"] / job.eval_steps,
         "mastery_step": mastery_step(tally.pushes, job.mastery_window, job.mastery_share),
-    }, log.events
+    }
 
 
 def run_sorting_jobs(
-    jobs: list[SortingJob], log: EventLog, progress: Progress, workers: int
+    jobs: list[SortingJob], log: EventLog, progress: Progress, runner: Runner | None
 ) -> list[dict[str, Any]]:
-    """Every job, in order; their events go to ``log`` in job order (whatever ``workers``)."""
-
-    def done(results: Iterator[tuple[dict[str, Any], list[Event]]]) -> list[dict[str, Any]]:
-        out = []
-        for (row, events), job in zip(results, jobs, strict=True):
-            for event in events:
-                log.add(event)
-            progress(job.steps)
-            out.append(row)
-        return out
-
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            return done(pool.map(_one, jobs))
-    return done(_one(job) for job in jobs)
+    """Every job by ``runner``; their events go to ``log`` in job order."""
+    return serial(runner).values([Job(j.run, _sorting_run, (j,)) for j in jobs], log, progress)
 
 
 def run_part(name: str) -> str:
@@ -279,7 +263,10 @@ def paired_line(p: dict[str, Any]) -> str:
 
 
 def run_baselines(
-    settings: BaselineSettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: BaselineSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Tune the tuned strategies, then run every strategy x classes x seed (module docstring)."""
     tuning: dict[str, list[dict[str, Any]]] = {}
@@ -303,7 +290,7 @@ def run_baselines(
             for name in grid
             for seed in settings.tune_seeds
         ]
-        rows = run_sorting_jobs(jobs, log, progress, settings.workers)
+        rows = run_sorting_jobs(jobs, log, progress, runner)
         table = []
         for name in grid:
             mine = [r for r in rows if r["strategy"] == name]
@@ -326,7 +313,7 @@ def run_baselines(
         for k in settings.classes
         for seed in settings.seeds
     ]
-    rows = run_sorting_jobs(jobs, log, progress, settings.workers)
+    rows = run_sorting_jobs(jobs, log, progress, runner)
     runs: dict[str, list[dict[str, Any]]] = {}
     table = []
     for s in settings.strategies:

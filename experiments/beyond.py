@@ -48,6 +48,7 @@ from sensorimotor.experiments.common import (
     wilson,
 )
 from sensorimotor.experiments.fig5 import recognition_test, score_presentations
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.survival import describe, time_to_event
 from sensorimotor.experiments.training import correct_sides, train_pusher
 
@@ -249,14 +250,23 @@ def _condition_summary(cond: Condition, runs: list[dict[str, Any]], steps: int) 
 
 
 def run_beyond(
-    settings: BeyondSettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: BeyondSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Run every condition for every seed; per condition the numbers with their spread."""
     conditions = settings.conditions()
     table = []
     runs: dict[str, list[dict[str, Any]]] = {}
+    jobs = [
+        Job(f"{NAME}-{cond.key}-s{s}", _one_run, (settings, cond, s))
+        for cond in conditions
+        for s in settings.seeds
+    ]
+    done = iter(serial(runner).values(jobs, log, progress))
     for cond in conditions:
-        runs[cond.key] = [_one_run(log, settings, cond, s, progress) for s in settings.seeds]
+        runs[cond.key] = [next(done) for _ in settings.seeds]
         table.append(_condition_summary(cond, runs[cond.key], settings.steps))
     studies = settings.study_keys()
     by_key = {c.key: c for c in conditions}

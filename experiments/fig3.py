@@ -62,6 +62,7 @@ from sensorimotor.experiments.common import (
     stream_rng,
     sub_seed,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.services.driver import Hook, Step, drive
 from sensorimotor.services.inprocess import InProcessBrain
 
@@ -201,7 +202,14 @@ def following_figures(
 ) -> dict[str, Any]:
     """Share in view after t1 and the re-acquisitions after each pass (module docstring)."""
     if t1 is None:
-        return {"t1": None, "in_view_share": None, "passes": [], "reacquire_steps": []}
+        return {
+            "t1": None,
+            "in_view_share": None,
+            "in_view_share_clear": None,
+            "in_view_share_over_wall": None,
+            "passes": [],
+            "reacquire_steps": [],
+        }
     view = in_view[t1:]
     over = [_in_span(a, span) for a in pole_angles[t1:]]
     passes: list[tuple[int, int]] = []
@@ -313,6 +321,7 @@ def _one_seed(
         turn_noise_deg=settings.turn_noise_deg,
         rewarded=None,
     )
+    log.keep = True  # the exploration is refolded from its events
     first = len(log.events)  # this run's events are kept for the refold and the check
     agent = make_agent(
         log,
@@ -373,10 +382,18 @@ def _one_seed(
     }
 
 
-def run_fig3(settings: Fig3Settings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+def run_fig3(
+    settings: Fig3Settings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
+) -> Results:
     """Run the arena experiment for every seed; the numbers and the figure data."""
-    log.keep = True  # the exploration is refolded from its events
-    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = []
+    for done in serial(runner).run(jobs, log, progress):
+        done.value["explore_upto_seq"] += done.seq  # counted in the run's own log
+        runs.append(done.value)
     for run in runs:
         run["smcs_after_explore"] = {
             h: {("all" if k is None else k): v for k, v in row.items()}

@@ -44,6 +44,7 @@ from sensorimotor.experiments.common import (
     settings_dict,
     spread,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.training import StepRecord, train_pusher
 
@@ -153,9 +154,15 @@ def _one_seed(
     }
 
 
-def run_fig4(settings: Fig4Settings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+def run_fig4(
+    settings: Fig4Settings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
+) -> Results:
     """Run the Fig. 4 experiment for every seed; the numbers and the panels."""
-    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     keys = ("p_even_repeat", "cells", "asymmetry_little", "asymmetry_hard")
     hs = [str(h) for h in settings.histories]
     summary = {

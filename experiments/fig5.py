@@ -54,6 +54,7 @@ from sensorimotor.experiments.common import (
     settings_dict,
     spread,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
 from sensorimotor.experiments.survival import (
     Durations,
@@ -291,9 +292,15 @@ def summarize_recognition(
     return pooled
 
 
-def run_fig5(settings: Fig5Settings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+def run_fig5(
+    settings: Fig5Settings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
+) -> Results:
     """Run the recognition experiment for every seed; the numbers and the figure data."""
-    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     summary = summarize_recognition(runs, settings.histories, settings.presentation_steps)
     shown = settings.figure_seed if settings.figure_seed is not None else settings.seeds[0]
     fig = next(r for r in runs if r["seed"] == shown)

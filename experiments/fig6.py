@@ -48,6 +48,7 @@ from sensorimotor.experiments.common import (
     settings_dict,
     spread,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import (
     PusherSetup,
     PushTally,
@@ -189,9 +190,15 @@ def _ratio(run: dict[str, Any]) -> float | None:
     return None if can is None or box is None or box == 0 else can / box
 
 
-def run_fig6(settings: Fig6Settings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+def run_fig6(
+    settings: Fig6Settings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
+) -> Results:
     """Run the operant conditioning for every seed; the numbers and the figure data."""
-    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     labels = sorted({label for r in runs for label in r["exploitation_start"]})
 
     def per_class(key: str) -> dict[str, Any]:

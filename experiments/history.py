@@ -36,15 +36,14 @@ from __future__ import annotations
 import itertools
 import math
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sct_model import strategy
-from sct_model.events import Event
 from sensorimotor.experiments import common
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import PusherSetup, logged_pusher, make_world
 from sensorimotor.experiments.training import train_pusher
 from sensorimotor.services.driver import Hook, Step
@@ -65,7 +64,6 @@ class HistorySettings:
     prior: float = 2.0
     window: int = 10
     epsilon: float = 0.01
-    workers: int = 1
 
     @classmethod
     def quick(cls) -> HistorySettings:
@@ -79,8 +77,8 @@ class HistorySettings:
             raise ValueError("test_steps must be >= 1 and fit between two checkpoints")
         if not self.histories or any(h < 1 for h in self.histories):
             raise ValueError(f"histories {self.histories}; allowed: history lengths >= 1")
-        if not self.prior > 0 or self.window < 1 or not 0 < self.epsilon < 1 or self.workers < 1:
-            raise ValueError("prior must be > 0, window >= 1, epsilon in (0, 1), workers >= 1")
+        if not self.prior > 0 or self.window < 1 or not 0 < self.epsilon < 1:
+            raise ValueError("prior must be > 0, window >= 1, epsilon in (0, 1)")
         return len(self.seeds) * (cps[-1] + self.test_steps)
 
 
@@ -168,9 +166,9 @@ class _Scores(Hook):
             hits[key] += best == [label]
 
 
-def _one_seed(args: tuple[HistorySettings, int]) -> tuple[dict[str, Any], list[Event]]:
-    settings, seed = args
-    log = common.EventLog(keep=True)
+def _one_seed(
+    log: common.EventLog, settings: HistorySettings, seed: int, progress: common.Progress
+) -> dict[str, Any]:
     world = make_world(PusherSetup())
     agent = logged_pusher(
         log, world, run=f"{NAME}-s{seed}", seed=seed, histories=settings.histories,
@@ -180,6 +178,7 @@ def _one_seed(args: tuple[HistorySettings, int]) -> tuple[dict[str, Any], list[E
     steps = settings.checkpoints[-1] + settings.test_steps
     train_pusher(steps, seed, world=world, agent=agent, hooks=[scores])
     agent.end()
+    progress(steps)
     return {
         "seed": seed,
         "run": agent.run_id,
@@ -194,7 +193,7 @@ def _one_seed(args: tuple[HistorySettings, int]) -> tuple[dict[str, Any], list[E
             if scores.scored.get(c)
         },
         "scored": {str(c): scores.scored.get(c, 0) for c in settings.checkpoints},
-    }, log.events
+    }
 
 
 def _family_best(values: dict[str, list[float]], prefix: str, hs: tuple[int, ...]) -> str:
@@ -202,25 +201,14 @@ def _family_best(values: dict[str, list[float]], prefix: str, hs: tuple[int, ...
 
 
 def run_history(
-    settings: HistorySettings, log: common.EventLog, progress: common.Progress = common.NO_PROGRESS
+    settings: HistorySettings,
+    log: common.EventLog,
+    progress: common.Progress = common.NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> common.Results:
     """Every seed (module docstring); the events go to ``log`` in seed order."""
-    jobs = [(settings, seed) for seed in settings.seeds]
-    per_seed = settings.checkpoints[-1] + settings.test_steps
-    runs = []
-
-    def take(results: Any) -> None:
-        for row, events in results:
-            for event in events:
-                log.add(event)
-            progress(per_seed)
-            runs.append(row)
-
-    if settings.workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(settings.workers) as pool:
-            take(pool.map(_one_seed, jobs))
-    else:
-        take(_one_seed(job) for job in jobs)
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     hs = settings.histories
     table = []
     for c in map(str, settings.checkpoints):

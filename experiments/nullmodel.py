@@ -30,6 +30,7 @@ from sensorimotor.adapters.world import Info
 from sensorimotor.experiments import common
 from sensorimotor.experiments.common import NO_PROGRESS, EventLog, Experiment, Progress, Results
 from sensorimotor.experiments.fig3 import object_in_view, specificity
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.services.driver import Hook, Step, drive
 
 __all__ = ["NullSettings", "run_null", "shares"]
@@ -139,9 +140,15 @@ def _one_seed(log: EventLog, settings: NullSettings, seed: int, progress: Progre
     return {"seed": seed, "run": agent.run_id, "shares": out}
 
 
-def run_null(settings: NullSettings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+def run_null(
+    settings: NullSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
+) -> Results:
     """Every seed (module docstring); per h the spread over seeds of real, null and excess."""
-    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     summary = {
         str(h): {
             key: common.spread([r["shares"][str(h)][key] for r in runs])

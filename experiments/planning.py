@@ -54,6 +54,7 @@ from sensorimotor.experiments.common import (
     paired_differences,
     settings_dict,
 )
+from sensorimotor.experiments.parallel import Runner
 from sensorimotor.experiments.pusher import CLASS_ORDER
 from sensorimotor.experiments.survival import (
     Durations,
@@ -92,7 +93,6 @@ class PlanningSettings:
     sweeps: int = 10
     mastery_window: int = 50
     mastery_share: float = 0.9
-    workers: int = 1
 
     def grid(self, name: str) -> list[str]:
         """The strategy names of the grid of ``name`` (one for an untuned one)."""
@@ -134,8 +134,8 @@ class PlanningSettings:
     def total_steps(self) -> int:
         if self.steps < 1 or not 0 < self.eval_steps <= self.steps:
             raise ValueError("steps must be >= 1 and eval_steps in 1..steps")
-        if not 0 < self.eval_share <= 1 or self.workers < 1:
-            raise ValueError("eval_share must be in (0, 1], workers >= 1")
+        if not 0 < self.eval_share <= 1:
+            raise ValueError("eval_share must be in (0, 1]")
         if not 2 <= self.classes <= len(CLASS_ORDER):
             raise ValueError(f"classes {self.classes}; allowed: 2..{len(CLASS_ORDER)}")
         if "schema" not in self.strategies:
@@ -167,7 +167,10 @@ def _durations(rows: list[dict[str, Any]], steps: int) -> dict[int, Durations]:
 
 
 def run_planning(
-    settings: PlanningSettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: PlanningSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Tune, then run every strategy x seed; compare paired by seed (module docstring)."""
     tuning: dict[str, list[dict[str, Any]]] = {}
@@ -184,7 +187,7 @@ def run_planning(
             for g in grid
             for seed in s.tune_seeds
         ]
-        rows = run_sorting_jobs(jobs, log, progress, s.workers)
+        rows = run_sorting_jobs(jobs, log, progress, runner)
         table = [
             {
                 "strategy": g,
@@ -199,7 +202,7 @@ def run_planning(
         for name in s.strategies
         for seed in s.seeds
     ]
-    rows = run_sorting_jobs(jobs, log, progress, s.workers)
+    rows = run_sorting_jobs(jobs, log, progress, runner)
     runs = {
         name: [r for r, j in zip(rows, jobs, strict=True) if j.run.startswith(f"{NAME}-{name}-s")]
         for name in s.strategies

@@ -41,6 +41,7 @@ from sensorimotor.experiments.common import (
     settings_dict,
     spread,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.training import train_pusher
 from sensorimotor.services.driver import Hook, Step
@@ -164,13 +165,22 @@ def _paired_best(runs: list[dict[str, Any]], hs: list[int]) -> dict[str, Any]:
 
 
 def run_prediction(
-    settings: PredictionSettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: PredictionSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Every seed (module docstring)."""
     runs: dict[str, list[dict[str, Any]]] = {}
     summary: dict[str, Any] = {}
+    jobs = [
+        Job(f"{NAME}-{name}-s{s}", _one_seed, (settings, name, s))
+        for name in settings.strategies
+        for s in settings.seeds
+    ]
+    done = iter(serial(runner).values(jobs, log, progress))
     for name in settings.strategies:
-        mine = runs[name] = [_one_seed(log, settings, name, s, progress) for s in settings.seeds]
+        mine = runs[name] = [next(done) for _ in settings.seeds]
         keys = list(mine[0]["bits"])
         one: dict[str, Any] = {
             "bits": {k: spread([r["bits"][k] for r in mine]) for k in keys},

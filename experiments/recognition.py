@@ -59,6 +59,7 @@ from sensorimotor.experiments.common import (
     stream_rng,
     with_belief,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import PusherSetup, counted, logged_pusher, make_world
 from sensorimotor.experiments.survival import Durations, kaplan_meier
 from sensorimotor.experiments.training import StepRecord, train_pusher
@@ -308,10 +309,14 @@ def _survival(latencies: list[int | None], steps: int) -> list[float]:
 
 
 def run_recognition(
-    settings: RecognitionSettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: RecognitionSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Every seed (module docstring); per method the spread over seeds and the survival."""
-    runs = [_one_seed(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_seed, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     summary: dict[str, Any] = {}
     survival: dict[str, list[float]] = {}
     for m in runs[0]["methods"]:

@@ -50,6 +50,7 @@ from sensorimotor.experiments.common import (
     settings_dict,
     spread,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.pusher import counted, logged_pusher, side_rules
 from sensorimotor.experiments.training import StepRecord, train_pusher
 
@@ -359,15 +360,24 @@ def _cell_summary(
 
 
 def run_sensitivity(
-    settings: SensitivitySettings, log: EventLog, progress: Progress = NO_PROGRESS
+    settings: SensitivitySettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
 ) -> Results:
     """Every cell for every seed; per cell and criterion the box's and the can's steps and
     their ratio, with 95 % t intervals over seeds."""
     runs: dict[str, list[dict[str, Any]]] = {}
     table = []
     keys: list[str] = []
+    jobs = [
+        Job(f"{NAME}-{cell}-s{s}", _one_run, (settings, cell, s))
+        for cell in settings.cells
+        for s in settings.seeds
+    ]
+    done = iter(serial(runner).values(jobs, log, progress))
     for cell in settings.cells:
-        runs[cell] = [_one_run(log, settings, cell, s, progress) for s in settings.seeds]
+        runs[cell] = [next(done) for _ in settings.seeds]
         keys = list(runs[cell][0]["met"]) if runs[cell] else keys
         table.append(_cell_summary(cell, runs[cell], keys, settings.tuned_on))
     return {

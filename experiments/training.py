@@ -45,8 +45,7 @@ What it measures over seeds is in docs/results.md (Fig. 6, ``sct experiment fig6
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -293,11 +292,6 @@ def _figures(
     }
 
 
-def _run_one(args: tuple[int, int, Callable[[], PusherWorld], Mapping[str, Any]]) -> Figures:
-    steps, seed, make_world, settings = args
-    return train_pusher(steps, seed, world=make_world(), **settings)
-
-
 def _mean_sd(values: Sequence[float | None]) -> dict[str, Any]:
     known = [float(v) for v in values if v is not None]
     return {
@@ -359,19 +353,12 @@ def train_pusher_seeds(
     seeds: Sequence[int],
     *,
     make_world: Callable[[], PusherWorld] = PusherWorld,
-    workers: int = 1,
     **settings: Any,
 ) -> Figures:
     """:func:`train_pusher` once per seed; ``{"runs": [...], "summary": summarize(runs)}``.
 
-    ``make_world`` builds each run's world (a picklable callable, e.g. a
-    :func:`functools.partial` of :class:`PusherWorld`, when ``workers > 1``); ``workers``
-    runs seeds in that many processes; ``settings`` go to :func:`train_pusher`.
+    ``make_world`` builds each run's world; ``settings`` go to :func:`train_pusher` (the
+    experiments run their seeds in parallel through :mod:`sensorimotor.experiments.parallel`).
     """
-    jobs = [(steps, seed, make_world, settings) for seed in seeds]
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            runs = list(pool.map(_run_one, jobs))
-    else:
-        runs = [_run_one(job) for job in jobs]
+    runs = [train_pusher(steps, seed, world=make_world(), **settings) for seed in seeds]
     return {"runs": runs, "summary": summarize(runs)}

@@ -57,6 +57,7 @@ from sensorimotor.experiments.common import (
     wilson,
     with_belief,
 )
+from sensorimotor.experiments.parallel import Job, Runner, serial
 from sensorimotor.experiments.survival import Durations, kaplan_meier
 from sensorimotor.services.driver import Hook, Step, drive
 from sensorimotor.services.inprocess import InProcessBrain
@@ -314,9 +315,15 @@ def _one_run(log: EventLog, settings: TwinsSettings, seed: int, progress: Progre
     }
 
 
-def run_twins(settings: TwinsSettings, log: EventLog, progress: Progress = NO_PROGRESS) -> Results:
+def run_twins(
+    settings: TwinsSettings,
+    log: EventLog,
+    progress: Progress = NO_PROGRESS,
+    runner: Runner | None = None,
+) -> Results:
     """Every seed (module docstring)."""
-    runs = [_one_run(log, settings, seed, progress) for seed in settings.seeds]
+    jobs = [Job(f"{NAME}-s{seed}", _one_run, (settings, seed)) for seed in settings.seeds]
+    runs = serial(runner).values(jobs, log, progress)
     methods = list(runs[0]["accuracy"])
     n_objects = len(VARIANTS[settings.variant])
     chance = {"all": 1 / n_objects, "pair": 0.5}
