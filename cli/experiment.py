@@ -206,7 +206,7 @@ def main(
         events = EventLog(FoldWriter(log).append)  # the write discipline (docs/store.md)
         try:
             with _ProgressBar(progress, settings.total_steps(), name) as bar:
-                runner.on_run = bar.runs
+                runner.begin(bar.runs)
                 results = exp.run(settings, events, bar.advance, runner)
         except KeyboardInterrupt:
             print(

@@ -9,10 +9,12 @@ contingencies work), :mod:`.nullmodel` (a null model for Fig. 3c) and :mod:`.pre
 per h and a mixture over h), :mod:`.sensitivity` (what moves Fig. 6's can/box ratio: the
 exploitation criterion and the world's parameters); and issue 25's :mod:`.active` (active
 perception and the swap filter). :mod:`.common` has the event log, the agent, seeds and
-statistics, :mod:`.pusher` the pusher's worlds and tallies, :mod:`.plots` the figures (the only
-matplotlib importer). These are experiment harnesses: they run a world and the model in one loop
-(:func:`sensorimotor.services.driver.drive`, the agent in this process) and never touch the bus or
-the store (the caller passes a sink for the events).
+statistics, :mod:`.parallel` the runner of an experiment's runs (serially, in worker processes
+or on a Ray cluster, with the same log and results), :mod:`.pusher` the pusher's worlds and
+tallies, :mod:`.plots` the figures (the only matplotlib importer). These are experiment
+harnesses: they run a world and the model in one loop (:func:`sensorimotor.services.driver.drive`,
+the agent in this process) and never touch the bus or the store (the caller passes a sink for
+the events).
 """
 
 from __future__ import annotations

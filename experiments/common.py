@@ -292,11 +292,13 @@ def fmt(
 @dataclass(frozen=True)
 class Experiment:
     """An experiment of ``sct experiment``: its settings class (with ``quick()`` and
-    ``total_steps()``), how to run it, and the headline numbers of its results."""
+    ``total_steps()``), how to run it (``run(settings, log, progress, runner)``, the runner
+    of :mod:`sensorimotor.experiments.parallel` that runs its runs, None: serially), and the
+    headline numbers of its results."""
 
     name: str
     settings: type[Any]
-    run: Callable[[Any, EventLog, Progress], Results]
+    run: Callable[..., Results]
     headline: Callable[[Results], list[tuple[str, str]]]
     summary: str
 

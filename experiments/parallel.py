@@ -133,9 +133,10 @@ class Runner:
     ) -> None:
         return None
 
-    def describe(self) -> str:
-        """How the jobs run, in words."""
-        return "serially, in this process"
+    def begin(self, on_run: Callable[[int, int], None] = _no_runs) -> None:
+        """A new experiment: no runs kept, cut or lost yet; ``on_run`` counts its runs."""
+        self.on_run = on_run
+        self.kept, self.cut, self.lost = [], [], []
 
     def run(self, jobs: Sequence[Job], log: EventLog, progress: Progress) -> list[Done]:
         """Every job; their events go to ``log`` in the order of ``jobs``, each job's whole."""
@@ -178,9 +179,6 @@ class Workers(Runner):
         if self.workers < 1:
             raise RunnerError(f"workers {self.workers}; allowed: >= 1")
 
-    def describe(self) -> str:
-        return f"in {self.workers} worker processes"
-
     def __enter__(self) -> Workers:
         self._children = {p.pid or 0 for p in multiprocessing.active_children()}
         self._pool = ProcessPoolExecutor(
@@ -201,18 +199,18 @@ class Workers(Runner):
     def _perform(self, jobs: Sequence[Job], merge: _Merge) -> None:
         if self._pool is None:
             raise RuntimeError("Workers is used in a with block")
-        futures = [self._pool.submit(perform, job) for job in jobs]
+        futures = {self._pool.submit(perform, job): i for i, job in enumerate(jobs)}
         pending: set[Future[Finished]] = set(futures)
         try:
             while pending:
                 ready, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in sorted(ready, key=futures.index):
-                    merge.finished(futures.index(future), future.result())
+                for future in sorted(ready, key=futures.__getitem__):
+                    merge.finished(futures[future], future.result())
         except KeyboardInterrupt:
             for future in futures:
                 future.cancel()
             self._end_workers()
-            for i, future in enumerate(futures):  # those that ended before the workers did
+            for future, i in futures.items():  # those that ended before the workers did
                 ended = future.done() and not future.cancelled() and future.exception() is None
                 if ended and i not in merge.given:
                     merge.finished(i, future.result())
@@ -241,14 +239,10 @@ def _no_ctrl_c() -> None:
 @dataclass(kw_only=True)
 class RayCluster(Runner):
     """Ray tasks on the cluster at ``address`` (``local``: one started on this machine, on
-    loopback, with ``cpus`` CPUs)."""
+    loopback, with as many CPUs as it has)."""
 
     address: str = "local"
-    cpus: int | None = None
     _ray: Any = None
-
-    def describe(self) -> str:
-        return f"on the Ray cluster {self.address}"
 
     def __enter__(self) -> RayCluster:
         local = self.address == "local"
@@ -263,9 +257,7 @@ class RayCluster(Runner):
             "log_to_driver": False,
             "logging_level": logging.WARNING,
         }
-        if local:
-            options["num_cpus"] = self.cpus
-        else:
+        if not local:
             _reachable(self.address)
         try:
             ray.init(address=self.address, **options)

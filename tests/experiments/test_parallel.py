@@ -204,3 +204,12 @@ def test_a_local_ray_cluster_gives_the_serial_results(
     assert without_seconds(out / "fig5.json") == without_seconds(serial / "fig5.json")
     assert events(out / "fig5.db") == events(serial / "fig5.db")
     assert verified(str(out / "fig5.db"), capsys)["share"] == 1.0
+
+
+def test_the_progress_bar_counts_the_runs_done(
+    tmp_path: Path, workers: Workers, capsys: pytest.CaptureFixture[str]
+) -> None:
+    settings = dataclasses.replace(experiment("fig5").settings.quick(), **SMALL["fig5"])
+    run_experiment("fig5", tmp_path, settings, figures=False, progress=True, runner=workers)
+    err = capsys.readouterr().err
+    assert "660/660" in err and "steps, 2/2 runs done" in err, err[-500:]
