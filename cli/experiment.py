@@ -29,8 +29,8 @@ import re
 import shlex
 import sys
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -360,8 +360,7 @@ def _run(args: argparse.Namespace) -> int:
     output_folder("--out", out)
     command = shlex.join(["sct", "experiment", name, *args.argv])
     _log_path(out, name, args.overwrite)  # before a cluster is joined
-    with ExitStack() as stack:
-        runner = stack.enter_context(_runner(args))
+    with _runner(args) as runner:
         results = main(
             name,
             out,
@@ -375,31 +374,26 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-class _runner:
+@contextmanager
+def _runner(args: argparse.Namespace) -> Iterator[Runner]:
     """The runner that ``--workers`` or ``--ray`` name, entered (a usage error where it cannot
     run: no Ray, a cluster out of reach)."""
+    from sensorimotor.experiments.parallel import RayCluster, RunnerError, Serial, Workers
 
-    def __init__(self, args: argparse.Namespace) -> None:
-        from sensorimotor.experiments.parallel import RayCluster, Serial, Workers
-
-        self.runner: Runner
-        if args.ray is not None:
-            self.runner = RayCluster(address=args.ray)
-        elif args.workers is not None and args.workers > 1:
-            self.runner = Workers(workers=args.workers)
-        else:
-            self.runner = Serial()
-
-    def __enter__(self) -> Runner:
-        from sensorimotor.experiments.parallel import RunnerError
-
-        try:
-            return self.runner.__enter__()
-        except RunnerError as exc:
-            raise UsageError(str(exc)) from None
-
-    def __exit__(self, *exc: Any) -> None:
-        self.runner.__exit__(*exc)
+    runner: Runner
+    if args.ray is not None:
+        runner = RayCluster(address=args.ray)
+    elif args.workers is not None and args.workers > 1:
+        runner = Workers(workers=args.workers)
+    else:
+        runner = Serial()
+    stack = ExitStack()
+    try:
+        entered = stack.enter_context(runner)
+    except RunnerError as exc:
+        raise UsageError(str(exc)) from None
+    with stack:
+        yield entered
 
 
 def register_top(
