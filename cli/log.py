@@ -30,18 +30,18 @@ def import_main(db: str, path: str, synchronous: str = "NORMAL") -> dict[str, An
     """Import a JSON Lines file into the log at ``db`` (created if absent).  Every line is
     checked before the log is opened: a bad file creates or changes nothing."""
     from sensorimotor.store.engine import Synchronous
-    from sensorimotor.store.jsonl import import_numbered, read_lines
+    from sensorimotor.store.jsonl import import_columns, read_columns
     from sensorimotor.store.log import SqlLog
     from sensorimotor.store.recorder import InMemoryRecorder
 
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such file")
-    numbered, lines = read_lines(path)  # every line valid (read once), and in an order the
-    import_numbered(InMemoryRecorder(), numbered, path, lines, check_only=True)  # fold takes
+    batch, lines = read_columns(path)  # every line valid (read once), and in an order the
+    import_columns(InMemoryRecorder(), batch, path, lines, check_only=True)  # fold takes
     sync: Synchronous = "FULL" if synchronous.upper() == "FULL" else "NORMAL"
     with _not_served(db), SqlLog.open(db, create=True, synchronous=sync) as log:
-        _refuse_served_agents(log, sorted({event.agent for _line, event in numbered}))
-        report = import_numbered(log, numbered, path, lines)  # checked after the log's
+        _refuse_served_agents(log, sorted({agent for _run, agent in batch.by_stream()}))
+        report = import_columns(log, batch, path, lines)  # checked after the log's
         return {
             "log": log.where,
             "file": path,

@@ -69,6 +69,12 @@ def _fail(kind: str, name: str, value: object, allowed: str) -> EventError:
     return EventError(f"{kind} event: field {name!r} is {value!r}; allowed: {allowed}")
 
 
+MINIMUMS: dict[str, int] = {"t": 0, "s": 0, "a": 0, "episode": 1}
+"""The least value of each integer field of the obs, action, reward and object events."""
+REWARD_VALUES = (-1, 1)
+"""The values of a reward event: +1 reward, -1 penalty."""
+
+
 def _check_int(kind: str, name: str, value: object, minimum: int = 0) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
         raise _fail(kind, name, value, f"an integer >= {minimum}")
@@ -101,7 +107,8 @@ def check_text(kind: str, name: str, value: str) -> None:
         )
 
 
-def _check_id(kind: str, name: str, value: object) -> None:
+def check_id(kind: str, name: str, value: object) -> None:
+    """Refuse ``value`` as the run or agent id ``name`` of a ``kind`` event where it is not one."""
     if type(value) is str and value in _GOOD_IDS:
         return
     if not isinstance(value, str) or not value:
@@ -114,7 +121,9 @@ def _check_id(kind: str, name: str, value: object) -> None:
     _GOOD_IDS.add(value)
 
 
-def _check_label(kind: str, name: str, value: object, optional: bool = True) -> None:
+def check_label(kind: str, name: str, value: object, optional: bool = True) -> None:
+    """Refuse ``value`` as the text field ``name`` (a label, mode, phase, ...) of a ``kind``
+    event where it is not one (None is one where ``optional``)."""
     if value is None and optional:
         return
     if type(value) is str and value in _GOOD_TEXT:
@@ -138,8 +147,8 @@ class Event:
     v: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
-        _check_id(self.kind, "run", self.run)
-        _check_id(self.kind, "agent", self.agent)
+        check_id(self.kind, "run", self.run)
+        check_id(self.kind, "agent", self.agent)
         if isinstance(self.v, bool) or not isinstance(self.v, int) or self.v < 1:
             raise _fail(self.kind, "v", self.v, "a schema version >= 1")
         if self.v > SCHEMA_VERSION:
@@ -166,7 +175,7 @@ class RunEvent(Event):
     config: Mapping[str, Any] = field(default_factory=dict)
 
     def _validate(self) -> None:
-        _check_label(self.kind, "world", self.world, optional=False)
+        check_label(self.kind, "world", self.world, optional=False)
         _check_int(self.kind, "n_actions", self.n_actions, 1)
         _check_int(self.kind, "n_sensors", self.n_sensors, 1)
         hs = self.histories
@@ -199,9 +208,9 @@ class ObsEvent(Event):
     """Which actions the world allows now (one boolean per action); None: all of them."""
 
     def _validate(self) -> None:
-        _check_int(self.kind, "t", self.t)
-        _check_int(self.kind, "s", self.s)
-        _check_label(self.kind, "object", self.object)
+        _check_int(self.kind, "t", self.t, MINIMUMS["t"])
+        _check_int(self.kind, "s", self.s, MINIMUMS["s"])
+        check_label(self.kind, "object", self.object)
         if self.mask is not None:
             allowed = "a list of booleans (one per action) with at least one true, or null"
             m = self.mask
@@ -239,11 +248,11 @@ class ActionEvent(Event):
     events of schema version 1, which did not say."""
 
     def _validate(self) -> None:
-        _check_int(self.kind, "t", self.t)
-        _check_int(self.kind, "a", self.a)
-        _check_label(self.kind, "mode", self.mode, optional=False)
+        _check_int(self.kind, "t", self.t, MINIMUMS["t"])
+        _check_int(self.kind, "a", self.a, MINIMUMS["a"])
+        check_label(self.kind, "mode", self.mode, optional=False)
         if self.episode is not None:
-            _check_int(self.kind, "episode", self.episode, 1)
+            _check_int(self.kind, "episode", self.episode, MINIMUMS["episode"])
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -255,8 +264,8 @@ class RewardEvent(Event):
     value: int
 
     def _validate(self) -> None:
-        _check_int(self.kind, "t", self.t)
-        if isinstance(self.value, bool) or self.value not in (-1, 1):
+        _check_int(self.kind, "t", self.t, MINIMUMS["t"])
+        if isinstance(self.value, bool) or self.value not in REWARD_VALUES:
             raise _fail(self.kind, "value", self.value, "+1 (reward) or -1 (penalty)")
 
 
@@ -269,8 +278,8 @@ class ObjectEvent(Event):
     label: str | None
 
     def _validate(self) -> None:
-        _check_int(self.kind, "t", self.t)
-        _check_label(self.kind, "label", self.label)
+        _check_int(self.kind, "t", self.t, MINIMUMS["t"])
+        check_label(self.kind, "label", self.label)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -284,8 +293,8 @@ class PhaseEvent(Event):
 
     def _validate(self) -> None:
         _check_int(self.kind, "t", self.t)
-        _check_label(self.kind, "phase", self.phase)
-        _check_label(self.kind, "strategy", self.strategy)
+        check_label(self.kind, "phase", self.phase)
+        check_label(self.kind, "strategy", self.strategy)
         if self.phase is None and self.strategy is None:
             raise EventError("phase event: give 'phase', 'strategy' or both; both are null")
 

@@ -23,9 +23,9 @@ stored stream.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import replace
-from typing import Any
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Protocol, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -33,8 +33,10 @@ import numpy.typing as npt
 from sct_model.events import ActionEvent, Event, Kind, ObjectEvent, ObsEvent, RewardEvent, RunEvent
 from sct_model.fold import FoldError, Gate, Position
 from sensorimotor.store.errors import ConcurrencyConflict, LogError
+from sensorimotor.store.eventcolumns import EventColumns
 from sensorimotor.store.recorder import NO_STREAM, Receipt, Recorder, StoredEvent, Stream
 
+Ints = npt.NDArray[np.int64]
 TRIES = 5
 """How often an append is checked anew after other writers moved its streams."""
 
@@ -116,67 +118,71 @@ class CheckedLog:
 
         Each stream's events are taken in order: its run, phase and end events one by one,
         each stretch of obs, action, reward and object events at once where it follows its
-        position regularly (:func:`admit_stretch`), else one by one; the first refused event
+        position regularly (:func:`admit_columns`), else one by one; the first refused event
         of the batch (of all streams) is the one :class:`Refused` names."""
-        streams: dict[Stream, list[int]] = {}
-        for index, event in enumerate(events):
-            stream = (event.run, event.agent)
-            found = streams.get(stream)
-            if found is None:
-                streams[stream] = [index]
-            else:
-                found.append(index)
-        known: set[int] = set()  # indexes of events the log has already
+        new = self._admit(_EventRows(events))
+        return [event for event, fresh in zip(events, new.tolist(), strict=True) if fresh]
+
+    def admit_columns(self, batch: EventColumns) -> npt.NDArray[np.bool_]:
+        """:meth:`admit` of the events of ``batch``: which rows are new."""
+        return self._admit(_ColumnRows(batch))
+
+    def _admit(self, rows: _Rows) -> npt.NDArray[np.bool_]:
+        streams = rows.by_stream()
+        known = np.zeros(len(rows), dtype=np.bool_)  # events the log has already
         for stream, indexes in streams.items():
             self._load(stream)
-            if stream in self.gate.positions and isinstance(events[indexes[0]], RunEvent):
+            if stream in self.gate.positions and isinstance(rows[int(indexes[0])], RunEvent):
                 read = self._stored(stream)
                 stored, head, _skipped = read
                 if head != self.heads[stream]:  # moved since it was loaded: as read now
                     self._load(stream, read)
-                for index, old in zip(indexes, stored, strict=False):
-                    if not same_event(old, events[index]):
+                for index, old in zip(indexes.tolist(), stored, strict=False):
+                    if not same_event(old, rows[index]):
                         break
-                    known.add(index)
+                    known[index] = True
         self._undo = {s: _copy(self.gate.positions.get(s)) for s in streams}
-        new = bytearray(len(events))
+        new = np.zeros(len(rows), dtype=np.bool_)
         first: tuple[int, str] | None = None
+        some_known = bool(known.any())
         for stream, indexes in streams.items():
-            todo = [i for i in indexes if i not in known] if known else indexes
-            refused = self._admit_stream(stream, todo, events, new)
+            todo = indexes[~known[indexes]] if some_known else indexes
+            refused = self._admit_stream(stream, todo, rows, new)
             if refused is not None and (first is None or refused[0] < first[0]):
                 first = refused
         if first is not None:
             self.undo()
             index, reason = first
-            raise Refused(index, events[index], reason)
-        return [event for event, fresh in zip(events, new, strict=True) if fresh]
+            raise Refused(index, rows[index], reason)
+        return new
 
     def _admit_stream(
-        self, stream: Stream, indexes: list[int], events: Sequence[Event], new: bytearray
+        self, stream: Stream, indexes: Ints, rows: _Rows, new: npt.NDArray[np.bool_]
     ) -> tuple[int, str] | None:
-        """Take the events ``indexes`` of ``stream`` in order, marking the new ones in
+        """Take the rows ``indexes`` of ``stream`` in order, marking the new ones in
         ``new``; (index, why) of the first refused one (the position stops before it)."""
         gate = self.gate
-        k, n = 0, len(indexes)
+        n = len(indexes)
+        plain = rows.plain[indexes]
+        ends = np.append(np.flatnonzero(plain[1:] != plain[:-1]) + 1, n)  # of runs of plain
+        k = 0
         while k < n:
             position = gate.positions.get(stream)
-            if position is not None and type(events[indexes[k]]) in STRETCH_TYPES:
-                end = k + 1
-                while end < n and type(events[indexes[end]]) in STRETCH_TYPES:
-                    end += 1
+            if position is not None and plain[k]:
+                end = int(ends[np.searchsorted(ends, k, side="right")])
                 part = indexes[k:end]
-                if end - k >= MIN_STRETCH and admit_stretch(position, [events[i] for i in part]):
-                    for i in part:
-                        new[i] = 1
-                    k = end
-                    continue
+                if end - k >= MIN_STRETCH:
+                    stretch = rows.stretch(part)
+                    if stretch is not None and admit_columns(position, stretch):
+                        new[part] = True
+                        k = end
+                        continue
             else:
                 end = k + 1
-            for i in indexes[k:end]:
+            for i in indexes[k:end].tolist():
                 try:
-                    if gate.admit(events[i]):
-                        new[i] = 1
+                    if gate.admit(rows[i]):
+                        new[i] = True
                 except FoldError as exc:
                     return i, str(exc)
             k = end
@@ -200,13 +206,45 @@ class CheckedLog:
         are those this log read (``expected`` adds the caller's own, checked alike); where
         another writer moved a stream meanwhile, the batch is checked again after what it
         stored, up to :data:`TRIES` times, then :class:`ConcurrencyConflict`."""
-        for attempt in range(TRIES):
+        streams = list(dict.fromkeys((e.run, e.agent) for e in events))
+
+        def store() -> Receipt:
             fresh = self.admit(events)
-            named = {(e.run, e.agent): self.heads[(e.run, e.agent)] for e in events}
-            if expected is not None:
-                named.update(expected)
+            return self.inner.append(fresh, expected=self._expected(streams, expected))
+
+        return self._append(store, streams, len(events), expected)
+
+    def append_columns(self, batch: EventColumns) -> Receipt:
+        """:meth:`append` of the events of ``batch``; a recorder that stores columns
+        (:meth:`SqlLog.append_columns <sensorimotor.store.log.SqlLog.append_columns>`) is
+        given the rows, any other the new events."""
+        streams = list(batch.by_stream())
+        inner: Any = self.inner
+        by_columns = getattr(inner, "append_columns", None)
+
+        def store() -> Receipt:
+            new = self.admit_columns(batch)
+            named = self._expected(streams, None)
+            if by_columns is not None:
+                return by_columns(batch, new, expected=named)  # type: ignore[no-any-return]
+            fresh = [batch[i] for i in np.flatnonzero(new).tolist()]
+            return self.inner.append(fresh, expected=named)
+
+        return self._append(store, streams, len(batch), None)
+
+    def _append(
+        self,
+        store: Callable[[], Receipt],
+        streams: list[Stream],
+        n: int,
+        expected: Mapping[Stream, int] | None,
+    ) -> Receipt:
+        """Check and store (``store`` admits the batch, then appends what is new, naming
+        the positions it read) with the retries of :meth:`append`."""
+        for attempt in range(TRIES):
+            self._undo = {}
             try:
-                receipt = self.inner.append(fresh, expected=named)
+                receipt = store()
             except ConcurrencyConflict as conflict:
                 self.undo()
                 if expected is not None or attempt == TRIES - 1:
@@ -220,12 +258,22 @@ class CheckedLog:
             self.heads.update(receipt.positions)
             return Receipt(
                 receipt.stored,
-                len(events) - receipt.stored,
+                n - receipt.stored,
                 receipt.last_seq,
                 receipt.positions,
                 receipt.preceding,
             )
         raise AssertionError("unreachable")  # pragma: no cover
+
+    def _expected(
+        self, streams: list[Stream], expected: Mapping[Stream, int] | None
+    ) -> dict[Stream, int]:
+        """The positions an append names: those this log read of ``streams`` (loaded by
+        the admit before), and the caller's own."""
+        named = {stream: self.heads[stream] for stream in streams}
+        if expected is not None:
+            named.update(expected)
+        return named
 
     def forget(self, streams: Iterable[Stream]) -> None:
         """Read ``streams`` from the log again at their next use (another writer moved
@@ -257,7 +305,7 @@ def _copy(position: Position | None) -> Position | None:
 
 
 STRETCH_TYPES = frozenset({ObsEvent, ActionEvent, RewardEvent, ObjectEvent})
-"""The kinds :func:`admit_stretch` takes (those a replay folds as columns)."""
+"""The kinds :func:`admit_columns` takes (those a replay folds as columns)."""
 MIN_STRETCH = 16
 """Fewest events worth checking as columns (shorter stretches go one by one)."""
 
@@ -269,7 +317,23 @@ _OBS, _ACTION, _REWARD, _OBJECT = (
 )
 
 
-def admit_stretch(position: Position, events: Sequence[Event]) -> bool:
+@dataclass(frozen=True, slots=True)
+class Stretch:
+    """Obs, action, reward and object events of one stream as columns."""
+
+    kind: npt.NDArray[np.uint8]
+    t: Ints
+    value: Ints
+    """obs ``s``, action ``a``, reward ``value``; for an object event its label's code."""
+    named: Ints
+    """The episode an action names (0: none)."""
+    labels: Sequence[str | None]
+    """The label of each code."""
+    obs: Callable[[int], ObsEvent]
+    """The observation at a place of the stretch."""
+
+
+def admit_columns(position: Position, stretch: Stretch) -> bool:
     """Take obs, action, reward and object events of one stream at once, as columns: True
     where every one is new and follows (``position`` moves on past them as
     :meth:`~sct_model.fold.Position.admit` of each would move it); False, with nothing
@@ -283,37 +347,7 @@ def admit_stretch(position: Position, events: Sequence[Event]) -> bool:
     if position.ended or position.mask is not None:
         return False
     run = position.run
-    n = len(events)
-    kinds = bytearray(n)
-    ts: list[int] = [0] * n
-    values: list[int] = [0] * n
-    named: list[int] = [0] * n  # the episode an action names (0: none)
-    labels: dict[str | None, int] = {}
-    for i, event in enumerate(events):
-        cls = type(event)
-        if cls is ObsEvent:
-            if event.mask is not None:  # type: ignore[attr-defined]
-                return False
-            kinds[i] = _OBS
-            values[i] = event.s  # type: ignore[attr-defined]
-        elif cls is ActionEvent:
-            kinds[i] = _ACTION
-            values[i] = event.a  # type: ignore[attr-defined]
-            named[i] = event.episode or 0  # type: ignore[attr-defined]
-        elif cls is RewardEvent:
-            kinds[i] = _REWARD
-            values[i] = event.value  # type: ignore[attr-defined]
-        else:
-            kinds[i] = _OBJECT
-            label = event.label  # type: ignore[attr-defined]
-            code = labels.get(label)
-            if code is None:
-                code = labels[label] = len(labels)
-            values[i] = code
-        ts[i] = event.t  # type: ignore[attr-defined]
-    kind = np.frombuffer(bytes(kinds), dtype=np.uint8)
-    t = np.array(ts, dtype=np.int64)
-    value = np.array(values, dtype=np.int64)
+    kind, t, value = stretch.kind, stretch.t, stretch.value
     is_obs, is_act = kind == _OBS, kind == _ACTION
     if np.any(value[is_obs] >= run.n_sensors) or np.any(value[is_act] >= run.n_actions):
         return False
@@ -342,18 +376,19 @@ def admit_stretch(position: Position, events: Sequence[Event]) -> bool:
         if not bool(np.all(ok_obs | ok_act)):
             return False
     if np.any(is_act):
-        names = np.array(named, dtype=np.int64)[is_act]
+        names = stretch.named[is_act]
         if np.any((names != 0) & (names != episode[is_act])):
             return False
     feedback = _marks(kind == _REWARD, episode, t, value, position.episode, position.feedback)
     if feedback is None:
         return False
-    label_of = {code: label for label, code in labels.items()}
-    taken = {(m[1], labels[m[2]]) for m in position.marks if m[0] == "object" and m[2] in labels}
+    labels = stretch.labels
+    codes = {label: code for code, label in enumerate(labels)}
+    taken = {(m[1], codes[m[2]]) for m in position.marks if m[0] == "object" and m[2] in codes}
     placed = _marks(kind == _OBJECT, episode, t, value, position.episode, taken)
     if placed is None:
         return False
-    new_marks: set[tuple[Any, ...]] = {("object", tt, label_of[code]) for tt, code in placed}
+    new_marks: set[tuple[Any, ...]] = {("object", tt, labels[code]) for tt, code in placed}
     last_ep = int(episode[-1])
     # every event is new: move the position on as admit of each would
     obs_at = np.flatnonzero(is_obs)
@@ -369,14 +404,127 @@ def admit_stretch(position: Position, events: Sequence[Event]) -> bool:
     if len(acts_at):
         a = int(acts_at[-1])
         if int(episode[a]) == last_ep:
-            position.last_action = (ts[a], values[a])
+            position.last_action = (int(t[a]), int(value[a]))
     if len(obs_at):
-        last = events[int(obs_at[-1])]
-        position.t = ts[int(obs_at[-1])]
-        position.last_obs = last  # type: ignore[assignment]
-        position.opening = last if position.t == 0 else None  # type: ignore[assignment]
+        j = int(obs_at[-1])
+        last = stretch.obs(j)
+        position.t = int(t[j])
+        position.last_obs = last
+        position.opening = last if position.t == 0 else None
         position.mask = None
     return True
+
+
+class _Rows(Protocol):
+    """A batch as the check reads it: events by place, and stretches as columns."""
+
+    plain: npt.NDArray[np.bool_]
+    """Rows of the kinds a stretch takes."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, i: int) -> Event: ...
+
+    def by_stream(self) -> dict[Stream, Ints]: ...
+
+    def stretch(self, indexes: Ints) -> Stretch | None:
+        """The rows ``indexes`` (all plain) as columns; None where they cannot be."""
+
+
+class _EventRows:
+    """A list of events as rows."""
+
+    def __init__(self, events: Sequence[Event]) -> None:
+        self.events = events
+        self.plain = np.fromiter(
+            (type(e) in STRETCH_TYPES for e in events), dtype=np.bool_, count=len(events)
+        )
+
+    def __len__(self) -> int:
+        return len(self.events)
+
+    def __getitem__(self, i: int) -> Event:
+        return self.events[i]
+
+    def by_stream(self) -> dict[Stream, Ints]:
+        streams: dict[Stream, list[int]] = {}
+        for index, event in enumerate(self.events):
+            stream = (event.run, event.agent)
+            found = streams.get(stream)
+            if found is None:
+                streams[stream] = [index]
+            else:
+                found.append(index)
+        return {s: np.array(i, dtype=np.int64) for s, i in streams.items()}
+
+    def stretch(self, indexes: Ints) -> Stretch | None:
+        events = [self.events[i] for i in indexes.tolist()]
+        n = len(events)
+        kinds = bytearray(n)
+        ts: list[int] = [0] * n
+        values: list[int] = [0] * n
+        named: list[int] = [0] * n  # the episode an action names (0: none)
+        labels: dict[str | None, int] = {}
+        for i, event in enumerate(events):
+            cls = type(event)
+            if cls is ObsEvent:
+                if event.mask is not None:
+                    return None
+                kinds[i] = _OBS
+                values[i] = event.s
+            elif cls is ActionEvent:
+                kinds[i] = _ACTION
+                values[i] = event.a
+                named[i] = event.episode or 0
+            elif cls is RewardEvent:
+                kinds[i] = _REWARD
+                values[i] = event.value
+            else:
+                kinds[i] = _OBJECT
+                label = event.label
+                code = labels.get(label)
+                if code is None:
+                    code = labels[label] = len(labels)
+                values[i] = code
+            ts[i] = event.t
+        return Stretch(
+            kind=np.frombuffer(bytes(kinds), dtype=np.uint8),
+            t=np.array(ts, dtype=np.int64),
+            value=np.array(values, dtype=np.int64),
+            named=np.array(named, dtype=np.int64),
+            labels=list(labels),
+            obs=lambda j: cast("ObsEvent", events[j]),
+        )
+
+
+class _ColumnRows:
+    """An :class:`~sensorimotor.store.eventcolumns.EventColumns` as rows."""
+
+    def __init__(self, batch: EventColumns) -> None:
+        self.batch = batch
+        self.plain = batch.plain
+
+    def __len__(self) -> int:
+        return len(self.batch)
+
+    def __getitem__(self, i: int) -> Event:
+        return self.batch[i]
+
+    def by_stream(self) -> dict[Stream, Ints]:
+        return self.batch.by_stream()
+
+    def stretch(self, indexes: Ints) -> Stretch | None:
+        b = self.batch
+        kind = b.kind[indexes]
+        value = np.where(kind == _OBJECT, b.label[indexes], b.x[indexes])
+        return Stretch(
+            kind=kind,
+            t=b.t[indexes],
+            value=value,
+            named=b.named[indexes],
+            labels=b.labels,
+            obs=lambda j: cast("ObsEvent", b[int(indexes[j])]),
+        )
 
 
 def _marks(

@@ -17,7 +17,7 @@ from __future__ import annotations
 import io
 import json
 import re
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO, cast
@@ -27,6 +27,7 @@ import msgspec
 from sct_model.events import SCHEMA_VERSION, Event, EventError, event_from_dict
 from sensorimotor.store.checked import CheckedLog, Refused
 from sensorimotor.store.errors import LogError
+from sensorimotor.store.eventcolumns import EventColumns, parse_columns
 from sensorimotor.store.eventjson import RowLines, encode_event
 from sensorimotor.store.recorder import Recorder, StoredEvent
 
@@ -53,21 +54,36 @@ def numbered_events(
     """(line number, event) of JSON Lines text, blank lines skipped; :class:`LogError`
     names ``source:line`` of a bad line.  ``wide=False``: the text holds no run of 19 digits,
     so no integer in it can be out of the 64-bit range (its check is skipped)."""
-    decode = _DECODER.decode
-    shapes: dict[tuple[str, ...], type[Event]] = {}
-    current = SCHEMA_VERSION
+    reader = LineReader(source, wide=wide)
     for number, line in enumerate(lines, start=1):
+        event = reader.event(number, line)
+        if event is not None:
+            yield number, event
+
+
+class LineReader:
+    """Reads one line at a time into its event (validated)."""
+
+    def __init__(self, source: str, *, wide: bool = True) -> None:
+        self.source = source
+        self.wide = wide
+        self._shapes: dict[tuple[str, ...], type[Event]] = {}
+
+    def event(self, number: int, line: str) -> Event | None:
+        """The event of line ``number`` (None: a blank line); :class:`LogError` names
+        ``source:number`` and the fault of a bad one."""
+        source = self.source
         try:  # msgspec parses what json does, faster; what it refuses json says why
-            data = decode(line)
+            data = _DECODER.decode(line)
         except (msgspec.DecodeError, UnicodeEncodeError):
             text = line.strip()
             if not text:
-                continue
+                return None
             try:
                 data = json.loads(text)
             except ValueError as exc:
                 raise LogError(f"{source}:{number}: not JSON ({exc})") from None
-        if wide:
+        if self.wide:
             big = _out_of_range(data)
             if big is not None:
                 raise LogError(
@@ -80,20 +96,20 @@ def numbered_events(
             data.pop(name, None)
         # the fast way for a line of the fields (and kind, and version) of one that
         # event_from_dict took: its class takes the fields and checks their values
+        current = SCHEMA_VERSION
         v = data.get("v", current)
         shape = (str(data.get("kind")), *data)
-        cls = shapes.get(shape) if type(v) is int and v == current else None
+        cls = self._shapes.get(shape) if type(v) is int and v == current else None
         try:
             if cls is not None:
                 del data["kind"]
-                yield number, cls(**data)
-                continue
+                return cls(**data)
             event = event_from_dict(data)
         except EventError as exc:
             raise LogError(f"{source}:{number}: {exc}") from None
         if type(v) is int and v == current:
-            shapes[shape] = type(event)
-        yield number, event
+            self._shapes[shape] = type(event)
+        return event
 
 
 def _not_an_event(data: object) -> str:
@@ -107,6 +123,7 @@ def _not_an_event(data: object) -> str:
 
 _WIDE = re.compile(r"[0-9]{19}")
 """19 digits in a row: the least an integer outside the 64-bit range needs."""
+_WIDE_BYTES = re.compile(rb"[0-9]{19}")
 _DECODER = msgspec.json.Decoder()
 
 
@@ -150,12 +167,37 @@ def read_lines(path: str | Path) -> tuple[list[tuple[int, Event]], int]:
     """(line number, event) of every event of a JSON Lines file (validated), and the
     number of lines it has."""
     p = Path(path)
+    text = _file_bytes(p).decode()
+    wide = _WIDE.search(text) is not None
+    lines = io.StringIO(text, newline=None).readlines()  # the lines a text file reads as
+    del text
+    return list(numbered_events(lines, str(p), wide=wide)), len(lines)
+
+
+def read_columns(path: str | Path) -> tuple[EventColumns, int]:
+    """The events of a JSON Lines file (validated; those of plain lines as columns,
+    :mod:`~sensorimotor.store.eventcolumns`), and the number of lines it has.  A bad line
+    raises :class:`LogError` naming it, as :func:`read_lines` does."""
+    p = Path(path)
+    data = _file_bytes(p)
+    if _WIDE_BYTES.search(data) is not None:  # an integer may be out of range: line by line
+        numbered, count = read_lines(p)
+        return EventColumns.of_events(numbered), count
+    lines = data.splitlines()  # at the line breaks a text file reads (\n, \r\n, \r)
+    del data
+    reader = LineReader(str(p), wide=False)
+    return parse_columns(lines, lambda i: reader.event(i + 1, lines[i].decode())), len(lines)
+
+
+def _file_bytes(p: Path) -> bytes:
+    """The bytes of the file ``p``, which must be UTF-8 text (:class:`LogError` says what
+    it is where it is not)."""
     try:
         data = p.read_bytes()
     except FileNotFoundError:
         raise LogError(f"{p}: no such file") from None
     try:
-        text = data.decode("utf-8")
+        data.decode("utf-8")
     except UnicodeDecodeError as exc:
         head = data[:8]
         if head.startswith(MCAP_MAGIC) or head.startswith(SQLITE_MAGIC[:8]):
@@ -165,11 +207,7 @@ def read_lines(path: str | Path) -> tuple[list[tuple[int, Event]], int]:
                 "jsonl` writes (a log is opened with --db)"
             ) from None
         raise LogError(f"{p}: not UTF-8 text ({exc})") from None
-    del data
-    wide = _WIDE.search(text) is not None
-    lines = io.StringIO(text, newline=None).readlines()  # the lines a text file reads as
-    del text
-    return list(numbered_events(lines, str(p), wide=wide)), len(lines)
+    return data
 
 
 MCAP_MAGIC = b"\x89MCAP"
@@ -180,36 +218,36 @@ def import_jsonl(recorder: Recorder, path: str | Path) -> ImportReport:
     """Validate every line of ``path``, check every event with the fold after the log's
     streams, then append the new ones in one transaction (module docstring).  A bad line or
     a refused event raises :class:`LogError` naming ``path:line`` and stores nothing."""
-    numbered, lines = read_lines(path)
-    return import_numbered(recorder, numbered, path, lines)
+    batch, lines = read_columns(path)
+    return import_columns(recorder, batch, path, lines)
 
 
-def import_numbered(
+def import_columns(
     recorder: Recorder,
-    numbered: Sequence[tuple[int, Event]],
+    batch: EventColumns,
     path: str | Path,
     lines: int,
     *,
     check_only: bool = False,
 ) -> ImportReport:
-    """:func:`import_jsonl` of the events ``numbered`` (:func:`read_lines` of ``path``, which
-    has ``lines`` lines).  ``check_only``: check them after the recorder's streams, store
-    nothing (the report counts none stored)."""
-    events = [event for _line, event in numbered]
+    """:func:`import_jsonl` of the events ``batch`` (:func:`read_columns` of ``path``,
+    which has ``lines`` lines).  ``check_only``: check them after the recorder's streams,
+    store nothing (the report counts none stored)."""
     checked = recorder if isinstance(recorder, CheckedLog) else CheckedLog(recorder)
+    n = len(batch)
     try:
         if check_only:
-            fresh = checked.admit(events)
+            fresh = checked.admit_columns(batch)
             checked.undo()
-            return ImportReport(lines, len(events), 0, len(events) - len(fresh), 0)
-        receipt = checked.append(events)
+            return ImportReport(lines, n, 0, n - int(fresh.sum()), 0)
+        receipt = checked.append_columns(batch)
     except Refused as exc:
-        line = numbered[exc.index][0]
+        line = int(batch.lines[exc.index])
         raise LogError(
             f"{path}:{line}: {exc.event.kind} event refused: {exc.reason}; nothing imported "
             "(the events of a stream must come in the order the fold takes them)"
         ) from None
-    return ImportReport(lines, len(events), receipt.stored, receipt.duplicates, receipt.last_seq)
+    return ImportReport(lines, n, receipt.stored, receipt.duplicates, receipt.last_seq)
 
 
 def dumps(event: Event, *, seq: int | None = None, at_ms: int | None = None) -> str:

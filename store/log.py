@@ -19,6 +19,8 @@ from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any, NoReturn
 
+import numpy as np
+import numpy.typing as npt
 from sqlalchemy import Connection, Engine, bindparam, select, text
 from sqlalchemy.engine import URL
 from sqlalchemy.exc import DatabaseError, IntegrityError
@@ -27,6 +29,7 @@ from sct_model.events import Event
 from sensorimotor.store import schema
 from sensorimotor.store.archive import archived_through, read_archived
 from sensorimotor.store.codec import OBS, RUN, EpisodeCounter, encode
+from sensorimotor.store.columnrows import RowBlock, column_rows
 from sensorimotor.store.engine import (
     WRITE_FLAG,
     Synchronous,
@@ -44,6 +47,7 @@ from sensorimotor.store.errors import (
     ConnectionReplaced,
     LogError,
 )
+from sensorimotor.store.eventcolumns import EventColumns
 from sensorimotor.store.recorder import (
     NO_STREAM,
     Receipt,
@@ -54,15 +58,17 @@ from sensorimotor.store.recorder import (
     stored_from_row,
     streams_of,
 )
-from sensorimotor.store.sqltext import STATEMENTS
+from sensorimotor.store.sqltext import COLUMNS, STATEMENTS
 
 READ_PAGE = 20_000
 _ONE_STATEMENT = 8
+_MANY_ROWS = 128
+"""Rows per INSERT statement of a large append on SQLite."""
 _FEW_STREAMS = 64
 """Appends of up to this many events on SQLite may go as one multi-row INSERT."""
 
 
-@functools.lru_cache(maxsize=_ONE_STATEMENT)
+@functools.lru_cache(maxsize=2 * _ONE_STATEMENT)
 def _insert_rows(insert_one: str, n: int) -> str:
     """The single-row INSERT ... VALUES (?, ...) extended to ``n`` rows."""
     head, values = insert_one.rsplit(" VALUES ", 1)
@@ -239,14 +245,37 @@ class SqlLog:
         streams = streams_of(events, expected)
         if not events and expected is None:
             return Receipt(0, 0, self.last_seq())
+        return self._write(streams, expected, len(events), lambda place: place.rows_of(events))
+
+    def append_columns(
+        self,
+        batch: EventColumns,
+        new: npt.NDArray[np.bool_],
+        *,
+        expected: Mapping[Stream, int] | None = None,
+    ) -> Receipt:
+        """:meth:`append` of the events of the rows ``new`` (a mask) of ``batch``: the same
+        rows stored, made from the columns (:func:`~sensorimotor.store.columnrows.column_rows`)."""
+        at = np.flatnonzero(new)
+        named = [batch.streams[s] for s in dict.fromkeys(batch.stream[at].tolist())]
+        streams = _with_expected(named, expected)
+        if not len(at) and expected is None:
+            return Receipt(0, 0, self.last_seq())
+        return self._write(streams, expected, len(at), lambda p: column_rows(p, batch, at))
+
+    def _write(
+        self,
+        streams: list[Stream],
+        expected: Mapping[Stream, int] | None,
+        n: int,
+        make: Callable[[_Placing], list[tuple[Any, ...]] | RowBlock],
+    ) -> Receipt:
+        """The transaction of :meth:`append` of ``n`` events of ``streams``, whose rows
+        ``make`` makes (with the ids and episode counts of the transaction)."""
         self._ensure_stream_index()
         sql = self._sql
         dbapi = self._dbapi()
         cur = dbapi.cursor()
-        new_streams: dict[Stream, int] = {}
-        new_labels: dict[str, int] = {}
-        episodes: dict[int, EpisodeCounter] = {}
-        restarted: set[int] = set()
         heads: dict[int, int] = {}
         try:
             # on PostgreSQL the lock and the look at the streams go in one round trip
@@ -266,34 +295,8 @@ class SqlLog:
                         conflicts[name] = (want, got)
                 if conflicts:
                     raise ConcurrencyConflict(conflicts, preceding)
-            rows: list[tuple[Any, ...]] = []
-            at = now_ms()
-            for event in events:
-                parts = encode(event)
-                name = (event.run, event.agent)
-                sid = sids.get(name) or new_streams.get(name)
-                if sid is None:
-                    sid = new_streams[name] = self._intern(
-                        cur, sql.insert_stream, sql.select_stream, name
-                    )
-                label = parts.label
-                lid = 0
-                if label is not None:
-                    lid = self._labels.get(label) or new_labels.get(label) or 0
-                    if not lid:
-                        lid = new_labels[label] = self._intern(
-                            cur, sql.insert_label, sql.select_label, (label,)
-                        )
-                counter = episodes.get(sid)
-                if counter is None:
-                    counter = episodes[sid] = self._episode_counter(cur, sid).copy()
-                ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
-                check_episode(event, ep)
-                if parts.kind == RUN:
-                    restarted.add(sid)
-                row = (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
-                rows.append((*row, parts.payload))
-            stored, moved = self._insert(dbapi, cur, rows, preceding)
+            place = _Placing(self, cur, sids)
+            stored, moved = self._insert(dbapi, cur, make(place), preceding)
             if self.dialect == "sqlite":
                 cur.execute(sql.commit)
             else:
@@ -305,18 +308,18 @@ class SqlLog:
             raise
         finally:
             cur.close()
-        for name, sid in new_streams.items():
+        for name, sid in place.new_streams.items():
             sids[name] = sid
         for name, found in sids.items():  # committed: the caches may take it now
             if found is not None:
                 self._streams[name] = found
                 self._stream_names[found] = name
-        for label, lid in new_labels.items():
+        for label, lid in place.new_labels.items():
             self._labels[label] = lid
             self._label_names[lid] = label
-        for sid, counter in episodes.items():
-            if sid in restarted:  # numbered afresh from a run event: reload when next needed
-                self._episodes.pop(sid, None)
+        for sid, counter in place.episodes.items():
+            if sid in place.restarted:  # numbered afresh from a run event: reload when next
+                self._episodes.pop(sid, None)  # needed
             else:
                 self._episodes[sid] = counter
         heads.update(moved)
@@ -326,7 +329,7 @@ class SqlLog:
             for name, sid in sids.items()
         }
         last = max([preceding, *moved.values()])
-        return Receipt(stored, len(events) - stored, last, positions, preceding)
+        return Receipt(stored, n - stored, last, positions, preceding)
 
     def _append_known(
         self, events: Sequence[Event], expected: Mapping[Stream, int] | None
@@ -408,14 +411,14 @@ class SqlLog:
         return out
 
     def _insert(
-        self, dbapi: Any, cur: Any, rows: list[tuple[Any, ...]], preceding: int
+        self, dbapi: Any, cur: Any, rows: list[tuple[Any, ...]] | RowBlock, preceding: int
     ) -> tuple[int, dict[int, int]]:
         """Insert ``rows`` (in the write transaction): the number stored, and stream id ->
         the seq of its last row stored now."""
         sql = self._sql
-        if not rows:
+        if not len(rows):
             return 0, {}
-        if self.dialect == "sqlite" and len(rows) <= _ONE_STATEMENT:
+        if isinstance(rows, list) and self.dialect == "sqlite" and len(rows) <= _ONE_STATEMENT:
             # a few rows (an observation and its action): one multi-row INSERT; where all
             # went in and are of one stream, the seq of its last is the rowid
             values = [v for row in rows for v in row]
@@ -426,11 +429,19 @@ class SqlLog:
             return stored, self._moved(cur, preceding) if stored else {}
         if sql.insert_columns is not None:
             # one statement (an array per column) instead of a round of one per row
-            cur.execute(sql.insert_columns, _column_arrays(rows))
+            arrays = _block_arrays(rows) if isinstance(rows, RowBlock) else _column_arrays(rows)
+            cur.execute(sql.insert_columns, arrays)
             grouped = cur.fetchall()
             return sum(int(n) for _s, n, _l in grouped), {int(s): int(m) for s, _n, m in grouped}
-        cur.executemany(sql.insert_event, rows)
-        stored = max(int(cur.rowcount), 0)
+        # statements of _MANY_ROWS rows each: fewer rounds through the driver
+        full, rest = _sqlite_chunks(rows)
+        stored = 0
+        if full:
+            cur.executemany(_insert_rows(sql.insert_event, _MANY_ROWS), full)
+            stored += max(int(cur.rowcount), 0)
+        if rest:
+            cur.execute(_insert_rows(sql.insert_event, len(rest) // len(COLUMNS)), rest)
+            stored += max(int(cur.rowcount), 0)
         return stored, self._moved(cur, preceding) if stored else {}
 
     def _moved(self, cur: Any, preceding: int) -> dict[int, int]:
@@ -681,6 +692,106 @@ class SqlLog:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+class _Placing:
+    """The ids and episode counts an append's rows take, within its transaction
+    (:class:`~sensorimotor.store.columnrows.Placer`); the caches take them once committed."""
+
+    def __init__(self, log: SqlLog, cur: Any, sids: Mapping[Stream, int | None]) -> None:
+        self.log = log
+        self.cur = cur
+        self.sids = sids
+        self.at = now_ms()
+        self.new_streams: dict[Stream, int] = {}
+        self.new_labels: dict[str, int] = {}
+        self.episodes: dict[int, EpisodeCounter] = {}
+        self.restarted: set[int] = set()
+
+    def stream_id(self, name: Stream) -> int:
+        sid = self.sids.get(name) or self.new_streams.get(name)
+        if sid is None:
+            sql = self.log._sql
+            sid = self.new_streams[name] = self.log._intern(
+                self.cur, sql.insert_stream, sql.select_stream, name
+            )
+        return sid
+
+    def label_id(self, label: str) -> int:
+        lid = self.log._labels.get(label) or self.new_labels.get(label) or 0
+        if not lid:
+            sql = self.log._sql
+            lid = self.new_labels[label] = self.log._intern(
+                self.cur, sql.insert_label, sql.select_label, (label,)
+            )
+        return lid
+
+    def counter(self, sid: int) -> EpisodeCounter:
+        counter = self.episodes.get(sid)
+        if counter is None:
+            counter = self.episodes[sid] = self.log._episode_counter(self.cur, sid).copy()
+        return counter
+
+    def rows_of(self, events: Sequence[Event]) -> list[tuple[Any, ...]]:
+        """The rows of ``events``, in order."""
+        rows: list[tuple[Any, ...]] = []
+        at = self.at
+        for event in events:
+            parts = encode(event)
+            sid = self.stream_id((event.run, event.agent))
+            label = parts.label
+            lid = 0 if label is None else self.label_id(label)
+            ep = self.counter(sid).place(parts.kind, parts.t, (parts.x, lid, parts.dig))
+            check_episode(event, ep)
+            if parts.kind == RUN:
+                self.restarted.add(sid)
+            row = (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
+            rows.append((*row, parts.payload))
+        return rows
+
+
+def _with_expected(streams: list[Stream], expected: Mapping[Stream, int] | None) -> list[Stream]:
+    """``streams`` and those of ``expected`` (:func:`~sensorimotor.store.recorder.streams_of`
+    of a batch of ``streams``)."""
+    out = dict.fromkeys(streams)
+    if expected is not None:
+        missing = [s for s in out if s not in expected]
+        if missing:
+            run, agent = missing[0]
+            raise ValueError(
+                f"the append names no expected position for run {run!r}, agent {agent!r} "
+                "(name every stream of the batch, NO_STREAM for a new one)"
+            )
+        out.update(dict.fromkeys(expected))
+    return list(out)
+
+
+def _sqlite_chunks(rows: list[tuple[Any, ...]] | RowBlock) -> tuple[list[list[Any]], list[Any]]:
+    """The values of ``rows`` for statements of :data:`_MANY_ROWS` rows: one list per full
+    statement, and the values of the rows left over."""
+    width = len(COLUMNS)
+    if isinstance(rows, RowBlock):
+        table = np.empty((len(rows), width), dtype=object)
+        table[:, :-1] = rows.ints
+        table[:, -1] = rows.payloads
+        whole = len(rows) // _MANY_ROWS * _MANY_ROWS
+        full = table[:whole].reshape(-1, width * _MANY_ROWS).tolist()
+        return full, table[whole:].ravel().tolist()
+    whole = len(rows) // _MANY_ROWS * _MANY_ROWS
+    full = [
+        [v for row in rows[i : i + _MANY_ROWS] for v in row] for i in range(0, whole, _MANY_ROWS)
+    ]
+    return full, [v for row in rows[whole:] for v in row]
+
+
+def _block_arrays(rows: RowBlock) -> list[Any]:
+    """:func:`_column_arrays` of a :class:`~sensorimotor.store.columnrows.RowBlock`."""
+    arrays: list[Any] = ["{" + ",".join(map(str, column)) + "}" for column in rows.ints.T.tolist()]
+    if rows.payloads is not None and any(p is not None for p in rows.payloads):
+        arrays.append(list(rows.payloads))
+    else:
+        arrays.append("{" + ",".join(["NULL"] * len(rows)) + "}")
+    return arrays
 
 
 @contextmanager
