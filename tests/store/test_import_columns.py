@@ -1,15 +1,23 @@
-"""Property: the column check of a batch (``CheckedLog.admit``, stretches by
-``admit_stretch``) takes, skips and refuses exactly what the fold's gate does event by event,
-names the same first refused event and leaves the same positions."""
+"""Property: the column check of a batch (``CheckedLog.admit`` of events and
+``CheckedLog.admit_columns`` of a file's columns, stretches by ``admit_columns``) takes, skips
+and refuses exactly what the fold's gate does event by event, names the same first refused
+event and leaves the same positions."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sct_model.events import ActionEvent, Event, ObjectEvent, ObsEvent, RewardEvent
 from sct_model.fold import FoldError, Gate
 from sensorimotor.store.checked import MIN_STRETCH, CheckedLog, Refused
+from sensorimotor.store.eventcolumns import EventColumns, parse_columns
+from sensorimotor.store.eventjson import encode_event
+from sensorimotor.store.jsonl import LineReader
 from sensorimotor.store.recorder import InMemoryRecorder
 from tests.store.test_write_rule_property import AGENTS, N_ACTIONS, N_SENSORS, events, run_event
 
@@ -93,16 +101,29 @@ def one_by_one(gate: Gate, batch: list[Event]) -> list[Event] | tuple[int, str]:
     return fresh
 
 
+def columns_of(batch: list[Event]) -> EventColumns:
+    """``batch`` as an import reads it from its JSON Lines."""
+    lines = [encode_event(e) for e in batch]
+    reader = LineReader("<test>")
+    return parse_columns(lines, lambda i: reader.event(i + 1, lines[i].decode()))
+
+
 @settings(max_examples=300, deadline=None)
-@given(mutated(), st.integers(0, 100))
-def test_columns_admit_what_the_gate_admits(batch: list[Event], cut: int) -> None:
+@given(mutated(), st.integers(0, 100), st.booleans())
+def test_columns_admit_what_the_gate_admits(batch: list[Event], cut: int, as_file: bool) -> None:
     checked = CheckedLog(InMemoryRecorder())
     gate = Gate()
     for part in (batch[:cut], batch[cut:]):  # two batches: the second starts mid-stream
         before = {k: p.copy() for k, p in gate.positions.items()}
         want = one_by_one(gate, part)
         try:
-            got: list[Event] | tuple[int, str] = checked.admit(part)
+            if as_file:
+                columns = columns_of(part)
+                assert columns.to_list() == part
+                new = checked.admit_columns(columns)
+                got: list[Event] | tuple[int, str] = [part[i] for i in np.flatnonzero(new)]
+            else:
+                got = checked.admit(part)
         except Refused as exc:
             got = (exc.index, exc.reason)
         assert got == want
@@ -113,9 +134,9 @@ def test_columns_admit_what_the_gate_admits(batch: list[Event], cut: int) -> Non
         assert checked.gate.positions == gate.positions
 
 
-def test_a_long_regular_stretch_is_checked_as_columns() -> None:
-    """A writer's stream goes through the column check (the property above would pass
-    with every event taken one by one)."""
+def stretch_sizes(check: Callable[[CheckedLog, list[Event]], object]) -> list[int]:
+    """The stretches a check of a writer's stream takes as columns (the property above
+    would pass with every event taken one by one)."""
     from sensorimotor.store import checked as module
 
     stream = [
@@ -131,17 +152,30 @@ def test_a_long_regular_stretch_is_checked_as_columns() -> None:
         ),
     ]
     taken: list[int] = []
-    original = module.admit_stretch
+    original = module.admit_columns
 
-    def spy(position: object, events: list[Event]) -> bool:
-        ok = original(position, events)  # type: ignore[arg-type]
-        taken.append(len(events) if ok else 0)
+    def spy(position: Any, stretch: Any) -> bool:
+        ok = original(position, stretch)
+        taken.append(len(stretch.kind) if ok else 0)
         return ok
 
-    module.admit_stretch = spy  # type: ignore[assignment]
+    module.admit_columns = spy  # type: ignore[assignment]
     try:
-        fresh = CheckedLog(InMemoryRecorder()).admit(stream)
+        check(CheckedLog(InMemoryRecorder()), stream)
     finally:
-        module.admit_stretch = original
-    assert fresh == stream
-    assert taken == [len(stream) - 1]
+        module.admit_columns = original
+    return [len(stream) - 1, *taken]
+
+
+def test_a_long_regular_stretch_is_checked_as_columns() -> None:
+    def of_events(checked: CheckedLog, stream: list[Event]) -> None:
+        assert checked.admit(stream) == stream
+
+    def of_columns(checked: CheckedLog, stream: list[Event]) -> None:
+        batch = columns_of(stream)
+        assert batch.plain.sum() == len(stream) - 1  # all but the run event
+        assert checked.admit_columns(batch).all()
+
+    for check in (of_events, of_columns):
+        whole, *taken = stretch_sizes(check)
+        assert taken == [whole]

@@ -1,16 +1,22 @@
-"""Import reads each line once and fast (msgspec, and the event class straight away for a
-line with the fields of one already taken), and still names every bad line as before."""
+"""Import reads each line once and fast (msgspec: a plain line straight into columns, any
+other into its event class), and still names every bad line as before: ``read_columns`` (what
+an import reads) gives the events and line numbers ``read_lines`` gives, or its error."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sct_model.events import ActionEvent, event_from_dict
 from sensorimotor.store.errors import LogError
-from sensorimotor.store.jsonl import read_lines
+from sensorimotor.store.eventcolumns import EventColumns
+from sensorimotor.store.jsonl import read_columns, read_lines
 
 RUN = {
     "kind": "run",
@@ -48,12 +54,13 @@ def lines_of(tmp_path: Path, lines: list[str], newline: str = "\n") -> Path:
         ('{"kind":"obs",', r":5: not JSON"),
     ],
 )
+@pytest.mark.parametrize("read", [read_lines, read_columns])
 def test_a_bad_line_after_good_ones_of_its_shape_is_named(
-    tmp_path: Path, bad: str, message: str
+    tmp_path: Path, bad: str, message: str, read: Callable[[Path], object]
 ) -> None:
     path = lines_of(tmp_path, [json.dumps(RUN), obs(0), obs(1), obs(2), bad, obs(3)])
     with pytest.raises(LogError, match=str(path) + message):
-        read_lines(path)
+        read(path)
 
 
 def test_the_events_are_those_event_from_dict_makes(tmp_path: Path) -> None:
@@ -82,15 +89,102 @@ def test_the_events_are_those_event_from_dict_makes(tmp_path: Path) -> None:
             want.append((number, event_from_dict(data)))
     assert numbered == want
     assert isinstance(numbered[2][1], ActionEvent) and numbered[3][1].v == 2  # upcast
+    assert outcome(read_columns, path) == outcome(read_lines, path)
 
 
-def test_not_utf8_and_other_files_are_named(tmp_path: Path) -> None:
+@pytest.mark.parametrize("read", [read_lines, read_columns])
+def test_not_utf8_and_other_files_are_named(tmp_path: Path, read: Callable[[Path], object]) -> None:
     path = tmp_path / "in.jsonl"
     path.write_bytes(b'{"kind":"obs"}\n\xff\xfe\n')
     with pytest.raises(LogError, match="not UTF-8 text"):
-        read_lines(path)
+        read(path)
     path.write_bytes(b"SQLite format 3\x00" + b"\xff" * 100)
     with pytest.raises(LogError, match="a SQLite database, not JSON Lines"):
-        read_lines(path)
+        read(path)
     with pytest.raises(LogError, match="no such file"):
-        read_lines(tmp_path / "absent.jsonl")
+        read(tmp_path / "absent.jsonl")
+
+
+def outcome(read: Callable[[Path], Any], path: Path) -> object:
+    """What ``read`` makes of ``path``: (line, event) pairs and the line count, or the
+    error it raises."""
+    try:
+        got = read(path)
+    except LogError as exc:
+        return str(exc)
+    found, count = got
+    if isinstance(found, EventColumns):
+        return list(zip(found.lines.tolist(), found.to_list(), strict=True)), count
+    return found, count
+
+
+PLAIN = [
+    {"kind": "obs", "run": "r", "agent": "a", "t": 1, "s": 1},
+    {"kind": "obs", "run": "r", "agent": "a", "v": 2, "t": 0, "s": 0, "object": "can"},
+    {"kind": "action", "run": "r", "agent": "a", "t": 1, "a": 1, "mode": "reward"},
+    {"kind": "action", "run": "r", "agent": "a", "v": 2, "t": 1, "a": 0, "episode": 2},
+    {"kind": "reward", "run": "r", "agent": "a", "t": 1, "value": -1},
+    {"kind": "object", "run": "r", "agent": "a", "t": 0, "label": None},
+    {"kind": "phase", "run": "r", "agent": "a", "t": 0, "phase": "learn"},
+    {"kind": "end", "run": "r", "agent": "a"},
+    RUN,
+]
+"""Lines of every kind; the property below changes their fields."""
+ODD = [
+    -1,
+    0,
+    1,
+    2,
+    2**63,
+    -(2**63) - 1,
+    2**62,
+    1.5,
+    1.0,
+    True,
+    None,
+    "",
+    "x",
+    "a/b",
+    "a b",
+    "\u0000",
+    "\ud800",
+    "é" * 201,
+    [],
+    {},
+    [True],
+    [0.5, None],
+]
+"""Values a field is set to: of every JSON type, in range and not, good text and bad."""
+
+
+@st.composite
+def a_file(draw: st.DrawFn) -> list[str]:
+    out = []
+    for _ in range(draw(st.integers(1, 12))):
+        data = dict(draw(st.sampled_from(PLAIN)))
+        for _ in range(draw(st.integers(0, 2))):
+            how = draw(st.sampled_from(("set", "set", "drop", "add", "position")))
+            if how == "set":
+                data[draw(st.sampled_from(sorted(data)))] = draw(st.sampled_from(ODD))
+            elif how == "drop" and data:
+                del data[draw(st.sampled_from(sorted(data)))]
+            elif how == "add":
+                name = draw(st.sampled_from(("raw", "mask", "v", "episode", "s", "x", "label")))
+                data[name] = draw(st.sampled_from(ODD))
+            else:
+                data[draw(st.sampled_from(("seq", "at_ms")))] = draw(st.sampled_from(ODD))
+        escaped = draw(st.booleans()) or "\\ud800" in json.dumps(data)  # (no UTF-8 for it)
+        line = json.dumps(data, ensure_ascii=escaped)
+        out.append(draw(st.sampled_from((line, line, line, "", " ", line[:-1], f" {line}"))))
+    return out
+
+
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(a_file(), st.sampled_from(("\n", "\r\n", "\r")))
+def test_columns_read_what_the_lines_read(tmp_path: Path, rows: list[str], newline: str) -> None:
+    """Random lines of every kind with fields changed, dropped, added: the same events at
+    the same lines, or the same error naming the same line."""
+    path = lines_of(tmp_path, rows, newline=newline)
+    assert outcome(read_columns, path) == outcome(read_lines, path)
