@@ -381,7 +381,7 @@ def event_from_dict(
     if not isinstance(data, Mapping):
         raise EventError(f"an event must be an object with a 'kind' field, not {data!r}")
     kind = data.get("kind")
-    if kind not in EVENT_TYPES:
+    if not isinstance(kind, str) or kind not in EVENT_TYPES:
         raise EventError(f"event field 'kind' is {kind!r}; allowed: {', '.join(KINDS)}")
     body = upcast(dict(data), upcasters)
     cls = EVENT_TYPES[str(kind)]

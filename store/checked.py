@@ -527,6 +527,16 @@ class _ColumnRows:
         )
 
 
+def _distinct(ep: Ints, tt: Ints, vv: Ints) -> bool:
+    """Whether every (ep, t, value) is there once (at a glance where (ep, t) only grows, as
+    a writer's feedback does)."""
+    dep, dt = np.diff(ep), np.diff(tt)
+    if bool(np.all((dep > 0) | ((dep == 0) & (dt > 0)))):
+        return True
+    keys = np.stack((ep, tt, vv), axis=1)
+    return len(np.unique(keys, axis=0)) == len(keys)
+
+
 def _marks(
     which: npt.NDArray[np.bool_],
     episode: npt.NDArray[np.int64],
@@ -541,8 +551,7 @@ def _marks(
     if not np.any(which):
         return set()
     ep, tt, vv = episode[which], t[which], value[which]
-    keys = np.stack((ep, tt, vv), axis=1)
-    if len(np.unique(keys, axis=0)) != len(keys):
+    if not _distinct(ep, tt, vv):
         return None
     here = ep == current
     if (

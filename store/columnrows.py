@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from sct_model.events import SCHEMA_VERSION, Kind
 from sensorimotor.store.codec import EpisodeCounter, encode
-from sensorimotor.store.eventcolumns import EventColumns, Stream
+from sensorimotor.store.eventcolumns import EventColumns, Stream, first_seen
 from sensorimotor.store.recorder import check_episode
 
 Ints = npt.NDArray[np.int64]
@@ -79,18 +79,19 @@ def column_rows(place: Placer, batch: EventColumns, at: Ints) -> RowBlock:
         payloads[p] = parts.payload  # type: ignore[index]
     streams = batch.stream[at]
     sid_of = np.zeros(len(batch.streams), dtype=np.int64)
-    for s in _first_seen(streams):
+    present = first_seen(streams, len(batch.streams))
+    for s in present:
         sid_of[s] = place.stream_id(batch.streams[s])
     sid = sid_of[streams]
     lid_of = np.zeros(len(labels), dtype=np.int64)
-    for code in _first_seen(label):
+    for code in first_seen(label, len(labels)):
         text = labels[code]
         if text is not None:
             lid_of[code] = place.label_id(text)
     lid = lid_of[label]
     ident = np.stack((x, lid, dig), axis=1)  # what tells an obs from another
     ep = np.zeros(n, dtype=np.int64)
-    for s in _first_seen(streams):
+    for s in present:
         rows = np.flatnonzero(streams == s)
         one = int(sid_of[s])
         if np.any(kind[rows] == _RUN):
@@ -99,12 +100,6 @@ def column_rows(place: Placer, batch: EventColumns, at: Ints) -> RowBlock:
     _check_named(batch, at, plain, kind, named, ep, as_events)
     ints = np.stack((sid, ep, kind, v, t, x, lid, dig, np.full(n, place.at)), axis=1)
     return RowBlock(ints, payloads)
-
-
-def _first_seen(values: Ints | npt.NDArray[np.int32]) -> list[int]:
-    """The distinct ``values`` in the order they first appear."""
-    distinct, first = np.unique(values, return_index=True)
-    return [int(v) for v in distinct[np.argsort(first)]]
 
 
 def _episodes(counter: EpisodeCounter, kind: Ints, t: Ints, ident: Ints) -> Ints:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import msgspec
 import numpy as np
@@ -37,6 +37,11 @@ from sct_model.events import (
 
 Stream = tuple[str, str]
 Ints = npt.NDArray[np.int64]
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+"""The integers the log stores."""
+Int64 = Annotated[int, msgspec.Meta(ge=INT64_MIN, le=INT64_MAX)]
+"""An integer of a plain line: one out of the 64-bit range makes the line not plain (its
+reader names it)."""
 
 _OBS, _ACTION, _REWARD, _OBJECT = (
     int(k) for k in (Kind.OBS, Kind.ACTION, Kind.REWARD, Kind.OBJECT)
@@ -96,10 +101,13 @@ class EventColumns:
 
     def by_stream(self) -> dict[Stream, Ints]:
         """The rows of each stream, in order (streams in the order they first appear)."""
+        present = first_seen(self.stream, len(self.streams))
+        if len(present) <= _FEW_STREAMS:
+            return {self.streams[s]: np.flatnonzero(self.stream == s) for s in present}
         order = np.argsort(self.stream, kind="stable")
         ids, first, counts = np.unique(self.stream[order], return_index=True, return_counts=True)
         parts = {int(s): order[f : f + c] for s, f, c in zip(ids, first, counts, strict=True)}
-        return {self.streams[s]: parts[s] for s in sorted(parts, key=lambda s: parts[s][0])}
+        return {self.streams[s]: parts[s] for s in present}
 
     @classmethod
     def of_events(cls, numbered: Sequence[tuple[int, Event]]) -> EventColumns:
@@ -123,36 +131,49 @@ class EventColumns:
         )
 
 
+_FEW_STREAMS = 8
+"""Up to this many streams a batch finds each one's rows by a look at all of them."""
+
+
+def first_seen(values: npt.NDArray[np.integer[Any]], size: int) -> list[int]:
+    """The distinct ``values`` (each in 0..size-1) in the order they first appear."""
+    n = len(values)
+    first = np.full(size, n, dtype=np.int64)
+    np.minimum.at(first, values, np.arange(n, dtype=np.int64))
+    present = np.flatnonzero(first < n)
+    return [int(v) for v in present[np.argsort(first[present])]]
+
+
 class _Plain(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, tag_field="kind"):
     """The fields every plain line has (and an export's position fields, ignored)."""
 
     run: str
     agent: str
-    t: int
-    v: int = SCHEMA_VERSION
-    seq: int | None = None
-    at_ms: int | None = None
+    t: Int64
+    v: Int64 = SCHEMA_VERSION
+    seq: Int64 | None = None
+    at_ms: Int64 | None = None
 
 
 class _ObsLine(_Plain, tag="obs"):
     code: ClassVar[int] = _OBS
     episode: ClassVar[None] = None
-    x: int = msgspec.field(name="s")
+    x: Int64 = msgspec.field(name="s")
     label: str | None = msgspec.field(default=None, name="object")
 
 
 class _ActionLine(_Plain, tag="action"):
     code: ClassVar[int] = _ACTION
-    x: int = msgspec.field(name="a")
+    x: Int64 = msgspec.field(name="a")
     label: str = msgspec.field(default="explore", name="mode")
-    episode: int | None = None
+    episode: Int64 | None = None
 
 
 class _RewardLine(_Plain, tag="reward"):
     code: ClassVar[int] = _REWARD
     episode: ClassVar[None] = None
     label: ClassVar[None] = None
-    x: int = msgspec.field(name="value")
+    x: Int64 = msgspec.field(name="value")
 
 
 class _ObjectLine(_Plain, tag="object"):

@@ -27,7 +27,7 @@ import msgspec
 from sct_model.events import SCHEMA_VERSION, Event, EventError, event_from_dict
 from sensorimotor.store.checked import CheckedLog, Refused
 from sensorimotor.store.errors import LogError
-from sensorimotor.store.eventcolumns import EventColumns, parse_columns
+from sensorimotor.store.eventcolumns import INT64_MAX, INT64_MIN, EventColumns, parse_columns
 from sensorimotor.store.eventjson import RowLines, encode_event
 from sensorimotor.store.recorder import Recorder, StoredEvent
 
@@ -123,11 +123,7 @@ def _not_an_event(data: object) -> str:
 
 _WIDE = re.compile(r"[0-9]{19}")
 """19 digits in a row: the least an integer outside the 64-bit range needs."""
-_WIDE_BYTES = re.compile(rb"[0-9]{19}")
 _DECODER = msgspec.json.Decoder()
-
-
-INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 
 def _out_of_range(value: object) -> int | None:
@@ -179,13 +175,8 @@ def read_columns(path: str | Path) -> tuple[EventColumns, int]:
     :mod:`~sensorimotor.store.eventcolumns`), and the number of lines it has.  A bad line
     raises :class:`LogError` naming it, as :func:`read_lines` does."""
     p = Path(path)
-    data = _file_bytes(p)
-    if _WIDE_BYTES.search(data) is not None:  # an integer may be out of range: line by line
-        numbered, count = read_lines(p)
-        return EventColumns.of_events(numbered), count
-    lines = data.splitlines()  # at the line breaks a text file reads (\n, \r\n, \r)
-    del data
-    reader = LineReader(str(p), wide=False)
+    lines = _file_bytes(p).splitlines()  # at the line breaks a text file reads (\n, \r\n, \r)
+    reader = LineReader(str(p))
     return parse_columns(lines, lambda i: reader.event(i + 1, lines[i].decode())), len(lines)
 
 

@@ -433,16 +433,25 @@ class SqlLog:
             cur.execute(sql.insert_columns, arrays)
             grouped = cur.fetchall()
             return sum(int(n) for _s, n, _l in grouped), {int(s): int(m) for s, _n, m in grouped}
-        # statements of _MANY_ROWS rows each: fewer rounds through the driver
-        full, rest = _sqlite_chunks(rows)
+        # statements of _MANY_ROWS rows each: fewer rounds through the driver; rows with
+        # no payload (of a block) with it NULL, not a parameter each
         stored = 0
-        if full:
-            cur.executemany(_insert_rows(sql.insert_event, _MANY_ROWS), full)
-            stored += max(int(cur.rowcount), 0)
-        if rest:
-            cur.execute(_insert_rows(sql.insert_event, len(rest) // len(COLUMNS)), rest)
-            stored += max(int(cur.rowcount), 0)
-        return stored, self._moved(cur, preceding) if stored else {}
+        for part, payload in _stretches(rows):
+            insert = sql.insert_event if payload else _without_payload(sql.insert_event)
+            full, rest = _sqlite_chunks(part)
+            if full:
+                cur.executemany(_insert_rows(insert, _MANY_ROWS), full)
+                stored += max(int(cur.rowcount), 0)
+            if rest:
+                cur.execute(_insert_rows(insert, len(part) % _MANY_ROWS), rest)
+                stored += max(int(cur.rowcount), 0)
+        if stored < len(rows):
+            return stored, self._moved(cur, preceding) if stored else {}
+        cur.execute(sql.max_seq)
+        if int(cur.fetchone()[0]) != preceding + stored:  # pragma: no cover - not SQLite's way
+            return stored, self._moved(cur, preceding)
+        # every row went in, numbered on from the last seq: row i is seq preceding + 1 + i
+        return stored, _last_seqs(rows, preceding)
 
     def _moved(self, cur: Any, preceding: int) -> dict[int, int]:
         """Stream id -> seq of its last row, of the rows stored after ``preceding`` (the
@@ -766,22 +775,62 @@ def _with_expected(streams: list[Stream], expected: Mapping[Stream, int] | None)
     return list(out)
 
 
+def _stretches(
+    rows: list[tuple[Any, ...]] | RowBlock,
+) -> Iterator[tuple[list[tuple[Any, ...]] | RowBlock, bool]]:
+    """``rows`` in order as stretches, and whether a stretch's rows carry their payload (a
+    block's rows with no payload leave it out: :func:`_without_payload`)."""
+    if not isinstance(rows, RowBlock):
+        yield rows, True
+        return
+    if rows.payloads is None:
+        yield RowBlock(rows.ints, None), False
+        return
+    some = np.fromiter((p is not None for p in rows.payloads), dtype=np.bool_, count=len(rows))
+    ends = [*(np.flatnonzero(some[1:] != some[:-1]) + 1).tolist(), len(rows)]
+    start = 0
+    for end in ends:
+        part = slice(start, end)
+        if some[start]:
+            yield RowBlock(rows.ints[part], rows.payloads[part]), True
+        else:
+            yield RowBlock(rows.ints[part], None), False
+        start = end
+
+
 def _sqlite_chunks(rows: list[tuple[Any, ...]] | RowBlock) -> tuple[list[list[Any]], list[Any]]:
     """The values of ``rows`` for statements of :data:`_MANY_ROWS` rows: one list per full
-    statement, and the values of the rows left over."""
-    width = len(COLUMNS)
-    if isinstance(rows, RowBlock):
-        table = np.empty((len(rows), width), dtype=object)
-        table[:, :-1] = rows.ints
-        table[:, -1] = rows.payloads
-        whole = len(rows) // _MANY_ROWS * _MANY_ROWS
-        full = table[:whole].reshape(-1, width * _MANY_ROWS).tolist()
-        return full, table[whole:].ravel().tolist()
+    statement, and the values of the rows left over (of a block with no payloads, without
+    them)."""
     whole = len(rows) // _MANY_ROWS * _MANY_ROWS
+    if isinstance(rows, RowBlock):
+        table: npt.NDArray[Any] = rows.ints
+        if rows.payloads is not None:
+            table = np.empty((len(rows), len(COLUMNS)), dtype=object)
+            table[:, :-1] = rows.ints
+            table[:, -1] = rows.payloads
+        full = table[:whole].reshape(-1, table.shape[1] * _MANY_ROWS).tolist()
+        return full, table[whole:].ravel().tolist()
     full = [
         [v for row in rows[i : i + _MANY_ROWS] for v in row] for i in range(0, whole, _MANY_ROWS)
     ]
     return full, [v for row in rows[whole:] for v in row]
+
+
+def _without_payload(insert_one: str) -> str:
+    """The single-row INSERT of :data:`COLUMNS` with the payload NULL, not a parameter."""
+    head, values = insert_one.rsplit(", ?)", 1)
+    return f"{head}, NULL){values}"
+
+
+def _last_seqs(rows: list[tuple[Any, ...]] | RowBlock, preceding: int) -> dict[int, int]:
+    """Stream id -> the seq of its last row, where row i of ``rows`` is seq
+    ``preceding + 1 + i``."""
+    if isinstance(rows, RowBlock):
+        sids = rows.ints[:, 0]
+        distinct, last = np.unique(sids[::-1], return_index=True)
+        return {int(s): preceding + len(sids) - int(i) for s, i in zip(distinct, last, strict=True)}
+    return {int(row[0]): preceding + 1 + i for i, row in enumerate(rows)}
 
 
 def _block_arrays(rows: RowBlock) -> list[Any]:
