@@ -21,11 +21,12 @@ from sct_model.events import (
     RewardEvent,
     RunEvent,
 )
-from sensorimotor.store.checked import CheckedLog
+from sensorimotor.store.checked import CheckedLog, Refused
 from sensorimotor.store.errors import LogError
 from sensorimotor.store.jsonl import import_jsonl, read_columns, write_jsonl
 from sensorimotor.store.log import SqlLog
 from tests.store.conftest import PG_URL
+from tests.store.test_writers import folds_strictly, jsonl, start, steps
 
 
 def run(agent: str) -> RunEvent:
@@ -201,3 +202,25 @@ def test_an_action_in_another_episode_than_its_stream_is_refused(tmp_path: Path)
             said.append(str(e.value))
             assert rows(log) == before
     assert said[0] == said[1]
+
+
+def test_columns_another_writer_moved_are_checked_anew(sql_db: str, tmp_path: Path) -> None:
+    """The column path keeps the write discipline: A read the stream (t = 3), B moved it on
+    (to t = 30); A's append of a continuation from t = 3 (which follows what A read)
+    conflicts under the write lock, is checked anew after B's rows and refused, storing
+    nothing; a continuation of B's rows goes in."""
+    with SqlLog.open(sql_db) as log:
+        log.append([start("r"), *steps("r", 0, 3)])
+    with SqlLog.open(sql_db) as a_log, SqlLog.open(sql_db) as b_log:
+        a, b = CheckedLog(a_log), CheckedLog(b_log)
+        a.admit([start("r")])  # A reads the stream (t = 3) ...
+        a.undo()
+        b.append(steps("r", 3, 30, s=2)[1:])  # ... B continues it ...
+        other = read_columns(jsonl(tmp_path / "other.jsonl", steps("r", 3, 30, s=3)[1:]))[0]
+        assert other.plain.all()
+        with pytest.raises(Refused, match=r"does not follow|needs"):
+            a.append_columns(other)  # ... then A's other continuation
+        assert a_log.last_seq() == 1 + 7 + 54
+        on = read_columns(jsonl(tmp_path / "on.jsonl", steps("r", 30, 60, s=2)[1:]))[0]
+        assert a.append_columns(on).stored == len(on) == 60
+        assert folds_strictly(a_log).position("r", "a").t == 60
