@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from sct_model.events import SCHEMA_VERSION, Kind
 from sensorimotor.store.codec import EpisodeCounter, encode
-from sensorimotor.store.eventcolumns import EventColumns, Stream, first_seen
+from sensorimotor.store.eventcolumns import EventColumns, Stream, first_seen, groups
 from sensorimotor.store.recorder import check_episode
 
 Ints = npt.NDArray[np.int64]
@@ -79,8 +79,8 @@ def column_rows(place: Placer, batch: EventColumns, at: Ints) -> RowBlock:
         payloads[p] = parts.payload  # type: ignore[index]
     streams = batch.stream[at]
     sid_of = np.zeros(len(batch.streams), dtype=np.int64)
-    present = first_seen(streams, len(batch.streams))
-    for s in present:
+    each = groups(streams, len(batch.streams))
+    for s in each:
         sid_of[s] = place.stream_id(batch.streams[s])
     sid = sid_of[streams]
     lid_of = np.zeros(len(labels), dtype=np.int64)
@@ -91,8 +91,7 @@ def column_rows(place: Placer, batch: EventColumns, at: Ints) -> RowBlock:
     lid = lid_of[label]
     ident = np.stack((x, lid, dig), axis=1)  # what tells an obs from another
     ep = np.zeros(n, dtype=np.int64)
-    for s in present:
-        rows = np.flatnonzero(streams == s)
+    for s, rows in each.items():
         one = int(sid_of[s])
         if np.any(kind[rows] == _RUN):
             place.restarted.add(one)

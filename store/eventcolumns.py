@@ -101,13 +101,7 @@ class EventColumns:
 
     def by_stream(self) -> dict[Stream, Ints]:
         """The rows of each stream, in order (streams in the order they first appear)."""
-        present = first_seen(self.stream, len(self.streams))
-        if len(present) <= _FEW_STREAMS:
-            return {self.streams[s]: np.flatnonzero(self.stream == s) for s in present}
-        order = np.argsort(self.stream, kind="stable")
-        ids, first, counts = np.unique(self.stream[order], return_index=True, return_counts=True)
-        parts = {int(s): order[f : f + c] for s, f, c in zip(ids, first, counts, strict=True)}
-        return {self.streams[s]: parts[s] for s in present}
+        return {self.streams[s]: rows for s, rows in groups(self.stream, len(self.streams)).items()}
 
     @classmethod
     def of_events(cls, numbered: Sequence[tuple[int, Event]]) -> EventColumns:
@@ -131,8 +125,8 @@ class EventColumns:
         )
 
 
-_FEW_STREAMS = 8
-"""Up to this many streams a batch finds each one's rows by a look at all of them."""
+_FEW = 8
+"""Up to this many distinct values :func:`groups` finds each one's places by a look at all."""
 
 
 def first_seen(values: npt.NDArray[np.integer[Any]], size: int) -> list[int]:
@@ -142,6 +136,18 @@ def first_seen(values: npt.NDArray[np.integer[Any]], size: int) -> list[int]:
     np.minimum.at(first, values, np.arange(n, dtype=np.int64))
     present = np.flatnonzero(first < n)
     return [int(v) for v in present[np.argsort(first[present])]]
+
+
+def groups(values: npt.NDArray[np.integer[Any]], size: int) -> dict[int, Ints]:
+    """The places of each distinct value of ``values`` (each in 0..size-1), in order; the
+    values in the order they first appear."""
+    present = first_seen(values, size)
+    if len(present) <= _FEW:
+        return {v: np.flatnonzero(values == v) for v in present}
+    order = np.argsort(values, kind="stable")
+    ids, first, counts = np.unique(values[order], return_index=True, return_counts=True)
+    parts = {int(v): order[f : f + c] for v, f, c in zip(ids, first, counts, strict=True)}
+    return {v: parts[v] for v in present}
 
 
 class _Plain(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, tag_field="kind"):

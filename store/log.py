@@ -62,8 +62,9 @@ from sensorimotor.store.sqltext import COLUMNS, STATEMENTS
 
 READ_PAGE = 20_000
 _ONE_STATEMENT = 8
-_MANY_ROWS = 128
-"""Rows per INSERT statement of a large append on SQLite."""
+_MANY_ROWS = 64
+"""Rows per INSERT statement of a large append on SQLite (640 parameters: under the 999
+that SQLite before 3.32 allows)."""
 _FEW_STREAMS = 64
 """Appends of up to this many events on SQLite may go as one multi-row INSERT."""
 

@@ -224,3 +224,21 @@ def test_columns_another_writer_moved_are_checked_anew(sql_db: str, tmp_path: Pa
         on = read_columns(jsonl(tmp_path / "on.jsonl", steps("r", 30, 60, s=2)[1:]))[0]
         assert a.append_columns(on).stored == len(on) == 60
         assert folds_strictly(a_log).position("r", "a").t == 60
+
+
+def test_many_streams_interleaved_store_the_same_rows(
+    two_logs: tuple[str, str], tmp_path: Path
+) -> None:
+    """More streams than a batch looks for one at a time (they are grouped by a sort)."""
+    agents = [f"a{i}" for i in range(12)]
+    per_agent = [[start(f"r{a}", a), *steps(f"r{a}", 0, 20, agent=a)] for a in agents]
+    events = [e for at_once in zip(*per_agent, strict=True) for e in at_once]
+    path = write(tmp_path / "many.jsonl", events)
+    by_columns, by_events = two_logs
+    with SqlLog.open(by_columns) as log:
+        assert import_jsonl(log, path).stored == len(events)
+        got = rows(log)
+    with SqlLog.open(by_events) as log:
+        CheckedLog(log).append(events)
+        want = rows(log)
+    assert got == want
