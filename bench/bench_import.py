@@ -11,19 +11,20 @@ turns ``--tries`` times, into a fresh log each time:
   ``SqlLog.append`` (no check, no file to read): the floor under an import, what the writer
   itself costs;
 * ``import``: ``sct log import``'s own function (``cli.log.import_main``): read and validate
-  every line, check every event with the fold's rule before the log is opened and again after
-  the log's streams, append the new ones in one transaction.
+  every line (a plain line into columns), check every event with the fold's rule before the
+  log is opened and again after the log's streams, append the new ones in one transaction.
 
 Best of the tries, wall clock and CPU time of the process (the machine is shared: CPU time is
 the steadier figure); events/s and import / raw.  SQLite always; PostgreSQL (a fresh schema
 per try) where a server answers at ``--postgres``.  Writes JSON to stdout and to
-bench/results/import.json (``--out``).
+bench/results/import.json (``--out``), with the load average before and after.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -136,6 +137,7 @@ def main(steps: int, tries: int, postgres: str | None) -> dict[str, Any]:
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "steps": steps,
         "tries": tries,
+        "load_average_before": [round(x, 2) for x in os.getloadavg()],
     }
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "walk.jsonl"
@@ -151,6 +153,7 @@ def main(steps: int, tries: int, postgres: str | None) -> dict[str, Any]:
                     result["postgresql"] = bench(fresh, path, tries)
             else:
                 result["postgresql"] = {"skipped": why}
+    result["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     return result
 
 

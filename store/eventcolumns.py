@@ -4,10 +4,10 @@ A line of an obs, action, reward or object event of the current schema version w
 payload (no ``raw``, no ``mask``: the lines a writer writes) is decoded by msgspec into a typed
 record and goes straight into columns (kind, stream, t, x, label, the episode an action names);
 its values are checked with the events' own rules (:mod:`sct_model.events`: the same limits,
-and the same id and text checks, once per distinct value).  Every other line, and every line
-the typed records or these checks refuse, is read by the caller's reader one at a time, as an
-event (which names the fault of a bad line); a row is made an event only where it is asked for
-(:meth:`EventColumns.__getitem__`).
+and the same id and text checks, once per distinct value) and the log's 64-bit range.  Every
+other line, and every line the typed records or these checks refuse, is read by the caller's
+reader one at a time, as an event (which names the fault of a bad line); a row is made an
+event only where it is asked for (:meth:`EventColumns.__getitem__`).
 """
 
 from __future__ import annotations
@@ -46,8 +46,6 @@ reader names it)."""
 _OBS, _ACTION, _REWARD, _OBJECT = (
     int(k) for k in (Kind.OBS, Kind.ACTION, Kind.REWARD, Kind.OBJECT)
 )
-PLAIN_KINDS = (_OBS, _ACTION, _REWARD, _OBJECT)
-"""The kinds a row in columns may be (those a replay folds as columns)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +67,7 @@ class EventColumns:
     """Whether the row is in the columns (else its event is in :attr:`events`)."""
     events: dict[int, Event]
     streams: list[Stream]
+    """(run, agent) of the streams (some may have no row)."""
     labels: list[str | None]
     """Label texts; ``labels[0]`` is None (no label)."""
     lines: Ints
