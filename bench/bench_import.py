@@ -15,9 +15,11 @@ turns ``--tries`` times, into a fresh log each time:
   log is opened and again after the log's streams, append the new ones in one transaction.
 
 Best of the tries, wall clock and CPU time of the process (the machine is shared: CPU time is
-the steadier figure); events/s and import / raw.  SQLite always; PostgreSQL (a fresh schema
-per try) where a server answers at ``--postgres``.  Writes JSON to stdout and to
-bench/results/import.json (``--out``), with the load average before and after.
+the steadier figure); events/s and import / raw; and the CPU seconds of the import's steps
+timed one at a time (``import_phases_cpu_seconds``: reading the file, the check before the
+log is opened, the check after the log's streams with the append).  SQLite always;
+PostgreSQL (a fresh schema per try) where a server answers at ``--postgres``.  Writes JSON to
+stdout and to bench/results/import.json (``--out``), with the load average before and after.
 """
 
 from __future__ import annotations
@@ -33,15 +35,21 @@ import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 from urllib.parse import quote
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sensorimotor.cli.log import import_main  # noqa: E402
-from sensorimotor.store.jsonl import read_jsonl, write_jsonl  # noqa: E402
+from sensorimotor.store.jsonl import (  # noqa: E402
+    import_columns,
+    read_columns,
+    read_jsonl,
+    write_jsonl,
+)
 from sensorimotor.store.log import SqlLog  # noqa: E402
+from sensorimotor.store.recorder import InMemoryRecorder  # noqa: E402
 from tests.synthetic import walk_events  # noqa: E402
 
 PG_DEFAULT = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -52,6 +60,14 @@ def timed(fn: Callable[[], Any]) -> tuple[float, float]:
     w0, c0 = time.perf_counter(), time.process_time()
     fn()
     return time.perf_counter() - w0, time.process_time() - c0
+
+
+def timed_value(cpu: list[float], fn: Callable[[], Any]) -> Any:
+    """``fn()``, its CPU seconds appended to ``cpu``."""
+    c0 = time.process_time()
+    value = fn()
+    cpu.append(time.process_time() - c0)
+    return value
 
 
 @contextmanager
@@ -111,10 +127,26 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
         result = import_main(fresh(), str(path))
         assert result["stored"] == n, result
 
+    phases: dict[str, list[float]] = {"read": [], "check_before": [], "check_and_append": []}
+
+    def by_phase() -> None:
+        """The import's steps one at a time (CPU seconds of each)."""
+        batch, lines = cast("tuple[Any, int]", timed_value(phases["read"], read))
+        timed_value(phases["check_before"], lambda: check_only(batch, lines))
+        with SqlLog.open(fresh()) as log:
+            timed_value(phases["check_and_append"], lambda: import_columns(log, batch, path, lines))
+
+    def read() -> object:
+        return read_columns(path)
+
+    def check_only(batch: Any, lines: int) -> object:
+        return import_columns(InMemoryRecorder(), batch, path, lines, check_only=True)
+
     runs: dict[str, list[tuple[float, float]]] = {"raw_append": [], "import": []}
     for _ in range(tries):
         runs["raw_append"].append(timed(raw))
         runs["import"].append(timed(imported))
+        by_phase()
     out: dict[str, Any] = {"events": n}
     for name, times in runs.items():
         wall = min(w for w, _c in times)
@@ -125,6 +157,7 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
             "events_per_s": round(n / wall),
             "events_per_cpu_s": round(n / cpu),
         }
+    out["import_phases_cpu_seconds"] = {k: round(min(v), 3) for k, v in phases.items()}
     out["import_over_raw"] = round(out["import"]["seconds"] / out["raw_append"]["seconds"], 2)
     out["import_over_raw_cpu"] = round(
         out["import"]["cpu_seconds"] / out["raw_append"]["cpu_seconds"], 2
