@@ -42,12 +42,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sensorimotor.cli.log import import_main  # noqa: E402
-from sensorimotor.store.jsonl import (  # noqa: E402
-    import_columns,
-    read_columns,
-    read_jsonl,
-    write_jsonl,
-)
+from sensorimotor.store.jsonl import read_jsonl, write_jsonl  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
 from sensorimotor.store.recorder import InMemoryRecorder  # noqa: E402
 from tests.synthetic import walk_events  # noqa: E402
@@ -128,9 +123,15 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
         assert result["stored"] == n, result
 
     phases: dict[str, list[float]] = {"read": [], "check_before": [], "check_and_append": []}
+    try:
+        from sensorimotor.store.jsonl import import_columns, read_columns
+    except ImportError:  # an older tree (run by this script): its import has no such steps
+        phases = {}
 
     def by_phase() -> None:
         """The import's steps one at a time (CPU seconds of each)."""
+        if not phases:
+            return
         batch, lines = cast("tuple[Any, int]", timed_value(phases["read"], read))
         timed_value(phases["check_before"], lambda: check_only(batch, lines))
         with SqlLog.open(fresh()) as log:
@@ -157,7 +158,8 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
             "events_per_s": round(n / wall),
             "events_per_cpu_s": round(n / cpu),
         }
-    out["import_phases_cpu_seconds"] = {k: round(min(v), 3) for k, v in phases.items()}
+    if phases:
+        out["import_phases_cpu_seconds"] = {k: round(min(v), 3) for k, v in phases.items()}
     out["import_over_raw"] = round(out["import"]["seconds"] / out["raw_append"]["seconds"], 2)
     out["import_over_raw_cpu"] = round(
         out["import"]["cpu_seconds"] / out["raw_append"]["cpu_seconds"], 2
