@@ -502,7 +502,10 @@ class _ColumnRows:
 
     def __init__(self, batch: EventColumns) -> None:
         self.batch = batch
-        self.plain = batch.plain
+        self.plain = batch.plain.copy()  # and the obs (without a mask) and actions kept as
+        for i, event in batch.events.items():  # events, whose columns are there too
+            if type(event) is ActionEvent or (type(event) is ObsEvent and event.mask is None):
+                self.plain[i] = True
 
     def __len__(self) -> int:
         return len(self.batch)

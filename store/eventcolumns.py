@@ -57,12 +57,13 @@ class EventColumns:
     stream: npt.NDArray[np.int32]
     """Each event's stream, an index into :attr:`streams`."""
     t: Ints
+    """``t`` of a plain row, and of an obs or action kept as an event."""
     x: Ints
-    """obs ``s``, action ``a``, reward ``value``; 0 for an object event."""
+    """obs ``s``, action ``a``, reward ``value``; 0 for an object event (as ``t``)."""
     label: npt.NDArray[np.int32]
     """obs ``object``, action ``mode``, object ``label``: an index into :attr:`labels`."""
     named: Ints
-    """The episode an action names (0: none)."""
+    """The episode an action names (0: none; as ``t``)."""
     plain: npt.NDArray[np.bool_]
     """Whether the row is in the columns (else its event is in :attr:`events`)."""
     events: dict[int, Event]
@@ -269,6 +270,10 @@ def parse_columns(lines: Sequence[bytes], event_of: EventOfLine) -> EventColumns
             events[i] = event
             stream[i] = stream_ids.setdefault((event.run, event.agent), len(stream_ids))
             code[i] = int(Kind.named(event.kind))
+            if isinstance(event, ObsEvent):  # (with raw values, say: the check reads its
+                t[i], x[i], named[i] = event.t, event.s, 0  # columns all the same)
+            elif isinstance(event, ActionEvent):
+                t[i], x[i], named[i] = event.t, event.a, event.episode or 0
     keep = ok.copy()
     read = np.array(sorted(events), dtype=np.int64)
     keep[read] = True

@@ -32,7 +32,8 @@ def regular(draw: st.DrawFn, agent: str) -> list[Event]:
         if draw(st.booleans()):
             out.append(ObjectEvent(**ids, t=0, label=draw(st.sampled_from(("can", "box", None)))))
         for t in range(draw(st.integers(1, 30))):
-            out.append(ObsEvent(**ids, t=t, s=draw(st.integers(0, N_SENSORS - 1))))
+            raw = draw(st.sampled_from((None, None, (0.5, None))))  # raw: kept as an event
+            out.append(ObsEvent(**ids, t=t, s=draw(st.integers(0, N_SENSORS - 1)), raw=raw))
             if draw(st.integers(0, 9)) == 0:
                 break  # an episode that ends after its observation
             named = draw(st.sampled_from((None, episode)))
@@ -145,7 +146,7 @@ def stretch_sizes(check: Callable[[CheckedLog, list[Event]], object]) -> list[in
             e
             for t in range(4 * MIN_STRETCH)
             for e in (
-                ObsEvent(run="r-a", agent="a", t=t, s=t % N_SENSORS),
+                ObsEvent(run="r-a", agent="a", t=t, s=t % N_SENSORS, raw=(0.5,) if t % 2 else None),
                 ActionEvent(run="r-a", agent="a", t=t, a=t % N_ACTIONS, episode=1),
                 RewardEvent(run="r-a", agent="a", t=t, value=1),
             )
@@ -173,7 +174,7 @@ def test_a_long_regular_stretch_is_checked_as_columns() -> None:
 
     def of_columns(checked: CheckedLog, stream: list[Event]) -> None:
         batch = columns_of(stream)
-        assert batch.plain.sum() == len(stream) - 1  # all but the run event
+        assert batch.plain.sum() == len(stream) - 1 - 2 * MIN_STRETCH  # not run, obs with raw
         assert checked.admit_columns(batch).all()
 
     for check in (of_events, of_columns):
