@@ -1,11 +1,12 @@
 """Benchmark of ``sct log import`` against the raw append of the same events, in one run.
 
-    .venv/bin/python bench/bench_import.py [--steps 200000] [--tries 2]
+    .venv/bin/python bench/bench_import.py [--steps 200000] [--tries 2] [--raw]
         [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/test]
 
 Writes a JSON Lines export of ``--steps`` synthetic steps (tests/synthetic.py ``walk_events``:
-obs, action and reward per step, episodes of 1,000 steps; about 3 events a step), then, taking
-turns ``--tries`` times, into a fresh log each time:
+obs, action and reward per step, episodes of 1,000 steps; about 3 events a step; ``--raw``:
+every obs with raw values, as the pusher writes them), then, taking turns ``--tries`` times,
+into a fresh log each time:
 
 * ``raw_append``: the events of the file, already parsed, appended with one
   ``SqlLog.append`` (no check, no file to read): the floor under an import, what the writer
@@ -34,6 +35,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
 from urllib.parse import quote
@@ -41,6 +43,7 @@ from urllib.parse import quote
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from sct_model.events import Event, ObsEvent  # noqa: E402
 from sensorimotor.cli.log import import_main  # noqa: E402
 from sensorimotor.store.jsonl import read_jsonl, write_jsonl  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
@@ -167,17 +170,26 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
     return out
 
 
-def main(steps: int, tries: int, postgres: str | None) -> dict[str, Any]:
+def with_raw(events: Iterator[Event]) -> Iterator[Event]:
+    """Every observation with raw values, as the pusher's (a payload: a line the import
+    reads as an event)."""
+    for event in events:
+        yield replace(event, raw=(0.25, None)) if isinstance(event, ObsEvent) else event
+
+
+def main(steps: int, tries: int, postgres: str | None, raw: bool = False) -> dict[str, Any]:
     result: dict[str, Any] = {
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "steps": steps,
         "tries": tries,
+        "raw": raw,
         "load_average_before": [round(x, 2) for x in os.getloadavg()],
     }
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "walk.jsonl"
         with path.open("w", encoding="utf-8") as fh:
-            write_jsonl(walk_events(steps, episode=1000, seed=0), fh)
+            walk = walk_events(steps, episode=1000, seed=0)
+            write_jsonl(with_raw(walk) if raw else walk, fh)
         result["file_bytes"] = path.stat().st_size
         with sqlite_logs(Path(tmp)) as fresh:
             result["sqlite"] = bench(fresh, path, tries)
@@ -198,9 +210,10 @@ if __name__ == "__main__":
     parser.add_argument("--tries", type=int, default=2)
     parser.add_argument("--postgres", default=PG_DEFAULT, help="a URL, or 'none' to skip it")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "import.json")
+    parser.add_argument("--raw", action="store_true", help="every obs with raw values")
     args = parser.parse_args()
     pg = None if args.postgres == "none" else args.postgres
-    result = main(args.steps, args.tries, pg)
+    result = main(args.steps, args.tries, pg, args.raw)
     text = json.dumps(result, indent=2)
     print(text)
     args.out.write_text(text + "\n")

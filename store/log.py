@@ -789,6 +789,9 @@ def _stretches(
         return
     some = np.fromiter((p is not None for p in rows.payloads), dtype=np.bool_, count=len(rows))
     ends = [*(np.flatnonzero(some[1:] != some[:-1]) + 1).tolist(), len(rows)]
+    if len(ends) > 2 + len(rows) // (4 * _MANY_ROWS):  # short stretches (payloads here and
+        yield rows, True  # there, as a pusher's raw values): all as they are
+        return
     start = 0
     for end in ends:
         part = slice(start, end)
