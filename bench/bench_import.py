@@ -1,29 +1,33 @@
 """Benchmark of ``sct log import`` against the raw append of the same events, in one run.
 
-    .venv/bin/python bench/bench_import.py [--steps 200000] [--tries 2]
+    .venv/bin/python bench/bench_import.py [--steps 200000] [--tries 2] [--raw]
         [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/test]
 
 Writes a JSON Lines export of ``--steps`` synthetic steps (tests/synthetic.py ``walk_events``:
-obs, action and reward per step, episodes of 1,000 steps; about 3 events a step), then, taking
-turns ``--tries`` times, into a fresh log each time:
+obs, action and reward per step, episodes of 1,000 steps; about 3 events a step; ``--raw``:
+every obs with raw values, as the pusher writes them), then, taking turns ``--tries`` times,
+into a fresh log each time:
 
 * ``raw_append``: the events of the file, already parsed, appended with one
   ``SqlLog.append`` (no check, no file to read): the floor under an import, what the writer
   itself costs;
 * ``import``: ``sct log import``'s own function (``cli.log.import_main``): read and validate
-  every line, check every event with the fold's rule before the log is opened and again after
-  the log's streams, append the new ones in one transaction.
+  every line (a plain line into columns), check every event with the fold's rule before the
+  log is opened and again after the log's streams, append the new ones in one transaction.
 
 Best of the tries, wall clock and CPU time of the process (the machine is shared: CPU time is
-the steadier figure); events/s and import / raw.  SQLite always; PostgreSQL (a fresh schema
-per try) where a server answers at ``--postgres``.  Writes JSON to stdout and to
-bench/results/import.json (``--out``).
+the steadier figure); events/s and import / raw; and the CPU seconds of the import's steps
+timed one at a time (``import_phases_cpu_seconds``: reading the file, the check before the
+log is opened, the check after the log's streams with the append).  SQLite always;
+PostgreSQL (a fresh schema per try) where a server answers at ``--postgres``.  Writes JSON to
+stdout and to bench/results/import.json (``--out``), with the load average before and after.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -31,16 +35,19 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 from urllib.parse import quote
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from sct_model.events import Event, ObsEvent  # noqa: E402
 from sensorimotor.cli.log import import_main  # noqa: E402
 from sensorimotor.store.jsonl import read_jsonl, write_jsonl  # noqa: E402
 from sensorimotor.store.log import SqlLog  # noqa: E402
+from sensorimotor.store.recorder import InMemoryRecorder  # noqa: E402
 from tests.synthetic import walk_events  # noqa: E402
 
 PG_DEFAULT = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -51,6 +58,14 @@ def timed(fn: Callable[[], Any]) -> tuple[float, float]:
     w0, c0 = time.perf_counter(), time.process_time()
     fn()
     return time.perf_counter() - w0, time.process_time() - c0
+
+
+def timed_value(cpu: list[float], fn: Callable[[], Any]) -> Any:
+    """``fn()``, its CPU seconds appended to ``cpu``."""
+    c0 = time.process_time()
+    value = fn()
+    cpu.append(time.process_time() - c0)
+    return value
 
 
 @contextmanager
@@ -110,10 +125,32 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
         result = import_main(fresh(), str(path))
         assert result["stored"] == n, result
 
+    phases: dict[str, list[float]] = {"read": [], "check_before": [], "check_and_append": []}
+    try:
+        from sensorimotor.store.jsonl import import_columns, read_columns
+    except ImportError:  # an older tree (run by this script): its import has no such steps
+        phases = {}
+
+    def by_phase() -> None:
+        """The import's steps one at a time (CPU seconds of each)."""
+        if not phases:
+            return
+        batch, lines = cast("tuple[Any, int]", timed_value(phases["read"], read))
+        timed_value(phases["check_before"], lambda: check_only(batch, lines))
+        with SqlLog.open(fresh()) as log:
+            timed_value(phases["check_and_append"], lambda: import_columns(log, batch, path, lines))
+
+    def read() -> object:
+        return read_columns(path)
+
+    def check_only(batch: Any, lines: int) -> object:
+        return import_columns(InMemoryRecorder(), batch, path, lines, check_only=True)
+
     runs: dict[str, list[tuple[float, float]]] = {"raw_append": [], "import": []}
     for _ in range(tries):
         runs["raw_append"].append(timed(raw))
         runs["import"].append(timed(imported))
+        by_phase()
     out: dict[str, Any] = {"events": n}
     for name, times in runs.items():
         wall = min(w for w, _c in times)
@@ -124,6 +161,8 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
             "events_per_s": round(n / wall),
             "events_per_cpu_s": round(n / cpu),
         }
+    if phases:
+        out["import_phases_cpu_seconds"] = {k: round(min(v), 3) for k, v in phases.items()}
     out["import_over_raw"] = round(out["import"]["seconds"] / out["raw_append"]["seconds"], 2)
     out["import_over_raw_cpu"] = round(
         out["import"]["cpu_seconds"] / out["raw_append"]["cpu_seconds"], 2
@@ -131,16 +170,26 @@ def bench(fresh: Callable[[], str], path: Path, tries: int) -> dict[str, Any]:
     return out
 
 
-def main(steps: int, tries: int, postgres: str | None) -> dict[str, Any]:
+def with_raw(events: Iterator[Event]) -> Iterator[Event]:
+    """Every observation with raw values, as the pusher's (a payload: a line the import
+    reads as an event)."""
+    for event in events:
+        yield replace(event, raw=(0.25, None)) if isinstance(event, ObsEvent) else event
+
+
+def main(steps: int, tries: int, postgres: str | None, raw: bool = False) -> dict[str, Any]:
     result: dict[str, Any] = {
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "steps": steps,
         "tries": tries,
+        "raw": raw,
+        "load_average_before": [round(x, 2) for x in os.getloadavg()],
     }
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "walk.jsonl"
         with path.open("w", encoding="utf-8") as fh:
-            write_jsonl(walk_events(steps, episode=1000, seed=0), fh)
+            walk = walk_events(steps, episode=1000, seed=0)
+            write_jsonl(with_raw(walk) if raw else walk, fh)
         result["file_bytes"] = path.stat().st_size
         with sqlite_logs(Path(tmp)) as fresh:
             result["sqlite"] = bench(fresh, path, tries)
@@ -151,6 +200,7 @@ def main(steps: int, tries: int, postgres: str | None) -> dict[str, Any]:
                     result["postgresql"] = bench(fresh, path, tries)
             else:
                 result["postgresql"] = {"skipped": why}
+    result["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     return result
 
 
@@ -160,9 +210,10 @@ if __name__ == "__main__":
     parser.add_argument("--tries", type=int, default=2)
     parser.add_argument("--postgres", default=PG_DEFAULT, help="a URL, or 'none' to skip it")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "import.json")
+    parser.add_argument("--raw", action="store_true", help="every obs with raw values")
     args = parser.parse_args()
     pg = None if args.postgres == "none" else args.postgres
-    result = main(args.steps, args.tries, pg)
+    result = main(args.steps, args.tries, pg, args.raw)
     text = json.dumps(result, indent=2)
     print(text)
     args.out.write_text(text + "\n")
