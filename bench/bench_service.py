@@ -1,6 +1,7 @@
 """Benchmark of the closed loop: a trivial world <-> zenoh <-> service (durable append) <-> zenoh.
 
-    .venv/bin/python bench/bench_service.py [--steps 20000] [--out bench/results/service.json]
+    .venv/bin/python bench/bench_service.py [--steps 20000] [--rounds 3] [--no-blocking]
+        [--out bench/results/service.json]
 
 The service (``sct serve`` code, SQLite log in a temporary folder, synchronous=NORMAL) and the
 adapter run as two processes (spawn) over TCP loopback.  The adapter times each step from
@@ -8,7 +9,10 @@ publishing s(t) to receiving a(t).  As a baseline in the same run, the same adap
 an echo process that answers each observation with an action at once (no model, no log): the
 ratio says what the service adds to the bare zenoh round trip.  A third run has the service
 and the adapter block on each message instead of polling for it (``spin_s`` = 0 on both sides),
-which shows what polling buys on this machine.
+which shows what polling buys on this machine.  ``--rounds`` runs the echo and the service
+in turn that many times (the ratio of each round is of two runs a few seconds apart: on a
+loaded machine the load moves between them), and each run reports the CPU time of its server
+process per step (from /proc, over the timed steps only), which the load does not change much.
 """
 
 from __future__ import annotations
@@ -78,6 +82,12 @@ def run_echo(endpoint: str) -> None:
         undeclare_all([sub, pub])
 
 
+def cpu_seconds(pid: int) -> float:
+    """User plus system CPU time of process ``pid`` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> None:
     """The adapter: a trivial world (s(t+1) = (s(t) + a(t)) mod 5), timed per step."""
     with (
@@ -102,6 +112,7 @@ def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> N
         times = np.empty(steps, dtype=np.int64)
         s = 0
         clock = time.perf_counter_ns
+        out.put("go")
         t0 = time.perf_counter()
         for t in range(steps):
             start = clock()
@@ -111,6 +122,7 @@ def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> N
             if s == 3 and action.a == 2:
                 link.reward(t, 1)
         seconds = time.perf_counter() - t0
+        out.put("done")
     us = times / 1000.0
     out.put(
         {
@@ -132,7 +144,12 @@ def measure(
     client = ctx.Process(target=drive, args=(endpoint, steps, queue, spin_s))
     try:
         client.start()
+        assert queue.get(timeout=600) == "go"
+        cpu0 = cpu_seconds(server.pid or 0)
+        assert queue.get(timeout=600) == "done"
+        cpu = cpu_seconds(server.pid or 0) - cpu0
         result: dict[str, Any] = queue.get(timeout=600)
+        result["server_cpu_us_per_step"] = cpu / steps * 1e6
         client.join(60)
     finally:
         if client.is_alive():
@@ -146,26 +163,47 @@ def measure(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--no-blocking", action="store_true", help="leave out polling off")
     parser.add_argument("--out", type=Path, default=Path("bench/results/service.json"))
     args = parser.parse_args()
+    rounds: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as folder:
-        echo_ep = free_endpoint()
-        echo = measure(run_echo, (echo_ep,), echo_ep, args.steps)
-        svc_ep = free_endpoint()
-        service = measure(run_service, (str(Path(folder) / "log.db"), svc_ep), svc_ep, args.steps)
-        block_ep = free_endpoint()
-        blocking = measure(
-            run_service, (str(Path(folder) / "log2.db"), block_ep, 0.0), block_ep, args.steps, 0.0
-        )
+        for i in range(args.rounds):
+            echo_ep = free_endpoint()
+            echo = measure(run_echo, (echo_ep,), echo_ep, args.steps)
+            svc_ep = free_endpoint()
+            db = str(Path(folder) / f"log{i}.db")
+            service = measure(run_service, (db, svc_ep), svc_ep, args.steps)
+            one: dict[str, Any] = {
+                "echo_baseline": echo,
+                "service": service,
+                "service_over_echo_steps": service["steps_per_s"] / echo["steps_per_s"],
+                "service_over_echo_latency": service["median_us"] / echo["median_us"],
+                "load_average": os.getloadavg()[0],
+            }
+            if not args.no_blocking:
+                block_ep = free_endpoint()
+                db = str(Path(folder) / f"blocking{i}.db")
+                blocking = measure(run_service, (db, block_ep, 0.0), block_ep, args.steps, 0.0)
+                one["service_without_polling"] = blocking
+                one["polling_speedup"] = service["steps_per_s"] / blocking["steps_per_s"]
+            rounds.append(one)
+            print(
+                f"round {i + 1}: echo {echo['steps_per_s']:,.0f} steps/s, service "
+                f"{service['steps_per_s']:,.0f} ({one['service_over_echo_steps']:.2f}x), "
+                f"service CPU {service['server_cpu_us_per_step']:.0f} µs/step, echo CPU "
+                f"{echo['server_cpu_us_per_step']:.0f} µs/step, load {one['load_average']:.1f}",
+                flush=True,
+            )
+    ratios = sorted(r["service_over_echo_steps"] for r in rounds)
     result = {
         "benchmark": "service closed loop, two processes, TCP loopback",
         "python": platform.python_version(),
         "zenoh": zenoh.__version__ if hasattr(zenoh, "__version__") else "?",
-        "echo_baseline": echo,
-        "service": service,
-        "service_over_echo_latency": service["median_us"] / echo["median_us"],
-        "service_without_polling": blocking,
-        "polling_speedup": service["steps_per_s"] / blocking["steps_per_s"],
+        "steps": args.steps,
+        "service_over_echo_steps_median": ratios[len(ratios) // 2],
+        "rounds": rounds,
     }
     text = json.dumps(result, indent=2)
     print(text)

@@ -84,16 +84,17 @@ def run(log: SqlLog, n: int, steps: int) -> None:
     keys = [protocol.key(a, "obs") for a in agents]
 
     def step(t: int) -> None:
-        svc._grouping = True
+        svc._worker.in_burst = n > 1  # one agent: each message its own burst, as in a loop
         for key, payload in zip(keys, payloads[t], strict=True):
             svc.handle(key, payload)
-        svc._commit_burst()
+        svc._worker.in_burst = False
+        svc.committer.commit()
 
     step(0)
     timed(protocol, "decode_event", "decode the observation")
     timed(fold_module.Fold, "apply", "the fold takes it")
     timed(fold_module.Fold, "act", "decide (and fold the action)")
-    timed(log, "append", "append and commit (per burst)")
+    timed(log, "append", "append and commit")
     timed(protocol, "encode_event", "encode the action")
     start = time.perf_counter()
     for t in range(1, steps):
