@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from collections import Counter
 from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any, NoReturn
@@ -235,6 +236,10 @@ class SqlLog:
             receipt = self._append_known(events, expected)
             if receipt is not None:
                 return receipt
+        if self._indexed and events and self._sql.insert_columns_if_at is not None:
+            receipt = self._append_known_columns(events, expected)
+            if receipt is not None:
+                return receipt
         streams = streams_of(events, expected)
         if not events and expected is None:
             return Receipt(0, 0, self.last_seq())
@@ -379,6 +384,91 @@ class SqlLog:
         self._heads[sid] = last
         # one statement under the write lock: its rows are numbered on from the last one
         return Receipt(stored, len(events) - stored, last, {name: last}, last - stored)
+
+    def _append_known_columns(
+        self, events: Sequence[Event], expected: Mapping[Stream, int] | None
+    ) -> Receipt | None:
+        """The hot path on PostgreSQL (a step's events, or a burst of many streams'): where
+        every stream, label, episode count and position is known, the transaction goes in
+        one round trip: BEGIN, the table lock, one INSERT of column arrays that stores the
+        rows only while every stream is where this log last saw it (and where ``expected``
+        says), and COMMIT, sent together in pipeline mode.  None where it stored nothing
+        (duplicates, another writer's rows, something not known yet): the general path then
+        does the work and the check."""
+        sids: dict[Stream, int] = {}
+        counters: dict[int, EpisodeCounter] = {}
+        at = now_ms()
+        rows: list[tuple[Any, ...]] = []
+        for event in events:
+            name = (event.run, event.agent)
+            sid = sids.get(name)
+            if sid is None:
+                sid = self._streams.get(name)
+                cached = None if sid is None else self._episodes.get(sid)
+                if sid is None or cached is None or sid not in self._heads:
+                    return None
+                sids[name] = sid
+                counters[sid] = cached.copy()
+            parts = encode(event)
+            if parts.kind == RUN:
+                return None
+            lid = 0
+            if parts.label is not None:
+                lid = self._labels.get(parts.label, 0)
+                if not lid:
+                    return None
+            ep = counters[sid].place(parts.kind, parts.t, (parts.x, lid, parts.dig))
+            check_episode(event, ep)
+            row = (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
+            rows.append((*row, parts.payload))
+        heads = {sid: self._heads[sid] for sid in sids.values()}
+        if expected is not None and (
+            len(expected) != len(sids)
+            or any(expected.get(name) != heads[sid] for name, sid in sids.items())
+        ):
+            return None
+        guard = ["{" + ",".join(map(str, heads)) + "}"]
+        guard.append("{" + ",".join(map(str, heads.values())) + "}")
+        dbapi = self._dbapi()
+        cur, end = dbapi.cursor(), dbapi.cursor()
+        dbapi.autocommit = True  # BEGIN is ours: psycopg's own would wait for its answer
+        try:
+            with dbapi.pipeline():  # one Sync, at its end: the one round trip
+                cur.execute("BEGIN")
+                cur.execute(self._sql.begin_write)
+                cur.execute(self._sql.insert_columns_if_at, guard + _column_arrays(rows))
+                end.execute(self._sql.commit)
+            grouped = cur.fetchall()
+        except BaseException as exc:
+            self._rollback(dbapi, cur)
+            if isinstance(exc, self._db_error):
+                self._raise_as_log_error(exc)
+            raise
+        finally:
+            cur.close()
+            end.close()
+            if not dbapi.closed:
+                dbapi.autocommit = False
+        (held, preceding), moved = (0, 0), {}
+        for sid, n, last in grouped:
+            if int(sid):
+                moved[int(sid)] = (int(n), int(last))
+            else:
+                held, preceding = int(n), int(last)
+        stored = sum(n for n, _last in moved.values())
+        if not held or not stored:
+            return None
+        per_stream = Counter(row[0] for row in rows)
+        for sid, counter in counters.items():
+            if moved.get(sid, (0, 0))[0] == per_stream[sid]:
+                self._episodes[sid] = counter
+            else:  # duplicates among its events: counted afresh from the log when next needed
+                self._episodes.pop(sid, None)
+        for sid, (_n, last) in moved.items():
+            self._heads[sid] = last
+        positions = {name: self._heads[sid] for name, sid in sids.items()}
+        last_seq = max(last for _n, last in moved.values())
+        return Receipt(stored, len(events) - stored, last_seq, positions, preceding)
 
     def _look(self, cur: Any, sids: list[int], heads: dict[int, int]) -> int:
         """Put the position of each of ``sids`` into ``heads``; the log's last seq."""

@@ -33,6 +33,11 @@ class Statements:
     """Where the dialect has one: an INSERT of many rows given as one array per column (in
     the order of :data:`COLUMNS`), stored in the arrays' order; one statement for a batch,
     whose rows are (stream, rows stored, the last seq stored) of each stream with a row stored."""
+    insert_columns_if_at: str | None = None
+    """:attr:`insert_columns` that stores the rows only while each stream of an array of ids
+    is at the position of a second array (two more parameters first: the ids, the positions);
+    its rows as :attr:`insert_columns`' and one more, (0, 1 where the positions held, the
+    log's last seq before the rows)."""
 
 
 def _marks(mark: str, n: int) -> str:
@@ -73,13 +78,23 @@ def _build(mark: str, begin: str, ignore_prefix: str, ignore_suffix: str) -> Sta
 
 
 _PG_TYPES = ("int", "int", "smallint", "smallint", "bigint", "bigint", "int", "bigint", "bigint")
-_PG_INSERT_COLUMNS = (
-    f"WITH stored AS (INSERT INTO sct_events ({', '.join(COLUMNS)}) "
+_PG_UNNEST = (
+    f"INSERT INTO sct_events ({', '.join(COLUMNS)}) "
     f"SELECT {', '.join(f'u.{c}' for c in COLUMNS)} FROM unnest("
     + ", ".join([f"%s::{t}[]" for t in _PG_TYPES] + ["%s::text[]"])
-    + f") WITH ORDINALITY AS u({', '.join(COLUMNS)}, n) ORDER BY u.n "
-    "ON CONFLICT DO NOTHING RETURNING seq, stream) "
+    + f") WITH ORDINALITY AS u({', '.join(COLUMNS)}, n)"
+)
+_PG_STORED = (
+    " ORDER BY u.n ON CONFLICT DO NOTHING RETURNING seq, stream) "
     "SELECT stream, count(*), max(seq) FROM stored GROUP BY stream"
+)
+_PG_INSERT_COLUMNS = f"WITH stored AS ({_PG_UNNEST}{_PG_STORED}"
+_PG_INSERT_COLUMNS_IF_AT = (
+    "WITH here AS (SELECT bool_and(coalesce((SELECT max(e.seq) FROM sct_events e "
+    "WHERE e.stream = h.sid), 0) = h.head) AS held, (SELECT max(seq) FROM sct_events) AS last "
+    "FROM unnest(%s::int[], %s::bigint[]) AS h(sid, head)), "
+    f"stored AS ({_PG_UNNEST}, here WHERE here.held{_PG_STORED} "
+    "UNION ALL SELECT 0, here.held::int, coalesce(here.last, 0) FROM here"
 )
 
 STATEMENTS: dict[str, Statements] = {
@@ -89,6 +104,7 @@ STATEMENTS: dict[str, Statements] = {
     "postgresql": replace(
         _build("%s", "LOCK TABLE sct_events IN EXCLUSIVE MODE", "", " ON CONFLICT DO NOTHING"),
         insert_columns=_PG_INSERT_COLUMNS,
+        insert_columns_if_at=_PG_INSERT_COLUMNS_IF_AT,
         heads=(
             "SELECT u.sid, (SELECT max(e.seq) FROM sct_events e WHERE e.stream = u.sid) "
             "FROM unnest(%s::int[]) AS u(sid) UNION ALL SELECT 0, max(seq) FROM sct_events"
