@@ -4,6 +4,7 @@
         [--pg postgresql+psycopg://postgres@127.0.0.1:5432/test] [--no-pg] [--no-sqlite]
         [--shards 1 2] [--commit pipelined grouped baseline] [--synchronous-commit-off]
         [--repeat 1] [--max-steps 1000] [--out bench/results/fleet.json] [--merge]
+        [--limit]
 
 A zenoh router (``sct router``'s router-mode session) runs in this process; the services are
 ``sct serve`` code in processes of their own (spawn), connected to it as clients, and so is
@@ -27,6 +28,13 @@ the worker goes on with the next burst), ``grouped`` (group commit with the work
 each commit: the service before pipelining), ``baseline`` (one transaction per message,
 ``ServeSettings(max_burst=1)``, as before issue 15).  ``--synchronous-commit-off`` adds
 PostgreSQL rows with ``synchronous_commit = off`` (see docs/performance.md for what that risks).
+
+``--limit`` (PostgreSQL, one agent): what one agent's step cannot beat, measured in the same
+run, the configurations in turn: a bare zenoh echo through the same router (a process that
+answers each observation with an action at once, no model, no log), and a bare loop of the
+step's INSERT (its two rows) committed each time on the same server (one statement in
+autocommit, no zenoh); the limit is 1 / (1/echo + 1/commit loop), and the agent's figure is
+given as a ratio to it.
 """
 
 from __future__ import annotations
@@ -52,11 +60,13 @@ import msgspec
 import numpy as np
 import zenoh
 
-from sct_model.events import ObsEvent, RunEvent
+from sct_model.events import ActionEvent, ObsEvent, RunEvent
 from sensorimotor.services import protocol, service
 from sensorimotor.services.bus import BusSettings, open_session, undeclare_all
 from sensorimotor.services.daemon import ServeSettings
 from sensorimotor.services.daemon import main as serve
+from sensorimotor.store.log import SqlLog
+from sensorimotor.store.sqltext import COLUMNS
 
 SPAWN = mp.get_context("spawn")
 WARM_STEPS = 5
@@ -164,6 +174,71 @@ def driver(router: str, n: int, steps: int, tag: str, out: Any) -> None:
     out.put((got, time.process_time() - cpu))
 
 
+def echo(router: str) -> None:
+    """Answers each observation with action 0 at once (no model, no log): the bare bus."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with open_session(BusSettings(mode="client", connect=(router,))) as session:
+        pubs: dict[str, zenoh.Publisher] = {}
+
+        def answer(sample: zenoh.Sample) -> None:
+            obs = protocol.decode_event(sample.payload.to_bytes())
+            if isinstance(obs, ObsEvent):
+                pub = pubs.get(obs.agent)
+                if pub is None:
+                    pub = pubs[obs.agent] = session.declare_publisher(
+                        protocol.key(obs.agent, "action"),
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                    )
+                pub.put(
+                    protocol.encode_event(ActionEvent(run=obs.run, agent=obs.agent, t=obs.t, a=0))
+                )
+
+        sub = session.declare_subscriber("sct/*/obs", answer)
+        token = session.liveliness().declare_token("sct/live/service/echo")
+        stop.wait()
+        undeclare_all([token, sub, *pubs.values()])
+
+
+def commit_loop(db: str, steps: int) -> dict[str, Any]:
+    """The step's two rows INSERTed and committed, ``steps`` times, on the log's server
+    (one statement in autocommit: one round trip and one commit each)."""
+    import psycopg
+
+    with SqlLog.open(db) as log:
+        log.append(
+            [
+                RunEvent(
+                    run="r",
+                    agent="a",
+                    world="toy",
+                    n_actions=3,
+                    n_sensors=4,
+                    histories=(1,),
+                    seed=1,
+                )
+            ]
+        )
+        plain = db.replace("postgresql+psycopg://", "postgresql://", 1)
+    sql = (  # an observation and its action, as the service's rows of a step
+        f"INSERT INTO sct_events ({', '.join(COLUMNS)}) VALUES "
+        "(%s, 1, 1, 1, %s, 0, 0, 0, 0, NULL), (%s, 1, 2, 1, %s, 1, 0, 0, 0, NULL)"
+    )
+    with psycopg.connect(plain, autocommit=True) as conn:
+        sid = conn.execute("SELECT id FROM sct_streams").fetchone()
+        assert sid is not None
+        cpu, began = time.process_time(), time.perf_counter()
+        for t in range(steps):
+            conn.execute(sql, (sid[0], t, sid[0], t))
+        seconds = time.perf_counter() - began
+        cpu = time.process_time() - cpu
+    return {
+        "steps": steps,
+        "steps_per_s": round(steps / seconds, 1),
+        "client_cpu_us_per_step": round(cpu / steps * 1e6, 1),
+    }
+
+
 def figures(got: list[list[tuple[float, float]]], steps: int) -> dict[str, Any]:
     """Steady-state figures: the window from when the last agent is past its warm-up to when
     the first agent has finished, the steps that arrived within it."""
@@ -208,12 +283,15 @@ def drop_schema(url: str, schema: str) -> None:
 
 
 def one(db: str, shards: int, agents: int, steps: int, mode: str) -> dict[str, Any]:
-    burst, pipeline = MODES[mode]
+    """The figures of one configuration (``mode`` "echo": the bare echo, no service)."""
+    burst, pipeline = MODES.get(mode, (0, False))
     router = f"tcp/127.0.0.1:{free_port()}"
     bus = BusSettings(mode="router", listen=(router,))
     with open_session(bus) as session:
         procs = [
-            SPAWN.Process(target=shard, args=(db, router, f"s{k}", burst, pipeline))
+            SPAWN.Process(target=echo, args=(router,))
+            if mode == "echo"
+            else SPAWN.Process(target=shard, args=(db, router, f"s{k}", burst, pipeline))
             for k in range(shards)
         ]
         for p in procs:
@@ -274,7 +352,15 @@ def main() -> None:
     ap.add_argument(
         "--merge", action="store_true", help="keep the rows of --out this run does not redo"
     )
+    ap.add_argument(
+        "--limit",
+        action="store_true",
+        help="PostgreSQL, one agent: the bare echo and the bare commit loop in the same run, "
+        "the limit 1/(1/echo + 1/commit loop) and the agent's ratio to it (nothing else)",
+    )
     args = ap.parse_args()
+    if args.limit:
+        return at_the_limit(args.pg, args.max_steps, args.repeat, args.commit)
     backends = [b for b, off in (("sqlite", args.no_sqlite), ("postgresql", args.no_pg)) if not off]
     configs: list[tuple[str, int, str, bool]] = []
     for backend in backends:
@@ -332,6 +418,40 @@ def main() -> None:
         )
         + "\n"
     )
+
+
+def at_the_limit(pg: str, steps: int, repeat: int, modes: list[str]) -> None:
+    """One agent on PostgreSQL against the echo and the commit loop of the same run."""
+    tries: dict[str, list[float]] = {}
+    for _ in range(repeat):
+        for config in ["echo", "commit loop", *modes]:
+            db, schema = pg_schema(pg)
+            try:
+                if config == "commit loop":
+                    row = commit_loop(db, steps)
+                    got = row["steps_per_s"]
+                else:
+                    row = one(db, 1, 1, steps, config)
+                    got = row["agent_steps_per_s"]
+            finally:
+                drop_schema(pg, schema)
+            tries.setdefault(config, []).append(float(got))
+            print(json.dumps({"config": config, **row}), flush=True)
+        echo_s, commit_s = tries["echo"][-1], tries["commit loop"][-1]
+        limit = 1 / (1 / echo_s + 1 / commit_s)
+        ratios = {m: round(tries[m][-1] / limit, 2) for m in modes}
+        print(
+            json.dumps(
+                {
+                    "echo": echo_s,
+                    "commit_loop": commit_s,
+                    "limit_steps_per_s": round(limit, 1),
+                    "agent_over_limit": ratios,
+                    "load_average": os.getloadavg()[0],
+                }
+            ),
+            flush=True,
+        )
 
 
 def _key(row: dict[str, Any]) -> tuple[Any, ...]:

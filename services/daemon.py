@@ -36,6 +36,10 @@ from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
 
 log = logging.getLogger("sct.service")
 
+CHECKPOINT_PAGES = 10_000
+"""SQLite: the write-ahead log's pages before a commit copies them into the file (40 MB at
+most; SQLite's default of 1000 puts two disk flushes into every 200th or so step's commit)."""
+
 
 @dataclass(frozen=True)
 class ServeSettings:
@@ -128,6 +132,7 @@ def main(
                 save_snapshot(sql_log, fold, seq, positions=positions)
                 prune_snapshots(sql_log, keep=2)
 
+            sql_log.checkpoint_every(CHECKPOINT_PAGES)
             service = SMCService(
                 session,
                 sql_log,

@@ -237,6 +237,15 @@ class SMCService:
 
     def _settle(self, out: Outcome, key_expr: str) -> None:
         """(Lock held.) Count the refusal; hand the events and actions to the committer."""
+        events, actions = out.events, out.actions
+        if (  # a step: one agent's observation and its action
+            len(events) == 2
+            and events[0].kind == "obs"
+            and len(actions) == 1
+            and actions[0] is events[1]
+            and not (out.refusal or out.released or out.abandoned)
+        ):
+            return self.committer.add(actions[0].agent, events, actions)
         if out.refusal is not None:
             r = out.refusal
             self.rejections.add(r.reason, key_expr, r.why, traceback=r.internal)

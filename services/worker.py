@@ -134,13 +134,16 @@ class Worker:
                 continue
             if committer.failed is not None or key_expr.count("/") != 2:
                 continue  # not sct/<agent>/<topic>; anything after a failure
-            if key_expr.rpartition("/")[2] not in _INBOUND:
+            topic = key_expr.rpartition("/")[2]
+            if topic not in _INBOUND:
                 continue  # actions (ours), monitor traffic
             try:
                 self.in_burst = True
                 burst += 1
-                source = sample.source_info  # the sending peer, where the bus names it
-                peer = None if source is None else str(source.source_id.zid)
+                peer = None
+                if topic == "run":  # the sending peer, where the bus names it (new runs are
+                    source = sample.source_info  # limited per peer)
+                    peer = None if source is None else str(source.source_id.zid)
                 self._handle(key_expr, sample.payload.to_bytes(), peer)
             except Exception as exc:  # the store or the bus failed: the fold may be ahead
                 committer.fail(exc)

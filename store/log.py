@@ -176,6 +176,14 @@ class SqlLog:
             url = self.engine.url
             raise explain_open_error(url, exc) from None
 
+    def checkpoint_every(self, pages: int) -> None:
+        """(SQLite.) Let the write-ahead log grow to ``pages`` pages before a commit copies it
+        into the database file (SQLite's default: 1000).  Each such checkpoint waits for two
+        disk flushes in the commit that runs it; a long-running writer (the service) has
+        fewer and longer ones.  What a commit makes durable is the same."""
+        if self.dialect == "sqlite":
+            self._dbapi().execute(f"PRAGMA wal_autocheckpoint = {int(pages)}")
+
     # -- transactions -------------------------------------------------------------------
     @property
     def conn(self) -> Connection:

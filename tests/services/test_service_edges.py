@@ -4,13 +4,16 @@ restarts, retries across episodes, snapshots, failures and bad input."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from sct_model.events import Event, ObsEvent, RewardEvent, RunEvent
 from sensorimotor.services import protocol
+from sensorimotor.services.daemon import CHECKPOINT_PAGES
 from sensorimotor.services.service import SMCService, StorageFailure
+from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import InMemoryRecorder, Receipt, Stream
 from sensorimotor.store.replay import replay
 from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot
@@ -190,3 +193,26 @@ def test_a_state_query_that_fails_is_counted_and_one_while_stopping_is_not_answe
     late = Query("sct/ag/state")
     svc.desk.answer(late)  # type: ignore[arg-type]
     assert late.replies == []
+
+
+def test_the_service_checkpoints_its_log_less_often(tmp_path: Path) -> None:
+    """The service's connection lets the write-ahead log grow to CHECKPOINT_PAGES pages
+    before a commit copies it into the file; the log reads the same."""
+    with SqlLog.open(str(tmp_path / "log.db")) as log:
+        log.checkpoint_every(CHECKPOINT_PAGES)
+        raw = log._dbapi()
+        assert raw.execute("PRAGMA wal_autocheckpoint").fetchone() == (CHECKPOINT_PAGES,)
+        log.append(
+            [
+                RunEvent(
+                    run="r",
+                    agent="a",
+                    world="toy",
+                    n_actions=3,
+                    n_sensors=4,
+                    histories=(1,),
+                    seed=1,
+                )
+            ]
+        )
+        assert [s.event.kind for s in log.read()] == ["run"]
