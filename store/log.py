@@ -400,9 +400,10 @@ class SqlLog:
         every stream, label, episode count and position is known, the transaction goes in
         one round trip: BEGIN, the table lock, one INSERT of column arrays that stores the
         rows only while every stream is where this log last saw it (and where ``expected``
-        says), and COMMIT, sent together in pipeline mode.  None where it stored nothing
-        (duplicates, another writer's rows, something not known yet): the general path then
-        does the work and the check."""
+        says), and COMMIT, sent as one message (the values bound by the driver's
+        ``ClientCursor``: the simple query protocol's one exchange).  None where it stored
+        nothing (duplicates, another writer's rows, something not known yet): the general
+        path then does the work and the check."""
         sids: dict[Stream, int] = {}
         counters: dict[int, EpisodeCounter] = {}
         at = now_ms()
@@ -437,15 +438,17 @@ class SqlLog:
             return None
         guard = ["{" + ",".join(map(str, heads)) + "}"]
         guard.append("{" + ",".join(map(str, heads.values())) + "}")
+        from psycopg import ClientCursor  # (the PostgreSQL driver, an optional extra)
+
         dbapi = self._dbapi()
-        cur, end = dbapi.cursor(), dbapi.cursor()
+        sql = self._sql
         dbapi.autocommit = True  # BEGIN is ours: psycopg's own would wait for its answer
-        try:
-            with dbapi.pipeline():  # one Sync, at its end: the one round trip
-                cur.execute("BEGIN")
-                cur.execute(self._sql.begin_write)
-                cur.execute(self._sql.insert_columns_if_at, guard + _column_arrays(rows))
-                end.execute(self._sql.commit)
+        cur = ClientCursor(dbapi)
+        try:  # one message of four statements, the values bound here: one round trip
+            step = f"BEGIN; {sql.begin_write}; {sql.insert_columns_if_at}; {sql.commit}"
+            cur.execute(step, guard + _column_arrays(rows))
+            cur.nextset()
+            cur.nextset()  # the INSERT's rows
             grouped = cur.fetchall()
         except BaseException as exc:
             self._rollback(dbapi, cur)
@@ -454,7 +457,6 @@ class SqlLog:
             raise
         finally:
             cur.close()
-            end.close()
             if not dbapi.closed:
                 dbapi.autocommit = False
         (held, preceding), moved = (0, 0), {}

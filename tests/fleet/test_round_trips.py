@@ -4,6 +4,7 @@ many agents' steps) is one round trip to the server, counted on the wire by a pr
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 from urllib.parse import urlsplit, urlunsplit
 
 import pytest
@@ -121,3 +122,19 @@ def test_a_service_step_is_one_round_trip(counted: tuple[str, CountingProxy]) ->
         sub.undeclare()
         assert [s.event.kind for s in log.read()][-2:] == ["obs", "action"]
         wait_until(lambda: len(got) == 7, "the seven actions")
+
+
+def test_a_failed_one_trip_append_stores_nothing_and_the_log_goes_on(pg_url: str) -> None:
+    with SqlLog.open(pg_url) as log:
+        writer = FoldWriter(log)
+        writer.append([_run("a")])
+        writer.append(_step("a", 0))
+        good = log._sql
+        broken = str(good.insert_columns_if_at).replace("bigint[]", "nope[]")
+        log._sql = replace(good, insert_columns_if_at=broken)
+        with pytest.raises(Exception, match="nope"):
+            writer.append(_step("a", 1))
+        log._sql = good
+        assert [s.event.kind for s in log.read()] == ["run", "obs", "action"]
+        assert writer.append(_step("a", 1)).stored == 2
+        assert [s.event for s in log.read()][-2:] == _step("a", 1)
