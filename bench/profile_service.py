@@ -5,10 +5,13 @@
 The service's own ``handle`` is called for every agent's observation in turn, one burst of all
 agents per step, committed as the worker commits a burst (in the calling thread); publishing
 goes nowhere.  Each part (decoding, the fold taking the observation, the decision, the
-append with its commit, encoding the action) is timed by wrapping it; "in all" is everything,
-the service's own bookkeeping included.  The log is a temporary SQLite file unless ``--db``
-names one (a PostgreSQL URL with a fresh schema, say).  To compare with an older version, run
-this same file with that version first on ``PYTHONPATH``.
+append with its commit, encoding the action) is timed by wrapping it, in wall-clock and in
+the thread's CPU time (which the machine's load changes less; the commit's wait for a
+server's disk is wall-clock only); "in all" is everything, the service's own bookkeeping
+included.  The log is a temporary SQLite file (checkpointed as
+``sct serve`` does) unless ``--db`` names one (a PostgreSQL URL with a fresh schema, say).
+To compare with an older version, run this same file with that version first on
+``PYTHONPATH``.
 """
 
 from __future__ import annotations
@@ -23,9 +26,11 @@ from typing import Any
 
 import sct_model.fold as fold_module
 from sct_model.events import ObsEvent, RunEvent
-from sensorimotor.services import protocol
+from sensorimotor.services import daemon, protocol
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.log import SqlLog
+
+CHECKPOINT_PAGES = getattr(daemon, "CHECKPOINT_PAGES", 1000)
 
 
 class _Nowhere:
@@ -47,21 +52,25 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         db = args.db or str(Path(tmp) / "profile.db")
         with SqlLog.open(db) as log:
+            if hasattr(log, "checkpoint_every"):  # as `sct serve` does (an older one: not)
+                log.checkpoint_every(CHECKPOINT_PAGES)
             run(log, args.agents, args.steps)
 
 
 def run(log: SqlLog, n: int, steps: int) -> None:
-    spent: dict[str, float] = {}
+    spent: dict[str, list[float]] = {}
 
     def timed(owner: Any, name: str, label: str) -> None:
         inner: Callable[..., Any] = getattr(owner, name)
 
         def wrapper(*a: Any, **k: Any) -> Any:
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             try:
                 return inner(*a, **k)
             finally:
-                spent[label] = spent.get(label, 0.0) + time.perf_counter() - start
+                both = spent.setdefault(label, [0.0, 0.0])
+                both[0] += time.perf_counter() - start
+                both[1] += time.thread_time() - cpu
 
         setattr(owner, name, wrapper)
 
@@ -96,17 +105,18 @@ def run(log: SqlLog, n: int, steps: int) -> None:
     timed(fold_module.Fold, "act", "decide (and fold the action)")
     timed(log, "append", "append and commit")
     timed(protocol, "encode_event", "encode the action")
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     for t in range(1, steps):
         step(t)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.thread_time() - cpu
     done = n * (steps - 1)
     print(
         f"{log.dialect}, {n} agents: {done / seconds:,.0f} observations/s, "
-        f"{seconds / done * 1e6:.1f} µs each in all"
+        f"{seconds / done * 1e6:.1f} µs each in all ({cpu / done * 1e6:.1f} µs of CPU)"
     )
-    for label, s in spent.items():
-        print(f"  {label:32s} {s / done * 1e6:6.1f} µs")
+    print(f"  {'part':32s} {'wall':>8s} {'CPU':>8s}")
+    for label, (wall, used) in spent.items():
+        print(f"  {label:32s} {wall / done * 1e6:6.1f} µs {used / done * 1e6:6.1f} µs")
 
 
 if __name__ == "__main__":
