@@ -9,8 +9,10 @@ many agents' decisions share one commit (a lone message is a burst of one).
 disk): a log thread commits each burst and then publishes its actions while the worker goes
 on with the next burst; every burst waiting when the thread is free goes into its next
 transaction, in the order handed over, and the worker waits only while :data:`MAX_QUEUED`
-messages are handed over and not committed.  On SQLite a commit is mostly work under the
-interpreter's lock, so there the worker commits itself.  Whoever else uses the log's
+messages are handed over and not committed.  A burst of one message while nothing is in
+flight (one agent's closed loop) the worker commits itself: there is nothing to overlap.
+On SQLite a commit is mostly work under the interpreter's lock, so there the worker always
+commits itself.  Whoever else uses the log's
 connection (a claim, a snapshot, a state query) holds :attr:`Committer.connection`.
 
 **What a failure stops.**  Where a burst's transaction fails, each message is committed alone,
@@ -177,11 +179,17 @@ class Committer:
             return
         if self._thread is not None:
             with self._handed:
-                self._handed.wait_for(lambda: self._queued < MAX_QUEUED or self.failed is not None)
-                self._queue.append(burst)
-                self._queued += len(burst)
-                self._handed.notify_all()
-            return
+                alone = len(burst) == 1 and not (self._queue or self._committing)
+                if not alone:
+                    self._handed.wait_for(
+                        lambda: self._queued < MAX_QUEUED or self.failed is not None
+                    )
+                    self._queue.append(burst)
+                    self._queued += len(burst)
+                    self._handed.notify_all()
+                    return
+            # one message and nothing in flight (one agent's closed loop): there is nothing
+            # to overlap, and handing it over would only add the log thread's wake-up
         try:
             self._store_then_publish(burst)
         except StorageFailure as exc:
