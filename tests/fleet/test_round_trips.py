@@ -138,3 +138,27 @@ def test_a_failed_one_trip_append_stores_nothing_and_the_log_goes_on(pg_url: str
         assert [s.event.kind for s in log.read()] == ["run", "obs", "action"]
         assert writer.append(_step("a", 1)).stored == 2
         assert [s.event for s in log.read()][-2:] == _step("a", 1)
+
+
+def test_values_bound_in_the_one_message_come_back_as_they_went(
+    counted: tuple[str, CountingProxy],
+) -> None:
+    """The one-trip append binds its values in the client: quotes, backslashes, a semicolon
+    and text beyond ASCII in a label, and a payload, are stored as they are."""
+    url, proxy = counted
+    label = "o'brien \\\"; DROP TABLE sct_events; -- ü"
+    with SqlLog.open(url) as log:
+        writer = FoldWriter(log)
+        writer.append([_run("a")])
+        steps = [
+            [
+                ObsEvent(run="r", agent="a", t=t, s=1, object=label, raw=(0.5, None), mask=None),
+                ActionEvent(run="r", agent="a", t=t, a=2, mode="it's"),
+            ]
+            for t in range(3)
+        ]
+        for events in steps:  # the first through the general path (the labels are new)
+            before = proxy.waits()
+            assert writer.append(events).stored == 2
+        assert proxy.waits() - before == 1  # the last one in one message
+        assert [s.event for s in log.read()][1:] == [e for step in steps for e in step]
