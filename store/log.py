@@ -439,8 +439,11 @@ class SqlLog:
         guard = ["{" + ",".join(map(str, heads)) + "}"]
         guard.append("{" + ",".join(map(str, heads.values())) + "}")
         from psycopg import ClientCursor  # (the PostgreSQL driver, an optional extra)
+        from psycopg.pq import TransactionStatus
 
         dbapi = self._dbapi()
+        if dbapi.info.transaction_status != TransactionStatus.IDLE:
+            return None  # inside a caller's transaction: the general path
         sql = self._sql
         dbapi.autocommit = True  # BEGIN is ours: psycopg's own would wait for its answer
         cur = ClientCursor(dbapi)
