@@ -4,7 +4,7 @@
         [--pg postgresql+psycopg://postgres@127.0.0.1:5432/test] [--no-pg] [--no-sqlite]
         [--shards 1 2] [--commit pipelined grouped baseline] [--synchronous-commit-off]
         [--repeat 1] [--max-steps 1000] [--out bench/results/fleet.json] [--merge]
-        [--limit]
+        [--limit] [--limit-out bench/results/fleet_limit.json]
 
 A zenoh router (``sct router``'s router-mode session) runs in this process; the services are
 ``sct serve`` code in processes of their own (spawn), connected to it as clients, and so is
@@ -358,9 +358,10 @@ def main() -> None:
         help="PostgreSQL, one agent: the bare echo and the bare commit loop in the same run, "
         "the limit 1/(1/echo + 1/commit loop) and the agent's ratio to it (nothing else)",
     )
+    ap.add_argument("--limit-out", type=Path, default=Path("bench/results/fleet_limit.json"))
     args = ap.parse_args()
     if args.limit:
-        return at_the_limit(args.pg, args.max_steps, args.repeat, args.commit)
+        return at_the_limit(args.pg, args.max_steps, args.repeat, args.commit, args.limit_out)
     backends = [b for b, off in (("sqlite", args.no_sqlite), ("postgresql", args.no_pg)) if not off]
     configs: list[tuple[str, int, str, bool]] = []
     for backend in backends:
@@ -420,9 +421,10 @@ def main() -> None:
     )
 
 
-def at_the_limit(pg: str, steps: int, repeat: int, modes: list[str]) -> None:
+def at_the_limit(pg: str, steps: int, repeat: int, modes: list[str], out: Path) -> None:
     """One agent on PostgreSQL against the echo and the commit loop of the same run."""
     tries: dict[str, list[float]] = {}
+    rows: list[dict[str, Any]] = []
     for _ in range(repeat):
         for config in ["echo", "commit loop", *modes]:
             db, schema = pg_schema(pg)
@@ -436,22 +438,25 @@ def at_the_limit(pg: str, steps: int, repeat: int, modes: list[str]) -> None:
             finally:
                 drop_schema(pg, schema)
             tries.setdefault(config, []).append(float(got))
-            print(json.dumps({"config": config, **row}), flush=True)
+            rows.append({"config": config, **row})
+            print(json.dumps(rows[-1]), flush=True)
         echo_s, commit_s = tries["echo"][-1], tries["commit loop"][-1]
         limit = 1 / (1 / echo_s + 1 / commit_s)
-        ratios = {m: round(tries[m][-1] / limit, 2) for m in modes}
-        print(
-            json.dumps(
-                {
-                    "echo": echo_s,
-                    "commit_loop": commit_s,
-                    "limit_steps_per_s": round(limit, 1),
-                    "agent_over_limit": ratios,
-                    "load_average": os.getloadavg()[0],
-                }
-            ),
-            flush=True,
+        rows.append(
+            {
+                "echo": echo_s,
+                "commit_loop": commit_s,
+                "limit_steps_per_s": round(limit, 1),
+                "agent_over_limit": {m: round(tries[m][-1] / limit, 2) for m in modes},
+                "load_average": os.getloadavg()[0],
+            }
         )
+        print(json.dumps(rows[-1]), flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(
+        json.dumps({"command": "bench/bench_fleet.py " + " ".join(sys.argv[1:]), "rows": rows})
+        + "\n"
+    )
 
 
 def _key(row: dict[str, Any]) -> tuple[Any, ...]:
