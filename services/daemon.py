@@ -38,9 +38,10 @@ from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
 
 log = logging.getLogger("sct.service")
 
-CHECKPOINT_PAGES = 10_000
-"""SQLite: the write-ahead log's pages before a commit copies them into the file (40 MB at
-most; SQLite's default of 1000 puts two disk flushes into every 200th or so step's commit)."""
+CHECKPOINT_PAGES = 1_000
+"""SQLite: the write-ahead log's pages before a commit copies them into the file (SQLite's own
+default; 10,000 made a commit some 20 us cheaper but a power loss could roll back ten times as
+many acknowledged steps, docs/store.md "What a crash loses")."""
 
 
 @dataclass(frozen=True)

@@ -195,7 +195,7 @@ def test_a_state_query_that_fails_is_counted_and_one_while_stopping_is_not_answe
     assert late.replies == []
 
 
-def test_the_service_checkpoints_its_log_less_often(tmp_path: Path) -> None:
+def test_the_service_sets_its_checkpoint_interval(tmp_path: Path) -> None:
     """The service's connection lets the write-ahead log grow to CHECKPOINT_PAGES pages
     before a commit copies it into the file; the log reads the same."""
     with SqlLog.open(str(tmp_path / "log.db")) as log:
