@@ -13,12 +13,14 @@ back so that it never takes
 A run that has ended, or that a later run of its agent replaced, is sealed and may go whole.
 
 How: a snapshot of the default fold at the boundary first (folding starts there, not at the
-log's beginning), then segment after segment of at most :data:`SEGMENT_EVENTS` events: the
-rows are read, written to the segment file (fsynced, renamed into place, the folder fsynced),
-and then one write transaction records the segment and deletes its rows (the database's
-delete trigger lets only rows that a committed segment covers go).  A crash before that
-commit leaves every event in the database and a file no row names, which the next archive
-removes; a crash after it leaves the events in the segment only.  Never both, never neither.
+log's beginning; the default fold's snapshots at or before the boundary are deleted just
+before it is written, so that it takes their room), then segment after segment of at most
+:data:`SEGMENT_EVENTS` events: the rows are read, written to the segment file (fsynced,
+renamed into place, the folder fsynced), and then one write transaction records the segment
+and deletes its rows (the database's delete trigger lets only rows that a committed segment
+covers go).  A crash before that commit leaves every event in the database and a file no row
+names, which the next archive removes; a crash after it leaves the events in the segment
+only.  Never both, never neither.
 
 The caller holds the log's write ownership: ``sct log archive`` takes the one-service lock of
 a SQLite file (refused while ``sct serve`` holds it) and refuses agents a PostgreSQL shard
@@ -52,7 +54,7 @@ from sensorimotor.store.errors import LogError
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.recorder import now_ms
 from sensorimotor.store.replay import replay
-from sensorimotor.store.snapshots import prune_snapshots, save_snapshot
+from sensorimotor.store.snapshots import drop_snapshots, prune_snapshots, save_snapshot, scope_of
 
 log_ = logging.getLogger("sct.store")
 
@@ -300,6 +302,7 @@ def _archive(
     if boundary > through:
         if snapshot:
             result = replay(log, upto=boundary, progress=False)
+            drop_snapshots(log, result.fold.version_tag, scope_of(), boundary)
             save_snapshot(log, result.fold, boundary)
             snapshot_seq = boundary
         lo = through
@@ -350,7 +353,7 @@ def _archive(
             moved += len(rows)
             lo = hi
     if written:
-        prune_snapshots(log, keep=2)  # the boundary's snapshot stays
+        prune_snapshots(log, keep=2)  # the boundary's snapshot stays, older ones go
         _checkpoint(log)
     with log.read_tx() as conn:
         live = int(conn.exec_driver_sql("SELECT count(*) FROM sct_events").scalar() or 0)

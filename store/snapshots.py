@@ -285,25 +285,48 @@ def list_snapshots(log: SqlLog) -> list[SnapshotInfo]:
 
 
 def prune_snapshots(log: SqlLog, keep: int = 2) -> int:
-    """Delete all but the ``keep`` latest snapshots of each (tag, scope), and the latest at
-    or before the archive's boundary (the next archive folds on from it); how many went."""
+    """Delete all but the ``keep`` latest snapshots after the archive's boundary of each
+    (tag, scope) and, at or before it, all but the latest (where folding over the archive
+    starts: the next archive folds on from it); how many went.  A snapshot the boundary's
+    supersedes only takes room: the events before it are in the archive."""
     with log.read_tx() as conn:
         through = archived_through(conn)
     gone: list[int] = []
-    seen: dict[tuple[str, str], int] = {}
+    after: dict[tuple[str, str], int] = {}
     boundary: set[tuple[str, str]] = set()
     for info in sorted(list_snapshots(log), key=lambda s: (s.seq, s.id), reverse=True):
         key = (info.tag, info.scope)
-        seen[key] = seen.get(key, 0) + 1
-        if through and info.seq <= through and key not in boundary:
-            boundary.add(key)
-            continue
-        if seen[key] > keep:
+        if info.seq > through:
+            after[key] = after.get(key, 0) + 1
+            if after[key] > keep:
+                gone.append(info.id)
+        elif key in boundary:
             gone.append(info.id)
-    if gone:
-        with log.write_tx(lock_events=False) as conn:
-            conn.execute(delete(schema.snapshots).where(schema.snapshots.c.id.in_(gone)))
-            if inspect(conn).has_table(schema.snapshot_positions.name):
-                table = schema.snapshot_positions
-                conn.execute(delete(table).where(table.c.snapshot.in_(gone)))
+        else:
+            boundary.add(key)
+    _delete(log, gone)
     return len(gone)
+
+
+def drop_snapshots(log: SqlLog, tag: str, scope: str, upto: int) -> int:
+    """Delete the snapshots of ``tag`` and ``scope`` at or before ``upto`` (the archive's,
+    before it writes the one at its new boundary, so that their room is free for it); how
+    many went."""
+    table = schema.snapshots
+    query = select(table.c.id).where(
+        table.c.tag == tag, table.c.scope == scope, table.c.seq <= upto
+    )
+    with log.read_tx() as conn:
+        gone = [int(i) for i in conn.execute(query).scalars()]
+    _delete(log, gone)
+    return len(gone)
+
+
+def _delete(log: SqlLog, gone: list[int]) -> None:
+    if not gone:
+        return
+    with log.write_tx(lock_events=False) as conn:
+        conn.execute(delete(schema.snapshots).where(schema.snapshots.c.id.in_(gone)))
+        if inspect(conn).has_table(schema.snapshot_positions.name):
+            table = schema.snapshot_positions
+            conn.execute(delete(table).where(table.c.snapshot.in_(gone)))
