@@ -35,16 +35,17 @@ CHECK_BUDGET_S = 3.0
 log on a quiet machine); a larger log starts unchecked, with a warning."""
 
 
-def refuse_damaged(db: str | None) -> None:
+def refuse_damaged(db: str | None, budget_s: float | None = None) -> None:
     """Refuse a SQLite log with damaged pages before a writer (``sct serve``, ``sct demo``)
-    writes into it: SQLite's quick_check, read-only, for at most CHECK_BUDGET_S (a missing
-    file is a new log; a server database is the server's to check)."""
+    writes into it: SQLite's quick_check, read-only, for at most ``budget_s`` (None:
+    CHECK_BUDGET_S; a missing file is a new log; a server database is the server's to check)."""
+    budget = CHECK_BUDGET_S if budget_s is None else budget_s
     try:
-        found = damage(db or os.environ.get(ENV_DB) or DEFAULT_DB, budget_s=CHECK_BUDGET_S)
+        found = damage(db or os.environ.get(ENV_DB) or DEFAULT_DB, budget_s=budget)
     except CheckUnfinished as unfinished:
         print(
             f"sct: the log {unfinished} is large: SQLite's check of its pages did not finish "
-            f"in {CHECK_BUDGET_S:g} s and was left off (`sct log info --check` runs it in full)",
+            f"in {budget:g} s and was left off (`sct log info --check` runs it in full)",
             file=sys.stderr,
         )
         return

@@ -76,6 +76,11 @@ def setup_logging(level: str) -> None:
     )
 
 
+SERVE_CHECK_BUDGET_S = 0.5
+"""How long ``sct serve``'s start may spend on SQLite's check of the log's pages (the check
+reads the whole file: left to run, it would make the start grow with the log's size)."""
+
+
 def run(args: argparse.Namespace) -> int:
     from sct_model.belief import BeliefConfig
     from sensorimotor.cli.busargs import settings_from_args
@@ -83,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.log_level)
     bus = settings_from_args(args).with_defaults(listen=(DEFAULT_ENDPOINT,))
-    refuse_damaged(args.db)
+    refuse_damaged(args.db, budget_s=SERVE_CHECK_BUDGET_S)
     settings = ServeSettings(
         db=args.db,
         bus=bus,
