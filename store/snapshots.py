@@ -22,6 +22,7 @@ import io
 import json
 import logging
 import time
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -37,13 +38,22 @@ from sensorimotor.store.recorder import Stream
 log_ = logging.getLogger("sct.store")
 
 
+COMPRESS_LEVEL = 1
+"""zlib level of a snapshot's arrays: a model's SMC keys and counts shrink about ninefold at
+the fastest level, where the higher ones gain little more for several times the time."""
+
+
 def encode_snapshot(fold: Fold) -> bytes:
     """The whole state of ``fold`` as bytes: its arrays and its JSON values (as the array
-    ``meta``) in one numpy .npz (no pickle)."""
+    ``meta``) in one numpy .npz (no pickle), each compressed (``np.load`` reads it as it
+    reads an uncompressed one, which snapshots were before)."""
     meta, arrays = fold.state_dict()
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     buf = io.BytesIO()
-    np.savez(buf, **arrays)  # type: ignore[arg-type]
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=COMPRESS_LEVEL) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
     return buf.getvalue()
 
 

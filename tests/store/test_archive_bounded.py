@@ -4,13 +4,18 @@ number of archives (docs/store.md, "The database's size")."""
 
 from __future__ import annotations
 
+import io
+import json
 from pathlib import Path
 
+import numpy as np
+
 from sct_model.events import Event
+from sct_model.fold import Fold
 from sensorimotor.store.archiving import Retention, archive
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
-from sensorimotor.store.snapshots import list_snapshots, scope_of
+from sensorimotor.store.snapshots import decode_snapshot, encode_snapshot, list_snapshots, scope_of
 from tests.synthetic import walk_events
 
 ROUNDS = 8
@@ -48,3 +53,19 @@ def test_the_file_stays_bounded_archive_after_archive(tmp_path: Path) -> None:
     settled = sizes[2]  # two rounds live at the peak, the first archive's tables made
     slack = 8 * 4096  # the segments' rows and a page here and there of the indexes' balance
     assert max(sizes[2:]) <= settled + slack, sizes
+
+
+def test_a_snapshot_is_compressed_and_an_uncompressed_one_still_loads() -> None:
+    """The snapshots are most of a database under retention: their arrays are stored
+    compressed; one written before (plain .npz) restores as it did."""
+    fold = Fold()
+    for event in walk_events(3000, histories=(1, 2, 3), end=False):
+        fold.apply(event)
+    blob = encode_snapshot(fold)
+    meta, arrays = fold.state_dict()
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    plain = io.BytesIO()
+    np.savez(plain, **arrays)  # type: ignore[arg-type]
+    assert len(blob) < len(plain.getvalue()) / 3
+    for stored in (blob, plain.getvalue()):
+        assert decode_snapshot(stored).summary() == fold.summary()
