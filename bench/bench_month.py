@@ -132,6 +132,18 @@ def size_of(path: Path) -> int:
     )
 
 
+def held_in(log: SqlLog) -> dict[str, int]:
+    """What the database's pages hold: the snapshots (how many, their bytes) and the free
+    pages' bytes (SQLite reuses them for new rows)."""
+    with log.read_tx() as conn:
+        count, blobs = conn.exec_driver_sql(
+            "SELECT count(*), coalesce(sum(length(blob)), 0) FROM sct_snapshots"
+        ).one()
+        free = conn.exec_driver_sql("PRAGMA freelist_count").scalar_one()
+        page = conn.exec_driver_sql("PRAGMA page_size").scalar_one()
+    return {"snapshots": int(count), "snapshot_bytes": int(blobs), "free_bytes": free * page}
+
+
 def bench(folder: Path, days: float, hz: float, batch: int) -> dict[str, Any]:
     db = folder / "month.db"
     clock = Clock()
@@ -186,6 +198,7 @@ def bench(folder: Path, days: float, hz: float, batch: int) -> dict[str, Any]:
                     "archived_now": report.moved,
                     "live_events": report.live_events,
                     "db_bytes": size_of(db),
+                    **held_in(log),
                     "archive_bytes": size_of(Path(report.folder)),
                 }
             )
