@@ -25,7 +25,8 @@ After the last day it measures, wall clock and CPU seconds each:
   from its start to its "up" line (imports, the log's quick check, that fold, zenoh).
 
 Writes JSON to stdout and to ``--out``.  The full month (26M steps, 57M events) is one command:
-``bench/bench_month.py --days 30`` (hours on a loaded 2-core machine, ~3 GB of disk at peak).
+``bench/bench_month.py --days 30`` (about an hour on a loaded 2-core machine, well under
+1 GB of disk).
 """
 
 from __future__ import annotations
