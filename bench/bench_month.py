@@ -25,7 +25,8 @@ After the last day it measures, wall clock and CPU seconds each:
   from its start to its "up" line (imports, the log's quick check, that fold, zenoh).
 
 Writes JSON to stdout and to ``--out``.  The full month (26M steps, 57M events) is one command:
-``bench/bench_month.py --days 30`` (hours on a loaded 2-core machine, ~3 GB of disk at peak).
+``bench/bench_month.py --days 30`` (about an hour on a loaded 2-core machine, well under
+1 GB of disk).
 """
 
 from __future__ import annotations
@@ -132,6 +133,18 @@ def size_of(path: Path) -> int:
     )
 
 
+def held_in(log: SqlLog) -> dict[str, int]:
+    """What the database's pages hold: the snapshots (how many, their bytes) and the free
+    pages' bytes (SQLite reuses them for new rows)."""
+    with log.read_tx() as conn:
+        count, blobs = conn.exec_driver_sql(
+            "SELECT count(*), coalesce(sum(length(blob)), 0) FROM sct_snapshots"
+        ).one()
+        free = conn.exec_driver_sql("PRAGMA freelist_count").scalar_one()
+        page = conn.exec_driver_sql("PRAGMA page_size").scalar_one()
+    return {"snapshots": int(count), "snapshot_bytes": int(blobs), "free_bytes": free * page}
+
+
 def bench(folder: Path, days: float, hz: float, batch: int) -> dict[str, Any]:
     db = folder / "month.db"
     clock = Clock()
@@ -186,6 +199,7 @@ def bench(folder: Path, days: float, hz: float, batch: int) -> dict[str, Any]:
                     "archived_now": report.moved,
                     "live_events": report.live_events,
                     "db_bytes": size_of(db),
+                    **held_in(log),
                     "archive_bytes": size_of(Path(report.folder)),
                 }
             )
