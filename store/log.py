@@ -69,6 +69,9 @@ that SQLite before 3.32 allows)."""
 _FEW_STREAMS = 64
 """Appends of up to this many events on SQLite may go as one multi-row INSERT."""
 
+_KnownRows = tuple[dict[Stream, int], dict[int, EpisodeCounter], list[tuple[Any, ...]]]
+"""A hot path's rows: the streams' ids, their episode counters moved on, the rows."""
+
 
 @functools.lru_cache(maxsize=2 * _ONE_STATEMENT)
 def _insert_rows(insert_one: str, n: int) -> str:
@@ -345,70 +348,10 @@ class SqlLog:
         last = max([preceding, *moved.values()])
         return Receipt(stored, n - stored, last, positions, preceding)
 
-    def _append_known(
-        self, events: Sequence[Event], expected: Mapping[Stream, int] | None
-    ) -> Receipt | None:
-        """The hot path (an observation and its action of one stream): where the stream,
-        its labels, its episode count and its position are known, one INSERT in autocommit
-        mode, which SQLite applies all or nothing, and only while the stream is where this
-        log last saw it (and where ``expected`` says): no BEGIN, COMMIT or position query
-        round trips.  None where it stored nothing (duplicates, another writer's rows, or
-        something not known yet): the general path then does the work and the check."""
-        run, agent = name = (events[0].run, events[0].agent)
-        sid = self._streams.get(name)
-        if sid is None:
-            return None
-        head = self._heads.get(sid)
-        cached = self._episodes.get(sid)
-        if head is None or cached is None:
-            return None
-        if expected is not None and (len(expected) != 1 or expected.get(name) != head):
-            return None
-        counter = cached.copy()
-        at = now_ms()
-        values: list[Any] = []
-        for event in events:
-            if event.run != run or event.agent != agent:
-                return None
-            parts = encode(event)
-            if parts.kind == RUN:
-                return None
-            lid = 0
-            if parts.label is not None:
-                lid = self._labels.get(parts.label, 0)
-                if not lid:
-                    return None
-            ep = counter.place(parts.kind, parts.t, (parts.x, lid, parts.dig))
-            check_episode(event, ep)
-            values += (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
-            values.append(parts.payload)
-        cur = self._dbapi().cursor()
-        try:
-            cur.execute(_insert_if_at(self._sql.insert_event, len(events)), [*values, sid, head])
-            stored = max(int(cur.rowcount), 0)
-            last = int(cur.lastrowid or 0)
-        except self._db_error as exc:
-            self._raise_as_log_error(exc)
-        finally:
-            cur.close()
-        if not stored:
-            return None
-        self._episodes[sid] = counter
-        self._heads[sid] = last
-        # one statement under the write lock: its rows are numbered on from the last one
-        return Receipt(stored, len(events) - stored, last, {name: last}, last - stored)
-
-    def _append_known_columns(
-        self, events: Sequence[Event], expected: Mapping[Stream, int] | None
-    ) -> Receipt | None:
-        """The hot path on PostgreSQL (a step's events, or a burst of many streams'): where
-        every stream, label, episode count and position is known, the transaction goes in
-        one round trip: BEGIN, the table lock, one INSERT of column arrays that stores the
-        rows only while every stream is where this log last saw it (and where ``expected``
-        says), and COMMIT, sent as one message (the values bound by the driver's
-        ``ClientCursor``: the simple query protocol's one exchange).  None where it stored
-        nothing (duplicates, another writer's rows, something not known yet): the general
-        path then does the work and the check."""
+    def _known_rows(self, events: Sequence[Event]) -> _KnownRows | None:
+        """The rows of ``events`` where every stream, label and episode count is known to
+        this log (the hot paths' one encoding): the streams' ids, their episode counters moved
+        on by the rows, and the rows; None where something is not known yet."""
         sids: dict[Stream, int] = {}
         counters: dict[int, EpisodeCounter] = {}
         at = now_ms()
@@ -435,6 +378,57 @@ class SqlLog:
             check_episode(event, ep)
             row = (sid, ep, parts.kind, parts.v, parts.t, parts.x, lid, parts.dig, at)
             rows.append((*row, parts.payload))
+        return sids, counters, rows
+
+    def _append_known(
+        self, events: Sequence[Event], expected: Mapping[Stream, int] | None
+    ) -> Receipt | None:
+        """The hot path (an observation and its action of one stream): where the stream,
+        its labels, its episode count and its position are known, one INSERT in autocommit
+        mode, which SQLite applies all or nothing, and only while the stream is where this
+        log last saw it (and where ``expected`` says): no BEGIN, COMMIT or position query
+        round trips.  None where it stored nothing (duplicates, another writer's rows, or
+        something not known yet): the general path then does the work and the check."""
+        known = self._known_rows(events)
+        if known is None or len(known[0]) != 1:
+            return None
+        sids, counters, rows = known
+        ((name, sid),) = sids.items()
+        head = self._heads[sid]
+        if expected is not None and (len(expected) != 1 or expected.get(name) != head):
+            return None
+        values = [value for row in rows for value in row]
+        cur = self._dbapi().cursor()
+        try:
+            cur.execute(_insert_if_at(self._sql.insert_event, len(events)), [*values, sid, head])
+            stored = max(int(cur.rowcount), 0)
+            last = int(cur.lastrowid or 0)
+        except self._db_error as exc:
+            self._raise_as_log_error(exc)
+        finally:
+            cur.close()
+        if not stored:
+            return None
+        self._episodes[sid] = counters[sid]
+        self._heads[sid] = last
+        # one statement under the write lock: its rows are numbered on from the last one
+        return Receipt(stored, len(events) - stored, last, {name: last}, last - stored)
+
+    def _append_known_columns(
+        self, events: Sequence[Event], expected: Mapping[Stream, int] | None
+    ) -> Receipt | None:
+        """The hot path on PostgreSQL (a step's events, or a burst of many streams'): where
+        every stream, label, episode count and position is known, the transaction goes in
+        one round trip: BEGIN, the table lock, one INSERT of column arrays that stores the
+        rows only while every stream is where this log last saw it (and where ``expected``
+        says), and COMMIT, sent as one message (the values bound by the driver's
+        ``ClientCursor``: the simple query protocol's one exchange).  None where it stored
+        nothing (duplicates, another writer's rows, something not known yet): the general
+        path then does the work and the check."""
+        known = self._known_rows(events)
+        if known is None:
+            return None
+        sids, counters, rows = known
         heads = {sid: self._heads[sid] for sid in sids.values()}
         if expected is not None and (
             len(expected) != len(sids)
