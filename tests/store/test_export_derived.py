@@ -150,28 +150,3 @@ def test_a_refused_action_is_named_as_by_events(tmp_path: Path, fault: str) -> N
                 )
         by_events, by_rows = _refusal(log)
     assert by_rows == by_events and "the fold refuses" in by_rows
-
-
-def test_an_mcap_export_from_a_terminal_shows_its_progress(tmp_path: Path) -> None:
-    """The bar follows the pages' seqs; the file gets its mode from the umask; it reads back."""
-    from mcap.reader import SeekingReader
-
-    from tests.cli.terminal import terminal
-    from tests.store.test_export_rows import _umask
-
-    db = tmp_path / "g.db"
-    with SqlLog.open(str(db)) as log:
-        log.append(mixed(12_000, "agent1", label_obs=True))
-        n = log.last_seq()
-    out = tmp_path / "g.mcap"
-    argv = ["log", "export", "--db", str(db), "--out", str(out)]
-    with terminal(argv, str(tmp_path), cols=100) as term:
-        code = term.finish(120)
-    assert code == 0, term.text
-    assert "export" in term.text and "seqs" in term.text
-    assert f"exported {n} events" in term.text
-    assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()
-    with out.open("rb") as fh:
-        summary = SeekingReader(fh, validate_crcs=True).get_summary()
-    assert summary is not None and summary.statistics is not None
-    assert summary.statistics.message_count > n  # the events and the derived messages

@@ -86,23 +86,33 @@ def test_a_row_that_makes_no_event_raises_as_the_read_does(tmp_path: Path, colum
         assert str(by_rows.value) == str(by_events.value) and f"seq {bad}" in str(by_rows.value)
 
 
-def test_a_jsonl_export_from_a_terminal_shows_its_progress(tmp_path: Path) -> None:
-    """The bar follows the pages of rows (the JSON Lines export reads no events)."""
+@pytest.mark.parametrize("suffix", [".jsonl", ".mcap"])
+def test_an_export_from_a_terminal_shows_its_progress(tmp_path: Path, suffix: str) -> None:
+    """The bar follows the pages of rows' seqs; the file gets its mode from the umask; it
+    reads back (JSON Lines: a line an event; MCAP: the events and the derived messages)."""
+    from mcap.reader import SeekingReader
+
     from tests.cli.terminal import terminal
 
     db = tmp_path / "g.db"
     with SqlLog.open(str(db)) as log:
-        log.append(mixed(30_000, "agent1", label_obs=False))
+        log.append(mixed(30_000 if suffix == ".jsonl" else 12_000, "agent1", suffix == ".mcap"))
         n = log.last_seq()
-    out = tmp_path / "g.jsonl"
+    out = tmp_path / f"g{suffix}"
     argv = ["log", "export", "--db", str(db), "--out", str(out)]
     with terminal(argv, str(tmp_path), cols=100) as term:
         code = term.finish(120)
     assert code == 0, term.text
     assert "export" in term.text and "seqs" in term.text
     assert f"exported {n} events" in term.text
-    assert out.read_text().count("\n") == n
     assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    if suffix == ".jsonl":
+        assert out.read_text().count("\n") == n
+        return
+    with out.open("rb") as fh:
+        summary = SeekingReader(fh, validate_crcs=True).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count > n
 
 
 def _umask() -> int:
