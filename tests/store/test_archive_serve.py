@@ -4,9 +4,6 @@ and database) folds to what the service holds."""
 
 from __future__ import annotations
 
-import contextlib
-import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -14,14 +11,13 @@ import pytest
 from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.daemon import ServeSettings
-from sensorimotor.services.daemon import main as serve
 from sensorimotor.services.link import AgentLink
-from sensorimotor.services.service import SMCService
 from sensorimotor.store.archive import verify_archive
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from tests.ports import free_endpoint
 from tests.services.toy import ToyWorld
+from tests.serving import serving
 from tests.waiting import CEILING_S, wait_until
 
 KEEP = 40
@@ -32,28 +28,6 @@ def db(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     if request.param == "sqlite":
         return str(tmp_path / "log.db")
     return str(request.getfixturevalue("pg_url"))
-
-
-@contextlib.contextmanager
-def serving(settings: ServeSettings) -> Iterator[tuple[SMCService, str]]:
-    endpoint = settings.bus.listen[0]
-    up, stop = threading.Event(), threading.Event()
-    held: list[SMCService] = []
-    outcome: list[int] = []
-
-    def ready(service: SMCService) -> None:
-        held.append(service)
-        up.set()
-
-    runner = threading.Thread(target=lambda: outcome.append(serve(settings, stop, ready)))
-    runner.start()
-    try:
-        assert up.wait(CEILING_S), outcome
-        yield held[0], endpoint
-    finally:
-        stop.set()
-        runner.join(CEILING_S)
-    assert outcome == [0]
 
 
 def live_rows(db: str) -> int:

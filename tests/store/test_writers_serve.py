@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,6 @@ from sensorimotor.cli.log import info_main
 from sensorimotor.services.bridge import run_world
 from sensorimotor.services.bus import BusSettings, open_session
 from sensorimotor.services.daemon import ServeSettings
-from sensorimotor.services.daemon import main as serve
 from sensorimotor.services.link import AgentLink
 from sensorimotor.services.service import SMCService
 from sensorimotor.store.checked import CheckedLog
@@ -34,6 +32,7 @@ from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
 from tests.ports import free_endpoint
 from tests.services.toy import ToyWorld
+from tests.serving import serving as serve_in_thread
 from tests.store.test_writers import start, steps
 from tests.waiting import CEILING_S, wait_until
 
@@ -50,25 +49,9 @@ def db(request: pytest.FixtureRequest, tmp_path: Path) -> str:
 @contextlib.contextmanager
 def serving(db: str) -> Iterator[tuple[SMCService, str]]:
     """A running serve of ``db`` (snapshots every 40 events), and its endpoint."""
-    endpoint = free_endpoint()
-    up, stop = threading.Event(), threading.Event()
-    held: list[SMCService] = []
-    outcome: list[int] = []
-
-    def ready(service: SMCService) -> None:
-        held.append(service)
-        up.set()
-
-    settings = ServeSettings(db=db, bus=BusSettings(listen=(endpoint,)), snapshot_every=40)
-    runner = threading.Thread(target=lambda: outcome.append(serve(settings, stop, ready)))
-    runner.start()
-    try:
-        assert up.wait(CEILING_S), outcome
-        yield held[0], endpoint
-    finally:
-        stop.set()
-        runner.join(CEILING_S)
-    assert outcome == [0]
+    settings = ServeSettings(db=db, bus=BusSettings(listen=(free_endpoint(),)), snapshot_every=40)
+    with serve_in_thread(settings) as up:
+        yield up
 
 
 @pytest.fixture
