@@ -20,6 +20,7 @@ import argparse
 import inspect
 import tempfile
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -78,14 +79,15 @@ def run(log: SqlLog, n: int, steps: int) -> None:
     kwargs = {"pipeline": False} if "pipeline" in inspect.signature(SMCService).parameters else {}
     svc = SMCService(_Session(), log, service_id="profile", **kwargs)  # type: ignore[arg-type]
     agents = [f"a{i}" for i in range(n)]
+    rid = f"p-{uuid.uuid4().hex[:8]}"  # a run of its own: a log of an earlier profile goes on
     for i, a in enumerate(agents):
         run_event = RunEvent(
-            run="p", agent=a, world="toy", n_actions=3, n_sensors=4, histories=(1, 2, 3), seed=i
+            run=rid, agent=a, world="toy", n_actions=3, n_sensors=4, histories=(1, 2, 3), seed=i
         )
         svc.handle(protocol.key(a, "run"), protocol.encode_event(run_event))
     payloads = [
         [
-            protocol.encode_event(ObsEvent(run="p", agent=a, t=t, s=(t + i) % 4))
+            protocol.encode_event(ObsEvent(run=rid, agent=a, t=t, s=(t + i) % 4))
             for i, a in enumerate(agents)
         ]
         for t in range(steps)
