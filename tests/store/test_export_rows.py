@@ -19,11 +19,13 @@ from tests.synthetic import walk_events
 def mixed(steps: int, agent: str, label_obs: bool) -> list[Event]:
     """A stream with every kind, objects, masks and raw values, and version-1 actions."""
     out: list[Event] = []
-    for event in walk_events(steps, agent=agent, episode=7, label_obs=label_obs, seed=3):
+    for k, event in enumerate(
+        walk_events(steps, agent=agent, episode=7, label_obs=label_obs, seed=3)
+    ):  # k, not t: t starts again every episode of 7 steps
         if isinstance(event, ActionEvent) and event.t % 3 == 0:  # stored as version 1
             event = ActionEvent(run=event.run, agent=event.agent, t=event.t, a=event.a)
-        elif isinstance(event, ObsEvent) and event.t % 5 == 4:
-            raw = (0.5, None) if event.t % 2 else None
+        elif isinstance(event, ObsEvent) and k % 5 == 4:
+            raw = (0.5, None) if k % 2 else None
             mask = (True,) * 8 if not raw else None
             event = ObsEvent(
                 run=event.run,
