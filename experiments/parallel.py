@@ -28,8 +28,10 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import pickle
 import signal
 import socket
+import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -50,6 +52,7 @@ __all__ = [
     "Serial",
     "Workers",
     "perform",
+    "perform_to_file",
     "serial",
 ]
 
@@ -103,6 +106,27 @@ def perform(job: Job) -> Finished:
     value = job.task(log, *job.args, count)
     log.flush()
     return Finished(value, events, steps)
+
+
+def perform_to_file(job: Job, folder: str) -> str:
+    """:func:`perform` in a worker of :class:`Workers`: the job's :class:`Finished` pickled into
+    a file of ``folder`` (written whole, then renamed), and only its path sent back.  A worker
+    ended by Ctrl-C while it sends a run's events (megabytes) would leave half a message in the
+    pool's one result pipe, whose read then never ends; a path is one write to the pipe, which
+    the system makes whole or not at all."""
+    path = os.path.join(folder, f"{os.getpid()}-{threading.get_ident()}-{job.name}.pickle")
+    with open(path + ".part", "wb") as fh:
+        pickle.dump(perform(job), fh, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(path + ".part", path)
+    return path
+
+
+def _finished(path: str) -> Finished:
+    """The :class:`Finished` that :func:`perform_to_file` left at ``path`` (the file removed)."""
+    with open(path, "rb") as fh:
+        finished: Finished = pickle.load(fh)
+    os.remove(path)
+    return finished
 
 
 def _no_runs(_done: int, _started: int) -> None:
@@ -172,6 +196,7 @@ class Workers(Runner):
     workers: int = 2
     _pool: ProcessPoolExecutor | None = None
     _children: set[int] = field(default_factory=set)
+    _folder: tempfile.TemporaryDirectory[str] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.workers, bool) or not isinstance(self.workers, int):
@@ -181,6 +206,7 @@ class Workers(Runner):
 
     def __enter__(self) -> Workers:
         self._children = {p.pid or 0 for p in multiprocessing.active_children()}
+        self._folder = tempfile.TemporaryDirectory(prefix="sct-runs-")
         self._pool = ProcessPoolExecutor(
             self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_no_ctrl_c
         )
@@ -195,17 +221,21 @@ class Workers(Runner):
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        if self._folder is not None:
+            self._folder.cleanup()
+            self._folder = None
 
     def _perform(self, jobs: Sequence[Job], merge: _Merge) -> None:
-        if self._pool is None:
+        if self._pool is None or self._folder is None:
             raise RuntimeError("Workers is used in a with block")
-        futures = {self._pool.submit(perform, job): i for i, job in enumerate(jobs)}
-        pending: set[Future[Finished]] = set(futures)
+        folder = self._folder.name
+        futures = {self._pool.submit(perform_to_file, job, folder): i for i, job in enumerate(jobs)}
+        pending: set[Future[str]] = set(futures)
         try:
             while pending:
                 ready, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in sorted(ready, key=futures.__getitem__):
-                    merge.finished(futures[future], future.result())
+                    merge.finished(futures[future], _finished(future.result()))
         except KeyboardInterrupt:
             for future in futures:
                 future.cancel()
@@ -213,7 +243,7 @@ class Workers(Runner):
             for future, i in futures.items():  # those that ended before the workers did
                 ended = future.done() and not future.cancelled() and future.exception() is None
                 if ended and i not in merge.given:
-                    merge.finished(i, future.result())
+                    merge.finished(i, _finished(future.result()))
             raise
 
     def _end_workers(self) -> None:
