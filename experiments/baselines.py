@@ -36,7 +36,8 @@ counts as ``steps``, which favours it). Every run, the tuning runs too, is in th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 from sct_model import Strategy, strategy
@@ -73,6 +74,7 @@ __all__ = [
     "run_part",
     "run_sorting_jobs",
     "sorting_summary",
+    "tune_sorting",
 ]
 
 NAME = "baselines"
@@ -203,6 +205,39 @@ def run_sorting_jobs(
     return serial(runner).values([Job(j.run, _sorting_run, (j,)) for j in jobs], log, progress)
 
 
+def tune_sorting(
+    grid: list[str],
+    template: SortingJob,
+    log: EventLog,
+    progress: Progress,
+    runner: Runner | None,
+    seeds: Sequence[int],
+) -> tuple[list[dict[str, Any]], str]:
+    """The tuning of one strategy: every setting of ``grid`` on every seed of ``seeds``, as
+    ``template`` runs (run ``{experiment}-tune-{setting}-s{seed}``); each setting's summary, and
+    the setting of the best mean accuracy (the first on a tie)."""
+    jobs = [
+        replace(
+            template,
+            run=f"{template.experiment}-tune-{run_part(name)}-s{seed}",
+            name=name,
+            seed=seed,
+        )
+        for name in grid
+        for seed in seeds
+    ]
+    rows = run_sorting_jobs(jobs, log, progress, runner)
+    table = [
+        {
+            "strategy": name,
+            **sorting_summary([r for r in rows if r["strategy"] == name], template.steps),
+        }
+        for name in grid
+    ]
+    best = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)
+    return table, str(best["strategy"])
+
+
 def run_part(name: str) -> str:
     """A run-id part for a strategy name (``qlearning:alpha=0.1,...`` -> ``qlearning-a0.1...``)."""
     return name.replace(":", "-").replace(",", "-").replace("=", "")
@@ -276,28 +311,19 @@ def run_baselines(
         if s not in TUNED:
             chosen[s] = grid[0]
             continue
-        jobs = [
-            SortingJob(
-                f"{NAME}-tune-{run_part(name)}-s{seed}",
-                name,
-                2,
-                seed,
-                settings.tune_steps,
-                max(1, round(settings.eval_share * settings.tune_steps)),
-                settings.mastery_window,
-                settings.mastery_share,
-            )
-            for name in grid
-            for seed in settings.tune_seeds
-        ]
-        rows = run_sorting_jobs(jobs, log, progress, runner)
-        table = []
-        for name in grid:
-            mine = [r for r in rows if r["strategy"] == name]
-            table.append({"strategy": name, **sorting_summary(mine, settings.tune_steps)})
-        tuning[s] = table
-        best = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)  # first on a tie
-        chosen[s] = best["strategy"]
+        template = SortingJob(
+            "",
+            "",
+            2,
+            0,
+            settings.tune_steps,
+            max(1, round(settings.eval_share * settings.tune_steps)),
+            settings.mastery_window,
+            settings.mastery_share,
+        )
+        tuning[s], chosen[s] = tune_sorting(
+            grid, template, log, progress, runner, settings.tune_seeds
+        )
     jobs = [
         SortingJob(
             f"{NAME}-{s}-k{k}-s{seed}",

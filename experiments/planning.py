@@ -40,9 +40,9 @@ from typing import Any
 from sct_model import strategy
 from sensorimotor.experiments.baselines import (
     SortingJob,
-    run_part,
     run_sorting_jobs,
     sorting_summary,
+    tune_sorting,
 )
 from sensorimotor.experiments.common import (
     NO_PROGRESS,
@@ -182,21 +182,10 @@ def run_planning(
             chosen[name] = grid[0]
             continue
         evals = max(1, round(s.eval_share * s.tune_steps))
-        jobs = [
-            _job(f"{NAME}-tune-{run_part(g)}-s{seed}", g, s.classes, seed, s.tune_steps, evals, s)
-            for g in grid
-            for seed in s.tune_seeds
-        ]
-        rows = run_sorting_jobs(jobs, log, progress, runner)
-        table = [
-            {
-                "strategy": g,
-                **sorting_summary([r for r in rows if r["strategy"] == g], s.tune_steps),
-            }
-            for g in grid
-        ]
-        tuning[name] = table
-        chosen[name] = max(table, key=lambda r: r["accuracy"]["mean"] or 0.0)["strategy"]
+        template = _job("", "", s.classes, 0, s.tune_steps, evals, s)
+        tuning[name], chosen[name] = tune_sorting(
+            grid, template, log, progress, runner, s.tune_seeds
+        )
     jobs = [
         _job(f"{NAME}-{name}-s{seed}", chosen[name], s.classes, seed, s.steps, s.eval_steps, s)
         for name in s.strategies
