@@ -27,7 +27,7 @@ from sqlalchemy.engine import URL
 from sqlalchemy.exc import DatabaseError, IntegrityError
 
 from sct_model.events import Event
-from sensorimotor.store import schema
+from sensorimotor.store import pgstep, schema
 from sensorimotor.store.archive import archived_through, read_archived
 from sensorimotor.store.codec import OBS, RUN, EpisodeCounter, encode
 from sensorimotor.store.columnrows import RowBlock, column_rows
@@ -78,6 +78,10 @@ def _insert_rows(insert_one: str, n: int) -> str:
     """The single-row INSERT ... VALUES (?, ...) extended to ``n`` rows."""
     head, values = insert_one.rsplit(" VALUES ", 1)
     return f"{head} VALUES {', '.join([values] * n)}"
+
+
+_ONE_TRIP = "sct_append_step"
+"""The name of the one-trip append's statement, prepared on each PostgreSQL connection."""
 
 
 @functools.lru_cache(maxsize=_ONE_STATEMENT)
@@ -132,6 +136,7 @@ class SqlLog:
         self._heads: dict[int, int] = {}
         """Stream id -> the seq of its last row as this log last saw it (an episode count
         cached while another writer moved the stream is reloaded)."""
+        self._one_trip_step: pgstep.PreparedStep | None = None
         self._indexed = False
 
     @classmethod
@@ -421,8 +426,9 @@ class SqlLog:
         every stream, label, episode count and position is known, the transaction goes in
         one round trip: BEGIN, the table lock, one INSERT of column arrays that stores the
         rows only while every stream is where this log last saw it (and where ``expected``
-        says), and COMMIT, sent as one message (the values bound by the driver's
-        ``ClientCursor``: the simple query protocol's one exchange).  None where it stored
+        says), and COMMIT, sent as one message (the values written as literals and sent by
+        libpq itself, :mod:`~sensorimotor.store.pgstep`: the simple query protocol's one
+        exchange).  None where it stored
         nothing (duplicates, another writer's rows, something not known yet): the general
         path then does the work and the check."""
         known = self._known_rows(events)
@@ -435,32 +441,23 @@ class SqlLog:
             or any(expected.get(name) != heads[sid] for name, sid in sids.items())
         ):
             return None
-        guard = ["{" + ",".join(map(str, heads)) + "}"]
-        guard.append("{" + ",".join(map(str, heads.values())) + "}")
-        from psycopg import ClientCursor  # (the PostgreSQL driver, an optional extra)
-        from psycopg.pq import TransactionStatus
+        from psycopg.pq import TransactionStatus  # (the PostgreSQL driver, an optional extra)
 
         dbapi = self._dbapi()
         if dbapi.info.transaction_status != TransactionStatus.IDLE:
             return None  # inside a caller's transaction: the general path
-        sql = self._sql
-        dbapi.autocommit = True  # BEGIN is ours: psycopg's own would wait for its answer
-        cur = ClientCursor(dbapi)
-        try:  # one message of four statements, the values bound here: one round trip
-            step = f"BEGIN; {sql.begin_write}; {sql.insert_columns_if_at}; {sql.commit}"
-            cur.execute(step, guard + _column_arrays(rows))
-            cur.nextset()
-            cur.nextset()  # the INSERT's rows
-            grouped = cur.fetchall()
+        columns = list(zip(*rows, strict=True))
+        literals = [pgstep.int_array(list(heads)), pgstep.int_array(list(heads.values()))]
+        literals += [pgstep.int_array(column) for column in columns[:-1]]
+        literals.append(pgstep.text_array(dbapi, columns[-1]))
+        try:  # one message of four statements, the values as literals: one round trip
+            results = self._one_trip().run(dbapi, literals)
         except BaseException as exc:
-            self._rollback(dbapi, cur)
+            self._rollback(dbapi, None)
             if isinstance(exc, self._db_error):
                 self._raise_as_log_error(exc)
             raise
-        finally:
-            cur.close()
-            if not dbapi.closed:
-                dbapi.autocommit = False
+        grouped = [tuple(int(v or 0) for v in row) for row in results[-2]]
         (held, preceding), moved = (0, 0), {}
         for sid, n, last in grouped:
             if int(sid):
@@ -481,6 +478,18 @@ class SqlLog:
         positions = {name: self._heads[sid] for name, sid in sids.items()}
         last_seq = max(last for _n, last in moved.values())
         return Receipt(stored, len(events) - stored, last_seq, positions, preceding)
+
+    def _one_trip(self) -> pgstep.PreparedStep:
+        """:meth:`_append_known_columns`' message: BEGIN, the lock, the prepared INSERT,
+        COMMIT (made again where the statements changed)."""
+        sql = self._sql
+        step = self._one_trip_step
+        if step is None or step.body != sql.insert_columns_if_at:
+            step = pgstep.PreparedStep(
+                _ONE_TRIP, f"BEGIN; {sql.begin_write}", str(sql.insert_columns_if_at), sql.commit
+            )
+            self._one_trip_step = step
+        return step
 
     def _look(self, cur: Any, sids: list[int], heads: dict[int, int]) -> int:
         """Put the position of each of ``sids`` into ``heads``; the log's last seq."""

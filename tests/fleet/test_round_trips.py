@@ -162,3 +162,25 @@ def test_values_bound_in_the_one_message_come_back_as_they_went(
             assert writer.append(events).stored == 2
         assert proxy.waits() - before == 1  # the last one in one message
         assert [s.event for s in log.read()][1:] == [e for step in steps for e in step]
+
+
+def test_a_step_goes_on_where_its_prepared_statement_was_dropped(
+    counted: tuple[str, CountingProxy],
+) -> None:
+    """The one-trip INSERT is prepared on the connection by the first step that uses it;
+    a DEALLOCATE ALL by someone else on that connection costs the next step a retry, not
+    the step."""
+    url, proxy = counted
+    with SqlLog.open(url) as log:
+        writer = FoldWriter(log)
+        writer.append([_run("a")])
+        for t in range(3):
+            writer.append(_step("a", t))
+        dbapi = log._dbapi()
+        dbapi.execute("DEALLOCATE ALL")
+        dbapi.commit()
+        assert writer.append(_step("a", 3)).stored == 2
+        before = proxy.waits()
+        assert writer.append(_step("a", 4)).stored == 2
+        assert proxy.waits() - before == 1, proxy.kinds()
+        assert [s.event for s in log.read()][-4:] == _step("a", 3) + _step("a", 4)
