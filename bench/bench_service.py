@@ -13,11 +13,14 @@ which shows what polling buys on this machine.  ``--rounds`` runs the echo and t
 in turn that many times (the ratio of each round is of two runs a few seconds apart: on a
 loaded machine the load moves between them), and each run reports the CPU time of its server
 process per step (from /proc, over the timed steps only), which the load does not change much.
+Each round also times, alone in this process, the step's durable commit and the model
+(:func:`floor`): the echo's step plus those two is the best any service could do here.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -134,6 +137,58 @@ def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> N
     )
 
 
+def floor(folder: str, steps: int) -> dict[str, float]:
+    """The two parts of a step that the service cannot leave out and the echo does not have,
+    timed alone in this process: the durable commit of the step's two rows (the service's own
+    guarded INSERT, a bare sqlite3 loop on a fresh log of the same layout in the same folder,
+    WAL and synchronous=NORMAL as ``sct serve``) and the model (``sct_model``'s fold of the
+    observation, the decision and the fold of the action, the same world as :func:`drive`).
+    A service that spent nothing else would take the echo's step plus these two."""
+    import sqlite3
+
+    from sct_model.events import RewardEvent
+    from sct_model.fold import Fold
+    from sensorimotor.store.log import SqlLog, _insert_if_at
+    from sensorimotor.store.sqltext import STATEMENTS
+
+    db = str(Path(tempfile.mkdtemp(dir=folder)) / "floor.db")
+    with SqlLog.open(db):
+        pass  # the layout, made by the log itself
+    with contextlib.closing(sqlite3.connect(db, isolation_level=None)) as con:
+        con.execute("PRAGMA journal_mode = WAL")
+        con.execute("PRAGMA synchronous = NORMAL")
+        con.execute("INSERT INTO sct_streams (run, agent) VALUES ('floor', 'bench')")
+        insert = _insert_if_at(STATEMENTS["sqlite"].insert_event, 2)
+        head, start = 0, time.perf_counter()
+        for t in range(steps):
+            obs = [1, 1, 0, 1, t, t % 5, 0, 0, 1_700_000_000_000 + t, None]
+            action = [1, 1, 1, 1, t, t % 4, 0, 0, 1_700_000_000_000 + t, None]
+            head = con.execute(insert, [*obs, *action, 1, head]).lastrowid or 0
+        commit_us = (time.perf_counter() - start) / steps * 1e6
+    fold, run = (
+        Fold(),
+        RunEvent(
+            run="floor",
+            agent="bench",
+            world="trivial",
+            n_actions=4,
+            n_sensors=5,
+            histories=(1, 2, 3),
+            seed=1,
+        ),
+    )
+    fold.apply(run)
+    s, start = 0, time.perf_counter()
+    for t in range(steps):
+        fold.apply(ObsEvent(run="floor", agent="bench", t=t, s=s))
+        a = fold.act("floor", "bench").a
+        s = (s + a + (t % 3 == 0)) % 5
+        if s == 3 and a == 2:
+            fold.apply(RewardEvent(run="floor", agent="bench", t=t, value=1))
+    model_us = (time.perf_counter() - start) / steps * 1e6
+    return {"commit_us": commit_us, "model_us": model_us}
+
+
 def measure(
     target: Any, args: tuple[Any, ...], endpoint: str, steps: int, spin_s: float | None = None
 ) -> dict[str, Any]:
@@ -188,12 +243,22 @@ def main() -> None:
                 blocking = measure(run_service, (db, block_ep, 0.0), block_ep, args.steps, 0.0)
                 one["service_without_polling"] = blocking
                 one["polling_speedup"] = service["steps_per_s"] / blocking["steps_per_s"]
+            parts = floor(folder, args.steps)
+            echo_us = 1e6 / echo["steps_per_s"]
+            one["floor"] = {
+                **parts,
+                "echo_us_per_step": echo_us,
+                "best_service_over_echo": echo_us
+                / (echo_us + parts["commit_us"] + parts["model_us"]),
+            }
             rounds.append(one)
             print(
                 f"round {i + 1}: echo {echo['steps_per_s']:,.0f} steps/s, service "
                 f"{service['steps_per_s']:,.0f} ({one['service_over_echo_steps']:.2f}x), "
                 f"service CPU {service['server_cpu_us_per_step']:.0f} µs/step, echo CPU "
-                f"{echo['server_cpu_us_per_step']:.0f} µs/step, load {one['load_average']:.1f}",
+                f"{echo['server_cpu_us_per_step']:.0f} µs/step, load {one['load_average']:.1f}; "
+                f"floor: commit {parts['commit_us']:.0f} µs, model {parts['model_us']:.0f} µs, "
+                f"at best {one['floor']['best_service_over_echo']:.2f}x",
                 flush=True,
             )
     ratios = sorted(r["service_over_echo_steps"] for r in rounds)

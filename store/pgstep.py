@@ -99,7 +99,7 @@ class PreparedStep:
     Planning the append's INSERT (its guard's subqueries, the unnest, the grouping) took the
     server about as long as executing it; prepared, and with the generic plan forced for the
     transaction (``plan_cache_mode``; a custom plan would be made afresh at every EXECUTE), it
-    is planned once.  The first step on a connection carries the PREPARE in its own message
+    is planned once.  The first step on a connection carries the PREPARE in the same message
     (still one round trip); the name is this object's own, so that two logs on one
     connection never meet.  Where a step failed, whether the statement exists is looked up
     before the next; where it is gone (a ``DEALLOCATE`` by someone else), it is prepared
