@@ -4,14 +4,15 @@
         [--out bench/results/pg_step.json]
 
 On a fresh schema of the log's layout (made by ``SqlLog.open``, dropped after), one stream,
-each variant sends ``--steps`` steps of two rows, one message and one round trip a step
-(store/pgstep.py ``exchange``), the variants in turn ``--rounds`` times: wall-clock µs a step.
+each variant sends ``--steps`` steps of two rows, one message, one transaction and one round
+trip a step (store/pgstep.py ``transact``), the variants in turn ``--rounds`` times:
+wall-clock µs a step.
 
 - ``bare``: a two-row ``INSERT ... VALUES`` in autocommit (the limit's commit loop,
   bench_fleet.py ``--limit``);
-- ``locked``: BEGIN, the log's table lock, the same INSERT, COMMIT;
-- ``arrays``: BEGIN, the lock, the INSERT of column arrays (unnest, ON CONFLICT, RETURNING)
-  without the write discipline's guard, COMMIT;
+- ``locked``: the log's table lock and the same INSERT;
+- ``arrays``: the lock and the INSERT of column arrays (unnest, ON CONFLICT, RETURNING)
+  without the write discipline's guard;
 - ``planned``: the one-trip message as the log sent it before (guard and arrays, planned at
   every step);
 - ``prepared_custom``: the same prepared once, PostgreSQL's default plan choice (which plans
@@ -57,7 +58,7 @@ def messages(conn: Any) -> dict[str, Callable[[int, int], bytes]]:
     cols = "stream, ep, kind, v, t, x, label, dig, at, payload"
     guarded = str(sql.insert_columns_if_at)
     for name in ("sct_bench_custom", "sct_bench_generic"):
-        pgstep.exchange(conn, f"PREPARE {name} AS {pgstep.numbered(guarded)}".encode())
+        pgstep.transact(conn, f"PREPARE {name} AS {pgstep.numbered(guarded)}".encode())
 
     def bare(t: int, _head: int) -> bytes:
         return (
@@ -66,24 +67,24 @@ def messages(conn: Any) -> dict[str, Callable[[int, int], bytes]]:
         ).encode()
 
     def locked(t: int, head: int) -> bytes:
-        return b"BEGIN; " + sql.begin_write.encode() + b"; " + bare(t, head) + b"; COMMIT"
+        return sql.begin_write.encode() + b"; " + bare(t, head)
 
     def arrays(t: int, _head: int) -> bytes:
         insert = _PG_UNNEST % tuple(_arrays(t))
         tail = " ORDER BY u.n ON CONFLICT DO NOTHING RETURNING seq, stream"
-        return f"BEGIN; {sql.begin_write}; {insert}{tail}; COMMIT".encode()
+        return f"{sql.begin_write}; {insert}{tail}".encode()
 
     def literals(t: int, head: int) -> list[str]:
         return ["'{1}'", f"'{{{head}}}'", *_arrays(t)]
 
     def planned(t: int, head: int) -> bytes:
         insert = guarded % tuple(literals(t, head))
-        return f"BEGIN; {sql.begin_write}; {insert}; COMMIT".encode()
+        return f"{sql.begin_write}; {insert}".encode()
 
     def prepared(name: str, generic: str) -> Callable[[int, int], bytes]:
         def make(t: int, head: int) -> bytes:
             args = ", ".join(literals(t, head))
-            return f"BEGIN; {sql.begin_write}; {generic}EXECUTE {name}({args}); COMMIT".encode()
+            return f"{sql.begin_write}; {generic}EXECUTE {name}({args})".encode()
 
         return make
 
@@ -175,18 +176,18 @@ def main() -> None:
     args.out.write_text(text + "\n")
 
 
-def _exchange(conn: Any, message: bytes) -> list[list[tuple[bytes | None, ...]]]:
+def _exchange(conn: Any, message: bytes) -> list[tuple[bytes | None, ...]]:
     from sensorimotor.store import pgstep
 
-    return pgstep.exchange(conn, message)
+    return pgstep.transact(conn, message)
 
 
-def _head(name: str, results: list[list[tuple[bytes | None, ...]]], head: int) -> int:
+def _head(name: str, rows: list[tuple[bytes | None, ...]], head: int) -> int:
     """The stream's head after a guarded step (its INSERT's rows: the stream's count and
     last seq, and the guard's); a guarded step that stored nothing would time nothing."""
     if name not in ("planned", "prepared_custom", "prepared_generic"):
         return head
-    moved = [(int(n or 0), int(last or 0)) for sid, n, last in results[-2] if sid != b"0"]
+    moved = [(int(n or 0), int(last or 0)) for sid, n, last in rows if sid != b"0"]
     if [n for n, _last in moved] != [2]:
         raise SystemExit(f"{name}: the guarded INSERT stored {moved}, not the step's two rows")
     return moved[0][1]

@@ -424,13 +424,12 @@ class SqlLog:
     ) -> Receipt | None:
         """The hot path on PostgreSQL (a step's events, or a burst of many streams'): where
         every stream, label, episode count and position is known, the transaction goes in
-        one round trip: BEGIN, the table lock, one INSERT of column arrays that stores the
-        rows only while every stream is where this log last saw it (and where ``expected``
-        says), and COMMIT, sent as one message (the values written as literals and sent by
-        libpq itself, :mod:`~sensorimotor.store.pgstep`: the simple query protocol's one
-        exchange).  None where it stored
-        nothing (duplicates, another writer's rows, something not known yet): the general
-        path then does the work and the check."""
+        one round trip: the table lock and one prepared INSERT of column arrays that stores
+        the rows only while every stream is where this log last saw it (and where
+        ``expected`` says), as one message and one transaction
+        (:mod:`~sensorimotor.store.pgstep`).  None where it stored nothing (duplicates,
+        another writer's rows, something not known yet): the general path then does the
+        work and the check."""
         known = self._known_rows(events)
         if known is None:
             return None
@@ -450,14 +449,14 @@ class SqlLog:
         literals = [pgstep.int_array(list(heads)), pgstep.int_array(list(heads.values()))]
         literals += [pgstep.int_array(column) for column in columns[:-1]]
         literals.append(pgstep.text_array(dbapi, columns[-1]))
-        try:  # one message of four statements, the values as literals: one round trip
-            results = self._one_trip().run(dbapi, literals)
+        try:  # one message, one transaction, the values as literals: one round trip
+            answer = self._one_trip().run(dbapi, literals)
         except BaseException as exc:
             self._rollback(dbapi, None)
             if isinstance(exc, self._db_error):
                 self._raise_as_log_error(exc)
             raise
-        grouped = [tuple(int(v or 0) for v in row) for row in results[-2]]
+        grouped = [tuple(int(v or 0) for v in row) for row in answer]
         (held, preceding), moved = (0, 0), {}
         for sid, n, last in grouped:
             if int(sid):
@@ -480,14 +479,12 @@ class SqlLog:
         return Receipt(stored, len(events) - stored, last_seq, positions, preceding)
 
     def _one_trip(self) -> pgstep.PreparedStep:
-        """:meth:`_append_known_columns`' message: BEGIN, the lock, the prepared INSERT,
-        COMMIT (made again where the statements changed)."""
+        """:meth:`_append_known_columns`' transaction: the lock and the prepared INSERT
+        (made again where the statements changed)."""
         sql = self._sql
         step = self._one_trip_step
         if step is None or step.body != sql.insert_columns_if_at:
-            step = pgstep.PreparedStep(
-                _ONE_TRIP, f"BEGIN; {sql.begin_write}", str(sql.insert_columns_if_at), sql.commit
-            )
+            step = pgstep.PreparedStep(_ONE_TRIP, sql.begin_write, str(sql.insert_columns_if_at))
             self._one_trip_step = step
         return step
 

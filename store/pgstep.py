@@ -1,14 +1,23 @@
-"""One PostgreSQL exchange of several statements, sent through libpq itself.
+"""A PostgreSQL transaction of several statements in one message, sent through libpq itself.
 
 The hot append on PostgreSQL (:meth:`~sensorimotor.store.log.SqlLog.append` of a step or a
-burst) is BEGIN, the table lock, one INSERT of column arrays and COMMIT in one simple-query
-message: one round trip.  psycopg's ``ClientCursor`` can send that, but it binds every value
-in Python (adapting, quoting and joining them) and then walks its cursor machinery for the
-four results: three quarters of the append's client CPU.  Here the values are the append's
-own column arrays, written as literals once (integers as array literals, text through
-libpq's ``PQescapeLiteral``), the message is handed to ``PQsendQuery`` and the results
-collected by psycopg's own non-blocking wait (which releases the interpreter's lock while
-the server works, as every psycopg query does).
+burst) is the table lock and one INSERT of column arrays in one transaction and one round
+trip.  Three things make it cheap:
+
+- **one message, one implicit transaction**: the statements go as one simple-query message
+  without BEGIN or COMMIT; the server runs such a message as one transaction, committed at
+  its end (before it answers) and rolled back as a whole where a statement fails, so that no
+  aborted transaction is left on the connection.  libpq's ``PQexec`` sends it and waits with
+  the interpreter's lock released, and returns the last statement's result (or the error);
+- **values as literals, written once**: integer columns as array literals, text through
+  libpq's ``PQescapeLiteral`` (psycopg's ``ClientCursor`` adapted and quoted every value in
+  Python, most of the append's client CPU);
+- **prepared once per connection, generic plan**: planning the INSERT (its guard's
+  subqueries, the unnest, the grouping) took the server as long as running it; PostgreSQL
+  plans a prepared statement afresh at each EXECUTE (a custom plan) unless told otherwise, so
+  the step sets ``plan_cache_mode`` for its transaction.
+
+bench/bench_pg_step.py times each of these against a bare INSERT.
 """
 
 from __future__ import annotations
@@ -18,6 +27,9 @@ from collections.abc import Sequence
 from typing import Any
 
 _HOLE = "%s"
+
+Rows = list[tuple[bytes | None, ...]]
+"""A result's rows, each value as the server's text (None for NULL)."""
 
 
 class Template:
@@ -59,31 +71,22 @@ def text_array(dbapi: Any, values: Sequence[str | None]) -> bytes:
     return b"ARRAY[" + b",".join(items) + b"]"
 
 
-def exchange(dbapi: Any, query: bytes) -> list[list[tuple[bytes | None, ...]]]:
-    """Send ``query`` (statements separated by ``;``) as one simple-query message on the
-    psycopg connection ``dbapi`` and return each statement's rows (as text bytes).
-
-    The first failing statement's error is raised as psycopg raises it; the server skips
-    the statements after it, and a transaction opened by the message is then left
-    aborted for the caller to roll back."""
+def transact(dbapi: Any, query: bytes) -> Rows:
+    """Run ``query`` (statements separated by ``;``, no BEGIN or COMMIT) as one message and
+    one transaction on the psycopg connection ``dbapi``, idle before; the last statement's
+    rows once it is committed.  A failing statement's error is raised as psycopg raises it,
+    with nothing of the message kept."""
     from psycopg import errors, pq
-    from psycopg.generators import execute
 
     with dbapi.lock:
-        pgconn = dbapi.pgconn
-        pgconn.send_query(query)
-        results = dbapi.wait(execute(pgconn))
-    out: list[list[tuple[bytes | None, ...]]] = []
-    for res in results:
-        if res.status == pq.ExecStatus.FATAL_ERROR:
-            raise errors.error_from_result(res, encoding=dbapi.info.encoding)
-        out.append(
-            [
-                tuple(res.get_value(row, col) for col in range(res.nfields))
-                for row in range(res.ntuples)
-            ]
-        )
-    return out
+        res = dbapi.pgconn.exec_(query)
+    if res.status == pq.ExecStatus.FATAL_ERROR:
+        raise errors.error_from_result(res, encoding=dbapi.info.encoding)
+    if res.status not in (pq.ExecStatus.TUPLES_OK, pq.ExecStatus.COMMAND_OK):
+        raise errors.InterfaceError(f"unexpected result {res.status.name} of {query[:60]!r}")
+    return [
+        tuple(res.get_value(row, col) for col in range(res.nfields)) for row in range(res.ntuples)
+    ]
 
 
 def numbered(text: str) -> str:
@@ -93,64 +96,55 @@ def numbered(text: str) -> str:
 
 
 class PreparedStep:
-    """A one-message transaction around one statement that the server prepares once per
-    connection: ``BEGIN; ...; EXECUTE name(literals); COMMIT``.
+    """``prefix; EXECUTE name(literals)`` as one transaction (:func:`transact`), where
+    ``name`` is ``body`` prepared on the connection with the generic plan.
 
-    Planning the append's INSERT (its guard's subqueries, the unnest, the grouping) took the
-    server about as long as executing it; prepared, and with the generic plan forced for the
-    transaction (``plan_cache_mode``; a custom plan would be made afresh at every EXECUTE), it
-    is planned once.  The first step on a connection carries the PREPARE in the same message
-    (still one round trip); the name is this object's own, so that two logs on one
-    connection never meet.  Where a step failed, whether the statement exists is looked up
-    before the next; where it is gone (a ``DEALLOCATE`` by someone else), it is prepared
-    again and the step sent once more."""
+    The first step on a connection carries the PREPARE in the same message (still one round
+    trip); the name is this object's own, so that two logs on one connection never meet.
+    After a failed step, whether the statement exists is looked up before the next; where it
+    is gone (a ``DEALLOCATE`` by someone else), it is prepared again and the step sent once
+    more (a failed message keeps nothing, so that is safe)."""
 
-    def __init__(self, name: str, prefix: str, body: str, suffix: str) -> None:
+    def __init__(self, name: str, prefix: str, body: str) -> None:
         holes = Template(body).holes
         self.name = f"{name}_{uuid.uuid4().hex[:12]}"
         self.body = body
-        self.prepare = f"PREPARE {self.name} AS {numbered(body)}".encode()
+        self.prepare = f"PREPARE {self.name} AS {numbered(body)}; ".encode()
+        self._prefix = f"{prefix}; ".encode()
         self.template = Template(
             f"{prefix}; SET LOCAL plan_cache_mode = force_generic_plan; "
-            f"EXECUTE {self.name}({', '.join([_HOLE] * holes)}); {suffix}"
+            f"EXECUTE {self.name}({', '.join([_HOLE] * holes)})"
         )
-        self._begin, self._rest = b"BEGIN; ", self.template.parts[0]
-        if not self._rest.startswith(self._begin):
-            raise ValueError(f"a prepared step begins its transaction itself: {prefix!r}")
         self._on: Any = None  # the connection it is prepared on
         self._unsure: Any = None  # a connection where a failed step left that unknown
 
-    def run(
-        self, dbapi: Any, literals: Sequence[bytes], *, again: bool = True
-    ) -> list[list[tuple[bytes | None, ...]]]:
-        """:func:`exchange` of the step with ``literals``: the results of :attr:`template`'s
-        statements (a PREPARE sent along adds none)."""
+    def run(self, dbapi: Any, literals: Sequence[bytes], *, again: bool = True) -> Rows:
+        """The statement's rows for ``literals``, committed."""
         from psycopg import errors
 
         if self._unsure is dbapi:
             self._look(dbapi)
         message = self.template.fill(literals)
-        first = self._on is not dbapi
-        if first:  # BEGIN; PREPARE ...; the rest
-            message = self._begin + self.prepare + b"; " + message[len(self._begin) :]
+        if self._on is not dbapi:  # after the prefix (the lock): a PREPARE of an INSERT takes
+            # the table's row lock, and two writers that both held it before asking for the
+            # table lock would deadlock
+            cut = len(self._prefix)
+            message = message[:cut] + self.prepare + message[cut:]
         try:
-            results = exchange(dbapi, message)
+            rows = transact(dbapi, message)
         except errors.InvalidSqlStatementName:
             self._on = None
             if not again:
                 raise
-            exchange(dbapi, b"ROLLBACK")
             return self.run(dbapi, literals, again=False)
         except BaseException:
             self._on, self._unsure = None, dbapi
             raise
         self._on = dbapi
-        if first:
-            del results[1]
-        return results
+        return rows
 
     def _look(self, dbapi: Any) -> None:
         """After a failed step: whether the statement is prepared on ``dbapi``."""
         find = b"SELECT 1 FROM pg_prepared_statements WHERE name = '%s'" % self.name.encode()
-        self._on = dbapi if exchange(dbapi, find)[0] else None
+        self._on = dbapi if transact(dbapi, find) else None
         self._unsure = None

@@ -3,6 +3,7 @@ many agents' steps) is one round trip to the server, counted on the wire by a pr
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from dataclasses import replace
 from urllib.parse import urlsplit, urlunsplit
@@ -184,3 +185,33 @@ def test_a_step_goes_on_where_its_prepared_statement_was_dropped(
         assert writer.append(_step("a", 4)).stored == 2
         assert proxy.waits() - before == 1, proxy.kinds()
         assert [s.event for s in log.read()][-4:] == _step("a", 3) + _step("a", 4)
+
+
+def test_writers_preparing_at_once_do_not_deadlock(pg_url: str) -> None:
+    """Several logs take their first one-trip step (which prepares the INSERT) at the same
+    moment: the PREPARE comes after the table lock, so no writer holds the table's row lock
+    while it waits for the table lock (the server found a deadlock when it came first)."""
+    writers, rounds = 4, 6
+    errors: list[BaseException] = []
+    for r in range(rounds):
+        ready = threading.Barrier(writers)
+
+        def write(i: int, r: int = r, ready: threading.Barrier = ready) -> None:
+            try:
+                with SqlLog.open(pg_url) as log:
+                    agent = f"r{r}w{i}"
+                    log.append([_run(agent)])
+                    log.append(_step(agent, 0))  # the caches: the next step is a one-trip one
+                    ready.wait(timeout=60)
+                    assert log.append(_step(agent, 1)).stored == 2
+            except BaseException as exc:
+                errors.append(exc)
+
+        threads = [threading.Thread(target=write, args=(i,)) for i in range(writers)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    assert errors == []
+    with SqlLog.open(pg_url) as log:
+        assert sum(1 for s in log.read() if s.event.kind == "action") == 2 * writers * rounds
