@@ -91,6 +91,19 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def trivial_run(run: str) -> RunEvent:
+    """The run of :func:`drive`'s world: 4 actions, 5 readings, history lengths 1-3."""
+    return RunEvent(
+        run=run,
+        agent="bench",
+        world="trivial",
+        n_actions=4,
+        n_sensors=5,
+        histories=(1, 2, 3),
+        seed=1,
+    )
+
+
 def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> None:
     """The adapter: a trivial world (s(t+1) = (s(t) + a(t)) mod 5), timed per step."""
     with (
@@ -101,17 +114,7 @@ def drive(endpoint: str, steps: int, out: Any, spin_s: float | None = None) -> N
     ):
         link.wait_for_service(20)
         run = f"bench-{os.getpid()}"
-        link.start(
-            RunEvent(
-                run=run,
-                agent="bench",
-                world="trivial",
-                n_actions=4,
-                n_sensors=5,
-                histories=(1, 2, 3),
-                seed=1,
-            )
-        )
+        link.start(trivial_run(run))
         times = np.empty(steps, dtype=np.int64)
         s = 0
         clock = time.perf_counter_ns
@@ -165,19 +168,8 @@ def floor(folder: str, steps: int) -> dict[str, float]:
             action = [1, 1, 1, 1, t, t % 4, 0, 0, 1_700_000_000_000 + t, None]
             head = con.execute(insert, [*obs, *action, 1, head]).lastrowid or 0
         commit_us = (time.perf_counter() - start) / steps * 1e6
-    fold, run = (
-        Fold(),
-        RunEvent(
-            run="floor",
-            agent="bench",
-            world="trivial",
-            n_actions=4,
-            n_sensors=5,
-            histories=(1, 2, 3),
-            seed=1,
-        ),
-    )
-    fold.apply(run)
+    fold = Fold()
+    fold.apply(trivial_run("floor"))
     s, start = 0, time.perf_counter()
     for t in range(steps):
         fold.apply(ObsEvent(run="floor", agent="bench", t=t, s=s))
