@@ -66,6 +66,9 @@ def text_array(dbapi: Any, values: Sequence[str | None]) -> bytes:
         return ("'{" + ",".join(["NULL"] * len(values)) + "}'").encode()
     from psycopg.pq import Escaping
 
+    if any(value is not None and "\x00" in value for value in values):
+        # (libpq's escaping would stop at it, silently: PostgreSQL's text cannot hold one)
+        raise ValueError("a text value holds a NUL character, which PostgreSQL cannot store")
     escape, encoding = Escaping(dbapi.pgconn).escape_literal, dbapi.info.encoding
     items = [b"NULL" if value is None else escape(value.encode(encoding)) for value in values]
     return b"ARRAY[" + b",".join(items) + b"]"
