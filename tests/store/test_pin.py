@@ -6,7 +6,7 @@ from __future__ import annotations
 import psycopg
 import pytest
 
-from sct_model.events import RunEvent
+from sct_model.events import ActionEvent, ObsEvent, RunEvent
 from sensorimotor.store.errors import ConnectionReplaced
 from sensorimotor.store.log import SqlLog
 from sensorimotor.store.replay import replay
@@ -46,3 +46,26 @@ def test_an_unpinned_log_reconnects(pg_url: str) -> None:
         with pytest.raises(Exception):  # noqa: B017
             log.last_seq()
         assert log.last_seq() == 1 and not log.connection_lost
+
+
+def test_the_one_trip_step_goes_on_over_a_new_connection(pg_url: str) -> None:
+    """The step's INSERT is prepared on the connection: where the server ended it mid-run,
+    the failing step says so, and the next one, on the new connection, prepares it again."""
+    obs = [ObsEvent(run="r", agent="a", t=t, s=t % 2) for t in range(4)]
+    acts = [ActionEvent(run="r", agent="a", t=t, a=1) for t in range(4)]
+    with SqlLog.open(pg_url) as log:
+        log.append([_run()])
+        for t in (0, 1):  # the second step is a one-trip one: the statement is prepared
+            assert log.append([obs[t], acts[t]]).stored == 2
+        with log.read_tx() as conn:
+            pid = int(conn.exec_driver_sql("SELECT pg_backend_pid()").scalar_one())
+        plain = pg_url.replace("postgresql+psycopg://", "postgresql://").split("?")[0]
+        with psycopg.connect(plain, autocommit=True) as admin:
+            admin.execute("SELECT pg_terminate_backend(%s, 5000)", (pid,))
+        with pytest.raises(Exception):  # noqa: B017 - the driver's error for the lost one
+            log.append([obs[2], acts[2]])
+        for t in (2, 3):
+            assert log.append([obs[t], acts[t]]).stored == 2
+        prepared = "SELECT count(*) FROM pg_prepared_statements WHERE name LIKE 'sct_append_step%'"
+        assert log._dbapi().execute(prepared).fetchone() == (1,)  # on the new connection
+        assert [s.event for s in log.read()][1:] == [e for t in range(4) for e in (obs[t], acts[t])]
